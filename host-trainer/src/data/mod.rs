@@ -1,0 +1,189 @@
+//! The data pipeline (DESIGN.md 4.2): read a line's CSV through a column-role schema, then
+//! split it chronologically, normalise it with statistics fitted on the source training
+//! part, cut it into causal chunks and choose which target positions carry labels.
+//!
+//! Every bad input is a [`DataError`] that names the file, the row (1-based line number of
+//! the file, the header being row 1) and the column, so a user can find and fix the cell.
+
+pub mod chunk;
+pub mod labels;
+pub mod norm;
+pub mod read;
+pub mod schema;
+pub mod series;
+pub mod split;
+pub mod strata;
+pub mod time;
+
+use std::path::PathBuf;
+
+pub use chunk::{Chunk, causal_chunks};
+pub use labels::{LabelMask, LabelPolicy, label_mask};
+pub use norm::NormStats;
+pub use read::read_series;
+pub use schema::Schema;
+pub use series::{Categorical, Series};
+pub use split::{Split, SplitFractions};
+
+/// Everything that can be wrong with input data or with a data request.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    /// The file could not be opened or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The CSV itself is malformed (e.g. a row with another number of fields).
+    #[error("{path}, row {row}: malformed CSV: {message}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number (header = 1).
+        row: u64,
+        /// The CSV reader's message.
+        message: String,
+    },
+    /// The file has no header or no data rows.
+    #[error("{path}: the file is empty (it needs a header row and at least one data row)")]
+    Empty {
+        /// The file.
+        path: PathBuf,
+    },
+    /// A column the schema needs is not in the header.
+    #[error(
+        "{path}, row 1: column \"{column}\" ({role}) is not in the header; columns present: {present}"
+    )]
+    MissingColumn {
+        /// The file.
+        path: PathBuf,
+        /// Column name looked for.
+        column: String,
+        /// The role the schema gives it.
+        role: String,
+        /// The header's columns, comma-separated.
+        present: String,
+    },
+    /// A required cell is empty.
+    #[error(
+        "{path}, row {row}, column \"{column}\": empty cell (only the reference column may be empty)"
+    )]
+    EmptyCell {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        row: u64,
+        /// Column name.
+        column: String,
+    },
+    /// A numeric cell does not parse as a number.
+    #[error("{path}, row {row}, column \"{column}\": \"{value}\" is not a number")]
+    NotNumeric {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        row: u64,
+        /// Column name.
+        column: String,
+        /// The cell.
+        value: String,
+    },
+    /// A numeric cell is NaN or infinite.
+    #[error("{path}, row {row}, column \"{column}\": \"{value}\" is not a finite number")]
+    NotFinite {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        row: u64,
+        /// Column name.
+        column: String,
+        /// The cell.
+        value: String,
+    },
+    /// A time cell is neither seconds nor ISO 8601 (or mixes the two forms).
+    #[error("{path}, row {row}, column \"{column}\": \"{value}\" is not a time: {expected}")]
+    BadTime {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        row: u64,
+        /// Column name.
+        column: String,
+        /// The cell.
+        value: String,
+        /// What was expected there.
+        expected: String,
+    },
+    /// Time does not strictly increase.
+    #[error(
+        "{path}, row {row}, column \"{column}\": time {value} s does not increase (previous row: {previous} s)"
+    )]
+    TimeNotIncreasing {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        row: u64,
+        /// Column name.
+        column: String,
+        /// Previous row's time, seconds.
+        previous: f64,
+        /// This row's time, seconds.
+        value: f64,
+    },
+    /// The schema file is not valid.
+    #[error("{path}: invalid schema: {message}")]
+    Schema {
+        /// The schema file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A label fraction outside (0, 1].
+    #[error(
+        "label fraction {value} is outside (0, 1]: give e.g. 0.08 for 8 % of the target's training part"
+    )]
+    LabelFraction {
+        /// The fraction asked for.
+        value: f64,
+    },
+    /// A label policy names a stratum the data does not have.
+    #[error(
+        "{path}: label policy {policy} needs stratum \"{stratum}\", which the data does not have (strata present: {present})"
+    )]
+    MissingStratum {
+        /// The data file.
+        path: PathBuf,
+        /// The policy.
+        policy: String,
+        /// The stratum it needs.
+        stratum: String,
+        /// Strata present, comma-separated.
+        present: String,
+    },
+    /// The policy cannot place as many labels as the fraction asks.
+    #[error(
+        "{path}: label policy {policy} wants {wanted} labelled positions but only {available} referenced positions are eligible"
+    )]
+    NotEnoughLabels {
+        /// The data file.
+        path: PathBuf,
+        /// The policy.
+        policy: String,
+        /// Labels asked for.
+        wanted: usize,
+        /// Eligible positions.
+        available: usize,
+    },
+    /// No labelled position is left.
+    #[error(
+        "{path}: no labelled positions in the {part} part (the reference column is empty there)"
+    )]
+    NoLabels {
+        /// The data file.
+        path: PathBuf,
+        /// Which part was searched.
+        part: String,
+    },
+}

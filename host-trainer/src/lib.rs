@@ -1,0 +1,12 @@
+//! Host side of the calibration-transfer product: the benchmark simulator, the data
+//! pipeline (CSV with a column-role schema, normalisation, splits, causal chunks, label
+//! masks) and, built on them, the float model, training and metrics.
+//!
+//! The `host-trainer` binary is the command-line front end; everything it does is reachable
+//! from this library so that the workspace's integration tests drive the same code.
+
+pub mod atomic_file;
+pub mod data;
+pub mod regime;
+pub mod sim;
+pub mod summary;
