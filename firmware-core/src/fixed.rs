@@ -34,7 +34,7 @@ mod tests {
 
     #[test]
     fn round_trip_is_within_half_an_lsb() {
-        for &v in &[0.0f32, 1.0, -1.0, 2.718_28, -7.5, 123.456] {
+        for &v in &[0.0f32, 1.0, -1.0, 2.5, -7.5, 123.456] {
             let q = to_q16(v).unwrap();
             assert!((from_q16(q) - v).abs() <= 0.5 / 65536.0 + v.abs() * 1e-7);
         }

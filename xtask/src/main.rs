@@ -111,19 +111,68 @@ fn test() -> Result<(), String> {
         "workspace tests (release)",
         cargo().args(["test", "--workspace", "--release"]),
     )?;
+    eprintln!("all checks passed");
+    Ok(())
+}
+
+/// Times `host-trainer simulate` on the full default benchmark, `runs` times, and reports
+/// the median, min and max wall time (each run writes all six CSVs to a fresh folder).
+fn bench_sim(runs: usize) -> Result<(), String> {
+    run(
+        "build host-trainer (release)",
+        cargo().args(["build", "--release", "-p", "host-trainer"]),
+    )?;
+    let target = std::env::var("CARGO_TARGET_DIR").unwrap_or_else(|_| "target".into());
+    let bin = std::path::Path::new(&target).join("release/host-trainer");
+    let out = std::env::temp_dir().join(format!("calib-bench-sim-{}", std::process::id()));
+    let mut times = Vec::with_capacity(runs);
+    for i in 0..runs {
+        let _ = std::fs::remove_dir_all(&out);
+        let started = Instant::now();
+        let o = Command::new(&bin)
+            .args(["simulate", "--out"])
+            .arg(&out)
+            .output()
+            .map_err(|e| format!("could not start {}: {e}", bin.display()))?;
+        let secs = started.elapsed().as_secs_f64();
+        if !o.status.success() {
+            return Err(format!(
+                "simulate failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            ));
+        }
+        eprintln!("    run {}/{runs}: {secs:.3} s", i + 1);
+        times.push(secs);
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    times.sort_by(f64::total_cmp);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "simulate full default benchmark (S 72 h + 5 x 24 h, 345,600 samples, 6 CSVs): median {:.3} s, min {:.3} s, max {:.3} s over {runs} runs on {cores} cores",
+        times[times.len() / 2],
+        times[0],
+        times[times.len() - 1]
+    );
     Ok(())
 }
 
 const HELP: &str = "usage: cargo xtask <task>
 
 tasks:
-  test    every check: fmt, clippy -D warnings, the firmware core for thumbv7em-none-eabihf,
-          all workspace tests in release; installs missing rustup components and targets";
+  test             every check: fmt, clippy -D warnings, the firmware core for
+                   thumbv7em-none-eabihf, all workspace tests in release; installs missing
+                   rustup components and targets
+  bench-sim [N]    time simulating the full default benchmark N times (default 5)";
 
 fn main() -> ExitCode {
     let task = std::env::args().nth(1);
     let result = match task.as_deref() {
         Some("test") => test(),
+        Some("bench-sim") => match std::env::args().nth(2).map(|n| n.parse::<usize>()) {
+            None => bench_sim(5),
+            Some(Ok(n)) if n > 0 => bench_sim(n),
+            Some(_) => Err("bench-sim takes a positive number of runs".into()),
+        },
         Some("-h" | "--help" | "help") | None => {
             println!("{HELP}");
             return ExitCode::SUCCESS;
@@ -131,10 +180,7 @@ fn main() -> ExitCode {
         Some(other) => Err(format!("unknown task {other:?}\n\n{HELP}")),
     };
     match result {
-        Ok(()) => {
-            eprintln!("all checks passed");
-            ExitCode::SUCCESS
-        }
+        Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE

@@ -215,7 +215,7 @@ impl Benchmark {
             return bad("split".into(), "train + validation + test must equal 1");
         }
         let p = &self.process;
-        if !(p.value_high > p.value_low) {
+        if p.value_high.is_nan() || p.value_low.is_nan() || p.value_high <= p.value_low {
             return bad("process.value_high".into(), "must exceed process.value_low");
         }
         for (field, v) in [

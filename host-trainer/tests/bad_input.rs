@@ -1,0 +1,387 @@
+//! Every bad input is refused with a typed error that names the file, the row (1-based line
+//! number, header = 1) and the column; the CLI prints it and exits non-zero.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use host_trainer::data::{DataError, LabelPolicy, Schema, label_mask, read_series};
+
+const HEADER: &str =
+    "time_s,raw,temp_body,load_cmd,line_speed,vibration,temp_ambient,reference,regime";
+
+fn row(t: &str, raw: &str) -> String {
+    format!("{t},{raw},25.0,0.3,50.0,0.7,22.0,3.8,steady_low_load")
+}
+
+fn file(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// A simulator-format file whose third data row (file row 4) has `raw = cell`.
+fn with_bad_raw(dir: &Path, cell: &str) -> PathBuf {
+    let text = [
+        HEADER.to_string(),
+        row("0", "3.1"),
+        row("2", "3.2"),
+        row("4", cell),
+        row("6", "3.3"),
+    ]
+    .join("\n");
+    file(dir, "bad.csv", &text)
+}
+
+fn read_sim(path: &Path) -> Result<host_trainer::data::Series, DataError> {
+    read_series(path, &Schema::simulator())
+}
+
+#[test]
+fn non_numeric_and_non_finite_cells_name_row_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    match read_sim(&with_bad_raw(dir.path(), "n/a")) {
+        Err(DataError::NotNumeric {
+            row,
+            column,
+            value,
+            path,
+        }) => {
+            assert_eq!((row, column.as_str(), value.as_str()), (4, "raw", "n/a"));
+            assert!(path.ends_with("bad.csv"));
+        }
+        other => panic!("expected NotNumeric, got {other:?}"),
+    }
+    for cell in ["NaN", "inf", "-inf", "1e999"] {
+        match read_sim(&with_bad_raw(dir.path(), cell)) {
+            Err(DataError::NotFinite { row: 4, column, .. }) => assert_eq!(column, "raw"),
+            other => panic!("{cell}: expected NotFinite, got {other:?}"),
+        }
+    }
+    match read_sim(&with_bad_raw(dir.path(), "")) {
+        Err(DataError::EmptyCell { row: 4, column, .. }) => assert_eq!(column, "raw"),
+        other => panic!("expected EmptyCell, got {other:?}"),
+    }
+}
+
+#[test]
+fn missing_column_is_named_with_its_role() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "time_s,raw,temp_body,load_cmd,line_speed,temp_ambient,reference,regime\n0,3,25,0.3,50,22,3.8,cyclic\n";
+    match read_sim(&file(dir.path(), "m.csv", text)) {
+        Err(DataError::MissingColumn {
+            column,
+            role,
+            present,
+            ..
+        }) => {
+            assert_eq!(column, "vibration");
+            assert_eq!(role, "auxiliary[2]");
+            assert!(present.contains("line_speed"));
+        }
+        other => panic!("expected MissingColumn, got {other:?}"),
+    }
+}
+
+#[test]
+fn schema_naming_an_absent_column_is_refused_before_reading_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = file(
+        dir.path(),
+        "u.csv",
+        "timestamp,volts,body,ref\n0,1,2,3\n1,1,2,oops\n",
+    );
+    let schema = Schema::from_toml_str(
+        "[columns]\ntime = \"timestamp\"\nprincipal = \"volts\"\ntemperature = \"body\"\nreference = \"ref\"\nregime = \"mode\"\n",
+        Path::new("schema.toml"),
+    )
+    .unwrap();
+    match read_series(&csv, &schema) {
+        Err(DataError::MissingColumn { column, role, .. }) => {
+            assert_eq!((column.as_str(), role.as_str()), ("mode", "regime"))
+        }
+        other => panic!("expected MissingColumn, got {other:?}"),
+    }
+}
+
+#[test]
+fn time_that_does_not_increase_names_the_row() {
+    let dir = tempfile::tempdir().unwrap();
+    for t in ["2", "1"] {
+        let text = [
+            HEADER.to_string(),
+            row("0", "3"),
+            row("2", "3"),
+            row(t, "3"),
+        ]
+        .join("\n");
+        match read_sim(&file(dir.path(), "t.csv", &text)) {
+            Err(DataError::TimeNotIncreasing {
+                row,
+                column,
+                previous,
+                value,
+                ..
+            }) => {
+                assert_eq!((row, column.as_str(), previous), (4, "time_s", 2.0));
+                assert_eq!(value, t.parse::<f64>().unwrap());
+            }
+            other => panic!("expected TimeNotIncreasing, got {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn bad_and_mixed_time_forms_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = [HEADER.to_string(), row("0", "3"), row("tomorrow", "3")].join("\n");
+    assert!(matches!(
+        read_sim(&file(dir.path(), "a.csv", &text)),
+        Err(DataError::BadTime { row: 3, .. })
+    ));
+    let text = [
+        HEADER.to_string(),
+        row("2025-01-01T00:00:00", "3"),
+        row("60", "3"),
+    ]
+    .join("\n");
+    match read_sim(&file(dir.path(), "b.csv", &text)) {
+        Err(DataError::BadTime {
+            row: 3, expected, ..
+        }) => assert!(expected.contains("ISO 8601")),
+        other => panic!("expected BadTime, got {other:?}"),
+    }
+}
+
+#[test]
+fn empty_files_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    for text in ["", "\n", HEADER] {
+        assert!(
+            matches!(
+                read_sim(&file(dir.path(), "e.csv", text)),
+                Err(DataError::Empty { .. })
+            ),
+            "{text:?}"
+        );
+    }
+    assert!(matches!(
+        read_sim(&dir.path().join("absent.csv")),
+        Err(DataError::Io { .. })
+    ));
+}
+
+#[test]
+fn ragged_rows_are_malformed_csv_with_their_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!("{HEADER}\n{}\n{},extra\n", row("0", "3"), row("2", "3"));
+    match read_sim(&file(dir.path(), "r.csv", &text)) {
+        Err(DataError::Csv { row, .. }) => assert_eq!(row, 3),
+        other => panic!("expected Csv, got {other:?}"),
+    }
+}
+
+/// A user's file: ISO datetimes each minute, no regime column, sparse references.
+fn user_file(dir: &Path) -> PathBuf {
+    let mut text = String::from("timestamp,volts,body,load,humidity,ref\n");
+    for i in 0..120 {
+        let reference = if i % 10 == 0 {
+            format!("{:.3}", 3.0 + 0.01 * f64::from(i))
+        } else {
+            String::new()
+        };
+        text.push_str(&format!(
+            "2025-03-01T{:02}:{:02}:00,{:.3},{:.2},{:.2},0.4,{reference}\n",
+            8 + i / 60,
+            i % 60,
+            2.9 + 0.01 * f64::from(i),
+            30.0 + 0.05 * f64::from(i),
+            0.2 + 0.001 * f64::from(i)
+        ));
+    }
+    file(dir, "user.csv", &text)
+}
+
+fn user_schema() -> Schema {
+    Schema::from_toml_str(
+        "[columns]\ntime = \"timestamp\"\nprincipal = \"volts\"\ntemperature = \"body\"\nauxiliary = [\"load\", \"humidity\"]\nreference = \"ref\"\n",
+        Path::new("schema.toml"),
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_users_file_reads_with_its_schema() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = read_series(&user_file(dir.path()), &user_schema()).unwrap();
+    assert_eq!(s.len(), 120);
+    assert_eq!(s.dt_s, 60.0);
+    assert_eq!(s.channel_names, ["volts", "body", "load", "humidity"]);
+    assert_eq!(s.reference.iter().filter(|r| r.is_some()).count(), 12);
+    assert!(s.strata_derived);
+    assert_eq!(s.segments, vec![0..120]);
+}
+
+#[test]
+fn label_fraction_outside_zero_one_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = read_series(&user_file(dir.path()), &user_schema()).unwrap();
+    for f in [0.0, -0.1, 1.5, f64::NAN] {
+        match label_mask(&s, 0..100, f, LabelPolicy::RandomStratified, 0) {
+            Err(DataError::LabelFraction { value }) => assert!(value.is_nan() || value == f),
+            other => panic!("{f}: expected LabelFraction, got {other:?}"),
+        }
+    }
+    assert!(
+        label_mask(&s, 0..100, 1.0, LabelPolicy::RandomStratified, 0)
+            .is_err_and(|e| matches!(e, DataError::NotEnoughLabels { .. }))
+    );
+    assert_eq!(
+        label_mask(&s, 0..100, 0.1, LabelPolicy::RandomStratified, 0)
+            .unwrap()
+            .rows
+            .len(),
+        10
+    );
+    // Rows 1..10 have no reference at all.
+    assert!(matches!(
+        label_mask(&s, 1..10, 0.5, LabelPolicy::RandomStratified, 0),
+        Err(DataError::NoLabels { .. })
+    ));
+}
+
+#[test]
+fn policy_needing_an_absent_regime_says_which() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "t,p,T,y,mode\n0,1,20,1,A\n1,1,20,1,B\n2,1,20,1,A\n3,1,20,1,B\n";
+    let schema = Schema::from_toml_str(
+        "[columns]\ntime = \"t\"\nprincipal = \"p\"\ntemperature = \"T\"\nreference = \"y\"\nregime = \"mode\"\n",
+        Path::new("s.toml"),
+    )
+    .unwrap();
+    let s = read_series(&file(dir.path(), "m.csv", text), &schema).unwrap();
+    match label_mask(&s, 0..4, 0.5, LabelPolicy::SteadyOnly, 0) {
+        Err(DataError::MissingStratum {
+            stratum, present, ..
+        }) => {
+            assert_eq!(stratum, "steady_low_load");
+            assert_eq!(present, "A, B");
+        }
+        other => panic!("expected MissingStratum, got {other:?}"),
+    }
+    assert_eq!(
+        label_mask(&s, 0..4, 0.5, LabelPolicy::RandomStratified, 0)
+            .unwrap()
+            .per_stratum,
+        vec![1, 1]
+    );
+}
+
+fn cli(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_host-trainer"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn cli_reports_bad_data_and_exits_non_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = with_bad_raw(dir.path(), "n/a");
+    let (ok, _, err) = cli(&["check", bad.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(
+        err.contains("row 4") && err.contains("\"raw\"") && err.contains("n/a"),
+        "{err}"
+    );
+
+    let user = user_file(dir.path());
+    let schema = file(
+        dir.path(),
+        "schema.toml",
+        "[columns]\ntime = \"timestamp\"\nprincipal = \"volts\"\ntemperature = \"body\"\nauxiliary = [\"load\", \"humidity\"]\nreference = \"ref\"\n",
+    );
+    let (ok, out, err) = cli(&[
+        "check",
+        user.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(out.contains("120 rows") && out.contains("derived"), "{out}");
+
+    let lines = file(dir.path(), "lines.toml", "seed = 1\n");
+    let out_dir = dir.path().join("sim");
+    let (ok, _, err) = cli(&[
+        "simulate",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--lines",
+        lines.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("lines.toml"), "{err}");
+    assert!(
+        !out_dir.exists(),
+        "a refused run must not create its output folder"
+    );
+}
+
+#[test]
+fn cli_simulate_writes_every_line_and_the_parameters() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("sim");
+    let (ok, out, err) = cli(&[
+        "simulate",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--seed",
+        "3",
+        "--source-hours",
+        "1",
+        "--target-hours",
+        "0.5",
+    ]);
+    assert!(ok, "{err}");
+    assert!(out.contains("T4"), "{out}");
+    let mut names: Vec<String> = std::fs::read_dir(&out_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "S.csv",
+            "T1.csv",
+            "T2.csv",
+            "T3.csv",
+            "T4.csv",
+            "T5.csv",
+            "lines.toml"
+        ]
+    );
+    let written = std::fs::read_to_string(out_dir.join("lines.toml")).unwrap();
+    assert!(
+        written.contains("seed = 3") && written.contains("target_hours = 0.5"),
+        "{written}"
+    );
+    let t1 = std::fs::read_to_string(out_dir.join("T1.csv")).unwrap();
+    assert_eq!(t1.lines().next(), Some(HEADER));
+    assert_eq!(t1.lines().count(), 1 + 900);
+    // A line too short for the regime schedule is refused, naming the line.
+    let (ok, _, err) = cli(&[
+        "simulate",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--target-hours",
+        "0.01",
+    ]);
+    assert!(
+        !ok && err.contains("line T1") && err.contains("raise its hours"),
+        "{err}"
+    );
+}
