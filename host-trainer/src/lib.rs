@@ -6,7 +6,9 @@
 //! from this library so that the workspace's integration tests drive the same code.
 
 pub mod atomic_file;
+pub mod backend;
 pub mod data;
+pub mod model;
 pub mod regime;
 pub mod sim;
 pub mod summary;

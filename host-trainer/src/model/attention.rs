@@ -1,0 +1,86 @@
+//! LongNet-style dilated attention block over the CNN embeddings.
+//!
+//! Pre-norm residual block: multi-head attention restricted to the dilated key pattern of
+//! [`super::mask`] (one softmax over the union of the branches' keys, plus a learned bias per
+//! key slot and head), then a gated feed-forward layer. The mask comes in as a slot table
+//! so that the float model and the integer engine use one definition of which keys exist.
+
+use burn::module::{Module, Param};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::softmax;
+use burn::tensor::{Device, Int, Tensor};
+
+use super::gated::GatedLinear;
+
+/// Added to the scores of absent keys; `exp` of it underflows to exactly zero in f32.
+const ABSENT: f32 = -1.0e4;
+
+/// One dilated attention block.
+#[derive(Module, Debug)]
+pub struct DilatedAttentionBlock {
+    /// Norm before attention.
+    pub norm_attn: LayerNorm,
+    /// Joint query, key and value projection `d -> 3d`.
+    pub qkv: Linear,
+    /// Output projection.
+    pub out: Linear,
+    /// Learned score bias per head and key slot `[heads, slots]`.
+    pub slot_bias: Param<Tensor<2>>,
+    /// Norm before the feed-forward part.
+    pub norm_ff: LayerNorm,
+    /// Gated feed-forward layer.
+    pub ff_in: GatedLinear,
+    /// Feed-forward output.
+    pub ff_out: Linear,
+}
+
+impl DilatedAttentionBlock {
+    /// A block of width `d` with `heads` heads and `slots` key slots.
+    pub fn new(d: usize, heads: usize, slots: usize, device: &Device) -> Self {
+        DilatedAttentionBlock {
+            norm_attn: LayerNormConfig::new(d).init(device),
+            qkv: LinearConfig::new(d, 3 * d).init(device),
+            out: LinearConfig::new(d, d).init(device),
+            slot_bias: Param::from_tensor(Tensor::zeros([heads, slots], device)),
+            norm_ff: LayerNormConfig::new(d).init(device),
+            ff_in: GatedLinear::new(d, d, device),
+            ff_out: LinearConfig::new(d, d).init(device),
+        }
+    }
+
+    /// Number of heads.
+    pub fn heads(&self) -> usize {
+        self.slot_bias.dims()[0]
+    }
+
+    /// `x: [batch, len, d]`; `slots`: the `[len * len]` slot table with absent keys mapped to
+    /// the extra slot `slot_bias.dims()[1]`.
+    pub fn forward(&self, x: Tensor<3>, slots: Tensor<1, Int>) -> Tensor<3> {
+        let [b, l, d] = x.dims();
+        let h = self.heads();
+        let dh = d / h;
+        let qkv = self.qkv.forward(self.norm_attn.forward(x.clone()));
+        let split = |i: usize| {
+            qkv.clone()
+                .narrow(2, i * d, d)
+                .reshape([b, l, h, dh])
+                .swap_dims(1, 2)
+        };
+        let (q, k, v) = (split(0), split(1), split(2));
+        let scores = q.matmul(k.swap_dims(2, 3)).div_scalar((dh as f32).sqrt());
+        let device = x.device();
+        let bias = Tensor::cat(
+            vec![self.slot_bias.val(), Tensor::full([h, 1], ABSENT, &device)],
+            1,
+        )
+        .select(1, slots)
+        .reshape([1, h, l, l]);
+        let att = softmax(scores + bias, 3);
+        let o = att.matmul(v).swap_dims(1, 2).reshape([b, l, d]);
+        let x = x + self.out.forward(o);
+        let ff = self
+            .ff_out
+            .forward(self.ff_in.forward(self.norm_ff.forward(x.clone())));
+        x + ff
+    }
+}

@@ -1,0 +1,96 @@
+//! Multi-scale causal CNN: three streams (kernels 3, 7, 15), each a depthwise causal
+//! convolution, pointwise channel mixing, layer norm and a gated activation; the streams are
+//! concatenated and projected to the hidden width `d`.
+//!
+//! Causality is by construction: each output at `t` reads `x_{t-k+1..t}` only (zeros before
+//! the chunk start, which only the first `k - 1` positions of a chunk see).
+
+use burn::module::{Module, Param};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::{Device, Distribution, Tensor};
+
+use super::gated::gate;
+
+/// One stream: depthwise causal conv, pointwise mixing, layer norm, gate.
+#[derive(Module, Debug)]
+pub struct CnnStream {
+    /// Depthwise kernel `[channels, k]`; tap `j` multiplies `x_{t-j}`.
+    pub depthwise: Param<Tensor<2>>,
+    /// Depthwise bias `[channels]`.
+    pub depthwise_bias: Param<Tensor<1>>,
+    /// Pointwise mixing to `2 * width` (the gate's two halves).
+    pub pointwise: Linear,
+    /// Layer norm over `2 * width`.
+    pub norm: LayerNorm,
+}
+
+impl CnnStream {
+    fn new(channels: usize, width: usize, kernel: usize, device: &Device) -> Self {
+        let scale = 1.0 / (kernel as f64).sqrt();
+        CnnStream {
+            depthwise: Param::from_tensor(Tensor::random(
+                [channels, kernel],
+                Distribution::Uniform(-scale, scale),
+                device,
+            )),
+            depthwise_bias: Param::from_tensor(Tensor::zeros([channels], device)),
+            pointwise: LinearConfig::new(channels, 2 * width).init(device),
+            norm: LayerNormConfig::new(2 * width).init(device),
+        }
+    }
+
+    /// Kernel length.
+    pub fn kernel(&self) -> usize {
+        self.depthwise.dims()[1]
+    }
+
+    /// `[batch, time, channels] -> [batch, time, width]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let [b, t, c] = x.dims();
+        let w = self.depthwise.val();
+        let k = self.kernel();
+        let device = x.device();
+        // Left-pad with k - 1 zeros, then sum the k shifted copies weighted per channel.
+        let padded = Tensor::cat(vec![Tensor::zeros([b, k - 1, c], &device), x], 1);
+        let mut acc = self.depthwise_bias.val().reshape([1, 1, c]);
+        for j in 0..k {
+            let tap = w.clone().narrow(1, j, 1).reshape([1, 1, c]);
+            acc = acc + padded.clone().narrow(1, k - 1 - j, t) * tap;
+        }
+        gate(self.norm.forward(self.pointwise.forward(acc)))
+    }
+}
+
+/// The three streams and the projection to `d`.
+#[derive(Module, Debug)]
+pub struct MultiScaleCnn {
+    /// One stream per kernel size.
+    pub streams: Vec<CnnStream>,
+    /// Projection of the concatenated streams to `d`.
+    pub project: Linear,
+}
+
+impl MultiScaleCnn {
+    /// Builds the CNN for `channels` inputs.
+    pub fn new(
+        channels: usize,
+        width: usize,
+        kernels: &[usize],
+        d: usize,
+        device: &Device,
+    ) -> Self {
+        MultiScaleCnn {
+            streams: kernels
+                .iter()
+                .map(|&k| CnnStream::new(channels, width, k, device))
+                .collect(),
+            project: LinearConfig::new(width * kernels.len(), d).init(device),
+        }
+    }
+
+    /// `[batch, time, channels] -> [batch, time, d]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let parts = self.streams.iter().map(|s| s.forward(x.clone())).collect();
+        self.project.forward(Tensor::cat(parts, 2))
+    }
+}

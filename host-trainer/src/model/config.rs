@@ -1,0 +1,181 @@
+//! Model sizes: the `paper`, `edge` and `tiny` presets.
+//!
+//! Every size is fixed here, before training, because the integer engine on the MCU must hold
+//! the same network in compile-time buffers. The receptive field (the "window") follows from
+//! the kernels and the attention branches: `max kernel - 1 + sum over blocks of the largest
+//! branch span + 1`.
+
+use burn::config::Config;
+
+/// One dilated-attention branch: the current position plus the `span / dilation` most recent
+/// positions whose absolute sample index is a multiple of `dilation`.
+#[derive(Config, Debug, PartialEq, Eq)]
+pub struct BranchConfig {
+    /// How far back the branch reaches, samples (a multiple of `dilation`).
+    pub span: usize,
+    /// Stride between its keys, samples.
+    pub dilation: usize,
+}
+
+impl BranchConfig {
+    /// Number of past keys the branch holds.
+    pub fn keys(&self) -> usize {
+        self.span / self.dilation
+    }
+}
+
+/// One attention block: its branches share one softmax over the union of their keys.
+#[derive(Config, Debug, PartialEq, Eq)]
+pub struct BlockConfig {
+    /// The branches, near before far.
+    pub branches: Vec<BranchConfig>,
+}
+
+impl BlockConfig {
+    /// Samples the block looks back.
+    pub fn reach(&self) -> usize {
+        self.branches.iter().map(|b| b.span).max().unwrap_or(0)
+    }
+}
+
+/// Sizes of a PI-LongNet-CNN model.
+#[derive(Config, Debug, PartialEq)]
+pub struct ModelConfig {
+    /// Input channels (principal, temperature, auxiliaries): follows the schema.
+    pub channels: usize,
+    /// Width of each CNN stream.
+    pub cnn_width: usize,
+    /// Causal kernel sizes of the CNN streams.
+    #[config(default = "vec![3, 7, 15]")]
+    pub kernels: Vec<usize>,
+    /// Hidden width `d`.
+    pub d_model: usize,
+    /// Attention heads per block.
+    pub heads: usize,
+    /// The dilated attention blocks.
+    pub blocks: Vec<BlockConfig>,
+    /// Hidden width of the residual head `r(z)`.
+    pub residual_hidden: usize,
+    /// Devices with their own correction vector (0 = source, 1 = target).
+    #[config(default = 2)]
+    pub devices: usize,
+    /// Sampling interval, seconds (for `exp(-dt / tau)`).
+    pub dt_s: f64,
+    /// Lower bound of the learnable relaxation constant `tau_d`, seconds.
+    #[config(default = 60.0)]
+    pub tau_min_s: f64,
+    /// Upper bound of `tau_d`, seconds.
+    #[config(default = 7200.0)]
+    pub tau_max_s: f64,
+}
+
+/// Named model sizes.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The paper's size: window 256, d = 128, four attention blocks.
+    Paper,
+    /// Sized for a Cortex-M4: d = 32, three blocks, window 239.
+    Edge,
+    /// For tests: trains in seconds.
+    Tiny,
+}
+
+fn blocks(spec: &[&[(usize, usize)]]) -> Vec<BlockConfig> {
+    spec.iter()
+        .map(|branches| {
+            BlockConfig::new(
+                branches
+                    .iter()
+                    .map(|&(span, dilation)| BranchConfig::new(span, dilation))
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+impl Preset {
+    /// The preset's model for `channels` inputs sampled every `dt_s` seconds.
+    pub fn config(self, channels: usize, dt_s: f64) -> ModelConfig {
+        match self {
+            // Near branch of 8 samples in every block; the far branch doubles its span and
+            // dilation block by block: 8 + 8 keys per block whatever the reach.
+            Preset::Paper => ModelConfig::new(
+                channels,
+                32,
+                128,
+                4,
+                blocks(&[
+                    &[(8, 1), (16, 2)],
+                    &[(8, 1), (32, 4)],
+                    &[(8, 1), (64, 8)],
+                    &[(8, 1), (128, 16)],
+                ]),
+                32,
+                dt_s,
+            ),
+            Preset::Edge => ModelConfig::new(
+                channels,
+                16,
+                32,
+                2,
+                blocks(&[&[(8, 1), (32, 4)], &[(8, 1), (64, 8)], &[(8, 1), (128, 16)]]),
+                16,
+                dt_s,
+            ),
+            Preset::Tiny => ModelConfig::new(
+                channels,
+                8,
+                16,
+                1,
+                blocks(&[&[(4, 1), (16, 4)], &[(4, 1), (32, 8)]]),
+                8,
+                dt_s,
+            ),
+        }
+    }
+
+    /// The preset's command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Edge => "edge",
+            Preset::Tiny => "tiny",
+        }
+    }
+}
+
+impl ModelConfig {
+    /// Samples of history one output depends on, itself included.
+    pub fn receptive_field(&self) -> usize {
+        let k = self.kernels.iter().copied().max().unwrap_or(1);
+        k + self.blocks.iter().map(BlockConfig::reach).sum::<usize>()
+    }
+
+    /// Least common multiple of every dilation: the mask pattern repeats with this period
+    /// of the absolute sample index.
+    pub fn dilation_period(&self) -> usize {
+        fn gcd(a: usize, b: usize) -> usize {
+            if b == 0 { a } else { gcd(b, a % b) }
+        }
+        self.blocks
+            .iter()
+            .flat_map(|b| b.branches.iter().map(|br| br.dilation))
+            .fold(1, |acc, r| acc / gcd(acc, r) * r)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preset_windows() {
+        assert_eq!(Preset::Paper.config(6, 2.0).receptive_field(), 255);
+        assert_eq!(Preset::Edge.config(6, 2.0).receptive_field(), 239);
+        assert_eq!(Preset::Tiny.config(6, 2.0).receptive_field(), 63);
+        assert_eq!(Preset::Paper.config(6, 2.0).dilation_period(), 16);
+    }
+}
