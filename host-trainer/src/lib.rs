@@ -8,6 +8,7 @@
 pub mod atomic_file;
 pub mod backend;
 pub mod data;
+pub mod losses;
 pub mod model;
 pub mod regime;
 pub mod sim;
