@@ -1,14 +1,21 @@
-//! `host-trainer`: simulate the benchmark, check data files, and (as the project grows)
-//! train, evaluate and benchmark calibration-transfer models.
+//! `host-trainer`: simulate the benchmark, check data files, train calibration-transfer
+//! models and evaluate them.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
-use host_trainer::data::{Schema, Split, SplitFractions, read_series};
+use host_trainer::backend::Backend;
+use host_trainer::data::{LabelPolicy, Schema, Split, SplitFractions, read_series};
+use host_trainer::metrics::Report;
+use host_trainer::model::Preset;
+use host_trainer::pipeline::{self, TrainRequest};
+use host_trainer::progress::{TerminalProgress, install_ctrl_c};
+use host_trainer::run::RunDir;
 use host_trainer::sim::{self, Benchmark};
 use host_trainer::summary;
+use host_trainer::train::{Method, TrainSettings};
 
 /// Physics-informed calibration transfer for industrial sensors: host-side tools.
 #[derive(Parser)]
@@ -49,6 +56,60 @@ enum Command {
         #[arg(long)]
         schema: Option<PathBuf>,
     },
+    /// Train a calibration-transfer model from a source line to a target line.
+    ///
+    /// Writes RUN/ (model, normalisation, device correction vector, residual statistics, log).
+    /// Ctrl-C saves a checkpoint; `train --resume RUN` continues from it.
+    Train {
+        /// Folder of a simulated benchmark; --source/--target may then name its lines.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Source line: a name inside --data, or a CSV path.
+        #[arg(long, required_unless_present = "resume")]
+        source: Option<String>,
+        /// Target line: a name inside --data, or a CSV path.
+        #[arg(long, required_unless_present = "resume")]
+        target: Option<String>,
+        /// Column-role schema (TOML) for files not in the simulator's format.
+        #[arg(long)]
+        schema: Option<PathBuf>,
+        /// Share of the target's training rows that keep their reference label, in (0, 1].
+        #[arg(long, default_value_t = 0.08)]
+        label_fraction: f64,
+        /// How the labels are spread over the regimes.
+        #[arg(long, value_enum, default_value = "random-stratified")]
+        label_policy: LabelPolicy,
+        /// Seed of initialisation, label masks and sampling.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Model size.
+        #[arg(long, value_enum, default_value = "edge")]
+        preset: Preset,
+        /// Training procedure.
+        #[arg(long, value_enum, default_value = "pi-longnet-cnn")]
+        method: Method,
+        /// Compute backend (default: the faster one measured, see README).
+        #[arg(long, value_enum)]
+        backend: Option<Backend>,
+        /// Steps of phases 1, 2, 3 (default: the preset's), e.g. 400,200,100.
+        #[arg(long, value_delimiter = ',', num_args = 3)]
+        steps: Option<Vec<usize>>,
+        /// Run folder to create.
+        #[arg(long, required_unless_present = "resume")]
+        out: Option<PathBuf>,
+        /// Continue an interrupted run (all settings come from RUN/run.json).
+        #[arg(long, conflicts_with_all = ["data", "source", "target", "schema", "out"])]
+        resume: Option<PathBuf>,
+    },
+    /// Score a finished run on its target's test part; writes report.json.
+    Evaluate {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Where report.json goes (default RUN/eval).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// End-to-end demo on built-in defaults: simulate the benchmark and summarise each line.
     Demo {
         /// Keep the simulated files here (default: a temporary folder, removed at the end).
@@ -88,8 +149,126 @@ fn simulate(bench: &Benchmark, out: &std::path::Path) -> Result<(), String> {
     Ok(())
 }
 
+fn print_report(label: &str, r: &Report) {
+    println!(
+        "{label:<16} rmse {:.4}  mae {:.4}  slope_err {:.4}  intercept {:+.4}  bias {:+.4} [{:+.3}, {:+.3}]  drift_p95 {:.4}  violations {:.2} %",
+        r.rmse,
+        r.mae,
+        r.slope_error,
+        r.intercept,
+        r.bland_altman.mean,
+        r.bland_altman.lo,
+        r.bland_altman.hi,
+        r.drift_overshoot_p95,
+        100.0 * r.violation_rate
+    );
+}
+
+#[allow(clippy::too_many_arguments)]
+fn train_cmd(
+    data: Option<PathBuf>,
+    source: Option<String>,
+    target: Option<String>,
+    schema: Option<PathBuf>,
+    settings: TrainSettings,
+    out: Option<PathBuf>,
+    resume: Option<PathBuf>,
+) -> Result<PathBuf, String> {
+    install_ctrl_c();
+    let run_dir = resume
+        .clone()
+        .or(out.clone())
+        .ok_or("--out or --resume is required")?;
+    let request = match (source, target, out) {
+        (Some(s), Some(t), Some(out)) => {
+            let schema = match schema {
+                Some(p) => Schema::from_file(&p).map_err(|e| e.to_string())?,
+                None => Schema::simulator(),
+            };
+            let resolve =
+                |l: &str| pipeline::resolve_line(data.as_deref(), l).map_err(|e| e.to_string());
+            Some(TrainRequest {
+                source: resolve(&s)?,
+                target: resolve(&t)?,
+                schema,
+                settings,
+                out,
+            })
+        }
+        _ => None,
+    };
+    std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
+    let progress = TerminalProgress::new(RunDir(run_dir.clone()).log(), "");
+    let started = Instant::now();
+    let info = pipeline::run_training(request.as_ref(), resume.as_deref(), &progress).map_err(
+        |e| match e {
+            pipeline::PipelineError::Train(host_trainer::train::TrainError::Interrupted {
+                ..
+            }) => format!(
+                "{e}\ncontinue with: host-trainer train --resume {}",
+                run_dir.display()
+            ),
+            other => other.to_string(),
+        },
+    )?;
+    drop(progress);
+    eprintln!(
+        "trained {} ({} preset, {}) {} -> {} in {:.1} s; labels: {} train + {} validation rows{}",
+        run_dir.display(),
+        info.settings.preset.name(),
+        info.settings.method.name(),
+        info.source.name,
+        info.target.name,
+        started.elapsed().as_secs_f64(),
+        info.labels[0],
+        info.labels[1],
+        info.lambdas.map_or(String::new(), |(a, p)| format!(
+            "; chosen lambda_a {a}, lambda_p {p}"
+        ))
+    );
+    Ok(run_dir)
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::Train {
+            data,
+            source,
+            target,
+            schema,
+            label_fraction,
+            label_policy,
+            seed,
+            preset,
+            method,
+            backend,
+            steps,
+            out,
+            resume,
+        } => {
+            let mut settings = TrainSettings::for_preset(preset, method);
+            settings.label_fraction = label_fraction;
+            settings.label_policy = label_policy;
+            settings.seed = seed;
+            if let Some(b) = backend {
+                settings.backend = b;
+            }
+            if let Some(s) = steps {
+                settings.steps = [s[0], s[1], s[2]];
+            }
+            train_cmd(data, source, target, schema, settings, out, resume).map(|_| ())
+        }
+        Command::Evaluate { run, out } => {
+            let out = out.unwrap_or_else(|| run.join("eval"));
+            let report =
+                pipeline::evaluate(&RunDir(run.clone()), &out).map_err(|e| e.to_string())?;
+            print_report(&run.display().to_string(), &report);
+            for (regime, rmse) in &report.regime_rmse {
+                println!("  {regime:<16} rmse {rmse:.4}");
+            }
+            println!("wrote {}", out.join("report.json").display());
+            Ok(())
+        }
         Command::Simulate {
             out,
             seed,

@@ -1,0 +1,192 @@
+//! A training run's folder: everything later commands need, so they take only `--run`.
+//!
+//! ```text
+//! RUN/run.json        format version, settings, model sizes, where the data came from (paths
+//!                     and schema), stratum names, label counts, chosen weights
+//! RUN/norm.json       input normalisation fitted on the source training part
+//! RUN/model.bpk       the final model (burnpack record)
+//! RUN/eta.json        device correction vectors [alpha, beta, tau_s, kappa] (source, target)
+//! RUN/residuals.json  residual statistics and strata centroids, for the firmware's alarms
+//! RUN/train_log.jsonl one line per validation: stage, step, loss, score
+//! RUN/checkpoint/     resumable state while training (removed when the run finishes)
+//! RUN/report.json     written by `evaluate`
+//! ```
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::data::{NormStats, Schema};
+use crate::model::ModelConfig;
+use crate::train::TrainSettings;
+
+/// Version of the run folder layout; a run of another version is refused.
+pub const RUN_FORMAT_VERSION: u32 = 1;
+
+/// Errors about run folders.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A file of the run could not be read or written.
+    #[error("{path}: {message}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// The folder is not a run.
+    #[error("{0} is not a run folder (no run.json): train one with `host-trainer train --out DIR`")]
+    NotARun(PathBuf),
+    /// The run was written by another version of the tool.
+    #[error(
+        "{path} has run format version {found}, this tool reads version {expected}: retrain it with this version"
+    )]
+    Version {
+        /// The run.json.
+        path: PathBuf,
+        /// Version found.
+        found: u32,
+        /// Version supported.
+        expected: u32,
+    },
+    /// The run did not finish training.
+    #[error("{0} has not finished training: continue it with `host-trainer train --resume {0}`")]
+    Unfinished(PathBuf),
+}
+
+/// Where a line's data came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DataRef {
+    /// Line name (file stem).
+    pub name: String,
+    /// Absolute path of the CSV.
+    pub path: PathBuf,
+    /// Schema the file is read with.
+    pub schema: Schema,
+}
+
+/// Device correction vector of one device.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Eta {
+    /// Gain.
+    pub alpha: f64,
+    /// Offset (normalised reference units).
+    pub beta: f64,
+    /// Relaxation constant, seconds.
+    pub tau_s: f64,
+    /// Thermal coupling of the drift state.
+    pub kappa: f64,
+}
+
+/// `run.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// [`RUN_FORMAT_VERSION`] of the writer.
+    pub format_version: u32,
+    /// How it was trained.
+    pub settings: TrainSettings,
+    /// Model sizes.
+    pub model: ModelConfig,
+    /// Source data.
+    pub source: DataRef,
+    /// Target data.
+    pub target: DataRef,
+    /// Stratum names shared by source and target.
+    pub strata: Vec<String>,
+    /// Labelled target rows used for training and for validation.
+    pub labels: [usize; 2],
+    /// Chosen (lambda_a, lambda_p), once finished.
+    pub lambdas: Option<(f64, f64)>,
+    /// True once `model.bpk` is written.
+    pub finished: bool,
+}
+
+/// Paths of a run folder.
+#[derive(Clone, Debug)]
+pub struct RunDir(pub PathBuf);
+
+impl RunDir {
+    /// `run.json`.
+    pub fn info(&self) -> PathBuf {
+        self.0.join("run.json")
+    }
+    /// `norm.json`.
+    pub fn norm(&self) -> PathBuf {
+        self.0.join("norm.json")
+    }
+    /// `model.bpk`.
+    pub fn model(&self) -> PathBuf {
+        self.0.join("model.bpk")
+    }
+    /// `eta.json`.
+    pub fn eta(&self) -> PathBuf {
+        self.0.join("eta.json")
+    }
+    /// `residuals.json`.
+    pub fn residuals(&self) -> PathBuf {
+        self.0.join("residuals.json")
+    }
+    /// `train_log.jsonl`.
+    pub fn log(&self) -> PathBuf {
+        self.0.join("train_log.jsonl")
+    }
+
+    /// Reads `run.json`, checking the version.
+    pub fn load_info(&self) -> Result<RunInfo, RunError> {
+        let path = self.info();
+        if !path.exists() {
+            return Err(RunError::NotARun(self.0.clone()));
+        }
+        let value: serde_json::Value = read_json(&path)?;
+        let found = value
+            .get("format_version")
+            .and_then(serde_json::Value::as_u64)
+            .unwrap_or(0) as u32;
+        if found != RUN_FORMAT_VERSION {
+            return Err(RunError::Version {
+                path,
+                found,
+                expected: RUN_FORMAT_VERSION,
+            });
+        }
+        serde_json::from_value(value).map_err(|e| RunError::File {
+            path,
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads `run.json` and requires a finished run.
+    pub fn load_finished(&self) -> Result<RunInfo, RunError> {
+        let info = self.load_info()?;
+        if !info.finished {
+            return Err(RunError::Unfinished(self.0.clone()));
+        }
+        Ok(info)
+    }
+
+    /// Reads `norm.json`.
+    pub fn load_norm(&self) -> Result<NormStats, RunError> {
+        read_json(&self.norm())
+    }
+}
+
+/// Reads a JSON file.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, RunError> {
+    let text = std::fs::read_to_string(path).map_err(|e| RunError::File {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    serde_json::from_str(&text).map_err(|e| RunError::File {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Writes a JSON file atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RunError> {
+    let text = serde_json::to_string_pretty(value).expect("run files serialize");
+    crate::atomic_file::write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))
+        .map_err(|e| RunError::File {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+}

@@ -1,0 +1,547 @@
+//! Physics-informed transfer training (DESIGN.md section 1): phase 1 source pre-training,
+//! phase 2 mixed adaptation (source, labelled target and the unlabelled target positions of
+//! the same chunks), phase 3 device-specific tuning of gain, offset, residual head, tau and
+//! kappa with everything else frozen. Phases 2 and 3 run once per cell of a small grid of
+//! (lambda_a, lambda_p); the cell with the best target validation score wins.
+//!
+//! Validation score (early stopping and the grid): RMSE on the labelled target validation
+//! rows (normalised units) plus `violation_weight` times the share of validation rows whose
+//! prediction falls when the principal reading rises.
+
+pub mod batch;
+pub mod checkpoint;
+pub mod predict;
+
+use burn::grad_clipping::GradientClipping;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::store::ModuleRecord;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::seq::index::sample;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::backend::Backend;
+use crate::data::LabelPolicy;
+use crate::losses::{masked_mse, mmd, mono_loss, relax_loss};
+use crate::model::{ModelConfig, PiLongNet, Preset};
+use batch::{Batch, Prepared, make_batch, sample_starts};
+use checkpoint::{Checkpoint, State, save_record};
+use predict::predict;
+
+/// Device index of the source line's correction vector.
+pub const SOURCE_DEVICE: usize = 0;
+/// Device index of the target line's correction vector.
+pub const TARGET_DEVICE: usize = 1;
+
+/// Which training procedure to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// All three phases with physics and alignment losses.
+    PiLongnetCnn,
+    /// Phase 1 only, applied to the target with the source's correction.
+    SourceOnly,
+}
+
+impl Method {
+    /// Command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::PiLongnetCnn => "pi-longnet-cnn",
+            Method::SourceOnly => "source-only",
+        }
+    }
+}
+
+/// Everything that determines a training run besides the data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainSettings {
+    /// Model size.
+    pub preset: Preset,
+    /// Procedure.
+    pub method: Method,
+    /// Seed of initialisation, label masks and chunk sampling.
+    pub seed: u64,
+    /// Share of the target's training (and validation) rows that keep their label.
+    pub label_fraction: f64,
+    /// How labels are spread over the regimes.
+    pub label_policy: LabelPolicy,
+    /// Compute backend.
+    pub backend: Backend,
+    /// Chunks per batch (per domain).
+    pub batch: usize,
+    /// Outputs per chunk.
+    pub outputs: usize,
+    /// Steps of phases 1, 2 and 3.
+    pub steps: [usize; 3],
+    /// Adam learning rate (phase 3 uses it too; only the head moves there).
+    pub lr: f64,
+    /// Weight of the supervised target loss.
+    pub gamma: f64,
+    /// Grid of alignment weights `lambda_a`.
+    pub grid_align: Vec<f64>,
+    /// Grid of physics weights `lambda_p`.
+    pub grid_physics: Vec<f64>,
+    /// Validate every this many steps.
+    pub eval_every: usize,
+    /// Weight of the violation share in the validation score.
+    pub violation_weight: f64,
+    /// Nudge of the principal channel for the monotonicity probe (normalised units).
+    pub mono_eps: f32,
+    /// Positions sampled per stratum and domain for the MMD.
+    pub mmd_samples: usize,
+}
+
+impl TrainSettings {
+    /// Defaults for a preset.
+    pub fn for_preset(preset: Preset, method: Method) -> TrainSettings {
+        let (batch, outputs, steps, eval_every) = match preset {
+            Preset::Tiny => (2, 64, [60, 30, 20], 10),
+            Preset::Edge => (4, 256, [400, 200, 100], 25),
+            Preset::Paper => (4, 256, [600, 300, 100], 50),
+        };
+        TrainSettings {
+            preset,
+            method,
+            seed: 0,
+            label_fraction: 0.08,
+            label_policy: LabelPolicy::RandomStratified,
+            backend: crate::backend::DEFAULT_BACKEND,
+            batch,
+            outputs,
+            steps,
+            lr: 2e-3,
+            gamma: 1.0,
+            grid_align: vec![0.1, 1.0],
+            grid_physics: vec![0.1, 1.0],
+            eval_every,
+            violation_weight: 1.0,
+            mono_eps: 0.1,
+            mmd_samples: 32,
+        }
+    }
+
+    /// The training stages: phase 1, then (phase 2, phase 3) per grid cell.
+    pub fn stages(&self) -> Vec<Stage> {
+        let mut out = vec![Stage {
+            phase: 1,
+            cell: None,
+        }];
+        if self.method == Method::PiLongnetCnn {
+            for a in 0..self.grid_align.len() {
+                for p in 0..self.grid_physics.len() {
+                    for phase in [2, 3] {
+                        out.push(Stage {
+                            phase,
+                            cell: Some((a, p)),
+                        });
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// One stage of training.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Stage {
+    /// 1, 2 or 3.
+    pub phase: u8,
+    /// Grid cell (indices into `grid_align`, `grid_physics`) for phases 2 and 3.
+    pub cell: Option<(usize, usize)>,
+}
+
+/// Why training stopped without a model.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Stopped on request (Ctrl-C); the checkpoint is saved.
+    #[error("interrupted at stage {stage}, step {step}; the checkpoint is saved")]
+    Interrupted {
+        /// Stage index.
+        stage: usize,
+        /// Next step.
+        step: usize,
+    },
+    /// Writing or reading the checkpoint failed.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+}
+
+/// The result of a finished run.
+pub struct Trained {
+    /// Final model (plain device).
+    pub model: PiLongNet,
+    /// Chosen `lambda_a`, `lambda_p` (None for source-only).
+    pub lambdas: Option<(f64, f64)>,
+    /// Validation score of every stage.
+    pub stage_scores: Vec<f64>,
+}
+
+/// Progress callbacks of a run.
+pub trait Progress {
+    /// A stage starts with `steps` steps, `done` of them already done (resume).
+    fn stage(&self, index: usize, stages: usize, stage: Stage, steps: usize, done: usize);
+    /// A step finished with its loss.
+    fn step(&self, loss: f32);
+    /// Asked before every step: true stops the run with a checkpoint.
+    fn should_stop(&self) -> bool;
+}
+
+/// Training inputs: the prepared lines and the target label masks.
+pub struct TrainData<'a> {
+    /// Source line.
+    pub source: &'a Prepared,
+    /// Target line.
+    pub target: &'a Prepared,
+    /// Target rows whose label may be used for training (inside the training part).
+    pub train_labels: &'a [bool],
+    /// Target rows whose label may be used for validation (inside the validation part).
+    pub val_labels: &'a [bool],
+}
+
+/// Mixes seed, stage and step into one RNG seed.
+fn step_rng(seed: u64, stage: usize, step: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(((stage as u64) << 32) | step as u64);
+    rng
+}
+
+/// Runs (or resumes) every stage and returns the final model.
+pub fn train(
+    settings: &TrainSettings,
+    config: &ModelConfig,
+    data: &TrainData<'_>,
+    run_dir: &Path,
+    progress: &dyn Progress,
+) -> Result<Trained, TrainError> {
+    let device = settings.backend.training_device();
+    let ck = Checkpoint::of(run_dir);
+    std::fs::create_dir_all(ck.dir()).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
+    let mut state = ck.load_state().map_err(TrainError::Checkpoint)?;
+    let stages = settings.stages();
+    let load = |path: &Path| -> Result<PiLongNet, TrainError> {
+        let record = ModuleRecord::load(path)
+            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))?;
+        PiLongNet::new(config, &device)
+            .try_load_record(record)
+            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))
+    };
+    let trainer = Trainer {
+        settings,
+        data,
+        device: device.clone(),
+        rf: config.receptive_field(),
+        period: config.dilation_period(),
+    };
+    for (k, stage) in stages.iter().enumerate() {
+        if k < state.finished.len() {
+            continue;
+        }
+        // Where this stage starts from: fresh weights, phase 1's best, or this cell's phase 2.
+        let start = match stage.phase {
+            1 => {
+                device.seed(settings.seed);
+                PiLongNet::new(config, &device)
+            }
+            2 => load(&ck.stage(0))?,
+            _ => load(&ck.stage(k - 1))?,
+        };
+        let score = trainer.run_stage(k, *stage, start, &ck, &mut state, progress, &load)?;
+        state.finished.push(score);
+        state.step = 0;
+        state.best_score = None;
+        ck.save_state(&state).map_err(TrainError::Checkpoint)?;
+    }
+    // Final model: phase 1 for source-only, else the phase-3 stage with the best score.
+    let final_stage = stages
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| {
+            s.phase
+                == if settings.method == Method::SourceOnly {
+                    1
+                } else {
+                    3
+                }
+        })
+        .min_by(|a, b| state.finished[a.0].total_cmp(&state.finished[b.0]))
+        .map(|(k, s)| (k, *s))
+        .expect("at least one stage");
+    let model = load(&ck.stage(final_stage.0))?.valid();
+    let lambdas = final_stage
+        .1
+        .cell
+        .map(|(a, p)| (settings.grid_align[a], settings.grid_physics[p]));
+    Ok(Trained {
+        model,
+        lambdas,
+        stage_scores: state.finished.clone(),
+    })
+}
+
+struct Trainer<'a> {
+    settings: &'a TrainSettings,
+    data: &'a TrainData<'a>,
+    device: Device,
+    rf: usize,
+    period: usize,
+}
+
+impl Trainer<'_> {
+    #[allow(clippy::too_many_arguments)]
+    fn run_stage(
+        &self,
+        k: usize,
+        stage: Stage,
+        start: PiLongNet,
+        ck: &Checkpoint,
+        state: &mut State,
+        progress: &dyn Progress,
+        load: &dyn Fn(&Path) -> Result<PiLongNet, TrainError>,
+    ) -> Result<f64, TrainError> {
+        let s = self.settings;
+        let steps = s.steps[usize::from(stage.phase) - 1];
+        let ckerr = TrainError::Checkpoint;
+        // Phase 3 moves only the device-specific part: gain, offset, residual head, tau, kappa.
+        let freeze = |m: PiLongNet| {
+            if stage.phase == 3 {
+                let mut m = m.freeze();
+                m.eta = m.eta.unfreeze();
+                m.head.residual_in = m.head.residual_in.unfreeze();
+                m.head.residual_out = m.head.residual_out.unfreeze();
+                m
+            } else {
+                m
+            }
+        };
+        let mut optim: ModuleOptimizer = AdamConfig::new()
+            .init()
+            .with_grad_clipping(GradientClipping::Norm(1.0));
+        let (mut model, mut best) = if state.step > 0 {
+            optim = optim
+                .load(ck.optimizer())
+                .map_err(|e| ckerr(format!("{}: {e}", ck.optimizer().display())))?;
+            (freeze(load(&ck.current())?), state.best_score)
+        } else {
+            (freeze(start), None)
+        };
+        if state.step == 0 {
+            // The starting point is a candidate too (phase 3 may not improve on phase 2).
+            let score = self.validate(&model, stage);
+            save_record(model.clone().into_record(), &ck.best()).map_err(ckerr)?;
+            best = Some(score);
+        }
+        progress.stage(k, s.stages().len(), stage, steps, state.step);
+        let save =
+            |model: &PiLongNet, optim: &ModuleOptimizer, state: &State| -> Result<(), TrainError> {
+                save_record(model.clone().into_record(), &ck.current()).map_err(ckerr)?;
+                optim
+                    .save(ck.optimizer())
+                    .map_err(|e| ckerr(format!("{}: {e}", ck.optimizer().display())))?;
+                ck.save_state(state).map_err(ckerr)
+            };
+        for step in state.step..steps {
+            if progress.should_stop() {
+                state.step = step;
+                state.best_score = best;
+                save(&model, &optim, state)?;
+                return Err(TrainError::Interrupted { stage: k, step });
+            }
+            let mut rng = step_rng(s.seed, k, step);
+            let loss = self.loss(&model, stage, &mut rng);
+            progress.step(loss.clone().into_scalar::<f32>());
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(s.lr, model, grads);
+            if (step + 1) % s.eval_every == 0 || step + 1 == steps {
+                let score = self.validate(&model, stage);
+                if best.is_none_or(|b| score < b) {
+                    best = Some(score);
+                    save_record(model.clone().into_record(), &ck.best()).map_err(ckerr)?;
+                }
+                // Periodic checkpoint, so a kill loses at most `eval_every` steps.
+                state.step = step + 1;
+                state.best_score = best;
+                save(&model, &optim, state)?;
+            }
+        }
+        std::fs::rename(ck.best(), ck.stage(k)).map_err(|e| ckerr(e.to_string()))?;
+        Ok(best.unwrap_or(f64::INFINITY))
+    }
+
+    fn batch(
+        &self,
+        p: &Prepared,
+        part: &std::ops::Range<usize>,
+        labels: &[bool],
+        rng: &mut ChaCha8Rng,
+    ) -> Batch {
+        let n = self.settings.outputs.min(part.len().max(1));
+        let starts = sample_starts(part, n, self.period, self.settings.batch, rng);
+        make_batch(p, &starts, n, self.rf, labels, &self.device)
+    }
+
+    fn loss(&self, model: &PiLongNet, stage: Stage, rng: &mut ChaCha8Rng) -> Tensor<1> {
+        let s = self.settings;
+        let d = self.data;
+        let (la, lp) = stage
+            .cell
+            .map_or((0.0, 0.0), |(a, p)| (s.grid_align[a], s.grid_physics[p]));
+        let outputs = |b: &Batch, dev: usize, x: Tensor<3>| {
+            let o = model.forward(x, b.start, dev);
+            let [bb, len] = o.y.dims();
+            (
+                o.y.narrow(1, len - b.n, b.n),
+                o.delta.narrow(1, len - b.n, b.n),
+                o.z.narrow(1, len - b.n, b.n)
+                    .reshape([bb * b.n, model.config.d_model]),
+            )
+        };
+        let all_source: Vec<bool> = vec![true; d.source.len()];
+        if stage.phase == 1 {
+            let b = self.batch(d.source, &d.source.split.train, &all_source, rng);
+            let (y, _, _) = outputs(&b, SOURCE_DEVICE, b.x.clone());
+            return masked_mse(y, b.y.clone(), b.mask.clone());
+        }
+        let t = self.batch(d.target, &d.target.split.train, d.train_labels, rng);
+        let (yt, delta_t, zt) = outputs(&t, TARGET_DEVICE, t.x.clone());
+        let mut loss = masked_mse(yt.clone(), t.y.clone(), t.mask.clone()).mul_scalar(s.gamma);
+        if lp > 0.0 {
+            let nudge = Tensor::<3>::from_data(
+                TensorData::new(
+                    (0..d.target.channels)
+                        .map(|c| if c == 0 { s.mono_eps } else { 0.0 })
+                        .collect::<Vec<f32>>(),
+                    [1, 1, d.target.channels],
+                ),
+                &self.device,
+            );
+            let (y_up, _, _) = outputs(&t, TARGET_DEVICE, t.x.clone() + nudge);
+            let cfg = &model.config;
+            let tau = model
+                .eta
+                .tau(cfg.tau_min_s, cfg.tau_max_s)
+                .narrow(0, TARGET_DEVICE, 1);
+            let a = tau.recip().mul_scalar(-cfg.dt_s).exp();
+            let kappa = model.eta.kappa.val().narrow(0, TARGET_DEVICE, 1);
+            let phys =
+                mono_loss(yt, y_up, s.mono_eps) + relax_loss(delta_t, t.temp.clone(), a, kappa);
+            loss = loss + phys.mul_scalar(lp);
+        }
+        if stage.phase == 2 {
+            let sb = self.batch(d.source, &d.source.split.train, &all_source, rng);
+            let (ys, _, zs) = outputs(&sb, SOURCE_DEVICE, sb.x.clone());
+            loss = loss + masked_mse(ys, sb.y.clone(), sb.mask.clone());
+            if la > 0.0
+                && let Some(align) = self.stratified_mmd(zs, &sb.strata, zt, &t.strata, rng)
+            {
+                loss = loss + align.mul_scalar(la);
+            }
+        }
+        loss
+    }
+
+    /// Mean MMD over the strata both batches contain (at least 8 positions each).
+    fn stratified_mmd(
+        &self,
+        zs: Tensor<2>,
+        ss: &[u16],
+        zt: Tensor<2>,
+        st: &[u16],
+        rng: &mut ChaCha8Rng,
+    ) -> Option<Tensor<1>> {
+        let m = self.settings.mmd_samples;
+        let pick = |codes: &[u16], code: u16, rng: &mut ChaCha8Rng| -> Vec<i64> {
+            let rows: Vec<usize> = (0..codes.len()).filter(|&i| codes[i] == code).collect();
+            sample(rng, rows.len(), m.min(rows.len()))
+                .into_iter()
+                .map(|i| rows[i] as i64)
+                .collect()
+        };
+        let mut terms = Vec::new();
+        let mut codes: Vec<u16> = ss.iter().copied().filter(|&c| c != u16::MAX).collect();
+        codes.sort_unstable();
+        codes.dedup();
+        for code in codes {
+            let a = pick(ss, code, rng);
+            let b = pick(st, code, rng);
+            if a.len() < 8 || b.len() < 8 {
+                continue;
+            }
+            let idx = |v: Vec<i64>| {
+                let n = v.len();
+                Tensor::<1, Int>::from_data(TensorData::new(v, [n]), &self.device)
+            };
+            terms.push(mmd(
+                zs.clone().select(0, idx(a)),
+                zt.clone().select(0, idx(b)),
+            ));
+        }
+        let n = terms.len();
+        terms
+            .into_iter()
+            .reduce(|a, b| a + b)
+            .map(|t| t.div_scalar(n as f64))
+    }
+
+    /// Validation score of `model` for `stage` (lower is better).
+    fn validate(&self, model: &PiLongNet, stage: Stage) -> f64 {
+        let d = self.data;
+        let m = model.valid();
+        let plain = self.settings.backend.device();
+        if stage.phase == 1 {
+            // Source validation RMSE on (at most) the first 2048 validation rows.
+            let v = &d.source.split.validation;
+            let range = v.start..v.end.min(v.start + 2048);
+            let p = predict(
+                &m,
+                d.source,
+                range.clone(),
+                SOURCE_DEVICE,
+                None,
+                false,
+                &plain,
+            );
+            let rows: Vec<usize> = range.filter(|&r| d.source.has_ref[r]).collect();
+            return rmse_rows(
+                &p.y,
+                &d.source.target,
+                &rows,
+                d.source.split.validation.start,
+            );
+        }
+        let v = d.target.split.validation.clone();
+        let p = predict(
+            &m,
+            d.target,
+            v.clone(),
+            TARGET_DEVICE,
+            Some(self.settings.mono_eps),
+            false,
+            &plain,
+        );
+        let rows: Vec<usize> = v
+            .clone()
+            .filter(|&r| d.val_labels[r] && d.target.has_ref[r])
+            .collect();
+        let rmse = rmse_rows(&p.y, &d.target.target, &rows, v.start);
+        let violations = p.sensitivity.iter().filter(|&&x| x < 0.0).count() as f64
+            / p.sensitivity.len().max(1) as f64;
+        rmse + self.settings.violation_weight * violations
+    }
+}
+
+/// RMSE of predictions `pred` (starting at row `offset`) against `target` on `rows`.
+fn rmse_rows(pred: &[f32], target: &[f32], rows: &[usize], offset: usize) -> f64 {
+    if rows.is_empty() {
+        return f64::INFINITY;
+    }
+    let s: f64 = rows
+        .iter()
+        .map(|&r| (f64::from(pred[r - offset]) - f64::from(target[r])).powi(2))
+        .sum();
+    (s / rows.len() as f64).sqrt()
+}
