@@ -92,8 +92,14 @@ enum Command {
         #[arg(long, value_enum)]
         backend: Option<Backend>,
         /// Steps of phases 1, 2, 3 (default: the preset's), e.g. 400,200,100.
-        #[arg(long, value_delimiter = ',', num_args = 3)]
+        #[arg(long, value_delimiter = ',')]
         steps: Option<Vec<usize>>,
+        /// Grid of alignment weights lambda_a tried in phases 2-3, e.g. 0.1,1.
+        #[arg(long, value_delimiter = ',')]
+        grid_align: Option<Vec<f64>>,
+        /// Grid of physics weights lambda_p tried in phases 2-3, e.g. 0.1,1.
+        #[arg(long, value_delimiter = ',')]
+        grid_physics: Option<Vec<f64>>,
         /// Run folder to create.
         #[arg(long, required_unless_present = "resume")]
         out: Option<PathBuf>,
@@ -243,6 +249,8 @@ fn run(cli: Cli) -> Result<(), String> {
             method,
             backend,
             steps,
+            grid_align,
+            grid_physics,
             out,
             resume,
         } => {
@@ -254,7 +262,23 @@ fn run(cli: Cli) -> Result<(), String> {
                 settings.backend = b;
             }
             if let Some(s) = steps {
-                settings.steps = [s[0], s[1], s[2]];
+                settings.steps = s.try_into().map_err(|s: Vec<usize>| {
+                    format!(
+                        "--steps takes three numbers (phases 1, 2, 3), got {}",
+                        s.len()
+                    )
+                })?;
+            }
+            for (name, grid, slot) in [
+                ("--grid-align", grid_align, &mut settings.grid_align),
+                ("--grid-physics", grid_physics, &mut settings.grid_physics),
+            ] {
+                if let Some(g) = grid {
+                    if g.is_empty() || g.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                        return Err(format!("{name} takes non-negative weights, e.g. 0.1,1"));
+                    }
+                    *slot = g;
+                }
             }
             train_cmd(data, source, target, schema, settings, out, resume).map(|_| ())
         }

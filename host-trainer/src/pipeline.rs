@@ -227,6 +227,8 @@ pub fn run_training(
                 ],
                 lambdas: None,
                 finished: false,
+                initial_scores: Vec::new(),
+                stage_scores: Vec::new(),
             };
             write_json(&dir.info(), &info)?;
             (dir, info)
@@ -268,6 +270,8 @@ pub fn run_training(
         &residual_stats(&trained.model, &target, &strata, &plain),
     )?;
     info.lambdas = trained.lambdas;
+    info.initial_scores = trained.initial_scores;
+    info.stage_scores = trained.stage_scores;
     info.finished = true;
     write_json(&dir.info(), &info)?;
     let _ = std::fs::remove_dir_all(crate::train::checkpoint::Checkpoint::of(&dir.0).dir());

@@ -98,6 +98,12 @@ pub struct RunInfo {
     pub lambdas: Option<(f64, f64)>,
     /// True once `model.bpk` is written.
     pub finished: bool,
+    /// Validation score at the start of every stage (phase 1, then phases 2 and 3 per cell).
+    #[serde(default)]
+    pub initial_scores: Vec<f64>,
+    /// Best validation score of every stage.
+    #[serde(default)]
+    pub stage_scores: Vec<f64>,
 }
 
 /// Paths of a run folder.

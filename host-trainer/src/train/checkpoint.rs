@@ -14,6 +14,8 @@ use std::path::{Path, PathBuf};
 pub struct State {
     /// Validation score of every finished stage, in stage order.
     pub finished: Vec<f64>,
+    /// Validation score of every stage's starting point, in stage order.
+    pub initial: Vec<f64>,
     /// Next step of the running stage.
     pub step: usize,
     /// Best validation score of the running stage so far.

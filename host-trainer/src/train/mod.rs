@@ -177,8 +177,10 @@ pub struct Trained {
     pub model: PiLongNet,
     /// Chosen `lambda_a`, `lambda_p` (None for source-only).
     pub lambdas: Option<(f64, f64)>,
-    /// Validation score of every stage.
+    /// Best validation score of every stage.
     pub stage_scores: Vec<f64>,
+    /// Validation score of every stage's starting point.
+    pub initial_scores: Vec<f64>,
 }
 
 /// Progress callbacks of a run.
@@ -280,6 +282,7 @@ pub fn train(
         model,
         lambdas,
         stage_scores: state.finished.clone(),
+        initial_scores: state.initial.clone(),
     })
 }
 
@@ -334,6 +337,8 @@ impl Trainer<'_> {
             let score = self.validate(&model, stage);
             save_record(model.clone().into_record(), &ck.best()).map_err(ckerr)?;
             best = Some(score);
+            state.initial.truncate(k);
+            state.initial.push(score);
         }
         progress.stage(k, s.stages().len(), stage, steps, state.step);
         let save =

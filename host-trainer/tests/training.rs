@@ -1,0 +1,257 @@
+//! Training end to end on the `tiny` preset: it learns (validation loss falls), it is fast,
+//! an interrupted run resumes to exactly the parameters of an uninterrupted one, and every
+//! bad request is a clear error.
+
+use std::cell::Cell;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+use host_trainer::data::Schema;
+use host_trainer::model::Preset;
+use host_trainer::pipeline::{self, PipelineError, TrainRequest};
+use host_trainer::run::{RunDir, RunError};
+use host_trainer::sim::{Benchmark, simulate_into};
+use host_trainer::train::{Method, Progress, Stage, TrainError, TrainSettings};
+
+/// A short simulated benchmark shared by the tests of this file.
+fn data_dir() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut b = Benchmark::builtin();
+        b.source_hours = 4.0;
+        b.target_hours = 3.0;
+        simulate_into(&b, dir.path(), &|_| {}).unwrap();
+        dir
+    })
+    .path()
+}
+
+/// Progress that can stop the run after a number of steps.
+struct Quiet {
+    steps: Cell<usize>,
+    stop_after: Option<usize>,
+}
+
+impl Quiet {
+    fn new(stop_after: Option<usize>) -> Quiet {
+        Quiet {
+            steps: Cell::new(0),
+            stop_after,
+        }
+    }
+}
+
+impl Progress for Quiet {
+    fn stage(&self, _: usize, _: usize, _: Stage, _: usize, _: usize) {}
+    fn step(&self, loss: f32) {
+        assert!(loss.is_finite(), "loss {loss}");
+        self.steps.set(self.steps.get() + 1);
+    }
+    fn should_stop(&self) -> bool {
+        self.stop_after.is_some_and(|k| self.steps.get() >= k)
+    }
+}
+
+fn tiny_settings(method: Method) -> TrainSettings {
+    let mut s = TrainSettings::for_preset(Preset::Tiny, method);
+    s.steps = [40, 20, 10];
+    s.grid_align = vec![0.1];
+    s.grid_physics = vec![0.1, 1.0];
+    s
+}
+
+fn request(out: PathBuf, settings: TrainSettings) -> TrainRequest {
+    let d = data_dir();
+    TrainRequest {
+        source: d.join("S.csv"),
+        target: d.join("T4.csv"),
+        schema: Schema::simulator(),
+        settings,
+        out,
+    }
+}
+
+#[test]
+fn tiny_trains_end_to_end_fast_and_lowers_validation_loss() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let started = Instant::now();
+    let info = pipeline::run_training(
+        Some(&request(out.clone(), tiny_settings(Method::PiLongnetCnn))),
+        None,
+        &Quiet::new(None),
+    )
+    .unwrap();
+    let secs = started.elapsed().as_secs_f64();
+    assert!(secs < 60.0, "tiny training took {secs:.1} s");
+    assert!(info.finished && info.lambdas.is_some());
+    // Stages: phase 1, then (phase 2, phase 3) for two grid cells.
+    assert_eq!(info.stage_scores.len(), 5);
+    let (initial, trained) = (info.initial_scores[0], info.stage_scores[0]);
+    assert!(
+        trained < 0.7 * initial,
+        "phase 1 validation {initial:.4} -> {trained:.4}"
+    );
+    for f in [
+        "run.json",
+        "norm.json",
+        "model.bpk",
+        "eta.json",
+        "residuals.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    assert!(
+        !out.join("checkpoint").exists(),
+        "a finished run keeps no checkpoint"
+    );
+    let report = pipeline::evaluate(&RunDir(out.clone()), &out.join("eval")).unwrap();
+    assert!(
+        report.rmse.is_finite() && report.rmse < 1.0,
+        "test rmse {}",
+        report.rmse
+    );
+    assert_eq!(report.regime_rmse.len(), 5);
+    assert!(out.join("eval/report.json").is_file());
+}
+
+#[test]
+fn resume_after_an_interruption_reaches_the_same_parameters() {
+    let dir = tempfile::tempdir().unwrap();
+    let settings = tiny_settings(Method::PiLongnetCnn);
+    let straight = dir.path().join("straight");
+    pipeline::run_training(
+        Some(&request(straight.clone(), settings.clone())),
+        None,
+        &Quiet::new(None),
+    )
+    .unwrap();
+
+    // Interrupt in the middle of phase 1 and again inside a phase-2 stage.
+    let broken = dir.path().join("broken");
+    let first = pipeline::run_training(
+        Some(&request(broken.clone(), settings.clone())),
+        None,
+        &Quiet::new(Some(17)),
+    );
+    assert!(
+        matches!(
+            first,
+            Err(PipelineError::Train(TrainError::Interrupted {
+                stage: 0,
+                step: 17
+            }))
+        ),
+        "{first:?}"
+    );
+    assert!(matches!(
+        pipeline::evaluate(&RunDir(broken.clone()), &broken.join("e")),
+        Err(PipelineError::Run(RunError::Unfinished(_)))
+    ));
+    let second = pipeline::run_training(None, Some(&broken), &Quiet::new(Some(35)));
+    assert!(
+        matches!(
+            second,
+            Err(PipelineError::Train(TrainError::Interrupted {
+                stage: 1,
+                ..
+            }))
+        ),
+        "{second:?}"
+    );
+    pipeline::run_training(None, Some(&broken), &Quiet::new(None)).unwrap();
+
+    let (_, a) = pipeline::predict_test(&RunDir(straight.clone())).unwrap();
+    let (_, b) = pipeline::predict_test(&RunDir(broken.clone())).unwrap();
+    assert_eq!(a.pred, b.pred, "resumed run predicts differently");
+    assert_eq!(
+        std::fs::read_to_string(straight.join("eta.json")).unwrap(),
+        std::fs::read_to_string(broken.join("eta.json")).unwrap()
+    );
+}
+
+#[test]
+fn bad_requests_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    // Unknown target names the lines that exist.
+    let err = pipeline::resolve_line(Some(data_dir()), "T9").unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        msg.contains("T9") && msg.contains("S, T1, T2, T3, T4, T5"),
+        "{msg}"
+    );
+
+    // A target that does not match the schema.
+    let odd = dir.path().join("odd.csv");
+    std::fs::write(&odd, "time_s,raw,temp_body\n0,1,2\n2,1,2\n").unwrap();
+    let mut req = request(dir.path().join("r1"), tiny_settings(Method::SourceOnly));
+    req.target = odd;
+    let err = pipeline::run_training(Some(&req), None, &Quiet::new(None)).unwrap_err();
+    assert!(
+        matches!(&err, PipelineError::Data(host_trainer::data::DataError::MissingColumn { column, .. }) if column == "load_cmd"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("r1/run.json").exists(),
+        "a refused run leaves no run folder"
+    );
+
+    // No labels left after masking: a target whose reference is empty in its training part.
+    let text = std::fs::read_to_string(data_dir().join("T2.csv")).unwrap();
+    let rows = text.lines().count() - 1;
+    let unlabeled: String = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 0 || i > rows * 6 / 10 {
+                format!("{l}\n")
+            } else {
+                let mut cells: Vec<&str> = l.split(',').collect();
+                cells[7] = "";
+                format!("{}\n", cells.join(","))
+            }
+        })
+        .collect();
+    let path = dir.path().join("unlabeled.csv");
+    std::fs::write(&path, unlabeled).unwrap();
+    let mut req = request(dir.path().join("r2"), tiny_settings(Method::PiLongnetCnn));
+    req.target = path;
+    let err = pipeline::run_training(Some(&req), None, &Quiet::new(None)).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            PipelineError::Data(host_trainer::data::DataError::NoLabels { .. })
+        ),
+        "{err}"
+    );
+
+    // A finished run cannot be overwritten, and a run of another format version is refused.
+    let out = dir.path().join("r3");
+    let mut s = tiny_settings(Method::SourceOnly);
+    s.steps = [5, 0, 0];
+    pipeline::run_training(
+        Some(&request(out.clone(), s.clone())),
+        None,
+        &Quiet::new(None),
+    )
+    .unwrap();
+    let again = pipeline::run_training(Some(&request(out.clone(), s)), None, &Quiet::new(None));
+    assert!(matches!(again, Err(PipelineError::RunExists(_))));
+    let info = std::fs::read_to_string(out.join("run.json")).unwrap();
+    std::fs::write(
+        out.join("run.json"),
+        info.replacen("\"format_version\": 1", "\"format_version\": 99", 1),
+    )
+    .unwrap();
+    let err = pipeline::evaluate(&RunDir(out.clone()), &out.join("e")).unwrap_err();
+    assert!(
+        matches!(err, PipelineError::Run(RunError::Version { found: 99, .. })),
+        "{err}"
+    );
+    assert!(matches!(
+        pipeline::evaluate(&RunDir(dir.path().to_path_buf()), &out),
+        Err(PipelineError::Run(RunError::NotARun(_)))
+    ));
+}
