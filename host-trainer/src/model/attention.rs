@@ -13,7 +13,7 @@ use burn::tensor::{Device, Int, Tensor};
 use super::gated::GatedLinear;
 
 /// Added to the scores of absent keys; `exp` of it underflows to exactly zero in f32.
-const ABSENT: f32 = -1.0e4;
+pub const ABSENT: f32 = -1.0e4;
 
 /// One dilated attention block.
 #[derive(Module, Debug)]
@@ -53,12 +53,13 @@ impl DilatedAttentionBlock {
         self.slot_bias.dims()[0]
     }
 
-    /// `x: [batch, len, d]`; `slots`: the `[len * len]` slot table with absent keys mapped to
-    /// the extra slot `slot_bias.dims()[1]`.
-    pub fn forward(&self, x: Tensor<3>, slots: Tensor<1, Int>) -> Tensor<3> {
+    /// `x: [batch, len, d]`; `keys`: chunk row of every (query, slot) key, `[len * slots]`;
+    /// `absent`: 0 where the slot holds a key, [`ABSENT`] where not, `[len, slots]`.
+    pub fn forward(&self, x: Tensor<3>, keys: Tensor<1, Int>, absent: Tensor<2>) -> Tensor<3> {
         let [b, l, d] = x.dims();
         let h = self.heads();
         let dh = d / h;
+        let s = self.slot_bias.dims()[1];
         let qkv = self.qkv.forward(self.norm_attn.forward(x.clone()));
         let split = |i: usize| {
             qkv.clone()
@@ -67,16 +68,20 @@ impl DilatedAttentionBlock {
                 .swap_dims(1, 2)
         };
         let (q, k, v) = (split(0), split(1), split(2));
-        let scores = q.matmul(k.swap_dims(2, 3)).div_scalar((dh as f32).sqrt());
-        let device = x.device();
-        let bias = Tensor::cat(
-            vec![self.slot_bias.val(), Tensor::full([h, 1], ABSENT, &device)],
-            1,
-        )
-        .select(1, slots)
-        .reshape([1, h, l, l]);
+        // Gather each query's keys and values by slot: [b, h, l, s, dh].
+        let gather = |t: Tensor<4>| t.select(2, keys.clone()).reshape([b, h, l, s, dh]);
+        let (kg, vg) = (gather(k), gather(v));
+        let scores = (q.unsqueeze_dim::<5>(3) * kg)
+            .sum_dim(4)
+            .reshape([b, h, l, s])
+            .div_scalar((dh as f32).sqrt());
+        let bias = self.slot_bias.val().reshape([1, h, 1, s]) + absent.reshape([1, 1, l, s]);
         let att = softmax(scores + bias, 3);
-        let o = att.matmul(v).swap_dims(1, 2).reshape([b, l, d]);
+        let o = (att.unsqueeze_dim::<5>(4) * vg)
+            .sum_dim(3)
+            .reshape([b, h, l, dh])
+            .swap_dims(1, 2)
+            .reshape([b, l, d]);
         let x = x + self.out.forward(o);
         let ff = self
             .ff_out

@@ -7,6 +7,8 @@
 
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::module::conv1d;
+use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
 
 use super::gated::gate;
@@ -14,7 +16,7 @@ use super::gated::gate;
 /// One stream: depthwise causal conv, pointwise mixing, layer norm, gate.
 #[derive(Module, Debug)]
 pub struct CnnStream {
-    /// Depthwise kernel `[channels, k]`; tap `j` multiplies `x_{t-j}`.
+    /// Depthwise kernel `[channels, k]`; tap `j` multiplies `x_{t-(k-1)+j}` (oldest first).
     pub depthwise: Param<Tensor<2>>,
     /// Depthwise bias `[channels]`.
     pub depthwise_bias: Param<Tensor<1>>,
@@ -46,18 +48,23 @@ impl CnnStream {
 
     /// `[batch, time, channels] -> [batch, time, width]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let [b, t, c] = x.dims();
-        let w = self.depthwise.val();
+        let [_, _, c] = x.dims();
         let k = self.kernel();
-        let device = x.device();
-        // Left-pad with k - 1 zeros, then sum the k shifted copies weighted per channel.
-        let padded = Tensor::cat(vec![Tensor::zeros([b, k - 1, c], &device), x], 1);
-        let mut acc = self.depthwise_bias.val().reshape([1, 1, c]);
-        for j in 0..k {
-            let tap = w.clone().narrow(1, j, 1).reshape([1, 1, c]);
-            acc = acc + padded.clone().narrow(1, k - 1 - j, t) * tap;
-        }
-        gate(self.norm.forward(self.pointwise.forward(acc)))
+        // Depthwise causal convolution: left padding k - 1, one group per channel.
+        let options = ConvOptions {
+            stride: [1],
+            padding: [(k - 1, 0)],
+            dilation: [1],
+            groups: c,
+        };
+        let y = conv1d(
+            x.swap_dims(1, 2),
+            self.depthwise.val().reshape([c, 1, k]),
+            Some(self.depthwise_bias.val()),
+            options,
+        )
+        .swap_dims(1, 2);
+        gate(self.norm.forward(self.pointwise.forward(y)))
     }
 }
 

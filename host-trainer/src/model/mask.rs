@@ -57,6 +57,38 @@ pub fn slot_table(block: &BlockConfig, start: i64, len: usize) -> Vec<usize> {
     out
 }
 
+/// Key positions per query and slot for a chunk of `len` positions starting at absolute
+/// index `start`: `(positions, present)`, both row-major `[len, slots]`. `positions` holds the
+/// chunk-relative row of each slot's key (0 where absent); `present` is false for a slot
+/// whose key lies before the chunk or belongs to an earlier branch (the union counts each
+/// key once). This is the gather form of [`slot_table`] used by the float model.
+pub fn slot_keys(block: &BlockConfig, start: i64, len: usize) -> (Vec<i64>, Vec<bool>) {
+    let n = slots(block);
+    let mut pos = vec![0i64; len * n];
+    let mut present = vec![false; len * n];
+    for q in 0..len {
+        let t = start + q as i64;
+        let mut put = |slot_index: usize, s: i64| {
+            let row = s - start;
+            if row >= 0 && slot(block, t, s) == Some(slot_index) {
+                pos[q * n + slot_index] = row;
+                present[q * n + slot_index] = true;
+            }
+        };
+        put(0, t);
+        let mut base = 1;
+        for b in &block.branches {
+            let r = b.dilation as i64;
+            let newest = (t - 1).div_euclid(r) * r;
+            for j in 0..b.keys() {
+                put(base + j, newest - j as i64 * r);
+            }
+            base += b.keys();
+        }
+    }
+    (pos, present)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -77,6 +109,29 @@ mod tests {
         assert_eq!(slot(&b, t, 16), Some(5 + 1)); // far branch j = 1 (its j = 0 is 20, owned by the near branch)
         assert_eq!(slot(&b, t, 8), Some(5 + 3));
         assert_eq!(slots(&b), 9);
+    }
+
+    #[test]
+    fn gather_form_matches_the_table() {
+        let b = block();
+        for start in [-7i64, 0, 5, 16] {
+            let len = 45;
+            let table = slot_table(&b, start, len);
+            let (pos, present) = slot_keys(&b, start, len);
+            let n = slots(&b);
+            for q in 0..len {
+                let mut from_gather: Vec<(usize, usize)> = (0..n)
+                    .filter(|&j| present[q * n + j])
+                    .map(|j| (pos[q * n + j] as usize, j))
+                    .collect();
+                from_gather.sort_unstable();
+                let from_table: Vec<(usize, usize)> = (0..len)
+                    .filter(|&k| table[q * len + k] != NO_KEY)
+                    .map(|k| (k, table[q * len + k]))
+                    .collect();
+                assert_eq!(from_gather, from_table, "start {start}, query {q}");
+            }
+        }
     }
 
     #[test]

@@ -78,19 +78,23 @@ impl PiLongNet {
         }
     }
 
-    /// Slot tables of every block for a chunk of `len` positions starting at absolute index
-    /// `start` (absent keys mapped to each block's extra slot).
-    fn slot_tensors(&self, start: i64, len: usize, device: &Device) -> Vec<Tensor<1, Int>> {
+    /// Key rows and absent-key masks of every block for a chunk of `len` positions starting
+    /// at absolute index `start`.
+    fn slot_tensors(&self, start: i64, len: usize, device: &Device) -> Vec<(Tensor<1, Int>, Tensor<2>)> {
         self.config
             .blocks
             .iter()
             .map(|b| {
-                let absent = mask::slots(b) as i64;
-                let table: Vec<i64> = mask::slot_table(b, start, len)
+                let n = mask::slots(b);
+                let (pos, present) = mask::slot_keys(b, start, len);
+                let absent: Vec<f32> = present
                     .into_iter()
-                    .map(|s| if s == mask::NO_KEY { absent } else { s as i64 })
+                    .map(|p| if p { 0.0 } else { attention::ABSENT })
                     .collect();
-                Tensor::from_data(TensorData::new(table, [len * len]), device)
+                (
+                    Tensor::from_data(TensorData::new(pos, [len * n]), device),
+                    Tensor::from_data(TensorData::new(absent, [len, n]), device),
+                )
             })
             .collect()
     }
@@ -102,12 +106,12 @@ impl PiLongNet {
         let device = x.device();
         let local = self.cnn.forward(x);
         let mut h = local.clone();
-        for (block, slots) in self
+        for (block, (keys, absent)) in self
             .blocks
             .iter()
             .zip(self.slot_tensors(start, len, &device))
         {
-            h = block.forward(h, slots);
+            h = block.forward(h, keys, absent);
         }
         let z = self.fusion.forward(h, local);
         let out = self.head.forward(z.clone(), &self.eta, dev);
