@@ -12,6 +12,7 @@ pub mod losses;
 pub mod metrics;
 pub mod model;
 pub mod pipeline;
+pub mod plots;
 pub mod progress;
 pub mod regime;
 pub mod run;

@@ -116,6 +116,18 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Measure training throughput of each compute backend on a preset's default batch.
+    BackendBench {
+        /// Model size.
+        #[arg(long, value_enum, default_value = "edge")]
+        preset: Preset,
+        /// Timed steps per backend (after 3 untimed ones).
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// End-to-end demo on built-in defaults: simulate the benchmark and summarise each line.
     Demo {
         /// Keep the simulated files here (default: a temporary folder, removed at the end).
@@ -281,6 +293,33 @@ fn run(cli: Cli) -> Result<(), String> {
                 }
             }
             train_cmd(data, source, target, schema, settings, out, resume).map(|_| ())
+        }
+        Command::BackendBench { preset, steps, json } => {
+            let settings = TrainSettings::for_preset(preset, Method::SourceOnly);
+            let positions = (settings.batch * settings.outputs) as f64;
+            let mut rows = Vec::new();
+            for backend in [Backend::Flex, Backend::Ndarray] {
+                eprintln!("timing {backend:?}: {steps} steps of the {} preset", preset.name());
+                let mut t = host_trainer::backend::time_training_steps(backend, preset, 3, steps.max(1));
+                t.sort_by(f64::total_cmp);
+                let median = t[t.len() / 2];
+                rows.push((backend, median, t[0], t[t.len() - 1], positions / median));
+            }
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if json {
+                let v: Vec<_> = rows
+                    .iter()
+                    .map(|(b, med, lo, hi, pps)| serde_json::json!({"backend": format!("{b:?}").to_lowercase(), "step_s_median": med, "step_s_min": lo, "step_s_max": hi, "positions_per_s": pps}))
+                    .collect();
+                println!("{}", serde_json::json!({"preset": preset.name(), "steps": steps, "cores": cores, "batch": settings.batch, "outputs": settings.outputs, "backends": v}));
+            } else {
+                println!("training step, {} preset, batch {} x {} outputs, {steps} steps, {cores} cores", preset.name(), settings.batch, settings.outputs);
+                for (b, med, lo, hi, pps) in &rows {
+                    println!("  {:<8} median {:>7.1} ms  (min {:.1}, max {:.1})  {:>8.0} positions/s", format!("{b:?}").to_lowercase(), med * 1e3, lo * 1e3, hi * 1e3, pps);
+                }
+                println!("  ratio ndarray/flex median: {:.2}", rows[1].1 / rows[0].1);
+            }
+            Ok(())
         }
         Command::Evaluate { run, out } => {
             let out = out.unwrap_or_else(|| run.join("eval"));

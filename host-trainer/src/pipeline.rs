@@ -496,7 +496,8 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
     Ok((info, out))
 }
 
-/// Scores a finished run on the target's test part and writes `report.json` into `out`.
+/// Scores a finished run on the target's test part and writes `report.json` and the PNG
+/// figures (see [`crate::plots`]) into `out`.
 pub fn evaluate(dir: &RunDir, out: &Path) -> Result<Report, PipelineError> {
     let (_, p) = predict_test(dir)?;
     let regimes: Vec<&str> = p.regime.iter().map(String::as_str).collect();
@@ -506,6 +507,10 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<Report, PipelineError> {
         message: e.to_string(),
     })?;
     write_json(&out.join("report.json"), &report)?;
+    crate::plots::write_all(out, &p, &report).map_err(|message| RunError::File {
+        path: out.to_path_buf(),
+        message,
+    })?;
     Ok(report)
 }
 

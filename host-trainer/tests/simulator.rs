@@ -101,41 +101,24 @@ fn compensated(series: &Series, p: &LineParams, dt: f64) -> Vec<f64> {
         .collect()
 }
 
-/// Rows in settled operation (reference within 0.1 units over the last 3 minutes, no
-/// vibration regime), skipping the first hour so the transient-thermal state has converged.
-fn settled(series: &Series, dt: f64) -> Vec<usize> {
-    let w = (180.0 / dt) as usize;
+/// Rows outside the high-vibration regime (whose vibration noise would dominate), skipping
+/// the first hour so the transient-thermal state recomputed from the data has converged.
+fn fit_rows(series: &Series, dt: f64) -> Vec<usize> {
     let hv = series.strata.code_of("high_vibration").unwrap();
-    let r: Vec<f64> = series
-        .reference
-        .iter()
-        .map(|v| f64::from(v.unwrap()))
-        .collect();
     ((3600.0 / dt) as usize..series.len())
-        .filter(|&i| {
-            let win = &r[i - w..=i];
-            let lo = win.iter().cloned().fold(f64::MAX, f64::min);
-            let hi = win.iter().cloned().fold(f64::MIN, f64::max);
-            series.strata.codes[i] != hv && hi - lo < 0.1
-        })
+        .filter(|&i| series.strata.codes[i] != hv)
         .collect()
 }
 
 #[test]
-fn steady_fit_recovers_configured_gain_and_offset() {
+fn least_squares_fit_recovers_configured_gain_and_offset() {
     let dir = tempfile::tempdir().unwrap();
     let bench = Benchmark::builtin();
     simulate(&bench, dir.path());
     for p in &bench.lines {
         let s = read(dir.path(), &p.name);
         let y = compensated(&s, p, bench.dt_s);
-        let rows = settled(&s, bench.dt_s);
-        assert!(
-            rows.len() > 2000,
-            "{}: only {} settled rows",
-            p.name,
-            rows.len()
-        );
+        let rows = fit_rows(&s, bench.dt_s);
         let mid = 0.5 * (bench.process.value_low + bench.process.value_high);
         let seen = sensed_reference(&s, p, bench.dt_s);
         let x: Vec<f64> = rows.iter().map(|&i| seen[i]).collect();
