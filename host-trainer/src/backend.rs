@@ -52,12 +52,21 @@ pub fn time_training_steps(
     let device = backend.training_device();
     device.seed(0);
     let config = preset.config(6, 2.0);
-    let settings = crate::train::TrainSettings::for_preset(preset, crate::train::Method::SourceOnly);
+    let settings =
+        crate::train::TrainSettings::for_preset(preset, crate::train::Method::SourceOnly);
     let len = config.receptive_field() - 1 + settings.outputs;
     let mut model = crate::model::PiLongNet::new(&config, &device);
     let mut optim = AdamConfig::new().init();
-    let x = Tensor::<3>::random([settings.batch, len, 6], Distribution::Normal(0.0, 1.0), &device);
-    let y = Tensor::<2>::random([settings.batch, settings.outputs], Distribution::Normal(0.0, 1.0), &device);
+    let x = Tensor::<3>::random(
+        [settings.batch, len, 6],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let y = Tensor::<2>::random(
+        [settings.batch, settings.outputs],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let mut times = Vec::with_capacity(steps);
     for i in 0..warmup + steps {
         let started = std::time::Instant::now();

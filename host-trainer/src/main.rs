@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use host_trainer::backend::Backend;
 use host_trainer::data::{LabelPolicy, Schema, Split, SplitFractions, read_series};
 use host_trainer::metrics::Report;
@@ -16,6 +16,72 @@ use host_trainer::run::RunDir;
 use host_trainer::sim::{self, Benchmark};
 use host_trainer::summary;
 use host_trainer::train::{Method, TrainSettings};
+
+/// Training settings shared by `train` and `compare`.
+#[derive(Args, Clone)]
+struct TrainArgs {
+    /// Share of the target's training rows that keep their reference label, in (0, 1].
+    #[arg(long, default_value_t = 0.08)]
+    label_fraction: f64,
+    /// How the labels are spread over the regimes.
+    #[arg(long, value_enum, default_value = "random-stratified")]
+    label_policy: LabelPolicy,
+    /// Seed of initialisation, label masks and sampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Model size.
+    #[arg(long, value_enum, default_value = "edge")]
+    preset: Preset,
+    /// Compute backend (default: the faster one measured, see README).
+    #[arg(long, value_enum)]
+    backend: Option<Backend>,
+    /// Steps of phases 1, 2, 3 (default: the preset's), e.g. 400,200,100.
+    #[arg(long, value_delimiter = ',')]
+    steps: Option<Vec<usize>>,
+    /// Grid of alignment weights lambda_a tried in phases 2-3, e.g. 0.1,1.
+    #[arg(long, value_delimiter = ',')]
+    grid_align: Option<Vec<f64>>,
+    /// Grid of physics weights lambda_p tried in phases 2-3, e.g. 0.1,1.
+    #[arg(long, value_delimiter = ',')]
+    grid_physics: Option<Vec<f64>>,
+}
+
+impl TrainArgs {
+    /// The settings these arguments describe for `method`.
+    fn settings(&self, method: Method) -> Result<TrainSettings, String> {
+        let mut settings = TrainSettings::for_preset(self.preset, method);
+        settings.label_fraction = self.label_fraction;
+        settings.label_policy = self.label_policy;
+        settings.seed = self.seed;
+        if let Some(b) = self.backend {
+            settings.backend = b;
+        }
+        if let Some(s) = self.steps.clone() {
+            settings.steps = s.try_into().map_err(|s: Vec<usize>| {
+                format!(
+                    "--steps takes three numbers (phases 1, 2, 3), got {}",
+                    s.len()
+                )
+            })?;
+        }
+        for (name, grid, slot) in [
+            ("--grid-align", &self.grid_align, &mut settings.grid_align),
+            (
+                "--grid-physics",
+                &self.grid_physics,
+                &mut settings.grid_physics,
+            ),
+        ] {
+            if let Some(g) = grid {
+                if g.is_empty() || g.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                    return Err(format!("{name} takes non-negative weights, e.g. 0.1,1"));
+                }
+                *slot = g.clone();
+            }
+        }
+        Ok(settings)
+    }
+}
 
 /// Physics-informed calibration transfer for industrial sensors: host-side tools.
 #[derive(Parser)]
@@ -73,39 +139,35 @@ enum Command {
         /// Column-role schema (TOML) for files not in the simulator's format.
         #[arg(long)]
         schema: Option<PathBuf>,
-        /// Share of the target's training rows that keep their reference label, in (0, 1].
-        #[arg(long, default_value_t = 0.08)]
-        label_fraction: f64,
-        /// How the labels are spread over the regimes.
-        #[arg(long, value_enum, default_value = "random-stratified")]
-        label_policy: LabelPolicy,
-        /// Seed of initialisation, label masks and sampling.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Model size.
-        #[arg(long, value_enum, default_value = "edge")]
-        preset: Preset,
         /// Training procedure.
         #[arg(long, value_enum, default_value = "pi-longnet-cnn")]
         method: Method,
-        /// Compute backend (default: the faster one measured, see README).
-        #[arg(long, value_enum)]
-        backend: Option<Backend>,
-        /// Steps of phases 1, 2, 3 (default: the preset's), e.g. 400,200,100.
-        #[arg(long, value_delimiter = ',')]
-        steps: Option<Vec<usize>>,
-        /// Grid of alignment weights lambda_a tried in phases 2-3, e.g. 0.1,1.
-        #[arg(long, value_delimiter = ',')]
-        grid_align: Option<Vec<f64>>,
-        /// Grid of physics weights lambda_p tried in phases 2-3, e.g. 0.1,1.
-        #[arg(long, value_delimiter = ',')]
-        grid_physics: Option<Vec<f64>>,
+        #[command(flatten)]
+        train: TrainArgs,
         /// Run folder to create.
         #[arg(long, required_unless_present = "resume")]
         out: Option<PathBuf>,
         /// Continue an interrupted run (all settings come from RUN/run.json).
         #[arg(long, conflicts_with_all = ["data", "source", "target", "schema", "out"])]
         resume: Option<PathBuf>,
+    },
+    /// Source-only against PI-LongNet-CNN on several targets of a simulated benchmark.
+    ///
+    /// Trains both methods per target (runs in OUT/runs/, resumable: a finished run is not
+    /// retrained), evaluates each on its test part and writes OUT/compare.json and
+    /// OUT/compare.md.
+    Compare {
+        /// Folder of a simulated benchmark (S.csv, T1.csv, ...).
+        #[arg(long)]
+        data: PathBuf,
+        /// Targets to compare on.
+        #[arg(long, value_delimiter = ',', default_value = "T1,T2,T3,T4,T5")]
+        targets: Vec<String>,
+        #[command(flatten)]
+        train: TrainArgs,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Score a finished run on its target's test part; writes report.json.
     Evaluate {
@@ -128,9 +190,10 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// End-to-end demo on built-in defaults: simulate the benchmark and summarise each line.
+    /// End-to-end demo on built-in defaults: simulate the benchmark, train the edge preset
+    /// S -> T4 with 8 % labels by source-only and by PI-LongNet-CNN, and compare them.
     Demo {
-        /// Keep the simulated files here (default: a temporary folder, removed at the end).
+        /// Keep the data, runs and figures here (default: a temporary folder, removed at the end).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Seed of every random draw.
@@ -254,53 +317,53 @@ fn run(cli: Cli) -> Result<(), String> {
             source,
             target,
             schema,
-            label_fraction,
-            label_policy,
-            seed,
-            preset,
             method,
-            backend,
-            steps,
-            grid_align,
-            grid_physics,
+            train,
             out,
             resume,
         } => {
-            let mut settings = TrainSettings::for_preset(preset, method);
-            settings.label_fraction = label_fraction;
-            settings.label_policy = label_policy;
-            settings.seed = seed;
-            if let Some(b) = backend {
-                settings.backend = b;
-            }
-            if let Some(s) = steps {
-                settings.steps = s.try_into().map_err(|s: Vec<usize>| {
-                    format!(
-                        "--steps takes three numbers (phases 1, 2, 3), got {}",
-                        s.len()
-                    )
-                })?;
-            }
-            for (name, grid, slot) in [
-                ("--grid-align", grid_align, &mut settings.grid_align),
-                ("--grid-physics", grid_physics, &mut settings.grid_physics),
-            ] {
-                if let Some(g) = grid {
-                    if g.is_empty() || g.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-                        return Err(format!("{name} takes non-negative weights, e.g. 0.1,1"));
-                    }
-                    *slot = g;
-                }
-            }
+            let settings = train.settings(method)?;
             train_cmd(data, source, target, schema, settings, out, resume).map(|_| ())
         }
-        Command::BackendBench { preset, steps, json } => {
+        Command::Compare {
+            data,
+            targets,
+            train,
+            out,
+        } => {
+            install_ctrl_c();
+            let base = train.settings(Method::PiLongnetCnn)?;
+            let cells =
+                host_trainer::compare::compare(&data, &targets, &base, &out, &|log, label| {
+                    Box::new(TerminalProgress::new(log.to_path_buf(), label))
+                })
+                .map_err(|e| e.to_string())?;
+            for c in &cells {
+                print_report(&format!("{} {}", c.target, c.method), &c.report);
+            }
+            println!("\n{}", host_trainer::compare::markdown(&cells, &base));
+            println!(
+                "wrote {} and {}",
+                out.join("compare.json").display(),
+                out.join("compare.md").display()
+            );
+            Ok(())
+        }
+        Command::BackendBench {
+            preset,
+            steps,
+            json,
+        } => {
             let settings = TrainSettings::for_preset(preset, Method::SourceOnly);
             let positions = (settings.batch * settings.outputs) as f64;
             let mut rows = Vec::new();
             for backend in [Backend::Flex, Backend::Ndarray] {
-                eprintln!("timing {backend:?}: {steps} steps of the {} preset", preset.name());
-                let mut t = host_trainer::backend::time_training_steps(backend, preset, 3, steps.max(1));
+                eprintln!(
+                    "timing {backend:?}: {steps} steps of the {} preset",
+                    preset.name()
+                );
+                let mut t =
+                    host_trainer::backend::time_training_steps(backend, preset, 3, steps.max(1));
                 t.sort_by(f64::total_cmp);
                 let median = t[t.len() / 2];
                 rows.push((backend, median, t[0], t[t.len() - 1], positions / median));
@@ -311,11 +374,26 @@ fn run(cli: Cli) -> Result<(), String> {
                     .iter()
                     .map(|(b, med, lo, hi, pps)| serde_json::json!({"backend": format!("{b:?}").to_lowercase(), "step_s_median": med, "step_s_min": lo, "step_s_max": hi, "positions_per_s": pps}))
                     .collect();
-                println!("{}", serde_json::json!({"preset": preset.name(), "steps": steps, "cores": cores, "batch": settings.batch, "outputs": settings.outputs, "backends": v}));
+                println!(
+                    "{}",
+                    serde_json::json!({"preset": preset.name(), "steps": steps, "cores": cores, "batch": settings.batch, "outputs": settings.outputs, "backends": v})
+                );
             } else {
-                println!("training step, {} preset, batch {} x {} outputs, {steps} steps, {cores} cores", preset.name(), settings.batch, settings.outputs);
+                println!(
+                    "training step, {} preset, batch {} x {} outputs, {steps} steps, {cores} cores",
+                    preset.name(),
+                    settings.batch,
+                    settings.outputs
+                );
                 for (b, med, lo, hi, pps) in &rows {
-                    println!("  {:<8} median {:>7.1} ms  (min {:.1}, max {:.1})  {:>8.0} positions/s", format!("{b:?}").to_lowercase(), med * 1e3, lo * 1e3, hi * 1e3, pps);
+                    println!(
+                        "  {:<8} median {:>7.1} ms  (min {:.1}, max {:.1})  {:>8.0} positions/s",
+                        format!("{b:?}").to_lowercase(),
+                        med * 1e3,
+                        lo * 1e3,
+                        hi * 1e3,
+                        pps
+                    );
                 }
                 println!("  ratio ndarray/flex median: {:.2}", rows[1].1 / rows[0].1);
             }
@@ -395,6 +473,7 @@ fn run(cli: Cli) -> Result<(), String> {
             Ok(())
         }
         Command::Demo { out, seed } => {
+            let started = Instant::now();
             let mut bench = Benchmark::builtin();
             bench.seed = seed;
             let tmp;
@@ -405,7 +484,40 @@ fn run(cli: Cli) -> Result<(), String> {
                     tmp.path().to_path_buf()
                 }
             };
-            simulate(&bench, &dir)
+            let data = dir.join("data");
+            simulate(&bench, &data)?;
+            install_ctrl_c();
+            let mut base = TrainSettings::for_preset(Preset::Edge, Method::PiLongnetCnn);
+            base.seed = seed;
+            eprintln!(
+                "training the edge preset S -> T4 with 8 % target labels, source-only and PI-LongNet-CNN (lambda_a {:?}, lambda_p {:?})",
+                base.grid_align, base.grid_physics
+            );
+            let cells = host_trainer::compare::compare(
+                &data,
+                &["T4".to_string()],
+                &base,
+                &dir,
+                &|log, label| Box::new(TerminalProgress::new(log.to_path_buf(), label)),
+            )
+            .map_err(|e| e.to_string())?;
+            println!();
+            for c in &cells {
+                print_report(&c.method, &c.report);
+            }
+            if let [so, pi] = cells.as_slice() {
+                println!(
+                    "PI-LongNet-CNN / source-only on T4: RMSE x{:.3}, slope error x{:.3}",
+                    pi.report.rmse / so.report.rmse,
+                    pi.report.slope_error / so.report.slope_error.max(1e-12)
+                );
+            }
+            println!(
+                "demo finished in {:.0} s (runs, reports and figures in {})",
+                started.elapsed().as_secs_f64(),
+                dir.display()
+            );
+            Ok(())
         }
     }
 }

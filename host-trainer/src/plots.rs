@@ -36,7 +36,10 @@ fn scatter(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
     root.fill(&WHITE)?;
     let (lo, hi) = bounds(p.reference.iter().chain(&p.pred).copied());
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("Predicted vs reference (RMSE {:.3})", r.rmse), ("sans-serif", 24))
+        .caption(
+            format!("Predicted vs reference (RMSE {:.3})", r.rmse),
+            ("sans-serif", 24),
+        )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(55)
@@ -80,8 +83,18 @@ fn scatter(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
 fn bland_altman(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
     let root = BitMapBackend::new(path, (800, 600)).into_drawing_area();
     root.fill(&WHITE)?;
-    let mean: Vec<f64> = p.pred.iter().zip(&p.reference).map(|(a, b)| 0.5 * (a + b)).collect();
-    let diff: Vec<f64> = p.pred.iter().zip(&p.reference).map(|(a, b)| a - b).collect();
+    let mean: Vec<f64> = p
+        .pred
+        .iter()
+        .zip(&p.reference)
+        .map(|(a, b)| 0.5 * (a + b))
+        .collect();
+    let diff: Vec<f64> = p
+        .pred
+        .iter()
+        .zip(&p.reference)
+        .map(|(a, b)| a - b)
+        .collect();
     let (xlo, xhi) = bounds(mean.iter().copied());
     let ba = &r.bland_altman;
     let (ylo, yhi) = bounds(diff.iter().copied().chain([ba.lo, ba.hi]));
@@ -128,27 +141,56 @@ fn drift(path: &Path, p: &TestPredictions) -> Result<(), Err> {
     root.fill(&WHITE)?;
     let first = p.regime.iter().position(|r| r == "warm_up");
     let rows: Vec<usize> = match first {
-        Some(f) => (f..p.regime.len()).take_while(|&i| p.regime[i] == "warm_up").collect(),
+        Some(f) => (f..p.regime.len())
+            .take_while(|&i| p.regime[i] == "warm_up")
+            .collect(),
         None => (0..p.pred.len().min(1800)).collect(),
     };
     let t0 = rows.first().map_or(0.0, |&i| p.time_s[i]);
     let minutes = |i: usize| (p.time_s[i] - t0) / 60.0;
-    let (ylo, yhi) = bounds(rows.iter().flat_map(|&i| [p.pred[i], p.reference[i], p.pred[i] - p.reference[i]]));
+    let (ylo, yhi) = bounds(
+        rows.iter()
+            .flat_map(|&i| [p.pred[i], p.reference[i], p.pred[i] - p.reference[i]]),
+    );
     let xhi = rows.last().map_or(1.0, |&i| minutes(i)).max(1e-3);
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            if first.is_some() { "Drift trajectory through a warm-up" } else { "Trajectory (no warm-up in the test part)" },
+            if first.is_some() {
+                "Drift trajectory through a warm-up"
+            } else {
+                "Trajectory (no warm-up in the test part)"
+            },
             ("sans-serif", 24),
         )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(55)
         .build_cartesian_2d(0.0..xhi, ylo..yhi)?;
-    chart.configure_mesh().x_desc("minutes").y_desc("units").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("minutes")
+        .y_desc("units")
+        .draw()?;
     for (values, color, label) in [
-        (rows.iter().map(|&i| (minutes(i), p.reference[i])).collect::<Vec<_>>(), BLACK, "reference"),
-        (rows.iter().map(|&i| (minutes(i), p.pred[i])).collect(), BLUE, "predicted"),
-        (rows.iter().map(|&i| (minutes(i), p.pred[i] - p.reference[i])).collect(), RED, "error"),
+        (
+            rows.iter()
+                .map(|&i| (minutes(i), p.reference[i]))
+                .collect::<Vec<_>>(),
+            BLACK,
+            "reference",
+        ),
+        (
+            rows.iter().map(|&i| (minutes(i), p.pred[i])).collect(),
+            BLUE,
+            "predicted",
+        ),
+        (
+            rows.iter()
+                .map(|&i| (minutes(i), p.pred[i] - p.reference[i]))
+                .collect(),
+            RED,
+            "error",
+        ),
     ] {
         chart
             .draw_series(LineSeries::new(values, color.stroke_width(1)))?
@@ -191,16 +233,29 @@ fn regime_error(path: &Path, r: &Report) -> Result<(), Err> {
         .y_desc("RMSE (units)")
         .draw()?;
     chart.draw_series(r.regime_rmse.values().enumerate().map(|(i, &v)| {
-        Rectangle::new([(i as f64 + 0.15, 0.0), (i as f64 + 0.85, v)], BLUE.mix(0.6).filled())
+        Rectangle::new(
+            [(i as f64 + 0.15, 0.0), (i as f64 + 0.85, v)],
+            BLUE.mix(0.6).filled(),
+        )
     }))?;
     root.present()?;
     Ok(())
 }
 
 /// Writes `scatter.png`, `bland_altman.png`, `drift.png` and `regime_error.png` into `dir`.
-pub fn write_all(dir: &Path, p: &TestPredictions, r: &Report) -> Result<Vec<std::path::PathBuf>, String> {
+pub fn write_all(
+    dir: &Path,
+    p: &TestPredictions,
+    r: &Report,
+) -> Result<Vec<std::path::PathBuf>, String> {
     register();
-    let files = ["scatter.png", "bland_altman.png", "drift.png", "regime_error.png"].map(|f| dir.join(f));
+    let files = [
+        "scatter.png",
+        "bland_altman.png",
+        "drift.png",
+        "regime_error.png",
+    ]
+    .map(|f| dir.join(f));
     let results: [Result<(), Err>; 4] = [
         scatter(&files[0], p, r),
         bland_altman(&files[1], p, r),

@@ -255,3 +255,38 @@ fn bad_requests_are_clear_errors() {
         Err(PipelineError::Run(RunError::NotARun(_)))
     ));
 }
+
+#[test]
+fn compare_writes_tables_and_does_not_retrain_finished_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut base = tiny_settings(Method::PiLongnetCnn);
+    base.steps = [10, 5, 5];
+    base.grid_physics = vec![0.1];
+    let targets = vec!["T1".to_string()];
+    let quiet = |_: &Path, _: &str| -> Box<dyn Progress> { Box::new(Quiet::new(None)) };
+    let cells =
+        host_trainer::compare::compare(data_dir(), &targets, &base, dir.path(), &quiet).unwrap();
+    assert_eq!(cells.len(), 2);
+    assert_eq!(
+        (cells[0].method.as_str(), cells[1].method.as_str()),
+        ("source-only", "pi-longnet-cnn")
+    );
+    let md = std::fs::read_to_string(dir.path().join("compare.md")).unwrap();
+    assert!(
+        md.contains("| T1 | source-only |") && md.contains("Mean RMSE ratio"),
+        "{md}"
+    );
+    let again =
+        host_trainer::compare::compare(data_dir(), &targets, &base, dir.path(), &quiet).unwrap();
+    assert_eq!(
+        cells[1].report, again[1].report,
+        "a finished run must be reused, not retrained"
+    );
+    for c in &again {
+        assert!(
+            c.train_s < cells.iter().map(|c| c.train_s).sum::<f64>(),
+            "retrained {}",
+            c.method
+        );
+    }
+}

@@ -80,7 +80,12 @@ impl PiLongNet {
 
     /// Key rows and absent-key masks of every block for a chunk of `len` positions starting
     /// at absolute index `start`.
-    fn slot_tensors(&self, start: i64, len: usize, device: &Device) -> Vec<(Tensor<1, Int>, Tensor<2>)> {
+    fn slot_tensors(
+        &self,
+        start: i64,
+        len: usize,
+        device: &Device,
+    ) -> Vec<(Tensor<1, Int>, Tensor<2>)> {
         self.config
             .blocks
             .iter()
