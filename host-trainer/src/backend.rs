@@ -37,49 +37,55 @@ impl Backend {
     }
 }
 
-/// Wall time of `steps` phase-1 training steps (forward, backward, Adam) of `preset` on
-/// `backend`, one entry per step in seconds, after `warmup` untimed steps. The batch is the
-/// preset's default shape over synthetic inputs, so the figure is the backend's, not the data's.
+/// Step timer for [`time_training_steps`]: the interval between consecutive step reports.
+struct StepTimer {
+    last: std::cell::Cell<Option<std::time::Instant>>,
+    intervals: std::cell::RefCell<Vec<f64>>,
+}
+
+impl crate::train::Progress for StepTimer {
+    fn stage(&self, _: usize, _: usize, _: crate::train::Stage, _: usize, _: usize) {
+        self.last.set(None);
+    }
+    fn step(&self, _loss: f32) {
+        let now = std::time::Instant::now();
+        if let Some(prev) = self.last.replace(Some(now)) {
+            self.intervals.borrow_mut().push((now - prev).as_secs_f64());
+        }
+    }
+    fn should_stop(&self) -> bool {
+        false
+    }
+}
+
+/// Seconds per phase-1 training step (sampling, forward, backward, Adam) of `preset` on
+/// `backend`, one entry per step, measured on a real run over the simulated lines in
+/// `data` (`S.csv`, `T1.csv`). Steps that include a validation pass are in the list too;
+/// take the median.
 pub fn time_training_steps(
     backend: Backend,
     preset: crate::model::Preset,
-    warmup: usize,
     steps: usize,
-) -> Vec<f64> {
-    use burn::optim::{AdamConfig, GradientsParams};
-    use burn::tensor::{Distribution, Tensor};
-
-    let device = backend.training_device();
-    device.seed(0);
-    let config = preset.config(6, 2.0);
-    let settings =
-        crate::train::TrainSettings::for_preset(preset, crate::train::Method::SourceOnly);
-    let len = config.receptive_field() - 1 + settings.outputs;
-    let mut model = crate::model::PiLongNet::new(&config, &device);
-    let mut optim = AdamConfig::new().init();
-    let x = Tensor::<3>::random(
-        [settings.batch, len, 6],
-        Distribution::Normal(0.0, 1.0),
-        &device,
-    );
-    let y = Tensor::<2>::random(
-        [settings.batch, settings.outputs],
-        Distribution::Normal(0.0, 1.0),
-        &device,
-    );
-    let mut times = Vec::with_capacity(steps);
-    for i in 0..warmup + steps {
-        let started = std::time::Instant::now();
-        let out = model.forward(x.clone(), 0, 0);
-        let pred = out.y.narrow(1, len - settings.outputs, settings.outputs);
-        let loss = (pred - y.clone()).square().mean();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(1e-3, model, grads);
-        // Reading a parameter back forces any pending work before the clock stops.
-        let _ = model.eta.alpha.val().into_data();
-        if i >= warmup {
-            times.push(started.elapsed().as_secs_f64());
-        }
-    }
-    times
+    data: &std::path::Path,
+) -> Result<Vec<f64>, crate::pipeline::PipelineError> {
+    let mut settings = crate::train::TrainSettings::for_preset(preset, crate::train::Method::SourceOnly);
+    settings.backend = backend;
+    settings.steps = [steps + 1, 0, 0];
+    let out = tempfile::tempdir().map_err(|e| crate::run::RunError::File {
+        path: std::env::temp_dir(),
+        message: e.to_string(),
+    })?;
+    let request = crate::pipeline::TrainRequest {
+        source: data.join("S.csv"),
+        target: data.join("T1.csv"),
+        schema: crate::data::Schema::simulator(),
+        settings,
+        out: out.path().join("run"),
+    };
+    let timer = StepTimer {
+        last: std::cell::Cell::new(None),
+        intervals: std::cell::RefCell::new(Vec::new()),
+    };
+    crate::pipeline::run_training(Some(&request), None, &timer)?;
+    Ok(timer.intervals.into_inner())
 }

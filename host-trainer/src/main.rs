@@ -356,14 +356,24 @@ fn run(cli: Cli) -> Result<(), String> {
         } => {
             let settings = TrainSettings::for_preset(preset, Method::SourceOnly);
             let positions = (settings.batch * settings.outputs) as f64;
+            let data = tempfile::tempdir().map_err(|e| format!("temporary folder: {e}"))?;
+            let mut bench = Benchmark::builtin();
+            bench.source_hours = 8.0;
+            bench.target_hours = 4.0;
+            sim::simulate_into(&bench, data.path(), &|_| {}).map_err(|e| e.to_string())?;
             let mut rows = Vec::new();
             for backend in [Backend::Flex, Backend::Ndarray] {
                 eprintln!(
-                    "timing {backend:?}: {steps} steps of the {} preset",
+                    "timing {backend:?}: {steps} training steps of the {} preset",
                     preset.name()
                 );
-                let mut t =
-                    host_trainer::backend::time_training_steps(backend, preset, 3, steps.max(1));
+                let mut t = host_trainer::backend::time_training_steps(
+                    backend,
+                    preset,
+                    steps.max(2),
+                    data.path(),
+                )
+                .map_err(|e| e.to_string())?;
                 t.sort_by(f64::total_cmp);
                 let median = t[t.len() / 2];
                 rows.push((backend, median, t[0], t[t.len() - 1], positions / median));
@@ -489,6 +499,7 @@ fn run(cli: Cli) -> Result<(), String> {
             install_ctrl_c();
             let mut base = TrainSettings::for_preset(Preset::Edge, Method::PiLongnetCnn);
             base.seed = seed;
+            base.grid_align = DEMO_GRID_ALIGN.to_vec();
             eprintln!(
                 "training the edge preset S -> T4 with 8 % target labels, source-only and PI-LongNet-CNN (lambda_a {:?}, lambda_p {:?})",
                 base.grid_align, base.grid_physics
@@ -521,6 +532,10 @@ fn run(cli: Cli) -> Result<(), String> {
         }
     }
 }
+
+/// The demo tries one alignment weight (halving the grid) to stay well inside its 10-minute
+/// budget on a 2-core machine; `train` and `compare` search the full grid.
+const DEMO_GRID_ALIGN: [f64; 1] = [0.1];
 
 fn main() -> ExitCode {
     match run(Cli::parse()) {
