@@ -68,7 +68,8 @@ pub fn time_training_steps(
     steps: usize,
     data: &std::path::Path,
 ) -> Result<Vec<f64>, crate::pipeline::PipelineError> {
-    let mut settings = crate::train::TrainSettings::for_preset(preset, crate::train::Method::SourceOnly);
+    let mut settings =
+        crate::train::TrainSettings::for_preset(preset, crate::train::Method::SourceOnly);
     settings.backend = backend;
     settings.steps = [steps + 1, 0, 0];
     let out = tempfile::tempdir().map_err(|e| crate::run::RunError::File {

@@ -100,6 +100,21 @@ impl Progress for TerminalProgress {
             stage.phase
         ));
         bar.set_position(done as u64);
+        if bar.is_hidden() {
+            // No terminal (a log file, CI): one line per stage instead of a bar.
+            eprintln!(
+                "{}stage {}/{} phase {}{cell}: {steps} steps{}",
+                self.label,
+                index + 1,
+                stages,
+                stage.phase,
+                if done > 0 {
+                    format!(" (resuming at {done})")
+                } else {
+                    String::new()
+                }
+            );
+        }
         *self.bar.lock().expect("progress lock") = Some(bar);
     }
 

@@ -94,6 +94,21 @@ impl DeviceCorrection {
         }
     }
 
+    /// Every device starts from device `from`'s correction (the target begins where the
+    /// source calibration is, not at the identity).
+    pub fn copied_from(self, from: usize) -> Self {
+        let spread = |t: Tensor<1>| {
+            let n = t.dims()[0];
+            t.narrow(0, from, 1).repeat_dim(0, n)
+        };
+        DeviceCorrection {
+            alpha: self.alpha.map(spread),
+            beta: self.beta.map(spread),
+            tau_raw: self.tau_raw.map(spread),
+            kappa: self.kappa.map(spread),
+        }
+    }
+
     /// `tau_d` in seconds for every device, `[devices]`.
     pub fn tau(&self, tau_min: f64, tau_max: f64) -> Tensor<1> {
         sigmoid(self.tau_raw.val())

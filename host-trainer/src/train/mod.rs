@@ -249,7 +249,11 @@ pub fn train(
                 device.seed(settings.seed);
                 PiLongNet::new(config, &device)
             }
-            2 => load(&ck.stage(0))?,
+            2 => {
+                let mut m = load(&ck.stage(0))?;
+                m.eta = m.eta.copied_from(SOURCE_DEVICE);
+                m
+            }
             _ => load(&ck.stage(k - 1))?,
         };
         let score = trainer.run_stage(k, *stage, start, &ck, &mut state, progress, &load)?;
