@@ -99,7 +99,8 @@ impl DeviceCorrection {
     pub fn copied_from(self, from: usize) -> Self {
         let spread = |t: Tensor<1>| {
             let n = t.dims()[0];
-            t.narrow(0, from, 1).repeat_dim(0, n)
+            // A new leaf: the copy must not carry the autodiff graph of the narrow and repeat.
+            t.narrow(0, from, 1).repeat_dim(0, n).detach().require_grad()
         };
         DeviceCorrection {
             alpha: self.alpha.map(spread),
