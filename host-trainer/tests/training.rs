@@ -290,3 +290,42 @@ fn compare_writes_tables_and_does_not_retrain_finished_runs() {
         );
     }
 }
+
+#[test]
+fn a_target_shorter_than_the_receptive_field_still_trains() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut b = Benchmark::builtin();
+    b.source_hours = 2.0;
+    b.target_hours = 0.03; // 54 rows, the tiny model's receptive field is 63
+    simulate_into(&b, dir.path(), &|_| {}).unwrap();
+    let mut settings = tiny_settings(Method::PiLongnetCnn);
+    settings.steps = [10, 5, 5];
+    settings.label_fraction = 0.2;
+    let req = TrainRequest {
+        source: dir.path().join("S.csv"),
+        target: dir.path().join("T2.csv"),
+        schema: Schema::simulator(),
+        settings,
+        out: dir.path().join("run"),
+    };
+    let info = pipeline::run_training(Some(&req), None, &Quiet::new(None)).unwrap();
+    assert!(info.model.receptive_field() > 54);
+    let report =
+        pipeline::evaluate(&RunDir(dir.path().join("run")), &dir.path().join("eval")).unwrap();
+    assert!(report.rows > 0 && report.rmse.is_finite(), "{report:?}");
+}
+
+#[test]
+fn the_target_correction_starts_from_the_sources() {
+    let device = host_trainer::backend::DEFAULT_BACKEND.training_device();
+    let mut eta = host_trainer::model::head::DeviceCorrection::new(2, &device);
+    eta.alpha = eta.alpha.map(|t| {
+        (t * burn::tensor::Tensor::<1>::from_floats([1.3, 1.0], &device))
+            .detach()
+            .require_grad()
+    });
+    let copied = eta.copied_from(0);
+    let v = copied.alpha.val().into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(v, vec![1.3, 1.3]);
+    assert!(copied.alpha.val().is_require_grad());
+}

@@ -100,7 +100,10 @@ impl DeviceCorrection {
         let spread = |t: Tensor<1>| {
             let n = t.dims()[0];
             // A new leaf: the copy must not carry the autodiff graph of the narrow and repeat.
-            t.narrow(0, from, 1).repeat_dim(0, n).detach().require_grad()
+            t.narrow(0, from, 1)
+                .repeat_dim(0, n)
+                .detach()
+                .require_grad()
         };
         DeviceCorrection {
             alpha: self.alpha.map(spread),
