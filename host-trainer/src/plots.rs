@@ -4,6 +4,7 @@
 //! Text is drawn with the DejaVu Sans font compiled into the binary (`assets/`), so figures
 //! render the same on any machine, with or without system fonts.
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 use std::path::Path;
@@ -22,6 +23,35 @@ fn register() {
 }
 
 type Err = Box<dyn std::error::Error>;
+
+/// Every figure's chart: a bitmap with f64 axes.
+type Chart<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draws a labelled line that appears in the legend.
+fn line(
+    chart: &mut Chart<'_>,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    width: u32,
+    label: String,
+) -> Result<(), Err> {
+    chart
+        .draw_series(LineSeries::new(points, color.stroke_width(width)))?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+    Ok(())
+}
+
+/// Draws the legend box.
+fn legend(chart: &mut Chart<'_>) -> Result<(), Err> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()?;
+    Ok(())
+}
 
 fn bounds(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
     let lo = v.clone().fold(f64::INFINITY, f64::min);
@@ -57,24 +87,17 @@ fn scatter(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
             .step_by(step)
             .map(|(&x, &y)| Circle::new((x, y), 1, BLUE.mix(0.3).filled())),
     )?;
-    chart
-        .draw_series(LineSeries::new([(lo, lo), (hi, hi)], BLACK.stroke_width(1)))?
-        .label("identity")
-        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK));
+    line(
+        &mut chart,
+        vec![(lo, lo), (hi, hi)],
+        BLACK,
+        1,
+        "identity".into(),
+    )?;
     let (b, a) = crate::summary::ols(&p.reference, &p.pred);
-    chart
-        .draw_series(LineSeries::new(
-            [(lo, a + b * lo), (hi, a + b * hi)],
-            RED.stroke_width(2),
-        ))?
-        .label(format!("fit: {a:+.3} + {b:.3} x"))
-        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()?;
+    let fit = vec![(lo, a + b * lo), (hi, a + b * hi)];
+    line(&mut chart, fit, RED, 2, format!("fit: {a:+.3} + {b:.3} x"))?;
+    legend(&mut chart)?;
     root.present()?;
     Ok(())
 }
@@ -121,16 +144,9 @@ fn bland_altman(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err>
         (ba.lo, BLACK, format!("-1.96 sd {:+.3}", ba.lo)),
         (ba.hi, BLACK, format!("+1.96 sd {:+.3}", ba.hi)),
     ] {
-        chart
-            .draw_series(LineSeries::new([(xlo, v), (xhi, v)], color.stroke_width(2)))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+        line(&mut chart, vec![(xlo, v), (xhi, v)], color, 2, label)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .label_font(("sans-serif", 16))
-        .draw()?;
+    legend(&mut chart)?;
     root.present()?;
     Ok(())
 }
@@ -192,16 +208,9 @@ fn drift(path: &Path, p: &TestPredictions) -> Result<(), Err> {
             "error",
         ),
     ] {
-        chart
-            .draw_series(LineSeries::new(values, color.stroke_width(1)))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+        line(&mut chart, values, color, 1, label.to_string())?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .label_font(("sans-serif", 16))
-        .draw()?;
+    legend(&mut chart)?;
     root.present()?;
     Ok(())
 }
