@@ -5,11 +5,14 @@
 //! in the workspace: the blob schema lives here so that the host-side `export` tool and
 //! the firmware agree on one definition.
 //!
-//! At this stage of the project the crate holds only the fixed-point conventions shared by
-//! the host and the firmware; the blob loader, the integer kernels, the streaming engine
-//! and the residual alarms are built on top of them by later work.
+//! At this stage of the project the crate holds the fixed-point conventions shared by the
+//! host and the firmware and the checked blob container; the integer kernels, the layer
+//! schema inside the blob, the streaming engine and the residual alarms are built on them by
+//! later work.
 #![no_std]
 #![deny(unsafe_code)]
 
+/// The weight blob container: header, CRCs, capacity checks, zero-copy payload.
+pub mod blob;
 /// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
 pub mod fixed;

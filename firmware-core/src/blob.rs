@@ -1,0 +1,413 @@
+//! The weight blob container: a fixed little-endian header, then a postcard payload.
+//!
+//! ```text
+//! offset size field
+//!  0     4    magic "PICB"
+//!  4     2    format version (u16)
+//!  6    16    model dimensions: 8 x u16 (see `Dims`)
+//! 22     4    payload length in bytes (u32)
+//! 26     4    CRC-32 of the payload (u32)
+//! 30     4    CRC-32 of bytes 0..30 (u32)
+//! 34     ...  payload (postcard)
+//! ```
+//!
+//! The header is plain bytes so that a loader can refuse a blob, for its version or for
+//! dimensions above the engine's compile-time capacities, before decoding anything. Both CRCs
+//! are CRC-32/ISO-HDLC, which detects every single-bit error: a flip anywhere in a blob is
+//! refused. Decoding borrows from the input, so a blob in flash (`&'static [u8]`) is not
+//! copied. Nothing here allocates or panics on any input.
+
+use serde::{Deserialize, Serialize};
+
+/// First four bytes of every blob.
+pub const MAGIC: [u8; 4] = *b"PICB";
+/// Version of the layout this crate reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+/// Bytes before the payload.
+pub const HEADER_LEN: usize = 34;
+
+const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// Model dimensions, checked against the engine's capacities at load time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Dims {
+    /// Input channels.
+    pub channels: u16,
+    /// Width of each CNN stream.
+    pub cnn_width: u16,
+    /// Largest CNN kernel.
+    pub kernel_max: u16,
+    /// Hidden width `d`.
+    pub d_model: u16,
+    /// Attention heads.
+    pub heads: u16,
+    /// Attention blocks.
+    pub blocks: u16,
+    /// Most key slots of any block (self included).
+    pub max_slots: u16,
+    /// Receptive field, samples.
+    pub window: u16,
+}
+
+impl Dims {
+    fn to_bytes(self) -> [u8; 16] {
+        let f = [
+            self.channels,
+            self.cnn_width,
+            self.kernel_max,
+            self.d_model,
+            self.heads,
+            self.blocks,
+            self.max_slots,
+            self.window,
+        ];
+        let mut out = [0u8; 16];
+        for (chunk, v) in out.chunks_exact_mut(2).zip(f) {
+            chunk.copy_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    fn from_bytes(b: &[u8; 16]) -> Dims {
+        let mut f = [0u16; 8];
+        for (v, chunk) in f.iter_mut().zip(b.chunks_exact(2)) {
+            *v = u16::from_le_bytes([chunk[0], chunk[1]]);
+        }
+        Dims {
+            channels: f[0],
+            cnn_width: f[1],
+            kernel_max: f[2],
+            d_model: f[3],
+            heads: f[4],
+            blocks: f[5],
+            max_slots: f[6],
+            window: f[7],
+        }
+    }
+
+    /// The first dimension that exceeds `capacity`, as `(name, found, max)`.
+    pub fn exceeding(&self, capacity: &Dims) -> Option<(&'static str, u16, u16)> {
+        let pairs = [
+            ("channels", self.channels, capacity.channels),
+            ("cnn_width", self.cnn_width, capacity.cnn_width),
+            ("kernel_max", self.kernel_max, capacity.kernel_max),
+            ("d_model", self.d_model, capacity.d_model),
+            ("heads", self.heads, capacity.heads),
+            ("blocks", self.blocks, capacity.blocks),
+            ("max_slots", self.max_slots, capacity.max_slots),
+            ("window", self.window, capacity.window),
+        ];
+        pairs.into_iter().find(|(_, found, max)| found > max)
+    }
+}
+
+/// Why a blob was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum BlobError {
+    /// Fewer bytes than the header, or than the header says the payload has.
+    Truncated {
+        /// Bytes needed.
+        needed: usize,
+        /// Bytes given.
+        found: usize,
+    },
+    /// More bytes than header plus payload.
+    TrailingBytes {
+        /// Bytes expected.
+        expected: usize,
+        /// Bytes given.
+        found: usize,
+    },
+    /// Not a blob: the first four bytes are not [`MAGIC`].
+    BadMagic,
+    /// A blob of another format version.
+    UnsupportedVersion {
+        /// Version found.
+        found: u16,
+        /// Version this crate reads.
+        supported: u16,
+    },
+    /// The header's CRC does not match: the header is corrupted.
+    HeaderCorrupted,
+    /// The payload's CRC does not match: the payload is corrupted.
+    PayloadCorrupted,
+    /// A model dimension exceeds the engine's compile-time capacity.
+    OverCapacity {
+        /// Which dimension.
+        dimension: &'static str,
+        /// Its value in the blob.
+        found: u16,
+        /// The engine's capacity.
+        capacity: u16,
+    },
+    /// The payload does not decode, or its shapes disagree with the header.
+    Inconsistent,
+    /// The output buffer is too small to write the blob into.
+    BufferTooSmall,
+}
+
+/// A checked blob: its header fields and the payload bytes (borrowed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Blob<'a> {
+    /// Model dimensions.
+    pub dims: Dims,
+    /// The postcard payload.
+    pub payload: &'a [u8],
+}
+
+fn u32_at(bytes: &[u8], at: usize) -> u32 {
+    let mut b = [0u8; 4];
+    if let Some(s) = bytes.get(at..at + 4) {
+        b.copy_from_slice(s);
+    }
+    u32::from_le_bytes(b)
+}
+
+/// Checks a blob's header and CRCs and that its dimensions fit `capacity`.
+pub fn open<'a>(bytes: &'a [u8], capacity: &Dims) -> Result<Blob<'a>, BlobError> {
+    let header = bytes.get(..HEADER_LEN).ok_or(BlobError::Truncated {
+        needed: HEADER_LEN,
+        found: bytes.len(),
+    })?;
+    if header[..4] != MAGIC {
+        return Err(BlobError::BadMagic);
+    }
+    let version = u16::from_le_bytes([header[4], header[5]]);
+    if version != FORMAT_VERSION {
+        return Err(BlobError::UnsupportedVersion {
+            found: version,
+            supported: FORMAT_VERSION,
+        });
+    }
+    if CRC.checksum(&header[..30]) != u32_at(header, 30) {
+        return Err(BlobError::HeaderCorrupted);
+    }
+    let mut dims_bytes = [0u8; 16];
+    dims_bytes.copy_from_slice(&header[6..22]);
+    let dims = Dims::from_bytes(&dims_bytes);
+    let payload_len = u32_at(header, 22) as usize;
+    let total = HEADER_LEN.saturating_add(payload_len);
+    if bytes.len() < total {
+        return Err(BlobError::Truncated {
+            needed: total,
+            found: bytes.len(),
+        });
+    }
+    if bytes.len() > total {
+        return Err(BlobError::TrailingBytes {
+            expected: total,
+            found: bytes.len(),
+        });
+    }
+    let payload = &bytes[HEADER_LEN..];
+    if CRC.checksum(payload) != u32_at(header, 26) {
+        return Err(BlobError::PayloadCorrupted);
+    }
+    if let Some((dimension, found, cap)) = dims.exceeding(capacity) {
+        return Err(BlobError::OverCapacity {
+            dimension,
+            found,
+            capacity: cap,
+        });
+    }
+    Ok(Blob { dims, payload })
+}
+
+impl<'a> Blob<'a> {
+    /// Decodes the payload, borrowing byte slices from the blob (no copy of the weights).
+    pub fn decode<T: Deserialize<'a>>(&self) -> Result<T, BlobError> {
+        postcard::from_bytes(self.payload).map_err(|_| BlobError::Inconsistent)
+    }
+}
+
+/// Writes a blob of `dims` and `payload` into `buf`, returning its length.
+pub fn write<T: Serialize + ?Sized>(
+    dims: &Dims,
+    payload: &T,
+    buf: &mut [u8],
+) -> Result<usize, BlobError> {
+    let (head, body) = if buf.len() >= HEADER_LEN {
+        buf.split_at_mut(HEADER_LEN)
+    } else {
+        return Err(BlobError::BufferTooSmall);
+    };
+    let payload_len = postcard::to_slice(payload, body)
+        .map_err(|_| BlobError::BufferTooSmall)?
+        .len();
+    let payload_crc = CRC.checksum(&body[..payload_len]);
+    head[..4].copy_from_slice(&MAGIC);
+    head[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    head[6..22].copy_from_slice(&dims.to_bytes());
+    head[22..26].copy_from_slice(&(payload_len as u32).to_le_bytes());
+    head[26..30].copy_from_slice(&payload_crc.to_le_bytes());
+    let header_crc = CRC.checksum(&head[..30]);
+    head[30..34].copy_from_slice(&header_crc.to_le_bytes());
+    Ok(HEADER_LEN + payload_len)
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use proptest::prelude::*;
+    use std::vec::Vec;
+
+    /// A payload shaped like the model's: scales, a weight matrix borrowed from the blob.
+    #[derive(Debug, PartialEq, Serialize, Deserialize)]
+    struct Layer<'a> {
+        rows: u16,
+        cols: u16,
+        shift: i8,
+        multiplier: i32,
+        #[serde(borrow)]
+        weights: &'a [u8],
+    }
+
+    const CAP: Dims = Dims {
+        channels: 8,
+        cnn_width: 32,
+        kernel_max: 15,
+        d_model: 64,
+        heads: 4,
+        blocks: 4,
+        max_slots: 32,
+        window: 256,
+    };
+
+    fn dims() -> Dims {
+        Dims {
+            channels: 6,
+            cnn_width: 16,
+            kernel_max: 15,
+            d_model: 32,
+            heads: 2,
+            blocks: 3,
+            max_slots: 17,
+            window: 239,
+        }
+    }
+
+    fn sample_blob() -> Vec<u8> {
+        let weights: Vec<u8> = (0..600u32).map(|i| (i * 37 % 251) as u8).collect();
+        let layer = Layer {
+            rows: 20,
+            cols: 30,
+            shift: -7,
+            multiplier: 1_518_500_250,
+            weights: &weights,
+        };
+        let mut buf = std::vec![0u8; 4096];
+        let n = write(&dims(), &layer, &mut buf).unwrap();
+        buf.truncate(n);
+        buf
+    }
+
+    #[test]
+    fn round_trip_borrows_the_weights() {
+        let bytes = sample_blob();
+        let blob = open(&bytes, &CAP).unwrap();
+        assert_eq!(blob.dims, dims());
+        let layer: Layer<'_> = blob.decode().unwrap();
+        assert_eq!((layer.rows, layer.cols, layer.shift), (20, 30, -7));
+        assert_eq!(layer.weights.len(), 600);
+        // The weights point into the blob itself: nothing was copied.
+        let range = bytes.as_ptr_range();
+        assert!(range.contains(&layer.weights.as_ptr()));
+    }
+
+    #[test]
+    fn every_single_bit_flip_is_refused() {
+        let bytes = sample_blob();
+        for i in 0..bytes.len() {
+            for bit in 0..8 {
+                let mut b = bytes.clone();
+                b[i] ^= 1 << bit;
+                assert!(
+                    open(&b, &CAP).is_err(),
+                    "flip of bit {bit} in byte {i} accepted"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_truncation_and_extension_is_refused() {
+        let bytes = sample_blob();
+        for n in 0..bytes.len() {
+            assert!(
+                matches!(
+                    open(&bytes[..n], &CAP),
+                    Err(BlobError::Truncated { .. } | BlobError::BadMagic)
+                ),
+                "truncation to {n} bytes"
+            );
+        }
+        let mut longer = bytes.clone();
+        longer.push(0);
+        assert!(matches!(
+            open(&longer, &CAP),
+            Err(BlobError::TrailingBytes { .. })
+        ));
+    }
+
+    #[test]
+    fn other_versions_and_oversized_models_are_refused_by_kind() {
+        let mut b = sample_blob();
+        b[4] = 2;
+        assert_eq!(
+            open(&b, &CAP),
+            Err(BlobError::UnsupportedVersion {
+                found: 2,
+                supported: 1
+            })
+        );
+        let small = Dims { d_model: 16, ..CAP };
+        assert_eq!(
+            open(&sample_blob(), &small),
+            Err(BlobError::OverCapacity {
+                dimension: "d_model",
+                found: 32,
+                capacity: 16
+            })
+        );
+        let mut tiny = [0u8; 40];
+        assert_eq!(
+            write(&dims(), &[0u8; 100][..], &mut tiny),
+            Err(BlobError::BufferTooSmall)
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+            if let Ok(blob) = open(&bytes, &CAP) {
+                let _ = blob.decode::<Layer<'_>>();
+            }
+        }
+
+        #[test]
+        fn random_bytes_behind_a_valid_header_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..512)) {
+            // A correct header and CRC around an arbitrary payload: decoding must fail cleanly.
+            let mut buf = std::vec![0u8; HEADER_LEN + tail.len() + 8];
+            let n = write(&dims(), &RawBytes(&tail), &mut buf).unwrap();
+            let blob = open(&buf[..n], &CAP).unwrap();
+            let _ = blob.decode::<Layer<'_>>();
+        }
+    }
+
+    /// Serializes raw bytes without a length prefix (an arbitrary payload).
+    struct RawBytes<'a>(&'a [u8]);
+
+    impl Serialize for RawBytes<'_> {
+        fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            use serde::ser::SerializeTuple;
+            let mut t = s.serialize_tuple(self.0.len())?;
+            for b in self.0 {
+                t.serialize_element(b)?;
+            }
+            t.end()
+        }
+    }
+}
