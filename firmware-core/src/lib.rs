@@ -16,3 +16,5 @@
 pub mod blob;
 /// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
 pub mod fixed;
+/// Requantization by multiplier and shift, int8 x int16 dot products, integer square root.
+pub mod quant;

@@ -1,0 +1,250 @@
+//! Fixed-point requantization and the integer dot products of the network layers.
+//!
+//! The scheme is TensorFlow Lite Micro's and CMSIS-NN's: a real rescale factor `s` (input
+//! scale times weight scale over output scale) is stored as a Q31 `multiplier` in
+//! [2^30, 2^31) and a power-of-two `shift`, so `round(acc * s)` becomes an integer
+//! rounding-doubling high multiply and a rounding right shift. Weights are int8 (one
+//! multiplier per output channel), activations int16, accumulators int64 (an int16 x int8
+//! product sums of a few hundred terms exceed i32 only for pathological inputs, but the M4's
+//! `SMLALD` makes i64 accumulation nearly free, so overflow is ruled out rather than argued).
+//! Every function here is total: saturating, no panics, no division by zero.
+
+use serde::{Deserialize, Serialize};
+
+/// `real ~= multiplier * 2^(shift - 31)`, with `multiplier` in `[2^30, 2^31)` (or 0).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Multiplier {
+    /// Q31 mantissa.
+    pub multiplier: i32,
+    /// Power-of-two exponent.
+    pub shift: i8,
+}
+
+impl Multiplier {
+    /// The multiplier of a non-negative real scale (host side, at export). Scales outside
+    /// what 31 bits of shift can express saturate; zero, negative and non-finite give zero.
+    pub fn from_real(real: f64) -> Multiplier {
+        if !(real.is_finite() && real > 0.0) {
+            return Multiplier {
+                multiplier: 0,
+                shift: 0,
+            };
+        }
+        // Normalise to [0.5, 1) by powers of two (frexp without libm).
+        let (mut m, mut shift) = (real, 0i32);
+        while m >= 1.0 {
+            m /= 2.0;
+            shift += 1;
+        }
+        while m < 0.5 {
+            m *= 2.0;
+            shift -= 1;
+        }
+        let mut q = (m * (1u64 << 31) as f64 + 0.5) as i64;
+        if q == 1i64 << 31 {
+            q /= 2;
+            shift += 1;
+        }
+        if shift < -31 {
+            return Multiplier {
+                multiplier: 0,
+                shift: 0,
+            };
+        }
+        Multiplier {
+            multiplier: q as i32,
+            shift: shift.min(30) as i8,
+        }
+    }
+
+    /// The real value this multiplier stands for (host-side checks).
+    pub fn to_real(self) -> f64 {
+        let mut v = self.multiplier as f64 / (1u64 << 31) as f64;
+        let mut s = self.shift;
+        while s > 0 {
+            v *= 2.0;
+            s -= 1;
+        }
+        while s < 0 {
+            v /= 2.0;
+            s += 1;
+        }
+        v
+    }
+
+    /// `round(acc * real)`, saturated to `i32`.
+    pub fn apply(self, acc: i64) -> i32 {
+        // acc * multiplier fits i128 easily; do the whole thing in one rounding shift. The
+        // shift is clamped so that a multiplier decoded from a corrupt blob cannot make the
+        // shift amount leave 1..=62.
+        let total_shift = 31 - i32::from(self.shift.clamp(-31, 30));
+        let prod = i128::from(acc) * i128::from(self.multiplier);
+        let round = 1i128 << (total_shift - 1);
+        // Round half away from zero, as TFLite's reference does for the final shift.
+        let v = if prod >= 0 {
+            (prod + round) >> total_shift
+        } else {
+            -((-prod + round) >> total_shift)
+        };
+        v.clamp(i128::from(i32::MIN), i128::from(i32::MAX)) as i32
+    }
+}
+
+/// Saturates to the int16 activation range.
+pub fn saturate_i16(v: i32) -> i16 {
+    v.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16
+}
+
+/// Dot product of int8 weights (stored as bytes, as the blob borrows them) with int16
+/// activations; extra elements of the longer slice are ignored.
+pub fn dot(weights: &[u8], x: &[i16]) -> i64 {
+    weights
+        .iter()
+        .zip(x)
+        .map(|(&w, &v)| i64::from(w as i8) * i64::from(v))
+        .sum()
+}
+
+/// Dense layer `out[r] = requant_r(bias[r] + sum_c w[r, c] x[c])` with row-major int8
+/// weights `[rows, cols]`. Rows beyond `out`, `bias` or `multipliers` are not computed;
+/// returns the number of rows written.
+pub fn dense(
+    weights: &[u8],
+    bias: &[i32],
+    multipliers: &[Multiplier],
+    x: &[i16],
+    out: &mut [i16],
+) -> usize {
+    let cols = x.len();
+    if cols == 0 {
+        return 0;
+    }
+    let mut written = 0;
+    for (((row, &b), &m), o) in weights
+        .chunks_exact(cols)
+        .zip(bias)
+        .zip(multipliers)
+        .zip(out.iter_mut())
+    {
+        *o = saturate_i16(m.apply(i64::from(b) + dot(row, x)));
+        written += 1;
+    }
+    written
+}
+
+/// Integer square root: the largest `r` with `r * r <= n`.
+pub fn isqrt(n: u64) -> u32 {
+    if n == 0 {
+        return 0;
+    }
+    // Bit-by-bit method: exact, no division, 32 iterations at most.
+    let mut rem = n;
+    let mut root: u64 = 0;
+    let mut bit: u64 = 1 << 62;
+    while bit > n {
+        bit >>= 2;
+    }
+    while bit != 0 {
+        if rem >= root + bit {
+            rem -= root + bit;
+            root = (root >> 1) + bit;
+        } else {
+            root >>= 1;
+        }
+        bit >>= 2;
+    }
+    root as u32
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn multipliers_represent_their_scale() {
+        for &s in &[1.0e-6, 0.00390625, 0.0123, 0.5, 0.999_999, 1.0, 3.7, 1234.5] {
+            let m = Multiplier::from_real(s);
+            assert!((m.to_real() / s - 1.0).abs() < 1e-9, "{s}: {m:?}");
+            assert!(m.multiplier >= 1 << 30);
+        }
+        assert_eq!(Multiplier::from_real(0.0).apply(12345), 0);
+        assert_eq!(Multiplier::from_real(f64::NAN).multiplier, 0);
+    }
+
+    #[test]
+    fn apply_rounds_like_the_real_product() {
+        let m = Multiplier::from_real(0.25);
+        assert_eq!(m.apply(6), 2); // 1.5 rounds away from zero
+        assert_eq!(m.apply(-6), -2);
+        assert_eq!(m.apply(5), 1);
+        assert_eq!(Multiplier::from_real(1.0e6).apply(i64::MAX / 4), i32::MAX);
+        let wild = Multiplier {
+            multiplier: i32::MAX,
+            shift: i8::MIN,
+        };
+        assert_eq!(wild.apply(1 << 40), 512); // shift clamped to -31: 2^40 * 2^31 / 2^62
+        let wild = Multiplier {
+            multiplier: i32::MIN,
+            shift: i8::MAX,
+        };
+        assert_eq!(wild.apply(i64::MIN), i32::MAX);
+    }
+
+    #[test]
+    fn dense_matches_a_float_reference() {
+        let w: std::vec::Vec<u8> = (0..12)
+            .map(|i| ((i * 29 % 255) as i8 - 100) as u8)
+            .collect();
+        let x = [300i16, -1200, 77, 4000];
+        let bias = [10, -20, 30];
+        let scale = 0.0031;
+        let mults = [Multiplier::from_real(scale); 3];
+        let mut out = [0i16; 3];
+        assert_eq!(dense(&w, &bias, &mults, &x, &mut out), 3);
+        for r in 0..3 {
+            let acc: f64 = bias[r] as f64
+                + (0..4)
+                    .map(|c| (w[r * 4 + c] as i8) as f64 * x[c] as f64)
+                    .sum::<f64>();
+            let want = (acc * scale).round();
+            assert!(
+                (out[r] as f64 - want).abs() <= 1.0,
+                "row {r}: {} vs {want}",
+                out[r]
+            );
+        }
+    }
+
+    #[test]
+    fn isqrt_is_exact_at_the_edges() {
+        for n in [0u64, 1, 2, 3, 4, 15, 16, 17, 1 << 40, u64::MAX] {
+            let r = u64::from(isqrt(n));
+            assert!(
+                r * r <= n && (r + 1).checked_mul(r + 1).is_none_or(|s| s > n),
+                "{n}"
+            );
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn isqrt_floor(n in any::<u64>()) {
+            let r = u64::from(isqrt(n));
+            prop_assert!(r * r <= n);
+            prop_assert!((r + 1).checked_mul(r + 1).is_none_or(|s| s > n));
+        }
+
+        #[test]
+        fn apply_is_within_one_of_the_real_product(acc in -(1i64 << 40)..(1i64 << 40), s in 1e-7f64..4.0) {
+            let m = Multiplier::from_real(s);
+            let want = (acc as f64 * m.to_real()).round();
+            let got = m.apply(acc) as f64;
+            if want.abs() < i32::MAX as f64 {
+                prop_assert!((got - want).abs() <= 1.0, "{} vs {}", got, want);
+            }
+        }
+    }
+}
