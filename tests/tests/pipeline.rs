@@ -27,12 +27,13 @@ fn simulate_read_normalise_mask_and_chunk() {
     let stats = NormStats::fit(&source, s_split.train.clone());
     let t_inputs = stats.apply(&target);
     assert_eq!(t_inputs.len(), target.channels());
-    // The target's other gain and offset stay visible after the source's normalisation.
-    let mean_raw = t_inputs[0].iter().map(|&v| f64::from(v)).sum::<f64>() / target.len() as f64;
-    assert!(
-        mean_raw.abs() > 0.05,
-        "target raw mean {mean_raw} normalised away"
-    );
+    // The target is mapped with the source's statistics (its own gain and offset stay
+    // visible to the model), not refitted.
+    for i in [0, target.len() / 2, target.len() - 1] {
+        let want = (target.principal()[i] - stats.mean[0]) / stats.std[0];
+        assert_eq!(t_inputs[0][i], want);
+    }
+    assert_ne!(stats, NormStats::fit(&target, 0..target.len()));
 
     let t_split = Split::chronological(target.len(), &SplitFractions::default());
     let mask = label_mask(
