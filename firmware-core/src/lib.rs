@@ -16,5 +16,7 @@
 pub mod blob;
 /// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
 pub mod fixed;
+/// Sigmoid and exponential by interpolated lookup table; integer softmax.
+pub mod lut;
 /// Requantization by multiplier and shift, int8 x int16 dot products, integer square root.
 pub mod quant;
