@@ -6,9 +6,10 @@
 //! the firmware agree on one definition.
 //!
 //! At this stage of the project the crate holds the fixed-point conventions shared by the
-//! host and the firmware and the checked blob container; the integer kernels, the layer
-//! schema inside the blob, the streaming engine and the residual alarms are built on them by
-//! later work.
+//! host and the firmware, the checked blob container, requantization by multiplier and
+//! shift with the int8 x int16 dense kernel, and table-driven sigmoid and integer softmax.
+//! The layer schema inside the blob, layer norm, the conv and attention layers built from
+//! these kernels, the streaming engine and the residual alarms are later work.
 #![no_std]
 #![deny(unsafe_code)]
 
