@@ -24,12 +24,14 @@ pub fn install_ctrl_c() {
     });
 }
 
-/// Progress bars on stderr plus the training log.
+/// Progress bars on stderr plus the training log (per stage: steps, mean and last loss,
+/// wall seconds).
 pub struct TerminalProgress {
     bar: Mutex<Option<ProgressBar>>,
     log: PathBuf,
     losses: Mutex<Vec<f32>>,
     stage: Mutex<(usize, Stage)>,
+    started: Mutex<std::time::Instant>,
     /// Prefix of each bar (e.g. the method when the demo trains several).
     pub label: String,
 }
@@ -48,6 +50,7 @@ impl TerminalProgress {
                     cell: None,
                 },
             )),
+            started: Mutex::new(std::time::Instant::now()),
             label: label.to_string(),
         }
     }
@@ -59,9 +62,16 @@ impl TerminalProgress {
         }
         let (k, stage) = *self.stage.lock().expect("progress lock");
         let mean = losses.iter().sum::<f32>() / losses.len() as f32;
+        let seconds = self
+            .started
+            .lock()
+            .expect("progress lock")
+            .elapsed()
+            .as_secs_f64();
         let line = serde_json::json!({
             "stage": k, "phase": stage.phase, "cell": stage.cell,
             "steps": losses.len(), "mean_loss": mean, "last_loss": losses.last(),
+            "seconds": seconds,
         });
         if let Ok(mut f) = std::fs::OpenOptions::new()
             .create(true)
@@ -81,6 +91,7 @@ impl Progress for TerminalProgress {
             bar.finish();
         }
         *self.stage.lock().expect("progress lock") = (index, stage);
+        *self.started.lock().expect("progress lock") = std::time::Instant::now();
         let bar = ProgressBar::new(steps as u64);
         bar.set_style(
             ProgressStyle::with_template(
