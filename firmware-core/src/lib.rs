@@ -7,8 +7,8 @@
 //!
 //! At this stage of the project the crate holds the fixed-point conventions shared by the
 //! host and the firmware, the checked blob container, requantization by multiplier and
-//! shift with the int8 x int16 dense kernel, and table-driven sigmoid and integer softmax.
-//! The layer schema inside the blob, layer norm, the conv and attention layers built from
+//! shift with the int8 x int16 dense kernel and layer-norm standardisation, and table-driven
+//! sigmoid and integer softmax. The layer schema inside the blob, the conv and attention layers built from
 //! these kernels, the streaming engine and the residual alarms are later work.
 #![no_std]
 #![deny(unsafe_code)]

@@ -1,4 +1,5 @@
-//! Fixed-point requantization and the integer dot products of the network layers.
+//! Fixed-point requantization, the integer dot products of the network layers and the
+//! standardisation step of layer norm.
 //!
 //! The scheme is TensorFlow Lite Micro's and CMSIS-NN's: a real rescale factor `s` (input
 //! scale times weight scale over output scale) is stored as a Q31 `multiplier` in
@@ -157,6 +158,42 @@ pub fn isqrt(n: u64) -> u32 {
     root as u32
 }
 
+/// Fractional bits of [`normalize`]'s output (Q11: range +-16 standard deviations).
+pub const NORM_FRAC_BITS: u32 = 11;
+
+/// The standardisation step of layer norm: `out[i] = (x[i] - mean) / sqrt(var + eps)` in
+/// Q11, with `eps` in squared input units. The input scale cancels, so no multiplier is
+/// needed; `eps` of at least 1 keeps the divisor positive. Extra elements of the longer
+/// slice are ignored; an empty input writes nothing.
+pub fn normalize(x: &[i16], eps: u64, out: &mut [i16]) {
+    let n = x.len().min(out.len());
+    if n == 0 {
+        return;
+    }
+    let x = &x[..n];
+    let sum: i64 = x.iter().map(|&v| i64::from(v)).sum();
+    // Work in units of 1/n to keep the mean exact: d_i = n x_i - sum.
+    let nn = n as i64;
+    let sq: u64 = x
+        .iter()
+        .map(|&v| {
+            let d = nn * i64::from(v) - sum;
+            d.saturating_mul(d) as u64
+        })
+        .fold(0u64, u64::saturating_add);
+    // var * n^2 = sq / n; sigma * n = sqrt(sq / n + eps n^2).
+    let n2 = (nn * nn) as u64;
+    let sigma_n = u64::from(isqrt(
+        (sq / n as u64).saturating_add(eps.max(1).saturating_mul(n2)),
+    ))
+    .max(1);
+    for (o, &v) in out.iter_mut().zip(x) {
+        let d = nn * i64::from(v) - sum;
+        let q = (d << NORM_FRAC_BITS) / sigma_n as i64;
+        *o = q.clamp(i64::from(i16::MIN), i64::from(i16::MAX)) as i16;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     extern crate std;
@@ -229,7 +266,30 @@ mod tests {
         }
     }
 
+    #[test]
+    fn normalize_matches_float_layer_norm() {
+        let x = [1200i16, -340, 77, 5000, -4100, 0, 15, 900];
+        let mut out = [0i16; 8];
+        normalize(&x, 1, &mut out);
+        let mean = x.iter().map(|&v| v as f64).sum::<f64>() / 8.0;
+        let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / 8.0;
+        for (o, &v) in out.iter().zip(&x) {
+            let want = (v as f64 - mean) / (var + 1.0).sqrt() * 2048.0;
+            assert!((*o as f64 - want).abs() <= 2.0, "{o} vs {want}");
+        }
+        // A constant input normalises to zero instead of dividing by zero.
+        let mut flat = [7i16; 4];
+        normalize(&[5, 5, 5, 5], 0, &mut flat);
+        assert_eq!(flat, [0; 4]);
+    }
+
     proptest! {
+        #[test]
+        fn normalize_never_panics(x in proptest::collection::vec(any::<i16>(), 0..300), eps in any::<u64>()) {
+            let mut out = [0i16; 300];
+            normalize(&x, eps, &mut out);
+        }
+
         #[test]
         fn isqrt_floor(n in any::<u64>()) {
             let r = u64::from(isqrt(n));
