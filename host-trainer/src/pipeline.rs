@@ -62,6 +62,9 @@ pub enum PipelineError {
         /// Target dt.
         target_dt: f64,
     },
+    /// Neither a new run nor one to resume was given.
+    #[error("nothing to train: give --source, --target and --out, or --resume RUN")]
+    NothingToTrain,
     /// `--out` already holds a run.
     #[error("{0} already holds a run: continue it with --resume {0}, or choose another --out")]
     RunExists(PathBuf),
@@ -233,12 +236,7 @@ pub fn run_training(
             write_json(&dir.info(), &info)?;
             (dir, info)
         }
-        (None, None) => {
-            return Err(PipelineError::UnknownLine {
-                name: String::new(),
-                reason: "give a source and a target, or --resume RUN".into(),
-            });
-        }
+        (None, None) => return Err(PipelineError::NothingToTrain),
     };
     if info.finished {
         return Ok(info);
