@@ -187,11 +187,12 @@ pub fn run_training(
     resume: Option<&Path>,
     progress: &dyn Progress,
 ) -> Result<RunInfo, PipelineError> {
-    let (dir, mut info) = match (request, resume) {
+    // A new run reads its data once here; a resumed one below.
+    let (dir, mut info, loaded) = match (request, resume) {
         (_, Some(run)) => {
             let dir = RunDir(run.to_path_buf());
             let info = dir.load_info()?;
-            (dir, info)
+            (dir, info, None)
         }
         (Some(req), None) => {
             let dir = RunDir(req.out.clone());
@@ -210,7 +211,7 @@ pub fn run_training(
                 schema: req.schema.clone(),
             };
             let (s, t, norm, strata) = load_pair(&source, &target)?;
-            let (train_labels, val_labels) = masks(&t, &req.settings)?;
+            let labels = masks(&t, &req.settings)?;
             let model = req.settings.preset.config(s.channels(), s.dt_s);
             std::fs::create_dir_all(&req.out).map_err(|e| RunError::File {
                 path: req.out.clone(),
@@ -223,10 +224,10 @@ pub fn run_training(
                 model,
                 source,
                 target,
-                strata,
+                strata: strata.clone(),
                 labels: [
-                    train_labels.iter().filter(|&&l| l).count(),
-                    val_labels.iter().filter(|&&l| l).count(),
+                    labels.0.iter().filter(|&&l| l).count(),
+                    labels.1.iter().filter(|&&l| l).count(),
                 ],
                 lambdas: None,
                 finished: false,
@@ -234,16 +235,21 @@ pub fn run_training(
                 stage_scores: Vec::new(),
             };
             write_json(&dir.info(), &info)?;
-            (dir, info)
+            (dir, info, Some((s, t, norm, strata, labels)))
         }
         (None, None) => return Err(PipelineError::NothingToTrain),
     };
     if info.finished {
         return Ok(info);
     }
-    let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
-    let norm = dir.load_norm()?;
-    let (train_labels, val_labels) = masks(&t, &info.settings)?;
+    let (s, t, norm, strata, (train_labels, val_labels)) = match loaded {
+        Some(l) => l,
+        None => {
+            let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
+            let labels = masks(&t, &info.settings)?;
+            (s, t, dir.load_norm()?, strata, labels)
+        }
+    };
     let source = Prepared::new(&info.source.name, &s, &norm, &strata);
     let target = Prepared::new(&info.target.name, &t, &norm, &strata);
     let data = TrainData {
