@@ -56,10 +56,6 @@ pub fn compare(
                     settings,
                     out: run.clone(),
                 };
-                std::fs::create_dir_all(&run).map_err(|e| crate::run::RunError::File {
-                    path: run.clone(),
-                    message: e.to_string(),
-                })?;
                 pipeline::run_training(Some(&request), None, progress.as_ref())?;
             }
             drop(progress);

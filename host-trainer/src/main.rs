@@ -278,7 +278,6 @@ fn train_cmd(
         }
         _ => None,
     };
-    std::fs::create_dir_all(&run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
     let progress = TerminalProgress::new(RunDir(run_dir.clone()).log(), "");
     let started = Instant::now();
     let info = pipeline::run_training(request.as_ref(), resume.as_deref(), &progress).map_err(
