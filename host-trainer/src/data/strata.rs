@@ -17,17 +17,11 @@
 //! regime column where the regimes are known.
 
 use super::series::Categorical;
+use crate::metrics::quantile;
 use crate::regime::Regime;
 
 /// Trailing-window length used for the derived strata, seconds.
 pub const WINDOW_S: f64 = 300.0;
-
-/// Value at quantile `q` of `v` (nearest rank).
-fn quantile(v: &[f64], q: f64) -> f64 {
-    let mut s: Vec<f64> = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[((s.len() - 1) as f64 * q).round() as usize]
-}
 
 /// Derives a stratum for every row (see the module documentation).
 pub fn derive_strata(principal: &[f32], temperature: &[f32], dt_s: f64) -> Categorical {
