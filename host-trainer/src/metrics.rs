@@ -58,7 +58,8 @@ pub fn quantile(values: &[f64], q: f64) -> f64 {
     v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
 }
 
-fn rmse_of(errors: impl Iterator<Item = f64>) -> f64 {
+/// Root mean square of `errors`; NaN when there are none.
+pub fn rmse_of(errors: impl Iterator<Item = f64>) -> f64 {
     let (n, s) = errors.fold((0usize, 0.0), |(n, s), e| (n + 1, s + e * e));
     if n == 0 {
         f64::NAN

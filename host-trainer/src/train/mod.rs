@@ -543,14 +543,14 @@ impl Trainer<'_> {
     }
 }
 
-/// RMSE of predictions `pred` (starting at row `offset`) against `target` on `rows`.
+/// RMSE of predictions `pred` (starting at row `offset`) against `target` on `rows`;
+/// infinite without rows, so that such a score never wins early stopping.
 fn rmse_rows(pred: &[f32], target: &[f32], rows: &[usize], offset: usize) -> f64 {
     if rows.is_empty() {
         return f64::INFINITY;
     }
-    let s: f64 = rows
-        .iter()
-        .map(|&r| (f64::from(pred[r - offset]) - f64::from(target[r])).powi(2))
-        .sum();
-    (s / rows.len() as f64).sqrt()
+    crate::metrics::rmse_of(
+        rows.iter()
+            .map(|&r| f64::from(pred[r - offset]) - f64::from(target[r])),
+    )
 }
