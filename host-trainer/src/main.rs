@@ -486,6 +486,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let mut bench = Benchmark::builtin();
             bench.seed = seed;
             let tmp;
+            let kept = out.is_some();
             let dir = match out {
                 Some(d) => d,
                 None => {
@@ -522,10 +523,14 @@ fn run(cli: Cli) -> Result<(), String> {
                     pi.report.slope_error / so.report.slope_error.max(1e-12)
                 );
             }
+            let whereabouts = if kept {
+                format!("runs, reports and figures are in {}", dir.display())
+            } else {
+                "its temporary folder is removed now; pass --out DIR to keep runs, reports and figures".to_string()
+            };
             println!(
-                "demo finished in {:.0} s (runs, reports and figures in {})",
-                started.elapsed().as_secs_f64(),
-                dir.display()
+                "demo finished in {:.0} s ({whereabouts})",
+                started.elapsed().as_secs_f64()
             );
             Ok(())
         }
