@@ -329,3 +329,52 @@ fn the_target_correction_starts_from_the_sources() {
     assert_eq!(v, vec![1.3, 1.3]);
     assert!(copied.alpha.val().is_require_grad());
 }
+
+#[test]
+fn inference_restarts_at_a_gap_in_the_time_column() {
+    use host_trainer::data::{NormStats, read_series};
+    use host_trainer::train::batch::Prepared;
+    use host_trainer::train::predict::predict;
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(data_dir().join("T1.csv")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    // Rows 0..200 and 200..400 with a 1000 s jump between them; and the second part alone.
+    let cut = 200; // a multiple of the tiny model's dilation period (8)
+    let shifted = |l: &str, dt: f64| {
+        let (t, rest) = l.split_once(',').unwrap();
+        format!("{},{rest}\n", t.parse::<f64>().unwrap() + dt)
+    };
+    let mut gapped = format!("{}\n", lines[0]);
+    let mut alone = format!("{}\n", lines[0]);
+    for (i, l) in lines[1..=2 * cut].iter().enumerate() {
+        gapped.push_str(&shifted(l, if i < cut { 0.0 } else { 1000.0 }));
+        if i >= cut {
+            alone.push_str(&shifted(l, 0.0));
+        }
+    }
+    std::fs::write(dir.path().join("gapped.csv"), gapped).unwrap();
+    std::fs::write(dir.path().join("alone.csv"), alone).unwrap();
+    let schema = Schema::simulator();
+    let a = read_series(&dir.path().join("gapped.csv"), &schema).unwrap();
+    let b = read_series(&dir.path().join("alone.csv"), &schema).unwrap();
+    assert_eq!(a.segments, vec![0..cut, cut..2 * cut]);
+    let norm = NormStats::fit(&a, 0..a.len());
+    let names = a.strata.names.clone();
+    let (pa, pb) = (
+        Prepared::new("a", &a, &norm, &names),
+        Prepared::new("b", &b, &norm, &names),
+    );
+    let device = host_trainer::backend::DEFAULT_BACKEND.device();
+    device.seed(5);
+    let model = host_trainer::model::PiLongNet::new(&Preset::Tiny.config(6, 2.0), &device);
+    let ya = predict(&model, &pa, 0..2 * cut, 0, None, false, &device).y;
+    let yb = predict(&model, &pb, 0..cut, 0, None, false, &device).y;
+    for i in 0..cut {
+        assert!(
+            (ya[cut + i] - yb[i]).abs() < 1e-5,
+            "row {i} after the gap: {} vs {}",
+            ya[cut + i],
+            yb[i]
+        );
+    }
+}

@@ -6,7 +6,9 @@
 //! computes). Each key carries a learned bias for its *slot* (self, or the j-th most recent
 //! key of a branch): relative position in units of the branch's dilation, so nothing depends
 //! on where a chunk starts. The integer engine on the MCU keeps exactly these keys in its
-//! per-branch caches; the float model uses this table as its attention mask.
+//! per-branch caches; the float model gathers them by slot ([`slot_keys`]), and
+//! [`slot_table`] is the same pattern as a full query-by-key table (the reference the gather
+//! form is tested against).
 
 use super::config::BlockConfig;
 

@@ -4,7 +4,7 @@
 //! them (zeros before the series start). Training chunks start their outputs at multiples of
 //! the model's dilation period, so every chunk of a batch shares one attention mask. Gaps in
 //! the time column are not cut at here: a training chunk across a gap sees pre-gap context
-//! (the evaluation path, `predict`, does the same, so the two agree).
+//! (inference, `predict`, uses the data pipeline's gap-aware chunks instead).
 
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
@@ -29,6 +29,8 @@ pub struct Prepared {
     pub strata: Vec<u16>,
     /// Chronological split.
     pub split: Split,
+    /// Gap-free runs of rows (see `Series::segments`).
+    pub segments: Vec<Range<usize>>,
 }
 
 impl Prepared {
@@ -72,6 +74,7 @@ impl Prepared {
                 .map(|&c| remap[usize::from(c)])
                 .collect(),
             split: Split::chronological(n, &SplitFractions::default()),
+            segments: series.segments.clone(),
         }
     }
 
@@ -83,6 +86,15 @@ impl Prepared {
     /// True when the line has no rows.
     pub fn is_empty(&self) -> bool {
         self.has_ref.is_empty()
+    }
+
+    /// The model input of a data-pipeline chunk: `left_pad` zero rows, then the chunk's rows.
+    pub fn chunk_input(&self, chunk: &crate::data::Chunk) -> Vec<f32> {
+        let c = self.channels;
+        let mut out = vec![0.0f32; chunk.left_pad * c];
+        let rows = chunk.input();
+        out.extend_from_slice(&self.inputs[rows.start * c..rows.end * c]);
+        out
     }
 
     /// Input rows `start..start + len` (negative or past-the-end rows are zeros), flattened.

@@ -1,10 +1,12 @@
-//! Inference over a range of a prepared line: chunked, causal, with the same context rule as
-//! training, so a row's prediction is what the streaming engine computes for it.
+//! Inference over a range of a prepared line: cut into the data pipeline's causal chunks
+//! (full receptive field where history exists, zero padding at a file start or after a gap),
+//! so a row's prediction is what a streaming engine restarted at each gap computes for it.
 
 use burn::tensor::{Device, Tensor, TensorData};
 use std::ops::Range;
 
 use super::batch::Prepared;
+use crate::data::causal_chunks;
 use crate::model::PiLongNet;
 
 /// Outputs chunk length used for inference.
@@ -34,15 +36,15 @@ pub fn predict(
     keep_z: bool,
     device: &Device,
 ) -> Predictions {
-    let context = model.receptive_field() - 1;
+    let rf = model.receptive_field();
     let c = p.channels;
     let mut out = Predictions::default();
-    let mut o = range.start;
-    while o < range.end {
-        let n = CHUNK_OUTPUTS.min(range.end - o);
-        let len = context + n;
-        let start = o as i64 - context as i64;
-        let window = p.window(start, len);
+    for chunk in causal_chunks(range, &p.segments, rf, CHUNK_OUTPUTS) {
+        let n = chunk.output.len();
+        let len = rf - 1 + n;
+        // Absolute index of the first (padded) input row: the dilation pattern needs it.
+        let start = chunk.context_start as i64 - chunk.left_pad as i64;
+        let window = p.chunk_input(&chunk);
         let run = |data: Vec<f32>| {
             let x = Tensor::<3>::from_data(TensorData::new(data, [1, len, c]), device);
             model.forward(x, start, dev)
@@ -61,12 +63,11 @@ pub fn predict(
         out.delta.extend(tail(base.delta, n));
         if keep_z {
             let d = model.config.d_model;
-            let z = base.z.narrow(1, context, n).reshape([n * d]);
+            let z = base.z.narrow(1, rf - 1, n).reshape([n * d]);
             out.z
                 .extend(z.into_data().try_to_vec::<f32>().unwrap_or_default());
         }
         out.y.extend(y);
-        o += n;
     }
     out
 }
