@@ -244,19 +244,22 @@ pub fn train(
             continue;
         }
         // Where this stage starts from: fresh weights, phase 1's best, or this cell's phase 2.
-        let start = match stage.phase {
-            1 => {
-                device.seed(settings.seed);
-                PiLongNet::new(config, &device)
-            }
-            2 => {
-                let mut m = load(&ck.stage(0))?;
-                m.eta = m.eta.copied_from(SOURCE_DEVICE);
-                m
-            }
-            _ => load(&ck.stage(k - 1))?,
+        // Built only for a fresh stage; a resumed one continues from its checkpoint.
+        let start = || -> Result<PiLongNet, TrainError> {
+            Ok(match stage.phase {
+                1 => {
+                    device.seed(settings.seed);
+                    PiLongNet::new(config, &device)
+                }
+                2 => {
+                    let mut m = load(&ck.stage(0))?;
+                    m.eta = m.eta.copied_from(SOURCE_DEVICE);
+                    m
+                }
+                _ => load(&ck.stage(k - 1))?,
+            })
         };
-        let score = trainer.run_stage(k, *stage, start, &ck, &mut state, progress, &load)?;
+        let score = trainer.run_stage(k, *stage, &start, &ck, &mut state, progress, &load)?;
         state.finished.push(score);
         state.step = 0;
         state.best_score = None;
@@ -304,7 +307,7 @@ impl Trainer<'_> {
         &self,
         k: usize,
         stage: Stage,
-        start: PiLongNet,
+        start: &dyn Fn() -> Result<PiLongNet, TrainError>,
         ck: &Checkpoint,
         state: &mut State,
         progress: &dyn Progress,
@@ -334,7 +337,7 @@ impl Trainer<'_> {
                 .map_err(|e| ckerr(format!("{}: {e}", ck.optimizer().display())))?;
             (freeze(load(&ck.current())?), state.best_score)
         } else {
-            (freeze(start), None)
+            (freeze(start()?), None)
         };
         if state.step == 0 {
             // The starting point is a candidate too (phase 3 may not improve on phase 2).
@@ -409,9 +412,10 @@ impl Trainer<'_> {
                     .reshape([bb * b.n, model.config.d_model]),
             )
         };
-        let all_source: Vec<bool> = vec![true; d.source.len()];
+        // Every referenced source row is labelled: its reference flags are its label mask.
+        let all_source = &d.source.has_ref;
         if stage.phase == 1 {
-            let b = self.batch(d.source, &d.source.split.train, &all_source, rng);
+            let b = self.batch(d.source, &d.source.split.train, all_source, rng);
             let (y, _, _) = outputs(&b, SOURCE_DEVICE, b.x.clone());
             return masked_mse(y, b.y.clone(), b.mask.clone());
         }
@@ -441,7 +445,7 @@ impl Trainer<'_> {
             loss = loss + phys.mul_scalar(lp);
         }
         if stage.phase == 2 {
-            let sb = self.batch(d.source, &d.source.split.train, &all_source, rng);
+            let sb = self.batch(d.source, &d.source.split.train, all_source, rng);
             let (ys, _, zs) = outputs(&sb, SOURCE_DEVICE, sb.x.clone());
             loss = loss + masked_mse(ys, sb.y.clone(), sb.mask.clone());
             if la > 0.0
