@@ -5,19 +5,35 @@
 //! in the workspace: the blob schema lives here so that the host-side `export` tool and
 //! the firmware agree on one definition.
 //!
-//! At this stage of the project the crate holds the fixed-point conventions shared by the
-//! host and the firmware, the checked blob container, requantization by multiplier and
-//! shift with the int8 x int16 dense kernel and layer-norm standardisation, and table-driven
-//! sigmoid and integer softmax. The layer schema inside the blob, the conv and attention layers built from
-//! these kernels, the streaming engine and the residual alarms are later work.
+//! Layers: [`fixed`] and [`quant`] (number formats, requantization, dot products, layer-norm
+//! standardisation), [`lut`] (sigmoid/tanh/exp tables, integer softmax), [`layers`] (the
+//! network's layers as stored in a blob), [`model`] (the blob payload and its load-time
+//! checks), [`blob`] (the checked container), [`engine`] (streaming inference over ring
+//! buffers) and [`alarm`] (residual alarms, confidence).
 #![no_std]
 #![deny(unsafe_code)]
 
+/// Residual alarms and the confidence flag.
+pub mod alarm;
 /// The weight blob container: header, CRCs, capacity checks, zero-copy payload.
 pub mod blob;
+/// The streaming engine.
+pub mod engine;
 /// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
 pub mod fixed;
+/// The network's integer layers as stored in a blob.
+pub mod layers;
 /// Sigmoid and exponential by interpolated lookup table; integer softmax.
 pub mod lut;
+/// The blob payload: the quantized model, physics constants, alarm statistics.
+pub mod model;
 /// Requantization by multiplier and shift, int8 x int16 dot products, integer square root.
 pub mod quant;
+
+pub use alarm::{Alarms, Confidence, Scores};
+pub use engine::{Engine, InputError, Output};
+
+/// An engine sized for the `edge` preset (6 channels, d = 32, three blocks).
+pub type EdgeEngine<'a> = Engine<'a, 8, 32, 64, 16, 4, 24>;
+/// An engine sized for the `paper` preset (d = 128, four blocks).
+pub type PaperEngine<'a> = Engine<'a, 8, 128, 128, 16, 4, 24>;

@@ -14,16 +14,17 @@ pub const LUT_LEN: usize = 257;
 
 /// Interpolated table lookup; a table shorter than [`LUT_LEN`] yields 0 rather than panicking.
 pub fn lookup(table: &[i16], x: i16) -> i16 {
+    lookup_with(|i| table.get(i).copied().unwrap_or(0), x)
+}
+
+/// Interpolated lookup in a table read entry by entry (a table stored as bytes in a blob).
+#[inline]
+pub fn lookup_with(entry: impl Fn(usize) -> i16, x: i16) -> i16 {
     let u = (i32::from(x) + 32768) as u32; // 0..=65535
     let i = (u >> 8) as usize;
     let frac = (u & 0xff) as i32;
-    match (table.get(i), table.get(i + 1)) {
-        (Some(&a), Some(&b)) => {
-            let (a, b) = (i32::from(a), i32::from(b));
-            (a + (((b - a) * frac + 128) >> 8)) as i16
-        }
-        _ => 0,
-    }
+    let (a, b) = (i32::from(entry(i)), i32::from(entry(i + 1)));
+    (a + (((b - a) * frac + 128) >> 8)) as i16
 }
 
 /// Builds a table of `f` over inputs `x * scale` (host side, at export), with outputs
@@ -44,6 +45,17 @@ pub fn build(f: impl Fn(f64) -> f64, scale: f64, out_scale: f64) -> [i16; LUT_LE
 /// exponential table's input; `exp_table` holds `exp` in Q15 for inputs <= 0. The result sums
 /// to 32768 within rounding; an empty input writes nothing.
 pub fn softmax_q15(scores: &[i32], to_table: Multiplier, exp_table: &[i16], out: &mut [i16]) {
+    softmax_q15_with(scores, to_table, |x| lookup(exp_table, x), out);
+}
+
+/// [`softmax_q15`] with the exponential given as a function of the table input.
+#[inline]
+pub fn softmax_q15_with(
+    scores: &[i32],
+    to_table: Multiplier,
+    exp: impl Fn(i16) -> i16,
+    out: &mut [i16],
+) {
     let n = scores.len().min(out.len());
     let Some(&max) = scores[..n].iter().max() else {
         return;
@@ -51,7 +63,7 @@ pub fn softmax_q15(scores: &[i32], to_table: Multiplier, exp_table: &[i16], out:
     let mut sum: i64 = 0;
     for (o, &s) in out.iter_mut().zip(&scores[..n]) {
         let d = to_table.apply(i64::from(s) - i64::from(max));
-        let e = lookup(exp_table, d.clamp(-32768, 0) as i16).max(0);
+        let e = exp(d.clamp(-32768, 0) as i16).max(0);
         *o = e;
         sum += i64::from(e);
     }

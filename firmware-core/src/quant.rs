@@ -13,7 +13,7 @@
 use serde::{Deserialize, Serialize};
 
 /// `real ~= multiplier * 2^(shift - 31)`, with `multiplier` in `[2^30, 2^31)` (or 0).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Multiplier {
     /// Q31 mantissa.

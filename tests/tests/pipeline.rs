@@ -53,7 +53,10 @@ fn simulate_read_normalise_mask_and_chunk() {
         assert_eq!(chunks.iter().filter(|c| c.output.contains(&r)).count(), 1);
     }
     for c in &chunks {
-        assert_eq!(c.left_pad + c.output.start - c.context_start, rf - 1);
+        assert_eq!(
+            c.context_start,
+            c.output.start.saturating_sub(rf - 1).max(c.segment_start)
+        );
         assert!(
             c.input().end <= t_split.validation.start,
             "a training chunk reads validation rows"

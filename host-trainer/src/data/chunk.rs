@@ -3,9 +3,10 @@
 //! The model is causal and its per-position outputs do not depend on where a chunk starts,
 //! so one forward pass over `receptive_field - 1 + n` samples yields `n` predictions. A chunk
 //! never reaches across a gap in the time column and never before the series start; where
-//! less history exists than the receptive field needs (the start of a file or segment, or a
-//! target shorter than the receptive field), the chunk says how many samples of left padding
-//! the model must add.
+//! less history exists than the receptive field needs (the start of a file or segment), the
+//! outputs are computed from the history there is, as a streaming engine started at the
+//! segment start computes them: sample indices count from the segment start, and nothing
+//! exists before it (zeros for the convolutions, no keys for attention).
 
 use std::ops::Range;
 
@@ -16,15 +17,19 @@ pub struct Chunk {
     pub context_start: usize,
     /// Rows whose predictions this chunk yields; the input slice is `context_start..output.end`.
     pub output: Range<usize>,
-    /// Padding samples the model puts in front of the slice so that every output sees a full
-    /// receptive field (`left_pad + output.start - context_start == receptive_field - 1`).
-    pub left_pad: usize,
+    /// First row of the gap-free segment the chunk lies in: sample index 0 of the pattern.
+    pub segment_start: usize,
 }
 
 impl Chunk {
     /// The input rows of this chunk.
     pub fn input(&self) -> Range<usize> {
         self.context_start..self.output.end
+    }
+
+    /// Sample index of the first input row, counted from the segment start.
+    pub fn index_of_first(&self) -> i64 {
+        (self.context_start - self.segment_start) as i64
     }
 }
 
@@ -52,7 +57,7 @@ pub fn causal_chunks(
             chunks.push(Chunk {
                 context_start,
                 output: o..e,
-                left_pad: history - (o - context_start),
+                segment_start: seg.start,
             });
             o = e;
         }
@@ -75,19 +80,24 @@ mod tests {
                 seen[i] += 1;
             }
             assert!(c.output.len() <= 32);
-            assert_eq!(c.left_pad + c.output.start - c.context_start, rf - 1);
             let seg = segments
                 .iter()
                 .find(|s| s.contains(&c.output.start))
                 .unwrap();
             assert!(seg.start <= c.context_start && c.output.end <= seg.end);
+            assert_eq!(c.segment_start, seg.start);
+            // Full history where the segment has it, else all of the segment.
+            assert_eq!(
+                c.context_start,
+                c.output.start.saturating_sub(rf - 1).max(seg.start)
+            );
         }
         for (i, &s) in seen.iter().enumerate() {
             assert_eq!(s, usize::from((10..190).contains(&i)), "row {i}");
         }
         // Context before the requested outputs is used when it exists.
         assert_eq!(chunks[0].context_start, 0);
-        assert_eq!(chunks[0].left_pad, 5);
+        assert_eq!(chunks[0].index_of_first(), 0);
     }
 
     #[test]
@@ -98,7 +108,7 @@ mod tests {
             vec![Chunk {
                 context_start: 0,
                 output: 0..5,
-                left_pad: 255
+                segment_start: 0
             }]
         );
     }

@@ -10,7 +10,9 @@ use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Int, Tensor};
 
-use super::gated::GatedLinear;
+use super::gated::{GatedLinear, split_gate};
+use super::{Probe, Tap};
+use burn::tensor::activation::sigmoid;
 
 /// Added to the scores of absent keys; `exp` of it underflows to exactly zero in f32.
 pub const ABSENT: f32 = -1.0e4;
@@ -55,7 +57,15 @@ impl DilatedAttentionBlock {
 
     /// `x: [batch, len, d]`; `keys`: chunk row of every (query, slot) key, `[len * slots]`;
     /// `absent`: 0 where the slot holds a key, [`ABSENT`] where not, `[len, slots]`.
-    pub fn forward(&self, x: Tensor<3>, keys: Tensor<1, Int>, absent: Tensor<2>) -> Tensor<3> {
+    /// `index` is the block's place in the model (for `probe`).
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        keys: Tensor<1, Int>,
+        absent: Tensor<2>,
+        index: usize,
+        probe: &mut dyn Probe,
+    ) -> Tensor<3> {
         let [b, l, d] = x.dims();
         let h = self.heads();
         let dh = d / h;
@@ -67,6 +77,12 @@ impl DilatedAttentionBlock {
                 .reshape([b, l, h, dh])
                 .swap_dims(1, 2)
         };
+        for (i, tap) in [Tap::Query(index), Tap::Key(index), Tap::Value(index)]
+            .into_iter()
+            .enumerate()
+        {
+            probe.record(tap, &qkv.clone().narrow(2, i * d, d));
+        }
         let (q, k, v) = (split(0), split(1), split(2));
         // Gather each query's keys and values by slot: [b, h, l, s, dh].
         let gather = |t: Tensor<4>| t.select(2, keys.clone()).reshape([b, h, l, s, dh]);
@@ -82,10 +98,17 @@ impl DilatedAttentionBlock {
             .reshape([b, h, l, dh])
             .swap_dims(1, 2)
             .reshape([b, l, d]);
-        let x = x + self.out.forward(o);
-        let ff = self
-            .ff_out
-            .forward(self.ff_in.forward(self.norm_ff.forward(x.clone())));
+        let ao = self.out.forward(o);
+        probe.record(Tap::AttnOut(index), &ao);
+        let x = x + ao;
+        probe.record(Tap::AfterAttn(index), &x);
+        let (a, b) = split_gate(self.ff_in.proj.forward(self.norm_ff.forward(x.clone())));
+        probe.record(Tap::FfA(index), &a);
+        probe.record(Tap::FfB(index), &b);
+        let g = a * sigmoid(b);
+        probe.record(Tap::FfGate(index), &g);
+        let ff = self.ff_out.forward(g);
+        probe.record(Tap::FfOut(index), &ff);
         x + ff
     }
 }

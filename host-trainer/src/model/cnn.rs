@@ -7,11 +7,13 @@
 
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::sigmoid;
 use burn::tensor::module::conv1d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
 
-use super::gated::gate;
+use super::gated::split_gate;
+use super::{Probe, Tap};
 
 /// One stream: depthwise causal conv, pointwise mixing, layer norm, gate.
 #[derive(Module, Debug)]
@@ -46,8 +48,8 @@ impl CnnStream {
         self.depthwise.dims()[1]
     }
 
-    /// `[batch, time, channels] -> [batch, time, width]`.
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+    /// `[batch, time, channels] -> [batch, time, width]` (stream `index` of the CNN).
+    pub fn forward(&self, x: Tensor<3>, index: usize, probe: &mut dyn Probe) -> Tensor<3> {
         let [_, _, c] = x.dims();
         let k = self.kernel();
         // Depthwise causal convolution: left padding k - 1, one group per channel.
@@ -64,7 +66,15 @@ impl CnnStream {
             options,
         )
         .swap_dims(1, 2);
-        gate(self.norm.forward(self.pointwise.forward(y)))
+        probe.record(Tap::Depthwise(index), &y);
+        let pw = self.pointwise.forward(y);
+        probe.record(Tap::Pointwise(index), &pw);
+        let (a, b) = split_gate(self.norm.forward(pw));
+        probe.record(Tap::StreamA(index), &a);
+        probe.record(Tap::StreamB(index), &b);
+        let g = a * sigmoid(b);
+        probe.record(Tap::StreamGate(index), &g);
+        g
     }
 }
 
@@ -96,8 +106,13 @@ impl MultiScaleCnn {
     }
 
     /// `[batch, time, channels] -> [batch, time, d]`.
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let parts = self.streams.iter().map(|s| s.forward(x.clone())).collect();
+    pub fn forward(&self, x: Tensor<3>, probe: &mut dyn Probe) -> Tensor<3> {
+        let parts = self
+            .streams
+            .iter()
+            .enumerate()
+            .map(|(i, s)| s.forward(x.clone(), i, probe))
+            .collect();
         self.project.forward(Tensor::cat(parts, 2))
     }
 }

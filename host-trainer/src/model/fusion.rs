@@ -7,6 +7,8 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
+use super::{Probe, Tap};
+
 /// The fusion gate.
 #[derive(Module, Debug)]
 pub struct GatedFusion {
@@ -23,11 +25,12 @@ impl GatedFusion {
     }
 
     /// `[batch, time, d]` twice to the fused `[batch, time, d]`.
-    pub fn forward(&self, long: Tensor<3>, local: Tensor<3>) -> Tensor<3> {
-        let g = sigmoid(
-            self.gate
-                .forward(Tensor::cat(vec![long.clone(), local.clone()], 2)),
-        );
+    pub fn forward(&self, long: Tensor<3>, local: Tensor<3>, probe: &mut dyn Probe) -> Tensor<3> {
+        let logits = self
+            .gate
+            .forward(Tensor::cat(vec![long.clone(), local.clone()], 2));
+        probe.record(Tap::FusionLogits, &logits);
+        let g = sigmoid(logits);
         g.clone() * long + (g.neg().add_scalar(1.0)) * local
     }
 }

@@ -31,9 +31,13 @@ impl GatedLinear {
 
 /// Splits the last dimension in halves `[a, b]` and returns `a * sigmoid(b)`.
 pub fn gate(ab: Tensor<3>) -> Tensor<3> {
+    let (a, b) = split_gate(ab);
+    a * sigmoid(b)
+}
+
+/// The halves `[a, b]` of a gate's input.
+pub fn split_gate(ab: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
     let [_, _, two_d] = ab.dims();
     let d = two_d / 2;
-    let a = ab.clone().narrow(2, 0, d);
-    let b = ab.narrow(2, d, d);
-    a * sigmoid(b)
+    (ab.clone().narrow(2, 0, d), ab.narrow(2, d, d))
 }

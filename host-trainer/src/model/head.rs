@@ -17,6 +17,8 @@ use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
+use super::{Probe, Tap};
+
 /// Per-position outputs of the head, each `[batch, time]`.
 #[derive(Clone, Debug)]
 pub struct HeadOutput {
@@ -68,10 +70,18 @@ impl CalibrationHead {
     }
 
     /// Applies the head with device `dev`'s correction to fused features `z: [batch, time, d]`.
-    pub fn forward(&self, z: Tensor<3>, eta: &DeviceCorrection, dev: usize) -> HeadOutput {
+    pub fn forward(
+        &self,
+        z: Tensor<3>,
+        eta: &DeviceCorrection,
+        dev: usize,
+        probe: &mut dyn Probe,
+    ) -> HeadOutput {
         let [b, t, _] = z.dims();
         let g = self.value.forward(z.clone()).reshape([b, t]);
-        let hidden = self.residual_in.forward(z.clone()).tanh();
+        let pre = self.residual_in.forward(z.clone());
+        probe.record(Tap::ResidualHidden, &pre);
+        let hidden = pre.tanh();
         let r = self.residual_out.forward(hidden).reshape([b, t]);
         let delta = self.drift.forward(z).reshape([b, t]);
         let alpha = eta.alpha.val().narrow(0, dev, 1).reshape([1, 1]);

@@ -24,6 +24,62 @@ pub use config::{BlockConfig, BranchConfig, ModelConfig, Preset};
 use fusion::GatedFusion;
 use head::{CalibrationHead, DeviceCorrection};
 
+/// A quantization point of the network, named for the export tool's calibration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Tap {
+    /// Depthwise convolution output of CNN stream `i`.
+    Depthwise(usize),
+    /// Pointwise output of stream `i` (before its layer norm).
+    Pointwise(usize),
+    /// Gate input `a` (first half) of stream `i`, after the layer norm.
+    StreamA(usize),
+    /// Gate input `b` of stream `i`.
+    StreamB(usize),
+    /// Gate output of stream `i`.
+    StreamGate(usize),
+    /// The local CNN vector (input of the first block).
+    Local,
+    /// Query of block `i`.
+    Query(usize),
+    /// Key of block `i`.
+    Key(usize),
+    /// Value of block `i`.
+    Value(usize),
+    /// Attention output projection of block `i`.
+    AttnOut(usize),
+    /// Residual stream after attention of block `i`.
+    AfterAttn(usize),
+    /// Feed-forward gate input `a` of block `i`.
+    FfA(usize),
+    /// Feed-forward gate input `b` of block `i`.
+    FfB(usize),
+    /// Feed-forward gate output of block `i`.
+    FfGate(usize),
+    /// Feed-forward output of block `i`.
+    FfOut(usize),
+    /// Output of block `i`.
+    Block(usize),
+    /// Fusion gate logits.
+    FusionLogits,
+    /// Fused feature `z`.
+    Fused,
+    /// Residual head hidden layer, before `tanh`.
+    ResidualHidden,
+}
+
+/// Sees intermediate tensors of a forward pass (the export tool records their ranges).
+pub trait Probe {
+    /// Called with every tapped tensor, `[batch, time, width]`.
+    fn record(&mut self, tap: Tap, t: &Tensor<3>);
+}
+
+/// A probe that records nothing (training and inference).
+pub struct NoProbe;
+
+impl Probe for NoProbe {
+    fn record(&mut self, _: Tap, _: &Tensor<3>) {}
+}
+
 /// What one forward pass yields at every position.
 #[derive(Clone, Debug)]
 pub struct ModelOutput {
@@ -107,19 +163,34 @@ impl PiLongNet {
     /// Forward pass over `x: [batch, len, channels]` whose first position has absolute sample
     /// index `start`, with device `dev`'s correction.
     pub fn forward(&self, x: Tensor<3>, start: i64, dev: usize) -> ModelOutput {
+        self.forward_probed(x, start, dev, &mut NoProbe)
+    }
+
+    /// [`Self::forward`], showing every [`Tap`] to `probe`.
+    pub fn forward_probed(
+        &self,
+        x: Tensor<3>,
+        start: i64,
+        dev: usize,
+        probe: &mut dyn Probe,
+    ) -> ModelOutput {
         let [_, len, _] = x.dims();
         let device = x.device();
-        let local = self.cnn.forward(x);
+        let local = self.cnn.forward(x, probe);
+        probe.record(Tap::Local, &local);
         let mut h = local.clone();
-        for (block, (keys, absent)) in self
+        for (i, (block, (keys, absent))) in self
             .blocks
             .iter()
             .zip(self.slot_tensors(start, len, &device))
+            .enumerate()
         {
-            h = block.forward(h, keys, absent);
+            h = block.forward(h, keys, absent, i, probe);
+            probe.record(Tap::Block(i), &h);
         }
-        let z = self.fusion.forward(h, local);
-        let out = self.head.forward(z.clone(), &self.eta, dev);
+        let z = self.fusion.forward(h, local, probe);
+        probe.record(Tap::Fused, &z);
+        let out = self.head.forward(z.clone(), &self.eta, dev, probe);
         ModelOutput {
             y: out.y,
             delta: out.delta,

@@ -88,13 +88,11 @@ impl Prepared {
         self.has_ref.is_empty()
     }
 
-    /// The model input of a data-pipeline chunk: `left_pad` zero rows, then the chunk's rows.
+    /// The model input of a data-pipeline chunk: its rows, flattened.
     pub fn chunk_input(&self, chunk: &crate::data::Chunk) -> Vec<f32> {
         let c = self.channels;
-        let mut out = vec![0.0f32; chunk.left_pad * c];
         let rows = chunk.input();
-        out.extend_from_slice(&self.inputs[rows.start * c..rows.end * c]);
-        out
+        self.inputs[rows.start * c..rows.end * c].to_vec()
     }
 
     /// Input rows `start..start + len` (negative or past-the-end rows are zeros), flattened.

@@ -1,6 +1,7 @@
 //! Inference over a range of a prepared line: cut into the data pipeline's causal chunks
-//! (full receptive field where history exists, zero padding at a file start or after a gap),
-//! so a row's prediction is what a streaming engine restarted at each gap computes for it.
+//! (full receptive field where history exists, the segment's own history at a file start or
+//! after a gap, indices counted from the segment start), so a row's prediction is what a
+//! streaming engine restarted at each gap computes for it.
 
 use burn::tensor::{Device, Tensor, TensorData};
 use std::ops::Range;
@@ -41,9 +42,9 @@ pub fn predict(
     let mut out = Predictions::default();
     for chunk in causal_chunks(range, &p.segments, rf, CHUNK_OUTPUTS) {
         let n = chunk.output.len();
-        let len = rf - 1 + n;
-        // Absolute index of the first (padded) input row: the dilation pattern needs it.
-        let start = chunk.context_start as i64 - chunk.left_pad as i64;
+        let len = chunk.input().len();
+        // Index of the first input row within its segment: the dilation pattern needs it.
+        let start = chunk.index_of_first();
         let window = p.chunk_input(&chunk);
         let run = |data: Vec<f32>| {
             let x = Tensor::<3>::from_data(TensorData::new(data, [1, len, c]), device);
@@ -63,7 +64,7 @@ pub fn predict(
         out.delta.extend(tail(base.delta, n));
         if keep_z {
             let d = model.config.d_model;
-            let z = base.z.narrow(1, rf - 1, n).reshape([n * d]);
+            let z = base.z.narrow(1, len - n, n).reshape([n * d]);
             out.z
                 .extend(z.into_data().try_to_vec::<f32>().unwrap_or_default());
         }

@@ -1,0 +1,646 @@
+//! The streaming engine: one sample in, one calibrated value out, in integers.
+//!
+//! Per sample the engine checks the reading (finite, in range, no time gap), quantizes it,
+//! and computes only the new position through every layer (DESIGN 5.3). What the new position
+//! needs from the past is held in fixed-size rings: the last `K` quantized inputs for the
+//! causal convolutions, and per attention block and branch the keys and values of the most
+//! recent positions whose index (counted from the engine's start) is a multiple of the
+//! branch's dilation — exactly the keys the float model's mask gives that position. Nothing
+//! else of the past is kept, so a step costs the same whatever the receptive field.
+//!
+//! The per-position computation ([`evaluate`]) reads the past through the [`History`] trait;
+//! the engine's rings are one implementation, and the tests check it bit for bit against a
+//! plain full-history one. Before the first `receptive_field` samples the output is computed
+//! from the history there is (zeros for the convolutions, no keys for attention: what the
+//! float model does at a series start) and flagged as warming up.
+
+use crate::alarm::{AlarmState, Alarms, Confidence, Scores};
+use crate::blob::{self, BlobError, Dims};
+use crate::fixed;
+use crate::lut;
+use crate::model::{Block, Capacity, MAX_BRANCHES, Model, SCORE_FRAC_BITS};
+use crate::quant::{NORM_FRAC_BITS, normalize, saturate_i16};
+
+/// Why a reading was refused. The engine's state is unchanged by a refused reading, except
+/// after a [`InputError::Gap`], where it has restarted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum InputError {
+    /// The sample has another number of channels than the model.
+    WrongChannelCount {
+        /// Channels the model reads.
+        expected: usize,
+        /// Channels given.
+        found: usize,
+    },
+    /// A channel is NaN or infinite.
+    NotFinite {
+        /// Which channel.
+        channel: usize,
+    },
+    /// A channel is outside the range the model was calibrated for.
+    OutOfRange {
+        /// Which channel.
+        channel: usize,
+    },
+    /// The time did not advance.
+    TimeNotIncreasing {
+        /// Time of the previous sample, ms.
+        last_ms: u64,
+        /// Time given, ms.
+        found_ms: u64,
+    },
+    /// More than 1.5 sampling intervals since the previous sample. The engine has restarted
+    /// (warm-up again); the sample was not used: push it again to begin the new segment.
+    Gap {
+        /// Time of the previous sample, ms.
+        last_ms: u64,
+        /// Time given, ms.
+        found_ms: u64,
+    },
+}
+
+/// What one accepted sample yields.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Output {
+    /// Calibrated value, Q16.16 engineering units.
+    pub value_q16: i32,
+    /// Drift state, Q16.16 normalised units.
+    pub delta_q16: i32,
+    /// How far the value can be trusted.
+    pub confidence: Confidence,
+    /// Alarms currently raised.
+    pub alarms: Alarms,
+    /// A new reference measurement is needed (an alarm is raised).
+    pub request_reference: bool,
+    /// The residual scores of this sample.
+    pub scores: Scores,
+}
+
+impl Output {
+    /// The calibrated value in engineering units.
+    pub fn value(&self) -> f32 {
+        fixed::from_q16(self.value_q16)
+    }
+}
+
+/// The past as one position's computation sees it.
+pub trait History {
+    /// Quantized input `age` samples ago (`age >= 1`), zeros before the start.
+    fn input(&self, age: usize) -> &[i16];
+    /// Key and value of block `block`'s slot `slot` (1-based: slot 0 is the position
+    /// itself) for the current position, or `None` when that key does not exist.
+    fn key_value(&self, block: usize, slot: usize) -> Option<(&[i16], &[i16])>;
+}
+
+/// Everything one position yields: its outputs, and what it leaves for later positions.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Position<const D: usize, const B: usize> {
+    /// Key of every block at this position.
+    pub keys: [[i16; D]; B],
+    /// Value of every block at this position.
+    pub values: [[i16; D]; B],
+    /// Fused feature.
+    pub z: [i16; D],
+    /// Calibrated value, Q16.16 engineering units.
+    pub value_q16: i32,
+    /// Drift state, Q16.16 normalised units.
+    pub delta_q16: i32,
+}
+
+impl<const D: usize, const B: usize> Position<D, B> {
+    /// An all-zero position.
+    pub const fn new() -> Self {
+        Position {
+            keys: [[0; D]; B],
+            values: [[0; D]; B],
+            z: [0; D],
+            value_q16: 0,
+            delta_q16: 0,
+        }
+    }
+}
+
+impl<const D: usize, const B: usize> Default for Position<D, B> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Computes one position from its quantized input `x` and the past. `CW` bounds the CNN's
+/// concatenated width; the model must have passed [`Model::check`] with these capacities.
+pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, const S: usize>(
+    model: &Model<'_>,
+    history: &H,
+    x: &[i16],
+    out: &mut Position<D, B>,
+) {
+    let c = model.channels();
+    let d = model.d_model().min(D);
+    // CNN streams into one concatenation (each part keeps its own scale; the projection's
+    // columns carry the ratios).
+    let mut cat = [0i16; CW];
+    let mut at = 0usize;
+    for s in &model.streams {
+        let k = usize::from(s.depthwise.taps);
+        let mut dw = [0i16; CW];
+        for (ch, o) in dw.iter_mut().enumerate().take(c) {
+            *o = s.depthwise.channel(ch, |j| {
+                let age = k - 1 - j;
+                if age == 0 {
+                    x.get(ch).copied().unwrap_or(0)
+                } else {
+                    history.input(age).get(ch).copied().unwrap_or(0)
+                }
+            });
+        }
+        let two_w = s.pointwise.rows().min(CW);
+        let w = two_w / 2;
+        let mut pw = [0i16; CW];
+        s.pointwise.rows_into(0, &[&dw[..c]], &mut pw[..two_w]);
+        let mut nrm = [0i16; CW];
+        normalize(&pw[..two_w], s.norm_eps, &mut nrm[..two_w]);
+        let mut ab = [0i16; CW];
+        s.affine.affine(&nrm[..two_w], &mut ab[..two_w]);
+        let end = (at + w).min(CW);
+        s.gate.apply(&ab[..w], &ab[w..two_w], &mut cat[at..end]);
+        at = end;
+    }
+    let mut h = [0i16; D];
+    model.project.rows_into(0, &[&cat[..at]], &mut h[..d]);
+    let local = h;
+    for (l, block) in model.blocks.iter().enumerate().take(B) {
+        attention_block::<H, D, B, S>(model, block, l, history, &mut h, out);
+    }
+    // Fusion.
+    let f = &model.fusion;
+    let mut logits = [0i16; D];
+    f.gate
+        .rows_into(0, &[&h[..d], &local[..d]], &mut logits[..d]);
+    for i in 0..d {
+        let g = i64::from(f.sigmoid.at(logits[i]));
+        let long = f.long.apply(g * i64::from(h[i]));
+        let loc = f.local.apply((32768 - g) * i64::from(local[i]));
+        out.z[i] = saturate_i16(long.saturating_add(loc));
+    }
+    // Heads.
+    let hd = &model.head;
+    let z = &out.z[..d];
+    let value = hd.value.row_i32(0, &[z]);
+    let hidden = hd.residual_in.rows().min(D);
+    let mut hid = [0i16; D];
+    hd.residual_in.rows_into(0, &[z], &mut hid[..hidden]);
+    for v in hid.iter_mut().take(hidden) {
+        *v = hd.tanh.at(*v);
+    }
+    let residual = hd.residual_out.row_i32(0, &[&hid[..hidden]]);
+    let delta = hd.drift.row_i32(0, &[z]);
+    out.delta_q16 = delta;
+    out.value_q16 = hd
+        .value_offset_q16
+        .saturating_add(value)
+        .saturating_add(residual)
+        .saturating_add(hd.drift_to_value.apply(i64::from(delta)));
+}
+
+/// One attention block at the current position: `h` is its input and becomes its output;
+/// the position's key and value are left in `out`.
+fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
+    model: &Model<'_>,
+    block: &Block<'_>,
+    l: usize,
+    history: &H,
+    h: &mut [i16; D],
+    out: &mut Position<D, B>,
+) {
+    let d = model.d_model().min(D);
+    let mut n = [0i16; D];
+    normalize(&h[..d], block.norm_eps, &mut n[..d]);
+    let mut q = [0i16; D];
+    block.qkv.rows_into(0, &[&n[..d]], &mut q[..d]);
+    let (Some(k_now), Some(v_now)) = (out.keys.get_mut(l), out.values.get_mut(l)) else {
+        return;
+    };
+    block.qkv.rows_into(d, &[&n[..d]], &mut k_now[..d]);
+    block.qkv.rows_into(2 * d, &[&n[..d]], &mut v_now[..d]);
+    let (k_now, v_now) = (&*k_now, &*v_now);
+    let heads = usize::from(block.heads).max(1);
+    let dh = d / heads;
+    let slots = block.slots();
+    let mut o = [0i16; D];
+    // Slot 0 is the position itself; present slots are gathered first, so the softmax sees
+    // only keys that exist.
+    let mut scores = [0i32; S];
+    let mut probs = [0i16; S];
+    let mut which = [0usize; S];
+    for head in 0..heads {
+        let span = head * dh..(head + 1) * dh;
+        let qh = &q[span.clone()];
+        let mut m = 0usize;
+        for slot in 0..slots.min(S) {
+            let kv = if slot == 0 {
+                Some((k_now.as_slice(), v_now.as_slice()))
+            } else {
+                history.key_value(l, slot)
+            };
+            let Some((k, _)) = kv else { continue };
+            let dot: i64 = qh
+                .iter()
+                .zip(k.get(span.clone()).unwrap_or(&[]))
+                .map(|(&a, &b)| i64::from(a) * i64::from(b))
+                .sum();
+            scores[m] = block
+                .score
+                .apply(dot)
+                .saturating_add(block.slot_bias.get(head * slots + slot));
+            which[m] = slot;
+            m += 1;
+        }
+        lut::softmax_q15_with(
+            &scores[..m],
+            model.to_exp,
+            |x| model.exp.at(x),
+            &mut probs[..m],
+        );
+        let mut acc = [0i64; D];
+        for (&p, &slot) in probs[..m].iter().zip(&which[..m]) {
+            let kv = if slot == 0 {
+                Some((k_now.as_slice(), v_now.as_slice()))
+            } else {
+                history.key_value(l, slot)
+            };
+            let Some((_, v)) = kv else { continue };
+            for (a, &vi) in acc[..dh].iter_mut().zip(v.get(span.clone()).unwrap_or(&[])) {
+                *a += i64::from(p) * i64::from(vi);
+            }
+        }
+        for (oi, &a) in o[span].iter_mut().zip(&acc[..dh]) {
+            *oi = saturate_i16(((a + (1 << 14)) >> 15) as i32);
+        }
+    }
+    let mut ao = [0i16; D];
+    block.out.rows_into(0, &[&o[..d]], &mut ao[..d]);
+    let mut x1 = [0i16; D];
+    block.add_attn.apply(&h[..d], &ao[..d], &mut x1[..d]);
+    let mut n2 = [0i16; D];
+    normalize(&x1[..d], block.ff_eps, &mut n2[..d]);
+    let mut a = [0i16; D];
+    let mut b = [0i16; D];
+    block.ff_in.rows_into(0, &[&n2[..d]], &mut a[..d]);
+    block.ff_in.rows_into(d, &[&n2[..d]], &mut b[..d]);
+    let mut g = [0i16; D];
+    block.ff_gate.apply(&a[..d], &b[..d], &mut g[..d]);
+    let mut fo = [0i16; D];
+    block.ff_out.rows_into(0, &[&g[..d]], &mut fo[..d]);
+    block.add_ff.apply(&x1[..d], &fo[..d], &mut h[..d]);
+}
+
+/// The streaming engine over a loaded model, with compile-time capacities: `C` input
+/// channels, hidden width `D`, CNN concatenation `CW`, kernel ring `K`, `B` attention
+/// blocks, `S` key slots per block (self included).
+pub struct Engine<
+    'a,
+    const C: usize,
+    const D: usize,
+    const CW: usize,
+    const K: usize,
+    const B: usize,
+    const S: usize,
+> {
+    model: Model<'a>,
+    state: State<C, D, K, B, S>,
+    /// Lowest common multiple of the dilations: the key pattern's period.
+    period: u32,
+    receptive_field: u32,
+}
+
+/// Everything the engine keeps between samples.
+#[derive(Clone)]
+struct State<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize> {
+    inputs: [[i16; C]; K],
+    input_head: usize,
+    keys: [[[i16; D]; S]; B],
+    values: [[[i16; D]; S]; B],
+    /// Ring position of each branch's newest entry.
+    branch_head: [[u16; MAX_BRANCHES]; B],
+    /// Samples since the start (saturating).
+    count: u32,
+    /// Sample index since the start, modulo the period.
+    phase: u32,
+    last_ms: Option<u64>,
+    /// Drift state and quantized temperature of the previous sample.
+    previous: Option<(i32, i16)>,
+    alarms: AlarmState,
+}
+
+impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
+    State<C, D, K, B, S>
+{
+    const fn new() -> Self {
+        State {
+            inputs: [[0; C]; K],
+            input_head: 0,
+            keys: [[[0; D]; S]; B],
+            values: [[[0; D]; S]; B],
+            branch_head: [[0; MAX_BRANCHES]; B],
+            count: 0,
+            phase: 0,
+            last_ms: None,
+            previous: None,
+            alarms: AlarmState::new(),
+        }
+    }
+}
+
+/// The engine's rings seen as the past of the next position.
+struct Rings<'s, 'm, const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
+{
+    state: &'s State<C, D, K, B, S>,
+    model: &'s Model<'m>,
+    period: u32,
+}
+
+impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize> History
+    for Rings<'_, '_, C, D, K, B, S>
+{
+    fn input(&self, age: usize) -> &[i16] {
+        if age == 0 || age > K || age as u32 > self.state.count {
+            return &[];
+        }
+        let i = (self.state.input_head + K - (age - 1)) % K;
+        &self.state.inputs[i]
+    }
+
+    fn key_value(&self, block: usize, slot: usize) -> Option<(&[i16], &[i16])> {
+        let b = self.model.blocks.get(block)?;
+        let t = self.state.phase as i64;
+        let p = i64::from(self.period);
+        // Find the branch and key index of `slot` (slots are numbered branch by branch).
+        let mut base = 1usize;
+        let mut offset = 0usize;
+        for (bi, br) in b.branches.iter().enumerate() {
+            let n = usize::from(br.keys);
+            if slot < base + n {
+                let j = (slot - base) as i64;
+                let r = i64::from(br.dilation);
+                // Age of the key: the newest multiple of r before t, then j further back.
+                let age = 1 + (t + p - 1).rem_euclid(r) + j * r;
+                if age > i64::from(self.state.count) {
+                    return None;
+                }
+                // A key an earlier branch already holds is that branch's, not this one's.
+                let owned = b.branches.iter().take(bi).any(|e| {
+                    let re = i64::from(e.dilation);
+                    let newest_age = 1 + (t + p - 1).rem_euclid(re);
+                    (t - age).rem_euclid(re) == 0 && (age - newest_age) / re < i64::from(e.keys)
+                });
+                if owned {
+                    return None;
+                }
+                let head = usize::from(self.state.branch_head.get(block)?.get(bi).copied()?);
+                let entry = offset + (head + n - j as usize) % n;
+                let k = self.state.keys.get(block)?.get(entry)?;
+                let v = self.state.values.get(block)?.get(entry)?;
+                return Some((k.as_slice(), v.as_slice()));
+            }
+            base += n;
+            offset += n;
+        }
+        None
+    }
+}
+
+impl<
+    'a,
+    const C: usize,
+    const D: usize,
+    const CW: usize,
+    const K: usize,
+    const B: usize,
+    const S: usize,
+> Engine<'a, C, D, CW, K, B, S>
+{
+    /// The capacities this engine type was built with.
+    pub const CAPACITY: Capacity = Capacity {
+        dims: Dims {
+            channels: C as u16,
+            cnn_width: CW as u16,
+            kernel_max: K as u16,
+            d_model: D as u16,
+            heads: D as u16,
+            blocks: B as u16,
+            max_slots: S as u16,
+            window: u16::MAX,
+        },
+        concat: CW as u16,
+    };
+
+    /// Opens and checks a blob (header, CRCs, capacities, every shape) and starts an engine
+    /// on it. The weights stay in `bytes`.
+    pub fn load(bytes: &'a [u8]) -> Result<Self, BlobError> {
+        let blob = blob::open(bytes, &Self::CAPACITY.dims)?;
+        let model: Model<'a> = blob.decode()?;
+        model.check(&blob.dims, &Self::CAPACITY)?;
+        let mut period: u64 = 1;
+        for br in model.blocks.iter().flat_map(|b| b.branches.iter()) {
+            let r = u64::from(br.dilation);
+            period = period / gcd(period, r) * r;
+            if period > u64::from(u16::MAX) {
+                return Err(BlobError::Inconsistent);
+            }
+        }
+        Ok(Engine {
+            receptive_field: model.receptive_field() as u32,
+            model,
+            state: State::new(),
+            period: period as u32,
+        })
+    }
+
+    /// The loaded model.
+    pub fn model(&self) -> &Model<'a> {
+        &self.model
+    }
+
+    /// Samples until the output is no longer warming up.
+    pub fn receptive_field(&self) -> usize {
+        self.receptive_field as usize
+    }
+
+    /// Forgets the past (as after a gap): the next sample starts a new warm-up.
+    pub fn reset(&mut self) {
+        self.state = State::new();
+    }
+
+    /// Checks and quantizes a reading.
+    fn quantize(&self, values: &[f32]) -> Result<[i16; C], InputError> {
+        let input = &self.model.input;
+        let n = self.model.channels();
+        if values.len() != n {
+            return Err(InputError::WrongChannelCount {
+                expected: n,
+                found: values.len(),
+            });
+        }
+        let mut x = [0i16; C];
+        for (ch, (&v, o)) in values.iter().zip(x.iter_mut()).enumerate() {
+            let q = fixed::to_q16(v).ok_or(InputError::NotFinite { channel: ch })?;
+            let dev = i64::from(q) - i64::from(input.mean_q16.get(ch));
+            let scaled = input.scale.get(ch).apply(dev);
+            if scaled.unsigned_abs() > u32::from(input.limit.unsigned_abs()) {
+                return Err(InputError::OutOfRange { channel: ch });
+            }
+            *o = scaled as i16;
+        }
+        Ok(x)
+    }
+
+    fn rings(&self) -> Rings<'_, 'a, C, D, K, B, S> {
+        Rings {
+            state: &self.state,
+            model: &self.model,
+            period: self.period,
+        }
+    }
+
+    /// Feeds one reading taken at `time_ms`: checks it, computes the new position, updates
+    /// the rings and the alarms.
+    pub fn push(&mut self, time_ms: u64, values: &[f32]) -> Result<Output, InputError> {
+        if let Some(last_ms) = self.state.last_ms {
+            if time_ms <= last_ms {
+                return Err(InputError::TimeNotIncreasing {
+                    last_ms,
+                    found_ms: time_ms,
+                });
+            }
+            if (time_ms - last_ms).saturating_mul(2) > u64::from(self.model.input.dt_ms) * 3 {
+                self.reset();
+                return Err(InputError::Gap {
+                    last_ms,
+                    found_ms: time_ms,
+                });
+            }
+        }
+        let x = self.quantize(values)?;
+        let mut now = Position::<D, B>::new();
+        evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &x, &mut now);
+        let scores = self.scores(&x, &now);
+        self.commit(time_ms, &x, &now);
+        let m = &self.model.monitors;
+        let warm = self.state.count >= self.receptive_field;
+        let over = if warm {
+            scores.over(m)
+        } else {
+            crate::alarm::Alarms::none()
+        };
+        let alarms = self.state.alarms.update(over, m.raise_after, m.clear_after);
+        let confidence = if !warm {
+            Confidence::WarmingUp
+        } else if !alarms.is_empty() {
+            Confidence::Untrusted
+        } else if !over.is_empty() {
+            Confidence::Degraded
+        } else {
+            Confidence::Ok
+        };
+        Ok(Output {
+            value_q16: now.value_q16,
+            delta_q16: now.delta_q16,
+            confidence,
+            alarms,
+            request_reference: !alarms.is_empty(),
+            scores,
+        })
+    }
+
+    /// The residual scores of position `now` (input `x`): the relaxation residual against
+    /// the previous sample, the probe with the principal reading nudged (evaluated without
+    /// touching the rings), the distance to the nearest stratum.
+    fn scores(&self, x: &[i16; C], now: &Position<D, B>) -> Scores {
+        let input = &self.model.input;
+        let physics = &self.model.physics;
+        let temp = x.get(usize::from(input.temperature)).copied().unwrap_or(0);
+        let relax_q16 = match self.state.previous {
+            Some((prev_delta, prev_temp)) => {
+                let decayed = (i64::from(physics.decay_q31) * i64::from(prev_delta)) >> 31;
+                let coupling =
+                    ((i64::from(temp) - i64::from(prev_temp)) * i64::from(physics.kappa_q24)) >> 24;
+                let r = i64::from(now.delta_q16) - decayed - coupling;
+                r.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+            }
+            None => 0,
+        };
+        let mut nudged = *x;
+        if let Some(p) = nudged.first_mut() {
+            *p = p.saturating_add(input.nudge);
+        }
+        let mut probe = Position::<D, B>::new();
+        evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &nudged, &mut probe);
+        let change = i64::from(probe.value_q16) - i64::from(now.value_q16);
+        let m = &self.model.monitors;
+        let sensitivity_q16 = m.sensitivity_scale.apply(change);
+        let d = self.model.d_model();
+        let ood_sq = (0..self.model.centroids())
+            .map(|c| {
+                now.z
+                    .iter()
+                    .take(d)
+                    .enumerate()
+                    .map(|(i, &z)| {
+                        let e = i64::from(z) - i64::from(m.centroids.get(c * d + i));
+                        (e * e) as u64
+                    })
+                    .fold(0u64, u64::saturating_add)
+            })
+            .min()
+            .unwrap_or(0);
+        Scores {
+            relax_q16,
+            sensitivity_q16,
+            ood_sq,
+        }
+    }
+
+    /// Makes position `now` part of the past.
+    fn commit(&mut self, time_ms: u64, x: &[i16; C], now: &Position<D, B>) {
+        let st = &mut self.state;
+        st.input_head = (st.input_head + 1) % K;
+        st.inputs[st.input_head] = *x;
+        for (l, block) in self.model.blocks.iter().enumerate().take(B) {
+            let mut offset = 0usize;
+            for (bi, br) in block.branches.iter().enumerate() {
+                let n = usize::from(br.keys);
+                if st.phase % u32::from(br.dilation) == 0 {
+                    let head = (usize::from(st.branch_head[l][bi]) + 1) % n;
+                    st.branch_head[l][bi] = head as u16;
+                    if let (Some(k), Some(v)) = (
+                        st.keys[l].get_mut(offset + head),
+                        st.values[l].get_mut(offset + head),
+                    ) {
+                        *k = now.keys[l];
+                        *v = now.values[l];
+                    }
+                }
+                offset += n;
+            }
+        }
+        st.count = st.count.saturating_add(1);
+        st.phase = (st.phase + 1) % self.period;
+        st.last_ms = Some(time_ms);
+        let temp = x
+            .get(usize::from(self.model.input.temperature))
+            .copied()
+            .unwrap_or(0);
+        st.previous = Some((now.delta_q16, temp));
+    }
+}
+
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+/// The Q-format of the layer-norm standardisation, re-exported for the export tool.
+pub const NORM_Q: u32 = NORM_FRAC_BITS;
+/// The Q-format of attention scores, re-exported for the export tool.
+pub const SCORE_Q: u32 = SCORE_FRAC_BITS;

@@ -1,0 +1,440 @@
+//! The blob payload: the quantized PI-LongNet-CNN with everything the engine and the alarms
+//! need, borrowed from the blob bytes.
+//!
+//! The structure mirrors the float model (`host-trainer/src/model`): input normalisation,
+//! CNN streams, projection, dilated attention blocks, gated fusion, calibration and drift
+//! heads; then the device's physics constants and the alarm statistics. Layer norms are
+//! split into an integer standardisation (in Q11, see [`crate::quant::normalize`]) and, where
+//! a linear layer follows, `gamma` and `beta` folded into that layer at export. [`Model::check`]
+//! verifies every shape once at load time, so inference never meets an inconsistent array.
+
+use serde::{Deserialize, Serialize};
+
+use crate::blob::{BlobError, Dims};
+use crate::layers::{Add, Gate, I16s, I32s, Linear, Mults, PerChannel, Table};
+use crate::quant::Multiplier;
+
+/// Most CNN streams a blob may have.
+pub const MAX_STREAMS: usize = 4;
+/// Most attention blocks a blob may have.
+pub const MAX_BLOCKS: usize = 8;
+/// Most branches per attention block.
+pub const MAX_BRANCHES: usize = 4;
+/// Most strata centroids.
+pub const MAX_CENTROIDS: usize = 16;
+/// Fractional bits of attention scores (and slot biases) before the softmax.
+pub const SCORE_FRAC_BITS: u32 = 12;
+
+/// Turning raw readings into the network's int16 inputs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Input<'a> {
+    /// Sampling interval, milliseconds (a step over 1.5 of it is a gap).
+    pub dt_ms: u32,
+    /// Channel means in Q16.16 engineering units.
+    #[serde(borrow)]
+    pub mean_q16: I32s<'a>,
+    /// Per channel: from Q16.16 deviation to the int16 input scale (`1 / (std 2^16 s_in)`).
+    #[serde(borrow)]
+    pub scale: Mults<'a>,
+    /// Largest accepted magnitude of a quantized input; beyond it the reading is refused.
+    pub limit: i16,
+    /// The temperature channel (for the relaxation residual).
+    pub temperature: u16,
+    /// The monotonicity probe's nudge of the principal channel (channel 0), int16 units.
+    pub nudge: i16,
+}
+
+/// One CNN stream: depthwise causal convolution, pointwise mixing, layer norm, gate.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Stream<'a> {
+    /// Depthwise convolution over the input channels.
+    #[serde(borrow)]
+    pub depthwise: PerChannel<'a>,
+    /// Pointwise mixing to `2 w`.
+    #[serde(borrow)]
+    pub pointwise: Linear<'a>,
+    /// Layer-norm epsilon in squared units of the pointwise output.
+    pub norm_eps: u64,
+    /// Layer-norm `gamma`, `beta` (from Q11).
+    #[serde(borrow)]
+    pub affine: PerChannel<'a>,
+    /// `a * sigmoid(b)` over the two halves.
+    #[serde(borrow)]
+    pub gate: Gate<'a>,
+}
+
+/// One dilated-attention branch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Branch {
+    /// Past keys held (`span / dilation`).
+    pub keys: u16,
+    /// Stride between keys.
+    pub dilation: u16,
+}
+
+/// One attention block (pre-norm attention, then pre-norm gated feed-forward).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Block<'a> {
+    /// Branches, near before far.
+    pub branches: heapless::Vec<Branch, MAX_BRANCHES>,
+    /// Attention heads.
+    pub heads: u16,
+    /// Layer-norm epsilon before attention, squared units of the block input.
+    pub norm_eps: u64,
+    /// Query, key and value projection (rows `0..d`, `d..2d`, `2d..3d`), `gamma`/`beta` folded.
+    #[serde(borrow)]
+    pub qkv: Linear<'a>,
+    /// From `q . k` to scores in Q12, `1 / sqrt(d_head)` included.
+    pub score: Multiplier,
+    /// Learned score bias per head and slot, Q12, `[heads, slots]`.
+    #[serde(borrow)]
+    pub slot_bias: I32s<'a>,
+    /// Output projection.
+    #[serde(borrow)]
+    pub out: Linear<'a>,
+    /// Residual sum after attention.
+    pub add_attn: Add,
+    /// Layer-norm epsilon before the feed-forward part.
+    pub ff_eps: u64,
+    /// Feed-forward input to `[a, b]`, `gamma`/`beta` folded.
+    #[serde(borrow)]
+    pub ff_in: Linear<'a>,
+    /// `a * sigmoid(b)`.
+    #[serde(borrow)]
+    pub ff_gate: Gate<'a>,
+    /// Feed-forward output.
+    #[serde(borrow)]
+    pub ff_out: Linear<'a>,
+    /// Residual sum after the feed-forward part.
+    pub add_ff: Add,
+}
+
+impl Block<'_> {
+    /// Key slots: self plus every branch's keys.
+    pub fn slots(&self) -> usize {
+        1 + self.keys()
+    }
+    /// Past keys over all branches.
+    pub fn keys(&self) -> usize {
+        self.branches.iter().map(|b| usize::from(b.keys)).sum()
+    }
+    /// Samples the block looks back.
+    pub fn reach(&self) -> usize {
+        self.branches
+            .iter()
+            .map(|b| usize::from(b.keys) * usize::from(b.dilation))
+            .max()
+            .unwrap_or(0)
+    }
+}
+
+/// Gated fusion of the long-context vector with the local one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Fusion<'a> {
+    /// Gate logits from `[long, local]`.
+    #[serde(borrow)]
+    pub gate: Linear<'a>,
+    /// Sigmoid over the logits' scale, Q15.
+    #[serde(borrow)]
+    pub sigmoid: Table<'a>,
+    /// `s_long / 2^15 / s_z`.
+    pub long: Multiplier,
+    /// `s_local / 2^15 / s_z`.
+    pub local: Multiplier,
+}
+
+/// Calibration head, residual head and drift head, in fixed point at the output.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Head<'a> {
+    /// `alpha_d g(z) + beta_d`, to Q16.16 engineering units (reference scale folded).
+    #[serde(borrow)]
+    pub value: Linear<'a>,
+    /// Residual head hidden layer.
+    #[serde(borrow)]
+    pub residual_in: Linear<'a>,
+    /// `tanh` over the hidden layer's scale, Q15.
+    #[serde(borrow)]
+    pub tanh: Table<'a>,
+    /// Residual head output, to Q16.16 engineering units.
+    #[serde(borrow)]
+    pub residual_out: Linear<'a>,
+    /// Drift state, Q16.16 normalised units.
+    #[serde(borrow)]
+    pub drift: Linear<'a>,
+    /// From the drift state to engineering units (the reference standard deviation).
+    pub drift_to_value: Multiplier,
+    /// Reference mean, Q16.16 engineering units.
+    pub value_offset_q16: i32,
+}
+
+/// The device's relaxation constants for the drift residual
+/// `delta_t - a delta_{t-1} - kappa (T_t - T_{t-1})` (Q16.16 normalised units).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Physics {
+    /// `exp(-dt / tau_d)` in Q31.
+    pub decay_q31: i32,
+    /// `kappa_d` times the temperature input scale, times `2^16`, in Q24.
+    pub kappa_q24: i32,
+}
+
+/// Thresholds and persistence of the residual alarms, and the strata centroids.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Monitors<'a> {
+    /// Relaxation residual magnitude above which the score counts (Q16.16 normalised).
+    pub relax_q16: i32,
+    /// Sensitivity to the principal reading below which the probe counts (Q16.16).
+    pub sensitivity_min_q16: i32,
+    /// From a change of the output (Q16.16 engineering) under the nudge to sensitivity (Q16.16).
+    pub sensitivity_scale: Multiplier,
+    /// Squared distance to the nearest centroid above which the score counts (fused units²).
+    pub ood_sq: u64,
+    /// Consecutive samples over threshold that raise an alarm.
+    pub raise_after: u16,
+    /// Consecutive samples under threshold that clear it.
+    pub clear_after: u16,
+    /// Centroids of the training strata in the fused feature's int16 scale, `[n, d]`.
+    #[serde(borrow)]
+    pub centroids: I16s<'a>,
+}
+
+/// The whole payload.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Model<'a> {
+    /// Input normalisation and range.
+    #[serde(borrow)]
+    pub input: Input<'a>,
+    /// CNN streams.
+    #[serde(borrow)]
+    pub streams: heapless::Vec<Stream<'a>, MAX_STREAMS>,
+    /// Projection of the concatenated streams to `d`.
+    #[serde(borrow)]
+    pub project: Linear<'a>,
+    /// Attention blocks.
+    #[serde(borrow)]
+    pub blocks: heapless::Vec<Block<'a>, MAX_BLOCKS>,
+    /// Gated fusion.
+    #[serde(borrow)]
+    pub fusion: Fusion<'a>,
+    /// Output heads.
+    #[serde(borrow)]
+    pub head: Head<'a>,
+    /// Exponential over `[-16, 0]` for the softmax, Q15.
+    #[serde(borrow)]
+    pub exp: Table<'a>,
+    /// From a Q12 score difference to the exponential table's input.
+    pub to_exp: Multiplier,
+    /// Drift-residual constants.
+    pub physics: Physics,
+    /// Alarm statistics.
+    #[serde(borrow)]
+    pub monitors: Monitors<'a>,
+}
+
+/// An engine's compile-time capacities, beyond those in the blob header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Capacity {
+    /// Header dimensions.
+    pub dims: Dims,
+    /// Concatenated width of all CNN streams (and the pointwise width `2 w`).
+    pub concat: u16,
+}
+
+fn over(dimension: &'static str, found: usize, capacity: u16) -> Result<(), BlobError> {
+    if found > usize::from(capacity) {
+        return Err(BlobError::OverCapacity {
+            dimension,
+            found: found.min(usize::from(u16::MAX)) as u16,
+            capacity,
+        });
+    }
+    Ok(())
+}
+
+fn ensure(ok: bool) -> Result<(), BlobError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(BlobError::Inconsistent)
+    }
+}
+
+impl Model<'_> {
+    /// Input channels.
+    pub fn channels(&self) -> usize {
+        self.input.mean_q16.len()
+    }
+    /// Hidden width.
+    pub fn d_model(&self) -> usize {
+        self.project.rows()
+    }
+    /// Largest CNN kernel.
+    pub fn kernel_max(&self) -> usize {
+        self.streams
+            .iter()
+            .map(|s| usize::from(s.depthwise.taps))
+            .max()
+            .unwrap_or(1)
+    }
+    /// Samples of history one output depends on, itself included.
+    pub fn receptive_field(&self) -> usize {
+        self.kernel_max() + self.blocks.iter().map(Block::reach).sum::<usize>()
+    }
+    /// Concatenated CNN width.
+    pub fn concat_width(&self) -> usize {
+        self.streams.iter().map(|s| s.pointwise.rows() / 2).sum()
+    }
+    /// Number of strata centroids.
+    pub fn centroids(&self) -> usize {
+        let d = self.d_model();
+        if d == 0 {
+            0
+        } else {
+            self.monitors.centroids.len() / d
+        }
+    }
+
+    /// The header dimensions this payload implies.
+    pub fn dims(&self) -> Dims {
+        let sat = |v: usize| v.min(usize::from(u16::MAX)) as u16;
+        Dims {
+            channels: sat(self.channels()),
+            cnn_width: sat(self.streams.first().map_or(0, |s| s.pointwise.rows() / 2)),
+            kernel_max: sat(self.kernel_max()),
+            d_model: sat(self.d_model()),
+            heads: sat(self
+                .blocks
+                .iter()
+                .map(|b| usize::from(b.heads))
+                .max()
+                .unwrap_or(0)),
+            blocks: sat(self.blocks.len()),
+            max_slots: sat(self.blocks.iter().map(Block::slots).max().unwrap_or(0)),
+            window: sat(self.receptive_field()),
+        }
+    }
+
+    /// Checks every shape against the header and the engine's capacities.
+    pub fn check(&self, header: &Dims, cap: &Capacity) -> Result<(), BlobError> {
+        ensure(self.dims() == *header)?;
+        if let Some((dimension, found, capacity)) = header.exceeding(&cap.dims) {
+            return Err(BlobError::OverCapacity {
+                dimension,
+                found,
+                capacity,
+            });
+        }
+        let c = self.channels();
+        let d = self.d_model();
+        over("concat", self.concat_width(), cap.concat)?;
+        over(
+            "residual_hidden",
+            self.head.residual_in.rows(),
+            cap.dims.d_model,
+        )?;
+        over("centroids", self.centroids(), MAX_CENTROIDS as u16)?;
+        let i = &self.input;
+        ensure(c > 0 && d > 0 && !self.streams.is_empty() && !self.blocks.is_empty())?;
+        ensure(i.scale.len() == c && usize::from(i.temperature) < c && i.dt_ms > 0)?;
+        for s in &self.streams {
+            let two_w = s.pointwise.rows();
+            ensure(s.depthwise.is_consistent() && usize::from(s.depthwise.channels) == c)?;
+            ensure(s.depthwise.taps > 0)?;
+            ensure(s.pointwise.is_consistent() && s.pointwise.cols() == c && two_w % 2 == 0)?;
+            ensure(two_w <= usize::from(cap.concat))?;
+            ensure(s.affine.is_consistent() && s.affine.taps == 1)?;
+            ensure(usize::from(s.affine.channels) == two_w && s.gate.sigmoid.is_consistent())?;
+        }
+        let p = &self.project;
+        ensure(p.is_consistent() && p.cols() == self.concat_width())?;
+        for b in &self.blocks {
+            let h = usize::from(b.heads);
+            ensure(h > 0 && d % h == 0 && !b.branches.is_empty())?;
+            ensure(b.branches.iter().all(|br| br.keys > 0 && br.dilation > 0))?;
+            ensure(b.qkv.is_consistent() && b.qkv.rows() == 3 * d && b.qkv.cols() == d)?;
+            ensure(b.slot_bias.len() == h * b.slots())?;
+            ensure(b.out.is_consistent() && b.out.rows() == d && b.out.cols() == d)?;
+            ensure(b.ff_in.is_consistent() && b.ff_in.rows() == 2 * d && b.ff_in.cols() == d)?;
+            ensure(b.ff_out.is_consistent() && b.ff_out.rows() == d && b.ff_out.cols() == d)?;
+            ensure(b.ff_gate.sigmoid.is_consistent())?;
+        }
+        let f = &self.fusion;
+        ensure(f.gate.is_consistent() && f.gate.rows() == d && f.gate.cols() == 2 * d)?;
+        ensure(f.sigmoid.is_consistent())?;
+        let hd = &self.head;
+        let hidden = hd.residual_in.rows();
+        ensure(hd.value.is_consistent() && hd.value.rows() == 1 && hd.value.cols() == d)?;
+        ensure(hd.residual_in.is_consistent() && hd.residual_in.cols() == d)?;
+        ensure(hd.residual_out.is_consistent() && hd.residual_out.rows() == 1)?;
+        ensure(hd.residual_out.cols() == hidden && hd.tanh.is_consistent())?;
+        ensure(hd.drift.is_consistent() && hd.drift.rows() == 1 && hd.drift.cols() == d)?;
+        ensure(self.exp.is_consistent())?;
+        let m = &self.monitors;
+        ensure(m.centroids.len() == self.centroids() * d && m.raise_after > 0)?;
+        ensure(m.clear_after > 0)
+    }
+
+    /// Weights stored, and how many of them are non-zero, over every matrix.
+    pub fn weight_counts(&self) -> (usize, usize) {
+        let mut dense = 0;
+        let mut nonzero = 0;
+        self.for_each_linear(|_, l| {
+            dense += l.rows() * l.cols();
+            nonzero += l.w.nonzeros();
+        });
+        for s in &self.streams {
+            for pc in [&s.depthwise, &s.affine] {
+                dense += pc.w.len();
+                nonzero += pc.w.iter().filter(|&&v| v != 0).count();
+            }
+        }
+        (dense, nonzero)
+    }
+
+    /// Calls `f(name, layer)` for every fully connected layer, in network order.
+    pub fn for_each_linear(&self, mut f: impl FnMut(LayerName, &Linear<'_>)) {
+        for (i, s) in self.streams.iter().enumerate() {
+            f(LayerName::Pointwise(i), &s.pointwise);
+        }
+        f(LayerName::Project, &self.project);
+        for (i, b) in self.blocks.iter().enumerate() {
+            f(LayerName::Qkv(i), &b.qkv);
+            f(LayerName::Out(i), &b.out);
+            f(LayerName::FfIn(i), &b.ff_in);
+            f(LayerName::FfOut(i), &b.ff_out);
+        }
+        f(LayerName::FusionGate, &self.fusion.gate);
+        f(LayerName::Value, &self.head.value);
+        f(LayerName::ResidualIn, &self.head.residual_in);
+        f(LayerName::ResidualOut, &self.head.residual_out);
+        f(LayerName::Drift, &self.head.drift);
+    }
+}
+
+/// Names of the fully connected layers (for inspection tools).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LayerName {
+    /// Pointwise mixing of CNN stream `i`.
+    Pointwise(usize),
+    /// Projection of the CNN streams to `d`.
+    Project,
+    /// Query/key/value projection of block `i`.
+    Qkv(usize),
+    /// Attention output of block `i`.
+    Out(usize),
+    /// Feed-forward input of block `i`.
+    FfIn(usize),
+    /// Feed-forward output of block `i`.
+    FfOut(usize),
+    /// Fusion gate.
+    FusionGate,
+    /// Value map `g`.
+    Value,
+    /// Residual head hidden layer.
+    ResidualIn,
+    /// Residual head output.
+    ResidualOut,
+    /// Drift head.
+    Drift,
+}
