@@ -1,7 +1,58 @@
-//! Export: turns a trained run into a firmware blob (prune, calibrate activation ranges,
-//! quantize, serialize with a CRC) and inspects or verifies blobs.
+//! The export side: a trained run (float, burn) becomes a checked integer blob for the
+//! firmware core, and the blob is checked against the run.
 //!
-//! The blob schema itself lives in `firmware-core` so that the firmware and this tool share
-//! one definition; this crate only produces and checks blobs. Its pipeline is built once the
-//! float model and the integer core exist (see the project's issues); until then the crate
-//! only fixes the dependency direction of the workspace (DESIGN.md section 2).
+//! [`calibrate`] records activation ranges, [`quantize`] prunes, folds and quantizes,
+//! [`blobs`] builds and inspects blob files, [`stream`] drives the engine over a line on the
+//! host, [`verify`] compares engine and float model and measures the alarms, [`bench`]
+//! times both.
+
+pub mod bench;
+pub mod blobs;
+pub mod calibrate;
+pub mod quantize;
+pub mod stream;
+pub mod verify;
+
+use std::path::{Path, PathBuf};
+
+use firmware_core::blob::BlobError;
+use host_trainer::pipeline::PipelineError;
+use host_trainer::run::RunError;
+
+/// Why an export command failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// Reading the run or its data failed.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    /// A run folder problem.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// A blob was refused.
+    #[error("{path}: blob refused: {error:?}")]
+    Blob {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        error: BlobError,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// An option out of its range.
+    #[error("{0}")]
+    BadArgument(String),
+}
+
+/// Reads a blob file.
+pub fn read_blob(path: &Path) -> Result<Vec<u8>, ExportError> {
+    std::fs::read(path).map_err(|e| ExportError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}

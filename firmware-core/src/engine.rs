@@ -181,7 +181,7 @@ pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, con
     for i in 0..d {
         let g = i64::from(f.sigmoid.at(logits[i]));
         let long = f.long.apply(g * i64::from(h[i]));
-        let loc = f.local.apply((32768 - g) * i64::from(local[i]));
+        let loc = f.local.apply((32767 - g) * i64::from(local[i]));
         out.z[i] = saturate_i16(long.saturating_add(loc));
     }
     // Heads.
@@ -299,6 +299,7 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
 /// The streaming engine over a loaded model, with compile-time capacities: `C` input
 /// channels, hidden width `D`, CNN concatenation `CW`, kernel ring `K`, `B` attention
 /// blocks, `S` key slots per block (self included).
+#[derive(Clone)]
 pub struct Engine<
     'a,
     const C: usize,

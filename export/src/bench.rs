@@ -1,0 +1,122 @@
+//! `export bench`: the engine's step time against the float model's full-window forward,
+//! measured in one run on the same machine.
+//!
+//! The engine streams the target's test part (each `push` timed alone, probe included);
+//! the float model computes the one output a streaming step yields the only way it can
+//! without caches: a forward pass over a whole receptive-field window. Medians of both.
+
+use serde::Serialize;
+use std::path::Path;
+use std::time::Instant;
+
+use burn::tensor::{Tensor, TensorData};
+use host_trainer::metrics::quantile;
+
+use crate::ExportError;
+use crate::blobs::LoadedRun;
+use crate::stream::{self, AnyEngine};
+
+/// Float forwards timed.
+pub const FLOAT_REPS: usize = 30;
+
+/// What `export bench` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// Median ns of one engine step (`push`, probe included).
+    pub int_step_ns_median: f64,
+    /// Median ns of one float forward over a receptive-field window.
+    pub float_window_ns_median: f64,
+    /// `float_window_ns_median / int_step_ns_median`.
+    pub speedup: f64,
+    /// Engine steps timed.
+    pub int_steps: usize,
+    /// Receptive field, samples.
+    pub window: usize,
+    /// Engine type used.
+    pub engine: &'static str,
+    /// `size_of` the engine, bytes.
+    pub engine_bytes: usize,
+    /// Blob bytes.
+    pub blob_bytes: usize,
+    /// burn backend of the float model.
+    pub float_backend: String,
+}
+
+/// Benchmarks `blob` against the run in `run_dir`.
+pub fn bench(run_dir: &Path, blob: &Path) -> Result<BenchReport, ExportError> {
+    let run = LoadedRun::open(run_dir)?;
+    let bytes = crate::read_blob(blob)?;
+    let mut engine = AnyEngine::load(&bytes).map_err(|error| ExportError::Blob {
+        path: blob.to_path_buf(),
+        error,
+    })?;
+    let rf = engine.receptive_field();
+    let test = run.prep.split.test.clone();
+    let from = stream::aligned_start(&run.target, &test, rf, engine.period());
+    // Warm the engine up untimed, then time every step of the test part.
+    stream::stream(
+        &mut engine,
+        &run.target,
+        from..test.start,
+        |_, _| {},
+        |_, _| {},
+    );
+    let mut times = Vec::with_capacity(test.len());
+    for row in test.clone() {
+        let t = stream::time_ms(&run.target, row);
+        let x = stream::readings(&run.target, row);
+        let start = Instant::now();
+        let out = engine.push(t, &x);
+        let ns = start.elapsed().as_nanos() as f64;
+        std::hint::black_box(&out);
+        times.push(ns);
+    }
+    let c = run.prep.channels;
+    let start_row = test.start.saturating_sub(rf - 1);
+    let window = run.prep.window(start_row as i64, rf);
+    let mut float_times = Vec::new();
+    for rep in 0..FLOAT_REPS + 3 {
+        let x = Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
+        let start = Instant::now();
+        let out = run.model.forward(x, 0, run.device_index);
+        let y = out.y.into_data();
+        let ns = start.elapsed().as_nanos() as f64;
+        std::hint::black_box(&y);
+        if rep >= 3 {
+            float_times.push(ns);
+        }
+    }
+    let int_med = quantile(&times, 0.5);
+    let float_med = quantile(&float_times, 0.5);
+    let (kind, size) = engine.kind();
+    Ok(BenchReport {
+        int_step_ns_median: int_med,
+        float_window_ns_median: float_med,
+        speedup: float_med / int_med,
+        int_steps: times.len(),
+        window: rf,
+        engine: kind,
+        engine_bytes: size,
+        blob_bytes: bytes.len(),
+        float_backend: format!("{:?}", run.info.settings.backend),
+    })
+}
+
+impl BenchReport {
+    /// The human-readable summary.
+    pub fn text(&self) -> String {
+        format!(
+            "int engine step median {:.1} us over {} steps; float full-window forward ({} samples, {}) median {:.1} us: \
+             {:.0}x faster; {} is {} bytes, blob {} bytes\n",
+            self.int_step_ns_median / 1e3,
+            self.int_steps,
+            self.window,
+            self.float_backend,
+            self.float_window_ns_median / 1e3,
+            self.speedup,
+            self.engine,
+            self.engine_bytes,
+            self.blob_bytes,
+        )
+    }
+}

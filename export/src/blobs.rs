@@ -1,0 +1,486 @@
+//! `export build` and `export inspect`: a finished run to a checked blob, and a blob back to
+//! a table a person can read.
+//!
+//! Build = load the run → calibrate activation ranges on target rows → prune and quantize →
+//! serialize → run the engine over the target's validation part to set the alarm thresholds
+//! from the engine's own residuals → serialize again → write atomically. Every step is
+//! deterministic, so the same run and options give the same bytes.
+
+use std::path::{Path, PathBuf};
+
+use firmware_core::Scores;
+use firmware_core::blob::{self, BlobError, Dims};
+use firmware_core::layers::Linear;
+use firmware_core::model::{LayerName, Model};
+use firmware_core::quant::Multiplier;
+use host_trainer::data::{self, NormStats};
+use host_trainer::metrics::quantile;
+use host_trainer::model::PiLongNet;
+use host_trainer::pipeline::{self, ResidualStats, eta_of};
+use host_trainer::run::{RunDir, RunInfo, read_json};
+use host_trainer::train::batch::Prepared;
+use host_trainer::train::{Method, SOURCE_DEVICE, TARGET_DEVICE};
+use serde::Serialize;
+
+use crate::ExportError;
+use crate::calibrate;
+use crate::quantize::{MonitorValues, QModel, QuantizeInputs};
+use crate::stream::{self, AnyEngine};
+
+/// Rows of calibration data used at most (spread over the part).
+pub const MAX_CALIBRATION_ROWS: usize = 20_000;
+/// Consecutive samples over threshold that raise an alarm.
+pub const RAISE_AFTER: u16 = 3;
+/// Consecutive samples under threshold that clear it.
+pub const CLEAR_AFTER: u16 = 10;
+/// Thresholds sit this factor beyond the validation residuals' 99.9th percentile.
+pub const THRESHOLD_MARGIN: f64 = 1.5;
+
+/// What `export build` is asked.
+#[derive(Clone, Debug)]
+pub struct BuildRequest {
+    /// The run folder.
+    pub run: PathBuf,
+    /// Share of weights pruned per matrix (0 = none).
+    pub prune: f64,
+    /// A CSV (same schema as the target) to calibrate activation ranges on, instead of the
+    /// target's training part.
+    pub calib: Option<PathBuf>,
+}
+
+/// A loaded finished run with its data.
+pub struct LoadedRun {
+    /// `run.json`.
+    pub info: RunInfo,
+    /// Normalisation.
+    pub norm: NormStats,
+    /// The float model.
+    pub model: PiLongNet,
+    /// The target line.
+    pub target: data::Series,
+    /// The target, normalised.
+    pub prep: Prepared,
+    /// Device whose correction the run applies to the target.
+    pub device_index: usize,
+    /// burn device.
+    pub device: burn::tensor::Device,
+}
+
+impl LoadedRun {
+    /// Loads a finished run and its target data.
+    pub fn open(dir: &Path) -> Result<LoadedRun, ExportError> {
+        let dir = RunDir(dir.to_path_buf());
+        let info = dir.load_finished()?;
+        let norm = dir.load_norm()?;
+        let device = info.settings.backend.device();
+        let model = pipeline::load_model(&dir, &info, &device)?;
+        let target = data::read_series(&info.target.path, &info.target.schema)
+            .map_err(pipeline::PipelineError::from)?;
+        let prep = Prepared::new(&info.target.name, &target, &norm, &info.strata);
+        let device_index = match info.settings.method {
+            Method::SourceOnly => SOURCE_DEVICE,
+            Method::PiLongnetCnn => TARGET_DEVICE,
+        };
+        Ok(LoadedRun {
+            info,
+            norm,
+            model,
+            target,
+            prep,
+            device_index,
+            device,
+        })
+    }
+}
+
+/// Serializes a payload into a blob (header + postcard), growing the buffer as needed.
+pub fn serialize(model: &Model<'_>) -> Vec<u8> {
+    let dims: Dims = model.dims();
+    let mut size = 64 * 1024;
+    loop {
+        let mut buf = vec![0u8; size];
+        match blob::write(&dims, model, &mut buf) {
+            Ok(n) => {
+                buf.truncate(n);
+                return buf;
+            }
+            Err(_) => size *= 2,
+        }
+    }
+}
+
+/// Rows spread evenly over `range`, at most `max` of them, as contiguous runs of 256.
+fn calibration_rows(range: std::ops::Range<usize>, max: usize) -> Vec<std::ops::Range<usize>> {
+    const RUN: usize = 256;
+    let n = range.len();
+    if n <= max {
+        return vec![range];
+    }
+    let runs = max / RUN;
+    (0..runs)
+        .map(|i| {
+            let s = range.start + i * (n - RUN) / runs.max(1);
+            s..s + RUN
+        })
+        .collect()
+}
+
+/// Builds the blob of a finished run.
+pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
+    if !(0.0..1.0).contains(&req.prune) {
+        return Err(ExportError::BadArgument(format!(
+            "--prune {} is not a share in [0, 1)",
+            req.prune
+        )));
+    }
+    let run = LoadedRun::open(&req.run)?;
+    let residuals: ResidualStats = read_json(&RunDir(req.run.clone()).residuals())?;
+    let calib_prep = match &req.calib {
+        Some(path) => {
+            let s = data::read_series(path, &run.info.target.schema)
+                .map_err(pipeline::PipelineError::from)?;
+            Prepared::new("calibration", &s, &run.norm, &run.info.strata)
+        }
+        None => run.prep.clone(),
+    };
+    let calib_range = match &req.calib {
+        Some(_) => 0..calib_prep.len(),
+        None => run.prep.split.train.clone(),
+    };
+    let mut ranges = calibrate::Ranges::default();
+    for rows in calibration_rows(calib_range.clone(), MAX_CALIBRATION_ROWS) {
+        let r = calibrate::ranges(&run.model, &calib_prep, rows, run.device_index, &run.device);
+        for (tap, m) in r.0 {
+            let e = ranges.0.entry(tap).or_insert(0.0);
+            *e = e.max(m);
+        }
+    }
+    let limits = calibrate::input_limits(&[
+        (&calib_prep, calib_range),
+        (&run.prep, run.prep.split.train.clone()),
+    ]);
+    let eta = eta_of(&run.model);
+    let e = &eta[if run.device_index == TARGET_DEVICE {
+        "target"
+    } else {
+        "source"
+    }];
+    let mean: Vec<f64> = run.norm.mean.iter().map(|&v| f64::from(v)).collect();
+    let std: Vec<f64> = run.norm.std.iter().map(|&v| f64::from(v)).collect();
+    let q = QuantizeInputs {
+        mean: &mean,
+        std: &std,
+        reference: (
+            f64::from(run.norm.reference_mean),
+            f64::from(run.norm.reference_std),
+        ),
+        input_limit: &limits,
+        eta: [e.alpha, e.beta, e.tau_s, e.kappa],
+        dt_s: run.info.model.dt_s,
+        nudge: f64::from(run.info.settings.mono_eps),
+        centroids: &residuals.centroids,
+        sparsity: req.prune,
+    };
+    let mut qm = QModel::build(&run.model, &ranges, &q);
+    // Alarm thresholds from the engine's own residuals on the validation part.
+    let provisional = serialize(&qm.view());
+    let scores = validation_scores(&provisional, &run)?;
+    qm.monitors = thresholds(&scores, qm.monitors.sensitivity_scale);
+    Ok(serialize(&qm.view()))
+}
+
+/// The engine's residual scores on every warmed-up row of the target's validation part.
+fn validation_scores(bytes: &[u8], run: &LoadedRun) -> Result<Vec<Scores>, ExportError> {
+    let mut engine = AnyEngine::load(bytes).map_err(|error| ExportError::Blob {
+        path: PathBuf::from("<built blob>"),
+        error,
+    })?;
+    let rows = run.prep.split.validation.clone();
+    let from = stream::aligned_start(
+        &run.target,
+        &rows,
+        engine.receptive_field(),
+        engine.period(),
+    );
+    let mut scores = Vec::new();
+    stream::stream(
+        &mut engine,
+        &run.target,
+        from..rows.end,
+        |row, out| {
+            if let Some(o) = out
+                && rows.contains(&row)
+                && o.confidence != firmware_core::Confidence::WarmingUp
+            {
+                scores.push(o.scores);
+            }
+        },
+        |_, _| {},
+    );
+    Ok(scores)
+}
+
+/// Thresholds [`THRESHOLD_MARGIN`] beyond the 99.9th percentile of the validation residuals
+/// (the lower 0.1th percentile for the sensitivity, whose alarm is a drop).
+pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> MonitorValues {
+    let relax: Vec<f64> = scores
+        .iter()
+        .map(|s| f64::from(s.relax_q16).abs())
+        .collect();
+    let sens: Vec<f64> = scores
+        .iter()
+        .map(|s| f64::from(s.sensitivity_q16))
+        .collect();
+    let dist: Vec<f64> = scores.iter().map(|s| (s.ood_sq as f64).sqrt()).collect();
+    let or = |v: f64, d: f64| if v.is_finite() { v } else { d };
+    let relax_t = or(quantile(&relax, 0.999), f64::from(i32::MAX) / 2.0) * THRESHOLD_MARGIN;
+    let s_lo = or(quantile(&sens, 0.001), 0.0);
+    let s_mid = or(quantile(&sens, 0.5), 0.0);
+    let sens_t = s_lo - (THRESHOLD_MARGIN - 1.0) * (s_mid - s_lo).abs();
+    let dist_t = or(quantile(&dist, 0.999), 1e9) * THRESHOLD_MARGIN;
+    MonitorValues {
+        relax_q16: relax_t.clamp(1.0, f64::from(i32::MAX)) as i32,
+        sensitivity_min_q16: sens_t.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
+        sensitivity_scale,
+        ood_sq: (dist_t * dist_t).min(u64::MAX as f64) as u64,
+        raise_after: RAISE_AFTER,
+        clear_after: CLEAR_AFTER,
+    }
+}
+
+/// One matrix of an inspected blob.
+#[derive(Clone, Debug, Serialize)]
+pub struct LayerRow {
+    /// Layer name.
+    pub name: String,
+    /// Output rows.
+    pub rows: usize,
+    /// Input columns.
+    pub cols: usize,
+    /// `dense` or `pruned`.
+    pub storage: &'static str,
+    /// Non-zero weights.
+    pub nonzero: usize,
+    /// Bytes the layer's arrays take in the blob.
+    pub bytes: usize,
+}
+
+/// `export inspect`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Inspection {
+    /// Blob format version.
+    pub format_version: u16,
+    /// Bytes of the whole blob.
+    pub blob_bytes: usize,
+    /// Bytes of the same layers as f32, dense (weights and biases).
+    pub f32_dense_bytes: usize,
+    /// Share of zero weights over all matrices.
+    pub sparsity: f64,
+    /// Header dimensions.
+    pub dims: DimsJson,
+    /// CRC-32 of the payload, hex.
+    pub payload_crc32: String,
+    /// Receptive field, samples.
+    pub receptive_field: usize,
+    /// Sampling interval, ms.
+    pub dt_ms: u32,
+    /// Alarm thresholds.
+    pub alarms: AlarmJson,
+    /// Fully connected layers.
+    pub layers: Vec<LayerRow>,
+}
+
+/// Header dimensions, for JSON.
+#[derive(Clone, Debug, Serialize)]
+pub struct DimsJson {
+    /// Input channels.
+    pub channels: u16,
+    /// CNN stream width.
+    pub cnn_width: u16,
+    /// Largest kernel.
+    pub kernel_max: u16,
+    /// Hidden width.
+    pub d_model: u16,
+    /// Heads.
+    pub heads: u16,
+    /// Blocks.
+    pub blocks: u16,
+    /// Most key slots of a block.
+    pub max_slots: u16,
+    /// Receptive field.
+    pub window: u16,
+}
+
+/// Alarm settings, for JSON.
+#[derive(Clone, Debug, Serialize)]
+pub struct AlarmJson {
+    /// Relaxation threshold, normalised units.
+    pub relax: f64,
+    /// Lowest accepted sensitivity.
+    pub sensitivity_min: f64,
+    /// Distance threshold, int16 units of the fused feature.
+    pub ood_distance: f64,
+    /// Samples over threshold to raise.
+    pub raise_after: u16,
+    /// Samples under threshold to clear.
+    pub clear_after: u16,
+    /// Strata centroids.
+    pub centroids: usize,
+}
+
+fn linear_bytes(l: &Linear<'_>) -> usize {
+    l.w.values.len() + l.w.mask.len() + l.w.row_start.0.len() + l.bias.0.len() + l.mult.0.len()
+}
+
+fn layer_name(n: LayerName) -> String {
+    match n {
+        LayerName::Pointwise(i) => format!("cnn.stream{i}.pointwise"),
+        LayerName::Project => "cnn.project".into(),
+        LayerName::Qkv(i) => format!("block{i}.qkv"),
+        LayerName::Out(i) => format!("block{i}.out"),
+        LayerName::FfIn(i) => format!("block{i}.ff_in"),
+        LayerName::FfOut(i) => format!("block{i}.ff_out"),
+        LayerName::FusionGate => "fusion.gate".into(),
+        LayerName::Value => "head.value".into(),
+        LayerName::ResidualIn => "head.residual_in".into(),
+        LayerName::ResidualOut => "head.residual_out".into(),
+        LayerName::Drift => "head.drift".into(),
+    }
+}
+
+/// Reads a blob file and checks it (header, CRCs, every shape) without capacity limits.
+pub fn inspect(path: &Path) -> Result<Inspection, ExportError> {
+    let bytes = std::fs::read(path).map_err(|e| ExportError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    inspect_bytes(&bytes).map_err(|error| ExportError::Blob {
+        path: path.to_path_buf(),
+        error,
+    })
+}
+
+/// [`inspect`] on bytes in memory.
+pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
+    let unlimited = Dims {
+        channels: u16::MAX,
+        cnn_width: u16::MAX,
+        kernel_max: u16::MAX,
+        d_model: u16::MAX,
+        heads: u16::MAX,
+        blocks: u16::MAX,
+        max_slots: u16::MAX,
+        window: u16::MAX,
+    };
+    let b = blob::open(bytes, &unlimited)?;
+    let model: Model<'_> = b.decode()?;
+    model.check(
+        &b.dims,
+        &firmware_core::model::Capacity {
+            dims: unlimited,
+            concat: u16::MAX,
+        },
+    )?;
+    let mut layers = Vec::new();
+    let mut f32_params = 0usize;
+    model.for_each_linear(|name, l| {
+        f32_params += l.rows() * l.cols() + l.rows();
+        layers.push(LayerRow {
+            name: layer_name(name),
+            rows: l.rows(),
+            cols: l.cols(),
+            storage: if l.w.is_sparse() { "pruned" } else { "dense" },
+            nonzero: l.w.nonzeros(),
+            bytes: linear_bytes(l),
+        });
+    });
+    for s in &model.streams {
+        f32_params += s.depthwise.w.len() + usize::from(s.depthwise.channels);
+        f32_params += 2 * usize::from(s.affine.channels);
+    }
+    for blk in &model.blocks {
+        f32_params += blk.slot_bias.len();
+    }
+    let (dense, nonzero) = model.weight_counts();
+    let m = &model.monitors;
+    let crc = u32::from_le_bytes([bytes[26], bytes[27], bytes[28], bytes[29]]);
+    let d = b.dims;
+    Ok(Inspection {
+        format_version: blob::FORMAT_VERSION,
+        blob_bytes: bytes.len(),
+        f32_dense_bytes: 4 * f32_params,
+        sparsity: if dense == 0 {
+            0.0
+        } else {
+            1.0 - nonzero as f64 / dense as f64
+        },
+        dims: DimsJson {
+            channels: d.channels,
+            cnn_width: d.cnn_width,
+            kernel_max: d.kernel_max,
+            d_model: d.d_model,
+            heads: d.heads,
+            blocks: d.blocks,
+            max_slots: d.max_slots,
+            window: d.window,
+        },
+        payload_crc32: format!("{crc:08x}"),
+        receptive_field: model.receptive_field(),
+        dt_ms: model.input.dt_ms,
+        alarms: AlarmJson {
+            relax: f64::from(m.relax_q16) / 65536.0,
+            sensitivity_min: f64::from(m.sensitivity_min_q16) / 65536.0,
+            ood_distance: (m.ood_sq as f64).sqrt(),
+            raise_after: m.raise_after,
+            clear_after: m.clear_after,
+            centroids: model.centroids(),
+        },
+        layers,
+    })
+}
+
+impl Inspection {
+    /// The human-readable table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "blob format {}: {} bytes (f32 dense {} bytes, {:.1}x smaller), payload CRC-32 {}\n\
+             dims: {} channels, CNN width {}, kernels up to {}, d {}, {} heads, {} blocks, \
+             up to {} key slots, receptive field {} samples, dt {} ms\n\
+             weights: {:.1} % zero\n\
+             alarms: relaxation > {:.5}, sensitivity < {:.4}, distance > {:.0}; raise after {}, \
+             clear after {} samples; {} strata centroids\n\n",
+            self.format_version,
+            self.blob_bytes,
+            self.f32_dense_bytes,
+            self.f32_dense_bytes as f64 / self.blob_bytes.max(1) as f64,
+            self.payload_crc32,
+            self.dims.channels,
+            self.dims.cnn_width,
+            self.dims.kernel_max,
+            self.dims.d_model,
+            self.dims.heads,
+            self.dims.blocks,
+            self.dims.max_slots,
+            self.receptive_field,
+            self.dt_ms,
+            100.0 * self.sparsity,
+            self.alarms.relax,
+            self.alarms.sensitivity_min,
+            self.alarms.ood_distance,
+            self.alarms.raise_after,
+            self.alarms.clear_after,
+            self.alarms.centroids,
+        );
+        s.push_str(&format!(
+            "{:<24} {:>5} {:>5} {:>7} {:>8} {:>7}\n",
+            "layer", "rows", "cols", "storage", "nonzero", "bytes"
+        ));
+        for l in &self.layers {
+            s.push_str(&format!(
+                "{:<24} {:>5} {:>5} {:>7} {:>8} {:>7}\n",
+                l.name, l.rows, l.cols, l.storage, l.nonzero, l.bytes
+            ));
+        }
+        s
+    }
+}

@@ -1,0 +1,123 @@
+//! Running the integer engine over a line on the host: the engine type that fits a blob,
+//! times and readings of a series row by row, restarts at gaps.
+
+use std::ops::Range;
+
+use firmware_core::blob::BlobError;
+use firmware_core::{EdgeEngine, InputError, Output, PaperEngine};
+use host_trainer::data::Series;
+
+/// The smallest engine type whose capacities hold a blob.
+#[derive(Clone)]
+pub enum AnyEngine<'a> {
+    /// Sized for the `edge` preset.
+    Edge(Box<EdgeEngine<'a>>),
+    /// Sized for the `paper` preset.
+    Paper(Box<PaperEngine<'a>>),
+}
+
+impl<'a> AnyEngine<'a> {
+    /// Loads `bytes` into the smallest engine that holds it.
+    pub fn load(bytes: &'a [u8]) -> Result<AnyEngine<'a>, BlobError> {
+        match EdgeEngine::load(bytes) {
+            Ok(e) => Ok(AnyEngine::Edge(Box::new(e))),
+            Err(BlobError::OverCapacity { .. }) => {
+                PaperEngine::load(bytes).map(|e| AnyEngine::Paper(Box::new(e)))
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Feeds one reading.
+    pub fn push(&mut self, time_ms: u64, values: &[f32]) -> Result<Output, InputError> {
+        match self {
+            AnyEngine::Edge(e) => e.push(time_ms, values),
+            AnyEngine::Paper(e) => e.push(time_ms, values),
+        }
+    }
+
+    /// Receptive field of the loaded model.
+    pub fn receptive_field(&self) -> usize {
+        match self {
+            AnyEngine::Edge(e) => e.receptive_field(),
+            AnyEngine::Paper(e) => e.receptive_field(),
+        }
+    }
+
+    /// The key pattern's period (samples).
+    pub fn period(&self) -> usize {
+        let m = match self {
+            AnyEngine::Edge(e) => e.model(),
+            AnyEngine::Paper(e) => e.model(),
+        };
+        m.blocks
+            .iter()
+            .flat_map(|b| b.branches.iter())
+            .fold(1usize, |acc, br| {
+                let r = usize::from(br.dilation);
+                acc / gcd(acc, r) * r
+            })
+    }
+
+    /// Name and `size_of` of the engine type in use (its whole RAM: rings, counters and the
+    /// model's descriptors; the weights stay in the blob).
+    pub fn kind(&self) -> (&'static str, usize) {
+        match self {
+            AnyEngine::Edge(_) => ("EdgeEngine", std::mem::size_of::<EdgeEngine<'_>>()),
+            AnyEngine::Paper(_) => ("PaperEngine", std::mem::size_of::<PaperEngine<'_>>()),
+        }
+    }
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+/// Time of row `row` in milliseconds since the series' first row.
+pub fn time_ms(series: &Series, row: usize) -> u64 {
+    let t0 = series.time_s.first().copied().unwrap_or(0.0);
+    ((series.time_s[row] - t0) * 1000.0).round().max(0.0) as u64
+}
+
+/// The raw readings of row `row`, in channel order.
+pub fn readings(series: &Series, row: usize) -> Vec<f32> {
+    series.inputs.iter().map(|ch| ch[row]).collect()
+}
+
+/// First row to stream from so that every row of `rows` has a full receptive field behind
+/// it and the engine's sample index has the phase the float model gives it (counted from
+/// the segment start): the segment start, moved forward by whole periods.
+pub fn aligned_start(series: &Series, rows: &Range<usize>, rf: usize, period: usize) -> usize {
+    let seg = series
+        .segments
+        .iter()
+        .find(|s| s.contains(&rows.start))
+        .map_or(0, |s| s.start);
+    let want = rows.start.saturating_sub(rf);
+    if want <= seg {
+        return seg;
+    }
+    seg + (want - seg) / period.max(1) * period.max(1)
+}
+
+/// Streams rows `from..to` through `engine`, calling `each(row, output)` for every row of
+/// `keep`. A gap restarts the engine and the row is pushed again, as the engine's contract
+/// says. Readings the engine refuses for other reasons give `None`.
+pub fn stream(
+    engine: &mut AnyEngine<'_>,
+    series: &Series,
+    rows: Range<usize>,
+    mut each: impl FnMut(usize, Option<Output>),
+    modify: impl Fn(usize, &mut [f32]),
+) {
+    for row in rows {
+        let t = time_ms(series, row);
+        let mut x = readings(series, row);
+        modify(row, &mut x);
+        let out = match engine.push(t, &x) {
+            Err(InputError::Gap { .. }) => engine.push(t, &x).ok(),
+            r => r.ok(),
+        };
+        each(row, out);
+    }
+}

@@ -1,0 +1,256 @@
+//! `export verify`: the integer engine against the float model on the run's target test
+//! part, and the residual alarms on clean and on offset-injected streams.
+//!
+//! Accuracy: both predict every test row (the engine streams from a row aligned so that
+//! its sample indices have the float model's phase, see [`stream::aligned_start`]); RMSE of
+//! each against the references, and the distribution of |float - int| over all test rows.
+//! Alarms: raise events on the clean test stream give the false-alarm rate; an unmodelled
+//! offset added to the principal reading from a row on gives the detection delay, repeated
+//! from [`INJECTIONS`] rows spread over the test part.
+
+use serde::Serialize;
+use std::path::Path;
+
+use firmware_core::Output;
+use host_trainer::metrics::quantile;
+use host_trainer::train::predict::predict;
+
+use crate::ExportError;
+use crate::blobs::LoadedRun;
+use crate::stream::{self, AnyEngine};
+
+/// `rmse_int` may exceed `rmse_float` by this factor at most.
+pub const MAX_RMSE_RATIO: f64 = 1.02;
+/// The 99th percentile of |float - int| may not exceed this, engineering units.
+pub const MAX_P99_ABS_DIFF: f64 = 0.02;
+/// Injected offset, engineering units of the principal reading.
+pub const OFFSET: f32 = 0.6;
+/// Injection points over the test part.
+pub const INJECTIONS: usize = 12;
+/// Samples after an injection within which a detection counts.
+pub const HORIZON: usize = 300;
+
+/// What `export verify` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct VerifyReport {
+    /// Test rows compared.
+    pub rows: usize,
+    /// Test rows with a reference value.
+    pub labelled_rows: usize,
+    /// RMSE of the float model against the references.
+    pub rmse_float: f64,
+    /// RMSE of the integer engine.
+    pub rmse_int: f64,
+    /// `rmse_int / rmse_float`.
+    pub rmse_ratio: f64,
+    /// 99th percentile of |float - int|.
+    pub p99_abs_diff: f64,
+    /// Largest |float - int|.
+    pub max_abs_diff: f64,
+    /// Test rows the engine refused.
+    pub refused_rows: usize,
+    /// Whether both accuracy bounds hold.
+    pub passed: bool,
+    /// Alarm raise events on the clean test stream.
+    pub false_alarms: usize,
+    /// Hours of clean test stream.
+    pub clean_hours: f64,
+    /// False alarms per 24 h of data.
+    pub false_alarms_per_24h: f64,
+    /// Offset injections tried (points with no alarm raised just before).
+    pub injections: usize,
+    /// Injections detected within the horizon.
+    pub detected: usize,
+    /// Median samples from the injection to the alarm (detected injections).
+    pub detection_delay_median: Option<f64>,
+    /// Largest such delay.
+    pub detection_delay_max: Option<usize>,
+    /// Which alarm kinds fired first, counted over detections: relaxation, monotonicity, OOD.
+    pub first_alarm_kinds: [usize; 3],
+}
+
+fn rmse(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
+    let (mut n, mut s) = (0usize, 0.0);
+    for (a, b) in pairs {
+        n += 1;
+        s += (a - b).powi(2);
+    }
+    (s / n.max(1) as f64).sqrt()
+}
+
+/// Verifies `blob` against the run in `run_dir`.
+pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> {
+    let run = LoadedRun::open(run_dir)?;
+    let bytes = crate::read_blob(blob)?;
+    let mut engine = AnyEngine::load(&bytes).map_err(|error| ExportError::Blob {
+        path: blob.to_path_buf(),
+        error,
+    })?;
+    let test = run.prep.split.test.clone();
+    let floats = predict(
+        &run.model,
+        &run.prep,
+        test.clone(),
+        run.device_index,
+        None,
+        false,
+        &run.device,
+    );
+    let float_eng: Vec<f64> = floats
+        .y
+        .iter()
+        .map(|&y| f64::from(run.norm.denormalize_reference(y)))
+        .collect();
+    let from = stream::aligned_start(
+        &run.target,
+        &test,
+        engine.receptive_field(),
+        engine.period(),
+    );
+    // Injection rows: spread over the test part, after a full receptive field.
+    let first = (test.start + engine.receptive_field()).min(test.end);
+    let last = test.end.saturating_sub(HORIZON).max(first);
+    let points: Vec<usize> = (0..INJECTIONS)
+        .map(|i| first + (last - first) * i / INJECTIONS)
+        .collect();
+    let mut ints: Vec<Option<Output>> = vec![None; test.len()];
+    let mut snapshots = Vec::new();
+    let mut at = from;
+    for &p in points.iter().chain(std::iter::once(&test.end)) {
+        stream::stream(
+            &mut engine,
+            &run.target,
+            at..p.max(at),
+            |row, out| {
+                if test.contains(&row) {
+                    ints[row - test.start] = out;
+                }
+            },
+            |_, _| {},
+        );
+        at = p.max(at);
+        if p < test.end {
+            snapshots.push((p, engine.clone()));
+        }
+    }
+    // Accuracy.
+    let mut diffs = Vec::new();
+    let mut labelled = Vec::new();
+    let mut refused = 0;
+    for (i, row) in test.clone().enumerate() {
+        let Some(o) = ints[i] else {
+            refused += 1;
+            continue;
+        };
+        let v = f64::from(o.value());
+        diffs.push((v - float_eng[i]).abs());
+        if let Some(r) = run.target.reference[row] {
+            labelled.push((float_eng[i], v, f64::from(r)));
+        }
+    }
+    let rmse_float = rmse(labelled.iter().map(|&(f, _, r)| (f, r)));
+    let rmse_int = rmse(labelled.iter().map(|&(_, v, r)| (v, r)));
+    let p99 = quantile(&diffs, 0.99);
+    let max = diffs.iter().copied().fold(0.0, f64::max);
+    // False alarms on the clean stream: raise events (none -> some).
+    let mut false_alarms = 0;
+    let mut before = true; // an alarm already raised at the start is not a new event
+    for o in ints.iter().flatten() {
+        let raised = !o.alarms.is_empty();
+        if raised && !before {
+            false_alarms += 1;
+        }
+        before = raised;
+    }
+    let dt_s = run.info.model.dt_s;
+    let clean_hours = test.len() as f64 * dt_s / 3600.0;
+    // Offset injections.
+    let mut delays = Vec::new();
+    let mut kinds = [0usize; 3];
+    let mut tried = 0;
+    for (p, snap) in snapshots {
+        let clean_raised = ints
+            .get(p.saturating_sub(1).saturating_sub(test.start))
+            .copied()
+            .flatten()
+            .is_some_and(|o| !o.alarms.is_empty());
+        if clean_raised {
+            continue;
+        }
+        tried += 1;
+        let mut e = snap;
+        let mut hit = None;
+        stream::stream(
+            &mut e,
+            &run.target,
+            p..(p + HORIZON).min(test.end),
+            |row, out| {
+                if hit.is_none()
+                    && let Some(o) = out
+                    && !o.alarms.is_empty()
+                {
+                    hit = Some((row - p, o.alarms));
+                }
+            },
+            |_, x| x[0] += OFFSET,
+        );
+        if let Some((delay, alarms)) = hit {
+            delays.push(delay);
+            for (k, kind) in kinds.iter_mut().enumerate() {
+                if alarms.0 & (1 << k) != 0 {
+                    *kind += 1;
+                }
+            }
+        }
+    }
+    let delays_f: Vec<f64> = delays.iter().map(|&d| d as f64).collect();
+    Ok(VerifyReport {
+        rows: test.len(),
+        labelled_rows: labelled.len(),
+        rmse_float,
+        rmse_int,
+        rmse_ratio: rmse_int / rmse_float,
+        p99_abs_diff: p99,
+        max_abs_diff: max,
+        refused_rows: refused,
+        passed: rmse_int <= MAX_RMSE_RATIO * rmse_float && p99 <= MAX_P99_ABS_DIFF && refused == 0,
+        false_alarms,
+        clean_hours,
+        false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,
+        injections: tried,
+        detected: delays.len(),
+        detection_delay_median: (!delays.is_empty()).then(|| quantile(&delays_f, 0.5)),
+        detection_delay_max: delays.iter().copied().max(),
+        first_alarm_kinds: kinds,
+    })
+}
+
+impl VerifyReport {
+    /// The human-readable summary.
+    pub fn text(&self) -> String {
+        format!(
+            "float vs int on {} test rows ({} labelled): RMSE float {:.4}, int {:.4} (ratio {:.4}, bound {MAX_RMSE_RATIO}); \
+             |float - int| p99 {:.4}, max {:.4} (bound p99 {MAX_P99_ABS_DIFF}); refused rows {}: {}\n\
+             alarms: {} false alarms in {:.1} h of clean test data ({:.2} per 24 h); offset +{OFFSET} injected at {} points: \
+             {} detected within {HORIZON} samples, delay median {} max {} samples\n",
+            self.rows,
+            self.labelled_rows,
+            self.rmse_float,
+            self.rmse_int,
+            self.rmse_ratio,
+            self.p99_abs_diff,
+            self.max_abs_diff,
+            self.refused_rows,
+            if self.passed { "PASSED" } else { "FAILED" },
+            self.false_alarms,
+            self.clean_hours,
+            self.false_alarms_per_24h,
+            self.injections,
+            self.detected,
+            self.detection_delay_median
+                .map_or("-".to_string(), |d| format!("{d:.0}")),
+            self.detection_delay_max
+                .map_or("-".to_string(), |d| d.to_string()),
+        )
+    }
+}
