@@ -245,6 +245,7 @@ pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> MonitorVa
         ood_sq: (dist_t * dist_t).min(u64::MAX as f64) as u64,
         raise_after: RAISE_AFTER,
         clear_after: CLEAR_AFTER,
+        probe_every: crate::quantize::PROBE_EVERY,
     }
 }
 

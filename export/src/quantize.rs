@@ -24,6 +24,9 @@ pub const HEADROOM: f64 = 2.0;
 pub const LN_EPS: f64 = 1e-5;
 /// Magnitude of the largest accepted quantized input.
 pub const INPUT_LIMIT: i16 = 32000;
+/// Samples between monotonicity probes: the probe costs a second evaluation of the
+/// position, and the sensitivity changes slowly.
+pub const PROBE_EVERY: u16 = 4;
 /// Table output scale: 1.0 is stored as this.
 const ONE_Q15: f64 = 32767.0;
 
@@ -364,6 +367,8 @@ pub struct MonitorValues {
     pub raise_after: u16,
     /// Samples under threshold that clear it.
     pub clear_after: u16,
+    /// Samples between monotonicity probes.
+    pub probe_every: u16,
 }
 
 /// What quantization needs besides the model and the ranges.
@@ -608,6 +613,7 @@ impl QModel {
                 ood_sq: u64::MAX,
                 raise_after: 3,
                 clear_after: 10,
+                probe_every: PROBE_EVERY,
             },
             centroids: le16(&centroids),
             z_scale: s_z,
@@ -693,6 +699,7 @@ impl QModel {
                 ood_sq: m.ood_sq,
                 raise_after: m.raise_after,
                 clear_after: m.clear_after,
+                probe_every: m.probe_every,
                 centroids: I16s(&self.centroids),
             },
         }

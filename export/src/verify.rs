@@ -47,6 +47,8 @@ pub struct VerifyReport {
     pub p99_abs_diff: f64,
     /// Largest |float - int|.
     pub max_abs_diff: f64,
+    /// Mean of int - float (a systematic offset of the integer path).
+    pub mean_diff: f64,
     /// Test rows the engine refused.
     pub refused_rows: usize,
     /// Whether both accuracy bounds hold.
@@ -137,6 +139,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     let mut diffs = Vec::new();
     let mut labelled = Vec::new();
     let mut refused = 0;
+    let mut signed_sum = 0.0;
     for (i, row) in test.clone().enumerate() {
         let Some(o) = ints[i] else {
             refused += 1;
@@ -144,6 +147,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
         };
         let v = f64::from(o.value());
         diffs.push((v - float_eng[i]).abs());
+        signed_sum += v - float_eng[i];
         if let Some(r) = run.target.reference[row] {
             labelled.push((float_eng[i], v, f64::from(r)));
         }
@@ -212,6 +216,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
         rmse_ratio: rmse_int / rmse_float,
         p99_abs_diff: p99,
         max_abs_diff: max,
+        mean_diff: signed_sum / diffs.len().max(1) as f64,
         refused_rows: refused,
         passed: rmse_int <= MAX_RMSE_RATIO * rmse_float && p99 <= MAX_P99_ABS_DIFF && refused == 0,
         false_alarms,
@@ -230,7 +235,7 @@ impl VerifyReport {
     pub fn text(&self) -> String {
         format!(
             "float vs int on {} test rows ({} labelled): RMSE float {:.4}, int {:.4} (ratio {:.4}, bound {MAX_RMSE_RATIO}); \
-             |float - int| p99 {:.4}, max {:.4} (bound p99 {MAX_P99_ABS_DIFF}); refused rows {}: {}\n\
+             |float - int| p99 {:.4}, max {:.4} (bound p99 {MAX_P99_ABS_DIFF}), mean int - float {:+.4}; refused rows {}: {}\n\
              alarms: {} false alarms in {:.1} h of clean test data ({:.2} per 24 h); offset +{OFFSET} injected at {} points: \
              {} detected within {HORIZON} samples, delay median {} max {} samples\n",
             self.rows,
@@ -240,6 +245,7 @@ impl VerifyReport {
             self.rmse_ratio,
             self.p99_abs_diff,
             self.max_abs_diff,
+            self.mean_diff,
             self.refused_rows,
             if self.passed { "PASSED" } else { "FAILED" },
             self.false_alarms,

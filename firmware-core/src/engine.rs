@@ -332,6 +332,8 @@ struct State<const C: usize, const D: usize, const K: usize, const B: usize, con
     last_ms: Option<u64>,
     /// Drift state and quantized temperature of the previous sample.
     previous: Option<(i32, i16)>,
+    /// The latest probe's sensitivity.
+    sensitivity: i32,
     alarms: AlarmState,
 }
 
@@ -349,6 +351,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
             phase: 0,
             last_ms: None,
             previous: None,
+            sensitivity: 0,
             alarms: AlarmState::new(),
         }
     }
@@ -527,6 +530,7 @@ impl<
         let mut now = Position::<D, B>::new();
         evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &x, &mut now);
         let scores = self.scores(&x, &now);
+        self.state.sensitivity = scores.sensitivity_q16;
         self.commit(time_ms, &x, &now);
         let m = &self.model.monitors;
         let warm = self.state.count >= self.receptive_field;
@@ -572,15 +576,19 @@ impl<
             }
             None => 0,
         };
-        let mut nudged = *x;
-        if let Some(p) = nudged.first_mut() {
-            *p = p.saturating_add(input.nudge);
-        }
-        let mut probe = Position::<D, B>::new();
-        evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &nudged, &mut probe);
-        let change = i64::from(probe.value_q16) - i64::from(now.value_q16);
         let m = &self.model.monitors;
-        let sensitivity_q16 = m.sensitivity_scale.apply(change);
+        let sensitivity_q16 = if self.state.count % u32::from(m.probe_every.max(1)) == 0 {
+            let mut nudged = *x;
+            if let Some(p) = nudged.first_mut() {
+                *p = p.saturating_add(input.nudge);
+            }
+            let mut probe = Position::<D, B>::new();
+            evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &nudged, &mut probe);
+            let change = i64::from(probe.value_q16) - i64::from(now.value_q16);
+            m.sensitivity_scale.apply(change)
+        } else {
+            self.state.sensitivity
+        };
         let d = self.model.d_model();
         let ood_sq = (0..self.model.centroids())
             .map(|c| {

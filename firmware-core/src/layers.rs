@@ -237,6 +237,40 @@ pub fn dot_i8_i16(w: &[u8], x: &[i16]) -> i64 {
     total
 }
 
+/// Four rows against one input at once (rows shorter than `x` count as zero-padded).
+#[inline]
+fn dot4(w: [&[u8]; 4], x: &[i16]) -> [i64; 4] {
+    let n = x.len();
+    if w.iter().any(|r| r.len() != n) {
+        return w.map(|r| dot_i8_i16(r, x));
+    }
+    let mut total = [0i64; 4];
+    let mut start = 0;
+    while start < n {
+        let end = (start + ACC_BLOCK).min(n);
+        let xb = &x[start..end];
+        let (w0, w1, w2, w3) = (
+            &w[0][start..end],
+            &w[1][start..end],
+            &w[2][start..end],
+            &w[3][start..end],
+        );
+        let mut a = [0i32; 4];
+        for j in 0..xb.len() {
+            let v = i32::from(xb[j]);
+            a[0] += i32::from(w0[j] as i8) * v;
+            a[1] += i32::from(w1[j] as i8) * v;
+            a[2] += i32::from(w2[j] as i8) * v;
+            a[3] += i32::from(w3[j] as i8) * v;
+        }
+        for (t, v) in total.iter_mut().zip(a) {
+            *t += i64::from(v);
+        }
+        start = end;
+    }
+    total
+}
+
 /// A fully connected layer: matrix, int32 bias in accumulator units, one multiplier per row.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Linear<'a> {
@@ -273,8 +307,36 @@ impl Linear<'_> {
     }
     /// Rows `first..first + out.len()` as int16 activations.
     pub fn rows_into(&self, first: usize, parts: &[&[i16]], out: &mut [i16]) {
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = saturate_i16(self.row_i32(first + i, parts));
+        let cols = self.cols();
+        match parts {
+            // The common case, a dense matrix on one input: four rows per pass over `x`, so
+            // each input load feeds four multiply-accumulates.
+            [x] if !self.w.is_sparse() && x.len() == cols => {
+                let mut groups = out.chunks_exact_mut(4);
+                let mut r = first;
+                for group in &mut groups {
+                    let row = |k: usize| {
+                        self.w
+                            .values
+                            .get((r + k) * cols..(r + k + 1) * cols)
+                            .unwrap_or(&[])
+                    };
+                    let acc = dot4([row(0), row(1), row(2), row(3)], x);
+                    for (k, (o, a)) in group.iter_mut().zip(acc).enumerate() {
+                        let m = self.mult.get(r + k);
+                        *o = saturate_i16(m.apply(i64::from(self.bias.get(r + k)) + a));
+                    }
+                    r += 4;
+                }
+                for (i, o) in groups.into_remainder().iter_mut().enumerate() {
+                    *o = saturate_i16(self.row_i32(r + i, parts));
+                }
+            }
+            _ => {
+                for (i, o) in out.iter_mut().enumerate() {
+                    *o = saturate_i16(self.row_i32(first + i, parts));
+                }
+            }
         }
     }
 }

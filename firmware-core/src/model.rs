@@ -194,6 +194,9 @@ pub struct Monitors<'a> {
     pub raise_after: u16,
     /// Consecutive samples under threshold that clear it.
     pub clear_after: u16,
+    /// The monotonicity probe (a second evaluation of the position) runs on every this many
+    /// samples; in between, its last value stands.
+    pub probe_every: u16,
     /// Centroids of the training strata in the fused feature's int16 scale, `[n, d]`.
     #[serde(borrow)]
     pub centroids: I16s<'a>,
@@ -372,6 +375,7 @@ impl Model<'_> {
         ensure(self.exp.is_consistent())?;
         let m = &self.monitors;
         ensure(m.centroids.len() == self.centroids() * d && m.raise_after > 0)?;
+        ensure(m.probe_every > 0)?;
         ensure(m.clear_after > 0)
     }
 
