@@ -477,8 +477,8 @@ impl<
         self.state = State::new();
     }
 
-    /// Checks and quantizes a reading.
-    fn quantize(&self, values: &[f32]) -> Result<[i16; C], InputError> {
+    /// Checks and quantizes a reading (what [`Engine::push`] does first).
+    pub fn quantize(&self, values: &[f32]) -> Result<[i16; C], InputError> {
         let input = &self.model.input;
         let n = self.model.channels();
         if values.len() != n {
@@ -577,7 +577,11 @@ impl<
             None => 0,
         };
         let m = &self.model.monitors;
-        let sensitivity_q16 = if self.state.count % u32::from(m.probe_every.max(1)) == 0 {
+        let sensitivity_q16 = if self
+            .state
+            .count
+            .is_multiple_of(u32::from(m.probe_every.max(1)))
+        {
             let mut nudged = *x;
             if let Some(p) = nudged.first_mut() {
                 *p = p.saturating_add(input.nudge);
@@ -620,7 +624,7 @@ impl<
             let mut offset = 0usize;
             for (bi, br) in block.branches.iter().enumerate() {
                 let n = usize::from(br.keys);
-                if st.phase % u32::from(br.dilation) == 0 {
+                if st.phase.is_multiple_of(u32::from(br.dilation)) {
                     let head = (usize::from(st.branch_head[l][bi]) + 1) % n;
                     st.branch_head[l][bi] = head as u16;
                     if let (Some(k), Some(v)) = (

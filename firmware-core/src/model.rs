@@ -290,12 +290,11 @@ impl Model<'_> {
     }
     /// Number of strata centroids.
     pub fn centroids(&self) -> usize {
-        let d = self.d_model();
-        if d == 0 {
-            0
-        } else {
-            self.monitors.centroids.len() / d
-        }
+        self.monitors
+            .centroids
+            .len()
+            .checked_div(self.d_model())
+            .unwrap_or(0)
     }
 
     /// The header dimensions this payload implies.
@@ -353,7 +352,7 @@ impl Model<'_> {
         ensure(p.is_consistent() && p.cols() == self.concat_width())?;
         for b in &self.blocks {
             let h = usize::from(b.heads);
-            ensure(h > 0 && d % h == 0 && !b.branches.is_empty())?;
+            ensure(h > 0 && d.is_multiple_of(h) && !b.branches.is_empty())?;
             ensure(b.branches.iter().all(|br| br.keys > 0 && br.dilation > 0))?;
             ensure(b.qkv.is_consistent() && b.qkv.rows() == 3 * d && b.qkv.cols() == d)?;
             ensure(b.slot_bias.len() == h * b.slots())?;

@@ -1,0 +1,361 @@
+//! The integer path end to end on a `tiny` run trained here: export is deterministic, the
+//! engine agrees with the float model within the product's bounds, streaming equals a
+//! full-history recomputation bit for bit, every corruption of a real blob is refused, bad
+//! readings are faults that leave the state alone, and a step is fast.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+use export::blobs::{self, BuildRequest};
+use export::stream::{self, AnyEngine};
+use export::verify;
+use firmware_core::blob::{self, BlobError, HEADER_LEN};
+use firmware_core::engine::{History, Position, evaluate};
+use firmware_core::{EdgeEngine, InputError};
+use host_trainer::data::{Schema, read_series};
+use host_trainer::model::mask;
+use host_trainer::model::{BlockConfig, BranchConfig};
+use host_trainer::pipeline::{self, TrainRequest};
+use host_trainer::sim::{Benchmark, simulate_into};
+use host_trainer::train::{Method, Progress, Stage, TrainSettings};
+use rand::{Rng, SeedableRng};
+
+struct Quiet;
+
+impl Progress for Quiet {
+    fn stage(&self, _: usize, _: usize, _: Stage, _: usize, _: usize) {}
+    fn step(&self, _: f32) {}
+    fn should_stop(&self) -> bool {
+        false
+    }
+}
+
+/// A short simulated benchmark and a tiny run trained on it, shared by the tests.
+fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
+    static F: OnceLock<(tempfile::TempDir, PathBuf, Vec<u8>)> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        let mut b = Benchmark::builtin();
+        b.source_hours = 4.0;
+        b.target_hours = 3.0;
+        simulate_into(&b, &data, &|_| {}).unwrap();
+        let mut s =
+            TrainSettings::for_preset(host_trainer::model::Preset::Tiny, Method::PiLongnetCnn);
+        s.steps = [60, 30, 15];
+        s.grid_align = vec![0.1];
+        s.grid_physics = vec![1.0];
+        let run = dir.path().join("run");
+        pipeline::run_training(
+            Some(&TrainRequest {
+                source: data.join("S.csv"),
+                target: data.join("T4.csv"),
+                schema: Schema::simulator(),
+                settings: s,
+                out: run.clone(),
+            }),
+            None,
+            &Quiet,
+        )
+        .unwrap();
+        let bytes = blobs::build(&BuildRequest {
+            run: run.clone(),
+            prune: 0.0,
+            calib: None,
+        })
+        .unwrap();
+        (dir, run, bytes)
+    })
+}
+
+fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn export_is_deterministic_and_pruning_shrinks_the_blob() {
+    let (_, run, bytes) = fixture();
+    let again = blobs::build(&BuildRequest {
+        run: run.clone(),
+        prune: 0.0,
+        calib: None,
+    })
+    .unwrap();
+    assert!(again == *bytes, "two builds of one run differ");
+    let pruned = blobs::build(&BuildRequest {
+        run: run.clone(),
+        prune: 0.6,
+        calib: None,
+    })
+    .unwrap();
+    let a = blobs::inspect_bytes(bytes).unwrap();
+    let b = blobs::inspect_bytes(&pruned).unwrap();
+    assert!(a.sparsity < 0.05, "unpruned sparsity {}", a.sparsity);
+    assert!(b.sparsity > 0.5, "pruned sparsity {}", b.sparsity);
+    assert!(
+        b.blob_bytes < a.blob_bytes,
+        "{} vs {}",
+        b.blob_bytes,
+        a.blob_bytes
+    );
+    assert!(b.layers.iter().any(|l| l.storage == "pruned"));
+    assert!(a.f32_dense_bytes > a.blob_bytes);
+    // The engine runs a pruned blob too.
+    assert!(AnyEngine::load(&pruned).is_ok());
+    // Bad requests are typed errors.
+    assert!(matches!(
+        blobs::build(&BuildRequest {
+            run: run.clone(),
+            prune: 1.5,
+            calib: None
+        }),
+        Err(export::ExportError::BadArgument(_))
+    ));
+    assert!(
+        blobs::build(&BuildRequest {
+            run: run.join("missing"),
+            prune: 0.0,
+            calib: None
+        })
+        .is_err()
+    );
+}
+
+#[test]
+fn int_engine_matches_the_float_model_within_bounds() {
+    let (dir, run, bytes) = fixture();
+    let path = write_blob(dir.path(), "tiny.blob", bytes);
+    let r = verify::verify(run, &path).unwrap();
+    assert_eq!(r.refused_rows, 0);
+    assert!(r.rows > 1000);
+    assert!(
+        r.rmse_int <= verify::MAX_RMSE_RATIO * r.rmse_float,
+        "rmse int {} float {}",
+        r.rmse_int,
+        r.rmse_float
+    );
+    assert!(
+        r.p99_abs_diff <= verify::MAX_P99_ABS_DIFF,
+        "p99 {}",
+        r.p99_abs_diff
+    );
+    assert!(r.passed);
+}
+
+/// The past as a plain list of every position, keys found with the float model's mask.
+struct FullHistory<'a> {
+    inputs: &'a [[i16; 8]],
+    keys: &'a [Position<32, 4>],
+    blocks: &'a [BlockConfig],
+    t: usize,
+}
+
+impl History for FullHistory<'_> {
+    fn input(&self, age: usize) -> &[i16] {
+        if age == 0 || age > self.t {
+            return &[];
+        }
+        &self.inputs[self.t - age]
+    }
+
+    fn key_value(&self, block: usize, slot: usize) -> Option<(&[i16], &[i16])> {
+        let cfg = &self.blocks[block];
+        let t = self.t as i64;
+        (0..self.t as i64)
+            .rev()
+            .find(|&s| mask::slot(cfg, t, s) == Some(slot))
+            .map(|s| {
+                let p = &self.keys[s as usize];
+                (&p.keys[block][..], &p.values[block][..])
+            })
+    }
+}
+
+#[test]
+fn streaming_equals_a_full_history_recomputation_bit_for_bit() {
+    let (_, run, bytes) = fixture();
+    let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();
+    let series = read_series(&info.target.path, &info.target.schema).unwrap();
+    let mut engine = EdgeEngine::load(bytes).unwrap();
+    let model = engine.model().clone();
+    let blocks: Vec<BlockConfig> = model
+        .blocks
+        .iter()
+        .map(|b| {
+            BlockConfig::new(
+                b.branches
+                    .iter()
+                    .map(|br| {
+                        BranchConfig::new(
+                            usize::from(br.keys) * usize::from(br.dilation),
+                            usize::from(br.dilation),
+                        )
+                    })
+                    .collect(),
+            )
+        })
+        .collect();
+    let n = 3 * engine.receptive_field() + 17;
+    let mut inputs = Vec::new();
+    let mut positions: Vec<Position<32, 4>> = Vec::new();
+    for row in 0..n {
+        let x = stream::readings(&series, row);
+        let q = engine.quantize(&x).unwrap();
+        let streamed = engine.push(stream::time_ms(&series, row), &x).unwrap();
+        let mut full = Position::<32, 4>::new();
+        evaluate::<_, 32, 64, 4, 24>(
+            &model,
+            &FullHistory {
+                inputs: &inputs,
+                keys: &positions,
+                blocks: &blocks,
+                t: row,
+            },
+            &q,
+            &mut full,
+        );
+        assert_eq!(streamed.value_q16, full.value_q16, "value at sample {row}");
+        assert_eq!(streamed.delta_q16, full.delta_q16, "drift at sample {row}");
+        inputs.push(q);
+        positions.push(full);
+    }
+}
+
+#[test]
+fn every_bit_flip_and_truncation_of_a_real_blob_is_refused() {
+    let (_, _, bytes) = fixture();
+    assert!(EdgeEngine::load(bytes).is_ok());
+    for i in 0..bytes.len() {
+        for bit in 0..8 {
+            let mut b = bytes.clone();
+            b[i] ^= 1 << bit;
+            assert!(
+                EdgeEngine::load(&b).is_err(),
+                "flip of bit {bit} of byte {i} accepted"
+            );
+        }
+    }
+    for n in 0..bytes.len() {
+        assert!(
+            matches!(
+                EdgeEngine::load(&bytes[..n]),
+                Err(BlobError::Truncated { .. } | BlobError::BadMagic)
+            ),
+            "truncation to {n} bytes"
+        );
+    }
+}
+
+/// Serializes raw bytes without a length prefix.
+struct Raw<'a>(&'a [u8]);
+
+impl serde::Serialize for Raw<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeTuple;
+        let mut t = s.serialize_tuple(self.0.len())?;
+        for b in self.0 {
+            t.serialize_element(b)?;
+        }
+        t.end()
+    }
+}
+
+#[test]
+fn corrupted_payloads_with_valid_crcs_never_panic() {
+    // Random edits of a real payload, re-wrapped with correct CRCs so that they reach the
+    // decoder and the shape checks; whatever loads must also run without panicking.
+    let (_, _, bytes) = fixture();
+    let b = blob::open(bytes, &EdgeEngine::CAPACITY.dims).unwrap();
+    let dims = b.dims;
+    let payload = b.payload.to_vec();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut loaded = 0;
+    for _ in 0..400 {
+        let mut p = payload.clone();
+        for _ in 0..rng.random_range(1..4) {
+            let i = rng.random_range(0..p.len());
+            p[i] = rng.random();
+        }
+        let mut buf = vec![0u8; HEADER_LEN + p.len() + 16];
+        let n = blob::write(&dims, &Raw(&p), &mut buf).unwrap();
+        if let Ok(mut e) = EdgeEngine::load(&buf[..n]) {
+            loaded += 1;
+            for k in 0..100u64 {
+                let _ = e.push(k * 2000, &[5.0, 30.0, 0.5, 70.0, 1.0, 22.0]);
+            }
+        }
+    }
+    // Most single-byte edits of weights still load: the test exercised the engine.
+    assert!(loaded > 50, "only {loaded} corrupted payloads loaded");
+}
+
+#[test]
+fn bad_readings_are_faults_that_leave_the_state_alone() {
+    let (_, run, bytes) = fixture();
+    let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();
+    let series = read_series(&info.target.path, &info.target.schema).unwrap();
+    let mut e = EdgeEngine::load(bytes).unwrap();
+    for row in 0..100 {
+        e.push(
+            stream::time_ms(&series, row),
+            &stream::readings(&series, row),
+        )
+        .unwrap();
+    }
+    let reference = e.clone();
+    let t = stream::time_ms(&series, 100);
+    let mut x = stream::readings(&series, 100);
+    x[2] = f32::NAN;
+    assert_eq!(e.push(t, &x), Err(InputError::NotFinite { channel: 2 }));
+    x[2] = 1.0e6;
+    assert_eq!(e.push(t, &x), Err(InputError::OutOfRange { channel: 2 }));
+    assert!(matches!(
+        e.push(t, &x[..5]),
+        Err(InputError::WrongChannelCount {
+            expected: 6,
+            found: 5
+        })
+    ));
+    let good = stream::readings(&series, 100);
+    assert!(matches!(
+        e.push(t - 2000, &good),
+        Err(InputError::TimeNotIncreasing { .. })
+    ));
+    // None of that touched the state: the next good reading gives what it gives on an
+    // engine that never saw the bad ones.
+    let mut r = reference;
+    assert_eq!(e.push(t, &good), r.push(t, &good));
+    // A gap restarts the engine (warm-up again); the reading is pushed again to begin.
+    let late = t + 10_000;
+    assert!(matches!(e.push(late, &good), Err(InputError::Gap { .. })));
+    let first = e.push(late, &good).unwrap();
+    assert_eq!(first.confidence, firmware_core::Confidence::WarmingUp);
+    let mut fresh = EdgeEngine::load(bytes).unwrap();
+    assert_eq!(fresh.push(late, &good), Ok(first));
+}
+
+#[test]
+fn a_step_takes_well_under_the_design_bound() {
+    // The design card's bound is 20 ms per step on the host (release build).
+    let (_, run, bytes) = fixture();
+    let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();
+    let series = read_series(&info.target.path, &info.target.schema).unwrap();
+    let mut e = AnyEngine::load(bytes).unwrap();
+    let mut times = Vec::new();
+    for row in 0..600 {
+        let (t, x) = (
+            stream::time_ms(&series, row),
+            stream::readings(&series, row),
+        );
+        let start = Instant::now();
+        let out = e.push(t, &x);
+        times.push(start.elapsed().as_secs_f64());
+        assert!(out.is_ok());
+    }
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    assert!(median < 0.020, "median step {:.3} ms", median * 1e3);
+}
