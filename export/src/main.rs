@@ -65,6 +65,18 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The end-to-end demo on built-in defaults: simulate the benchmark, train source-only and
+    /// PI-LongNet-CNN (edge preset, S -> T4, 8 % labels), compare them, then build the blob of
+    /// the PI-LongNet-CNN run, inspect, verify and bench it.
+    Demo {
+        /// Keep data, runs, figures and the blob here (default: a temporary folder, removed
+        /// at the end).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Seed of every random draw.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Time an engine step against the float model's full-window forward, in one run.
     Bench {
         /// Finished run folder.
@@ -128,6 +140,41 @@ fn run(cli: Cli) -> Result<ExitCode, ExportError> {
                 print!("{}", r.text());
             }
             Ok(if r.passed {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Demo { out, seed } => {
+            let started = std::time::Instant::now();
+            let (dir, tmp) = host_trainer::demo::folder(out).map_err(ExportError::BadArgument)?;
+            let run =
+                host_trainer::demo::float_part(&dir, seed).map_err(ExportError::BadArgument)?;
+            let blob = dir.join("T4.blob");
+            eprintln!("exporting {} to {}", run.display(), blob.display());
+            let bytes = blobs::build(&BuildRequest {
+                run: run.clone(),
+                prune: 0.0,
+                calib: None,
+            })?;
+            std::fs::write(&blob, &bytes).map_err(|e| ExportError::Io {
+                path: blob.clone(),
+                message: e.to_string(),
+            })?;
+            let info = blobs::inspect(&blob)?;
+            println!(
+                "\nblob {}: {} bytes ({:.1}x smaller than the f32 layers), receptive field {} samples",
+                blob.display(),
+                info.blob_bytes,
+                info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+                info.receptive_field
+            );
+            let v = verify::verify(&run, &blob)?;
+            print!("{}", v.text());
+            let b = bench::bench(&run, &blob)?;
+            print!("{}", b.text());
+            host_trainer::demo::finish(started, tmp.is_none(), &dir);
+            Ok(if v.passed {
                 ExitCode::SUCCESS
             } else {
                 ExitCode::from(1)

@@ -9,6 +9,7 @@ pub mod atomic_file;
 pub mod backend;
 pub mod compare;
 pub mod data;
+pub mod demo;
 pub mod losses;
 pub mod metrics;
 pub mod model;

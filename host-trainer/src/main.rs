@@ -8,13 +8,12 @@ use std::time::Instant;
 use clap::{Args, Parser, Subcommand};
 use host_trainer::backend::Backend;
 use host_trainer::data::{LabelPolicy, Schema, Split, SplitFractions, read_series};
-use host_trainer::metrics::Report;
+use host_trainer::demo::{self, print_report, simulate};
 use host_trainer::model::Preset;
 use host_trainer::pipeline::{self, TrainRequest};
 use host_trainer::progress::{TerminalProgress, install_ctrl_c};
 use host_trainer::run::RunDir;
 use host_trainer::sim::{self, Benchmark};
-use host_trainer::summary;
 use host_trainer::train::{Method, TrainSettings};
 
 /// Training settings shared by `train` and `compare`.
@@ -200,49 +199,6 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
-}
-
-fn simulate(bench: &Benchmark, out: &std::path::Path) -> Result<(), String> {
-    let started = Instant::now();
-    let total = bench.lines.len();
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    eprintln!(
-        "simulating {total} lines into {} (seed {})",
-        out.display(),
-        bench.seed
-    );
-    let written = sim::simulate_into(bench, out, &|name| {
-        let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-        eprintln!("  [{k}/{total}] {name} written");
-    })
-    .map_err(|e| e.to_string())?;
-    let lines: Vec<(String, &sim::LineRecord)> = written
-        .iter()
-        .map(|w| (w.name.clone(), &w.record))
-        .collect();
-    println!("{}", summary::table(bench, &lines));
-    println!(
-        "wrote {} CSV files and lines.toml to {} in {:.2} s",
-        written.len(),
-        out.display(),
-        started.elapsed().as_secs_f64()
-    );
-    Ok(())
-}
-
-fn print_report(label: &str, r: &Report) {
-    println!(
-        "{label:<16} rmse {:.4}  mae {:.4}  slope_err {:.4}  intercept {:+.4}  bias {:+.4} [{:+.3}, {:+.3}]  drift_p95 {:.4}  violations {:.2} %",
-        r.rmse,
-        r.mae,
-        r.slope_error,
-        r.intercept,
-        r.bland_altman.mean,
-        r.bland_altman.lo,
-        r.bland_altman.hi,
-        r.drift_overshoot_p95,
-        100.0 * r.violation_rate
-    );
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -483,63 +439,13 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Demo { out, seed } => {
             let started = Instant::now();
-            let mut bench = Benchmark::builtin();
-            bench.seed = seed;
-            let tmp;
-            let kept = out.is_some();
-            let dir = match out {
-                Some(d) => d,
-                None => {
-                    tmp = tempfile::tempdir().map_err(|e| format!("temporary folder: {e}"))?;
-                    tmp.path().to_path_buf()
-                }
-            };
-            let data = dir.join("data");
-            simulate(&bench, &data)?;
-            install_ctrl_c();
-            let mut base = TrainSettings::for_preset(Preset::Edge, Method::PiLongnetCnn);
-            base.seed = seed;
-            base.grid_align = DEMO_GRID_ALIGN.to_vec();
-            eprintln!(
-                "training the edge preset S -> T4 with 8 % target labels, source-only and PI-LongNet-CNN (lambda_a {:?}, lambda_p {:?})",
-                base.grid_align, base.grid_physics
-            );
-            let cells = host_trainer::compare::compare(
-                &data,
-                &["T4".to_string()],
-                &base,
-                &dir,
-                &|log, label| Box::new(TerminalProgress::new(log.to_path_buf(), label)),
-            )
-            .map_err(|e| e.to_string())?;
-            println!();
-            for c in &cells {
-                print_report(&c.method, &c.report);
-            }
-            if let [so, pi] = cells.as_slice() {
-                println!(
-                    "PI-LongNet-CNN / source-only on T4: RMSE x{:.3}, slope error x{:.3}",
-                    pi.report.rmse / so.report.rmse,
-                    pi.report.slope_error / so.report.slope_error.max(1e-12)
-                );
-            }
-            let whereabouts = if kept {
-                format!("runs, reports and figures are in {}", dir.display())
-            } else {
-                "its temporary folder is removed now; pass --out DIR to keep runs, reports and figures".to_string()
-            };
-            println!(
-                "demo finished in {:.0} s ({whereabouts})",
-                started.elapsed().as_secs_f64()
-            );
+            let (dir, _tmp) = demo::folder(out)?;
+            demo::float_part(&dir, seed)?;
+            demo::finish(started, _tmp.is_none(), &dir);
             Ok(())
         }
     }
 }
-
-/// The demo tries one alignment weight (halving the grid) to stay well inside its 10-minute
-/// budget on a 2-core machine; `train` and `compare` search the full grid.
-const DEMO_GRID_ALIGN: [f64; 1] = [0.1];
 
 fn main() -> ExitCode {
     match run(Cli::parse()) {
