@@ -27,6 +27,8 @@ pub const MAX_P99_ABS_DIFF: f64 = 0.02;
 pub const OFFSET: f32 = 0.6;
 /// Injection points over the test part.
 pub const INJECTIONS: usize = 12;
+/// Larger offsets tried to find where detection starts.
+pub const SWEEP: [f32; 4] = [1.2, 2.4, 4.8, 9.6];
 /// Samples after an injection within which a detection counts.
 pub const HORIZON: usize = 300;
 
@@ -59,16 +61,94 @@ pub struct VerifyReport {
     pub clean_hours: f64,
     /// False alarms per 24 h of data.
     pub false_alarms_per_24h: f64,
-    /// Offset injections tried (points with no alarm raised just before).
+    /// Detection of the injected offset [`OFFSET`].
+    pub injected: Injection,
+    /// The same for larger offsets ([`SWEEP`]): where detection starts.
+    pub sweep: Vec<Injection>,
+}
+
+/// Detection of one injected offset over the injection points.
+#[derive(Clone, Debug, Serialize)]
+pub struct Injection {
+    /// Offset added to the principal reading, engineering units.
+    pub offset: f32,
+    /// Injections tried (points with no alarm raised just before).
     pub injections: usize,
-    /// Injections detected within the horizon.
+    /// Injections detected within [`HORIZON`] samples.
     pub detected: usize,
     /// Median samples from the injection to the alarm (detected injections).
-    pub detection_delay_median: Option<f64>,
+    pub delay_median: Option<f64>,
     /// Largest such delay.
-    pub detection_delay_max: Option<usize>,
-    /// Which alarm kinds fired first, counted over detections: relaxation, monotonicity, OOD.
-    pub first_alarm_kinds: [usize; 3],
+    pub delay_max: Option<usize>,
+    /// What detected it, counted: relaxation, monotonicity, OOD alarms, and readings
+    /// refused as out of range (a fault the engine reports at once).
+    pub kinds: [usize; 4],
+}
+
+/// Streams `offset` injected from each snapshot's row on and records the first alarm.
+fn inject(
+    run: &LoadedRun,
+    snapshots: &[(usize, AnyEngine<'_>)],
+    clean: &[Option<Output>],
+    test: &std::ops::Range<usize>,
+    offset: f32,
+) -> Injection {
+    let mut delays = Vec::new();
+    let mut kinds = [0usize; 4];
+    let mut tried = 0;
+    for (p, snap) in snapshots {
+        let p = *p;
+        let clean_raised = clean
+            .get(p.saturating_sub(1).saturating_sub(test.start))
+            .copied()
+            .flatten()
+            .is_some_and(|o| !o.alarms.is_empty());
+        if clean_raised {
+            continue;
+        }
+        tried += 1;
+        let mut e = snap.clone();
+        let mut hit = None;
+        stream::stream(
+            &mut e,
+            &run.target,
+            p..(p + HORIZON).min(test.end),
+            |row, out| {
+                if hit.is_none() {
+                    match out {
+                        None => hit = Some((row - p, None)),
+                        Some(o) if !o.alarms.is_empty() => hit = Some((row - p, Some(o.alarms))),
+                        Some(_) => {}
+                    }
+                }
+            },
+            |_, x| x[0] += offset,
+        );
+        match hit {
+            Some((delay, Some(alarms))) => {
+                delays.push(delay);
+                for (k, kind) in kinds.iter_mut().take(3).enumerate() {
+                    if alarms.0 & (1 << k) != 0 {
+                        *kind += 1;
+                    }
+                }
+            }
+            Some((delay, None)) => {
+                delays.push(delay);
+                kinds[3] += 1;
+            }
+            None => {}
+        }
+    }
+    let delays_f: Vec<f64> = delays.iter().map(|&d| d as f64).collect();
+    Injection {
+        offset,
+        injections: tried,
+        detected: delays.len(),
+        delay_median: (!delays.is_empty()).then(|| quantile(&delays_f, 0.5)),
+        delay_max: delays.iter().copied().max(),
+        kinds,
+    }
 }
 
 fn rmse(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
@@ -168,46 +248,6 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     }
     let dt_s = run.info.model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
-    // Offset injections.
-    let mut delays = Vec::new();
-    let mut kinds = [0usize; 3];
-    let mut tried = 0;
-    for (p, snap) in snapshots {
-        let clean_raised = ints
-            .get(p.saturating_sub(1).saturating_sub(test.start))
-            .copied()
-            .flatten()
-            .is_some_and(|o| !o.alarms.is_empty());
-        if clean_raised {
-            continue;
-        }
-        tried += 1;
-        let mut e = snap;
-        let mut hit = None;
-        stream::stream(
-            &mut e,
-            &run.target,
-            p..(p + HORIZON).min(test.end),
-            |row, out| {
-                if hit.is_none()
-                    && let Some(o) = out
-                    && !o.alarms.is_empty()
-                {
-                    hit = Some((row - p, o.alarms));
-                }
-            },
-            |_, x| x[0] += OFFSET,
-        );
-        if let Some((delay, alarms)) = hit {
-            delays.push(delay);
-            for (k, kind) in kinds.iter_mut().enumerate() {
-                if alarms.0 & (1 << k) != 0 {
-                    *kind += 1;
-                }
-            }
-        }
-    }
-    let delays_f: Vec<f64> = delays.iter().map(|&d| d as f64).collect();
     Ok(VerifyReport {
         rows: test.len(),
         labelled_rows: labelled.len(),
@@ -222,22 +262,21 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,
-        injections: tried,
-        detected: delays.len(),
-        detection_delay_median: (!delays.is_empty()).then(|| quantile(&delays_f, 0.5)),
-        detection_delay_max: delays.iter().copied().max(),
-        first_alarm_kinds: kinds,
+        injected: inject(&run, &snapshots, &ints, &test, OFFSET),
+        sweep: SWEEP
+            .iter()
+            .map(|&o| inject(&run, &snapshots, &ints, &test, o))
+            .collect(),
     })
 }
 
 impl VerifyReport {
     /// The human-readable summary.
     pub fn text(&self) -> String {
-        format!(
+        let mut s = format!(
             "float vs int on {} test rows ({} labelled): RMSE float {:.4}, int {:.4} (ratio {:.4}, bound {MAX_RMSE_RATIO}); \
-             |float - int| p99 {:.4}, max {:.4} (bound p99 {MAX_P99_ABS_DIFF}), mean int - float {:+.4}; refused rows {}: {}\n\
-             alarms: {} false alarms in {:.1} h of clean test data ({:.2} per 24 h); offset +{OFFSET} injected at {} points: \
-             {} detected within {HORIZON} samples, delay median {} max {} samples\n",
+             |float - int| p99 {:.4}, max {:.4} (bound p99 {MAX_P99_ABS_DIFF}); refused rows {}: {}\n\
+             alarms: {} false alarms in {:.1} h of clean test data ({:.2} per 24 h)\n",
             self.rows,
             self.labelled_rows,
             self.rmse_float,
@@ -245,18 +284,23 @@ impl VerifyReport {
             self.rmse_ratio,
             self.p99_abs_diff,
             self.max_abs_diff,
-            self.mean_diff,
             self.refused_rows,
             if self.passed { "PASSED" } else { "FAILED" },
             self.false_alarms,
             self.clean_hours,
             self.false_alarms_per_24h,
-            self.injections,
-            self.detected,
-            self.detection_delay_median
-                .map_or("-".to_string(), |d| format!("{d:.0}")),
-            self.detection_delay_max
-                .map_or("-".to_string(), |d| d.to_string()),
-        )
+        );
+        for i in std::iter::once(&self.injected).chain(&self.sweep) {
+            s.push_str(&format!(
+                "  offset +{:.1} at {} points: {} detected within {HORIZON} samples, delay median {} max {} (by relax/mono/ood/refused {:?})\n",
+                i.offset,
+                i.injections,
+                i.detected,
+                i.delay_median.map_or("-".to_string(), |d| format!("{d:.0}")),
+                i.delay_max.map_or("-".to_string(), |d| d.to_string()),
+                i.kinds,
+            ));
+        }
+        s
     }
 }
