@@ -24,6 +24,8 @@ pub const HEADROOM: f64 = 2.0;
 pub const LN_EPS: f64 = 1e-5;
 /// Magnitude of the largest accepted quantized input.
 pub const INPUT_LIMIT: i16 = 32000;
+/// Matrices with fewer columns are never pruned.
+pub const MIN_PRUNED_COLS: usize = 16;
 /// Samples between monotonicity probes: the probe costs a second evaluation of the
 /// position, and the sensitivity changes slowly.
 pub const PROBE_EVERY: u16 = 4;
@@ -401,8 +403,12 @@ impl QModel {
         let cfg = &model.config;
         let d = cfg.d_model;
         let c = cfg.channels;
+        // Narrow layers (the CNN's pointwise mixing of a handful of channels) lose whole
+        // inputs when pruned: they stay dense.
         let prune = |mut l: RealLinear| {
-            l.prune(q.sparsity);
+            if l.cols >= MIN_PRUNED_COLS {
+                l.prune(q.sparsity);
+            }
             l
         };
         let input_scale: Vec<f64> = q
