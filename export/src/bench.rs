@@ -120,3 +120,87 @@ impl BenchReport {
         )
     }
 }
+
+/// Factors applied to the far branches' dilations for the window study (keys per branch
+/// unchanged, so the trained weights fit every variant).
+pub const WINDOW_FACTORS: [f64; 4] = [0.5, 1.0, 2.0, 4.0];
+/// Engine steps timed per window.
+const WINDOW_STEPS: usize = 2000;
+
+/// One receptive field of the window study.
+#[derive(Clone, Debug, Serialize)]
+pub struct WindowRow {
+    /// Receptive field, samples.
+    pub window: usize,
+    /// Median ns of one engine step.
+    pub int_step_ns_median: f64,
+    /// Median ns of one float forward over the window.
+    pub float_window_ns_median: f64,
+}
+
+/// The run's trained weights with every far branch's dilation scaled by each of
+/// [`WINDOW_FACTORS`] (windows of about 128 to 1024 samples), each calibrated, quantized and
+/// timed as [`bench`] does: how step cost grows with the receptive field.
+pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
+    let run = LoadedRun::open(run_dir)?;
+    let dir = host_trainer::run::RunDir(run_dir.to_path_buf());
+    let residuals: host_trainer::pipeline::ResidualStats =
+        host_trainer::run::read_json(&dir.residuals())?;
+    let mut rows = Vec::new();
+    for &f in &WINDOW_FACTORS {
+        let mut info = run.info.clone();
+        for block in info.model.blocks.iter_mut() {
+            for br in block.branches.iter_mut().skip(1) {
+                let keys = br.keys();
+                br.dilation = ((br.dilation as f64 * f).round() as usize).max(1);
+                br.span = keys * br.dilation;
+            }
+        }
+        let model = host_trainer::pipeline::load_model(&dir, &info, &run.device)?;
+        let rf = model.receptive_field();
+        let qm = crate::blobs::quantize_run(
+            &run,
+            &model,
+            &residuals,
+            (&run.prep, run.prep.split.train.clone()),
+            0.0,
+            4096,
+        );
+        let bytes = crate::blobs::serialize(&qm.view());
+        let mut engine = AnyEngine::load(&bytes).map_err(|error| ExportError::Blob {
+            path: run_dir.join("<window study>"),
+            error,
+        })?;
+        let test = run.prep.split.test.clone();
+        let from = stream::aligned_start(&run.target, &test, rf, engine.period());
+        stream::stream(&mut engine, &run.target, from..test.start, |_, _| {}, |_, _| {});
+        let mut times = Vec::new();
+        for row in test.start..(test.start + WINDOW_STEPS).min(test.end) {
+            let (t, x) = (stream::time_ms(&run.target, row), stream::readings(&run.target, row));
+            let start = Instant::now();
+            let out = engine.push(t, &x);
+            times.push(start.elapsed().as_nanos() as f64);
+            std::hint::black_box(&out);
+        }
+        let c = run.prep.channels;
+        let window = run.prep.window(test.start as i64 - rf as i64 + 1, rf);
+        let mut float_times = Vec::new();
+        for rep in 0..13 {
+            let x = Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
+            let start = Instant::now();
+            let y = model.forward(x, 0, run.device_index).y.into_data();
+            let ns = start.elapsed().as_nanos() as f64;
+            std::hint::black_box(&y);
+            if rep >= 3 {
+                float_times.push(ns);
+            }
+        }
+        eprintln!("  window {rf}: timed");
+        rows.push(WindowRow {
+            window: rf,
+            int_step_ns_median: quantile(&times, 0.5),
+            float_window_ns_median: quantile(&float_times, 0.5),
+        });
+    }
+    Ok(rows)
+}

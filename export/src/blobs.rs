@@ -125,6 +125,55 @@ fn calibration_rows(range: std::ops::Range<usize>, max: usize) -> Vec<std::ops::
         .collect()
 }
 
+/// Calibrates `model` (the run's, or one with the run's weights in another shape) on
+/// `calib` rows (at most `max_rows`) and quantizes it with the run's normalisation, device
+/// correction and strata centroids.
+pub fn quantize_run(
+    run: &LoadedRun,
+    model: &PiLongNet,
+    residuals: &ResidualStats,
+    calib: (&Prepared, std::ops::Range<usize>),
+    prune: f64,
+    max_rows: usize,
+) -> QModel {
+    let (calib_prep, calib_range) = calib;
+    let mut ranges = calibrate::Ranges::default();
+    for rows in calibration_rows(calib_range.clone(), max_rows) {
+        let r = calibrate::ranges(model, calib_prep, rows, run.device_index, &run.device);
+        for (tap, m) in r.0 {
+            let e = ranges.0.entry(tap).or_insert(0.0);
+            *e = e.max(m);
+        }
+    }
+    let limits = calibrate::input_limits(&[
+        (calib_prep, calib_range),
+        (&run.prep, run.prep.split.train.clone()),
+    ]);
+    let eta = eta_of(model);
+    let e = &eta[if run.device_index == TARGET_DEVICE {
+        "target"
+    } else {
+        "source"
+    }];
+    let mean: Vec<f64> = run.norm.mean.iter().map(|&v| f64::from(v)).collect();
+    let std: Vec<f64> = run.norm.std.iter().map(|&v| f64::from(v)).collect();
+    let q = QuantizeInputs {
+        mean: &mean,
+        std: &std,
+        reference: (
+            f64::from(run.norm.reference_mean),
+            f64::from(run.norm.reference_std),
+        ),
+        input_limit: &limits,
+        eta: [e.alpha, e.beta, e.tau_s, e.kappa],
+        dt_s: run.info.model.dt_s,
+        nudge: f64::from(run.info.settings.mono_eps),
+        centroids: &residuals.centroids,
+        sparsity: prune,
+    };
+    QModel::build(model, &ranges, &q)
+}
+
 /// Builds the blob of a finished run.
 pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
     if !(0.0..1.0).contains(&req.prune) {
@@ -147,41 +196,14 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         Some(_) => 0..calib_prep.len(),
         None => run.prep.split.train.clone(),
     };
-    let mut ranges = calibrate::Ranges::default();
-    for rows in calibration_rows(calib_range.clone(), MAX_CALIBRATION_ROWS) {
-        let r = calibrate::ranges(&run.model, &calib_prep, rows, run.device_index, &run.device);
-        for (tap, m) in r.0 {
-            let e = ranges.0.entry(tap).or_insert(0.0);
-            *e = e.max(m);
-        }
-    }
-    let limits = calibrate::input_limits(&[
+    let mut qm = quantize_run(
+        &run,
+        &run.model,
+        &residuals,
         (&calib_prep, calib_range),
-        (&run.prep, run.prep.split.train.clone()),
-    ]);
-    let eta = eta_of(&run.model);
-    let e = &eta[if run.device_index == TARGET_DEVICE {
-        "target"
-    } else {
-        "source"
-    }];
-    let mean: Vec<f64> = run.norm.mean.iter().map(|&v| f64::from(v)).collect();
-    let std: Vec<f64> = run.norm.std.iter().map(|&v| f64::from(v)).collect();
-    let q = QuantizeInputs {
-        mean: &mean,
-        std: &std,
-        reference: (
-            f64::from(run.norm.reference_mean),
-            f64::from(run.norm.reference_std),
-        ),
-        input_limit: &limits,
-        eta: [e.alpha, e.beta, e.tau_s, e.kappa],
-        dt_s: run.info.model.dt_s,
-        nudge: f64::from(run.info.settings.mono_eps),
-        centroids: &residuals.centroids,
-        sparsity: req.prune,
-    };
-    let mut qm = QModel::build(&run.model, &ranges, &q);
+        req.prune,
+        MAX_CALIBRATION_ROWS,
+    );
     // Alarm thresholds from the engine's own residuals on the validation part.
     let provisional = serialize(&qm.view());
     let scores = validation_scores(&provisional, &run)?;

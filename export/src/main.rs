@@ -85,6 +85,10 @@ enum Command {
         /// The blob built from it.
         #[arg(long)]
         blob: PathBuf,
+        /// Also time the run's weights with the far branches' dilations scaled x0.5, x1, x2,
+        /// x4 (receptive fields of about 128 to 1024 samples).
+        #[arg(long)]
+        windows: bool,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -180,12 +184,34 @@ fn run(cli: Cli) -> Result<ExitCode, ExportError> {
                 ExitCode::from(1)
             })
         }
-        Command::Bench { run, blob, json: j } => {
+        Command::Bench {
+            run,
+            blob,
+            windows,
+            json: j,
+        } => {
             let r = bench::bench(&run, &blob)?;
+            let w = if windows {
+                bench::windows(&run)?
+            } else {
+                Vec::new()
+            };
             if j {
-                println!("{}", json(&r));
+                let mut v = serde_json::to_value(&r).unwrap_or_default();
+                if windows {
+                    v["windows"] = serde_json::to_value(&w).unwrap_or_default();
+                }
+                println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
             } else {
                 print!("{}", r.text());
+                for row in &w {
+                    println!(
+                        "  window {:>5}: int step {:>8.1} us, float full-window {:>9.1} us",
+                        row.window,
+                        row.int_step_ns_median / 1e3,
+                        row.float_window_ns_median / 1e3
+                    );
+                }
             }
             Ok(ExitCode::SUCCESS)
         }
