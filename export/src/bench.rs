@@ -173,10 +173,19 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
         })?;
         let test = run.prep.split.test.clone();
         let from = stream::aligned_start(&run.target, &test, rf, engine.period());
-        stream::stream(&mut engine, &run.target, from..test.start, |_, _| {}, |_, _| {});
+        stream::stream(
+            &mut engine,
+            &run.target,
+            from..test.start,
+            |_, _| {},
+            |_, _| {},
+        );
         let mut times = Vec::new();
         for row in test.start..(test.start + WINDOW_STEPS).min(test.end) {
-            let (t, x) = (stream::time_ms(&run.target, row), stream::readings(&run.target, row));
+            let (t, x) = (
+                stream::time_ms(&run.target, row),
+                stream::readings(&run.target, row),
+            );
             let start = Instant::now();
             let out = engine.push(t, &x);
             times.push(start.elapsed().as_nanos() as f64);
@@ -186,7 +195,8 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
         let window = run.prep.window(test.start as i64 - rf as i64 + 1, rf);
         let mut float_times = Vec::new();
         for rep in 0..13 {
-            let x = Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
+            let x =
+                Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
             let start = Instant::now();
             let y = model.forward(x, 0, run.device_index).y.into_data();
             let ns = start.elapsed().as_nanos() as f64;
