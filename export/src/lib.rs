@@ -4,12 +4,13 @@
 //! [`calibrate`] records activation ranges, [`quantize`] prunes, folds and quantizes,
 //! [`blobs`] builds and inspects blob files, [`stream`] drives the engine over a line on the
 //! host, [`verify`] compares engine and float model and measures the alarms, [`bench`]
-//! times both.
+//! times both, [`record`] writes an input stream and the host's outputs for the firmware.
 
 pub mod bench;
 pub mod blobs;
 pub mod calibrate;
 pub mod quantize;
+pub mod record;
 pub mod stream;
 pub mod verify;
 

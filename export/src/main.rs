@@ -65,6 +65,22 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Record an input stream of the run's target for the firmware (`input.bin`) and the host
+    /// engine's output on it (`expected.txt`), for the bit-exactness check on the MCU.
+    Record {
+        /// Finished run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// The blob built from it.
+        #[arg(long)]
+        blob: PathBuf,
+        /// Samples to record (warm-up included).
+        #[arg(long, default_value_t = 600)]
+        rows: usize,
+        /// Folder for input.bin and expected.txt.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The end-to-end demo on built-in defaults: simulate the benchmark, train source-only and
     /// PI-LongNet-CNN (edge preset, S -> T4, 8 % labels), compare them, then build the blob of
     /// the PI-LongNet-CNN run, inspect, verify and bench it.
@@ -148,6 +164,16 @@ fn run(cli: Cli) -> Result<ExitCode, ExportError> {
             } else {
                 ExitCode::from(1)
             })
+        }
+        Command::Record {
+            run,
+            blob,
+            rows,
+            out,
+        } => {
+            let n = export::record::record(&run, &blob, rows, &out)?;
+            println!("recorded {n} samples into {}", out.display());
+            Ok(ExitCode::SUCCESS)
         }
         Command::Demo { out, seed } => {
             let started = std::time::Instant::now();

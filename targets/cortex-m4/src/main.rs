@@ -1,0 +1,219 @@
+//! The firmware core on a Cortex-M4: a blob from `export build` and an input stream recorded
+//! from a simulated target's test part are embedded in flash; every sample goes through
+//! `Engine::push`, and every output is written over semihosting, one line each, for the host
+//! to compare with its own engine bit for bit.
+//!
+//! Lines: `o <i> <value_q16> <delta_q16> <confidence> <alarms> <ticks>` for an output,
+//! `e <i> <fault> <ticks>` for a refused reading, then `stack <peak bytes>` and `done <n>`.
+//! `ticks` are SysTick ticks of the core clock spent in `push`; under QEMU's `-icount shift=0`
+//! one tick is 40 instructions (25 MHz SysTick, one instruction per virtual nanosecond).
+//! The process exits with status 0 after the last sample, non-zero when the blob or the input
+//! stream is refused.
+#![no_std]
+#![no_main]
+
+use core::ptr;
+
+use cortex_m::peripheral::SYST;
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use firmware_core::{Confidence, InputError, Output};
+
+/// Capacities sized for the `edge` preset (and smaller models).
+#[cfg(not(feature = "paper"))]
+type Engine = firmware_core::EdgeEngine<'static>;
+#[cfg(feature = "paper")]
+type Engine = firmware_core::PaperEngine<'static>;
+
+static BLOB: &[u8] = include_bytes!(env!("FIRMWARE_BLOB"));
+static INPUT: &[u8] = include_bytes!(env!("FIRMWARE_INPUT"));
+
+/// Most input channels the recorded stream may have.
+const MAX_CHANNELS: usize = 8;
+/// Stack paint pattern.
+const PAINT: u32 = 0xA5A5_A5A5;
+
+unsafe extern "C" {
+    /// End of static RAM (start of the unused region below the stack), from cortex-m-rt.
+    static __sheap: u32;
+    /// Top of the stack, from cortex-m-rt.
+    static _stack_start: u32;
+}
+
+fn exit(ok: bool) -> ! {
+    debug::exit(if ok {
+        debug::EXIT_SUCCESS
+    } else {
+        debug::EXIT_FAILURE
+    });
+    loop {
+        cortex_m::asm::bkpt();
+    }
+}
+
+fn u16_at(b: &[u8], at: usize) -> Option<u16> {
+    Some(u16::from_le_bytes(b.get(at..at + 2)?.try_into().ok()?))
+}
+
+fn u32_at(b: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?))
+}
+
+fn u64_at(b: &[u8], at: usize) -> Option<u64> {
+    Some(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
+}
+
+/// The recorded stream: "PIIN", sample count (u32), channels (u16), then per sample the time
+/// in ms (u64) and the readings (f32 each), little endian.
+struct Stream {
+    count: usize,
+    channels: usize,
+}
+
+impl Stream {
+    const HEADER: usize = 10;
+
+    fn parse(b: &[u8]) -> Option<Stream> {
+        if b.get(..4)? != b"PIIN" {
+            return None;
+        }
+        let count = u32_at(b, 4)? as usize;
+        let channels = usize::from(u16_at(b, 8)?);
+        let s = Stream { count, channels };
+        (channels <= MAX_CHANNELS && b.len() == Self::HEADER + count * s.stride()).then_some(s)
+    }
+
+    fn stride(&self) -> usize {
+        8 + 4 * self.channels
+    }
+
+    fn sample(&self, b: &[u8], i: usize, out: &mut [f32; MAX_CHANNELS]) -> Option<u64> {
+        let at = Self::HEADER + i * self.stride();
+        for (c, v) in out.iter_mut().take(self.channels).enumerate() {
+            *v = f32::from_bits(u32_at(b, at + 8 + 4 * c)?);
+        }
+        u64_at(b, at)
+    }
+}
+
+fn confidence_code(c: Confidence) -> u8 {
+    match c {
+        Confidence::WarmingUp => 0,
+        Confidence::Ok => 1,
+        Confidence::Degraded => 2,
+        Confidence::Untrusted => 3,
+    }
+}
+
+fn fault_code(e: InputError) -> u8 {
+    match e {
+        InputError::WrongChannelCount { .. } => 0,
+        InputError::NotFinite { .. } => 1,
+        InputError::OutOfRange { .. } => 2,
+        InputError::TimeNotIncreasing { .. } => 3,
+        InputError::Gap { .. } => 4,
+    }
+}
+
+/// Fills the unused RAM between static data and the current stack with [`PAINT`].
+fn paint_stack() {
+    let bottom = ptr::addr_of!(__sheap) as usize;
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut a = (bottom + 3) & !3;
+    while a + 256 < sp {
+        // SAFETY: the region between the end of static data and 256 bytes below the current
+        // stack pointer is unused RAM (no heap in this firmware).
+        unsafe { ptr::write_volatile(a as *mut u32, PAINT) };
+        a += 4;
+    }
+}
+
+/// Bytes of stack ever used: from the top down to the lowest overwritten paint word.
+fn stack_peak() -> usize {
+    let bottom = (ptr::addr_of!(__sheap) as usize + 3) & !3;
+    let top = ptr::addr_of!(_stack_start) as usize;
+    let mut a = bottom;
+    // SAFETY: reads within RAM between static data and the stack top.
+    while a < top && unsafe { ptr::read_volatile(a as *const u32) } == PAINT {
+        a += 4;
+    }
+    top - a
+}
+
+fn ticks_between(before: u32, after: u32) -> u32 {
+    before.wrapping_sub(after) & 0x00FF_FFFF
+}
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        exit(false)
+    };
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00FF_FFFF);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+
+    let Some(stream) = Stream::parse(INPUT) else {
+        hprintln!("input stream refused");
+        exit(false)
+    };
+    let mut engine = match Engine::load(BLOB) {
+        Ok(e) => e,
+        Err(e) => {
+            hprintln!("blob refused: {:?}", e);
+            exit(false)
+        }
+    };
+    // The cost of reading the counter twice, subtracted from every measurement.
+    let a = SYST::get_current();
+    let b = SYST::get_current();
+    let overhead = ticks_between(a, b);
+    hprintln!("overhead {}", overhead);
+    let mut x = [0.0f32; MAX_CHANNELS];
+    for i in 0..stream.count {
+        let Some(t) = stream.sample(INPUT, i, &mut x) else {
+            exit(false)
+        };
+        let before = SYST::get_current();
+        let r: Result<Output, InputError> = engine.push(t, &x[..stream.channels]);
+        let after = SYST::get_current();
+        let ticks = ticks_between(before, after).saturating_sub(overhead);
+        match r {
+            Ok(o) => hprintln!(
+                "o {} {} {} {} {} {}",
+                i,
+                o.value_q16,
+                o.delta_q16,
+                confidence_code(o.confidence),
+                o.alarms.0,
+                ticks
+            ),
+            Err(e) => hprintln!("e {} {} {}", i, fault_code(e), ticks),
+        }
+    }
+    hprintln!("stack {}", stack_peak());
+    hprintln!("done {}", stream.count);
+    exit(true)
+}
+
+#[cfg(not(feature = "panic-never"))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    hprintln!("panic");
+    exit(false)
+}
+
+#[cfg(feature = "panic-never")]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    unsafe extern "C" {
+        /// Never defined: linking fails if the optimiser kept any path to a panic.
+        fn a_panic_path_is_reachable() -> !;
+    }
+    // SAFETY: never executed; the symbol does not exist, so a binary that could reach this
+    // does not link.
+    unsafe { a_panic_path_is_reachable() }
+}
