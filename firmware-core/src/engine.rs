@@ -128,6 +128,31 @@ impl<const D: usize, const B: usize> Default for Position<D, B> {
     }
 }
 
+/// The first `n` elements (all of them when there are fewer): slicing that cannot panic.
+#[inline]
+fn pre<T>(s: &[T], n: usize) -> &[T] {
+    &s[..n.min(s.len())]
+}
+
+/// [`pre`] for a mutable slice.
+#[inline]
+fn pre_mut<T>(s: &mut [T], n: usize) -> &mut [T] {
+    let n = n.min(s.len());
+    &mut s[..n]
+}
+
+/// Elements `r` (none when `r` is out of bounds).
+#[inline]
+fn part<T>(s: &[T], r: core::ops::Range<usize>) -> &[T] {
+    s.get(r).unwrap_or(&[])
+}
+
+/// [`part`] for a mutable slice.
+#[inline]
+fn part_mut<T>(s: &mut [T], r: core::ops::Range<usize>) -> &mut [T] {
+    s.get_mut(r).unwrap_or(&mut [])
+}
+
 /// Computes one position from its quantized input `x` and the past. `CW` bounds the CNN's
 /// concatenated width; the model must have passed [`Model::check`] with these capacities.
 pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, const S: usize>(
@@ -158,17 +183,17 @@ pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, con
         let two_w = s.pointwise.rows().min(CW);
         let w = two_w / 2;
         let mut pw = [0i16; CW];
-        s.pointwise.rows_into(0, &[&dw[..c]], &mut pw[..two_w]);
+        s.pointwise.rows_into(0, &[pre(&dw, c)], pre_mut(&mut pw, two_w));
         let mut nrm = [0i16; CW];
-        normalize(&pw[..two_w], s.norm_eps, &mut nrm[..two_w]);
+        normalize(pre(&pw, two_w), s.norm_eps, pre_mut(&mut nrm, two_w));
         let mut ab = [0i16; CW];
-        s.affine.affine(&nrm[..two_w], &mut ab[..two_w]);
+        s.affine.affine(pre(&nrm, two_w), pre_mut(&mut ab, two_w));
         let end = (at + w).min(CW);
-        s.gate.apply(&ab[..w], &ab[w..two_w], &mut cat[at..end]);
+        s.gate.apply(pre(&ab, w), part(&ab, w..two_w), part_mut(&mut cat, at..end));
         at = end;
     }
     let mut h = [0i16; D];
-    model.project.rows_into(0, &[&cat[..at]], &mut h[..d]);
+    model.project.rows_into(0, &[pre(&cat, at)], pre_mut(&mut h, d));
     let local = h;
     for (l, block) in model.blocks.iter().enumerate().take(B) {
         attention_block::<H, D, B, S>(model, block, l, history, &mut h, out);
@@ -177,24 +202,24 @@ pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, con
     let f = &model.fusion;
     let mut logits = [0i16; D];
     f.gate
-        .rows_into(0, &[&h[..d], &local[..d]], &mut logits[..d]);
-    for i in 0..d {
-        let g = i64::from(f.sigmoid.at(logits[i]));
-        let long = f.long.apply(g * i64::from(h[i]));
-        let loc = f.local.apply((32767 - g) * i64::from(local[i]));
-        out.z[i] = saturate_i16(long.saturating_add(loc));
+        .rows_into(0, &[pre(&h, d), pre(&local, d)], pre_mut(&mut logits, d));
+    for (((z, &lg), &long), &loc) in out.z.iter_mut().zip(&logits).zip(&h).zip(&local).take(d) {
+        let g = i64::from(f.sigmoid.at(lg));
+        let long = f.long.apply(g * i64::from(long));
+        let loc = f.local.apply((32767 - g) * i64::from(loc));
+        *z = saturate_i16(long.saturating_add(loc));
     }
     // Heads.
     let hd = &model.head;
-    let z = &out.z[..d];
+    let z = pre(&out.z, d);
     let value = hd.value.row_i32(0, &[z]);
     let hidden = hd.residual_in.rows().min(D);
     let mut hid = [0i16; D];
-    hd.residual_in.rows_into(0, &[z], &mut hid[..hidden]);
+    hd.residual_in.rows_into(0, &[z], pre_mut(&mut hid, hidden));
     for v in hid.iter_mut().take(hidden) {
         *v = hd.tanh.at(*v);
     }
-    let residual = hd.residual_out.row_i32(0, &[&hid[..hidden]]);
+    let residual = hd.residual_out.row_i32(0, &[pre(&hid, hidden)]);
     let delta = hd.drift.row_i32(0, &[z]);
     out.delta_q16 = delta;
     out.value_q16 = hd
@@ -216,14 +241,14 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
 ) {
     let d = model.d_model().min(D);
     let mut n = [0i16; D];
-    normalize(&h[..d], block.norm_eps, &mut n[..d]);
+    normalize(pre(h, d), block.norm_eps, pre_mut(&mut n, d));
     let mut q = [0i16; D];
-    block.qkv.rows_into(0, &[&n[..d]], &mut q[..d]);
+    block.qkv.rows_into(0, &[pre(&n, d)], pre_mut(&mut q, d));
     let (Some(k_now), Some(v_now)) = (out.keys.get_mut(l), out.values.get_mut(l)) else {
         return;
     };
-    block.qkv.rows_into(d, &[&n[..d]], &mut k_now[..d]);
-    block.qkv.rows_into(2 * d, &[&n[..d]], &mut v_now[..d]);
+    block.qkv.rows_into(d, &[pre(&n, d)], pre_mut(k_now, d));
+    block.qkv.rows_into(2 * d, &[pre(&n, d)], pre_mut(v_now, d));
     let (k_now, v_now) = (&*k_now, &*v_now);
     let heads = usize::from(block.heads).max(1);
     let dh = d / heads;
@@ -236,7 +261,7 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
     let mut which = [0usize; S];
     for head in 0..heads {
         let span = head * dh..(head + 1) * dh;
-        let qh = &q[span.clone()];
+        let qh = part(&q, span.clone());
         let mut m = 0usize;
         for slot in 0..slots.min(S) {
             let kv = if slot == 0 {
@@ -250,50 +275,53 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
                 .zip(k.get(span.clone()).unwrap_or(&[]))
                 .map(|(&a, &b)| i64::from(a) * i64::from(b))
                 .sum();
-            scores[m] = block
+            let (Some(sc), Some(wh)) = (scores.get_mut(m), which.get_mut(m)) else {
+                break;
+            };
+            *sc = block
                 .score
                 .apply(dot)
                 .saturating_add(block.slot_bias.get(head * slots + slot));
-            which[m] = slot;
+            *wh = slot;
             m += 1;
         }
         lut::softmax_q15_with(
-            &scores[..m],
+            pre(&scores, m),
             model.to_exp,
             |x| model.exp.at(x),
-            &mut probs[..m],
+            pre_mut(&mut probs, m),
         );
         let mut acc = [0i64; D];
-        for (&p, &slot) in probs[..m].iter().zip(&which[..m]) {
+        for (&p, &slot) in pre(&probs, m).iter().zip(pre(&which, m)) {
             let kv = if slot == 0 {
                 Some((k_now.as_slice(), v_now.as_slice()))
             } else {
                 history.key_value(l, slot)
             };
             let Some((_, v)) = kv else { continue };
-            for (a, &vi) in acc[..dh].iter_mut().zip(v.get(span.clone()).unwrap_or(&[])) {
+            for (a, &vi) in pre_mut(&mut acc, dh).iter_mut().zip(v.get(span.clone()).unwrap_or(&[])) {
                 *a += i64::from(p) * i64::from(vi);
             }
         }
-        for (oi, &a) in o[span].iter_mut().zip(&acc[..dh]) {
+        for (oi, &a) in part_mut(&mut o, span).iter_mut().zip(pre(&acc, dh)) {
             *oi = saturate_i16(((a + (1 << 14)) >> 15) as i32);
         }
     }
     let mut ao = [0i16; D];
-    block.out.rows_into(0, &[&o[..d]], &mut ao[..d]);
+    block.out.rows_into(0, &[pre(&o, d)], pre_mut(&mut ao, d));
     let mut x1 = [0i16; D];
-    block.add_attn.apply(&h[..d], &ao[..d], &mut x1[..d]);
+    block.add_attn.apply(pre(h, d), pre(&ao, d), pre_mut(&mut x1, d));
     let mut n2 = [0i16; D];
-    normalize(&x1[..d], block.ff_eps, &mut n2[..d]);
+    normalize(pre(&x1, d), block.ff_eps, pre_mut(&mut n2, d));
     let mut a = [0i16; D];
     let mut b = [0i16; D];
-    block.ff_in.rows_into(0, &[&n2[..d]], &mut a[..d]);
-    block.ff_in.rows_into(d, &[&n2[..d]], &mut b[..d]);
+    block.ff_in.rows_into(0, &[pre(&n2, d)], pre_mut(&mut a, d));
+    block.ff_in.rows_into(d, &[pre(&n2, d)], pre_mut(&mut b, d));
     let mut g = [0i16; D];
-    block.ff_gate.apply(&a[..d], &b[..d], &mut g[..d]);
+    block.ff_gate.apply(pre(&a, d), pre(&b, d), pre_mut(&mut g, d));
     let mut fo = [0i16; D];
-    block.ff_out.rows_into(0, &[&g[..d]], &mut fo[..d]);
-    block.add_ff.apply(&x1[..d], &fo[..d], &mut h[..d]);
+    block.ff_out.rows_into(0, &[pre(&g, d)], pre_mut(&mut fo, d));
+    block.add_ff.apply(pre(&x1, d), pre(&fo, d), pre_mut(h, d));
 }
 
 /// The streaming engine over a loaded model, with compile-time capacities: `C` input
@@ -387,7 +415,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
             let n = usize::from(br.keys);
             if slot < base + n {
                 let j = (slot - base) as i64;
-                let r = i64::from(br.dilation);
+                let r = i64::from(br.dilation).max(1);
                 // Age of the key: the newest multiple of r before t, then j further back.
                 let age = 1 + (t + p - 1).rem_euclid(r) + j * r;
                 if age > i64::from(self.state.count) {
@@ -395,7 +423,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
                 }
                 // A key an earlier branch already holds is that branch's, not this one's.
                 let owned = b.branches.iter().take(bi).any(|e| {
-                    let re = i64::from(e.dilation);
+                    let re = i64::from(e.dilation).max(1);
                     let newest_age = 1 + (t + p - 1).rem_euclid(re);
                     (t - age).rem_euclid(re) == 0 && (age - newest_age) / re < i64::from(e.keys)
                 });
@@ -403,7 +431,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
                     return None;
                 }
                 let head = usize::from(self.state.branch_head.get(block)?.get(bi).copied()?);
-                let entry = offset + (head + n - j as usize) % n;
+                let entry = offset + (head + n - j as usize).checked_rem(n)?;
                 let k = self.state.keys.get(block)?.get(entry)?;
                 let v = self.state.values.get(block)?.get(entry)?;
                 return Some((k.as_slice(), v.as_slice()));
@@ -449,7 +477,7 @@ impl<
         let mut period: u64 = 1;
         for br in model.blocks.iter().flat_map(|b| b.branches.iter()) {
             let r = u64::from(br.dilation);
-            period = period / gcd(period, r) * r;
+            period = period.checked_div(gcd(period, r)).unwrap_or(1) * r;
             if period > u64::from(u16::MAX) {
                 return Err(BlobError::Inconsistent);
             }
@@ -625,21 +653,30 @@ impl<
             for (bi, br) in block.branches.iter().enumerate() {
                 let n = usize::from(br.keys);
                 if st.phase.is_multiple_of(u32::from(br.dilation)) {
-                    let head = (usize::from(st.branch_head[l][bi]) + 1) % n;
-                    st.branch_head[l][bi] = head as u16;
-                    if let (Some(k), Some(v)) = (
-                        st.keys[l].get_mut(offset + head),
-                        st.values[l].get_mut(offset + head),
-                    ) {
-                        *k = now.keys[l];
-                        *v = now.values[l];
+                    let (Some(heads), Some(keys), Some(values), Some(k_now), Some(v_now)) = (
+                        st.branch_head.get_mut(l),
+                        st.keys.get_mut(l),
+                        st.values.get_mut(l),
+                        now.keys.get(l),
+                        now.values.get(l),
+                    ) else {
+                        continue;
+                    };
+                    let Some(h) = heads.get_mut(bi) else { continue };
+                    let head = (usize::from(*h) + 1).checked_rem(n).unwrap_or(0);
+                    *h = head as u16;
+                    if let (Some(k), Some(v)) =
+                        (keys.get_mut(offset + head), values.get_mut(offset + head))
+                    {
+                        *k = *k_now;
+                        *v = *v_now;
                     }
                 }
                 offset += n;
             }
         }
         st.count = st.count.saturating_add(1);
-        st.phase = (st.phase + 1) % self.period;
+        st.phase = (st.phase + 1).checked_rem(self.period).unwrap_or(0);
         st.last_ms = Some(time_ms);
         let temp = x
             .get(usize::from(self.model.input.temperature))
@@ -650,7 +687,10 @@ impl<
 }
 
 fn gcd(a: u64, b: u64) -> u64 {
-    if b == 0 { a } else { gcd(b, a % b) }
+    match a.checked_rem(b) {
+        Some(r) => gcd(b, r),
+        None => a,
+    }
 }
 
 /// The Q-format of the layer-norm standardisation, re-exported for the export tool.

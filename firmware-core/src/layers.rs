@@ -44,10 +44,10 @@ impl I16s<'_> {
     /// Value `i`, or 0 past the end.
     #[inline]
     pub fn get(&self, i: usize) -> i16 {
-        match self.0.get(2 * i..2 * i + 2) {
-            Some(b) => i16::from_le_bytes([b[0], b[1]]),
-            None => 0,
-        }
+        self.0
+            .get(2 * i..2 * i + 2)
+            .and_then(|b| <[u8; 2]>::try_from(b).ok())
+            .map_or(0, i16::from_le_bytes)
     }
 }
 
@@ -63,10 +63,10 @@ impl I32s<'_> {
     /// Value `i`, or 0 past the end.
     #[inline]
     pub fn get(&self, i: usize) -> i32 {
-        match self.0.get(4 * i..4 * i + 4) {
-            Some(b) => i32::from_le_bytes([b[0], b[1], b[2], b[3]]),
-            None => 0,
-        }
+        self.0
+            .get(4 * i..4 * i + 4)
+            .and_then(|b| <[u8; 4]>::try_from(b).ok())
+            .map_or(0, i32::from_le_bytes)
     }
 }
 
@@ -245,28 +245,25 @@ fn dot4(w: [&[u8]; 4], x: &[i16]) -> [i64; 4] {
         return w.map(|r| dot_i8_i16(r, x));
     }
     let mut total = [0i64; 4];
-    let mut start = 0;
-    while start < n {
-        let end = (start + ACC_BLOCK).min(n);
-        let xb = &x[start..end];
-        let (w0, w1, w2, w3) = (
-            &w[0][start..end],
-            &w[1][start..end],
-            &w[2][start..end],
-            &w[3][start..end],
-        );
+    let [r0, r1, r2, r3] = w;
+    for ((((xb, w0), w1), w2), w3) in x
+        .chunks(ACC_BLOCK)
+        .zip(r0.chunks(ACC_BLOCK))
+        .zip(r1.chunks(ACC_BLOCK))
+        .zip(r2.chunks(ACC_BLOCK))
+        .zip(r3.chunks(ACC_BLOCK))
+    {
         let mut a = [0i32; 4];
-        for j in 0..xb.len() {
-            let v = i32::from(xb[j]);
-            a[0] += i32::from(w0[j] as i8) * v;
-            a[1] += i32::from(w1[j] as i8) * v;
-            a[2] += i32::from(w2[j] as i8) * v;
-            a[3] += i32::from(w3[j] as i8) * v;
+        for ((((&v, &a0), &a1), &a2), &a3) in xb.iter().zip(w0).zip(w1).zip(w2).zip(w3) {
+            let v = i32::from(v);
+            a[0] += i32::from(a0 as i8) * v;
+            a[1] += i32::from(a1 as i8) * v;
+            a[2] += i32::from(a2 as i8) * v;
+            a[3] += i32::from(a3 as i8) * v;
         }
         for (t, v) in total.iter_mut().zip(a) {
             *t += i64::from(v);
         }
-        start = end;
     }
     total
 }

@@ -162,8 +162,8 @@ fn main() -> ! {
     };
     let mut engine = match Engine::load(BLOB) {
         Ok(e) => e,
-        Err(e) => {
-            hprintln!("blob refused: {:?}", e);
+        Err(_) => {
+            hprintln!("blob refused");
             exit(false)
         }
     };
@@ -178,7 +178,7 @@ fn main() -> ! {
             exit(false)
         };
         let before = SYST::get_current();
-        let r: Result<Output, InputError> = engine.push(t, &x[..stream.channels]);
+        let r: Result<Output, InputError> = engine.push(t, x.get(..stream.channels).unwrap_or(&x));
         let after = SYST::get_current();
         let ticks = ticks_between(before, after).saturating_sub(overhead);
         match r {
@@ -199,14 +199,17 @@ fn main() -> ! {
     exit(true)
 }
 
-#[cfg(not(feature = "panic-never"))]
+/// Debug builds report a panic; release builds cannot have one (below).
+#[cfg(debug_assertions)]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo) -> ! {
     hprintln!("panic");
     exit(false)
 }
 
-#[cfg(feature = "panic-never")]
+/// Release builds: the handler calls a function that does not exist, so a release binary
+/// links only if the optimiser removed every path to a panic (the panic-never technique).
+#[cfg(not(debug_assertions))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo) -> ! {
     unsafe extern "C" {
