@@ -4,7 +4,8 @@
 //! to compare with its own engine bit for bit.
 //!
 //! Lines: `o <i> <value_q16> <delta_q16> <confidence> <alarms> <ticks>` for an output,
-//! `e <i> <fault> <ticks>` for a refused reading, then `stack <peak bytes>` and `done <n>`.
+//! `e <i> <fault> <ticks>` for a refused reading, then `stack <peak bytes while loading>
+//! <peak bytes while streaming>` and `done <n>`.
 //! `ticks` are SysTick ticks of the core clock spent in `push`; under QEMU's `-icount shift=0`
 //! one tick is 40 instructions (25 MHz SysTick, one instruction per virtual nanosecond).
 //! The process exits with status 0 after the last sample, non-zero when the blob or the input
@@ -145,33 +146,25 @@ fn ticks_between(before: u32, after: u32) -> u32 {
     before.wrapping_sub(after) & 0x00FF_FFFF
 }
 
-#[entry]
-fn main() -> ! {
-    paint_stack();
-    let Some(mut cp) = cortex_m::Peripherals::take() else {
+/// Loads the blob into the engine, which lives in static RAM. Kept out of line so that the
+/// by-value temporaries of loading are off the stack before streaming starts.
+#[inline(never)]
+fn start() -> &'static mut Engine {
+    let Some(slot) = cortex_m::singleton!(: Option<Engine> = None) else {
         exit(false)
     };
-    cp.SYST.set_clock_source(SystClkSource::Core);
-    cp.SYST.set_reload(0x00FF_FFFF);
-    cp.SYST.clear_current();
-    cp.SYST.enable_counter();
-
-    let Some(stream) = Stream::parse(INPUT) else {
-        hprintln!("input stream refused");
-        exit(false)
-    };
-    let mut engine = match Engine::load(BLOB) {
-        Ok(e) => e,
+    match Engine::load(BLOB) {
+        Ok(e) => slot.insert(e),
         Err(_) => {
             hprintln!("blob refused");
             exit(false)
         }
-    };
-    // The cost of reading the counter twice, subtracted from every measurement.
-    let a = SYST::get_current();
-    let b = SYST::get_current();
-    let overhead = ticks_between(a, b);
-    hprintln!("overhead {}", overhead);
+    }
+}
+
+/// Streams every recorded sample through the engine, printing each output.
+#[inline(never)]
+fn run(engine: &mut Engine, stream: &Stream, overhead: u32) {
     let mut x = [0.0f32; MAX_CHANNELS];
     for i in 0..stream.count {
         let Some(t) = stream.sample(INPUT, i, &mut x) else {
@@ -194,7 +187,34 @@ fn main() -> ! {
             Err(e) => hprintln!("e {} {} {}", i, fault_code(e), ticks),
         }
     }
-    hprintln!("stack {}", stack_peak());
+}
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        exit(false)
+    };
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00FF_FFFF);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+
+    let Some(stream) = Stream::parse(INPUT) else {
+        hprintln!("input stream refused");
+        exit(false)
+    };
+    let engine = start();
+    // Loading returns the engine by value: its stack peak is measured apart from the run's.
+    let load_stack = stack_peak();
+    paint_stack();
+    // The cost of reading the counter twice, subtracted from every measurement.
+    let a = SYST::get_current();
+    let b = SYST::get_current();
+    let overhead = ticks_between(a, b);
+    hprintln!("overhead {}", overhead);
+    run(engine, &stream, overhead);
+    hprintln!("stack {} {}", load_stack, stack_peak());
     hprintln!("done {}", stream.count);
     exit(true)
 }
