@@ -183,17 +183,24 @@ pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, con
         let two_w = s.pointwise.rows().min(CW);
         let w = two_w / 2;
         let mut pw = [0i16; CW];
-        s.pointwise.rows_into(0, &[pre(&dw, c)], pre_mut(&mut pw, two_w));
+        s.pointwise
+            .rows_into(0, &[pre(&dw, c)], pre_mut(&mut pw, two_w));
         let mut nrm = [0i16; CW];
         normalize(pre(&pw, two_w), s.norm_eps, pre_mut(&mut nrm, two_w));
         let mut ab = [0i16; CW];
         s.affine.affine(pre(&nrm, two_w), pre_mut(&mut ab, two_w));
         let end = (at + w).min(CW);
-        s.gate.apply(pre(&ab, w), part(&ab, w..two_w), part_mut(&mut cat, at..end));
+        s.gate.apply(
+            pre(&ab, w),
+            part(&ab, w..two_w),
+            part_mut(&mut cat, at..end),
+        );
         at = end;
     }
     let mut h = [0i16; D];
-    model.project.rows_into(0, &[pre(&cat, at)], pre_mut(&mut h, d));
+    model
+        .project
+        .rows_into(0, &[pre(&cat, at)], pre_mut(&mut h, d));
     let local = h;
     for (l, block) in model.blocks.iter().enumerate().take(B) {
         attention_block::<H, D, B, S>(model, block, l, history, &mut h, out);
@@ -299,7 +306,10 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
                 history.key_value(l, slot)
             };
             let Some((_, v)) = kv else { continue };
-            for (a, &vi) in pre_mut(&mut acc, dh).iter_mut().zip(v.get(span.clone()).unwrap_or(&[])) {
+            for (a, &vi) in pre_mut(&mut acc, dh)
+                .iter_mut()
+                .zip(v.get(span.clone()).unwrap_or(&[]))
+            {
                 *a += i64::from(p) * i64::from(vi);
             }
         }
@@ -310,7 +320,9 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
     let mut ao = [0i16; D];
     block.out.rows_into(0, &[pre(&o, d)], pre_mut(&mut ao, d));
     let mut x1 = [0i16; D];
-    block.add_attn.apply(pre(h, d), pre(&ao, d), pre_mut(&mut x1, d));
+    block
+        .add_attn
+        .apply(pre(h, d), pre(&ao, d), pre_mut(&mut x1, d));
     let mut n2 = [0i16; D];
     normalize(pre(&x1, d), block.ff_eps, pre_mut(&mut n2, d));
     let mut a = [0i16; D];
@@ -318,9 +330,13 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
     block.ff_in.rows_into(0, &[pre(&n2, d)], pre_mut(&mut a, d));
     block.ff_in.rows_into(d, &[pre(&n2, d)], pre_mut(&mut b, d));
     let mut g = [0i16; D];
-    block.ff_gate.apply(pre(&a, d), pre(&b, d), pre_mut(&mut g, d));
+    block
+        .ff_gate
+        .apply(pre(&a, d), pre(&b, d), pre_mut(&mut g, d));
     let mut fo = [0i16; D];
-    block.ff_out.rows_into(0, &[pre(&g, d)], pre_mut(&mut fo, d));
+    block
+        .ff_out
+        .rows_into(0, &[pre(&g, d)], pre_mut(&mut fo, d));
     block.add_ff.apply(pre(&x1, d), pre(&fo, d), pre_mut(h, d));
 }
 

@@ -3,11 +3,14 @@
 //! `cargo xtask test` is the one command that checks everything (it is what `.ci/run`
 //! calls): formatting, clippy with warnings as errors, every workspace test in release
 //! (the tests train small models, which debug builds make needlessly slow), and the
-//! firmware core built for the Cortex-M4 target with no std and no alloc. Tools that are
-//! missing (rustfmt, clippy, the thumbv7em target) are installed, and the install is said.
+//! firmware core built for the Cortex-M4 target with no std and no alloc, and the firmware
+//! run in QEMU and compared bit for bit with the host engine ([`firmware`]). Tools that are
+//! missing (rustfmt, clippy, the thumbv7em target, QEMU) are installed, and the install is said.
 
 use std::process::{Command, ExitCode};
 use std::time::Instant;
+
+mod firmware;
 
 /// The MCU target the firmware core must build for.
 const MCU_TARGET: &str = "thumbv7em-none-eabihf";
@@ -111,6 +114,8 @@ fn test() -> Result<(), String> {
         "workspace tests (release)",
         cargo().args(["test", "--workspace", "--release"]),
     )?;
+    let figures = firmware::firmware("edge")?;
+    eprintln!("{}", figures.text());
     eprintln!("all checks passed");
     Ok(())
 }
@@ -162,7 +167,12 @@ tasks:
   test             every check: fmt, clippy -D warnings, the firmware core for
                    thumbv7em-none-eabihf, all workspace tests in release; installs missing
                    rustup components and targets
-  bench-sim [N]    time simulating the full default benchmark N times (default 5)";
+  bench-sim [N]    time simulating the full default benchmark N times (default 5)
+  firmware [--preset edge|paper|tiny] [--json]
+                   build targets/cortex-m4 with a freshly exported blob and a recorded
+                   stream, run it in QEMU (installed with apt-get when missing), check every
+                   output against the host engine bit for bit, and report instructions per
+                   step, flash, static RAM and stack";
 
 fn main() -> ExitCode {
     let task = std::env::args().nth(1);
@@ -173,6 +183,26 @@ fn main() -> ExitCode {
             Some(Ok(n)) if n > 0 => bench_sim(n),
             Some(_) => Err("bench-sim takes a positive number of runs".into()),
         },
+        Some("firmware") => {
+            let args: Vec<String> = std::env::args().skip(2).collect();
+            let json = args.iter().any(|a| a == "--json");
+            let preset = args
+                .iter()
+                .position(|a| a == "--preset")
+                .and_then(|i| args.get(i + 1))
+                .map_or("edge", String::as_str);
+            match firmware::firmware(preset) {
+                Ok(f) if json => {
+                    println!("{}", serde_json::to_string_pretty(&f).unwrap_or_default());
+                    Ok(())
+                }
+                Ok(f) => {
+                    println!("{}", f.text());
+                    Ok(())
+                }
+                Err(e) => Err(e),
+            }
+        }
         Some("-h" | "--help" | "help") | None => {
             println!("{HELP}");
             return ExitCode::SUCCESS;

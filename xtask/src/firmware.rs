@@ -1,0 +1,407 @@
+//! `cargo xtask firmware`: the engine on an emulated Cortex-M4, checked bit for bit against the
+//! host engine, with its instruction count, flash, static RAM and stack.
+//!
+//! Steps: simulate a short benchmark, train a run of the preset for a few steps (the figures
+//! depend on the network's shape, not on how well it is trained), `export build` its blob,
+//! `export record` an input stream of the target (warm-up, test rows, a planted non-finite
+//! reading and the gap it leaves) with the host engine's outputs, build `targets/cortex-m4`
+//! with both embedded, run it in QEMU (`mps2-an386`, `-icount shift=0`) and compare every
+//! output line. Instructions per step: the firmware reads SysTick (core clock) around each
+//! `push`; under `-icount shift=0` one instruction is one nanosecond of virtual time and
+//! SysTick counts at 25 MHz, so one tick is 40 instructions.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use crate::{MCU_TARGET, cargo, run};
+
+/// Instructions per SysTick tick under `-icount shift=0` (25 MHz SysTick, 1 GHz virtual).
+pub const INSTRUCTIONS_PER_TICK: u64 = 40;
+/// Cycles per instruction assumed for the cycle estimate (Cortex-M4, zero-wait-state memory:
+/// single-cycle ALU and MAC, two-cycle loads, taken branches two to four).
+pub const ASSUMED_CPI: f64 = 1.3;
+/// Core clock of the estimate, Hz (a typical Cortex-M4 part).
+pub const CLOCK_HZ: f64 = 168e6;
+
+/// What `cargo xtask firmware` measures.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Figures {
+    /// Model preset.
+    pub preset: String,
+    /// Samples streamed.
+    pub samples: usize,
+    /// Every output equal to the host engine's.
+    pub bit_exact: bool,
+    /// Median instructions of one `push`.
+    pub instructions_per_step: u64,
+    /// Largest.
+    pub instructions_per_step_max: u64,
+    /// Mean.
+    pub instructions_per_step_mean: f64,
+    /// Estimated milliseconds per step at [`CLOCK_HZ`] with [`ASSUMED_CPI`].
+    pub ms_per_step_estimate: f64,
+    /// Flash: vector table, code, read-only data (blob and stream included), data image.
+    pub flash_bytes: u64,
+    /// Of which the embedded blob.
+    pub blob_bytes: u64,
+    /// Of which the embedded input stream.
+    pub stream_bytes: u64,
+    /// Static RAM: .data, .bss, .uninit (the engine lives here).
+    pub static_ram_bytes: u64,
+    /// Peak stack, the larger of loading and streaming.
+    pub stack_bytes: u64,
+    /// Peak stack while streaming.
+    pub stack_bytes_streaming: u64,
+    /// Peak stack while loading the blob (the engine is built by value once).
+    pub stack_bytes_loading: u64,
+}
+
+/// Installs QEMU's ARM system emulator with apt-get when it is missing.
+pub fn ensure_qemu() -> Result<(), String> {
+    let found = Command::new("qemu-system-arm")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if found {
+        return Ok(());
+    }
+    eprintln!("==> qemu-system-arm is missing: installing it with apt-get");
+    run(
+        "apt-get update",
+        Command::new("apt-get").args(["update", "-qq"]),
+    )?;
+    run(
+        "apt-get install qemu-system-arm",
+        Command::new("apt-get").args(["install", "-y", "-qq", "qemu-system-arm"]),
+    )
+}
+
+fn target_dir() -> PathBuf {
+    std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| PathBuf::from("target"), PathBuf::from)
+}
+
+fn absolute(p: &Path) -> PathBuf {
+    std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// One firmware line without its last field (the tick count), or `None` for other lines.
+fn output_line(line: &str) -> Option<String> {
+    let l = line.trim();
+    if !(l.starts_with("o ") || l.starts_with("e ")) {
+        return None;
+    }
+    let (head, _ticks) = l.rsplit_once(' ')?;
+    Some(head.to_string())
+}
+
+/// Compares the firmware's output with the host's expected lines: the first difference, if any.
+pub fn compare(firmware: &str, expected: &str) -> Result<usize, String> {
+    let got: Vec<String> = firmware.lines().filter_map(output_line).collect();
+    let want: Vec<&str> = expected.lines().collect();
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        if g != w {
+            return Err(format!(
+                "output {i} differs: firmware \"{g}\", host \"{w}\""
+            ));
+        }
+    }
+    if got.len() != want.len() {
+        return Err(format!(
+            "firmware wrote {} outputs, host {}",
+            got.len(),
+            want.len()
+        ));
+    }
+    Ok(got.len())
+}
+
+/// Sizes of the named sections of a 32-bit little-endian ELF file.
+pub fn section_sizes(elf: &[u8]) -> Result<Vec<(String, u64)>, String> {
+    let u16_at = |o: usize| -> Option<u64> {
+        Some(u64::from(u16::from_le_bytes(
+            elf.get(o..o + 2)?.try_into().ok()?,
+        )))
+    };
+    let u32_at = |o: usize| -> Option<u64> {
+        Some(u64::from(u32::from_le_bytes(
+            elf.get(o..o + 4)?.try_into().ok()?,
+        )))
+    };
+    let bad = || "not a 32-bit little-endian ELF file".to_string();
+    if elf.get(..6) != Some(&[0x7f, b'E', b'L', b'F', 1, 1][..]) {
+        return Err(bad());
+    }
+    let shoff = u32_at(0x20).ok_or_else(bad)? as usize;
+    let shentsize = u16_at(0x2e).ok_or_else(bad)? as usize;
+    let shnum = u16_at(0x30).ok_or_else(bad)? as usize;
+    let shstrndx = u16_at(0x32).ok_or_else(bad)? as usize;
+    let header = |i: usize| shoff + i * shentsize;
+    let strtab = u32_at(header(shstrndx) + 16).ok_or_else(bad)? as usize;
+    let mut out = Vec::new();
+    for i in 0..shnum {
+        let h = header(i);
+        let name_at = strtab + u32_at(h).ok_or_else(bad)? as usize;
+        let name: String = elf
+            .get(name_at..)
+            .ok_or_else(bad)?
+            .iter()
+            .take_while(|&&b| b != 0)
+            .map(|&b| b as char)
+            .collect();
+        out.push((name, u32_at(h + 20).ok_or_else(bad)?));
+    }
+    Ok(out)
+}
+
+fn host_bin(name: &str) -> PathBuf {
+    target_dir().join("release").join(name)
+}
+
+fn step(what: &str, bin: &Path, args: &[&str]) -> Result<(), String> {
+    let o = Command::new(bin)
+        .args(args)
+        .output()
+        .map_err(|e| format!("{what}: could not start {}: {e}", bin.display()))?;
+    if o.status.success() {
+        eprintln!("    {what}: ok");
+        Ok(())
+    } else {
+        Err(format!(
+            "{what} failed: {}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ))
+    }
+}
+
+/// Builds, runs and checks the firmware for `preset` (`edge` or `paper`).
+pub fn firmware(preset: &str) -> Result<Figures, String> {
+    if !matches!(preset, "edge" | "paper" | "tiny") {
+        return Err(format!("unknown preset {preset:?}: edge, paper or tiny"));
+    }
+    crate::ensure_rustup("target", MCU_TARGET)?;
+    ensure_qemu()?;
+    run(
+        "build host-trainer and export (release)",
+        cargo().args(["build", "--release", "-p", "host-trainer", "-p", "export"]),
+    )?;
+    let work = absolute(&target_dir()).join("firmware-work").join(preset);
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let w = |p: &str| work.join(p).to_string_lossy().into_owned();
+    eprintln!(
+        "==> firmware assets for the {preset} preset in {}",
+        work.display()
+    );
+    let ht = host_bin("host-trainer");
+    let ex = host_bin("export");
+    step(
+        "simulate a short benchmark",
+        &ht,
+        &[
+            "simulate",
+            "--out",
+            &w("data"),
+            "--source-hours",
+            "3",
+            "--target-hours",
+            "3",
+        ],
+    )?;
+    step(
+        "train a few steps",
+        &ht,
+        &[
+            "train",
+            "--data",
+            &w("data"),
+            "--source",
+            "S",
+            "--target",
+            "T4",
+            "--preset",
+            preset,
+            "--steps",
+            "4,2,2",
+            "--grid-align",
+            "0.1",
+            "--grid-physics",
+            "0.1",
+            "--out",
+            &w("run"),
+        ],
+    )?;
+    step(
+        "export build",
+        &ex,
+        &["build", "--run", &w("run"), "--out", &w("model.blob")],
+    )?;
+    let rows = if preset == "paper" { "320" } else { "400" };
+    step(
+        "export record",
+        &ex,
+        &[
+            "record",
+            "--run",
+            &w("run"),
+            "--blob",
+            &w("model.blob"),
+            "--rows",
+            rows,
+            "--out",
+            &w(""),
+        ],
+    )?;
+    let fw_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/cortex-m4");
+    let fw_target = absolute(&target_dir()).join("firmware-m4");
+    let mut build = cargo();
+    build
+        .current_dir(&fw_dir)
+        .args(["build", "--release"])
+        .env("CARGO_TARGET_DIR", &fw_target)
+        .env("FIRMWARE_BLOB", w("model.blob"))
+        .env("FIRMWARE_INPUT", w("input.bin"));
+    if preset == "paper" {
+        build.args(["--features", "paper"]);
+    }
+    run(
+        "firmware for the Cortex-M4 (release; links only without panic paths)",
+        &mut build,
+    )?;
+    let elf = fw_target.join(MCU_TARGET).join("release/firmware-m4");
+    eprintln!("==> QEMU mps2-an386 (cortex-m4, -icount shift=0)");
+    let o = Command::new("timeout")
+        .arg("900")
+        .arg("qemu-system-arm")
+        .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
+        .args([
+            "-semihosting-config",
+            "enable=on,target=native",
+            "-icount",
+            "shift=0",
+        ])
+        .arg("-kernel")
+        .arg(&elf)
+        .output()
+        .map_err(|e| format!("could not start qemu-system-arm: {e}"))?;
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    std::fs::write(work.join("firmware.txt"), &stdout).map_err(|e| e.to_string())?;
+    if !o.status.success() {
+        return Err(format!(
+            "the firmware failed in QEMU ({}): {}",
+            o.status,
+            stdout.lines().rev().take(3).collect::<Vec<_>>().join(" | ")
+        ));
+    }
+    let expected = std::fs::read_to_string(work.join("expected.txt")).map_err(|e| e.to_string())?;
+    let samples = compare(&stdout, &expected)?;
+    // The comparison must catch a difference: alter one expected output and check it does.
+    let altered: String = expected
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == samples / 2 {
+                format!("{l}1\n")
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    if compare(&stdout, &altered).is_ok() {
+        return Err("the comparison did not catch a deliberately altered output".into());
+    }
+    eprintln!("    {samples} outputs bit-identical to the host engine (an altered one is caught)");
+    let mut ticks: Vec<u64> = stdout
+        .lines()
+        .filter(|l| l.starts_with("o ") || l.starts_with("e "))
+        .filter_map(|l| l.rsplit(' ').next()?.parse().ok())
+        .collect();
+    ticks.sort_unstable();
+    let instr: Vec<u64> = ticks.iter().map(|t| t * INSTRUCTIONS_PER_TICK).collect();
+    let median = instr.get(instr.len() / 2).copied().unwrap_or(0);
+    let (stack_load, stack_run) = stdout
+        .lines()
+        .find_map(|l| {
+            let mut f = l.strip_prefix("stack ")?.split(' ');
+            Some((f.next()?.parse::<u64>().ok()?, f.next()?.parse::<u64>().ok()?))
+        })
+        .ok_or("the firmware did not report its stack")?;
+    let elf_bytes = std::fs::read(&elf).map_err(|e| e.to_string())?;
+    let sections = section_sizes(&elf_bytes)?;
+    let size = |names: &[&str]| -> u64 {
+        sections
+            .iter()
+            .filter(|(n, _)| names.contains(&n.as_str()))
+            .map(|(_, s)| s)
+            .sum()
+    };
+    let file_len = |p: &str| std::fs::metadata(work.join(p)).map_or(0, |m| m.len());
+    Ok(Figures {
+        preset: preset.to_string(),
+        samples,
+        bit_exact: true,
+        instructions_per_step: median,
+        instructions_per_step_max: instr.last().copied().unwrap_or(0),
+        instructions_per_step_mean: instr.iter().sum::<u64>() as f64 / instr.len().max(1) as f64,
+        ms_per_step_estimate: median as f64 * ASSUMED_CPI / CLOCK_HZ * 1e3,
+        flash_bytes: size(&[".vector_table", ".text", ".rodata", ".data"]),
+        blob_bytes: file_len("model.blob"),
+        stream_bytes: file_len("input.bin"),
+        static_ram_bytes: size(&[".data", ".bss", ".uninit"]),
+        stack_bytes: stack_load.max(stack_run),
+        stack_bytes_streaming: stack_run,
+        stack_bytes_loading: stack_load,
+    })
+}
+
+impl Figures {
+    /// The human-readable summary.
+    pub fn text(&self) -> String {
+        format!(
+            "firmware ({} preset) in QEMU: {} outputs bit-exact; {} instructions per step median \
+             (max {}, mean {:.0}; about {:.1} ms at {:.0} MHz with CPI {ASSUMED_CPI}); flash {} B \
+             (blob {} B, recorded stream {} B); static RAM {} B; stack {} B while loading, {} B while streaming",
+            self.preset,
+            self.samples,
+            self.instructions_per_step,
+            self.instructions_per_step_max,
+            self.instructions_per_step_mean,
+            self.ms_per_step_estimate,
+            CLOCK_HZ / 1e6,
+            self.flash_bytes,
+            self.blob_bytes,
+            self.stream_bytes,
+            self.static_ram_bytes,
+            self.stack_bytes_loading,
+            self.stack_bytes_streaming,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FIRMWARE: &str =
+        "overhead 0\no 0 100 -2 0 0 12000\no 1 101 -3 1 0 11000\ne 2 1 6\nstack 10 20\ndone 3\n";
+    const HOST: &str = "o 0 100 -2 0 0\no 1 101 -3 1 0\ne 2 1\n";
+
+    #[test]
+    fn equal_outputs_pass_and_any_altered_one_fails() {
+        assert_eq!(compare(FIRMWARE, HOST), Ok(3));
+        assert!(compare(FIRMWARE, &HOST.replace("101", "102")).is_err());
+        assert!(compare(FIRMWARE, &HOST.replace("-3 1 0", "-3 2 0")).is_err());
+        assert!(compare(FIRMWARE, &HOST.replace("e 2 1", "e 2 4")).is_err());
+        // A missing or extra line is a difference too.
+        assert!(compare(FIRMWARE, "o 0 100 -2 0 0\no 1 101 -3 1 0\n").is_err());
+        assert!(compare(FIRMWARE, &format!("{HOST}o 3 1 1 1 0\n")).is_err());
+    }
+
+    #[test]
+    fn elf_section_sizes_are_read() {
+        assert!(section_sizes(b"not an elf").is_err());
+        // The test binary itself is a 64-bit ELF: refused as not 32-bit, not misread.
+        let me = std::fs::read(std::env::current_exe().unwrap()).unwrap();
+        assert!(section_sizes(&me).is_err());
+    }
+}
