@@ -399,6 +399,22 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
             alarms: AlarmState::new(),
         }
     }
+
+    /// [`State::new`] in place (no temporary of the state's size on the stack).
+    fn clear(&mut self) {
+        self.inputs.iter_mut().for_each(|r| r.fill(0));
+        self.input_head = 0;
+        for block in self.keys.iter_mut().chain(self.values.iter_mut()) {
+            block.iter_mut().for_each(|r| r.fill(0));
+        }
+        self.branch_head.iter_mut().for_each(|r| r.fill(0));
+        self.count = 0;
+        self.phase = 0;
+        self.last_ms = None;
+        self.previous = None;
+        self.sensitivity = 0;
+        self.alarms = AlarmState::new();
+    }
 }
 
 /// The engine's rings seen as the past of the next position.
@@ -484,9 +500,28 @@ impl<
         concat: CW as u16,
     };
 
+    /// An engine with no model (every `push` is refused as a wrong channel count): a
+    /// constant, so that it can sit in a `static` and be loaded in place with
+    /// [`Engine::reload`], without an engine-sized temporary on the stack.
+    pub const EMPTY: Self = Engine {
+        model: Model::EMPTY,
+        state: State::new(),
+        period: 1,
+        receptive_field: 0,
+    };
+
     /// Opens and checks a blob (header, CRCs, capacities, every shape) and starts an engine
-    /// on it. The weights stay in `bytes`.
+    /// on it. The weights stay in `bytes`. This returns the engine by value; firmware that
+    /// keeps it in a `static` should start from [`Engine::EMPTY`] and [`Engine::reload`].
     pub fn load(bytes: &'a [u8]) -> Result<Self, BlobError> {
+        let mut e = Self::EMPTY;
+        e.reload(bytes)?;
+        Ok(e)
+    }
+
+    /// Loads a blob into this engine in place and restarts it. On error the engine is left
+    /// as it was.
+    pub fn reload(&mut self, bytes: &'a [u8]) -> Result<(), BlobError> {
         let blob = blob::open(bytes, &Self::CAPACITY.dims)?;
         let model: Model<'a> = blob.decode()?;
         model.check(&blob.dims, &Self::CAPACITY)?;
@@ -498,12 +533,11 @@ impl<
                 return Err(BlobError::Inconsistent);
             }
         }
-        Ok(Engine {
-            receptive_field: model.receptive_field() as u32,
-            model,
-            state: State::new(),
-            period: period as u32,
-        })
+        self.receptive_field = model.receptive_field() as u32;
+        self.model = model;
+        self.period = period as u32;
+        self.state.clear();
+        Ok(())
     }
 
     /// The loaded model.
@@ -518,7 +552,7 @@ impl<
 
     /// Forgets the past (as after a gap): the next sample starts a new warm-up.
     pub fn reset(&mut self) {
-        self.state = State::new();
+        self.state.clear();
     }
 
     /// Checks and quantizes a reading (what [`Engine::push`] does first).

@@ -222,6 +222,31 @@ impl Matrix<'_> {
     }
 }
 
+impl Matrix<'_> {
+    /// No rows, no columns (an engine before its blob is loaded).
+    pub const EMPTY: Matrix<'static> = Matrix {
+        rows: 0,
+        cols: 0,
+        values: &[],
+        mask: &[],
+        row_start: I32s(&[]),
+    };
+}
+
+impl Linear<'_> {
+    /// An empty layer.
+    pub const EMPTY: Linear<'static> = Linear {
+        w: Matrix::EMPTY,
+        bias: I32s(&[]),
+        mult: Mults(&[]),
+    };
+}
+
+impl Table<'_> {
+    /// An empty table (every lookup reads zero).
+    pub const EMPTY: Table<'static> = Table(I16s(&[]));
+}
+
 /// `sum w[i] x[i]` over the shorter of the two, int32 within each block of [`ACC_BLOCK`].
 #[inline]
 pub fn dot_i8_i16(w: &[u8], x: &[i16]) -> i64 {

@@ -235,6 +235,54 @@ pub struct Model<'a> {
     pub monitors: Monitors<'a>,
 }
 
+impl Model<'_> {
+    /// The model of an engine before its blob is loaded: no layers.
+    pub const EMPTY: Model<'static> = Model {
+        input: Input {
+            dt_ms: 0,
+            mean_q16: I32s(&[]),
+            scale: Mults(&[]),
+            limit: 0,
+            temperature: 0,
+            nudge: 0,
+        },
+        streams: heapless::Vec::new(),
+        project: Linear::EMPTY,
+        blocks: heapless::Vec::new(),
+        fusion: Fusion {
+            gate: Linear::EMPTY,
+            sigmoid: Table::EMPTY,
+            long: Multiplier::ZERO,
+            local: Multiplier::ZERO,
+        },
+        head: Head {
+            value: Linear::EMPTY,
+            residual_in: Linear::EMPTY,
+            tanh: Table::EMPTY,
+            residual_out: Linear::EMPTY,
+            drift: Linear::EMPTY,
+            drift_to_value: Multiplier::ZERO,
+            value_offset_q16: 0,
+        },
+        exp: Table::EMPTY,
+        to_exp: Multiplier::ZERO,
+        physics: Physics {
+            decay_q31: 0,
+            kappa_q24: 0,
+        },
+        monitors: Monitors {
+            relax_q16: 0,
+            sensitivity_min_q16: 0,
+            sensitivity_scale: Multiplier::ZERO,
+            ood_sq: 0,
+            raise_after: 1,
+            clear_after: 1,
+            probe_every: 1,
+            centroids: I16s(&[]),
+        },
+    };
+}
+
 /// An engine's compile-time capacities, beyond those in the blob header.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Capacity {

@@ -23,6 +23,12 @@ pub struct Multiplier {
 }
 
 impl Multiplier {
+    /// The multiplier of zero.
+    pub const ZERO: Multiplier = Multiplier {
+        multiplier: 0,
+        shift: 0,
+    };
+
     /// The multiplier of a non-negative real scale (host side, at export). Scales outside
     /// what 31 bits of shift can express saturate; zero, negative and non-finite give zero.
     pub fn from_real(real: f64) -> Multiplier {

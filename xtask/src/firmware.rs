@@ -323,7 +323,10 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
         .lines()
         .find_map(|l| {
             let mut f = l.strip_prefix("stack ")?.split(' ');
-            Some((f.next()?.parse::<u64>().ok()?, f.next()?.parse::<u64>().ok()?))
+            Some((
+                f.next()?.parse::<u64>().ok()?,
+                f.next()?.parse::<u64>().ok()?,
+            ))
         })
         .ok_or("the firmware did not report its stack")?;
     let elf_bytes = std::fs::read(&elf).map_err(|e| e.to_string())?;

@@ -75,6 +75,16 @@ fn test() -> Result<(), String> {
         cargo().args(["fmt", "--all", "--", "--check"]),
     )?;
     run(
+        "format check of the firmware (targets/cortex-m4)",
+        cargo().args([
+            "fmt",
+            "--manifest-path",
+            "targets/cortex-m4/Cargo.toml",
+            "--",
+            "--check",
+        ]),
+    )?;
+    run(
         "clippy (warnings are errors)",
         cargo().args([
             "clippy",

@@ -146,20 +146,20 @@ fn ticks_between(before: u32, after: u32) -> u32 {
     before.wrapping_sub(after) & 0x00FF_FFFF
 }
 
-/// Loads the blob into the engine, which lives in static RAM. Kept out of line so that the
-/// by-value temporaries of loading are off the stack before streaming starts.
+/// The engine, in static RAM from the start (a constant initialiser: no stack temporary).
+static mut ENGINE: Engine = Engine::EMPTY;
+
+/// Loads the blob into the engine in place.
 #[inline(never)]
 fn start() -> &'static mut Engine {
-    let Some(slot) = cortex_m::singleton!(: Option<Engine> = None) else {
+    // SAFETY: called once, from `main`, before anything else touches ENGINE; no interrupt
+    // handler uses it.
+    let engine = unsafe { &mut *ptr::addr_of_mut!(ENGINE) };
+    if engine.reload(BLOB).is_err() {
+        hprintln!("blob refused");
         exit(false)
-    };
-    match Engine::load(BLOB) {
-        Ok(e) => slot.insert(e),
-        Err(_) => {
-            hprintln!("blob refused");
-            exit(false)
-        }
     }
+    engine
 }
 
 /// Streams every recorded sample through the engine, printing each output.
@@ -205,7 +205,7 @@ fn main() -> ! {
         exit(false)
     };
     let engine = start();
-    // Loading returns the engine by value: its stack peak is measured apart from the run's.
+    // Loading and streaming have their stack peaks measured apart.
     let load_stack = stack_peak();
     paint_stack();
     // The cost of reading the counter twice, subtracted from every measurement.
