@@ -254,19 +254,25 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
     )?;
     let fw_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/cortex-m4");
     let fw_target = absolute(&target_dir()).join("firmware-m4");
-    let mut build = cargo();
-    build
-        .current_dir(&fw_dir)
-        .args(["build", "--release"])
-        .env("CARGO_TARGET_DIR", &fw_target)
-        .env("FIRMWARE_BLOB", w("model.blob"))
-        .env("FIRMWARE_INPUT", w("input.bin"));
-    if preset == "paper" {
-        build.args(["--features", "paper"]);
-    }
+    let firmware_cargo = |args: &[&str]| {
+        let mut c = cargo();
+        c.current_dir(&fw_dir)
+            .args(args)
+            .env("CARGO_TARGET_DIR", &fw_target)
+            .env("FIRMWARE_BLOB", w("model.blob"))
+            .env("FIRMWARE_INPUT", w("input.bin"));
+        if preset == "paper" {
+            c.args(["--features", "paper"]);
+        }
+        c
+    };
+    run(
+        "clippy on the firmware (warnings are errors)",
+        &mut firmware_cargo(&["clippy", "--release", "--", "-D", "warnings"]),
+    )?;
     run(
         "firmware for the Cortex-M4 (release; links only without panic paths)",
-        &mut build,
+        &mut firmware_cargo(&["build", "--release"]),
     )?;
     let elf = fw_target.join(MCU_TARGET).join("release/firmware-m4");
     eprintln!("==> QEMU mps2-an386 (cortex-m4, -icount shift=0)");
