@@ -46,21 +46,11 @@ pub struct BenchReport {
 pub fn bench(run_dir: &Path, blob: &Path) -> Result<BenchReport, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
-    let mut engine = AnyEngine::load(&bytes).map_err(|error| ExportError::Blob {
-        path: blob.to_path_buf(),
-        error,
-    })?;
+    let mut engine = AnyEngine::open(&bytes, blob)?;
     let rf = engine.receptive_field();
     let test = run.prep.split.test.clone();
-    let from = stream::aligned_start(&run.target, &test, rf, engine.period());
     // Warm the engine up untimed, then time every step of the test part.
-    stream::stream(
-        &mut engine,
-        &run.target,
-        from..test.start,
-        |_, _| {},
-        |_, _| {},
-    );
+    engine.warm_up(&run.target, &test);
     let mut times = Vec::with_capacity(test.len());
     for row in test.clone() {
         let t = stream::time_ms(&run.target, row);
@@ -167,19 +157,9 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
             4096,
         );
         let bytes = crate::blobs::serialize(&qm.view());
-        let mut engine = AnyEngine::load(&bytes).map_err(|error| ExportError::Blob {
-            path: run_dir.join("<window study>"),
-            error,
-        })?;
+        let mut engine = AnyEngine::open(&bytes, &run_dir.join("<window study>"))?;
         let test = run.prep.split.test.clone();
-        let from = stream::aligned_start(&run.target, &test, rf, engine.period());
-        stream::stream(
-            &mut engine,
-            &run.target,
-            from..test.start,
-            |_, _| {},
-            |_, _| {},
-        );
+        engine.warm_up(&run.target, &test);
         let mut times = Vec::new();
         for row in test.start..(test.start + WINDOW_STEPS).min(test.end) {
             let (t, x) = (

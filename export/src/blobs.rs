@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use firmware_core::Scores;
 use firmware_core::blob::{self, BlobError, Dims};
 use firmware_core::layers::Linear;
-use firmware_core::model::{LayerName, Model};
+use firmware_core::model::{LayerName, Model, Monitors};
 use firmware_core::quant::Multiplier;
 use host_trainer::data::{self, NormStats};
 use host_trainer::metrics::quantile;
@@ -24,7 +24,7 @@ use serde::Serialize;
 
 use crate::ExportError;
 use crate::calibrate;
-use crate::quantize::{MonitorValues, QModel, QuantizeInputs};
+use crate::quantize::{QModel, QuantizeInputs};
 use crate::stream::{self, AnyEngine};
 
 /// Rows of calibration data used at most (spread over the part).
@@ -213,10 +213,7 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
 
 /// The engine's residual scores on every warmed-up row of the target's validation part.
 fn validation_scores(bytes: &[u8], run: &LoadedRun) -> Result<Vec<Scores>, ExportError> {
-    let mut engine = AnyEngine::load(bytes).map_err(|error| ExportError::Blob {
-        path: PathBuf::from("<built blob>"),
-        error,
-    })?;
+    let mut engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
     let rows = run.prep.split.validation.clone();
     let from = stream::aligned_start(
         &run.target,
@@ -244,7 +241,7 @@ fn validation_scores(bytes: &[u8], run: &LoadedRun) -> Result<Vec<Scores>, Expor
 
 /// Thresholds [`THRESHOLD_MARGIN`] beyond the 99.9th percentile of the validation residuals
 /// (the lower 0.1th percentile for the sensitivity, whose alarm is a drop).
-pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> MonitorValues {
+pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> Monitors<'static> {
     let relax: Vec<f64> = scores
         .iter()
         .map(|s| f64::from(s.relax_q16).abs())
@@ -260,7 +257,7 @@ pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> MonitorVa
     let s_mid = or(quantile(&sens, 0.5), 0.0);
     let sens_t = s_lo - (THRESHOLD_MARGIN - 1.0) * (s_mid - s_lo).abs();
     let dist_t = or(quantile(&dist, 0.999), 1e9) * THRESHOLD_MARGIN;
-    MonitorValues {
+    Monitors {
         relax_q16: relax_t.clamp(1.0, f64::from(i32::MAX)) as i32,
         sensitivity_min_q16: sens_t.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
         sensitivity_scale,
@@ -268,6 +265,7 @@ pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> MonitorVa
         raise_after: RAISE_AFTER,
         clear_after: CLEAR_AFTER,
         probe_every: crate::quantize::PROBE_EVERY,
+        centroids: firmware_core::layers::I16s(&[]),
     }
 }
 

@@ -346,31 +346,12 @@ pub struct QModel {
     exp: QTable,
     physics: Physics,
     /// Alarm thresholds (set after the engine has run on validation data).
-    pub monitors: MonitorValues,
+    pub monitors: Monitors<'static>,
     centroids: Vec<u8>,
     /// Scale of the fused feature's int16 values.
     pub z_scale: f64,
     /// Scale of every input channel's int16 values (normalised units).
     pub input_scale: Vec<f64>,
-}
-
-/// Alarm thresholds and persistence, in the engine's units.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct MonitorValues {
-    /// Relaxation residual threshold, Q16.16 normalised.
-    pub relax_q16: i32,
-    /// Lowest accepted sensitivity, Q16.16.
-    pub sensitivity_min_q16: i32,
-    /// From the output change under the nudge to sensitivity.
-    pub sensitivity_scale: Multiplier,
-    /// Squared distance threshold.
-    pub ood_sq: u64,
-    /// Samples over threshold that raise an alarm.
-    pub raise_after: u16,
-    /// Samples under threshold that clear it.
-    pub clear_after: u16,
-    /// Samples between monotonicity probes.
-    pub probe_every: u16,
 }
 
 /// What quantization needs besides the model and the ranges.
@@ -612,7 +593,7 @@ impl QModel {
                 decay_q31: round_i32(decay * 2f64.powi(31)),
                 kappa_q24: round_i32(kappa * s_temp * q16 * 2f64.powi(24)),
             },
-            monitors: MonitorValues {
+            monitors: Monitors {
                 relax_q16: i32::MAX,
                 sensitivity_min_q16: i32::MIN,
                 sensitivity_scale: Multiplier::from_real(1.0 / (ref_std * q.nudge)),
@@ -620,6 +601,7 @@ impl QModel {
                 raise_after: 3,
                 clear_after: 10,
                 probe_every: PROBE_EVERY,
+                centroids: I16s(&[]),
             },
             centroids: le16(&centroids),
             z_scale: s_z,
@@ -665,7 +647,6 @@ impl QModel {
                 add_ff: b.add_ff,
             })
             .collect();
-        let m = &self.monitors;
         Model {
             input: Input {
                 dt_ms: self.dt_ms,
@@ -699,14 +680,8 @@ impl QModel {
             ),
             physics: self.physics,
             monitors: Monitors {
-                relax_q16: m.relax_q16,
-                sensitivity_min_q16: m.sensitivity_min_q16,
-                sensitivity_scale: m.sensitivity_scale,
-                ood_sq: m.ood_sq,
-                raise_after: m.raise_after,
-                clear_after: m.clear_after,
-                probe_every: m.probe_every,
                 centroids: I16s(&self.centroids),
+                ..self.monitors
             },
         }
     }

@@ -46,10 +46,7 @@ pub fn line(i: usize, r: &Result<Output, InputError>) -> String {
 pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<usize, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
-    let mut engine = AnyEngine::load(&bytes).map_err(|error| ExportError::Blob {
-        path: blob.to_path_buf(),
-        error,
-    })?;
+    let mut engine = AnyEngine::open(&bytes, blob)?;
     let test = run.prep.split.test.clone();
     let from = stream::aligned_start(
         &run.target,

@@ -28,6 +28,24 @@ impl<'a> AnyEngine<'a> {
         }
     }
 
+    /// [`AnyEngine::load`] with a refusal reported against the blob's `path`.
+    pub fn open(
+        bytes: &'a [u8],
+        path: &std::path::Path,
+    ) -> Result<AnyEngine<'a>, crate::ExportError> {
+        AnyEngine::load(bytes).map_err(|error| crate::ExportError::Blob {
+            path: path.to_path_buf(),
+            error,
+        })
+    }
+
+    /// Streams the rows before `rows` from their aligned start (see [`aligned_start`]), so
+    /// that the next row pushed is `rows.start` with the float model's history and phase.
+    pub fn warm_up(&mut self, series: &Series, rows: &Range<usize>) {
+        let from = aligned_start(series, rows, self.receptive_field(), self.period());
+        stream(self, series, from..rows.start, |_, _| {}, |_, _| {});
+    }
+
     /// Feeds one reading.
     pub fn push(&mut self, time_ms: u64, values: &[f32]) -> Result<Output, InputError> {
         match self {

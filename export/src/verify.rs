@@ -164,10 +164,7 @@ fn rmse(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
 pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
-    let mut engine = AnyEngine::load(&bytes).map_err(|error| ExportError::Blob {
-        path: blob.to_path_buf(),
-        error,
-    })?;
+    let mut engine = AnyEngine::open(&bytes, blob)?;
     let test = run.prep.split.test.clone();
     let floats = predict(
         &run.model,
