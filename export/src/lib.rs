@@ -30,7 +30,7 @@ pub enum ExportError {
     #[error(transparent)]
     Run(#[from] RunError),
     /// A blob was refused.
-    #[error("{path}: blob refused: {error:?}")]
+    #[error("{path}: blob refused: {error}")]
     Blob {
         /// The file.
         path: PathBuf,

@@ -148,6 +148,43 @@ pub enum BlobError {
     BufferTooSmall,
 }
 
+impl core::fmt::Display for BlobError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            BlobError::Truncated { needed, found } => write!(
+                f,
+                "truncated: {found} bytes where the header needs {needed} (an incomplete copy or flash write?)"
+            ),
+            BlobError::TrailingBytes { expected, found } => write!(
+                f,
+                "{found} bytes where the header says {expected}: extra bytes after the payload"
+            ),
+            BlobError::BadMagic => write!(f, "not a blob: it does not start with \"PICB\""),
+            BlobError::UnsupportedVersion { found, supported } => write!(
+                f,
+                "blob format version {found}, this build reads version {supported}: re-export it with this version"
+            ),
+            BlobError::HeaderCorrupted => write!(f, "header corrupted (header CRC-32 mismatch)"),
+            BlobError::PayloadCorrupted => {
+                write!(f, "payload corrupted (payload CRC-32 mismatch)")
+            }
+            BlobError::OverCapacity {
+                dimension,
+                found,
+                capacity,
+            } => write!(
+                f,
+                "model dimension {dimension} is {found}, above this engine's capacity {capacity}: use a larger engine type"
+            ),
+            BlobError::Inconsistent => write!(
+                f,
+                "payload does not decode or its shapes disagree with the header"
+            ),
+            BlobError::BufferTooSmall => write!(f, "output buffer too small for the blob"),
+        }
+    }
+}
+
 /// A checked blob: its header fields and the payload bytes (borrowed).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Blob<'a> {

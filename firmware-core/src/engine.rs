@@ -60,6 +60,29 @@ pub enum InputError {
     },
 }
 
+impl core::fmt::Display for InputError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            InputError::WrongChannelCount { expected, found } => {
+                write!(f, "{found} channels where the model reads {expected}")
+            }
+            InputError::NotFinite { channel } => write!(f, "channel {channel} is not finite"),
+            InputError::OutOfRange { channel } => write!(
+                f,
+                "channel {channel} is outside the range the model was calibrated for"
+            ),
+            InputError::TimeNotIncreasing { last_ms, found_ms } => write!(
+                f,
+                "time {found_ms} ms does not come after the previous sample's {last_ms} ms"
+            ),
+            InputError::Gap { last_ms, found_ms } => write!(
+                f,
+                "gap from {last_ms} ms to {found_ms} ms: the engine restarted (push the reading again)"
+            ),
+        }
+    }
+}
+
 /// What one accepted sample yields.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
