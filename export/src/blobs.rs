@@ -298,7 +298,7 @@ pub struct Inspection {
     /// Share of zero weights over all matrices.
     pub sparsity: f64,
     /// Header dimensions.
-    pub dims: DimsJson,
+    pub dims: Dims,
     /// CRC-32 of the payload, hex.
     pub payload_crc32: String,
     /// Receptive field, samples.
@@ -309,27 +309,6 @@ pub struct Inspection {
     pub alarms: AlarmJson,
     /// Fully connected layers.
     pub layers: Vec<LayerRow>,
-}
-
-/// Header dimensions, for JSON.
-#[derive(Clone, Debug, Serialize)]
-pub struct DimsJson {
-    /// Input channels.
-    pub channels: u16,
-    /// CNN stream width.
-    pub cnn_width: u16,
-    /// Largest kernel.
-    pub kernel_max: u16,
-    /// Hidden width.
-    pub d_model: u16,
-    /// Heads.
-    pub heads: u16,
-    /// Blocks.
-    pub blocks: u16,
-    /// Most key slots of a block.
-    pub max_slots: u16,
-    /// Receptive field.
-    pub window: u16,
 }
 
 /// Alarm settings, for JSON.
@@ -435,16 +414,7 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
         } else {
             1.0 - nonzero as f64 / dense as f64
         },
-        dims: DimsJson {
-            channels: d.channels,
-            cnn_width: d.cnn_width,
-            kernel_max: d.kernel_max,
-            d_model: d.d_model,
-            heads: d.heads,
-            blocks: d.blocks,
-            max_slots: d.max_slots,
-            window: d.window,
-        },
+        dims: d,
         payload_crc32: format!("{crc:08x}"),
         receptive_field: model.receptive_field(),
         dt_ms: model.input.dt_ms,
