@@ -46,6 +46,8 @@ pub struct BuildRequest {
     /// A CSV (same schema as the target) to calibrate activation ranges on, instead of the
     /// target's training part.
     pub calib: Option<PathBuf>,
+    /// Fine-tuning steps under the pruning masks (when `prune > 0`; 0 = prune only).
+    pub fine_tune: usize,
 }
 
 /// A loaded finished run with its data.
@@ -196,9 +198,25 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         Some(_) => 0..calib_prep.len(),
         None => run.prep.split.train.clone(),
     };
+    let tuned = if req.prune > 0.0 && req.fine_tune > 0 {
+        let masks = crate::prune::masks(&run.model, req.prune);
+        eprintln!(
+            "export: fine-tuning {} steps with {:.0} % of the weights pruned",
+            req.fine_tune,
+            100.0 * req.prune
+        );
+        let (model, score) =
+            pipeline::fine_tune_run(&RunDir(req.run.clone()), req.fine_tune, &|m| {
+                crate::prune::apply(m, &masks)
+            })?;
+        eprintln!("export: fine-tuned, validation score {score:.4}");
+        Some(model)
+    } else {
+        None
+    };
     let mut qm = quantize_run(
         &run,
-        &run.model,
+        tuned.as_ref().unwrap_or(&run.model),
         &residuals,
         (&calib_prep, calib_range),
         req.prune,

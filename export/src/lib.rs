@@ -1,7 +1,8 @@
 //! The export side: a trained run (float, burn) becomes a checked integer blob for the
 //! firmware core, and the blob is checked against the run.
 //!
-//! [`calibrate`] records activation ranges, [`quantize`] prunes, folds and quantizes,
+//! [`calibrate`] records activation ranges, [`prune`] makes pruning masks and fine-tunes under
+//! them, [`quantize`] prunes, folds and quantizes,
 //! [`blobs`] builds and inspects blob files, [`stream`] drives the engine over a line on the
 //! host, [`verify`] compares engine and float model and measures the alarms, [`bench`]
 //! times both, [`record`] writes an input stream and the host's outputs for the firmware.
@@ -9,6 +10,7 @@
 pub mod bench;
 pub mod blobs;
 pub mod calibrate;
+pub mod prune;
 pub mod quantize;
 pub mod record;
 pub mod stream;

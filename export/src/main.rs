@@ -43,6 +43,10 @@ enum Command {
         /// target's training part).
         #[arg(long)]
         calib: Option<PathBuf>,
+        /// With --prune: training steps of the float model under the pruning masks before
+        /// quantizing (the run's loss, labels and chosen weights; 0 prunes without them).
+        #[arg(long, default_value_t = 100)]
+        fine_tune: usize,
     },
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
@@ -122,9 +126,15 @@ fn run(cli: Cli) -> Result<ExitCode, ExportError> {
             out,
             prune,
             calib,
+            fine_tune,
         } => {
             eprintln!("export: building {} from {}", out.display(), run.display());
-            let bytes = blobs::build(&BuildRequest { run, prune, calib })?;
+            let bytes = blobs::build(&BuildRequest {
+                run,
+                prune,
+                calib,
+                fine_tune,
+            })?;
             host_trainer::atomic_file::write_atomic(&out, |w| std::io::Write::write_all(w, &bytes))
                 .map_err(|e| ExportError::Io {
                     path: out.clone(),
@@ -186,6 +196,7 @@ fn run(cli: Cli) -> Result<ExitCode, ExportError> {
                 run: run.clone(),
                 prune: 0.0,
                 calib: None,
+                fine_tune: 0,
             })?;
             std::fs::write(&blob, &bytes).map_err(|e| ExportError::Io {
                 path: blob.clone(),

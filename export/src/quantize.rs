@@ -123,23 +123,29 @@ impl RealLinear {
         }
     }
 
+    /// Which weights magnitude pruning at `sparsity` keeps (row-major, like `w`): all but
+    /// the `sparsity` share of smallest magnitudes.
+    pub fn keep_mask(&self, sparsity: f64) -> Vec<bool> {
+        let mut keep = vec![true; self.w.len()];
+        if sparsity <= 0.0 || self.w.is_empty() {
+            return keep;
+        }
+        let mut order: Vec<usize> = (0..self.w.len()).collect();
+        // Smallest magnitude first; ties in index order, so the mask is deterministic.
+        order.sort_by(|&a, &b| self.w[a].abs().total_cmp(&self.w[b].abs()).then(a.cmp(&b)));
+        let k = ((sparsity.min(1.0) * self.w.len() as f64).floor() as usize).min(self.w.len());
+        for &i in &order[..k] {
+            keep[i] = false;
+        }
+        keep
+    }
+
     /// Zeroes the `sparsity` share of smallest-magnitude weights (magnitude pruning).
     pub fn prune(&mut self, sparsity: f64) {
-        if sparsity <= 0.0 || self.w.is_empty() {
-            return;
-        }
-        let mut mags: Vec<f64> = self.w.iter().map(|w| w.abs()).collect();
-        mags.sort_by(f64::total_cmp);
-        let k = ((sparsity.min(1.0) * mags.len() as f64).floor() as usize).min(mags.len());
-        if k == 0 {
-            return;
-        }
-        let cut = mags[k - 1];
-        let mut zeroed = 0;
-        for w in self.w.iter_mut() {
-            if w.abs() <= cut && zeroed < k {
+        let keep = self.keep_mask(sparsity);
+        for (w, keep) in self.w.iter_mut().zip(keep) {
+            if !keep {
                 *w = 0.0;
-                zeroed += 1;
             }
         }
     }

@@ -426,6 +426,40 @@ pub fn residual_stats(
     }
 }
 
+/// [`crate::train::fine_tune`] of a finished run's model on the run's own data, labels and
+/// chosen weights: `constrain` is applied to the model after every step (pruning masks).
+pub fn fine_tune_run(
+    dir: &RunDir,
+    steps: usize,
+    constrain: &dyn Fn(PiLongNet) -> PiLongNet,
+) -> Result<(PiLongNet, f64), PipelineError> {
+    let info = dir.load_finished()?;
+    let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
+    let (train_labels, val_labels) = masks(&t, &info.settings)?;
+    let norm = dir.load_norm()?;
+    let source = Prepared::new(&info.source.name, &s, &norm, &strata);
+    let target = Prepared::new(&info.target.name, &t, &norm, &strata);
+    let data = TrainData {
+        source: &source,
+        target: &target,
+        train_labels: &train_labels,
+        val_labels: &val_labels,
+    };
+    let model = load_model(dir, &info, &info.settings.backend.device())?;
+    let lambdas = info
+        .lambdas
+        .unwrap_or((info.settings.grid_align[0], info.settings.grid_physics[0]));
+    Ok(crate::train::fine_tune(
+        &info.settings,
+        &info.model,
+        &data,
+        model,
+        lambdas,
+        steps,
+        constrain,
+    ))
+}
+
 /// Loads a finished run's model.
 pub fn load_model(
     dir: &RunDir,

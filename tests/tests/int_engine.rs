@@ -63,6 +63,7 @@ fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
             run: run.clone(),
             prune: 0.0,
             calib: None,
+            fine_tune: 0,
         })
         .unwrap();
         (dir, run, bytes)
@@ -82,6 +83,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         run: run.clone(),
         prune: 0.0,
         calib: None,
+        fine_tune: 0,
     })
     .unwrap();
     assert!(again == *bytes, "two builds of one run differ");
@@ -89,6 +91,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         run: run.clone(),
         prune: 0.6,
         calib: None,
+        fine_tune: 0,
     })
     .unwrap();
     let a = blobs::inspect_bytes(bytes).unwrap();
@@ -110,7 +113,8 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         blobs::build(&BuildRequest {
             run: run.clone(),
             prune: 1.5,
-            calib: None
+            calib: None,
+            fine_tune: 0
         }),
         Err(export::ExportError::BadArgument(_))
     ));
@@ -118,7 +122,8 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         blobs::build(&BuildRequest {
             run: run.join("missing"),
             prune: 0.0,
-            calib: None
+            calib: None,
+            fine_tune: 0
         })
         .is_err()
     );
