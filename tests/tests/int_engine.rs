@@ -130,6 +130,32 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
 }
 
 #[test]
+fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
+    let (dir, run, _) = fixture();
+    let build = |fine_tune| {
+        blobs::build(&BuildRequest {
+            run: run.clone(),
+            prune: 0.6,
+            calib: None,
+            fine_tune,
+        })
+        .unwrap()
+    };
+    let (plain, tuned) = (build(0), build(30));
+    assert!(plain != tuned, "fine-tuning changed nothing");
+    // The masked weights stay zero through training and quantization.
+    let s = blobs::inspect_bytes(&tuned).unwrap().sparsity;
+    assert!(s > 0.5, "sparsity after fine-tuning {s}");
+    let rmse = |bytes: &[u8], name| {
+        let p = write_blob(dir.path(), name, bytes);
+        verify::verify(run, &p).unwrap().rmse_int
+    };
+    let (a, b) = (rmse(&plain, "pruned.blob"), rmse(&tuned, "tuned.blob"));
+    // The best of the fine-tuning steps by validation score, the pruned start included.
+    assert!(b <= a * 1.05, "pruned {a:.4}, fine-tuned {b:.4}");
+}
+
+#[test]
 fn int_engine_matches_the_float_model_within_bounds() {
     let (dir, run, bytes) = fixture();
     let path = write_blob(dir.path(), "tiny.blob", bytes);
