@@ -86,6 +86,18 @@ impl Multiplier {
         // shift is clamped so that a multiplier decoded from a corrupt blob cannot make the
         // shift amount leave 1..=62.
         let total_shift = 31 - i32::from(self.shift.clamp(-31, 30));
+        if let Ok(small) = i32::try_from(acc) {
+            // The common case: |acc * multiplier| < 2^62, so the same rounding in i64 gives the
+            // same result at a fraction of the cost (one long multiply on the M4, no i128 call).
+            let prod = i64::from(small) * i64::from(self.multiplier);
+            let round = 1i64 << (total_shift - 1);
+            let v = if prod >= 0 {
+                (prod + round) >> total_shift
+            } else {
+                -((-prod + round) >> total_shift)
+            };
+            return v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+        }
         let prod = i128::from(acc) * i128::from(self.multiplier);
         let round = 1i128 << (total_shift - 1);
         // Round half away from zero, as TFLite's reference does for the final shift.
@@ -301,6 +313,19 @@ mod tests {
             let r = u64::from(isqrt(n));
             prop_assert!(r * r <= n);
             prop_assert!((r + 1).checked_mul(r + 1).is_none_or(|s| s > n));
+        }
+
+        #[test]
+        fn the_i64_path_equals_the_i128_one(acc in any::<i32>(), m in any::<i32>(), shift in any::<i8>()) {
+            // Reference: the general path, forced by an accumulator one step outside i32 and
+            // scaled back (exact for the comparison below: both round the same real number).
+            let mult = Multiplier { multiplier: m, shift };
+            let total_shift = 31 - i32::from(shift.clamp(-31, 30));
+            let prod = i128::from(acc) * i128::from(m);
+            let round = 1i128 << (total_shift - 1);
+            let want = if prod >= 0 { (prod + round) >> total_shift } else { -((-prod + round) >> total_shift) };
+            let want = want.clamp(i128::from(i32::MIN), i128::from(i32::MAX)) as i32;
+            prop_assert_eq!(mult.apply(i64::from(acc)), want);
         }
 
         #[test]
