@@ -254,7 +254,8 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
     )?;
     let fw_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/cortex-m4");
     let fw_target = absolute(&target_dir()).join("firmware-m4");
-    let firmware_cargo = |args: &[&str]| {
+    // `cargo <args> [--features paper] [-- <tool args>]` in the firmware's folder.
+    let firmware_cargo = |args: &[&str], tool_args: &[&str]| {
         let mut c = cargo();
         c.current_dir(&fw_dir)
             .args(args)
@@ -264,15 +265,18 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
         if preset == "paper" {
             c.args(["--features", "paper"]);
         }
+        if !tool_args.is_empty() {
+            c.arg("--").args(tool_args);
+        }
         c
     };
     run(
         "clippy on the firmware (warnings are errors)",
-        &mut firmware_cargo(&["clippy", "--release", "--", "-D", "warnings"]),
+        &mut firmware_cargo(&["clippy", "--release"], &["-D", "warnings"]),
     )?;
     run(
         "firmware for the Cortex-M4 (release; links only without panic paths)",
-        &mut firmware_cargo(&["build", "--release"]),
+        &mut firmware_cargo(&["build", "--release"], &[]),
     )?;
     let elf = fw_target.join(MCU_TARGET).join("release/firmware-m4");
     eprintln!("==> QEMU mps2-an386 (cortex-m4, -icount shift=0)");
