@@ -55,6 +55,9 @@ pub struct VerifyReport {
     pub refused_rows: usize,
     /// Whether both accuracy bounds hold.
     pub passed: bool,
+    /// Share of zero weights in the blob: a pruned (and fine-tuned) blob is a different model
+    /// from the run's, so `p99_abs_diff` against the run's float model is not its criterion.
+    pub sparsity: f64,
     /// Alarm raise events on the clean test stream.
     pub false_alarms: usize,
     /// Hours of clean test stream.
@@ -256,6 +259,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
         mean_diff: signed_sum / diffs.len().max(1) as f64,
         refused_rows: refused,
         passed: rmse_int <= MAX_RMSE_RATIO * rmse_float && p99 <= MAX_P99_ABS_DIFF && refused == 0,
+        sparsity: crate::blobs::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,
@@ -287,6 +291,12 @@ impl VerifyReport {
             self.clean_hours,
             self.false_alarms_per_24h,
         );
+        if self.sparsity > 0.05 {
+            s.push_str(&format!(
+                "note: {:.0} % of the blob's weights are pruned; |float - int| compares with the unpruned run, read rmse_int against rmse_float\n",
+                100.0 * self.sparsity
+            ));
+        }
         for i in std::iter::once(&self.injected).chain(&self.sweep) {
             s.push_str(&format!(
                 "  offset +{:.1} at {} points: {} detected within {HORIZON} samples, delay median {} max {} (by relax/mono/ood/refused {:?})\n",
