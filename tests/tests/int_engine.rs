@@ -130,6 +130,41 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
 }
 
 #[test]
+fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothing() {
+    let (dir, run, bytes) = fixture();
+    let calib = |path: PathBuf| {
+        blobs::build(&BuildRequest {
+            run: run.clone(),
+            prune: 0.0,
+            calib: Some(path),
+            fine_tune: 0,
+        })
+    };
+    // The source line has the target's columns: its ranges give another, valid blob.
+    let other = calib(dir.path().join("data/S.csv")).unwrap();
+    assert!(other != *bytes);
+    assert!(EdgeEngine::load(&other).is_ok());
+    assert!(calib(dir.path().join("data/missing.csv")).is_err());
+
+    // An engine before its blob refuses readings; a bad blob leaves a loaded engine as it was.
+    let mut empty = EdgeEngine::EMPTY;
+    assert!(matches!(
+        empty.push(0, &[1.0; 6]),
+        Err(InputError::WrongChannelCount { expected: 0, .. })
+    ));
+    let mut truncated = bytes.clone();
+    truncated.pop();
+    let mut e = EdgeEngine::load(bytes).unwrap();
+    let before = e.push(0, &[5.0, 30.0, 0.5, 70.0, 1.0, 22.0]).unwrap();
+    assert!(e.reload(&truncated).is_err());
+    let mut fresh = EdgeEngine::load(bytes).unwrap();
+    let _ = fresh.push(0, &[5.0, 30.0, 0.5, 70.0, 1.0, 22.0]);
+    let x = [5.1, 30.0, 0.5, 70.0, 1.0, 22.0];
+    assert_eq!(e.push(2000, &x), fresh.push(2000, &x), "state kept");
+    assert!(before.confidence == firmware_core::Confidence::WarmingUp);
+}
+
+#[test]
 fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
     let (dir, run, _) = fixture();
     let build = |fine_tune| {
