@@ -250,8 +250,7 @@ pub fn run_training(
             (s, t, dir.load_norm()?, strata, labels)
         }
     };
-    let source = Prepared::new(&info.source.name, &s, &norm, &strata);
-    let target = Prepared::new(&info.target.name, &t, &norm, &strata);
+    let (source, target) = prepare_pair(&info, &s, &t, &norm, &strata);
     let data = TrainData {
         source: &source,
         target: &target,
@@ -437,8 +436,7 @@ pub fn fine_tune_run(
     let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
     let (train_labels, val_labels) = masks(&t, &info.settings)?;
     let norm = dir.load_norm()?;
-    let source = Prepared::new(&info.source.name, &s, &norm, &strata);
-    let target = Prepared::new(&info.target.name, &t, &norm, &strata);
+    let (source, target) = prepare_pair(&info, &s, &t, &norm, &strata);
     let data = TrainData {
         source: &source,
         target: &target,
@@ -458,6 +456,20 @@ pub fn fine_tune_run(
         steps,
         constrain,
     ))
+}
+
+/// Source and target of a run, normalised for the model.
+fn prepare_pair(
+    info: &RunInfo,
+    s: &Series,
+    t: &Series,
+    norm: &NormStats,
+    strata: &[String],
+) -> (Prepared, Prepared) {
+    (
+        Prepared::new(&info.source.name, s, norm, strata),
+        Prepared::new(&info.target.name, t, norm, strata),
+    )
 }
 
 /// Loads a finished run's model.

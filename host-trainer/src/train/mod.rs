@@ -232,13 +232,7 @@ pub fn train(
             .try_load_record(record)
             .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))
     };
-    let trainer = Trainer {
-        settings,
-        data,
-        device: device.clone(),
-        rf: config.receptive_field(),
-        period: config.dilation_period(),
-    };
+    let trainer = Trainer::new(settings, config, data, &device);
     for (k, stage) in stages.iter().enumerate() {
         if k < state.finished.len() {
             continue;
@@ -311,13 +305,7 @@ pub fn fine_tune(
     constrain: &dyn Fn(PiLongNet) -> PiLongNet,
 ) -> (PiLongNet, f64) {
     let device = settings.backend.training_device();
-    let trainer = Trainer {
-        settings,
-        data,
-        device: device.clone(),
-        rf: config.receptive_field(),
-        period: config.dilation_period(),
-    };
+    let trainer = Trainer::new(settings, config, data, &device);
     let cell = (
         settings
             .grid_align
@@ -370,7 +358,22 @@ struct Trainer<'a> {
     period: usize,
 }
 
-impl Trainer<'_> {
+impl<'a> Trainer<'a> {
+    fn new(
+        settings: &'a TrainSettings,
+        config: &ModelConfig,
+        data: &'a TrainData<'a>,
+        device: &Device,
+    ) -> Self {
+        Trainer {
+            settings,
+            data,
+            device: device.clone(),
+            rf: config.receptive_field(),
+            period: config.dilation_period(),
+        }
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn run_stage(
         &self,
