@@ -10,7 +10,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use firmware_core::{Confidence, InputError, Output};
+use firmware_core::{InputError, Output};
 
 use crate::ExportError;
 use crate::blobs::LoadedRun;
@@ -19,25 +19,14 @@ use crate::stream::{self, AnyEngine};
 /// One output in the firmware's line format (without the tick count).
 pub fn line(i: usize, r: &Result<Output, InputError>) -> String {
     match r {
-        Ok(o) => {
-            let c = match o.confidence {
-                Confidence::WarmingUp => 0,
-                Confidence::Ok => 1,
-                Confidence::Degraded => 2,
-                Confidence::Untrusted => 3,
-            };
-            format!("o {i} {} {} {c} {}", o.value_q16, o.delta_q16, o.alarms.0)
-        }
-        Err(e) => {
-            let code = match e {
-                InputError::WrongChannelCount { .. } => 0,
-                InputError::NotFinite { .. } => 1,
-                InputError::OutOfRange { .. } => 2,
-                InputError::TimeNotIncreasing { .. } => 3,
-                InputError::Gap { .. } => 4,
-            };
-            format!("e {i} {code}")
-        }
+        Ok(o) => format!(
+            "o {i} {} {} {} {}",
+            o.value_q16,
+            o.delta_q16,
+            o.confidence.code(),
+            o.alarms.0
+        ),
+        Err(e) => format!("e {i} {}", e.code()),
     }
 }
 

@@ -64,17 +64,10 @@ impl<'a> AnyEngine<'a> {
 
     /// The key pattern's period (samples).
     pub fn period(&self) -> usize {
-        let m = match self {
-            AnyEngine::Edge(e) => e.model(),
-            AnyEngine::Paper(e) => e.model(),
-        };
-        m.blocks
-            .iter()
-            .flat_map(|b| b.branches.iter())
-            .fold(1usize, |acc, br| {
-                let r = usize::from(br.dilation);
-                acc / gcd(acc, r) * r
-            })
+        match self {
+            AnyEngine::Edge(e) => e.period(),
+            AnyEngine::Paper(e) => e.period(),
+        }
     }
 
     /// Name and `size_of` of the engine type in use (its whole RAM: rings, counters and the
@@ -85,10 +78,6 @@ impl<'a> AnyEngine<'a> {
             AnyEngine::Paper(_) => ("PaperEngine", std::mem::size_of::<PaperEngine<'_>>()),
         }
     }
-}
-
-fn gcd(a: usize, b: usize) -> usize {
-    if b == 0 { a } else { gcd(b, a % b) }
 }
 
 /// Time of row `row` in milliseconds since the series' first row.

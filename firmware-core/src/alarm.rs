@@ -51,6 +51,19 @@ pub enum Confidence {
     Untrusted,
 }
 
+impl Confidence {
+    /// The flag as a number (0 warming up, 1 ok, 2 degraded, 3 untrusted), for compact logs
+    /// such as the firmware's output lines.
+    pub const fn code(self) -> u8 {
+        match self {
+            Confidence::WarmingUp => 0,
+            Confidence::Ok => 1,
+            Confidence::Degraded => 2,
+            Confidence::Untrusted => 3,
+        }
+    }
+}
+
 /// The residual scores of one sample.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]

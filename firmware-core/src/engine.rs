@@ -60,6 +60,20 @@ pub enum InputError {
     },
 }
 
+impl InputError {
+    /// The fault as a number (0 wrong channel count, 1 not finite, 2 out of range, 3 time not
+    /// increasing, 4 gap), for compact logs such as the firmware's output lines.
+    pub const fn code(self) -> u8 {
+        match self {
+            InputError::WrongChannelCount { .. } => 0,
+            InputError::NotFinite { .. } => 1,
+            InputError::OutOfRange { .. } => 2,
+            InputError::TimeNotIncreasing { .. } => 3,
+            InputError::Gap { .. } => 4,
+        }
+    }
+}
+
 impl core::fmt::Display for InputError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match *self {
@@ -566,6 +580,11 @@ impl<
     /// The loaded model.
     pub fn model(&self) -> &Model<'a> {
         &self.model
+    }
+
+    /// The key pattern's period: the lowest common multiple of every dilation, samples.
+    pub fn period(&self) -> usize {
+        self.period as usize
     }
 
     /// Samples until the output is no longer warming up.

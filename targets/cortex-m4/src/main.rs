@@ -19,7 +19,7 @@ use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use firmware_core::{Confidence, InputError, Output};
+use firmware_core::{InputError, Output};
 
 /// Capacities sized for the `edge` preset (and smaller models).
 #[cfg(not(feature = "paper"))]
@@ -98,25 +98,6 @@ impl Stream {
     }
 }
 
-fn confidence_code(c: Confidence) -> u8 {
-    match c {
-        Confidence::WarmingUp => 0,
-        Confidence::Ok => 1,
-        Confidence::Degraded => 2,
-        Confidence::Untrusted => 3,
-    }
-}
-
-fn fault_code(e: InputError) -> u8 {
-    match e {
-        InputError::WrongChannelCount { .. } => 0,
-        InputError::NotFinite { .. } => 1,
-        InputError::OutOfRange { .. } => 2,
-        InputError::TimeNotIncreasing { .. } => 3,
-        InputError::Gap { .. } => 4,
-    }
-}
-
 /// Fills the unused RAM between static data and the current stack with [`PAINT`].
 fn paint_stack() {
     let bottom = ptr::addr_of!(__sheap) as usize;
@@ -180,11 +161,11 @@ fn run(engine: &mut Engine, stream: &Stream, overhead: u32) {
                 i,
                 o.value_q16,
                 o.delta_q16,
-                confidence_code(o.confidence),
+                o.confidence.code(),
                 o.alarms.0,
                 ticks
             ),
-            Err(e) => hprintln!("e {} {} {}", i, fault_code(e), ticks),
+            Err(e) => hprintln!("e {} {} {}", i, e.code(), ticks),
         }
     }
 }
