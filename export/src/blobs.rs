@@ -18,8 +18,8 @@ use host_trainer::metrics::quantile;
 use host_trainer::model::PiLongNet;
 use host_trainer::pipeline::{self, ResidualStats, eta_of};
 use host_trainer::run::{RunDir, RunInfo, read_json};
+use host_trainer::train::TARGET_DEVICE;
 use host_trainer::train::batch::Prepared;
-use host_trainer::train::{Method, SOURCE_DEVICE, TARGET_DEVICE};
 use serde::Serialize;
 
 use crate::ExportError;
@@ -73,16 +73,19 @@ impl LoadedRun {
     pub fn open(dir: &Path) -> Result<LoadedRun, ExportError> {
         let dir = RunDir(dir.to_path_buf());
         let info = dir.load_finished()?;
+        if info.model.lstm_context > 0 || info.correction.is_some() {
+            return Err(ExportError::Unsupported {
+                path: dir.0.clone(),
+                method: info.settings.method.name(),
+            });
+        }
         let norm = dir.load_norm()?;
         let device = info.settings.backend.device();
         let model = pipeline::load_model(&dir, &info, &device)?;
         let target = data::read_series(&info.target.path, &info.target.schema)
             .map_err(pipeline::PipelineError::from)?;
         let prep = Prepared::new(&info.target.name, &target, &norm, &info.strata);
-        let device_index = match info.settings.method {
-            Method::SourceOnly => SOURCE_DEVICE,
-            Method::PiLongnetCnn => TARGET_DEVICE,
-        };
+        let device_index = info.settings.method.device();
         Ok(LoadedRun {
             info,
             norm,

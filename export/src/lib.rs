@@ -50,6 +50,16 @@ pub enum ExportError {
     /// An option out of its range.
     #[error("{0}")]
     BadArgument(String),
+    /// A run of a method the integer engine does not implement.
+    #[error(
+        "{path}: method {method} cannot be exported: the integer engine runs the dilated-attention and CNN models without an LSTM or a classical correction"
+    )]
+    Unsupported {
+        /// The run folder.
+        path: PathBuf,
+        /// Its method.
+        method: &'static str,
+    },
 }
 
 /// Reads a blob file.

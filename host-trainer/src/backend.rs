@@ -87,6 +87,6 @@ pub fn time_training_steps(
         last: std::cell::Cell::new(None),
         intervals: std::cell::RefCell::new(Vec::new()),
     };
-    crate::pipeline::run_training(Some(&request), None, &timer)?;
+    crate::pipeline::run_training(Some(&request), None, None, &timer)?;
     Ok(timer.intervals.into_inner())
 }

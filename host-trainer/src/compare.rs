@@ -45,7 +45,7 @@ pub fn compare(
             let label = format!("{target} {}: ", method.name());
             let progress = make_progress(&dir.log(), &label);
             if dir.info().exists() {
-                pipeline::run_training(None, Some(&run), progress.as_ref())?;
+                pipeline::run_training(None, Some(&run), None, progress.as_ref())?;
             } else {
                 let mut settings = base.clone();
                 settings.method = method;
@@ -56,7 +56,7 @@ pub fn compare(
                     settings,
                     out: run.clone(),
                 };
-                pipeline::run_training(Some(&request), None, progress.as_ref())?;
+                pipeline::run_training(Some(&request), None, None, progress.as_ref())?;
             }
             drop(progress);
             let train_s = started.elapsed().as_secs_f64();

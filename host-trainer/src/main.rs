@@ -236,8 +236,8 @@ fn train_cmd(
     };
     let progress = TerminalProgress::new(RunDir(run_dir.clone()).log(), "");
     let started = Instant::now();
-    let info = pipeline::run_training(request.as_ref(), resume.as_deref(), &progress).map_err(
-        |e| match e {
+    let info = pipeline::run_training(request.as_ref(), resume.as_deref(), None, &progress)
+        .map_err(|e| match e {
             pipeline::PipelineError::Train(host_trainer::train::TrainError::Interrupted {
                 ..
             }) => format!(
@@ -245,8 +245,7 @@ fn train_cmd(
                 run_dir.display()
             ),
             other => other.to_string(),
-        },
-    )?;
+        })?;
     drop(progress);
     eprintln!(
         "trained {} ({} preset, {}) {} -> {} in {:.1} s; labels: {} train + {} validation rows{}",

@@ -15,7 +15,7 @@ use crate::run::{
 use crate::train::batch::Prepared;
 use crate::train::predict::{Predictions, predict};
 use crate::train::{
-    Method, Progress, SOURCE_DEVICE, TARGET_DEVICE, TrainData, TrainError, TrainSettings, train,
+    Progress, SOURCE_DEVICE, TARGET_DEVICE, TrainData, TrainError, TrainSettings, train,
 };
 
 /// Everything that can stop `train` or `evaluate`.
@@ -182,9 +182,13 @@ fn masks(t: &Series, settings: &TrainSettings) -> Result<(Vec<bool>, Vec<bool>),
 }
 
 /// Starts a new run (refusing an existing one) or, with `resume`, continues `out`.
+///
+/// `pretrain_cache` is a folder of phase-1 models shared between runs (see
+/// [`crate::train::pretrain_key`]); None trains phase 1 in the run itself.
 pub fn run_training(
     request: Option<&TrainRequest>,
     resume: Option<&Path>,
+    pretrain_cache: Option<&Path>,
     progress: &dyn Progress,
 ) -> Result<RunInfo, PipelineError> {
     // A new run reads its data once here; a resumed one below.
@@ -212,7 +216,11 @@ pub fn run_training(
             };
             let (s, t, norm, strata) = load_pair(&source, &target)?;
             let labels = masks(&t, &req.settings)?;
-            let model = req.settings.preset.config(s.channels(), s.dt_s);
+            let model = req
+                .settings
+                .preset
+                .config(s.channels(), s.dt_s)
+                .with_backbone(req.settings.method.recipe().backbone);
             std::fs::create_dir_all(&req.out).map_err(|e| RunError::File {
                 path: req.out.clone(),
                 message: e.to_string(),
@@ -233,6 +241,7 @@ pub fn run_training(
                 finished: false,
                 initial_scores: Vec::new(),
                 stage_scores: Vec::new(),
+                correction: None,
             };
             write_json(&dir.info(), &info)?;
             (dir, info, Some((s, t, norm, strata, labels)))
@@ -256,6 +265,7 @@ pub fn run_training(
         target: &target,
         train_labels: &train_labels,
         val_labels: &val_labels,
+        pretrain_cache,
     };
     let trained = train(&info.settings, &info.model, &data, &dir.0, progress)?;
     crate::train::checkpoint::save_record(
@@ -275,6 +285,7 @@ pub fn run_training(
     info.lambdas = trained.lambdas;
     info.initial_scores = trained.initial_scores;
     info.stage_scores = trained.stage_scores;
+    info.correction = trained.correction;
     info.finished = true;
     write_json(&dir.info(), &info)?;
     let _ = std::fs::remove_dir_all(crate::train::checkpoint::Checkpoint::of(&dir.0).dir());
@@ -442,6 +453,7 @@ pub fn fine_tune_run(
         target: &target,
         train_labels: &train_labels,
         val_labels: &val_labels,
+        pretrain_cache: None,
     };
     let model = load_model(dir, &info, &info.settings.backend.device())?;
     let lambdas = info
@@ -505,6 +517,32 @@ pub struct TestPredictions {
     pub time_s: Vec<f64>,
 }
 
+/// Predictions of a run's model on `range` of a prepared target line, as its method makes
+/// them: the method's device correction, its classical correction if any, and the
+/// sensitivity to the principal reading.
+pub fn predict_run(
+    info: &RunInfo,
+    model: &PiLongNet,
+    prep: &Prepared,
+    range: std::ops::Range<usize>,
+    device: &burn::tensor::Device,
+) -> Predictions {
+    let corrected = info.correction.as_ref().and_then(|c| c.inputs(prep));
+    let mut p = predict(
+        model,
+        corrected.as_ref().unwrap_or(prep),
+        range,
+        info.settings.method.device(),
+        Some(info.settings.mono_eps),
+        false,
+        device,
+    );
+    if let Some(c) = &info.correction {
+        c.outputs(&mut p);
+    }
+    p
+}
+
 /// Predicts the target's test part of a finished run.
 pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), PipelineError> {
     let info = dir.load_finished()?;
@@ -514,19 +552,7 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
     let t = data::read_series(&info.target.path, &info.target.schema)?;
     let prep = Prepared::new(&info.target.name, &t, &norm, &info.strata);
     let test = prep.split.test.clone();
-    let dev = match info.settings.method {
-        Method::SourceOnly => SOURCE_DEVICE,
-        Method::PiLongnetCnn => TARGET_DEVICE,
-    };
-    let p = predict(
-        &model,
-        &prep,
-        test.clone(),
-        dev,
-        Some(info.settings.mono_eps),
-        false,
-        &device,
-    );
+    let p = predict_run(&info, &model, &prep, test.clone(), &device);
     let mut out = TestPredictions {
         pred: Vec::new(),
         reference: Vec::new(),

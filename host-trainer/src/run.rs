@@ -104,6 +104,9 @@ pub struct RunInfo {
     /// Best validation score of every stage.
     #[serde(default)]
     pub stage_scores: Vec<f64>,
+    /// The classical correction fitted after training (`bias-slope`, `pds`).
+    #[serde(default)]
+    pub correction: Option<crate::train::correction::Correction>,
 }
 
 /// Paths of a run folder.

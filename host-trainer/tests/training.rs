@@ -81,6 +81,7 @@ fn tiny_trains_end_to_end_fast_and_lowers_validation_loss() {
     let info = pipeline::run_training(
         Some(&request(out.clone(), tiny_settings(Method::PiLongnetCnn))),
         None,
+        None,
         &Quiet::new(None),
     )
     .unwrap();
@@ -125,6 +126,7 @@ fn resume_after_an_interruption_reaches_the_same_parameters() {
     pipeline::run_training(
         Some(&request(straight.clone(), settings.clone())),
         None,
+        None,
         &Quiet::new(None),
     )
     .unwrap();
@@ -133,6 +135,7 @@ fn resume_after_an_interruption_reaches_the_same_parameters() {
     let broken = dir.path().join("broken");
     let first = pipeline::run_training(
         Some(&request(broken.clone(), settings.clone())),
+        None,
         None,
         &Quiet::new(Some(17)),
     );
@@ -150,7 +153,7 @@ fn resume_after_an_interruption_reaches_the_same_parameters() {
         pipeline::evaluate(&RunDir(broken.clone()), &broken.join("e")),
         Err(PipelineError::Run(RunError::Unfinished(_)))
     ));
-    let second = pipeline::run_training(None, Some(&broken), &Quiet::new(Some(35)));
+    let second = pipeline::run_training(None, Some(&broken), None, &Quiet::new(Some(35)));
     assert!(
         matches!(
             second,
@@ -161,7 +164,7 @@ fn resume_after_an_interruption_reaches_the_same_parameters() {
         ),
         "{second:?}"
     );
-    pipeline::run_training(None, Some(&broken), &Quiet::new(None)).unwrap();
+    pipeline::run_training(None, Some(&broken), None, &Quiet::new(None)).unwrap();
 
     let (_, a) = pipeline::predict_test(&RunDir(straight.clone())).unwrap();
     let (_, b) = pipeline::predict_test(&RunDir(broken.clone())).unwrap();
@@ -188,7 +191,7 @@ fn bad_requests_are_clear_errors() {
     std::fs::write(&odd, "time_s,raw,temp_body\n0,1,2\n2,1,2\n").unwrap();
     let mut req = request(dir.path().join("r1"), tiny_settings(Method::SourceOnly));
     req.target = odd;
-    let err = pipeline::run_training(Some(&req), None, &Quiet::new(None)).unwrap_err();
+    let err = pipeline::run_training(Some(&req), None, None, &Quiet::new(None)).unwrap_err();
     assert!(
         matches!(&err, PipelineError::Data(host_trainer::data::DataError::MissingColumn { column, .. }) if column == "load_cmd"),
         "{err}"
@@ -218,7 +221,7 @@ fn bad_requests_are_clear_errors() {
     std::fs::write(&path, unlabeled).unwrap();
     let mut req = request(dir.path().join("r2"), tiny_settings(Method::PiLongnetCnn));
     req.target = path;
-    let err = pipeline::run_training(Some(&req), None, &Quiet::new(None)).unwrap_err();
+    let err = pipeline::run_training(Some(&req), None, None, &Quiet::new(None)).unwrap_err();
     assert!(
         matches!(
             err,
@@ -234,10 +237,16 @@ fn bad_requests_are_clear_errors() {
     pipeline::run_training(
         Some(&request(out.clone(), s.clone())),
         None,
+        None,
         &Quiet::new(None),
     )
     .unwrap();
-    let again = pipeline::run_training(Some(&request(out.clone(), s)), None, &Quiet::new(None));
+    let again = pipeline::run_training(
+        Some(&request(out.clone(), s)),
+        None,
+        None,
+        &Quiet::new(None),
+    );
     assert!(matches!(again, Err(PipelineError::RunExists(_))));
     let info = std::fs::read_to_string(out.join("run.json")).unwrap();
     std::fs::write(
@@ -308,7 +317,7 @@ fn a_target_shorter_than_the_receptive_field_still_trains() {
         settings,
         out: dir.path().join("run"),
     };
-    let info = pipeline::run_training(Some(&req), None, &Quiet::new(None)).unwrap();
+    let info = pipeline::run_training(Some(&req), None, None, &Quiet::new(None)).unwrap();
     assert!(info.model.receptive_field() > 54);
     let report =
         pipeline::evaluate(&RunDir(dir.path().join("run")), &dir.path().join("eval")).unwrap();

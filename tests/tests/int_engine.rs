@@ -56,6 +56,7 @@ fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
                 out: run.clone(),
             }),
             None,
+            None,
             &Quiet,
         )
         .unwrap();

@@ -67,6 +67,24 @@ pub struct ModelConfig {
     /// Upper bound of `tau_d`, seconds.
     #[config(default = 7200.0)]
     pub tau_max_s: f64,
+    /// Samples of context of the LSTM that replaces the attention blocks in the
+    /// `lstm-transfer` baseline; 0 = no LSTM (every other model).
+    #[config(default = 0)]
+    pub lstm_context: usize,
+}
+
+/// What carries the long context after the CNN: the method's architecture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backbone {
+    /// Dilated (LongNet) attention blocks: the product's model.
+    LongNet,
+    /// Dense causal attention over the same reach (every key, dilation 1).
+    DenseAttention,
+    /// The multi-scale CNN alone (no long context).
+    Cnn,
+    /// An LSTM over as many samples of context as the LongNet model sees.
+    Lstm,
 }
 
 /// Named model sizes.
@@ -148,10 +166,30 @@ impl Preset {
 }
 
 impl ModelConfig {
+    /// This (LongNet) configuration with `backbone` in place of its attention blocks; widths,
+    /// kernels and head stay the same.
+    pub fn with_backbone(mut self, backbone: Backbone) -> ModelConfig {
+        let reach: usize = self.blocks.iter().map(BlockConfig::reach).sum();
+        match backbone {
+            Backbone::LongNet => {}
+            Backbone::DenseAttention => {
+                for b in &mut self.blocks {
+                    *b = BlockConfig::new(vec![BranchConfig::new(b.reach(), 1)]);
+                }
+            }
+            Backbone::Cnn => self.blocks.clear(),
+            Backbone::Lstm => {
+                self.blocks.clear();
+                self.lstm_context = reach;
+            }
+        }
+        self
+    }
+
     /// Samples of history one output depends on, itself included.
     pub fn receptive_field(&self) -> usize {
         let k = self.kernels.iter().copied().max().unwrap_or(1);
-        k + self.blocks.iter().map(BlockConfig::reach).sum::<usize>()
+        k + self.blocks.iter().map(BlockConfig::reach).sum::<usize>() + self.lstm_context
     }
 
     /// Least common multiple of every dilation: the mask pattern repeats with this period
@@ -177,5 +215,27 @@ mod tests {
         assert_eq!(Preset::Edge.config(6, 2.0).receptive_field(), 239);
         assert_eq!(Preset::Tiny.config(6, 2.0).receptive_field(), 63);
         assert_eq!(Preset::Paper.config(6, 2.0).dilation_period(), 16);
+    }
+
+    #[test]
+    fn every_backbone_keeps_the_window_but_the_cnn() {
+        let base = Preset::Edge.config(6, 2.0);
+        for b in [Backbone::LongNet, Backbone::DenseAttention, Backbone::Lstm] {
+            assert_eq!(
+                base.clone().with_backbone(b).receptive_field(),
+                239,
+                "{b:?}"
+            );
+        }
+        let dense = base.clone().with_backbone(Backbone::DenseAttention);
+        assert!(
+            dense
+                .blocks
+                .iter()
+                .all(|b| b.branches.len() == 1 && b.branches[0].dilation == 1)
+        );
+        assert_eq!(dense.dilation_period(), 1);
+        let cnn = base.with_backbone(Backbone::Cnn);
+        assert_eq!((cnn.receptive_field(), cnn.blocks.len()), (15, 0));
     }
 }

@@ -16,11 +16,12 @@ pub mod head;
 pub mod mask;
 
 use burn::module::Module;
+use burn::nn::{Lstm, LstmConfig};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use attention::DilatedAttentionBlock;
 use cnn::MultiScaleCnn;
-pub use config::{BlockConfig, BranchConfig, ModelConfig, Preset};
+pub use config::{Backbone, BlockConfig, BranchConfig, ModelConfig, Preset};
 use fusion::GatedFusion;
 use head::{CalibrationHead, DeviceCorrection};
 
@@ -98,6 +99,8 @@ pub struct PiLongNet {
     pub cnn: MultiScaleCnn,
     /// Long-context blocks.
     pub blocks: Vec<DilatedAttentionBlock>,
+    /// The LSTM of the `lstm-transfer` baseline (in place of the blocks), else none.
+    pub lstm: Option<Lstm>,
     /// Fusion of long and local vectors.
     pub fusion: GatedFusion,
     /// Calibration and drift heads.
@@ -127,6 +130,7 @@ impl PiLongNet {
                 .iter()
                 .map(|b| DilatedAttentionBlock::new(d, config.heads, mask::slots(b), device))
                 .collect(),
+            lstm: (config.lstm_context > 0).then(|| LstmConfig::new(d, d, true).init(device)),
             fusion: GatedFusion::new(d, device),
             head: CalibrationHead::new(d, config.residual_hidden, device),
             eta: DeviceCorrection::new(config.devices, device),
@@ -187,6 +191,11 @@ impl PiLongNet {
         {
             h = block.forward(h, keys, absent, i, probe);
             probe.record(Tap::Block(i), &h);
+        }
+        if let Some(lstm) = &self.lstm {
+            // Starts from a zero state at the chunk's first sample: the chunk's context is
+            // its memory (truncated back-propagation through `lstm_context` samples).
+            h = lstm.forward(h, None).0;
         }
         let z = self.fusion.forward(h, local, probe);
         probe.record(Tap::Fused, &z);

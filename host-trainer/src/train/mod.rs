@@ -10,7 +10,9 @@
 
 pub mod batch;
 pub mod checkpoint;
+pub mod correction;
 pub mod predict;
+pub mod recipe;
 
 use burn::grad_clipping::GradientClipping;
 use burn::module::Module;
@@ -29,32 +31,15 @@ use crate::losses::{masked_mse, mmd, mono_loss, relax_loss};
 use crate::model::{ModelConfig, PiLongNet, Preset};
 use batch::{Batch, Prepared, make_batch, sample_starts};
 use checkpoint::{Checkpoint, State, save_record};
+use correction::Correction;
 use predict::predict;
+use recipe::CorrectionKind;
+pub use recipe::Method;
 
 /// Device index of the source line's correction vector.
 pub const SOURCE_DEVICE: usize = 0;
 /// Device index of the target line's correction vector.
 pub const TARGET_DEVICE: usize = 1;
-
-/// Which training procedure to run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Method {
-    /// All three phases with physics and alignment losses.
-    PiLongnetCnn,
-    /// Phase 1 only, applied to the target with the source's correction.
-    SourceOnly,
-}
-
-impl Method {
-    /// Command-line name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::PiLongnetCnn => "pi-longnet-cnn",
-            Method::SourceOnly => "source-only",
-        }
-    }
-}
 
 /// Everything that determines a training run besides the data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -124,18 +109,27 @@ impl TrainSettings {
         }
     }
 
-    /// The training stages: phase 1, then (phase 2, phase 3) per grid cell.
+    /// The training stages of the method: phase 1 when it pre-trains, then (phase 2, phase 3)
+    /// per grid cell when it adapts.
     pub fn stages(&self) -> Vec<Stage> {
-        let mut out = vec![Stage {
-            phase: 1,
-            cell: None,
-        }];
-        if self.method == Method::PiLongnetCnn {
-            for a in 0..self.grid_align.len() {
-                for p in 0..self.grid_physics.len() {
-                    for phase in [2, 3] {
+        let r = self.method.recipe();
+        let mut out = Vec::new();
+        if r.pretrain {
+            out.push(Stage {
+                phase: 1,
+                cell: None,
+            });
+        }
+        if r.adapt.is_some() {
+            for a in 0..self.align_grid().len() {
+                for p in 0..self.physics_grid().len() {
+                    out.push(Stage {
+                        phase: 2,
+                        cell: Some((a, p)),
+                    });
+                    if r.device_tuning {
                         out.push(Stage {
-                            phase,
+                            phase: 3,
                             cell: Some((a, p)),
                         });
                     }
@@ -143,6 +137,38 @@ impl TrainSettings {
             }
         }
         out
+    }
+
+    /// The `lambda_a` values the method tries: the grid, or 0 alone without alignment.
+    pub fn align_grid(&self) -> &[f64] {
+        match self.method.recipe().adapt {
+            Some(a) if a.align => &self.grid_align,
+            _ => &[0.0],
+        }
+    }
+
+    /// The `lambda_p` values the method tries: the grid, or 0 alone without physics.
+    pub fn physics_grid(&self) -> &[f64] {
+        match self.method.recipe().adapt {
+            Some(a) if a.physics => &self.grid_physics,
+            _ => &[0.0],
+        }
+    }
+
+    /// Steps of a stage. Without pre-training, phase 2 gets phase 1's steps too (the same
+    /// budget from scratch).
+    pub fn stage_steps(&self, stage: Stage) -> usize {
+        let own = self.steps[usize::from(stage.phase) - 1];
+        if stage.phase == 2 && !self.method.recipe().pretrain {
+            own + self.steps[0]
+        } else {
+            own
+        }
+    }
+
+    /// The lambdas of a grid cell.
+    pub fn lambdas(&self, cell: (usize, usize)) -> (f64, f64) {
+        (self.align_grid()[cell.0], self.physics_grid()[cell.1])
     }
 }
 
@@ -181,6 +207,8 @@ pub struct Trained {
     pub stage_scores: Vec<f64>,
     /// Validation score of every stage's starting point.
     pub initial_scores: Vec<f64>,
+    /// The classical correction fitted after training (`bias-slope`, `pds`).
+    pub correction: Option<Correction>,
 }
 
 /// Progress callbacks of a run.
@@ -203,6 +231,51 @@ pub struct TrainData<'a> {
     pub train_labels: &'a [bool],
     /// Target rows whose label may be used for validation (inside the validation part).
     pub val_labels: &'a [bool],
+    /// Folder of finished phase-1 models shared between runs (see [`pretrain_key`]): phase 1
+    /// depends on the source, the model and the phase-1 settings only, so runs that differ in
+    /// target, labels or method reuse it instead of recomputing it.
+    pub pretrain_cache: Option<&'a Path>,
+}
+
+/// Serialises burn's process-wide seeded RNG: seeding and drawing the initial weights is one
+/// step, so runs trained on parallel threads stay reproducible.
+static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Freshly initialised weights of `config` for `seed`.
+fn init_model(config: &ModelConfig, seed: u64, device: &Device) -> PiLongNet {
+    let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    device.seed(seed);
+    PiLongNet::new(config, device)
+}
+
+/// FNV-1a, 64 bits.
+fn fnv(hash: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(hash, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+/// Name of a phase-1 model in the cache: a hash of everything phase 1 depends on (the
+/// source's normalised inputs and references, the model, seed, backend, batch shape, steps,
+/// learning rate and validation interval).
+pub fn pretrain_key(settings: &TrainSettings, config: &ModelConfig, source: &Prepared) -> String {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for v in source.inputs.iter().chain(&source.target) {
+        h = fnv(h, &v.to_le_bytes());
+    }
+    let described = serde_json::json!({
+        "config": config,
+        "seed": settings.seed,
+        "backend": settings.backend,
+        "batch": settings.batch,
+        "outputs": settings.outputs,
+        "steps": settings.steps[0],
+        "lr": settings.lr,
+        "eval_every": settings.eval_every,
+        "refs": source.has_ref.iter().filter(|&&r| r).count(),
+    });
+    h = fnv(h, described.to_string().as_bytes());
+    format!("phase1-{h:016x}")
 }
 
 /// Mixes seed, stage and step into one RNG seed.
@@ -241,50 +314,108 @@ pub fn train(
         // Built only for a fresh stage; a resumed one continues from its checkpoint.
         let start = || -> Result<PiLongNet, TrainError> {
             Ok(match stage.phase {
-                1 => {
-                    device.seed(settings.seed);
-                    PiLongNet::new(config, &device)
-                }
-                2 => {
+                1 => init_model(config, settings.seed, &device),
+                2 if settings.method.recipe().pretrain => {
                     let mut m = load(&ck.stage(0))?;
                     m.eta = m.eta.copied_from(SOURCE_DEVICE);
                     m
                 }
+                2 => init_model(config, settings.seed, &device),
                 _ => load(&ck.stage(k - 1))?,
             })
         };
-        let score = trainer.run_stage(k, *stage, &start, &ck, &mut state, progress, &load)?;
+        let cached = match (stage.phase, data.pretrain_cache) {
+            (1, Some(dir)) => Some(dir.join(pretrain_key(settings, config, data.source))),
+            _ => None,
+        };
+        let score = match cached
+            .as_deref()
+            .and_then(|c| cached_stage(c, &ck.stage(k)))
+        {
+            Some((initial, score)) => {
+                state.initial.truncate(k);
+                state.initial.push(initial);
+                score
+            }
+            None => {
+                let score =
+                    trainer.run_stage(k, *stage, &start, &ck, &mut state, progress, &load)?;
+                if let Some(c) = &cached {
+                    store_stage(c, &ck.stage(k), state.initial[k], score)?;
+                }
+                score
+            }
+        };
         state.finished.push(score);
         state.step = 0;
         state.best_score = None;
         ck.save_state(&state).map_err(TrainError::Checkpoint)?;
     }
-    // Final model: phase 1 for source-only, else the phase-3 stage with the best score.
+    // Final model: the best stage of the method's last phase.
+    let final_phase = settings.method.final_phase();
     let final_stage = stages
         .iter()
         .enumerate()
-        .filter(|(_, s)| {
-            s.phase
-                == if settings.method == Method::SourceOnly {
-                    1
-                } else {
-                    3
-                }
-        })
+        .filter(|(_, s)| s.phase == final_phase)
         .min_by(|a, b| state.finished[a.0].total_cmp(&state.finished[b.0]))
         .map(|(k, s)| (k, *s))
-        .expect("at least one stage");
+        .ok_or_else(|| TrainError::Checkpoint("the method has no stage".to_string()))?;
     let model = load(&ck.stage(final_stage.0))?.valid();
-    let lambdas = final_stage
-        .1
-        .cell
-        .map(|(a, p)| (settings.grid_align[a], settings.grid_physics[p]));
+    let lambdas = final_stage.1.cell.map(|c| settings.lambdas(c));
+    let correction = settings.method.recipe().correction.map(|kind| match kind {
+        CorrectionKind::Pds => correction::fit_pds(data),
+        CorrectionKind::BiasSlope => {
+            let t = data.target;
+            let part = t.split.train.clone();
+            let p = predict(
+                &model,
+                t,
+                part.clone(),
+                settings.method.device(),
+                None,
+                false,
+                &settings.backend.device(),
+            );
+            let rows: Vec<usize> = part
+                .clone()
+                .filter(|&r| data.train_labels[r] && t.has_ref[r])
+                .collect();
+            correction::fit_bias_slope(&p.y, part.start, t, &rows)
+        }
+    });
     Ok(Trained {
         model,
         lambdas,
         stage_scores: state.finished.clone(),
         initial_scores: state.initial.clone(),
+        correction,
     })
+}
+
+/// Copies a cached phase-1 model (`<cache>.bpk` with `<cache>.json` holding its initial and
+/// best validation scores) to `dest`; None when the cache has no usable entry.
+fn cached_stage(cache: &Path, dest: &Path) -> Option<(f64, f64)> {
+    let scores: (f64, f64) =
+        serde_json::from_slice(&std::fs::read(cache.with_extension("json")).ok()?).ok()?;
+    std::fs::copy(cache.with_extension("bpk"), dest).ok()?;
+    Some(scores)
+}
+
+/// Stores a finished phase-1 model in the cache (model first, scores last and atomically:
+/// an entry without its scores is ignored).
+fn store_stage(cache: &Path, stage: &Path, initial: f64, score: f64) -> Result<(), TrainError> {
+    let err = |e: std::io::Error| TrainError::Checkpoint(format!("{}: {e}", cache.display()));
+    if let Some(dir) = cache.parent() {
+        std::fs::create_dir_all(dir).map_err(err)?;
+    }
+    let tmp = cache.with_extension("bpk.tmp");
+    std::fs::copy(stage, &tmp).map_err(err)?;
+    std::fs::rename(&tmp, cache.with_extension("bpk")).map_err(err)?;
+    let json = serde_json::to_vec(&(initial, score)).map_err(|e| err(e.into()))?;
+    crate::atomic_file::write_atomic(&cache.with_extension("json"), |w| {
+        std::io::Write::write_all(w, &json)
+    })
+    .map_err(err)
 }
 
 /// Stage index the step RNGs of [`fine_tune`] are derived from (apart from every training stage).
@@ -308,18 +439,18 @@ pub fn fine_tune(
     let trainer = Trainer::new(settings, config, data, &device);
     let cell = (
         settings
-            .grid_align
+            .align_grid()
             .iter()
             .position(|&a| a == lambdas.0)
             .unwrap_or(0),
         settings
-            .grid_physics
+            .physics_grid()
             .iter()
             .position(|&p| p == lambdas.1)
             .unwrap_or(0),
     );
-    // A source-only run is fine-tuned on what it was trained on.
-    let stage = if settings.method == Method::SourceOnly {
+    // A method without adaptation is fine-tuned on what it was trained on.
+    let stage = if settings.method.recipe().adapt.is_none() {
         Stage {
             phase: 1,
             cell: None,
@@ -386,7 +517,7 @@ impl<'a> Trainer<'a> {
         load: &dyn Fn(&Path) -> Result<PiLongNet, TrainError>,
     ) -> Result<f64, TrainError> {
         let s = self.settings;
-        let steps = s.steps[usize::from(stage.phase) - 1];
+        let steps = s.stage_steps(stage);
         let ckerr = TrainError::Checkpoint;
         // Phase 3 moves only the device-specific part: gain, offset, residual head, tau, kappa.
         let freeze = |m: PiLongNet| {
@@ -471,9 +602,7 @@ impl<'a> Trainer<'a> {
     fn loss(&self, model: &PiLongNet, stage: Stage, rng: &mut ChaCha8Rng) -> Tensor<1> {
         let s = self.settings;
         let d = self.data;
-        let (la, lp) = stage
-            .cell
-            .map_or((0.0, 0.0), |(a, p)| (s.grid_align[a], s.grid_physics[p]));
+        let (la, lp) = stage.cell.map_or((0.0, 0.0), |c| s.lambdas(c));
         let outputs = |b: &Batch, dev: usize, x: Tensor<3>| {
             let o = model.forward(x, b.start, dev);
             let [bb, len] = o.y.dims();
@@ -516,7 +645,8 @@ impl<'a> Trainer<'a> {
                 mono_loss(yt, y_up, s.mono_eps) + relax_loss(delta_t, t.temp.clone(), a, kappa);
             loss = loss + phys.mul_scalar(lp);
         }
-        if stage.phase == 2 {
+        let mixed = s.method.recipe().adapt.is_some_and(|a| a.source);
+        if stage.phase == 2 && mixed {
             let sb = self.batch(d.source, &d.source.split.train, all_source, rng);
             let (ys, _, zs) = outputs(&sb, SOURCE_DEVICE, sb.x.clone());
             loss = loss + masked_mse(ys, sb.y.clone(), sb.mask.clone());

@@ -1,0 +1,213 @@
+//! The classical calibration-transfer corrections the `bias-slope` and `pds` baselines fit on
+//! the labelled target training rows after the source model is trained (chemometrics'
+//! standardisation methods; the paper's "traditional standardization" comparison).
+//!
+//! - bias/slope: `y' = a + b y` on the source model's output, least squares on the labels;
+//! - piecewise direct standardisation (PDS): the target's raw principal reading at `t` is
+//!   mapped into the source's reading scale by a ridge-regressed linear combination of the
+//!   target's last [`PDS_WINDOW`] readings plus a bias. Classical PDS needs the same standard
+//!   samples measured on both instruments; our lines run different processes, so the
+//!   "standard" source reading of a labelled target row is the source sensor's own
+//!   calibration line (reading against reference, least squares on the source's training
+//!   rows) evaluated at that row's reference value.
+//!
+//! Everything is in normalised units (the run's normalisation).
+
+use serde::{Deserialize, Serialize};
+
+use super::TrainData;
+use super::batch::Prepared;
+use super::predict::Predictions;
+
+/// Readings (the current one included) the PDS map combines.
+pub const PDS_WINDOW: usize = 8;
+
+/// Ridge weight of the PDS fit, per labelled row.
+const PDS_RIDGE: f64 = 1e-3;
+
+/// A fitted correction, stored in the run's `info.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Correction {
+    /// `y' = intercept + slope * y` (normalised reference units).
+    BiasSlope {
+        /// Intercept `a`.
+        intercept: f64,
+        /// Slope `b`.
+        slope: f64,
+    },
+    /// `principal'(t) = bias + sum_k weights[k] * principal(t - k)` (normalised units).
+    Pds {
+        /// Weights of the current and the previous readings, newest first.
+        weights: Vec<f64>,
+        /// Bias.
+        bias: f64,
+    },
+}
+
+/// Least-squares line `y = a + b x`; (0, 1) when `x` has no spread.
+pub fn line_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
+    let n = x.len().max(1) as f64;
+    let mx = x.iter().sum::<f64>() / n;
+    let my = y.iter().sum::<f64>() / n;
+    let sxx: f64 = x.iter().map(|v| (v - mx).powi(2)).sum();
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    if sxx <= f64::EPSILON {
+        return (my - mx, 1.0);
+    }
+    let b = sxy / sxx;
+    (my - b * mx, b)
+}
+
+/// Fits bias/slope from the source model's predictions `pred` of the target rows
+/// `range_start..` against their normalised references on the labelled rows `rows`.
+pub fn fit_bias_slope(
+    pred: &[f32],
+    range_start: usize,
+    target: &Prepared,
+    rows: &[usize],
+) -> Correction {
+    let x: Vec<f64> = rows
+        .iter()
+        .map(|&r| f64::from(pred[r - range_start]))
+        .collect();
+    let y: Vec<f64> = rows.iter().map(|&r| f64::from(target.target[r])).collect();
+    let (intercept, slope) = line_fit(&x, &y);
+    Correction::BiasSlope { intercept, slope }
+}
+
+/// The readings `principal(t), principal(t-1), ..` of row `t` within its segment (the oldest
+/// available one repeated before the segment start).
+fn window(p: &Prepared, row: usize, segment_start: usize) -> [f64; PDS_WINDOW] {
+    std::array::from_fn(|k| {
+        let r = row.saturating_sub(k).max(segment_start);
+        f64::from(p.inputs[r * p.channels])
+    })
+}
+
+fn segment_start(p: &Prepared, row: usize) -> usize {
+    p.segments
+        .iter()
+        .find(|s| s.contains(&row))
+        .map_or(row, |s| s.start)
+}
+
+/// Fits PDS on the labelled target training rows (see the module doc).
+pub fn fit_pds(data: &TrainData<'_>) -> Correction {
+    let s = data.source;
+    let src_rows: Vec<usize> = s.split.train.clone().filter(|&r| s.has_ref[r]).collect();
+    let reading: Vec<f64> = src_rows
+        .iter()
+        .map(|&r| f64::from(s.inputs[r * s.channels]))
+        .collect();
+    let reference: Vec<f64> = src_rows.iter().map(|&r| f64::from(s.target[r])).collect();
+    let (o, g) = line_fit(&reference, &reading);
+    let t = data.target;
+    let rows: Vec<usize> = t
+        .split
+        .train
+        .clone()
+        .filter(|&r| data.train_labels[r] && t.has_ref[r])
+        .collect();
+    // Normal equations of [window, 1] against the standard reading, ridge on the weights.
+    const N: usize = PDS_WINDOW + 1;
+    let mut a = [[0.0f64; N]; N];
+    let mut b = [0.0f64; N];
+    for &r in &rows {
+        let w = window(t, r, segment_start(t, r));
+        let mut x = [1.0f64; N];
+        x[..PDS_WINDOW].copy_from_slice(&w);
+        let y = o + g * f64::from(t.target[r]);
+        for i in 0..N {
+            b[i] += x[i] * y;
+            for j in 0..N {
+                a[i][j] += x[i] * x[j];
+            }
+        }
+    }
+    for (i, row) in a.iter_mut().enumerate().take(PDS_WINDOW) {
+        row[i] += PDS_RIDGE * rows.len().max(1) as f64;
+    }
+    let solution = solve(a, b).unwrap_or_else(|| {
+        let mut identity = [0.0; N];
+        identity[0] = 1.0;
+        identity
+    });
+    Correction::Pds {
+        weights: solution[..PDS_WINDOW].to_vec(),
+        bias: solution[PDS_WINDOW],
+    }
+}
+
+/// Gaussian elimination with partial pivoting; None for a singular system.
+fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
+    for col in 0..N {
+        let pivot = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[pivot][col].abs() < 1e-12 {
+            return None;
+        }
+        a.swap(col, pivot);
+        b.swap(col, pivot);
+        for row in col + 1..N {
+            let f = a[row][col] / a[col][col];
+            for k in col..N {
+                a[row][k] -= f * a[col][k];
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; N];
+    for row in (0..N).rev() {
+        let s: f64 = (row + 1..N).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
+}
+
+impl Correction {
+    /// The line as the model should see it (PDS maps the raw reading; bias/slope leaves the
+    /// inputs alone).
+    pub fn inputs(&self, p: &Prepared) -> Option<Prepared> {
+        let Correction::Pds { weights, bias } = self else {
+            return None;
+        };
+        let mut out = p.clone();
+        for seg in &p.segments {
+            for row in seg.clone() {
+                let w = window(p, row, seg.start);
+                let v = bias + weights.iter().zip(w).map(|(a, x)| a * x).sum::<f64>();
+                out.inputs[row * p.channels] = v as f32;
+            }
+        }
+        Some(out)
+    }
+
+    /// Applies the output side of the correction to predictions.
+    pub fn outputs(&self, p: &mut Predictions) {
+        if let Correction::BiasSlope { intercept, slope } = *self {
+            for y in &mut p.y {
+                *y = (intercept + slope * f64::from(*y)) as f32;
+            }
+            for s in &mut p.sensitivity {
+                *s = (slope * f64::from(*s)) as f32;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_line_fit_recovers_a_line_and_the_solver_a_system() {
+        let x: Vec<f64> = (0..50).map(|i| i as f64 * 0.1).collect();
+        let y: Vec<f64> = x.iter().map(|v| 0.3 + 1.7 * v).collect();
+        let (a, b) = line_fit(&x, &y);
+        assert!((a - 0.3).abs() < 1e-9 && (b - 1.7).abs() < 1e-9);
+        assert_eq!(line_fit(&[2.0, 2.0], &[1.0, 3.0]), (0.0, 1.0));
+        let s = solve([[2.0, 1.0], [1.0, 3.0]], [5.0, 10.0]).unwrap();
+        assert!((s[0] - 1.0).abs() < 1e-12 && (s[1] - 3.0).abs() < 1e-12);
+        assert!(solve([[1.0, 2.0], [2.0, 4.0]], [1.0, 2.0]).is_none());
+    }
+}
