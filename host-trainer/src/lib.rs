@@ -7,6 +7,7 @@
 
 pub mod atomic_file;
 pub mod backend;
+pub mod bench;
 pub mod compare;
 pub mod data;
 pub mod demo;

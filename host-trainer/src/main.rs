@@ -168,6 +168,44 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The paper's study: every method, baseline and ablation on every target, and the sweeps.
+    ///
+    /// Main table (12 methods x targets x seeds, 8 % random-stratified labels), label
+    /// efficiency (2/6/8/24 %), label policies, the donor/target transfer matrix, test-time
+    /// noise, synchronisation and thermal shifts, the int engine's accuracy and alarm delay, and
+    /// latency against window. Writes OUT/results.json, OUT/results.md and OUT/figures/*.png.
+    /// Resumable: run the same command again after Ctrl-C or a crash; a finished cell is never
+    /// recomputed. Default: 3 seeds, about 45 minutes on 2 cores; --quick: 1 seed, short
+    /// training, under 10 minutes.
+    Bench {
+        /// Folder of a simulated benchmark (S.csv, T1.csv, ...; see `simulate`).
+        #[arg(long)]
+        data: PathBuf,
+        /// Output folder (created; an existing bench there is resumed).
+        #[arg(long)]
+        out: PathBuf,
+        /// One seed and short training (the same studies).
+        #[arg(long)]
+        quick: bool,
+        /// Seeds (default 3, or 1 with --quick).
+        #[arg(long)]
+        seeds: Option<u64>,
+        /// Target lines (default T1..T5).
+        #[arg(long, value_delimiter = ',')]
+        targets: Option<Vec<String>>,
+        /// Steps of phases 1, 2, 3 (default 240,120,40, or 100,50,20 with --quick).
+        #[arg(long, value_delimiter = ',')]
+        steps: Option<Vec<usize>>,
+        /// Model size of the trained cells (default tiny: the 60-minute budget).
+        #[arg(long, value_enum)]
+        preset: Option<Preset>,
+        /// Leave out the transfer matrix (every line as donor).
+        #[arg(long)]
+        no_matrix: bool,
+        /// Parallel training threads.
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+    },
     /// Score a finished run on its target's test part; writes report.json.
     Evaluate {
         /// The run folder.
@@ -361,6 +399,72 @@ fn run(cli: Cli) -> Result<(), String> {
                 }
                 println!("  ratio ndarray/flex median: {:.2}", rows[1].1 / rows[0].1);
             }
+            Ok(())
+        }
+        Command::Bench {
+            data,
+            out,
+            quick,
+            seeds,
+            targets,
+            steps,
+            preset,
+            no_matrix,
+            workers,
+        } => {
+            install_ctrl_c();
+            let mut config = if quick {
+                host_trainer::bench::BenchConfig::quick()
+            } else {
+                host_trainer::bench::BenchConfig::full()
+            };
+            if let Some(n) = seeds {
+                if n == 0 {
+                    return Err("--seeds must be at least 1".into());
+                }
+                config.seeds = n;
+            }
+            if let Some(t) = targets {
+                config.targets = t;
+            }
+            if let Some(s) = steps {
+                config.steps = s.try_into().map_err(|s: Vec<usize>| {
+                    format!(
+                        "--steps takes three numbers (phases 1, 2, 3), got {}",
+                        s.len()
+                    )
+                })?;
+                if config.steps[0] == 0 {
+                    return Err("--steps: phase 1 needs at least one step".into());
+                }
+            }
+            if let Some(p) = preset {
+                config.preset = p;
+            }
+            config.matrix = !no_matrix;
+            config.workers = workers.max(1);
+            for line in config.lines() {
+                pipeline::resolve_line(Some(&data), &line).map_err(|e| e.to_string())?;
+            }
+            let started = Instant::now();
+            let bar = host_trainer::progress::BenchBar::new();
+            let results =
+                host_trainer::bench::run(&data, &config, &out, &bar).map_err(|e| e.to_string())?;
+            for g in &results.goals {
+                println!(
+                    "{} {}: {}",
+                    if g.met { "met   " } else { "MISSED" },
+                    g.goal,
+                    g.measured
+                );
+            }
+            println!(
+                "wrote {}, {} and {} ({:.0} s)",
+                out.join("results.json").display(),
+                out.join("results.md").display(),
+                out.join("figures").display(),
+                started.elapsed().as_secs_f64()
+            );
             Ok(())
         }
         Command::Evaluate { run, out } => {

@@ -15,20 +15,21 @@ use crate::pipeline::TestPredictions;
 
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
-fn register() {
+pub(crate) fn register() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         let _ = register_font("sans-serif", FontStyle::Normal, FONT);
     });
 }
 
-type Err = Box<dyn std::error::Error>;
+pub(crate) type Err = Box<dyn std::error::Error>;
 
 /// Every figure's chart: a bitmap with f64 axes.
-type Chart<'a> = ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+pub(crate) type Chart<'a> =
+    ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 /// Draws a labelled line that appears in the legend.
-fn line(
+pub(crate) fn line(
     chart: &mut Chart<'_>,
     points: Vec<(f64, f64)>,
     color: RGBColor,
@@ -43,7 +44,7 @@ fn line(
 }
 
 /// Draws the legend box.
-fn legend(chart: &mut Chart<'_>) -> Result<(), Err> {
+pub(crate) fn legend(chart: &mut Chart<'_>) -> Result<(), Err> {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
@@ -53,7 +54,7 @@ fn legend(chart: &mut Chart<'_>) -> Result<(), Err> {
     Ok(())
 }
 
-fn bounds(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+pub(crate) fn bounds(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
     let lo = v.clone().fold(f64::INFINITY, f64::min);
     let hi = v.fold(f64::NEG_INFINITY, f64::max);
     let pad = 0.05 * (hi - lo).max(1e-6);

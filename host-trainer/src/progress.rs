@@ -24,6 +24,73 @@ pub fn install_ctrl_c() {
     });
 }
 
+/// True once Ctrl-C was pressed.
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
+/// The bench's bar: cells finished of the study, with the elapsed time and an estimate of
+/// the rest, and one line per finished cell.
+pub struct BenchBar(ProgressBar);
+
+impl BenchBar {
+    /// A bar with no length yet.
+    pub fn new() -> BenchBar {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "bench [{bar:30}] {pos}/{len} cells ({elapsed}, eta {eta}) {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        BenchBar(bar)
+    }
+}
+
+impl Default for BenchBar {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl crate::bench::BenchProgress for BenchBar {
+    fn start(&self, total: usize, done: usize) {
+        self.0.set_length(total as u64);
+        self.0.set_position(done as u64);
+        self.0.reset_eta();
+        if done > 0 {
+            self.0.println(format!(
+                "resuming: {done} of {total} cells already finished"
+            ));
+        }
+    }
+
+    fn finished(
+        &self,
+        spec: &crate::bench::cells::CellSpec,
+        result: Option<&crate::bench::cells::CellResult>,
+        seconds: f64,
+    ) {
+        match result {
+            Some(r) => {
+                self.0.inc(1);
+                self.0.println(format!(
+                    "{:<70} rmse {:.4}  ({seconds:.0} s)",
+                    spec.key(),
+                    r.report.rmse
+                ));
+            }
+            None => self
+                .0
+                .println(format!("{} FAILED after {seconds:.0} s", spec.key())),
+        }
+    }
+
+    fn should_stop(&self) -> bool {
+        stop_requested()
+    }
+}
+
 /// Progress bars on stderr plus the training log (per stage: steps, mean and last loss,
 /// wall seconds).
 pub struct TerminalProgress {

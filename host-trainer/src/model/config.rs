@@ -74,7 +74,9 @@ pub struct ModelConfig {
 }
 
 /// What carries the long context after the CNN: the method's architecture.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Backbone {
     /// Dilated (LongNet) attention blocks: the product's model.

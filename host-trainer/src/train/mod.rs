@@ -221,6 +221,17 @@ pub trait Progress {
     fn should_stop(&self) -> bool;
 }
 
+/// Progress that shows nothing and never stops a run.
+pub struct NoProgress;
+
+impl Progress for NoProgress {
+    fn stage(&self, _: usize, _: usize, _: Stage, _: usize, _: usize) {}
+    fn step(&self, _: f32) {}
+    fn should_stop(&self) -> bool {
+        false
+    }
+}
+
 /// Training inputs: the prepared lines and the target label masks.
 pub struct TrainData<'a> {
     /// Source line.
