@@ -53,13 +53,24 @@ impl Default for BenchBar {
     }
 }
 
+impl BenchBar {
+    /// A line above the bar, or on stderr when there is no terminal to draw the bar on.
+    fn say(&self, line: String) {
+        if self.0.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.0.println(line);
+        }
+    }
+}
+
 impl crate::bench::BenchProgress for BenchBar {
     fn start(&self, total: usize, done: usize) {
         self.0.set_length(total as u64);
         self.0.set_position(done as u64);
         self.0.reset_eta();
         if done > 0 {
-            self.0.println(format!(
+            self.say(format!(
                 "resuming: {done} of {total} cells already finished"
             ));
         }
@@ -74,15 +85,15 @@ impl crate::bench::BenchProgress for BenchBar {
         match result {
             Some(r) => {
                 self.0.inc(1);
-                self.0.println(format!(
-                    "{:<70} rmse {:.4}  ({seconds:.0} s)",
+                let done = self.0.position();
+                let total = self.0.length().unwrap_or(0);
+                self.say(format!(
+                    "[{done}/{total}] {:<66} rmse {:.4}  ({seconds:.0} s)",
                     spec.key(),
                     r.report.rmse
                 ));
             }
-            None => self
-                .0
-                .println(format!("{} FAILED after {seconds:.0} s", spec.key())),
+            None => self.say(format!("{} FAILED after {seconds:.0} s", spec.key())),
         }
     }
 

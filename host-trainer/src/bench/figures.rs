@@ -49,7 +49,8 @@ fn bars(
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..groups.len() as f64 * 1.4, 0.0..top.max(1e-6))?;
+        // Room on the right for the legend.
+        .build_cartesian_2d(0.0..groups.len() as f64 * 1.4 + 1.5, 0.0..top.max(1e-6))?;
     chart
         .configure_mesh()
         .disable_x_mesh()

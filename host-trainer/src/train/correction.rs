@@ -198,6 +198,76 @@ impl Correction {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::{Split, SplitFractions};
+    use rand::{Rng, SeedableRng};
+
+    /// A two-channel line whose principal reading is `gain * reference + offset`.
+    fn line(reference: &[f32], gain: f32, offset: f32) -> Prepared {
+        let n = reference.len();
+        Prepared {
+            name: "x".into(),
+            inputs: reference
+                .iter()
+                .flat_map(|&r| [gain * r + offset, 0.0])
+                .collect(),
+            channels: 2,
+            target: reference.to_vec(),
+            has_ref: vec![true; n],
+            strata: vec![0; n],
+            split: Split::chronological(n, &SplitFractions::default()),
+            segments: vec![0..n],
+        }
+    }
+
+    #[test]
+    fn pds_maps_the_target_reading_onto_the_source_scale() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let r: Vec<f32> = (0..3000).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let source = line(&r, 2.0, 1.0);
+        let target = line(&r, 0.5, -0.1);
+        let labels: Vec<bool> = (0..r.len()).map(|i| i % 5 == 0).collect();
+        let data = TrainData {
+            source: &source,
+            target: &target,
+            train_labels: &labels,
+            val_labels: &labels,
+            pretrain_cache: None,
+        };
+        let Correction::Pds { weights, bias } = fit_pds(&data) else {
+            panic!("not a PDS correction");
+        };
+        // standard = 2 r + 1 and r = 2 (reading + 0.1): 4 reading + 1.4.
+        assert!((weights[0] - 4.0).abs() < 0.1, "{weights:?}");
+        assert!(weights[1..].iter().all(|w| w.abs() < 0.05), "{weights:?}");
+        assert!((bias - 1.4).abs() < 0.05, "{bias}");
+        let mapped = fit_pds(&data).inputs(&target).unwrap();
+        let worst = (0..r.len())
+            .map(|i| (mapped.inputs[2 * i] - source.inputs[2 * i]).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 0.1, "{worst}");
+        assert_eq!(
+            mapped.inputs[1], target.inputs[1],
+            "other channels untouched"
+        );
+    }
+
+    #[test]
+    fn bias_slope_corrects_outputs_and_sensitivities() {
+        let r: Vec<f32> = (0..100).map(|i| i as f32 / 50.0).collect();
+        let t = line(&r, 1.0, 0.0);
+        let pred: Vec<f32> = r.iter().map(|v| 0.5 * v - 0.2).collect();
+        let rows: Vec<usize> = (0..100).step_by(3).collect();
+        let c = fit_bias_slope(&pred, 0, &t, &rows);
+        let mut p = Predictions {
+            y: pred.clone(),
+            sensitivity: vec![0.5; 100],
+            ..Predictions::default()
+        };
+        c.outputs(&mut p);
+        assert!(p.y.iter().zip(&r).all(|(a, b)| (a - b).abs() < 1e-4));
+        assert!(p.sensitivity.iter().all(|s| (s - 1.0).abs() < 1e-4));
+        assert!(c.inputs(&t).is_none());
+    }
 
     #[test]
     fn the_line_fit_recovers_a_line_and_the_solver_a_system() {
