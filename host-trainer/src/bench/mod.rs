@@ -183,7 +183,7 @@ pub enum BenchError {
         /// The cell's key.
         cell: String,
         /// What failed.
-        error: PipelineError,
+        error: Box<PipelineError>,
     },
     /// A bench file could not be read or written.
     #[error(transparent)]
@@ -365,7 +365,7 @@ fn run_wave(
                             *failure.lock().unwrap_or_else(|e| e.into_inner()) =
                                 Some(BenchError::Cell {
                                     cell: spec.key(),
-                                    error,
+                                    error: Box::new(error),
                                 });
                         }
                     }
