@@ -202,6 +202,10 @@ enum Command {
         /// Leave out the transfer matrix (every line as donor).
         #[arg(long)]
         no_matrix: bool,
+        /// Only the main table (with its robustness and int-engine figures): no label-efficiency,
+        /// label-policy or transfer-matrix cells. For larger presets, whose full study takes hours.
+        #[arg(long)]
+        main_only: bool,
         /// Parallel training threads.
         #[arg(long, default_value_t = 2)]
         workers: usize,
@@ -410,6 +414,7 @@ fn run(cli: Cli) -> Result<(), String> {
             steps,
             preset,
             no_matrix,
+            main_only,
             workers,
         } => {
             install_ctrl_c();
@@ -441,7 +446,11 @@ fn run(cli: Cli) -> Result<(), String> {
             if let Some(p) = preset {
                 config.preset = p;
             }
-            config.matrix = !no_matrix;
+            config.matrix = !no_matrix && !main_only;
+            if main_only {
+                config.efficiency_methods.clear();
+                config.policy_methods.clear();
+            }
             config.workers = workers.max(1);
             for line in config.lines() {
                 pipeline::resolve_line(Some(&data), &line).map_err(|e| e.to_string())?;

@@ -23,6 +23,19 @@ pub const FIGURES: [(&str, &str); 11] = [
     ("alarm_delay.png", "Alarm detection after an offset jump"),
 ];
 
+/// A figure for a study this bench did not run.
+fn not_run(path: &Path, title: &str) -> Result<(), Err> {
+    let root = BitMapBackend::new(path, (900, 200)).into_drawing_area();
+    root.fill(&WHITE)?;
+    root.draw(&Text::new(
+        format!("{title}: not part of this bench"),
+        (30, 90),
+        ("sans-serif", 24),
+    ))?;
+    root.present()?;
+    Ok(())
+}
+
 fn color(i: usize) -> RGBColor {
     let c = Palette99::pick(i).to_rgba();
     RGBColor(c.0, c.1, c.2)
@@ -36,6 +49,9 @@ fn bars(
     groups: &[String],
     series: &[(String, Vec<f64>)],
 ) -> Result<(), Err> {
+    if groups.is_empty() || series.is_empty() {
+        return not_run(path, title);
+    }
     let root = BitMapBackend::new(path, (1200, 650)).into_drawing_area();
     root.fill(&WHITE)?;
     let top = series
@@ -97,6 +113,9 @@ fn curves(
     series: &BTreeMap<String, Vec<CurvePoint>>,
     scale: f64,
 ) -> Result<(), Err> {
+    if !series.values().flatten().any(|p| p.mean.is_finite()) {
+        return not_run(path, title);
+    }
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE)?;
     let pts = series.values().flatten();
@@ -224,6 +243,9 @@ fn error_distribution(path: &Path, r: &Results) -> Result<(), Err> {
 }
 
 fn transfer_matrix(path: &Path, r: &Results) -> Result<(), Err> {
+    if r.transfer_matrix.is_empty() {
+        return not_run(path, "Transfer matrix");
+    }
     let lines = r.config.lines();
     let n = lines.len();
     let root = BitMapBackend::new(path, (800, 700)).into_drawing_area();
