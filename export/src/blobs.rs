@@ -73,7 +73,8 @@ impl LoadedRun {
     pub fn open(dir: &Path) -> Result<LoadedRun, ExportError> {
         let dir = RunDir(dir.to_path_buf());
         let info = dir.load_finished()?;
-        if info.model.lstm_context > 0 || info.correction.is_some() {
+        if info.model.blocks.is_empty() || info.model.lstm_context > 0 || info.correction.is_some()
+        {
             return Err(ExportError::Unsupported {
                 path: dir.0.clone(),
                 method: info.settings.method.name(),

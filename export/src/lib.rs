@@ -52,7 +52,7 @@ pub enum ExportError {
     BadArgument(String),
     /// A run of a method the integer engine does not implement.
     #[error(
-        "{path}: method {method} cannot be exported: the integer engine runs the dilated-attention and CNN models without an LSTM or a classical correction"
+        "{path}: method {method} cannot be exported: the integer engine runs models with dilated-attention blocks and no LSTM or classical correction (pi-longnet-cnn, no-physics, no-alignment)"
     )]
     Unsupported {
         /// The run folder.

@@ -60,3 +60,47 @@ fn bad_blobs_and_runs_are_refused_with_a_message() {
     ]);
     assert_ne!(code, 0);
 }
+
+#[test]
+fn runs_the_int_engine_cannot_run_are_refused_by_method() {
+    use host_trainer::data::Schema;
+    use host_trainer::model::Preset;
+    use host_trainer::pipeline::{self, TrainRequest};
+    use host_trainer::train::{Method, NoProgress, TrainSettings};
+
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mut b = host_trainer::sim::Benchmark::builtin();
+    b.source_hours = 3.0;
+    b.target_hours = 2.0;
+    host_trainer::sim::simulate_into(&b, &data, &|_| {}).unwrap();
+    for method in [Method::NoLongnet, Method::Pds, Method::LstmTransfer] {
+        let mut settings = TrainSettings::for_preset(Preset::Tiny, method);
+        settings.steps = [2, 1, 1];
+        settings.grid_align = vec![0.1];
+        settings.grid_physics = vec![0.1];
+        let run = dir.path().join(method.name());
+        let request = TrainRequest {
+            source: data.join("S.csv"),
+            target: data.join("T1.csv"),
+            schema: Schema::simulator(),
+            settings,
+            out: run.clone(),
+        };
+        pipeline::run_training(Some(&request), None, None, &NoProgress).unwrap();
+        let blob = dir.path().join(format!("{}.blob", method.name()));
+        let (code, err) = export(&[
+            "build",
+            "--run",
+            run.to_str().unwrap(),
+            "--out",
+            blob.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 2, "{err}");
+        assert!(
+            err.contains(method.name()) && err.contains("cannot be exported"),
+            "{err}"
+        );
+        assert!(!blob.exists());
+    }
+}

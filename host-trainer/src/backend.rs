@@ -68,10 +68,13 @@ pub fn time_training_steps(
     steps: usize,
     data: &std::path::Path,
 ) -> Result<Vec<f64>, crate::pipeline::PipelineError> {
+    // The product's model; its phases 2 and 3 get no steps (one grid cell, validation only).
     let mut settings =
-        crate::train::TrainSettings::for_preset(preset, crate::train::Method::SourceOnly);
+        crate::train::TrainSettings::for_preset(preset, crate::train::Method::PiLongnetCnn);
     settings.backend = backend;
     settings.steps = [steps + 1, 0, 0];
+    settings.grid_align = vec![0.1];
+    settings.grid_physics = vec![0.1];
     let out = tempfile::tempdir().map_err(|e| crate::run::RunError::File {
         path: std::env::temp_dir(),
         message: e.to_string(),

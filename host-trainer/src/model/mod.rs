@@ -92,6 +92,10 @@ pub struct ModelOutput {
     pub z: Tensor<3>,
 }
 
+/// burn's initialisers draw from one process-wide RNG: every construction holds this lock,
+/// so that a seeded one (seed, then draw) is never interleaved with another thread's draws.
+static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// The whole model.
 #[derive(Module, Debug)]
 pub struct PiLongNet {
@@ -113,9 +117,34 @@ pub struct PiLongNet {
 }
 
 impl PiLongNet {
-    /// A freshly initialised model (burn's initialisers draw from the device's seeded RNG:
-    /// call `burn::tensor::Device::seed` first for reproducibility).
+    /// A model with unseeded initial weights, for loading a record into.
     pub fn new(config: &ModelConfig, device: &Device) -> Self {
+        let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        Self::build(config, device).materialized()
+    }
+
+    /// A freshly initialised model whose weights follow from `seed` alone, also while other
+    /// threads build models.
+    pub fn seeded(config: &ModelConfig, seed: u64, device: &Device) -> Self {
+        let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        device.seed(seed);
+        Self::build(config, device).materialized()
+    }
+
+    /// burn initialises parameters lazily, at their first use: drawing every one now keeps
+    /// the draws inside the lock (a first forward pass on another thread would interleave).
+    fn materialized(self) -> Self {
+        struct Draw;
+        impl burn::module::ModuleVisitor for Draw {
+            fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+                let _ = param.val();
+            }
+        }
+        self.visit(&mut Draw);
+        self
+    }
+
+    fn build(config: &ModelConfig, device: &Device) -> Self {
         let d = config.d_model;
         PiLongNet {
             cnn: MultiScaleCnn::new(

@@ -248,17 +248,6 @@ pub struct TrainData<'a> {
     pub pretrain_cache: Option<&'a Path>,
 }
 
-/// Serialises burn's process-wide seeded RNG: seeding and drawing the initial weights is one
-/// step, so runs trained on parallel threads stay reproducible.
-static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// Freshly initialised weights of `config` for `seed`.
-fn init_model(config: &ModelConfig, seed: u64, device: &Device) -> PiLongNet {
-    let _guard = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    device.seed(seed);
-    PiLongNet::new(config, device)
-}
-
 /// FNV-1a, 64 bits.
 fn fnv(hash: u64, bytes: &[u8]) -> u64 {
     bytes.iter().fold(hash, |h, &b| {
@@ -325,13 +314,13 @@ pub fn train(
         // Built only for a fresh stage; a resumed one continues from its checkpoint.
         let start = || -> Result<PiLongNet, TrainError> {
             Ok(match stage.phase {
-                1 => init_model(config, settings.seed, &device),
+                1 => PiLongNet::seeded(config, settings.seed, &device),
                 2 if settings.method.recipe().pretrain => {
                     let mut m = load(&ck.stage(0))?;
                     m.eta = m.eta.copied_from(SOURCE_DEVICE);
                     m
                 }
-                2 => init_model(config, settings.seed, &device),
+                2 => PiLongNet::seeded(config, settings.seed, &device),
                 _ => load(&ck.stage(k - 1))?,
             })
         };
