@@ -175,7 +175,7 @@ enum Command {
     /// noise, synchronisation and thermal shifts, the int engine's accuracy and alarm delay, and
     /// latency against window. Writes OUT/results.json, OUT/results.md and OUT/figures/*.png.
     /// Resumable: run the same command again after Ctrl-C or a crash; a finished cell is never
-    /// recomputed. Default: 3 seeds, about 45 minutes on 2 cores; --quick: 1 seed, short
+    /// recomputed. Default: 3 seeds, about 30 minutes on 2 cores; --quick: 1 seed, short
     /// training, under 10 minutes.
     Bench {
         /// Folder of a simulated benchmark (S.csv, T1.csv, ...; see `simulate`).

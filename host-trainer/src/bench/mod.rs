@@ -69,7 +69,7 @@ pub struct BenchConfig {
 }
 
 impl BenchConfig {
-    /// The default study: 3 seeds, every sweep (about 45 minutes on 2 cores).
+    /// The default study: 3 seeds, every sweep (26-33 minutes on 2 shared cores).
     pub fn full() -> BenchConfig {
         BenchConfig {
             preset: Preset::Tiny,
