@@ -65,16 +65,16 @@ fn bars(
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        // Room on the right for the legend.
-        .build_cartesian_2d(0.0..groups.len() as f64 * 1.4 + 1.5, 0.0..top.max(1e-6))?;
+        // One unit per group, and one more on the right for the legend.
+        .build_cartesian_2d(0.0..groups.len() as f64 + 1.0, 0.0..top.max(1e-6))?;
     chart
         .configure_mesh()
         .disable_x_mesh()
-        .x_labels(groups.len() * 4)
+        // Ticks every half unit: the group centres are among them.
+        .x_labels(2 * (groups.len() + 1) + 1)
         .x_label_formatter(&|x| {
-            let i = (x / 1.4).floor() as usize;
-            let centre = i as f64 * 1.4 + 0.5;
-            if (x - centre).abs() < 0.18 {
+            let i = x.floor() as usize;
+            if (x - i as f64 - 0.5).abs() < 0.26 {
                 groups.get(i).cloned().unwrap_or_default()
             } else {
                 String::new()
@@ -82,7 +82,7 @@ fn bars(
         })
         .y_desc(ydesc)
         .draw()?;
-    let w = 1.0 / series.len().max(1) as f64;
+    let w = 0.8 / series.len().max(1) as f64;
     for (k, (name, values)) in series.iter().enumerate() {
         let c = color(k);
         chart
@@ -92,7 +92,7 @@ fn bars(
                     .enumerate()
                     .filter(|(_, v)| v.is_finite())
                     .map(|(g, &v)| {
-                        let x0 = g as f64 * 1.4 + k as f64 * w;
+                        let x0 = g as f64 + 0.1 + k as f64 * w;
                         Rectangle::new([(x0, 0.0), (x0 + w * 0.9, v)], c.filled())
                     }),
             )?
