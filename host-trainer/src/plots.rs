@@ -54,6 +54,19 @@ pub(crate) fn legend(chart: &mut Chart<'_>) -> Result<(), Err> {
     Ok(())
 }
 
+/// Label of a category axis whose category `i` spans `[i, i + 1)` and whose ticks fall every
+/// half unit: the name at the category's centre, nothing at the other ticks.
+pub(crate) fn category_label<S: AsRef<str>>(names: &[S], x: f64) -> String {
+    let i = x.floor() as usize;
+    if (x - i as f64 - 0.5).abs() < 0.26 {
+        names
+            .get(i)
+            .map_or(String::new(), |s| s.as_ref().to_string())
+    } else {
+        String::new()
+    }
+}
+
 pub(crate) fn bounds(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
     let lo = v.clone().fold(f64::INFINITY, f64::min);
     let hi = v.fold(f64::NEG_INFINITY, f64::max);
@@ -232,14 +245,7 @@ fn regime_error(path: &Path, r: &Report) -> Result<(), Err> {
         .configure_mesh()
         .disable_x_mesh()
         .x_labels(names.len() * 2 + 1)
-        .x_label_formatter(&|x| {
-            let i = x.floor() as usize;
-            if (x - i as f64 - 0.5).abs() < 0.26 {
-                names.get(i).map_or(String::new(), |s| s.to_string())
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&|x| category_label(&names, *x))
         .y_desc("RMSE (units)")
         .draw()?;
     chart.draw_series(r.regime_rmse.values().enumerate().map(|(i, &v)| {

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::results::{CurvePoint, Results};
-use crate::plots::{Err, bounds, legend, line, register};
+use crate::plots::{Err, bounds, category_label, legend, line, register};
 
 /// Every figure file with its caption.
 pub const FIGURES: [(&str, &str); 11] = [
@@ -72,14 +72,7 @@ fn bars(
         .disable_x_mesh()
         // Ticks every half unit: the group centres are among them.
         .x_labels(2 * (groups.len() + 1) + 1)
-        .x_label_formatter(&|x| {
-            let i = x.floor() as usize;
-            if (x - i as f64 - 0.5).abs() < 0.26 {
-                groups.get(i).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&|x| category_label(groups, *x))
         .y_desc(ydesc)
         .draw()?;
     let w = 0.8 / series.len().max(1) as f64;
@@ -211,14 +204,7 @@ fn error_distribution(path: &Path, r: &Results) -> Result<(), Err> {
         .configure_mesh()
         .disable_x_mesh()
         .x_labels(names.len() * 2 + 1)
-        .x_label_formatter(&|x| {
-            let i = x.floor() as usize;
-            if (x - i as f64 - 0.5).abs() < 0.26 {
-                names.get(i).map_or(String::new(), |s| s.to_string())
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&|x| category_label(&names, *x))
         .x_label_style(("sans-serif", 11))
         .y_desc("|error| (units)")
         .draw()?;
@@ -269,21 +255,13 @@ fn transfer_matrix(path: &Path, r: &Results) -> Result<(), Err> {
         .x_label_area_size(40)
         .y_label_area_size(50)
         .build_cartesian_2d(0.0..n as f64, 0.0..n as f64)?;
-    let label = |x: &f64| {
-        let i = x.floor() as usize;
-        if (x - i as f64 - 0.5).abs() < 0.26 {
-            lines.get(i).cloned().unwrap_or_default()
-        } else {
-            String::new()
-        }
-    };
     chart
         .configure_mesh()
         .disable_mesh()
         .x_labels(2 * n + 1)
         .y_labels(2 * n + 1)
-        .x_label_formatter(&label)
-        .y_label_formatter(&|y| label(&(n as f64 - y)))
+        .x_label_formatter(&|x| category_label(&lines, *x))
+        .y_label_formatter(&|y| category_label(&lines, n as f64 - y))
         .x_desc("target")
         .y_desc("donor")
         .draw()?;
