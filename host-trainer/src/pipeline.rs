@@ -572,12 +572,18 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
     Ok((info, out))
 }
 
-/// Scores a finished run on the target's test part and writes `report.json` and the PNG
-/// figures (see [`crate::plots`]) into `out`.
-pub fn evaluate(dir: &RunDir, out: &Path) -> Result<Report, PipelineError> {
+/// A finished run's test-part predictions and their metrics.
+pub fn test_report(dir: &RunDir) -> Result<(TestPredictions, Report), PipelineError> {
     let (_, p) = predict_test(dir)?;
     let regimes: Vec<&str> = p.regime.iter().map(String::as_str).collect();
     let report = metrics::report(&p.pred, &p.reference, &regimes, &p.sensitivity);
+    Ok((p, report))
+}
+
+/// Scores a finished run on the target's test part and writes `report.json` and the PNG
+/// figures (see [`crate::plots`]) into `out`.
+pub fn evaluate(dir: &RunDir, out: &Path) -> Result<Report, PipelineError> {
+    let (p, report) = test_report(dir)?;
     std::fs::create_dir_all(out).map_err(|e| RunError::File {
         path: out.to_path_buf(),
         message: e.to_string(),

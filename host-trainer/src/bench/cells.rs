@@ -123,9 +123,7 @@ pub fn run_cell(
         }
         other => other?,
     };
-    let (_, p) = pipeline::predict_test(&run_dir)?;
-    let regimes: Vec<&str> = p.regime.iter().map(String::as_str).collect();
-    let report = metrics::report(&p.pred, &p.reference, &regimes, &p.sensitivity);
+    let (p, report) = pipeline::test_report(&run_dir)?;
     let abs: Vec<f64> = p
         .pred
         .iter()

@@ -305,36 +305,23 @@ pub fn aggregate(
         );
         thermal_rmse.insert(name, curve(&mc, |r| &r.thermal, |p| p.rmse));
     }
-    let mut transfer_matrix: BTreeMap<String, BTreeMap<String, Stat>> = BTreeMap::new();
+    let mut pairs: BTreeMap<(&str, &str), Vec<&CellResult>> = BTreeMap::new();
     for c in cells.iter().filter(|c| {
         c.spec.method == Method::PiLongnetCnn
             && c.spec.fraction == super::MAIN_FRACTION
             && c.spec.policy == crate::data::LabelPolicy::RandomStratified
     }) {
-        transfer_matrix
-            .entry(c.spec.donor.clone())
+        pairs
+            .entry((c.spec.donor.as_str(), c.spec.target.as_str()))
             .or_default()
-            .entry(c.spec.target.clone())
-            .or_insert(Stat {
-                mean: f64::NAN,
-                std: 0.0,
-                seeds: 0,
-            });
+            .push(c);
     }
-    for (donor, row) in transfer_matrix.iter_mut() {
-        for (target, stat) in row.iter_mut() {
-            let pc: Vec<&CellResult> = cells
-                .iter()
-                .filter(|c| {
-                    c.spec.method == Method::PiLongnetCnn
-                        && &c.spec.donor == donor
-                        && &c.spec.target == target
-                        && c.spec.fraction == super::MAIN_FRACTION
-                        && c.spec.policy == crate::data::LabelPolicy::RandomStratified
-                })
-                .collect();
-            *stat = over_seeds(&pc, |c| c.report.rmse);
-        }
+    let mut transfer_matrix: BTreeMap<String, BTreeMap<String, Stat>> = BTreeMap::new();
+    for ((donor, target), pc) in pairs {
+        transfer_matrix
+            .entry(donor.to_string())
+            .or_default()
+            .insert(target.to_string(), over_seeds(&pc, |c| c.report.rmse));
     }
     let int_engine = int_summary(&of(Method::PiLongnetCnn));
     let goals = goals(&methods);

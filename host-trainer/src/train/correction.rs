@@ -45,18 +45,15 @@ pub enum Correction {
     },
 }
 
-/// Least-squares line `y = a + b x`; (0, 1) when `x` has no spread.
+/// Least-squares line `y = a + b x` as `(a, b)` ([`crate::summary::ols`]); `b = 1` and the
+/// offset of the means when `x` has no spread.
 pub fn line_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
-    let n = x.len().max(1) as f64;
-    let mx = x.iter().sum::<f64>() / n;
-    let my = y.iter().sum::<f64>() / n;
-    let sxx: f64 = x.iter().map(|v| (v - mx).powi(2)).sum();
-    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
-    if sxx <= f64::EPSILON {
-        return (my - mx, 1.0);
+    let (slope, intercept) = crate::summary::ols(x, y);
+    if slope.is_finite() {
+        return (intercept, slope);
     }
-    let b = sxy / sxx;
-    (my - b * mx, b)
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    (mean(y) - mean(x), 1.0)
 }
 
 /// Fits bias/slope from the source model's predictions `pred` of the target rows
