@@ -86,6 +86,7 @@ fn runs_the_int_engine_cannot_run_are_refused_by_method() {
             schema: Schema::simulator(),
             settings,
             out: run.clone(),
+            preset_reason: None,
         };
         pipeline::run_training(Some(&request), None, None, &NoProgress).unwrap();
         let blob = dir.path().join(format!("{}.blob", method.name()));

@@ -85,6 +85,7 @@ pub fn time_training_steps(
         schema: crate::data::Schema::simulator(),
         settings,
         out: out.path().join("run"),
+        preset_reason: None,
     };
     let timer = StepTimer {
         last: std::cell::Cell::new(None),

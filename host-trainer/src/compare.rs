@@ -55,6 +55,7 @@ pub fn compare(
                     schema: Schema::simulator(),
                     settings,
                     out: run.clone(),
+                    preset_reason: None,
                 };
                 pipeline::run_training(Some(&request), None, None, progress.as_ref())?;
             }
@@ -64,7 +65,7 @@ pub fn compare(
             cells.push(Cell {
                 target: target.clone(),
                 method: method.name().to_string(),
-                report,
+                report: report.metrics,
                 train_s,
             });
         }
@@ -84,9 +85,9 @@ pub fn compare(
 /// The comparison as a Markdown table, with the mean over targets per method.
 pub fn markdown(cells: &[Cell], base: &TrainSettings) -> String {
     let mut s = format!(
-        "Preset `{}`, {} % labels ({}), seed {}; test part of each target.\n\n| target | method | RMSE | MAE | slope error | violation rate | train s |\n|---|---|---|---|---|---|---|\n",
+        "Preset `{}`, labels: {} ({}), seed {}; test part of each target.\n\n| target | method | RMSE | MAE | slope error | violation rate | train s |\n|---|---|---|---|---|---|---|\n",
         base.preset.name(),
-        100.0 * base.label_fraction,
+        base.labels.describe(),
         base.label_policy.name(),
         base.seed
     );

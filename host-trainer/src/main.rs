@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use clap::{Args, Parser, Subcommand};
 use host_trainer::backend::Backend;
-use host_trainer::data::{LabelPolicy, Schema, Split, SplitFractions, read_series};
+use host_trainer::data::{LabelBudget, LabelPolicy, Schema, Split, SplitFractions, read_series};
 use host_trainer::demo::{self, print_report, simulate};
 use host_trainer::model::Preset;
 use host_trainer::pipeline::{self, TrainRequest};
@@ -16,21 +16,48 @@ use host_trainer::run::RunDir;
 use host_trainer::sim::{self, Benchmark};
 use host_trainer::train::{Method, TrainSettings};
 
+/// `--labels`: which referenced rows keep their label.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum LabelsArg {
+    /// Every reference present in the target's training part.
+    All,
+}
+
+/// `--preset`: a named size, or one chosen for the data.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum PresetArg {
+    /// The largest preset the record supports (window in time, capacity by referenced rows).
+    Auto,
+    /// The paper's size: window 256, d = 128, four attention blocks.
+    Paper,
+    /// Sized for a Cortex-M4: d = 32, three blocks, window 239.
+    Edge,
+    /// Window 63, trains in seconds.
+    Tiny,
+}
+
 /// Training settings shared by `train` and `compare`.
 #[derive(Args, Clone)]
 struct TrainArgs {
-    /// Share of the target's training rows that keep their reference label, in (0, 1].
-    #[arg(long, default_value_t = 0.08)]
-    label_fraction: f64,
+    /// Labels: every reference in the target's training part (the default).
+    #[arg(long, value_enum, conflicts_with_all = ["label_fraction", "max_labels"])]
+    labels: Option<LabelsArg>,
+    /// Keep a seeded share F in (0, 1] of the referenced training rows (the simulator
+    /// protocol uses 0.08).
+    #[arg(long, conflicts_with = "max_labels")]
+    label_fraction: Option<f64>,
+    /// Keep at most N referenced training rows (seeded, spread by --label-policy).
+    #[arg(long)]
+    max_labels: Option<usize>,
     /// How the labels are spread over the regimes.
     #[arg(long, value_enum, default_value = "random-stratified")]
     label_policy: LabelPolicy,
     /// Seed of initialisation, label masks and sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Model size.
-    #[arg(long, value_enum, default_value = "edge")]
-    preset: Preset,
+    /// Model size: auto sizes it to the data (see README, "A model that fits the data").
+    #[arg(long, value_enum, default_value = "auto")]
+    preset: PresetArg,
     /// Compute backend (default: the faster one measured, see README).
     #[arg(long, value_enum)]
     backend: Option<Backend>,
@@ -46,10 +73,41 @@ struct TrainArgs {
 }
 
 impl TrainArgs {
-    /// The settings these arguments describe for `method`.
-    fn settings(&self, method: Method) -> Result<TrainSettings, String> {
-        let mut settings = TrainSettings::for_preset(self.preset, method);
-        settings.label_fraction = self.label_fraction;
+    /// The preset: the named one, or `--preset auto`'s choice for the source and target
+    /// files (with its reason).
+    fn preset(
+        &self,
+        source: &std::path::Path,
+        target: &std::path::Path,
+        schema: &Schema,
+    ) -> Result<(Preset, Option<String>), String> {
+        Ok(match self.preset {
+            PresetArg::Paper => (Preset::Paper, None),
+            PresetArg::Edge => (Preset::Edge, None),
+            PresetArg::Tiny => (Preset::Tiny, None),
+            PresetArg::Auto => {
+                let (size, channels) =
+                    pipeline::data_size(source, target, schema).map_err(|e| e.to_string())?;
+                let (p, why) = Preset::auto(&size, channels)?;
+                (p, Some(why))
+            }
+        })
+    }
+
+    /// The settings these arguments describe for `method` at `preset`.
+    fn settings(&self, method: Method, preset: Preset) -> Result<TrainSettings, String> {
+        let mut settings = TrainSettings::for_preset(preset, method);
+        if self.preset == PresetArg::Auto && preset == Preset::Tiny {
+            settings.steps = host_trainer::train::AUTO_TINY_STEPS;
+        }
+        settings.labels = match (self.labels, self.label_fraction, self.max_labels) {
+            (_, Some(f), _) => LabelBudget::Fraction(f),
+            (_, None, Some(n)) => LabelBudget::Max(n),
+            _ => LabelBudget::All,
+        };
+        if self.max_labels == Some(0) {
+            return Err("--max-labels must be at least 1".into());
+        }
         settings.label_policy = self.label_policy;
         settings.seed = self.seed;
         if let Some(b) = self.backend {
@@ -138,8 +196,10 @@ enum Command {
         /// Column-role schema (TOML) for files not in the simulator's format.
         #[arg(long)]
         schema: Option<PathBuf>,
-        /// Training procedure.
-        #[arg(long, value_enum, default_value = "pi-longnet-cnn")]
+        /// Training procedure: auto (the default) trains the PI-LongNet-CNN transfer and ships
+        /// it, a classical correction, or the two combined, whichever scores best on the
+        /// target's validation rows; any other method ships its network.
+        #[arg(long, value_enum, default_value = "auto")]
         method: Method,
         #[command(flatten)]
         train: TrainArgs,
@@ -219,6 +279,30 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Apply a finished run to a new CSV: one output row per input row with the calibrated
+    /// value, its prediction interval, a confidence and alarms.
+    ///
+    /// Columns: the input's time column(s) as given, time (ISO 8601 UTC or seconds), value,
+    /// lower, upper, confidence (ok, warming_up, missing_input), alarms (gap, out_of_range).
+    /// Streams the file in blocks (bounded memory, any length); the output is written whole
+    /// or not at all.
+    Predict {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// The CSV to correct (same columns as the run's target).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Column-role schema (default: the run's target schema).
+        #[arg(long)]
+        schema: Option<PathBuf>,
+        /// Output CSV.
+        #[arg(long)]
+        out: PathBuf,
+        /// Nominal coverage of the prediction interval.
+        #[arg(long, default_value_t = 0.9)]
+        coverage: f64,
+    },
     /// Measure training throughput of each compute backend on a preset's default batch.
     BackendBench {
         /// Model size.
@@ -243,38 +327,49 @@ enum Command {
     },
 }
 
-#[allow(clippy::too_many_arguments)]
-fn train_cmd(
+/// Where a new run's data comes from.
+struct NewRun {
     data: Option<PathBuf>,
-    source: Option<String>,
-    target: Option<String>,
+    source: String,
+    target: String,
     schema: Option<PathBuf>,
-    settings: TrainSettings,
-    out: Option<PathBuf>,
+    out: PathBuf,
+}
+
+fn train_cmd(
+    new: Option<NewRun>,
+    method: Method,
+    train: &TrainArgs,
     resume: Option<PathBuf>,
 ) -> Result<PathBuf, String> {
     install_ctrl_c();
     let run_dir = resume
         .clone()
-        .or(out.clone())
+        .or(new.as_ref().map(|n| n.out.clone()))
         .ok_or("--out or --resume is required")?;
-    let request = match (source, target, out) {
-        (Some(s), Some(t), Some(out)) => {
-            let schema = match schema {
-                Some(p) => Schema::from_file(&p).map_err(|e| e.to_string())?,
+    let request = match new {
+        Some(n) => {
+            let schema = match &n.schema {
+                Some(p) => Schema::from_file(p).map_err(|e| e.to_string())?,
                 None => Schema::simulator(),
             };
             let resolve =
-                |l: &str| pipeline::resolve_line(data.as_deref(), l).map_err(|e| e.to_string());
+                |l: &str| pipeline::resolve_line(n.data.as_deref(), l).map_err(|e| e.to_string());
+            let (source, target) = (resolve(&n.source)?, resolve(&n.target)?);
+            let (preset, preset_reason) = train.preset(&source, &target, &schema)?;
+            if let Some(why) = &preset_reason {
+                eprintln!("preset auto -> {why}");
+            }
             Some(TrainRequest {
-                source: resolve(&s)?,
-                target: resolve(&t)?,
+                source,
+                target,
                 schema,
-                settings,
-                out,
+                settings: train.settings(method, preset)?,
+                out: n.out,
+                preset_reason,
             })
         }
-        _ => None,
+        None => None,
     };
     let progress = TerminalProgress::new(RunDir(run_dir.clone()).log(), "");
     let started = Instant::now();
@@ -289,8 +384,9 @@ fn train_cmd(
             other => other.to_string(),
         })?;
     drop(progress);
+    let [tr, va, te] = info.referenced;
     eprintln!(
-        "trained {} ({} preset, {}) {} -> {} in {:.1} s; labels: {} train + {} validation rows{}",
+        "trained {} ({} preset, {}) {} -> {} in {:.1} s; target referenced rows: train {tr}, validation {va}, test {te}; labels used: {} ({}){}",
         run_dir.display(),
         info.settings.preset.name(),
         info.settings.method.name(),
@@ -298,11 +394,21 @@ fn train_cmd(
         info.target.name,
         started.elapsed().as_secs_f64(),
         info.labels[0],
-        info.labels[1],
+        info.settings.labels.describe(),
         info.lambdas.map_or(String::new(), |(a, p)| format!(
             "; chosen lambda_a {a}, lambda_p {p}"
         ))
     );
+    for w in &info.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(sel) = &info.selection {
+        eprintln!("ships: {} ({})", sel.chosen, sel.reason);
+        eprintln!("  {:<24} {:>14}", "candidate", "validation RMSE");
+        for c in &sel.candidates {
+            eprintln!("  {:<24} {:>14.4}", c.name, c.validation_rmse);
+        }
+    }
     Ok(run_dir)
 }
 
@@ -318,8 +424,17 @@ fn run(cli: Cli) -> Result<(), String> {
             out,
             resume,
         } => {
-            let settings = train.settings(method)?;
-            train_cmd(data, source, target, schema, settings, out, resume).map(|_| ())
+            let new = match (source, target, out) {
+                (Some(source), Some(target), Some(out)) => Some(NewRun {
+                    data,
+                    source,
+                    target,
+                    schema,
+                    out,
+                }),
+                _ => None,
+            };
+            train_cmd(new, method, &train, resume).map(|_| ())
         }
         Command::Compare {
             data,
@@ -328,7 +443,12 @@ fn run(cli: Cli) -> Result<(), String> {
             out,
         } => {
             install_ctrl_c();
-            let base = train.settings(Method::PiLongnetCnn)?;
+            let first = targets.first().ok_or("--targets names no line")?;
+            let resolve =
+                |l: &str| pipeline::resolve_line(Some(&data), l).map_err(|e| e.to_string());
+            let (preset, _) =
+                train.preset(&resolve("S")?, &resolve(first)?, &Schema::simulator())?;
+            let base = train.settings(Method::PiLongnetCnn, preset)?;
             let cells =
                 host_trainer::compare::compare(&data, &targets, &base, &out, &|log, label| {
                     Box::new(TerminalProgress::new(log.to_path_buf(), label))
@@ -480,11 +600,83 @@ fn run(cli: Cli) -> Result<(), String> {
             let out = out.unwrap_or_else(|| run.join("eval"));
             let report =
                 pipeline::evaluate(&RunDir(run.clone()), &out).map_err(|e| e.to_string())?;
-            print_report(&run.display().to_string(), &report);
-            for (regime, rmse) in &report.regime_rmse {
+            print_report(&run.display().to_string(), &report.metrics);
+            for (regime, rmse) in &report.metrics.regime_rmse {
                 println!("  {regime:<16} rmse {rmse:.4}");
             }
+            let r = &report.referenced;
+            println!(
+                "target referenced rows: train {} ({} used as labels), validation {}, test {}",
+                r.train, r.labels, r.validation, r.test
+            );
+            println!("ships {}: {}", report.chosen, report.reason);
+            println!(
+                "  {:<24} {:>15} {:>10}",
+                "candidate", "validation RMSE", "test RMSE"
+            );
+            let mut rows: Vec<(&str, &pipeline::Scores)> = report
+                .baselines
+                .iter()
+                .map(|(k, v)| (k.as_str(), v))
+                .collect();
+            rows.push(("neural", &report.neural));
+            if let Some(b) = &report.neural_blend {
+                rows.push(("neural_blend", b));
+            }
+            for (name, s) in rows {
+                let mark = if name == report.chosen {
+                    "  <- shipped"
+                } else {
+                    ""
+                };
+                println!(
+                    "  {name:<24} {:>15.4} {:>10.4}{mark}",
+                    s.validation_rmse, s.rmse
+                );
+            }
+            println!(
+                "interval: {:.0} % nominal, test coverage {:.1} %, mean width {:.4}",
+                100.0 * report.interval.nominal,
+                100.0 * report.interval.coverage,
+                report.interval.mean_width
+            );
+            for w in &report.warnings {
+                eprintln!("WARNING: {w}");
+            }
             println!("wrote {}", out.join("report.json").display());
+            Ok(())
+        }
+        Command::Predict {
+            run,
+            csv,
+            schema,
+            out,
+            coverage,
+        } => {
+            let schema = schema
+                .map(|p| Schema::from_file(&p))
+                .transpose()
+                .map_err(|e| e.to_string())?;
+            let options = host_trainer::predict::PredictOptions {
+                coverage,
+                ..Default::default()
+            };
+            let s = host_trainer::predict::predict_cli(
+                &RunDir(run),
+                &csv,
+                schema.as_ref(),
+                &out,
+                &options,
+            )
+            .map_err(|e| e.to_string())?;
+            println!(
+                "wrote {}: {} rows, {} with a value ({} warming up), {} with an alarm",
+                out.display(),
+                s.rows,
+                s.valued,
+                s.warming_up,
+                s.alarmed
+            );
             Ok(())
         }
         Command::Simulate {
@@ -524,12 +716,26 @@ fn run(cli: Cli) -> Result<(), String> {
                 s.dt_s,
                 s.segments.len()
             );
+            if s.rows_without_inputs > 0 {
+                println!(
+                    "rows left out: {} (a missing input cell; each makes a gap)",
+                    s.rows_without_inputs
+                );
+            }
             println!("input channels: {}", s.channel_names.join(", "));
-            println!("reference: {labelled} of {} rows labelled", s.len());
+            println!("reference: {labelled} of {} rows referenced", s.len());
+            let (_, referenced) = pipeline::referenced_rows(&s);
             println!(
                 "split (rows): train {:?}, validation {:?}, test {:?}",
                 split.train, split.validation, split.test
             );
+            println!(
+                "referenced rows: train {}, validation {}, test {}",
+                referenced[0], referenced[1], referenced[2]
+            );
+            for w in host_trainer::run::few_reference_warnings(referenced) {
+                eprintln!("warning: as a target, {w}");
+            }
             println!(
                 "strata ({}):",
                 if s.strata_derived {

@@ -4,6 +4,7 @@
 //! The CLI, the `demo` and the integration tests all go through here.
 
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::data::{self, DataError, NormStats, Schema, Series};
@@ -12,6 +13,7 @@ use crate::model::PiLongNet;
 use crate::run::{
     DataRef, Eta, RUN_FORMAT_VERSION, RunDir, RunError, RunInfo, read_json, write_json,
 };
+use crate::select::{self, Interval, Scored, Selection, Shipped};
 use crate::train::batch::Prepared;
 use crate::train::predict::{Predictions, predict};
 use crate::train::{
@@ -125,6 +127,39 @@ pub struct TrainRequest {
     pub settings: TrainSettings,
     /// Run folder.
     pub out: PathBuf,
+    /// Why `--preset auto` chose the preset, if it did.
+    pub preset_reason: Option<String>,
+}
+
+/// Rows of each split part and how many carry a reference.
+pub fn referenced_rows(series: &Series) -> ([usize; 3], [usize; 3]) {
+    let split = data::Split::chronological(series.len(), &data::SplitFractions::default());
+    let parts = [split.train, split.validation, split.test];
+    (
+        parts.clone().map(|p| p.len()),
+        parts.map(|p| series.referenced_in(p).count()),
+    )
+}
+
+/// What `--preset auto` sizes the model by, read from the two files, and the channel count.
+pub fn data_size(
+    source: &Path,
+    target: &Path,
+    schema: &Schema,
+) -> Result<(crate::model::DataSize, usize), PipelineError> {
+    let s = data::read_series(source, schema)?;
+    let t = data::read_series(target, schema)?;
+    let (s_rows, s_ref) = referenced_rows(&s);
+    let (t_rows, _) = referenced_rows(&t);
+    Ok((
+        crate::model::DataSize {
+            dt_s: s.dt_s,
+            source_train_rows: s_rows[0],
+            target_train_rows: t_rows[0],
+            source_referenced: s_ref[0],
+        },
+        s.channels(),
+    ))
 }
 
 fn line_name(path: &Path) -> String {
@@ -167,14 +202,18 @@ fn load_pair(
 /// Label masks of the target's training and validation parts.
 fn masks(t: &Series, settings: &TrainSettings) -> Result<(Vec<bool>, Vec<bool>), PipelineError> {
     let split = data::Split::chronological(t.len(), &data::SplitFractions::default());
-    let f = settings.label_fraction;
-    let train = data::label_mask(t, split.train, f, settings.label_policy, settings.seed)?;
-    // Validation labels are as sparse as training labels: a commissioning engineer has no
-    // dense reference for model selection either.
+    let train = data::label_mask(
+        t,
+        split.train,
+        settings.labels,
+        settings.label_policy,
+        settings.seed,
+    )?;
+    // Validation scores every reference its part holds, as test does.
     let val = data::label_mask(
         t,
         split.validation,
-        f,
+        data::LabelBudget::All,
         data::LabelPolicy::RandomStratified,
         settings.seed.wrapping_add(1),
     )?;
@@ -216,6 +255,7 @@ pub fn run_training(
             };
             let (s, t, norm, strata) = load_pair(&source, &target)?;
             let labels = masks(&t, &req.settings)?;
+            let referenced = referenced_rows(&t).1;
             let model = req
                 .settings
                 .preset
@@ -242,6 +282,10 @@ pub fn run_training(
                 initial_scores: Vec::new(),
                 stage_scores: Vec::new(),
                 correction: None,
+                referenced,
+                preset_reason: req.preset_reason.clone(),
+                selection: None,
+                warnings: crate::run::few_reference_warnings(referenced),
             };
             write_json(&dir.info(), &info)?;
             (dir, info, Some((s, t, norm, strata, labels)))
@@ -286,6 +330,17 @@ pub fn run_training(
     info.initial_scores = trained.initial_scores;
     info.stage_scores = trained.stage_scores;
     info.correction = trained.correction;
+    let selection = select_shipped(
+        &info,
+        &trained.model,
+        &s,
+        &t,
+        &target,
+        &norm,
+        &train_labels,
+        &plain,
+    );
+    info.selection = Some(selection);
     info.finished = true;
     write_json(&dir.info(), &info)?;
     let _ = std::fs::remove_dir_all(crate::train::checkpoint::Checkpoint::of(&dir.0).dir());
@@ -505,7 +560,7 @@ pub fn load_model(
 /// Predictions of a finished run on the target's test part, in engineering units, with the
 /// references and regime names of those rows.
 pub struct TestPredictions {
-    /// Predicted value.
+    /// Predicted value (the shipped model).
     pub pred: Vec<f64>,
     /// Reference value.
     pub reference: Vec<f64>,
@@ -543,16 +598,223 @@ pub fn predict_run(
     p
 }
 
-/// Predicts the target's test part of a finished run.
-pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), PipelineError> {
+/// The network's values (engineering units) and sensitivities (normalised units) on `range`.
+pub fn network_values(
+    info: &RunInfo,
+    model: &PiLongNet,
+    prep: &Prepared,
+    norm: &NormStats,
+    range: std::ops::Range<usize>,
+    device: &burn::tensor::Device,
+) -> (Vec<f64>, Vec<f64>) {
+    let p = predict_run(info, model, prep, range, device);
+    (
+        p.y.iter()
+            .map(|&y| f64::from(norm.denormalize_reference(y)))
+            .collect(),
+        p.sensitivity.iter().map(|&v| f64::from(v)).collect(),
+    )
+}
+
+/// Sensitivity of a classical correction to the principal reading, in the network's
+/// normalised units (so that one monotonicity figure covers both).
+fn linear_sensitivity(lin: &crate::classical::Linear, norm: &NormStats) -> f64 {
+    let w = lin.weights[0] + lin.lags.iter().sum::<f64>();
+    w * f64::from(norm.std[0]) / f64::from(norm.reference_std)
+}
+
+/// Values and sensitivities of what `shipped` ships on `range` of the target (the network is
+/// run only when it takes part).
+#[allow(clippy::too_many_arguments)]
+pub fn shipped_values(
+    info: &RunInfo,
+    shipped: &Shipped,
+    model: &PiLongNet,
+    series: &Series,
+    prep: &Prepared,
+    norm: &NormStats,
+    range: std::ops::Range<usize>,
+    device: &burn::tensor::Device,
+) -> (Vec<f64>, Vec<f64>) {
+    let (net, net_sens) = if shipped.uses_network() {
+        network_values(info, model, prep, norm, range.clone(), device)
+    } else {
+        (vec![0.0; range.len()], vec![0.0; range.len()])
+    };
+    let Some(lin) = shipped.linear() else {
+        return (net, net_sens);
+    };
+    let lin_sens = linear_sensitivity(lin, norm);
+    let classical = lin.predict(series, range);
+    let values = net
+        .iter()
+        .zip(&classical)
+        .map(|(&n, &c)| shipped.combine(n, c))
+        .collect();
+    let sens = net_sens
+        .iter()
+        .map(|&n| shipped.combine(n, lin_sens))
+        .collect();
+    (values, sens)
+}
+
+/// Every candidate of a finished model on the target's validation and test rows.
+struct CandidateValues {
+    /// The classical corrections fitted on the run's labels.
+    fits: Vec<crate::classical::Linear>,
+    /// Referenced validation and test rows.
+    rows: [Vec<usize>; 2],
+    /// Their references.
+    reference: [Vec<f64>; 2],
+    /// Each correction's values on those rows.
+    classical: Vec<[Vec<f64>; 2]>,
+    /// The network's values on those rows.
+    network: [Vec<f64>; 2],
+}
+
+#[allow(clippy::too_many_arguments)]
+fn candidate_values(
+    info: &RunInfo,
+    model: &PiLongNet,
+    s: &Series,
+    t: &Series,
+    prep: &Prepared,
+    norm: &NormStats,
+    train_labels: &[bool],
+    device: &burn::tensor::Device,
+) -> CandidateValues {
+    let s_split = data::Split::chronological(s.len(), &data::SplitFractions::default());
+    let source_rows: Vec<usize> = s.referenced_in(s_split.train).collect();
+    let labels: Vec<usize> = (0..t.len())
+        .filter(|&r| train_labels[r] && t.reference[r].is_some())
+        .collect();
+    let fits = crate::classical::fit_all(s, &source_rows, t, &labels);
+    let parts = [prep.split.validation.clone(), prep.split.test.clone()];
+    let rows = parts
+        .clone()
+        .map(|p| t.referenced_in(p).collect::<Vec<_>>());
+    let classical = fits
+        .iter()
+        .map(|f| [0, 1].map(|k| f.predict_rows(t, &rows[k])))
+        .collect();
+    let network = [0, 1].map(|k| {
+        let (v, _) = network_values(info, model, prep, norm, parts[k].clone(), device);
+        rows[k].iter().map(|&r| v[r - parts[k].start]).collect()
+    });
+    let reference = rows.clone().map(|r| {
+        r.iter()
+            .map(|&i| f64::from(t.reference[i].unwrap_or(0.0)))
+            .collect()
+    });
+    CandidateValues {
+        fits,
+        rows,
+        reference,
+        classical,
+        network,
+    }
+}
+
+/// Scores every candidate of a just-trained run and chooses what it ships (see
+/// [`crate::select`]), with the interval fitted on the shipped model's validation residuals.
+#[allow(clippy::too_many_arguments)]
+fn select_shipped(
+    info: &RunInfo,
+    model: &PiLongNet,
+    s: &Series,
+    t: &Series,
+    prep: &Prepared,
+    norm: &NormStats,
+    train_labels: &[bool],
+    device: &burn::tensor::Device,
+) -> Selection {
+    let c = candidate_values(info, model, s, t, prep, norm, train_labels, device);
+    let [validation, test] = c.reference;
+    let [net_val, net_test] = c.network;
+    let scored = Scored {
+        classical: c
+            .fits
+            .iter()
+            .zip(c.classical)
+            .map(|(f, [v, te])| (f, v, te))
+            .collect(),
+        neural: (net_val, net_test),
+        validation,
+        test,
+    };
+    let auto = info.settings.method == crate::train::Method::Auto;
+    let (mut selection, val) = select::choose(&scored, auto, info.settings.method.name());
+    let residuals: Vec<f64> = val
+        .iter()
+        .zip(&scored.validation)
+        .map(|(p, r)| p - r)
+        .collect();
+    // Per-stratum intervals only for strata the file names: `predict` sees a file block by
+    // block and cannot derive strata the way a whole-file pass does.
+    let strata: Vec<&str> = c.rows[0]
+        .iter()
+        .map(|&r| {
+            if t.strata_derived {
+                ""
+            } else {
+                t.strata.name_at(r)
+            }
+        })
+        .collect();
+    selection.interval = Interval::fit(&residuals, &strata);
+    selection
+}
+
+/// A finished run with its normalisation and model, ready to predict.
+pub struct Loaded {
+    /// `run.json`.
+    pub info: RunInfo,
+    /// What it ships.
+    pub selection: Selection,
+    /// Input normalisation.
+    pub norm: NormStats,
+    /// The network.
+    pub model: PiLongNet,
+    /// Compute device.
+    pub device: burn::tensor::Device,
+}
+
+/// Loads a finished run.
+pub fn load_run(dir: &RunDir) -> Result<Loaded, PipelineError> {
     let info = dir.load_finished()?;
     let norm = dir.load_norm()?;
     let device = info.settings.backend.device();
     let model = load_model(dir, &info, &device)?;
+    let selection = info.selection.clone().ok_or_else(|| RunError::File {
+        path: dir.info(),
+        message: "the run has no selection record: retrain it with this version".into(),
+    })?;
+    Ok(Loaded {
+        info,
+        selection,
+        norm,
+        model,
+        device,
+    })
+}
+
+/// Predicts the target's test part of a finished run with what it ships.
+pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), PipelineError> {
+    let run = load_run(dir)?;
+    let info = &run.info;
     let t = data::read_series(&info.target.path, &info.target.schema)?;
-    let prep = Prepared::new(&info.target.name, &t, &norm, &info.strata);
+    let prep = Prepared::new(&info.target.name, &t, &run.norm, &info.strata);
     let test = prep.split.test.clone();
-    let p = predict_run(&info, &model, &prep, test.clone(), &device);
+    let (values, sens) = shipped_values(
+        info,
+        &run.selection.shipped,
+        &run.model,
+        &t,
+        &prep,
+        &run.norm,
+        test.clone(),
+        &run.device,
+    );
     let mut out = TestPredictions {
         pred: Vec::new(),
         reference: Vec::new(),
@@ -562,14 +824,14 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
     };
     for (i, row) in test.enumerate() {
         if let Some(r) = t.reference[row] {
-            out.pred.push(f64::from(norm.denormalize_reference(p.y[i])));
+            out.pred.push(values[i]);
             out.reference.push(f64::from(r));
             out.regime.push(t.strata.name_at(row).to_string());
-            out.sensitivity.push(f64::from(p.sensitivity[i]));
+            out.sensitivity.push(sens[i]);
             out.time_s.push(t.time_s[row]);
         }
     }
-    Ok((info, out))
+    Ok((run.info, out))
 }
 
 /// A finished run's test-part predictions and their metrics.
@@ -580,16 +842,158 @@ pub fn test_report(dir: &RunDir) -> Result<(TestPredictions, Report), PipelineEr
     Ok((p, report))
 }
 
-/// Scores a finished run on the target's test part and writes `report.json` and the PNG
-/// figures (see [`crate::plots`]) into `out`.
-pub fn evaluate(dir: &RunDir, out: &Path) -> Result<Report, PipelineError> {
-    let (p, report) = test_report(dir)?;
+/// One candidate's figures in `report.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scores {
+    /// RMSE on the target's referenced test rows.
+    pub rmse: f64,
+    /// RMSE on its referenced validation rows (what `auto` chose by).
+    pub validation_rmse: f64,
+}
+
+/// Measured coverage of the shipped model's prediction interval.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IntervalReport {
+    /// Nominal coverage.
+    pub nominal: f64,
+    /// Share of referenced test rows inside their interval.
+    pub coverage: f64,
+    /// Mean full width of the interval on those rows.
+    pub mean_width: f64,
+}
+
+/// Referenced rows per part of the target, and labels used.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReferencedRows {
+    /// Referenced rows of the training part.
+    pub train: usize,
+    /// Of these, labels the run used.
+    pub labels: usize,
+    /// Referenced rows of the validation part.
+    pub validation: usize,
+    /// Referenced rows of the test part.
+    pub test: usize,
+}
+
+/// `report.json`: the shipped model's metrics beside every candidate's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// The shipped model's test metrics (`rmse` etc.).
+    #[serde(flatten)]
+    pub metrics: Report,
+    /// The shipped candidate.
+    pub chosen: String,
+    /// Why it was chosen.
+    pub reason: String,
+    /// The classical corrections, by name (see [`crate::classical`]).
+    pub baselines: BTreeMap<String, Scores>,
+    /// The network's own figures.
+    pub neural: Scores,
+    /// The network shrunk onto the best classical correction.
+    pub neural_blend: Option<Scores>,
+    /// The prediction interval's measured test coverage.
+    pub interval: IntervalReport,
+    /// Referenced rows and labels.
+    pub referenced: ReferencedRows,
+    /// What the reader should know: few rows, a shipped model beaten on test.
+    pub warnings: Vec<String>,
+}
+
+/// Nominal coverage of the intervals `evaluate` measures.
+pub const DEFAULT_COVERAGE: f64 = 0.9;
+
+/// Scores a finished run on the target's test part, beside every classical correction on
+/// the same rows and labels, and writes `report.json` and the PNG figures (see
+/// [`crate::plots`]) into `out`.
+pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
+    let run = load_run(dir)?;
+    let info = &run.info;
+    let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
+    let (train_labels, _) = masks(&t, &info.settings)?;
+    let prep = Prepared::new(&info.target.name, &t, &run.norm, &strata);
+    let c = candidate_values(
+        info,
+        &run.model,
+        &s,
+        &t,
+        &prep,
+        &run.norm,
+        &train_labels,
+        &run.device,
+    );
+    let (p, metrics) = test_report(dir)?;
+    let rmse = |v: &[f64], r: &[f64]| metrics::rmse_of(v.iter().zip(r).map(|(a, b)| a - b));
+    let scores = |[v, te]: &[Vec<f64>; 2]| Scores {
+        rmse: rmse(te, &c.reference[1]),
+        validation_rmse: rmse(v, &c.reference[0]),
+    };
+    let baselines: BTreeMap<String, Scores> = c
+        .fits
+        .iter()
+        .zip(&c.classical)
+        .map(|(f, v)| (f.name.clone(), scores(v)))
+        .collect();
+    let neural = scores(&c.network);
+    let sel = &run.selection;
+    let neural_blend = sel
+        .candidates
+        .iter()
+        .find(|c| c.name == select::BLEND)
+        .map(|c| Scores {
+            rmse: c.test_rmse,
+            validation_rmse: c.validation_rmse,
+        });
+    let coverage = DEFAULT_COVERAGE;
+    let (mut inside, mut width) = (0usize, 0.0);
+    for i in 0..p.pred.len() {
+        let h = sel.interval.half_width(&p.regime[i], coverage);
+        inside += usize::from((p.pred[i] - p.reference[i]).abs() <= h);
+        width += 2.0 * h;
+    }
+    let n = p.pred.len().max(1) as f64;
+    let mut warnings = crate::run::few_reference_warnings(info.referenced);
+    let mut others: Vec<(&str, f64)> = baselines
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.rmse))
+        .collect();
+    others.push((select::NEURAL, neural.rmse));
+    if let Some((name, best)) = others
+        .iter()
+        .filter(|(name, _)| *name != sel.chosen)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        && *best < metrics.rmse
+    {
+        warnings.push(format!(
+            "the shipped model ({}) has test RMSE {:.4}, worse than {name} ({best:.4}) on the same rows",
+            sel.chosen, metrics.rmse
+        ));
+    }
+    let report = EvalReport {
+        metrics,
+        chosen: sel.chosen.clone(),
+        reason: sel.reason.clone(),
+        baselines,
+        neural,
+        neural_blend,
+        interval: IntervalReport {
+            nominal: coverage,
+            coverage: inside as f64 / n,
+            mean_width: width / n,
+        },
+        referenced: ReferencedRows {
+            train: info.referenced[0],
+            labels: info.labels[0],
+            validation: info.referenced[1],
+            test: info.referenced[2],
+        },
+        warnings,
+    };
     std::fs::create_dir_all(out).map_err(|e| RunError::File {
         path: out.to_path_buf(),
         message: e.to_string(),
     })?;
     write_json(&out.join("report.json"), &report)?;
-    crate::plots::write_all(out, &p, &report).map_err(|message| RunError::File {
+    crate::plots::write_all(out, &p, &report.metrics).map_err(|message| RunError::File {
         path: out.to_path_buf(),
         message,
     })?;
@@ -597,6 +1001,6 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<Report, PipelineError> {
 }
 
 /// Reads a report written by [`evaluate`].
-pub fn read_report(path: &Path) -> Result<Report, PipelineError> {
+pub fn read_report(path: &Path) -> Result<EvalReport, PipelineError> {
     Ok(read_json(path)?)
 }

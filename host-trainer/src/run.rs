@@ -20,7 +20,7 @@ use crate::model::ModelConfig;
 use crate::train::TrainSettings;
 
 /// Version of the run folder layout; a run of another version is refused.
-pub const RUN_FORMAT_VERSION: u32 = 1;
+pub const RUN_FORMAT_VERSION: u32 = 2;
 
 /// Errors about run folders.
 #[derive(Debug, thiserror::Error)]
@@ -107,6 +107,30 @@ pub struct RunInfo {
     /// The classical correction fitted after training (`bias-slope`, `pds`).
     #[serde(default)]
     pub correction: Option<crate::train::correction::Correction>,
+    /// Target rows with a reference in the train, validation and test parts.
+    pub referenced: [usize; 3],
+    /// Why `--preset auto` chose the preset (None when it was named).
+    pub preset_reason: Option<String>,
+    /// What the run ships and why (every candidate's validation and test RMSE), once finished.
+    pub selection: Option<crate::select::Selection>,
+    /// Warnings about the data (few referenced validation or test rows).
+    pub warnings: Vec<String>,
+}
+
+/// Fewest referenced rows a validation or test part should have for its figures to mean much.
+pub const MIN_SCORED_ROWS: usize = 30;
+
+/// Warnings for parts with fewer than [`MIN_SCORED_ROWS`] referenced rows.
+pub fn few_reference_warnings(referenced: [usize; 3]) -> Vec<String> {
+    [("validation", referenced[1]), ("test", referenced[2])]
+        .into_iter()
+        .filter(|(_, n)| *n < MIN_SCORED_ROWS)
+        .map(|(part, n)| {
+            format!(
+                "the target's {part} part has only {n} referenced rows (fewer than {MIN_SCORED_ROWS}): its RMSE is a rough figure"
+            )
+        })
+        .collect()
 }
 
 /// Paths of a run folder.

@@ -70,6 +70,7 @@ fn request(out: PathBuf, settings: TrainSettings) -> TrainRequest {
         schema: Schema::simulator(),
         settings,
         out,
+        preset_reason: None,
     }
 }
 
@@ -110,11 +111,11 @@ fn tiny_trains_end_to_end_fast_and_lowers_validation_loss() {
     );
     let report = pipeline::evaluate(&RunDir(out.clone()), &out.join("eval")).unwrap();
     assert!(
-        report.rmse.is_finite() && report.rmse < 1.0,
+        report.metrics.rmse.is_finite() && report.metrics.rmse < 1.0,
         "test rmse {}",
-        report.rmse
+        report.metrics.rmse
     );
-    assert_eq!(report.regime_rmse.len(), 5);
+    assert_eq!(report.metrics.regime_rmse.len(), 5);
     assert!(out.join("eval/report.json").is_file());
 }
 
@@ -309,19 +310,23 @@ fn a_target_shorter_than_the_receptive_field_still_trains() {
     simulate_into(&b, dir.path(), &|_| {}).unwrap();
     let mut settings = tiny_settings(Method::PiLongnetCnn);
     settings.steps = [10, 5, 5];
-    settings.label_fraction = 0.2;
+    settings.labels = 0.2.into();
     let req = TrainRequest {
         source: dir.path().join("S.csv"),
         target: dir.path().join("T2.csv"),
         schema: Schema::simulator(),
         settings,
         out: dir.path().join("run"),
+        preset_reason: None,
     };
     let info = pipeline::run_training(Some(&req), None, None, &Quiet::new(None)).unwrap();
     assert!(info.model.receptive_field() > 54);
     let report =
         pipeline::evaluate(&RunDir(dir.path().join("run")), &dir.path().join("eval")).unwrap();
-    assert!(report.rows > 0 && report.rmse.is_finite(), "{report:?}");
+    assert!(
+        report.metrics.rows > 0 && report.metrics.rmse.is_finite(),
+        "{report:?}"
+    );
 }
 
 #[test]

@@ -54,6 +54,7 @@ fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
                 schema: Schema::simulator(),
                 settings: s,
                 out: run.clone(),
+                preset_reason: None,
             }),
             None,
             None,

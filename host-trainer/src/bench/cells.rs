@@ -105,7 +105,7 @@ pub fn run_cell(
     } else {
         let mut settings = TrainSettings::for_preset(config.preset, spec.method);
         settings.seed = spec.seed;
-        settings.label_fraction = spec.fraction;
+        settings.labels = spec.fraction.into();
         settings.label_policy = spec.policy;
         settings.steps = config.steps;
         let request = TrainRequest {
@@ -114,6 +114,7 @@ pub fn run_cell(
             schema: Schema::simulator(),
             settings,
             out: run.clone(),
+            preset_reason: None,
         };
         pipeline::run_training(Some(&request), None, Some(&cache), &quiet)
     };

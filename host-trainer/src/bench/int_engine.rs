@@ -141,13 +141,14 @@ pub fn latency(data: &Path, config: &BenchConfig, dir: &BenchDir) -> Option<Vec<
         settings.steps = [2, 1, 1];
         settings.grid_align = vec![0.1];
         settings.grid_physics = vec![0.1];
-        settings.label_fraction = MAIN_FRACTION;
+        settings.labels = MAIN_FRACTION.into();
         let request = TrainRequest {
             source: pipeline::resolve_line(Some(data), &config.source).ok()?,
             target: pipeline::resolve_line(Some(data), config.targets.first()?).ok()?,
             schema: Schema::simulator(),
             settings,
             out: run.clone(),
+            preset_reason: None,
         };
         pipeline::run_training(Some(&request), None, None, &crate::train::NoProgress).ok()?;
     }

@@ -1,9 +1,10 @@
 //! Label masks: which target positions keep their reference value.
 //!
 //! The product's promise is fewer reference measurements, so which few positions get a
-//! label matters (the paper finds steady-only labels mislead). A mask takes a fraction of
-//! the target's training part, spread over the operating strata by a named policy, and is
-//! reproducible by seed so that methods compared on one mask see the same labels.
+//! label matters (the paper finds steady-only labels mislead). A mask keeps a budget of the
+//! target training part's *referenced* rows (every one, a fraction, or at most N: real
+//! references exist only on some rows), spread over the operating strata by a named policy,
+//! and is reproducible by seed so that methods compared on one mask see the same labels.
 
 use rand::SeedableRng;
 use rand::seq::index::sample;
@@ -57,6 +58,48 @@ impl LabelPolicy {
     }
 }
 
+/// How many of a part's referenced rows keep their label.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LabelBudget {
+    /// Every referenced row.
+    All,
+    /// `round(f * referenced rows)`, at least one (the simulator protocol: 0.08).
+    Fraction(f64),
+    /// At most this many (all when there are fewer).
+    Max(usize),
+}
+
+impl From<f64> for LabelBudget {
+    fn from(f: f64) -> Self {
+        LabelBudget::Fraction(f)
+    }
+}
+
+impl LabelBudget {
+    /// Short description, e.g. `8 % of the referenced rows`.
+    pub fn describe(self) -> String {
+        match self {
+            LabelBudget::All => "every referenced row".to_string(),
+            LabelBudget::Fraction(f) => format!("{} % of the referenced rows", 100.0 * f),
+            LabelBudget::Max(n) => format!("at most {n} referenced rows"),
+        }
+    }
+
+    /// Labels this budget keeps out of `available` referenced rows (errors for a bad budget).
+    fn wanted(self, available: usize) -> Result<usize, DataError> {
+        match self {
+            LabelBudget::All => Ok(available),
+            LabelBudget::Fraction(f) if f.is_finite() && f > 0.0 && f <= 1.0 => {
+                Ok(((f * available as f64).round() as usize).max(1))
+            }
+            LabelBudget::Fraction(value) => Err(DataError::LabelFraction { value }),
+            LabelBudget::Max(0) => Err(DataError::LabelFraction { value: 0.0 }),
+            LabelBudget::Max(n) => Ok(n.min(available)),
+        }
+    }
+}
+
 /// A chosen set of labelled positions.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct LabelMask {
@@ -89,18 +132,17 @@ fn apportion(total: usize, weights: &[f64]) -> Vec<usize> {
     out
 }
 
-/// Chooses `round(fraction * part.len())` labelled rows of `part` by `policy`, reproducibly
+/// Chooses the `budget`'s share of the referenced rows of `part` by `policy`, reproducibly
 /// for a given `seed`. Only rows with a reference value are eligible.
 pub fn label_mask(
     series: &Series,
     part: Range<usize>,
-    fraction: f64,
+    budget: impl Into<LabelBudget>,
     policy: LabelPolicy,
     seed: u64,
 ) -> Result<LabelMask, DataError> {
-    if !(fraction.is_finite() && fraction > 0.0 && fraction <= 1.0) {
-        return Err(DataError::LabelFraction { value: fraction });
-    }
+    let budget = budget.into();
+    budget.wanted(1)?;
     let strata = &series.strata;
     let mut eligible: Vec<Vec<usize>> = vec![Vec::new(); strata.names.len()];
     for row in series.referenced_in(part.clone()) {
@@ -113,7 +155,7 @@ pub fn label_mask(
             part: format!("rows {}..{}", part.start, part.end),
         });
     }
-    let wanted = ((fraction * part.len() as f64).round() as usize).max(1);
+    let wanted = budget.wanted(available)?;
 
     // Weight of each stratum under the policy.
     let weights: Vec<f64> = match policy.weights() {
@@ -141,7 +183,12 @@ pub fn label_mask(
         .filter(|(w, _)| **w > 0.0)
         .map(|(_, e)| e.len())
         .sum();
-    if wanted > capacity {
+    // "All" and "at most N" mean: of the rows the policy may use.
+    let wanted = match budget {
+        LabelBudget::Fraction(_) => wanted,
+        LabelBudget::All | LabelBudget::Max(_) => wanted.min(capacity),
+    };
+    if wanted > capacity || wanted == 0 {
         return Err(DataError::NotEnoughLabels {
             path: series.source.clone(),
             policy: policy.name().to_string(),

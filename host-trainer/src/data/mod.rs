@@ -18,9 +18,9 @@ pub mod time;
 use std::path::PathBuf;
 
 pub use chunk::{Chunk, causal_chunks};
-pub use labels::{LabelMask, LabelPolicy, label_mask};
+pub use labels::{LabelBudget, LabelMask, LabelPolicy, label_mask};
 pub use norm::NormStats;
-pub use read::read_series;
+pub use read::{CsvRows, Row, read_series};
 pub use schema::Schema;
 pub use series::{Categorical, Series};
 pub use split::{Split, SplitFractions};
@@ -54,7 +54,7 @@ pub enum DataError {
     },
     /// A column the schema needs is not in the header.
     #[error(
-        "{path}, row 1: column \"{column}\" ({role}) is not in the header; columns present: {present}"
+        "{path}, row 1: column \"{column}\" ({role}) is not in the header; columns present: {present}{hint}"
     )]
     MissingColumn {
         /// The file.
@@ -65,10 +65,13 @@ pub enum DataError {
         role: String,
         /// The header's columns, comma-separated.
         present: String,
+        /// What the header suggests (another separator), or empty.
+        hint: String,
     },
     /// A required cell is empty.
     #[error(
-        "{path}, row {row}, column \"{column}\": empty cell (only the reference column may be empty)"
+        "{path}, row {row}, column \"{column}\": {} (only the reference may be empty; list missing-value sentinels in the schema's [format] missing = [...])",
+        if value.is_empty() { "empty cell".to_string() } else { format!("\"{value}\" means a missing value") }
     )]
     EmptyCell {
         /// The file.
@@ -77,6 +80,8 @@ pub enum DataError {
         row: u64,
         /// Column name.
         column: String,
+        /// The cell (empty, or a missing-value sentinel).
+        value: String,
     },
     /// A numeric cell does not parse as a number.
     #[error("{path}, row {row}, column \"{column}\": \"{value}\" is not a number")]
@@ -142,7 +147,7 @@ pub enum DataError {
     },
     /// A label fraction outside (0, 1].
     #[error(
-        "label fraction {value} is outside (0, 1]: give e.g. 0.08 for 8 % of the target's training part"
+        "label fraction {value} is outside (0, 1]: give e.g. 0.08 for 8 % of the referenced rows of the target's training part (or --max-labels N, --labels all)"
     )]
     LabelFraction {
         /// The fraction asked for.

@@ -6,103 +6,175 @@
 use std::path::Path;
 
 use super::DataError;
-use super::schema::Schema;
+use super::schema::{Format, Schema};
 use super::series::{Categorical, Series, sampling};
 use super::strata::derive_strata;
-use super::time::{TimeForm, parse_time};
+use super::time::{TimeForm, parse_formatted, parse_time};
 use crate::regime::Regime;
 
-/// Reads `path` with `schema`.
-pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
-    let io = |source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let file = std::fs::File::open(path).map_err(io)?;
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .trim(csv::Trim::All)
-        .from_reader(std::io::BufReader::with_capacity(1 << 20, file));
-    let csv_err = |e: csv::Error| {
-        let row = e.position().map_or(0, |p| p.line());
-        let message = e.to_string();
-        match e.into_kind() {
-            csv::ErrorKind::Io(source) => io(source),
-            _ => DataError::Csv {
-                path: path.to_path_buf(),
-                row,
-                message,
-            },
-        }
-    };
-    let header = reader.headers().map_err(csv_err)?.clone();
-    if header.is_empty() || header.iter().all(str::is_empty) {
-        return Err(DataError::Empty {
-            path: path.to_path_buf(),
-        });
-    }
-    let column = |role: &str, name: &str| -> Result<usize, DataError> {
-        header
-            .iter()
-            .position(|h| h == name)
-            .ok_or_else(|| DataError::MissingColumn {
-                path: path.to_path_buf(),
-                column: name.to_string(),
-                role: role.to_string(),
-                present: header.iter().collect::<Vec<_>>().join(", "),
-            })
-    };
-    // Every role is resolved before any row is read, so a schema mismatch is reported first.
-    for (role, name) in schema.roles() {
-        column(&role, name)?;
-    }
-    let c = &schema.columns;
-    let time_col = column("time", &c.time)?;
-    let channel_names = schema.input_channels();
-    let input_cols: Vec<usize> = channel_names
-        .iter()
-        .map(|n| column("input", n))
-        .collect::<Result<_, _>>()?;
-    let reference_col = column("reference", &c.reference)?;
-    let regime_col = c
-        .regime
-        .as_deref()
-        .map(|n| column("regime", n))
-        .transpose()?;
-    let device_col = c
-        .device
-        .as_deref()
-        .map(|n| column("device", n))
-        .transpose()?;
+/// One data row as read: a missing input cell leaves `inputs` empty (the row is then a gap).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    /// 1-based line number of the file (header = 1).
+    pub line: u64,
+    /// The time cell(s) as written (joined with a space).
+    pub time_text: String,
+    /// Time, seconds.
+    pub time_s: f64,
+    /// Input channels in schema order; None when one of them is missing.
+    pub inputs: Option<Vec<f32>>,
+    /// Reference value; None when the cell is empty or missing.
+    pub reference: Option<f32>,
+    /// Regime cell, when the schema names a regime column.
+    pub regime: Option<String>,
+    /// Device cell, when the schema names a device column.
+    pub device: Option<String>,
+}
 
-    let mut time_s = Vec::new();
-    let mut inputs: Vec<Vec<f32>> = vec![Vec::new(); input_cols.len()];
-    let mut reference = Vec::new();
-    let mut regimes = CategoricalBuilder::default();
-    let mut devices = CategoricalBuilder::default();
-    let mut form: Option<TimeForm> = None;
-    let mut record = csv::StringRecord::new();
-    while reader.read_record(&mut record).map_err(csv_err)? {
-        let row = record.position().map_or(0, |p| p.line());
-        let cell = |col: usize| record.get(col).unwrap_or("");
-        let name_of = |col: usize| header.get(col).unwrap_or("").to_string();
-        let required = |col: usize| -> Result<&str, DataError> {
-            let v = cell(col);
-            if v.is_empty() {
-                Err(DataError::EmptyCell {
-                    path: path.to_path_buf(),
-                    row,
-                    column: name_of(col),
-                })
-            } else {
-                Ok(v)
-            }
+/// A CSV file read row by row through a schema, in bounded memory (used whole by
+/// [`read_series`], streamed by `predict`).
+pub struct CsvRows {
+    path: std::path::PathBuf,
+    reader: csv::Reader<std::io::BufReader<std::fs::File>>,
+    header: csv::StringRecord,
+    format: Format,
+    time_cols: Vec<usize>,
+    time_format: Option<String>,
+    input_cols: Vec<usize>,
+    reference_col: usize,
+    regime_col: Option<usize>,
+    device_col: Option<usize>,
+    form: Option<TimeForm>,
+    previous: Option<f64>,
+    record: csv::StringRecord,
+}
+
+/// What a header that holds one field with another separator in it says about the file.
+fn separator_hint(header: &csv::StringRecord, format: &Format) -> String {
+    let first = header.get(0).unwrap_or("");
+    if header.len() > 1 {
+        return String::new();
+    }
+    [(";", ";"), ("\t", "\\t"), (",", ","), ("|", "|")]
+        .into_iter()
+        .find(|(sep, _)| *sep != format.delimiter && first.contains(sep))
+        .map_or(String::new(), |(_, shown)| {
+            format!(
+                " (the header looks \"{shown}\"-separated: set [format] delimiter = \"{shown}\" in the schema)"
+            )
+        })
+}
+
+impl CsvRows {
+    /// Opens `path` and resolves every column the schema names (a mismatch is reported
+    /// before any row is read).
+    pub fn open(path: &Path, schema: &Schema) -> Result<CsvRows, DataError> {
+        let io = |source| DataError::Io {
+            path: path.to_path_buf(),
+            source,
         };
-        let number = |col: usize| -> Result<f32, DataError> {
-            let v = required(col)?;
-            let x: f64 = v.parse().map_err(|_| DataError::NotNumeric {
+        let file = std::fs::File::open(path).map_err(io)?;
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .delimiter(schema.format.delimiter_byte())
+            .trim(csv::Trim::All)
+            .from_reader(std::io::BufReader::with_capacity(1 << 20, file));
+        let header = reader.headers().map_err(|e| csv_error(path, e))?.clone();
+        if header.is_empty() || header.iter().all(str::is_empty) {
+            return Err(DataError::Empty {
                 path: path.to_path_buf(),
-                row,
+            });
+        }
+        let column = |role: &str, name: &str| -> Result<usize, DataError> {
+            header
+                .iter()
+                .position(|h| h == name)
+                .ok_or_else(|| DataError::MissingColumn {
+                    path: path.to_path_buf(),
+                    column: name.to_string(),
+                    role: role.to_string(),
+                    present: header.iter().collect::<Vec<_>>().join(", "),
+                    hint: separator_hint(&header, &schema.format),
+                })
+        };
+        for (role, name) in schema.roles() {
+            column(&role, name)?;
+        }
+        let c = &schema.columns;
+        let optional = |role: &str, name: &Option<String>| {
+            name.as_deref().map(|n| column(role, n)).transpose()
+        };
+        Ok(CsvRows {
+            path: path.to_path_buf(),
+            time_cols: c
+                .time
+                .names()
+                .iter()
+                .map(|n| column("time", n))
+                .collect::<Result<_, _>>()?,
+            time_format: c.time_format.clone(),
+            input_cols: schema
+                .input_channels()
+                .iter()
+                .map(|n| column("input", n))
+                .collect::<Result<_, _>>()?,
+            reference_col: column("reference", &c.reference)?,
+            regime_col: optional("regime", &c.regime)?,
+            device_col: optional("device", &c.device)?,
+            format: schema.format.clone(),
+            form: None,
+            previous: None,
+            header,
+            reader,
+            record: csv::StringRecord::new(),
+        })
+    }
+
+    /// The file's header.
+    pub fn header(&self) -> &csv::StringRecord {
+        &self.header
+    }
+
+    /// True when the time column holds datetimes (not plain seconds).
+    pub fn time_is_datetime(&self) -> bool {
+        self.time_format.is_some() || self.form == Some(TimeForm::Iso8601)
+    }
+
+    /// The next row, or None at the end of the file.
+    pub fn next_row(&mut self) -> Result<Option<Row>, DataError> {
+        if !self
+            .reader
+            .read_record(&mut self.record)
+            .map_err(|e| csv_error(&self.path, e))?
+        {
+            return Ok(None);
+        }
+        let record = &self.record;
+        let line = record.position().map_or(0, |p| p.line());
+        let path = &self.path;
+        let cell = |col: usize| record.get(col).unwrap_or("");
+        let name_of = |col: usize| self.header.get(col).unwrap_or("").to_string();
+        let present = |col: usize| -> Option<&str> {
+            let v = cell(col);
+            (!v.is_empty() && !self.format.is_missing(v)).then_some(v)
+        };
+        let required = |col: usize| -> Result<&str, DataError> {
+            present(col).ok_or_else(|| DataError::EmptyCell {
+                path: path.to_path_buf(),
+                row: line,
+                column: name_of(col),
+                value: cell(col).to_string(),
+            })
+        };
+        let number = |col: usize, v: &str| -> Result<f32, DataError> {
+            let text = if self.format.decimal == "," {
+                std::borrow::Cow::Owned(v.replace(',', "."))
+            } else {
+                std::borrow::Cow::Borrowed(v)
+            };
+            let x: f64 = text.parse().map_err(|_| DataError::NotNumeric {
+                path: path.to_path_buf(),
+                row: line,
                 column: name_of(col),
                 value: v.to_string(),
             })?;
@@ -112,49 +184,138 @@ pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
             } else {
                 Err(DataError::NotFinite {
                     path: path.to_path_buf(),
-                    row,
+                    row: line,
                     column: name_of(col),
                     value: v.to_string(),
                 })
             }
         };
 
-        let tcell = required(time_col)?;
-        let (t, f) = parse_time(tcell, form).ok_or_else(|| DataError::BadTime {
+        let parts: Vec<&str> = self
+            .time_cols
+            .iter()
+            .map(|&c| required(c))
+            .collect::<Result<_, _>>()?;
+        let time_text = parts.join(" ");
+        let time_name = self
+            .time_cols
+            .iter()
+            .map(|&c| name_of(c))
+            .collect::<Vec<_>>()
+            .join(" + ");
+        let parsed = match &self.time_format {
+            Some(f) => parse_formatted(&time_text, f).map(|t| (t, TimeForm::Iso8601)),
+            None => parse_time(&time_text, self.form),
+        };
+        let (time_s, form) = parsed.ok_or_else(|| DataError::BadTime {
             path: path.to_path_buf(),
-            row,
-            column: name_of(time_col),
-            value: tcell.to_string(),
-            expected: form.map_or("seconds or an ISO 8601 date / datetime".to_string(), |f| {
-                f.expected().to_string()
-            }),
+            row: line,
+            column: time_name.clone(),
+            value: time_text.clone(),
+            expected: match (&self.time_format, self.form) {
+                (Some(f), _) => format!("the schema's time_format \"{f}\""),
+                (None, Some(form)) => form.expected().to_string(),
+                (None, None) => {
+                    "seconds or an ISO 8601 date / datetime (or set time_format in the schema)"
+                        .to_string()
+                }
+            },
         })?;
-        form = Some(f);
-        if let Some(&prev) = time_s.last()
-            && t <= prev
+        if let Some(prev) = self.previous
+            && time_s <= prev
         {
             return Err(DataError::TimeNotIncreasing {
                 path: path.to_path_buf(),
-                row,
-                column: name_of(time_col),
+                row: line,
+                column: time_name,
                 previous: prev,
-                value: t,
+                value: time_s,
             });
         }
-        time_s.push(t);
-        for (values, &col) in inputs.iter_mut().zip(&input_cols) {
-            values.push(number(col)?);
+        let mut inputs = Some(Vec::with_capacity(self.input_cols.len()));
+        for &col in &self.input_cols {
+            match present(col) {
+                Some(v) => {
+                    let x = number(col, v)?;
+                    if let Some(values) = inputs.as_mut() {
+                        values.push(x);
+                    }
+                }
+                None if self.format.is_missing(cell(col)) => inputs = None,
+                None => {
+                    required(col)?;
+                }
+            }
         }
-        reference.push(if cell(reference_col).is_empty() {
-            None
-        } else {
-            Some(number(reference_col)?)
-        });
-        if let Some(col) = regime_col {
-            regimes.push(required(col)?);
+        let reference = present(self.reference_col)
+            .map(|v| number(self.reference_col, v))
+            .transpose()?;
+        let regime = self
+            .regime_col
+            .map(required)
+            .transpose()?
+            .map(str::to_string);
+        let device = self
+            .device_col
+            .map(required)
+            .transpose()?
+            .map(str::to_string);
+        self.form = Some(form);
+        self.previous = Some(time_s);
+        Ok(Some(Row {
+            line,
+            time_text,
+            time_s,
+            inputs,
+            reference,
+            regime,
+            device,
+        }))
+    }
+}
+
+fn csv_error(path: &Path, e: csv::Error) -> DataError {
+    let row = e.position().map_or(0, |p| p.line());
+    let message = e.to_string();
+    match e.into_kind() {
+        csv::ErrorKind::Io(source) => DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+        _ => DataError::Csv {
+            path: path.to_path_buf(),
+            row,
+            message,
+        },
+    }
+}
+
+/// Reads `path` with `schema`. Rows with a missing input cell are left out (the time step
+/// over them is a gap) and counted in [`Series::rows_without_inputs`].
+pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
+    let mut rows = CsvRows::open(path, schema)?;
+    let channel_names = schema.input_channels();
+    let mut time_s = Vec::new();
+    let mut inputs: Vec<Vec<f32>> = vec![Vec::new(); channel_names.len()];
+    let mut reference = Vec::new();
+    let mut regimes = CategoricalBuilder::default();
+    let mut devices = CategoricalBuilder::default();
+    let mut rows_without_inputs = 0;
+    while let Some(row) = rows.next_row()? {
+        let Some(values) = row.inputs else {
+            rows_without_inputs += 1;
+            continue;
+        };
+        time_s.push(row.time_s);
+        for (column, v) in inputs.iter_mut().zip(values) {
+            column.push(v);
         }
-        if let Some(col) = device_col {
-            devices.push(required(col)?);
+        reference.push(row.reference);
+        if let Some(r) = &row.regime {
+            regimes.push(r);
+        }
+        if let Some(d) = &row.device {
+            devices.push(d);
         }
     }
     if time_s.is_empty() {
@@ -163,7 +324,7 @@ pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
         });
     }
     let (dt_s, segments) = sampling(&time_s);
-    let (strata, strata_derived) = match regime_col {
+    let (strata, strata_derived) = match schema.columns.regime {
         Some(_) => (regimes.finish_regimes_first(), false),
         None => (derive_strata(&inputs[0], &inputs[1], dt_s), true),
     };
@@ -176,8 +337,9 @@ pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
         reference,
         strata,
         strata_derived,
-        device: device_col.map(|_| devices.finish()),
+        device: schema.columns.device.as_ref().map(|_| devices.finish()),
         segments,
+        rows_without_inputs,
     })
 }
 

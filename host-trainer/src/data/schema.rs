@@ -5,15 +5,24 @@
 //! ```toml
 //! [columns]
 //! time = "timestamp"            # seconds, or ISO 8601 date / datetime
+//! # time = ["Date", "Time"]     # or a date and a clock column, joined with a space
+//! # time_format = "%d/%m/%Y %H:%M:%S"   # strftime, for times that are neither
 //! principal = "raw_voltage"     # the sensor reading being calibrated
 //! temperature = "body_temp"
 //! auxiliary = ["load", "humidity"]
 //! reference = "ref_value"       # empty cell = unlabeled
 //! # regime = "mode"             # optional
 //! # device = "unit"             # optional
+//!
+//! [format]                      # optional; these are the defaults
+//! delimiter = ","               # or ";", "\t", "|"
+//! decimal = "."                 # or ","
+//! missing = []                  # e.g. ["-200", ""]: cells that mean "no value"
 //! ```
 //!
 //! The model's input channels are, in order: principal, temperature, then the auxiliaries.
+//! A missing input cell removes its row (a gap in time, as if the logger had stopped); a
+//! missing reference cell makes an unlabelled row.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -26,14 +35,113 @@ use super::DataError;
 pub struct Schema {
     /// Column roles.
     pub columns: Columns,
+    /// How cells are written.
+    #[serde(default, skip_serializing_if = "Format::is_default")]
+    pub format: Format,
+}
+
+/// The time column(s): one, or a date and a clock column joined with a space.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum TimeColumns {
+    /// One column.
+    One(String),
+    /// Several columns (a date and a clock), joined with a space before parsing.
+    Joined(Vec<String>),
+}
+
+impl TimeColumns {
+    /// The column names, in joining order.
+    pub fn names(&self) -> Vec<&str> {
+        match self {
+            TimeColumns::One(n) => vec![n.as_str()],
+            TimeColumns::Joined(v) => v.iter().map(String::as_str).collect(),
+        }
+    }
+}
+
+/// CSV conventions: separator, decimal mark, sentinels for "no value".
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Format {
+    /// Field separator: `,`, `;`, `\t` or `|`.
+    #[serde(default = "Format::comma")]
+    pub delimiter: String,
+    /// Decimal mark: `.` or `,`.
+    #[serde(default = "Format::dot")]
+    pub decimal: String,
+    /// Cells that mean "no value" (compared after trimming), e.g. `-200` or an empty cell.
+    #[serde(default)]
+    pub missing: Vec<String>,
+}
+
+impl Default for Format {
+    fn default() -> Self {
+        Format {
+            delimiter: Format::comma(),
+            decimal: Format::dot(),
+            missing: Vec::new(),
+        }
+    }
+}
+
+impl Format {
+    fn comma() -> String {
+        ",".into()
+    }
+
+    fn dot() -> String {
+        ".".into()
+    }
+
+    fn is_default(&self) -> bool {
+        *self == Format::default()
+    }
+
+    /// The separator as the CSV reader's byte.
+    pub fn delimiter_byte(&self) -> u8 {
+        self.delimiter.as_bytes().first().copied().unwrap_or(b',')
+    }
+
+    /// True when `cell` (trimmed) is one of the `missing` sentinels.
+    pub fn is_missing(&self, cell: &str) -> bool {
+        self.missing.iter().any(|m| m.trim() == cell)
+    }
+
+    fn check(&self) -> Result<(), String> {
+        if ![",", ";", "\t", "|"].contains(&self.delimiter.as_str()) {
+            return Err(format!(
+                "[format] delimiter {:?} is not one of \",\", \";\", \"\\t\", \"|\"",
+                self.delimiter
+            ));
+        }
+        if ![".", ","].contains(&self.decimal.as_str()) {
+            return Err(format!(
+                "[format] decimal {:?} is not \".\" or \",\"",
+                self.decimal
+            ));
+        }
+        if self.decimal == self.delimiter {
+            return Err(format!(
+                "[format] decimal and delimiter are both {:?}: a file with decimal commas is separated by \";\" or a tab",
+                self.decimal
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Column name for each role.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Columns {
-    /// Time: seconds, or ISO 8601 date / datetime.
-    pub time: String,
+    /// Time: seconds, or ISO 8601 date / datetime (or `time_format`); one column or several
+    /// joined with a space.
+    pub time: TimeColumns,
+    /// strftime format of the (joined) time cell, e.g. `%d/%m/%Y %H:%M:%S`; default: seconds
+    /// or ISO 8601.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_format: Option<String>,
     /// The sensor reading being calibrated.
     pub principal: String,
     /// Sensor body temperature.
@@ -56,7 +164,8 @@ impl Schema {
     pub fn simulator() -> Schema {
         Schema {
             columns: Columns {
-                time: "time_s".into(),
+                time: TimeColumns::One("time_s".into()),
+                time_format: None,
                 principal: "raw".into(),
                 temperature: "temp_body".into(),
                 auxiliary: vec![
@@ -69,6 +178,7 @@ impl Schema {
                 regime: Some("regime".into()),
                 device: None,
             },
+            format: Format::default(),
         }
     }
 
@@ -87,6 +197,21 @@ impl Schema {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
+        let refuse = |message: String| DataError::Schema {
+            path: path.to_path_buf(),
+            message,
+        };
+        schema.format.check().map_err(refuse)?;
+        if schema.columns.time.names().is_empty() {
+            return Err(refuse("time = [] names no column".into()));
+        }
+        if let Some(f) = &schema.columns.time_format
+            && (f.is_empty() || !f.contains('%'))
+        {
+            return Err(refuse(format!(
+                "time_format {f:?} has no strftime field (e.g. \"%d/%m/%Y %H:%M:%S\")"
+            )));
+        }
         let mut seen = std::collections::BTreeSet::new();
         for (role, name) in schema.roles() {
             if name.is_empty() {
@@ -108,11 +233,19 @@ impl Schema {
     /// Every (role, column) pair the schema names.
     pub fn roles(&self) -> Vec<(String, &str)> {
         let c = &self.columns;
-        let mut out = vec![
-            ("time".to_string(), c.time.as_str()),
+        let times = c.time.names();
+        let mut out: Vec<(String, &str)> = match times.len() {
+            1 => vec![("time".to_string(), times[0])],
+            _ => times
+                .iter()
+                .enumerate()
+                .map(|(i, n)| (format!("time[{i}]"), *n))
+                .collect(),
+        };
+        out.extend([
             ("principal".to_string(), c.principal.as_str()),
             ("temperature".to_string(), c.temperature.as_str()),
-        ];
+        ]);
         for (i, a) in c.auxiliary.iter().enumerate() {
             out.push((format!("auxiliary[{i}]"), a.as_str()));
         }
@@ -156,6 +289,37 @@ reference = "ref_value"
             ["raw_voltage", "body_temp", "load", "humidity"]
         );
         assert_eq!(s.columns.regime, None);
+        assert_eq!(s.format, Format::default());
+    }
+
+    #[test]
+    fn real_file_conventions_parse_and_bad_ones_are_refused() {
+        let real = EXAMPLE.replace(
+            "time = \"timestamp\"",
+            "time = [\"Date\", \"Time\"]\ntime_format = \"%d/%m/%Y %H:%M:%S\"",
+        ) + "[format]\ndelimiter = \";\"\ndecimal = \",\"\nmissing = [\"-200\", \"\"]\n";
+        let s = Schema::from_toml_str(&real, Path::new("s.toml")).unwrap();
+        assert_eq!(s.columns.time.names(), ["Date", "Time"]);
+        assert_eq!(s.format.delimiter_byte(), b';');
+        assert!(
+            s.format.is_missing("-200") && s.format.is_missing("") && !s.format.is_missing("0")
+        );
+        assert_eq!(s.roles()[1], ("time[1]".to_string(), "Time"));
+        for (format, says) in [
+            ("decimal = \",\"", "both"),
+            ("delimiter = \":\"", "delimiter"),
+            ("decimal = \";\"", "decimal"),
+        ] {
+            let text = format!("{EXAMPLE}[format]\n{format}\n");
+            let err = Schema::from_toml_str(&text, Path::new("s.toml")).unwrap_err();
+            assert!(err.to_string().contains(says), "{format}: {err}");
+        }
+        let no_field = EXAMPLE.replace(
+            "time = \"timestamp\"",
+            "time = \"t\"\ntime_format = \"dd/mm\"",
+        );
+        let err = Schema::from_toml_str(&no_field, Path::new("s.toml")).unwrap_err();
+        assert!(err.to_string().contains("strftime"), "{err}");
     }
 
     #[test]

@@ -47,6 +47,8 @@ pub struct Series {
     pub device: Option<Categorical>,
     /// Maximal runs of rows without a gap (a step over 1.5 `dt_s` starts a new segment).
     pub segments: Vec<Range<usize>>,
+    /// Rows of the file left out because an input cell was missing (each makes a gap).
+    pub rows_without_inputs: usize,
 }
 
 impl Series {

@@ -47,6 +47,22 @@ fn parse_iso(cell: &str) -> Option<f64> {
         .map(|dt| dt.and_utc().timestamp() as f64)
 }
 
+/// Parses a time cell written in the strftime `format` (a datetime with or without an offset,
+/// or a date alone); seconds since the Unix epoch, UTC when there is no offset.
+pub fn parse_formatted(cell: &str, format: &str) -> Option<f64> {
+    let cell = cell.trim();
+    if let Ok(dt) = DateTime::parse_from_str(cell, format) {
+        return Some(dt.timestamp_micros() as f64 / 1e6);
+    }
+    if let Ok(dt) = NaiveDateTime::parse_from_str(cell, format) {
+        return Some(dt.and_utc().timestamp_micros() as f64 / 1e6);
+    }
+    NaiveDate::parse_from_str(cell, format)
+        .ok()
+        .and_then(|d| d.and_hms_opt(0, 0, 0))
+        .map(|dt| dt.and_utc().timestamp() as f64)
+}
+
 /// Parses one time cell in the given form (or, for the first row, in whichever form fits).
 /// Returns the time in seconds and the form it was read in.
 pub fn parse_time(cell: &str, form: Option<TimeForm>) -> Option<(f64, TimeForm)> {
@@ -84,6 +100,21 @@ mod tests {
         assert_eq!(parse_time("2025-03-01T09:00:00+01:00", None).unwrap().0, t0);
         assert_eq!(parse_time("2025-03-01T08:00:00Z", None).unwrap().0, t0);
         assert_eq!(parse_time("2025-03-01T08:01", None).unwrap().0, t0 + 60.0);
+    }
+
+    #[test]
+    fn strftime_formats_with_unpadded_days() {
+        let f = "%d/%m/%Y %H:%M:%S";
+        let a = parse_formatted("10/03/2004 18:00:00", f).unwrap();
+        assert_eq!(
+            parse_formatted("1/4/2004 18:00:00", f).unwrap() - a,
+            22.0 * 86_400.0
+        );
+        assert_eq!(parse_formatted("10/03/2004 19.00.00", f), None);
+        assert_eq!(
+            parse_formatted("10/03/2004", "%d/%m/%Y").unwrap(),
+            a - 18.0 * 3600.0
+        );
     }
 
     #[test]

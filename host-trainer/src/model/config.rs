@@ -167,6 +167,85 @@ impl Preset {
     }
 }
 
+/// What `--preset auto` sizes the model by.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DataSize {
+    /// Sampling interval, seconds.
+    pub dt_s: f64,
+    /// Rows of the source's training part.
+    pub source_train_rows: usize,
+    /// Rows of the target's training part.
+    pub target_train_rows: usize,
+    /// Referenced rows of the source's training part (what phase 1 learns from).
+    pub source_referenced: usize,
+}
+
+/// Receptive fields a training part must hold at least, for a preset to be chosen.
+pub const MIN_WINDOWS: usize = 8;
+
+/// Referenced source training rows the `edge` preset (about 40k weights) needs to be chosen.
+pub const EDGE_MIN_REFERENCED: usize = 20_000;
+
+/// A duration in the unit that reads best.
+pub fn human_duration(seconds: f64) -> String {
+    match seconds {
+        s if s < 120.0 => format!("{s:.3} s").replace(".000 s", " s"),
+        s if s < 7200.0 => format!("{:.1} min", s / 60.0),
+        s if s < 172_800.0 => format!("{:.1} h", s / 3600.0),
+        s => format!("{:.1} days", s / 86_400.0),
+    }
+}
+
+impl Preset {
+    /// `--preset auto`: the largest preset whose receptive field fits [`MIN_WINDOWS`] times in
+    /// both training parts and whose capacity the referenced source rows can support (`edge`
+    /// needs [`EDGE_MIN_REFERENCED`]; `paper` is never chosen, it is the paper's size for the
+    /// study). Err: the record is too short for any model, with the numbers.
+    pub fn auto(size: &DataSize, channels: usize) -> Result<(Preset, String), String> {
+        let shortest = size.source_train_rows.min(size.target_train_rows);
+        let mut refused = Vec::new();
+        for preset in [Preset::Edge, Preset::Tiny] {
+            let window = preset.config(channels, size.dt_s).receptive_field();
+            let span = human_duration(window as f64 * size.dt_s);
+            if window * MIN_WINDOWS > shortest {
+                refused.push(format!(
+                    "{}: its {window}-sample window ({span}) needs {} training rows in source and target, the shorter has {shortest}",
+                    preset.name(),
+                    window * MIN_WINDOWS
+                ));
+                continue;
+            }
+            if preset == Preset::Edge && size.source_referenced < EDGE_MIN_REFERENCED {
+                refused.push(format!(
+                    "edge: needs {EDGE_MIN_REFERENCED} referenced source training rows, the source has {}",
+                    size.source_referenced
+                ));
+                continue;
+            }
+            let why = if refused.is_empty() {
+                String::new()
+            } else {
+                format!(" (not {})", refused.join("; "))
+            };
+            return Ok((
+                preset,
+                format!(
+                    "{}: window {window} samples = {span} at dt {}; {} source / {} target training rows, {} referenced source rows{why}",
+                    preset.name(),
+                    human_duration(size.dt_s),
+                    size.source_train_rows,
+                    size.target_train_rows,
+                    size.source_referenced
+                ),
+            ));
+        }
+        Err(format!(
+            "the record is too short for any model: {}; give a longer record (source and target)",
+            refused.join("; ")
+        ))
+    }
+}
+
 impl ModelConfig {
     /// This (LongNet) configuration with `backbone` in place of its attention blocks; widths,
     /// kernels and head stay the same.
@@ -217,6 +296,41 @@ mod tests {
         assert_eq!(Preset::Edge.config(6, 2.0).receptive_field(), 239);
         assert_eq!(Preset::Tiny.config(6, 2.0).receptive_field(), 63);
         assert_eq!(Preset::Paper.config(6, 2.0).dilation_period(), 16);
+    }
+
+    #[test]
+    fn auto_sizes_the_model_to_the_record() {
+        let sim = DataSize {
+            dt_s: 2.0,
+            source_train_rows: 77_760,
+            target_train_rows: 25_920,
+            source_referenced: 77_760,
+        };
+        assert_eq!(Preset::auto(&sim, 6).unwrap().0, Preset::Edge);
+        // An hourly co-location record: a few thousand rows, a thousand references.
+        let hourly = DataSize {
+            dt_s: 3600.0,
+            source_train_rows: 1_150,
+            target_train_rows: 3_000,
+            source_referenced: 950,
+        };
+        let (p, why) = Preset::auto(&hourly, 5).unwrap();
+        assert_eq!(p, Preset::Tiny);
+        assert!(
+            why.contains("63 samples = 2.6 days") && why.contains("not edge"),
+            "{why}"
+        );
+        let short = DataSize {
+            source_train_rows: 400,
+            ..hourly
+        };
+        let err = Preset::auto(&short, 5).unwrap_err();
+        assert!(
+            err.contains("too short") && err.contains("504") && err.contains("400"),
+            "{err}"
+        );
+        assert_eq!(human_duration(0.1), "0.100 s");
+        assert_eq!(human_duration(10.0), "10 s");
     }
 
     #[test]

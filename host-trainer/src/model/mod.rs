@@ -21,7 +21,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use attention::DilatedAttentionBlock;
 use cnn::MultiScaleCnn;
-pub use config::{Backbone, BlockConfig, BranchConfig, ModelConfig, Preset};
+pub use config::{Backbone, BlockConfig, BranchConfig, DataSize, ModelConfig, Preset};
 use fusion::GatedFusion;
 use head::{CalibrationHead, DeviceCorrection};
 

@@ -18,11 +18,12 @@ use serde::{Deserialize, Serialize};
 use super::TrainData;
 use super::batch::Prepared;
 use super::predict::Predictions;
+use crate::classical::{line_fit, ridge};
 
 /// Readings (the current one included) the PDS map combines.
 pub const PDS_WINDOW: usize = 8;
 
-/// Ridge weight of the PDS fit, per labelled row.
+/// Ridge weight of the PDS fit, per labelled row (standardised readings).
 const PDS_RIDGE: f64 = 1e-3;
 
 /// A fitted correction, stored in the run's `info.json`.
@@ -43,17 +44,6 @@ pub enum Correction {
         /// Bias.
         bias: f64,
     },
-}
-
-/// Least-squares line `y = a + b x` as `(a, b)` ([`crate::summary::ols`]); `b = 1` and the
-/// offset of the means when `x` has no spread.
-pub fn line_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
-    let (slope, intercept) = crate::summary::ols(x, y);
-    if slope.is_finite() {
-        return (intercept, slope);
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    (mean(y) - mean(x), 1.0)
 }
 
 /// Fits bias/slope from the source model's predictions `pred` of the target rows
@@ -106,59 +96,16 @@ pub fn fit_pds(data: &TrainData<'_>) -> Correction {
         .clone()
         .filter(|&r| data.train_labels[r] && t.has_ref[r])
         .collect();
-    // Normal equations of [window, 1] against the standard reading, ridge on the weights.
-    const N: usize = PDS_WINDOW + 1;
-    let mut a = [[0.0f64; N]; N];
-    let mut b = [0.0f64; N];
-    for &r in &rows {
-        let w = window(t, r, segment_start(t, r));
-        let mut x = [1.0f64; N];
-        x[..PDS_WINDOW].copy_from_slice(&w);
-        let y = o + g * f64::from(t.target[r]);
-        for i in 0..N {
-            b[i] += x[i] * y;
-            for j in 0..N {
-                a[i][j] += x[i] * x[j];
-            }
-        }
-    }
-    for (i, row) in a.iter_mut().enumerate().take(PDS_WINDOW) {
-        row[i] += PDS_RIDGE * rows.len().max(1) as f64;
-    }
-    let solution = solve(a, b).unwrap_or_else(|| {
-        let mut identity = [0.0; N];
-        identity[0] = 1.0;
-        identity
-    });
-    Correction::Pds {
-        weights: solution[..PDS_WINDOW].to_vec(),
-        bias: solution[PDS_WINDOW],
-    }
-}
-
-/// Gaussian elimination with partial pivoting; None for a singular system.
-fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; N]> {
-    for col in 0..N {
-        let pivot = (col..N).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[pivot][col].abs() < 1e-12 {
-            return None;
-        }
-        a.swap(col, pivot);
-        b.swap(col, pivot);
-        for row in col + 1..N {
-            let f = a[row][col] / a[col][col];
-            for k in col..N {
-                a[row][k] -= f * a[col][k];
-            }
-            b[row] -= f * b[col];
-        }
-    }
-    let mut x = [0.0; N];
-    for row in (0..N).rev() {
-        let s: f64 = (row + 1..N).map(|k| a[row][k] * x[k]).sum();
-        x[row] = (b[row] - s) / a[row][row];
-    }
-    Some(x)
+    let windows: Vec<Vec<f64>> = rows
+        .iter()
+        .map(|&r| window(t, r, segment_start(t, r)).to_vec())
+        .collect();
+    let standard: Vec<f64> = rows
+        .iter()
+        .map(|&r| o + g * f64::from(t.target[r]))
+        .collect();
+    let (bias, weights) = ridge(&windows, &standard, PDS_RIDGE);
+    Correction::Pds { weights, bias }
 }
 
 impl Correction {
@@ -264,17 +211,5 @@ mod tests {
         assert!(p.y.iter().zip(&r).all(|(a, b)| (a - b).abs() < 1e-4));
         assert!(p.sensitivity.iter().all(|s| (s - 1.0).abs() < 1e-4));
         assert!(c.inputs(&t).is_none());
-    }
-
-    #[test]
-    fn the_line_fit_recovers_a_line_and_the_solver_a_system() {
-        let x: Vec<f64> = (0..50).map(|i| i as f64 * 0.1).collect();
-        let y: Vec<f64> = x.iter().map(|v| 0.3 + 1.7 * v).collect();
-        let (a, b) = line_fit(&x, &y);
-        assert!((a - 0.3).abs() < 1e-9 && (b - 1.7).abs() < 1e-9);
-        assert_eq!(line_fit(&[2.0, 2.0], &[1.0, 3.0]), (0.0, 1.0));
-        let s = solve([[2.0, 1.0], [1.0, 3.0]], [5.0, 10.0]).unwrap();
-        assert!((s[0] - 1.0).abs() < 1e-12 && (s[1] - 3.0).abs() < 1e-12);
-        assert!(solve([[1.0, 2.0], [2.0, 4.0]], [1.0, 2.0]).is_none());
     }
 }

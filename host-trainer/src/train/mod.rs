@@ -50,8 +50,9 @@ pub struct TrainSettings {
     pub method: Method,
     /// Seed of initialisation, label masks and chunk sampling.
     pub seed: u64,
-    /// Share of the target's training (and validation) rows that keep their label.
-    pub label_fraction: f64,
+    /// How many referenced target training rows keep their label (validation uses every
+    /// referenced validation row).
+    pub labels: crate::data::LabelBudget,
     /// How labels are spread over the regimes.
     pub label_policy: LabelPolicy,
     /// Compute backend.
@@ -80,6 +81,10 @@ pub struct TrainSettings {
     pub mmd_samples: usize,
 }
 
+/// Steps of the `tiny` preset when `--preset auto` chooses it for a record: the preset's own
+/// budget (60, 30, 20) is sized for tests that train in seconds.
+pub const AUTO_TINY_STEPS: [usize; 3] = [300, 150, 60];
+
 impl TrainSettings {
     /// Defaults for a preset.
     pub fn for_preset(preset: Preset, method: Method) -> TrainSettings {
@@ -92,7 +97,7 @@ impl TrainSettings {
             preset,
             method,
             seed: 0,
-            label_fraction: 0.08,
+            labels: crate::data::LabelBudget::Fraction(0.08),
             label_policy: LabelPolicy::RandomStratified,
             backend: crate::backend::DEFAULT_BACKEND,
             batch,

@@ -11,6 +11,10 @@ use crate::model::Backbone;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
+    /// The product's default: trains the PI-LongNet-CNN transfer, fits the classical
+    /// corrections on the same labels and ships whichever scores best on the target's
+    /// validation rows (see `select`).
+    Auto,
     /// All three phases with physics and alignment losses (the product).
     PiLongnetCnn,
     /// CNN trained on the source only, applied to the target with the source's correction.
@@ -110,7 +114,8 @@ const fn fine_tune(backbone: Backbone, source: bool) -> Recipe {
 }
 
 impl Method {
-    /// Every method, the product first.
+    /// Every method the bench trains, the product's network first (`auto` is the product's
+    /// choice among these and the classical corrections, not a training procedure of its own).
     pub const ALL: [Method; 12] = [
         Method::PiLongnetCnn,
         Method::SourceOnly,
@@ -129,6 +134,7 @@ impl Method {
     /// Command-line name.
     pub fn name(self) -> &'static str {
         match self {
+            Method::Auto => "auto",
             Method::PiLongnetCnn => "pi-longnet-cnn",
             Method::SourceOnly => "source-only",
             Method::TargetOnly => "target-only",
@@ -163,7 +169,7 @@ impl Method {
             ..PI
         };
         match self {
-            Method::PiLongnetCnn => PI,
+            Method::Auto | Method::PiLongnetCnn => PI,
             Method::SourceOnly => SOURCE_CNN,
             Method::TargetOnly => Recipe {
                 pretrain: false,

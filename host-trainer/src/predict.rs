@@ -1,0 +1,371 @@
+//! `predict`: a finished run applied to a new CSV, streamed in bounded memory.
+//!
+//! The file is read row by row ([`CsvRows`]) in blocks; each block carries the end of the
+//! previous one as context (at least a receptive field, aligned to the model's dilation
+//! period so that the attention pattern is the one a whole-file pass would use), so a value
+//! does not depend on where a block starts. Every input row gets exactly one output row:
+//!
+//! `<time column(s) as given>, time, value, lower, upper, confidence, alarms`
+//!
+//! - `value` what the run ships (see `select`), `lower`/`upper` its split-conformal interval;
+//! - `confidence`: `ok`; `warming_up` (less history since the file start or a gap than the
+//!   model's window: a value, computed from the history there is); `missing_input` (no value);
+//! - `alarms` (`|`-separated): `gap` (first row after a gap), `out_of_range` (an input more
+//!   than [`OUT_OF_RANGE_Z`] standard deviations of the source's training part from its mean).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::data::{Categorical, CsvRows, Row, Schema, Series};
+use crate::pipeline::{Loaded, PipelineError, shipped_values};
+use crate::run::RunError;
+use crate::train::batch::Prepared;
+
+/// Inputs further than this many source standard deviations from the source mean raise
+/// `out_of_range`.
+pub const OUT_OF_RANGE_Z: f32 = 6.0;
+
+/// Rows per block by default.
+pub const BLOCK_ROWS: usize = 65_536;
+
+/// How to predict.
+#[derive(Clone, Debug)]
+pub struct PredictOptions {
+    /// Nominal coverage of the interval, in (0, 1).
+    pub coverage: f64,
+    /// Rows read per block (memory is proportional to it).
+    pub block_rows: usize,
+}
+
+impl Default for PredictOptions {
+    fn default() -> Self {
+        PredictOptions {
+            coverage: 0.9,
+            block_rows: BLOCK_ROWS,
+        }
+    }
+}
+
+/// What `predict` wrote.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PredictSummary {
+    /// Output rows (= input rows).
+    pub rows: usize,
+    /// Rows with a value.
+    pub valued: usize,
+    /// Rows flagged `warming_up`.
+    pub warming_up: usize,
+    /// Rows with any alarm.
+    pub alarmed: usize,
+}
+
+/// Errors of `predict` beyond those of the data and the run.
+#[derive(Debug, thiserror::Error)]
+pub enum PredictError {
+    /// Data or run problem.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    /// Coverage outside (0, 1).
+    #[error("--coverage {0} is outside (0, 1): give e.g. 0.9 for a 90 % interval")]
+    Coverage(f64),
+    /// The new file does not have the run's input channels.
+    #[error("{path} has input channels [{found}] but the run was trained on [{expected}]")]
+    Channels {
+        /// The file.
+        path: PathBuf,
+        /// Its channels.
+        found: String,
+        /// The run's.
+        expected: String,
+    },
+    /// The output could not be written.
+    #[error("{path}: {source}")]
+    Write {
+        /// The output file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+}
+
+/// One block's rows: the carried context first, then the new rows with their values.
+struct Block {
+    rows: Vec<Row>,
+    /// Rows of `rows` that are carried context (already written).
+    carried: usize,
+}
+
+/// Gap-free segments of `time_s` at the run's sampling interval.
+fn segments_at(time_s: &[f64], dt_s: f64) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..time_s.len() {
+        if time_s[i] - time_s[i - 1] > 1.5 * dt_s {
+            out.push(start..i);
+            start = i;
+        }
+    }
+    if !time_s.is_empty() {
+        out.push(start..time_s.len());
+    }
+    out
+}
+
+/// Formats a time for the `time` column: ISO 8601 UTC for datetimes, else seconds.
+fn time_cell(t: f64, datetime: bool) -> String {
+    if !datetime {
+        return format!("{t}");
+    }
+    let micros = (t * 1e6).round() as i64;
+    chrono::DateTime::from_timestamp_micros(micros).map_or(format!("{t}"), |d| {
+        d.to_rfc3339_opts(chrono::SecondsFormat::AutoSi, true)
+    })
+}
+
+/// Applies the loaded run to `csv` (read with `schema`) and writes `out` atomically.
+pub fn predict_file(
+    run: &Loaded,
+    csv: &Path,
+    schema: &Schema,
+    out: &Path,
+    options: &PredictOptions,
+    progress: &dyn Fn(usize),
+) -> Result<PredictSummary, PredictError> {
+    if !(options.coverage > 0.0 && options.coverage < 1.0) {
+        return Err(PredictError::Coverage(options.coverage));
+    }
+    let channels = schema.input_channels();
+    if channels.len() != run.norm.channels.len() {
+        return Err(PredictError::Channels {
+            path: csv.to_path_buf(),
+            found: channels.join(", "),
+            expected: run.norm.channels.join(", "),
+        });
+    }
+    let mut rows = CsvRows::open(csv, schema).map_err(PipelineError::from)?;
+    let time_header: String = schema.columns.time.names().join(" ");
+    let per_stratum = schema.columns.regime.is_some();
+    let mut summary = PredictSummary::default();
+    let mut failure: Option<PredictError> = None;
+    let written = crate::atomic_file::write_atomic(out, |w| {
+        let mut header = csv::Writer::from_writer(Vec::new());
+        header
+            .write_record([
+                time_header.as_str(),
+                "time",
+                "value",
+                "lower",
+                "upper",
+                "confidence",
+                "alarms",
+            ])
+            .map_err(std::io::Error::other)?;
+        w.write_all(&header.into_inner().map_err(std::io::Error::other)?)?;
+        let mut block = Block {
+            rows: Vec::new(),
+            carried: 0,
+        };
+        loop {
+            let next = match rows.next_row() {
+                Ok(r) => r,
+                Err(e) => {
+                    failure = Some(PipelineError::from(e).into());
+                    return Err(std::io::Error::other("stopped"));
+                }
+            };
+            let end = next.is_none();
+            if let Some(r) = next {
+                block.rows.push(r);
+            }
+            if block.rows.len() - block.carried >= options.block_rows
+                || (end && block.rows.len() > block.carried)
+            {
+                let datetime = rows.time_is_datetime();
+                block = write_block(run, block, w, options, per_stratum, datetime, &mut summary)?;
+                progress(summary.rows);
+            }
+            if end {
+                break;
+            }
+        }
+        Ok(())
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    written.map_err(|source| PredictError::Write {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    Ok(summary)
+}
+
+/// Predicts and writes the new rows of `block`; returns the next block with its context.
+fn write_block(
+    run: &Loaded,
+    block: Block,
+    w: &mut impl Write,
+    options: &PredictOptions,
+    per_stratum: bool,
+    datetime: bool,
+    summary: &mut PredictSummary,
+) -> std::io::Result<Block> {
+    let info = &run.info;
+    let dt = info.model.dt_s;
+    // The valid rows (inputs present) form the block's series.
+    let valid: Vec<usize> = (0..block.rows.len())
+        .filter(|&i| block.rows[i].inputs.is_some())
+        .collect();
+    let time_s: Vec<f64> = valid.iter().map(|&i| block.rows[i].time_s).collect();
+    let c = run.norm.channels.len();
+    let mut inputs = vec![Vec::with_capacity(valid.len()); c];
+    for &i in &valid {
+        for (ch, v) in inputs.iter_mut().zip(block.rows[i].inputs.iter().flatten()) {
+            ch.push(*v);
+        }
+    }
+    let regimes: Vec<String> = valid
+        .iter()
+        .map(|&i| block.rows[i].regime.clone().unwrap_or_default())
+        .collect();
+    let mut names: Vec<String> = regimes.clone();
+    names.sort();
+    names.dedup();
+    let codes = regimes
+        .iter()
+        .map(|r| names.iter().position(|n| n == r).unwrap_or(0) as u16)
+        .collect();
+    let segments = segments_at(&time_s, dt);
+    let series = Series {
+        source: PathBuf::new(),
+        dt_s: dt,
+        channel_names: run.norm.channels.clone(),
+        reference: vec![None; time_s.len()],
+        strata: Categorical { names, codes },
+        strata_derived: !per_stratum,
+        device: None,
+        segments: segments.clone(),
+        rows_without_inputs: 0,
+        inputs,
+        time_s,
+    };
+    // Valid rows that are carried context are not predicted again.
+    let first_new = valid.partition_point(|&i| i < block.carried);
+    let prep = Prepared::new(&info.target.name, &series, &run.norm, &info.strata);
+    let (values, _) = shipped_values(
+        info,
+        &run.selection.shipped,
+        &run.model,
+        &series,
+        &prep,
+        &run.norm,
+        first_new..series.len(),
+        &run.device,
+    );
+    let rf = info.model.receptive_field();
+    let mut seg_of = vec![0usize; series.len()];
+    for s in &segments {
+        for r in s.clone() {
+            seg_of[r] = s.start;
+        }
+    }
+    let mut writer = csv::Writer::from_writer(Vec::new());
+    let mut k = first_new;
+    for row in &block.rows[block.carried..] {
+        let time = time_cell(row.time_s, datetime);
+        let record: [String; 7] = match &row.inputs {
+            None => [
+                row.time_text.clone(),
+                time,
+                String::new(),
+                String::new(),
+                String::new(),
+                "missing_input".into(),
+                String::new(),
+            ],
+            Some(x) => {
+                let v = values[k - first_new];
+                let history = k - seg_of[k] + 1;
+                let stratum = if per_stratum {
+                    row.regime.as_deref().unwrap_or("")
+                } else {
+                    ""
+                };
+                let h = run.selection.interval.half_width(stratum, options.coverage);
+                let mut alarms = Vec::new();
+                if seg_of[k] == k && k > 0 {
+                    alarms.push("gap");
+                }
+                if x.iter()
+                    .zip(run.norm.mean.iter().zip(&run.norm.std))
+                    .any(|(v, (m, s))| ((v - m) / s).abs() > OUT_OF_RANGE_Z)
+                {
+                    alarms.push("out_of_range");
+                }
+                let warming = history < rf;
+                summary.valued += 1;
+                summary.warming_up += usize::from(warming);
+                summary.alarmed += usize::from(!alarms.is_empty());
+                k += 1;
+                [
+                    row.time_text.clone(),
+                    time,
+                    format!("{v:.6}"),
+                    format!("{:.6}", v - h),
+                    format!("{:.6}", v + h),
+                    if warming { "warming_up" } else { "ok" }.into(),
+                    alarms.join("|"),
+                ]
+            }
+        };
+        writer
+            .write_record(&record)
+            .map_err(std::io::Error::other)?;
+        summary.rows += 1;
+    }
+    w.write_all(&writer.into_inner().map_err(std::io::Error::other)?)?;
+    // Carry the end of the last segment: at least a receptive field, starting at a multiple
+    // of the dilation period of the segment's own sample index.
+    let period = info.model.dilation_period().max(1);
+    let carry_from = match segments.last() {
+        Some(last) => {
+            let len = last.len();
+            let j0 = len.saturating_sub(rf.saturating_sub(1)) / period * period;
+            valid[last.start + j0]
+        }
+        None => block.rows.len(),
+    };
+    let rows: Vec<Row> = block.rows[carry_from..].to_vec();
+    Ok(Block {
+        carried: rows.len(),
+        rows,
+    })
+}
+
+/// Loads the run, checks the output path and predicts.
+pub fn predict_cli(
+    dir: &crate::run::RunDir,
+    csv: &Path,
+    schema: Option<&Schema>,
+    out: &Path,
+    options: &PredictOptions,
+) -> Result<PredictSummary, PredictError> {
+    let run = crate::pipeline::load_run(dir)?;
+    let schema = schema
+        .cloned()
+        .unwrap_or_else(|| run.info.target.schema.clone());
+    if std::fs::canonicalize(out).ok() == std::fs::canonicalize(csv).ok() && out.exists() {
+        return Err(PipelineError::Run(RunError::File {
+            path: out.to_path_buf(),
+            message: "is the input file: choose another --out".into(),
+        })
+        .into());
+    }
+    let started = std::time::Instant::now();
+    predict_file(&run, csv, &schema, out, options, &|n| {
+        eprintln!(
+            "  {n} rows predicted ({:.1} s)",
+            started.elapsed().as_secs_f64()
+        )
+    })
+}
