@@ -80,6 +80,14 @@ impl LoadedRun {
                 method: info.settings.method.name(),
             });
         }
+        if let Some(sel) = &info.selection
+            && sel.shipped != host_trainer::select::Shipped::Neural
+        {
+            return Err(ExportError::ShipsNotTheNetwork {
+                path: dir.0.clone(),
+                chosen: sel.chosen.clone(),
+            });
+        }
         let norm = dir.load_norm()?;
         let device = info.settings.backend.device();
         let model = pipeline::load_model(&dir, &info, &device)?;

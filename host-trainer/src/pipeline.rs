@@ -902,6 +902,22 @@ pub struct EvalReport {
 /// Nominal coverage of the intervals `evaluate` measures.
 pub const DEFAULT_COVERAGE: f64 = 0.9;
 
+/// The interval's measured coverage on a run's test predictions.
+pub fn interval_report(sel: &Selection, p: &TestPredictions, coverage: f64) -> IntervalReport {
+    let (mut inside, mut width) = (0usize, 0.0);
+    for i in 0..p.pred.len() {
+        let h = sel.interval.half_width(&p.regime[i], coverage);
+        inside += usize::from((p.pred[i] - p.reference[i]).abs() <= h);
+        width += 2.0 * h;
+    }
+    let n = p.pred.len().max(1) as f64;
+    IntervalReport {
+        nominal: coverage,
+        coverage: inside as f64 / n,
+        mean_width: width / n,
+    }
+}
+
 /// Scores a finished run on the target's test part, beside every classical correction on
 /// the same rows and labels, and writes `report.json` and the PNG figures (see
 /// [`crate::plots`]) into `out`.
@@ -943,14 +959,6 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
             rmse: c.test_rmse,
             validation_rmse: c.validation_rmse,
         });
-    let coverage = DEFAULT_COVERAGE;
-    let (mut inside, mut width) = (0usize, 0.0);
-    for i in 0..p.pred.len() {
-        let h = sel.interval.half_width(&p.regime[i], coverage);
-        inside += usize::from((p.pred[i] - p.reference[i]).abs() <= h);
-        width += 2.0 * h;
-    }
-    let n = p.pred.len().max(1) as f64;
     let mut warnings = crate::run::few_reference_warnings(info.referenced);
     let mut others: Vec<(&str, f64)> = baselines
         .iter()
@@ -975,11 +983,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         baselines,
         neural,
         neural_blend,
-        interval: IntervalReport {
-            nominal: coverage,
-            coverage: inside as f64 / n,
-            mean_width: width / n,
-        },
+        interval: interval_report(sel, &p, DEFAULT_COVERAGE),
         referenced: ReferencedRows {
             train: info.referenced[0],
             labels: info.labels[0],

@@ -231,17 +231,18 @@ fn label_fraction_outside_zero_one_is_refused() {
             other => panic!("{f}: expected LabelFraction, got {other:?}"),
         }
     }
-    assert!(
-        label_mask(&s, 0..100, 1.0, LabelPolicy::RandomStratified, 0)
-            .is_err_and(|e| matches!(e, DataError::NotEnoughLabels { .. }))
-    );
-    assert_eq!(
-        label_mask(&s, 0..100, 0.1, LabelPolicy::RandomStratified, 0)
+    // A fraction counts the referenced rows (10 of these 100), not every row: real targets
+    // have references on some rows only.
+    let count = |b: host_trainer::data::LabelBudget| {
+        label_mask(&s, 0..100, b, LabelPolicy::RandomStratified, 0)
             .unwrap()
             .rows
-            .len(),
-        10
-    );
+            .len()
+    };
+    assert_eq!(count(1.0.into()), 10);
+    assert_eq!(count(0.1.into()), 1);
+    assert_eq!(count(host_trainer::data::LabelBudget::All), 10);
+    assert_eq!(count(host_trainer::data::LabelBudget::Max(3)), 3);
     // Rows 1..10 have no reference at all.
     assert!(matches!(
         label_mask(&s, 1..10, 0.5, LabelPolicy::RandomStratified, 0),

@@ -252,7 +252,14 @@ fn bad_requests_are_clear_errors() {
     let info = std::fs::read_to_string(out.join("run.json")).unwrap();
     std::fs::write(
         out.join("run.json"),
-        info.replacen("\"format_version\": 1", "\"format_version\": 99", 1),
+        info.replacen(
+            &format!(
+                "\"format_version\": {}",
+                host_trainer::run::RUN_FORMAT_VERSION
+            ),
+            "\"format_version\": 99",
+            1,
+        ),
     )
     .unwrap();
     let err = pipeline::evaluate(&RunDir(out.clone()), &out.join("e")).unwrap_err();

@@ -73,6 +73,12 @@ pub struct CellResult {
     pub int_engine: Option<int_engine::Verified>,
     /// Wall seconds of training and scoring (0 parts when already finished).
     pub seconds: f64,
+    /// What the run ships (`auto`: a classical correction, the network or their blend).
+    #[serde(default)]
+    pub chosen: Option<String>,
+    /// Test coverage of the shipped model's 90 % interval.
+    #[serde(default)]
+    pub interval_coverage: Option<f64>,
 }
 
 /// Training progress of a cell: silent, stops on Ctrl-C through the bench.
@@ -125,6 +131,10 @@ pub fn run_cell(
         other => other?,
     };
     let (p, report) = pipeline::test_report(&run_dir)?;
+    let selection = run_dir.load_finished()?.selection;
+    let interval_coverage = selection
+        .as_ref()
+        .map(|s| pipeline::interval_report(s, &p, pipeline::DEFAULT_COVERAGE).coverage);
     let abs: Vec<f64> = p
         .pred
         .iter()
@@ -152,6 +162,8 @@ pub fn run_cell(
         robustness,
         int_engine,
         seconds: started.elapsed().as_secs_f64(),
+        chosen: selection.map(|s| s.chosen),
+        interval_coverage,
     };
     write_json(&dir.cell(&key), &result)?;
     Ok(Some(result))

@@ -165,6 +165,12 @@ pub struct Results {
     pub latency: Option<Vec<LatencyPoint>>,
     /// Sum of the cells' wall seconds (training and scoring, this and earlier starts).
     pub cell_seconds: f64,
+    /// Test coverage of the 90 % interval, mean over seeds, per method and target.
+    #[serde(default)]
+    pub interval_coverage: BTreeMap<String, BTreeMap<String, f64>>,
+    /// What `auto` shipped per target, one entry per seed.
+    #[serde(default)]
+    pub auto_choices: BTreeMap<String, Vec<String>>,
 }
 
 fn pooled_box(cells: &[&CellResult]) -> [f64; 5] {
@@ -325,6 +331,31 @@ pub fn aggregate(
     }
     let int_engine = int_summary(&of(Method::PiLongnetCnn));
     let goals = goals(&methods);
+    let mut interval_coverage: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
+    let mut auto_choices: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for m in Method::ALL {
+        for t in &config.targets {
+            let cov: Vec<f64> = of(m)
+                .iter()
+                .filter(|c| &c.spec.target == t)
+                .filter_map(|c| c.interval_coverage)
+                .collect();
+            if !cov.is_empty() {
+                interval_coverage
+                    .entry(m.name().to_string())
+                    .or_default()
+                    .insert(t.clone(), cov.iter().sum::<f64>() / cov.len() as f64);
+            }
+        }
+    }
+    for c in of(Method::Auto) {
+        if let Some(chosen) = &c.chosen {
+            auto_choices
+                .entry(c.spec.target.clone())
+                .or_default()
+                .push(chosen.clone());
+        }
+    }
     Results {
         config: config.clone(),
         methods,
@@ -339,6 +370,8 @@ pub fn aggregate(
         int_engine,
         latency,
         cell_seconds: cells.iter().map(|c| c.seconds).sum(),
+        interval_coverage,
+        auto_choices,
     }
 }
 
@@ -677,6 +710,38 @@ pub fn markdown(r: &Results) -> String {
                 p.int_us,
                 1000.0 * p.float_ms / p.int_us
             );
+        }
+    }
+    if !r.auto_choices.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n### What `auto` shipped\n\nChosen on each target's validation rows among the classical corrections, the network and their blend (one entry per seed).\n\n| target | shipped |\n|---|---|"
+        );
+        for (t, v) in &r.auto_choices {
+            let _ = writeln!(s, "| {t} | {} |", v.join(", "));
+        }
+    }
+    if !r.interval_coverage.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n### Prediction interval: test coverage at 90 % nominal\n"
+        );
+        let _ = write!(s, "| method |");
+        for t in &c.targets {
+            let _ = write!(s, " {t} |");
+        }
+        let _ = writeln!(s, "\n|---|{}", "---|".repeat(c.targets.len()));
+        for (m, per) in &r.interval_coverage {
+            let _ = write!(s, "| {m} |");
+            for t in &c.targets {
+                let _ = write!(
+                    s,
+                    " {} |",
+                    per.get(t)
+                        .map_or("–".into(), |v| format!("{:.1} %", 100.0 * v))
+                );
+            }
+            let _ = writeln!(s);
         }
     }
     let _ = writeln!(

@@ -114,9 +114,10 @@ const fn fine_tune(backbone: Backbone, source: bool) -> Recipe {
 }
 
 impl Method {
-    /// Every method the bench trains, the product's network first (`auto` is the product's
-    /// choice among these and the classical corrections, not a training procedure of its own).
-    pub const ALL: [Method; 12] = [
+    /// Every method the bench trains, the product's network first and `auto` (the product's
+    /// default: that network, the classical corrections or their blend, chosen on validation)
+    /// last.
+    pub const ALL: [Method; 13] = [
         Method::PiLongnetCnn,
         Method::SourceOnly,
         Method::TargetOnly,
@@ -129,6 +130,7 @@ impl Method {
         Method::NoPhysics,
         Method::NoAlignment,
         Method::NoLongnet,
+        Method::Auto,
     ];
 
     /// Command-line name.

@@ -1,0 +1,305 @@
+//! The real-data example (`tests/data/air-quality-uci`, the UCI Air Quality record) end to end
+//! through the CLI, as a user runs it: `check`, `train --method auto`, `evaluate`, `predict`.
+//! The shipped model must not be worse on test than the best classical correction measured on
+//! the same rows, references come as they come (sentinels, gaps, sparse), and `predict` gives
+//! one row per input row whose values do not depend on how the file is cut into blocks.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use host_trainer::data::{self, LabelBudget, LabelPolicy, Schema, Split, SplitFractions};
+use host_trainer::predict::{PredictOptions, predict_file};
+use host_trainer::run::RunDir;
+
+fn uci() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/air-quality-uci")
+}
+
+fn cli(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_host-trainer"))
+        .args(args)
+        .output()
+        .expect("host-trainer runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn schema(gas: &str) -> Schema {
+    Schema::from_file(&uci().join(format!("{gas}.toml"))).unwrap()
+}
+
+/// `(test RMSE of what the run ships, best classical test RMSE, its name, coverage)`.
+fn report_of(eval: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(eval.join("report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn check_reads_the_record_with_its_sentinels_gaps_and_two_time_columns() {
+    let d = uci();
+    let (ok, stdout, _) = cli(&[
+        "check",
+        d.join("target.csv").to_str().unwrap(),
+        "--schema",
+        d.join("co.toml").to_str().unwrap(),
+    ]);
+    assert!(ok, "{stdout}");
+    assert!(stdout.contains("4938 rows, dt 3600 s"), "{stdout}");
+    assert!(stdout.contains("rows left out: 237"), "{stdout}");
+    assert!(
+        stdout.contains("referenced rows: train 2318, validation 430, test 1451"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn label_budgets_count_referenced_rows() {
+    let t = data::read_series(&uci().join("target.csv"), &schema("co")).unwrap();
+    let part = Split::chronological(t.len(), &SplitFractions::default()).train;
+    let count = |b: LabelBudget| {
+        data::label_mask(&t, part.clone(), b, LabelPolicy::RandomStratified, 0)
+            .unwrap()
+            .rows
+            .len()
+    };
+    assert_eq!(count(LabelBudget::All), 2318);
+    assert_eq!(count(LabelBudget::Fraction(0.08)), 185);
+    assert_eq!(count(LabelBudget::Max(50)), 50);
+    assert_eq!(count(LabelBudget::Max(100_000)), 2318);
+    // Every chosen row has a reference.
+    let m = data::label_mask(&t, part, 0.08, LabelPolicy::RandomStratified, 0).unwrap();
+    assert!(m.rows.iter().all(|&r| t.reference[r].is_some()));
+}
+
+#[test]
+fn semicolons_and_decimal_commas_read_like_the_original() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(d.join("source.csv")).unwrap();
+    let european: String = text
+        .lines()
+        .map(|l| l.replace(',', ";").replace('.', ","))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let path = dir.path().join("eu.csv");
+    std::fs::write(&path, european).unwrap();
+    let mut eu = schema("co");
+    eu.format.delimiter = ";".into();
+    eu.format.decimal = ",".into();
+    let a = data::read_series(&d.join("source.csv"), &schema("co")).unwrap();
+    let mut b = data::read_series(&path, &eu).unwrap();
+    b.source = a.source.clone();
+    assert_eq!(a, b);
+    // Read with the default separator, the one-field header says what to set.
+    let err = data::read_series(&path, &schema("co"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("delimiter = \";\""), "{err}");
+    // Without the sentinel, -200 is refused as data only if asked: here it is a number, and
+    // an empty cell in an input is refused naming the row and the remedy.
+    let mut strict = schema("co");
+    strict.format.missing = vec!["-200".into()];
+    let holed = text.replacen("13.6,48.9", "13.6,", 1);
+    std::fs::write(&path, holed).unwrap();
+    let err = data::read_series(&path, &strict).unwrap_err().to_string();
+    assert!(err.contains("row 2") && err.contains("missing"), "{err}");
+}
+
+#[test]
+fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_correction() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    for (gas, reference) in [("co", "CO_GT"), ("no2", "NO2_GT")] {
+        let run = dir.path().join(format!("run-{gas}"));
+        let schema_path = d.join(format!("{gas}.toml"));
+        let (ok, _, stderr) = cli(&[
+            "train",
+            "--source",
+            d.join("source.csv").to_str().unwrap(),
+            "--target",
+            d.join("target.csv").to_str().unwrap(),
+            "--schema",
+            schema_path.to_str().unwrap(),
+            "--label-fraction",
+            "0.08",
+            "--seed",
+            "0",
+            "--preset",
+            "tiny",
+            "--out",
+            run.to_str().unwrap(),
+        ]);
+        assert!(ok, "{stderr}");
+        assert!(stderr.contains("ships: "), "{stderr}");
+        let eval = run.join("eval");
+        let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap()]);
+        assert!(ok, "{stderr}");
+        assert!(stdout.contains("<- shipped"), "{stdout}");
+        let r = report_of(&eval);
+        let names = [
+            "uncorrected",
+            "slope_bias",
+            "mlr_labels",
+            "source_mlr",
+            "source_mlr_slope_bias",
+            "pds",
+        ];
+        let best = names
+            .iter()
+            .map(|n| r["baselines"][n]["rmse"].as_f64().unwrap())
+            .fold(f64::INFINITY, f64::min);
+        let shipped = r["rmse"].as_f64().unwrap();
+        assert!(
+            shipped <= best + 1e-9,
+            "{gas}: shipped {} {shipped} vs best classical {best}",
+            r["chosen"]
+        );
+        assert!(r["neural"]["rmse"].as_f64().unwrap().is_finite());
+        assert_eq!(
+            r["referenced"]["labels"],
+            if gas == "co" { 185 } else { 173 }
+        );
+        let coverage = r["interval"]["coverage"].as_f64().unwrap();
+        assert!(
+            (0.75..=0.99).contains(&coverage),
+            "{gas}: coverage {coverage}"
+        );
+
+        // predict: one row per input row, missing inputs have no value, and the test part
+        // scores what evaluate scored.
+        let out = dir.path().join(format!("{gas}.csv"));
+        let (ok, _, stderr) = cli(&[
+            "predict",
+            "--run",
+            run.to_str().unwrap(),
+            "--csv",
+            d.join("target.csv").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(ok, "{stderr}");
+        let mut pred = csv::Reader::from_path(&out).unwrap();
+        assert_eq!(
+            pred.headers().unwrap().iter().collect::<Vec<_>>(),
+            [
+                "Date Time",
+                "time",
+                "value",
+                "lower",
+                "upper",
+                "confidence",
+                "alarms"
+            ]
+        );
+        let rows: Vec<csv::StringRecord> = pred.records().map(Result::unwrap).collect();
+        let mut input = csv::Reader::from_path(d.join("target.csv")).unwrap();
+        let ref_col = input
+            .headers()
+            .unwrap()
+            .iter()
+            .position(|h| h == reference)
+            .unwrap();
+        let refs: Vec<String> = input
+            .records()
+            .map(|r| r.unwrap()[ref_col].to_string())
+            .collect();
+        assert_eq!(rows.len(), refs.len());
+        let valued: Vec<usize> = (0..rows.len())
+            .filter(|&i| !rows[i][2].is_empty())
+            .collect();
+        assert_eq!(rows.len() - valued.len(), 237);
+        assert!(
+            rows.iter()
+                .all(|r| r[2].is_empty() == (&r[5] == "missing_input"))
+        );
+        let split = Split::chronological(valued.len(), &SplitFractions::default());
+        let errors: Vec<f64> = valued[split.test]
+            .iter()
+            .filter(|&&i| refs[i] != "-200")
+            .map(|&i| rows[i][2].parse::<f64>().unwrap() - refs[i].parse::<f64>().unwrap())
+            .collect();
+        let rmse = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+        assert!(
+            (rmse - shipped).abs() < 1e-4 * shipped,
+            "{gas}: predict {rmse} vs evaluate {shipped}"
+        );
+    }
+}
+
+#[test]
+fn predict_does_not_depend_on_where_blocks_start() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut settings = host_trainer::train::TrainSettings::for_preset(
+        host_trainer::model::Preset::Tiny,
+        host_trainer::train::Method::PiLongnetCnn,
+    );
+    settings.steps = [20, 10, 5];
+    settings.grid_align = vec![0.1];
+    settings.grid_physics = vec![0.1];
+    let req = host_trainer::pipeline::TrainRequest {
+        source: d.join("source.csv"),
+        target: d.join("target.csv"),
+        schema: schema("co"),
+        settings,
+        out: run.clone(),
+        preset_reason: None,
+    };
+    host_trainer::pipeline::run_training(Some(&req), None, None, &host_trainer::train::NoProgress)
+        .unwrap();
+    let loaded = host_trainer::pipeline::load_run(&RunDir(run)).unwrap();
+    let write = |block_rows: usize, name: &str| {
+        let out = dir.path().join(name);
+        let options = PredictOptions {
+            coverage: 0.9,
+            block_rows,
+        };
+        predict_file(
+            &loaded,
+            &d.join("target.csv"),
+            &schema("co"),
+            &out,
+            &options,
+            &|_| {},
+        )
+        .unwrap();
+        std::fs::read_to_string(out).unwrap()
+    };
+    let whole = write(1 << 20, "whole.csv");
+    // Blocks of 333 rows cut segments at many places, with and without gaps nearby.
+    let blocks = write(333, "blocks.csv");
+    // Same rows, times, confidences and alarms; values equal up to float summation order
+    // (a chunk's shape changes how the matrix products accumulate).
+    for (i, (a, b)) in whole.lines().zip(blocks.lines()).enumerate() {
+        let (a, b): (Vec<&str>, Vec<&str>) = (a.split(',').collect(), b.split(',').collect());
+        let same_text = [0, 1, 5, 6].iter().all(|&k| a[k] == b[k]);
+        let close = (2..5).all(|k| match (a[k].parse::<f64>(), b[k].parse::<f64>()) {
+            (Ok(x), Ok(y)) => (x - y).abs() <= 1e-5 * x.abs().max(1.0),
+            _ => a[k] == b[k],
+        });
+        assert!(
+            same_text && close,
+            "line {}: whole file {a:?}, blocks of 333 {b:?}",
+            i + 1
+        );
+    }
+    assert_eq!(whole.lines().count(), blocks.lines().count());
+    let bad = PredictOptions {
+        coverage: 1.5,
+        block_rows: 10,
+    };
+    let err = predict_file(
+        &loaded,
+        &d.join("target.csv"),
+        &schema("co"),
+        &dir.path().join("x.csv"),
+        &bad,
+        &|_| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("coverage"), "{err}");
+    assert!(!dir.path().join("x.csv").exists());
+}
