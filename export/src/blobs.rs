@@ -24,7 +24,7 @@ use serde::Serialize;
 
 use crate::ExportError;
 use crate::calibrate;
-use crate::quantize::{QModel, QuantizeInputs};
+use crate::quantize::{QCorrection, QModel, QuantizeInputs};
 use crate::stream::{self, AnyEngine};
 
 /// Rows of calibration data used at most (spread over the part).
@@ -78,14 +78,6 @@ impl LoadedRun {
             return Err(ExportError::Unsupported {
                 path: dir.0.clone(),
                 method: info.settings.method.name(),
-            });
-        }
-        if let Some(sel) = &info.selection
-            && sel.shipped != host_trainer::select::Shipped::Neural
-        {
-            return Err(ExportError::ShipsNotTheNetwork {
-                path: dir.0.clone(),
-                chosen: sel.chosen.clone(),
             });
         }
         let norm = dir.load_norm()?;
@@ -185,7 +177,13 @@ pub fn quantize_run(
         centroids: &residuals.centroids,
         sparsity: prune,
     };
-    QModel::build(model, &ranges, &q)
+    let mut qm = QModel::build(model, &ranges, &q);
+    if let Some(sel) = &run.info.selection {
+        // An int16 input x stands for mean + x * input_scale * std (engineering units).
+        let unit: Vec<f64> = qm.input_scale.iter().zip(&std).map(|(s, d)| s * d).collect();
+        qm.correction = QCorrection::of(&sel.shipped, &mean, &unit);
+    }
+    qm
 }
 
 /// Builds the blob of a finished run.

@@ -60,16 +60,6 @@ pub enum ExportError {
         /// Its method.
         method: &'static str,
     },
-    /// The run ships a classical correction or a blend, which a blob cannot hold yet.
-    #[error(
-        "{path} ships {chosen} (chosen by --method auto on the target's validation rows), not its network alone: a blob holds a network only, so the integer engine would not compute what the run ships. Use `host-trainer predict --run {path}` on the host, or export a run trained with --method pi-longnet-cnn"
-    )]
-    ShipsNotTheNetwork {
-        /// The run folder.
-        path: PathBuf,
-        /// What it ships.
-        chosen: String,
-    },
 }
 
 /// Reads a blob file.

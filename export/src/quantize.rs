@@ -11,10 +11,12 @@ use burn::tensor::Tensor;
 use firmware_core::layers::{Add, Gate, I16s, I32s, Linear, Matrix, Mults, PerChannel, Table};
 use firmware_core::lut;
 use firmware_core::model::{
+    Correction,
     Block, Branch, Fusion, Head, Input, Model, Monitors, Physics, SCORE_FRAC_BITS, Stream,
 };
 use firmware_core::quant::{Multiplier, NORM_FRAC_BITS};
 use host_trainer::model::{PiLongNet, Tap};
+use host_trainer::select::Shipped;
 
 use crate::calibrate::Ranges;
 
@@ -358,7 +360,88 @@ pub struct QModel {
     pub z_scale: f64,
     /// Scale of every input channel's int16 values (normalised units).
     pub input_scale: Vec<f64>,
+    /// What the run ships on top of the network (the network alone unless set).
+    pub correction: QCorrection,
 }
+
+/// [`firmware_core::model::Correction`] before it is borrowed into a payload.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QCorrection {
+    network_q15: i32,
+    offset_q16: i32,
+    shift: u8,
+    weights: Vec<u8>,
+    lags: Vec<u8>,
+}
+
+impl Default for QCorrection {
+    fn default() -> Self {
+        QCorrection::network()
+    }
+}
+
+impl QCorrection {
+    /// The network alone (also the default).
+    pub fn network() -> QCorrection {
+        QCorrection {
+            network_q15: 1 << 15,
+            offset_q16: 0,
+            shift: 0,
+            weights: Vec::new(),
+            lags: Vec::new(),
+        }
+    }
+
+    /// The correction of what a run ships, for int16 inputs `x_c` standing for the
+    /// engineering value `mean_c + x_c * unit_c`.
+    pub fn of(shipped: &Shipped, mean: &[f64], unit: &[f64]) -> QCorrection {
+        let (lin, network) = match shipped {
+            Shipped::Neural => return QCorrection::network(),
+            Shipped::Classical { correction } => (correction, 0.0),
+            Shipped::Blend { base, weight } => (base, *weight),
+        };
+        // y = a + sum w_c (mean_c + x_c u_c) + sum l_k (mean_0 + x_0(t-k) u_0).
+        let offset = lin.intercept
+            + lin.weights.iter().zip(mean).map(|(w, m)| w * m).sum::<f64>()
+            + mean[0] * lin.lags.iter().sum::<f64>();
+        let coef: Vec<f64> = lin.weights.iter().zip(unit).map(|(w, u)| w * u * Q16).collect();
+        let lag_coef: Vec<f64> = lin.lags.iter().map(|l| l * unit[0] * Q16).collect();
+        let largest = coef
+            .iter()
+            .chain(&lag_coef)
+            .fold(0.0f64, |m, c| m.max(c.abs()));
+        // The most fractional bits that keep every weight within 2^30.
+        let mut shift = 0u8;
+        while shift < 40 && largest * 2f64.powi(i32::from(shift) + 1) <= f64::from(1u32 << 30) {
+            shift += 1;
+        }
+        let q = |v: &[f64]| -> Vec<i32> {
+            v.iter()
+                .map(|c| round_i32(c * 2f64.powi(i32::from(shift))))
+                .collect()
+        };
+        QCorrection {
+            network_q15: round_i32(network * f64::from(1u32 << 15)),
+            offset_q16: round_i32(offset * Q16),
+            shift,
+            weights: le32(&q(&coef)),
+            lags: le32(&q(&lag_coef)),
+        }
+    }
+
+    fn view(&self) -> Correction<'_> {
+        Correction {
+            network_q15: self.network_q15,
+            offset_q16: self.offset_q16,
+            shift: self.shift,
+            weights: I32s(&self.weights),
+            lags: I32s(&self.lags),
+        }
+    }
+}
+
+/// `2^16`: Q16.16 engineering units per unit.
+const Q16: f64 = 65_536.0;
 
 /// What quantization needs besides the model and the ranges.
 #[derive(Clone, Debug)]
@@ -612,6 +695,7 @@ impl QModel {
             centroids: le16(&centroids),
             z_scale: s_z,
             input_scale,
+            correction: QCorrection::network(),
         }
     }
 
@@ -689,6 +773,7 @@ impl QModel {
                 centroids: I16s(&self.centroids),
                 ..self.monitors
             },
+            correction: self.correction.view(),
         }
     }
 }

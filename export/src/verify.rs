@@ -13,6 +13,7 @@ use std::path::Path;
 
 use firmware_core::Output;
 use host_trainer::metrics::quantile;
+use host_trainer::pipeline;
 use host_trainer::train::predict::predict;
 
 use crate::ExportError;
@@ -21,8 +22,10 @@ use crate::stream::{self, AnyEngine};
 
 /// `rmse_int` may exceed `rmse_float` by this factor at most.
 pub const MAX_RMSE_RATIO: f64 = 1.02;
-/// The 99th percentile of |float - int| may not exceed this, engineering units.
-pub const MAX_P99_ABS_DIFF: f64 = 0.02;
+/// The 99th percentile of |float - int| may not exceed this share of the reference's standard
+/// deviation (source training part): 0.02 units on the simulator's lines, whose reference
+/// spreads 1.2 units; the integer path's precision is relative to the signal's scale.
+pub const MAX_P99_SHARE: f64 = 0.016;
 /// Injected offset, engineering units of the principal reading.
 pub const OFFSET: f32 = 0.6;
 /// Injection points over the test part.
@@ -49,6 +52,8 @@ pub struct VerifyReport {
     pub p99_abs_diff: f64,
     /// Largest |float - int|.
     pub max_abs_diff: f64,
+    /// The bound on `p99_abs_diff`: [`MAX_P99_SHARE`] of the reference's standard deviation.
+    pub p99_bound: f64,
     /// Mean of int - float (a systematic offset of the integer path).
     pub mean_diff: f64,
     /// Test rows the engine refused.
@@ -169,20 +174,35 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     let bytes = crate::read_blob(blob)?;
     let mut engine = AnyEngine::open(&bytes, blob)?;
     let test = run.prep.split.test.clone();
-    let floats = predict(
-        &run.model,
-        &run.prep,
-        test.clone(),
-        run.device_index,
-        None,
-        false,
-        &run.device,
-    );
-    let float_eng: Vec<f64> = floats
+    // What the run ships, in float: the network, a classical correction or their blend.
+    let float_eng: Vec<f64> = match &run.info.selection {
+        Some(sel) => {
+            pipeline::shipped_values(
+                &run.info,
+                &sel.shipped,
+                &run.model,
+                &run.target,
+                &run.prep,
+                &run.norm,
+                test.clone(),
+                &run.device,
+            )
+            .0
+        }
+        None => predict(
+            &run.model,
+            &run.prep,
+            test.clone(),
+            run.device_index,
+            None,
+            false,
+            &run.device,
+        )
         .y
         .iter()
         .map(|&y| f64::from(run.norm.denormalize_reference(y)))
-        .collect();
+        .collect(),
+    };
     let from = stream::aligned_start(
         &run.target,
         &test,
@@ -248,6 +268,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     }
     let dt_s = run.info.model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
+    let p99_bound = MAX_P99_SHARE * f64::from(run.norm.reference_std);
     Ok(VerifyReport {
         rows: test.len(),
         labelled_rows: labelled.len(),
@@ -258,7 +279,8 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
         max_abs_diff: max,
         mean_diff: signed_sum / diffs.len().max(1) as f64,
         refused_rows: refused,
-        passed: rmse_int <= MAX_RMSE_RATIO * rmse_float && p99 <= MAX_P99_ABS_DIFF && refused == 0,
+        p99_bound,
+        passed: rmse_int <= MAX_RMSE_RATIO * rmse_float && p99 <= p99_bound && refused == 0,
         sparsity: crate::blobs::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
         false_alarms,
         clean_hours,
@@ -276,7 +298,7 @@ impl VerifyReport {
     pub fn text(&self) -> String {
         let mut s = format!(
             "float vs int on {} test rows ({} labelled): RMSE float {:.4}, int {:.4} (ratio {:.4}, bound {MAX_RMSE_RATIO}); \
-             |float - int| p99 {:.4}, max {:.4} (bound p99 {MAX_P99_ABS_DIFF}); refused rows {}: {}\n\
+             |float - int| p99 {:.4}, max {:.4} (bound p99 {:.4}); refused rows {}: {}\n\
              alarms: {} false alarms in {:.1} h of clean test data ({:.2} per 24 h)\n",
             self.rows,
             self.labelled_rows,
@@ -285,6 +307,7 @@ impl VerifyReport {
             self.rmse_ratio,
             self.p99_abs_diff,
             self.max_abs_diff,
+            self.p99_bound,
             self.refused_rows,
             if self.passed { "PASSED" } else { "FAILED" },
             self.false_alarms,

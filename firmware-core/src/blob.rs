@@ -22,7 +22,8 @@ use serde::{Deserialize, Serialize};
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"PICB";
 /// Version of the layout this crate reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+/// (2: the payload ends with the shipped correction, `model::Correction`.)
+pub const FORMAT_VERSION: u16 = 2;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;
 
@@ -391,15 +392,18 @@ mod tests {
 
     #[test]
     fn other_versions_and_oversized_models_are_refused_by_kind() {
-        let mut b = sample_blob();
-        b[4] = 2;
-        assert_eq!(
-            open(&b, &CAP),
-            Err(BlobError::UnsupportedVersion {
-                found: 2,
-                supported: 1
-            })
-        );
+        // Version 1 (before the shipped correction) and a future one are refused.
+        for v in [1u8, 3] {
+            let mut b = sample_blob();
+            b[4] = v;
+            assert_eq!(
+                open(&b, &CAP),
+                Err(BlobError::UnsupportedVersion {
+                    found: u16::from(v),
+                    supported: FORMAT_VERSION
+                })
+            );
+        }
         let small = Dims { d_model: 16, ..CAP };
         assert_eq!(
             open(&sample_blob(), &small),

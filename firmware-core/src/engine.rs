@@ -649,6 +649,7 @@ impl<
         let x = self.quantize(values)?;
         let mut now = Position::<D, B>::new();
         evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &x, &mut now);
+        now.value_q16 = self.shipped(now.value_q16, &x);
         let scores = self.scores(&x, &now);
         self.state.sensitivity = scores.sensitivity_q16;
         self.commit(time_ms, &x, &now);
@@ -708,6 +709,7 @@ impl<
             }
             let mut probe = Position::<D, B>::new();
             evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &nudged, &mut probe);
+            probe.value_q16 = self.shipped(probe.value_q16, &nudged);
             let change = i64::from(probe.value_q16) - i64::from(now.value_q16);
             m.sensitivity_scale.apply(change)
         } else {
@@ -733,6 +735,19 @@ impl<
             sensitivity_q16,
             ood_sq,
         }
+    }
+
+    /// The shipped value of a position whose network value is `network_q16` and whose input is
+    /// `x` (see [`crate::model::Correction`]); the principal's history before the last restart
+    /// is its oldest sample since, or `x` itself right after it.
+    fn shipped(&self, network_q16: i32, x: &[i16; C]) -> i32 {
+        let rings = self.rings();
+        let count = self.state.count as usize;
+        let now = x.first().copied().unwrap_or(0);
+        self.model.correction.apply(network_q16, x, |k| match k.min(count) {
+            0 => now,
+            age => rings.input(age).first().copied().unwrap_or(now),
+        })
     }
 
     /// Makes position `now` part of the past.

@@ -202,6 +202,58 @@ pub struct Monitors<'a> {
     pub centroids: I16s<'a>,
 }
 
+/// What the engine ships besides (or instead of) the network's value: a linear correction of
+/// the int16 inputs and of the principal's recent past, blended with the network as
+/// `linear + network_q15 / 2^15 (network - linear)` (the host's classical corrections and
+/// their blend with the network, chosen by `--method auto`). [`Correction::NETWORK`] is the
+/// network alone.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Correction<'a> {
+    /// Share of the network's value, Q15: `1 << 15` the network alone, 0 the linear alone.
+    pub network_q15: i32,
+    /// Constant term, Q16.16 engineering units.
+    pub offset_q16: i32,
+    /// Fractional bits of the weights beyond Q16.16 (the weighted sum is shifted right by it).
+    pub shift: u8,
+    /// Weight of each channel's int16 input (empty: no linear term).
+    #[serde(borrow)]
+    pub weights: I32s<'a>,
+    /// Weights of the principal's previous int16 inputs, newest first (the oldest sample
+    /// since the last restart stands in for older ones, as on the host).
+    #[serde(borrow)]
+    pub lags: I32s<'a>,
+}
+
+impl Correction<'_> {
+    /// The network alone.
+    pub const NETWORK: Correction<'static> = Correction {
+        network_q15: 1 << 15,
+        offset_q16: 0,
+        shift: 0,
+        weights: I32s(&[]),
+        lags: I32s(&[]),
+    };
+
+    /// The shipped value (Q16.16) from the network's value, the position's int16 inputs `x`
+    /// and the principal's int16 input `past(k)` samples ago (`k >= 1`).
+    pub fn apply(&self, network_q16: i32, x: &[i16], past: impl Fn(usize) -> i16) -> i32 {
+        if self.weights.is_empty() && self.network_q15 >= 1 << 15 {
+            return network_q16;
+        }
+        let mut acc = 0i64;
+        for (c, &v) in x.iter().enumerate().take(self.weights.len()) {
+            acc += i64::from(self.weights.get(c)) * i64::from(v);
+        }
+        for k in 0..self.lags.len() {
+            acc += i64::from(self.lags.get(k)) * i64::from(past(k + 1));
+        }
+        let linear = i64::from(self.offset_q16) + (acc >> self.shift.min(62));
+        let net = i64::from(network_q16);
+        let v = linear + (((net - linear) * i64::from(self.network_q15)) >> 15);
+        v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+    }
+}
+
 /// The whole payload.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Model<'a> {
@@ -233,6 +285,9 @@ pub struct Model<'a> {
     /// Alarm statistics.
     #[serde(borrow)]
     pub monitors: Monitors<'a>,
+    /// What is shipped on top of the network (format version 2).
+    #[serde(borrow)]
+    pub correction: Correction<'a>,
 }
 
 impl Model<'_> {
@@ -280,6 +335,7 @@ impl Model<'_> {
             probe_every: 1,
             centroids: I16s(&[]),
         },
+        correction: Correction::NETWORK,
     };
 }
 
@@ -423,6 +479,10 @@ impl Model<'_> {
         let m = &self.monitors;
         ensure(m.centroids.len() == self.centroids() * d && m.raise_after > 0)?;
         ensure(m.probe_every > 0)?;
+        let k = &self.correction;
+        ensure(k.weights.is_empty() || k.weights.len() == c)?;
+        ensure(k.lags.len() < self.receptive_field() && k.shift < 63)?;
+        ensure((0..=1 << 15).contains(&k.network_q15))?;
         ensure(m.clear_after > 0)
     }
 
@@ -488,4 +548,50 @@ pub enum LayerName {
     ResidualOut,
     /// Drift head.
     Drift,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn le32(v: &[i32]) -> [u8; 12] {
+        let mut out = [0u8; 12];
+        for (chunk, x) in out.chunks_exact_mut(4).zip(v) {
+            chunk.copy_from_slice(&x.to_le_bytes());
+        }
+        out
+    }
+
+    #[test]
+    fn the_correction_is_the_network_a_line_or_their_blend() {
+        let x = [100i16, -50, 7];
+        let past = |k: usize| [0i16, 10, 20][k.min(2)];
+        assert_eq!(Correction::NETWORK.apply(12_345, &x, past), 12_345);
+        // linear = 1000 + (3 x0 - 2 x1 + 0 x2 + 5 p1 + 1 p2) * 2^16 >> 16
+        let w = le32(&[3 << 16, -2 << 16, 0]);
+        let l = le32(&[5 << 16, 1 << 16, 0]);
+        let lin = Correction {
+            network_q15: 0,
+            offset_q16: 1000,
+            shift: 16,
+            weights: I32s(&w),
+            lags: I32s(&l[..8]),
+        };
+        let expected = 1000 + 300 + 100 + 50 + 20;
+        assert_eq!(lin.apply(999_999, &x, past), expected);
+        let half = Correction {
+            network_q15: 1 << 14,
+            ..lin
+        };
+        assert_eq!(half.apply(expected + 2000, &x, past), expected + 1000);
+        // Saturates rather than wrapping.
+        let huge = le32(&[i32::MAX, i32::MAX, i32::MAX]);
+        let sat = Correction {
+            shift: 0,
+            weights: I32s(&huge),
+            lags: I32s(&[]),
+            ..lin
+        };
+        assert_eq!(sat.apply(0, &[i16::MAX; 3], past), i32::MAX);
+    }
 }

@@ -206,7 +206,7 @@ fn int_engine_matches_the_float_model_within_bounds() {
         r.rmse_float
     );
     assert!(
-        r.p99_abs_diff <= verify::MAX_P99_ABS_DIFF,
+        r.p99_abs_diff <= r.p99_bound,
         "p99 {}",
         r.p99_abs_diff
     );
