@@ -180,7 +180,12 @@ pub fn quantize_run(
     let mut qm = QModel::build(model, &ranges, &q);
     if let Some(sel) = &run.info.selection {
         // An int16 input x stands for mean + x * input_scale * std (engineering units).
-        let unit: Vec<f64> = qm.input_scale.iter().zip(&std).map(|(s, d)| s * d).collect();
+        let unit: Vec<f64> = qm
+            .input_scale
+            .iter()
+            .zip(&std)
+            .map(|(s, d)| s * d)
+            .collect();
         qm.correction = QCorrection::of(&sel.shipped, &mean, &unit);
     }
     qm

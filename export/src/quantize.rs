@@ -11,8 +11,8 @@ use burn::tensor::Tensor;
 use firmware_core::layers::{Add, Gate, I16s, I32s, Linear, Matrix, Mults, PerChannel, Table};
 use firmware_core::lut;
 use firmware_core::model::{
-    Correction,
-    Block, Branch, Fusion, Head, Input, Model, Monitors, Physics, SCORE_FRAC_BITS, Stream,
+    Block, Branch, Correction, Fusion, Head, Input, Model, Monitors, Physics, SCORE_FRAC_BITS,
+    Stream,
 };
 use firmware_core::quant::{Multiplier, NORM_FRAC_BITS};
 use host_trainer::model::{PiLongNet, Tap};
@@ -367,6 +367,7 @@ pub struct QModel {
 /// [`firmware_core::model::Correction`] before it is borrowed into a payload.
 #[derive(Clone, Debug, PartialEq)]
 pub struct QCorrection {
+    linear_q15: i32,
     network_q15: i32,
     offset_q16: i32,
     shift: u8,
@@ -384,6 +385,7 @@ impl QCorrection {
     /// The network alone (also the default).
     pub fn network() -> QCorrection {
         QCorrection {
+            linear_q15: 0,
             network_q15: 1 << 15,
             offset_q16: 0,
             shift: 0,
@@ -398,13 +400,23 @@ impl QCorrection {
         let (lin, network) = match shipped {
             Shipped::Neural => return QCorrection::network(),
             Shipped::Classical { correction } => (correction, 0.0),
-            Shipped::Blend { base, weight } => (base, *weight),
+            Shipped::Residual { base, weight } => (base, *weight),
         };
         // y = a + sum w_c (mean_c + x_c u_c) + sum l_k (mean_0 + x_0(t-k) u_0).
         let offset = lin.intercept
-            + lin.weights.iter().zip(mean).map(|(w, m)| w * m).sum::<f64>()
+            + lin
+                .weights
+                .iter()
+                .zip(mean)
+                .map(|(w, m)| w * m)
+                .sum::<f64>()
             + mean[0] * lin.lags.iter().sum::<f64>();
-        let coef: Vec<f64> = lin.weights.iter().zip(unit).map(|(w, u)| w * u * Q16).collect();
+        let coef: Vec<f64> = lin
+            .weights
+            .iter()
+            .zip(unit)
+            .map(|(w, u)| w * u * Q16)
+            .collect();
         let lag_coef: Vec<f64> = lin.lags.iter().map(|l| l * unit[0] * Q16).collect();
         let largest = coef
             .iter()
@@ -421,6 +433,7 @@ impl QCorrection {
                 .collect()
         };
         QCorrection {
+            linear_q15: 1 << 15,
             network_q15: round_i32(network * f64::from(1u32 << 15)),
             offset_q16: round_i32(offset * Q16),
             shift,
@@ -431,6 +444,7 @@ impl QCorrection {
 
     fn view(&self) -> Correction<'_> {
         Correction {
+            linear_q15: self.linear_q15,
             network_q15: self.network_q15,
             offset_q16: self.offset_q16,
             shift: self.shift,

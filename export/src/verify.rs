@@ -174,7 +174,8 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     let bytes = crate::read_blob(blob)?;
     let mut engine = AnyEngine::open(&bytes, blob)?;
     let test = run.prep.split.test.clone();
-    // What the run ships, in float: the network, a classical correction or their blend.
+    // What the run ships, in float: the network, a classical correction, or a network on top
+    // of one.
     let float_eng: Vec<f64> = match &run.info.selection {
         Some(sel) => {
             pipeline::shipped_values(

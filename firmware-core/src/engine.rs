@@ -744,10 +744,12 @@ impl<
         let rings = self.rings();
         let count = self.state.count as usize;
         let now = x.first().copied().unwrap_or(0);
-        self.model.correction.apply(network_q16, x, |k| match k.min(count) {
-            0 => now,
-            age => rings.input(age).first().copied().unwrap_or(now),
-        })
+        self.model
+            .correction
+            .apply(network_q16, x, |k| match k.min(count) {
+                0 => now,
+                age => rings.input(age).first().copied().unwrap_or(now),
+            })
     }
 
     /// Makes position `now` part of the past.

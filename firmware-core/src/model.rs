@@ -203,13 +203,15 @@ pub struct Monitors<'a> {
 }
 
 /// What the engine ships besides (or instead of) the network's value: a linear correction of
-/// the int16 inputs and of the principal's recent past, blended with the network as
-/// `linear + network_q15 / 2^15 (network - linear)` (the host's classical corrections and
-/// their blend with the network, chosen by `--method auto`). [`Correction::NETWORK`] is the
-/// network alone.
+/// the int16 inputs and of the principal's recent past, combined with the network as
+/// `(linear_q15 linear + network_q15 network) / 2^15` (the host's classical corrections, and
+/// `--method auto`'s network trained on what one of them leaves over). [`Correction::NETWORK`]
+/// is the network alone.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Correction<'a> {
-    /// Share of the network's value, Q15: `1 << 15` the network alone, 0 the linear alone.
+    /// Weight of the linear term, Q15 (`1 << 15` = 1).
+    pub linear_q15: i32,
+    /// Weight of the network's value, Q15.
     pub network_q15: i32,
     /// Constant term, Q16.16 engineering units.
     pub offset_q16: i32,
@@ -227,6 +229,7 @@ pub struct Correction<'a> {
 impl Correction<'_> {
     /// The network alone.
     pub const NETWORK: Correction<'static> = Correction {
+        linear_q15: 0,
         network_q15: 1 << 15,
         offset_q16: 0,
         shift: 0,
@@ -237,7 +240,7 @@ impl Correction<'_> {
     /// The shipped value (Q16.16) from the network's value, the position's int16 inputs `x`
     /// and the principal's int16 input `past(k)` samples ago (`k >= 1`).
     pub fn apply(&self, network_q16: i32, x: &[i16], past: impl Fn(usize) -> i16) -> i32 {
-        if self.weights.is_empty() && self.network_q15 >= 1 << 15 {
+        if self.linear_q15 == 0 && self.network_q15 == 1 << 15 {
             return network_q16;
         }
         let mut acc = 0i64;
@@ -248,8 +251,10 @@ impl Correction<'_> {
             acc += i64::from(self.lags.get(k)) * i64::from(past(k + 1));
         }
         let linear = i64::from(self.offset_q16) + (acc >> self.shift.min(62));
-        let net = i64::from(network_q16);
-        let v = linear + (((net - linear) * i64::from(self.network_q15)) >> 15);
+        let linear = linear.clamp(-(1 << 47), 1 << 47);
+        let v = (linear * i64::from(self.linear_q15)
+            + i64::from(network_q16) * i64::from(self.network_q15))
+            >> 15;
         v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
     }
 }
@@ -482,7 +487,7 @@ impl Model<'_> {
         let k = &self.correction;
         ensure(k.weights.is_empty() || k.weights.len() == c)?;
         ensure(k.lags.len() < self.receptive_field() && k.shift < 63)?;
-        ensure((0..=1 << 15).contains(&k.network_q15))?;
+        ensure((0..=1 << 15).contains(&k.network_q15) && (0..=1 << 15).contains(&k.linear_q15))?;
         ensure(m.clear_after > 0)
     }
 
@@ -571,6 +576,7 @@ mod tests {
         let w = le32(&[3 << 16, -2 << 16, 0]);
         let l = le32(&[5 << 16, 1 << 16, 0]);
         let lin = Correction {
+            linear_q15: 1 << 15,
             network_q15: 0,
             offset_q16: 1000,
             shift: 16,
@@ -579,11 +585,13 @@ mod tests {
         };
         let expected = 1000 + 300 + 100 + 50 + 20;
         assert_eq!(lin.apply(999_999, &x, past), expected);
-        let half = Correction {
+        // The network correcting the line, at half weight.
+        let residual = Correction {
             network_q15: 1 << 14,
             ..lin
         };
-        assert_eq!(half.apply(expected + 2000, &x, past), expected + 1000);
+        assert_eq!(residual.apply(2000, &x, past), expected + 1000);
+        assert_eq!(residual.apply(-2000, &x, past), expected - 1000);
         // Saturates rather than wrapping.
         let huge = le32(&[i32::MAX, i32::MAX, i32::MAX]);
         let sat = Correction {

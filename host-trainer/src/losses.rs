@@ -15,10 +15,11 @@ pub fn masked_mse(pred: Tensor<2>, target: Tensor<2>, mask: Tensor<2>) -> Tensor
     ((pred - target).square() * mask).sum() / count
 }
 
-/// `L_mono = mean(max(0, -dy/ds)^2)`, with `dy/ds` the finite difference between the
-/// prediction with the principal channel raised by `eps` and without.
-pub fn mono_loss(y: Tensor<2>, y_nudged: Tensor<2>, eps: f32) -> Tensor<1> {
-    let slope = (y_nudged - y).div_scalar(eps);
+/// `L_mono = mean(max(0, -(dy/ds + floor))^2)`, with `dy/ds` the finite difference between
+/// the prediction with the principal channel raised by `eps` and without; `floor` is the slope
+/// added to the output outside the network (0, or a classical base's under `auto`).
+pub fn mono_loss(y: Tensor<2>, y_nudged: Tensor<2>, eps: f32, floor: f32) -> Tensor<1> {
+    let slope = (y_nudged - y).div_scalar(eps).add_scalar(floor);
     relu(slope.neg()).square().mean()
 }
 
@@ -98,10 +99,14 @@ mod tests {
         let y = row(vec![1.0, 2.0, 3.0, 4.0]);
         let up = row(vec![1.1, 2.05, 3.2, 4.01]);
         let down = row(vec![0.9, 2.0, 2.9, 4.0]);
-        assert_eq!(scalar(mono_loss(y.clone(), up, 0.1)), 0.0);
-        let l = scalar(mono_loss(y, down, 0.1));
+        assert_eq!(scalar(mono_loss(y.clone(), up, 0.1, 0.0)), 0.0);
+        let l = scalar(mono_loss(y.clone(), down.clone(), 0.1, 0.0));
         // Slopes -1, 0, -1, 0: mean of squares 0.5.
         assert!((l - 0.5).abs() < 1e-4, "{l}");
+        // A base outside the network with slope 1 makes every one of them rising.
+        assert!(scalar(mono_loss(y.clone(), down.clone(), 0.1, 1.0)) < 1e-9);
+        let l = scalar(mono_loss(y, down, 0.1, 0.5));
+        assert!((l - 0.125).abs() < 1e-4, "{l}");
     }
 
     #[test]

@@ -620,8 +620,8 @@ fn run(cli: Cli) -> Result<(), String> {
                 .map(|(k, v)| (k.as_str(), v))
                 .collect();
             rows.push(("neural", &report.neural));
-            if let Some(b) = &report.neural_blend {
-                rows.push(("neural_blend", b));
+            if let Some(b) = &report.neural_shrunk {
+                rows.push(("neural_shrunk", b));
             }
             for (name, s) in rows {
                 let mark = if name == report.chosen {

@@ -167,11 +167,11 @@ fn line_name(path: &Path) -> String {
         .map_or("line".to_string(), |s| s.to_string_lossy().into_owned())
 }
 
-/// Reads both lines, checks they fit together, fits the normalisation and prepares them.
+/// Reads both lines, checks they fit together and lists their strata.
 fn load_pair(
     source: &DataRef,
     target: &DataRef,
-) -> Result<(Series, Series, NormStats, Vec<String>), PipelineError> {
+) -> Result<(Series, Series, Vec<String>), PipelineError> {
     let s = data::read_series(&source.path, &source.schema)?;
     let t = data::read_series(&target.path, &target.schema)?;
     if s.channel_names.len() != t.channel_names.len() {
@@ -188,15 +188,70 @@ fn load_pair(
             target_dt: t.dt_s,
         });
     }
-    let split = data::Split::chronological(s.len(), &data::SplitFractions::default());
-    let norm = NormStats::fit(&s, split.train);
     let mut strata = s.strata.names.clone();
     for name in &t.strata.names {
         if !strata.contains(name) {
             strata.push(name.clone());
         }
     }
-    Ok((s, t, norm, strata))
+    Ok((s, t, strata))
+}
+
+/// The classical corrections `--method auto` trains its network on top of: on the target
+/// the one with the lowest RMSE on the referenced validation rows (fitted on the training
+/// labels, before any network exists), on the source the source's own multi-linear fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResidualBases {
+    /// Subtracted from the source's references.
+    pub source: crate::classical::Linear,
+    /// Subtracted from the target's references; the shipped value adds it back.
+    pub target: crate::classical::Linear,
+}
+
+/// Fits the classical corrections on the run's labels: the source's on its referenced
+/// training rows, the target's on the labelled target rows.
+fn classical_fits(s: &Series, t: &Series, train_labels: &[bool]) -> Vec<crate::classical::Linear> {
+    let s_split = data::Split::chronological(s.len(), &data::SplitFractions::default());
+    let source_rows: Vec<usize> = s.referenced_in(s_split.train).collect();
+    let labels: Vec<usize> = (0..t.len())
+        .filter(|&r| train_labels[r] && t.reference[r].is_some())
+        .collect();
+    crate::classical::fit_all(s, &source_rows, t, &labels)
+}
+
+fn residual_bases(s: &Series, t: &Series, train_labels: &[bool]) -> Option<ResidualBases> {
+    let fits = classical_fits(s, t, train_labels);
+    let split = data::Split::chronological(t.len(), &data::SplitFractions::default());
+    let rows: Vec<usize> = t.referenced_in(split.validation).collect();
+    let reference: Vec<f64> = rows
+        .iter()
+        .map(|&r| f64::from(t.reference[r].unwrap_or(0.0)))
+        .collect();
+    let values: Vec<Vec<f64>> = fits.iter().map(|f| f.predict_rows(t, &rows)).collect();
+    let target = select::best_classical(&fits, &values, &reference)?.clone();
+    let source = fits.into_iter().find(|f| f.name == "source_mlr")?;
+    Some(ResidualBases { source, target })
+}
+
+/// `series` with every reference replaced by what `base` leaves over.
+fn residualized(series: &Series, base: &crate::classical::Linear) -> Series {
+    let mut out = series.clone();
+    let values = base.predict(series, 0..series.len());
+    for (r, c) in out.reference.iter_mut().zip(values) {
+        if let Some(y) = r.as_mut() {
+            *y = (f64::from(*y) - c) as f32;
+        }
+    }
+    out
+}
+
+/// Source and target as the run's network learns them: the references themselves, or under
+/// `auto` what the classical bases leave over.
+fn training_pair(info: &RunInfo, s: &Series, t: &Series) -> (Series, Series) {
+    match &info.residual {
+        Some(b) => (residualized(s, &b.source), residualized(t, &b.target)),
+        None => (s.clone(), t.clone()),
+    }
 }
 
 /// Label masks of the target's training and validation parts.
@@ -253,9 +308,28 @@ pub fn run_training(
                 path: absolute(&req.target),
                 schema: req.schema.clone(),
             };
-            let (s, t, norm, strata) = load_pair(&source, &target)?;
+            let (s, t, strata) = load_pair(&source, &target)?;
             let labels = masks(&t, &req.settings)?;
             let referenced = referenced_rows(&t).1;
+            let residual = (req.settings.method == crate::train::Method::Auto)
+                .then(|| residual_bases(&s, &t, &labels.0))
+                .flatten();
+            let mut settings = req.settings.clone();
+            let norm = {
+                let fit = match &residual {
+                    Some(b) => residualized(&s, &b.source),
+                    None => s.clone(),
+                };
+                NormStats::fit(
+                    &fit,
+                    data::Split::chronological(s.len(), &data::SplitFractions::default()).train,
+                )
+            };
+            if let Some(b) = &residual {
+                // The network learns y - c(x): its own slope may fall as far as -c'(x) before
+                // the shipped value stops rising with the reading.
+                settings.mono_floor = linear_sensitivity(&b.target, &norm) as f32;
+            }
             let model = req
                 .settings
                 .preset
@@ -268,7 +342,7 @@ pub fn run_training(
             write_json(&dir.norm(), &norm)?;
             let info = RunInfo {
                 format_version: RUN_FORMAT_VERSION,
-                settings: req.settings.clone(),
+                settings,
                 model,
                 source,
                 target,
@@ -286,6 +360,7 @@ pub fn run_training(
                 preset_reason: req.preset_reason.clone(),
                 selection: None,
                 warnings: crate::run::few_reference_warnings(referenced),
+                residual,
             };
             write_json(&dir.info(), &info)?;
             (dir, info, Some((s, t, norm, strata, labels)))
@@ -298,7 +373,7 @@ pub fn run_training(
     let (s, t, norm, strata, (train_labels, val_labels)) = match loaded {
         Some(l) => l,
         None => {
-            let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
+            let (s, t, strata) = load_pair(&info.source, &info.target)?;
             let labels = masks(&t, &info.settings)?;
             (s, t, dir.load_norm()?, strata, labels)
         }
@@ -499,7 +574,7 @@ pub fn fine_tune_run(
     constrain: &dyn Fn(PiLongNet) -> PiLongNet,
 ) -> Result<(PiLongNet, f64), PipelineError> {
     let info = dir.load_finished()?;
-    let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
+    let (s, t, strata) = load_pair(&info.source, &info.target)?;
     let (train_labels, val_labels) = masks(&t, &info.settings)?;
     let norm = dir.load_norm()?;
     let (source, target) = prepare_pair(&info, &s, &t, &norm, &strata);
@@ -525,7 +600,8 @@ pub fn fine_tune_run(
     ))
 }
 
-/// Source and target of a run, normalised for the model.
+/// Source and target of a run as its network trains on them (see [`training_pair`]),
+/// normalised.
 fn prepare_pair(
     info: &RunInfo,
     s: &Series,
@@ -533,9 +609,10 @@ fn prepare_pair(
     norm: &NormStats,
     strata: &[String],
 ) -> (Prepared, Prepared) {
+    let (s, t) = training_pair(info, s, t);
     (
-        Prepared::new(&info.source.name, s, norm, strata),
-        Prepared::new(&info.target.name, t, norm, strata),
+        Prepared::new(&info.source.name, &s, norm, strata),
+        Prepared::new(&info.target.name, &t, norm, strata),
     )
 }
 
@@ -683,12 +760,7 @@ fn candidate_values(
     train_labels: &[bool],
     device: &burn::tensor::Device,
 ) -> CandidateValues {
-    let s_split = data::Split::chronological(s.len(), &data::SplitFractions::default());
-    let source_rows: Vec<usize> = s.referenced_in(s_split.train).collect();
-    let labels: Vec<usize> = (0..t.len())
-        .filter(|&r| train_labels[r] && t.reference[r].is_some())
-        .collect();
-    let fits = crate::classical::fit_all(s, &source_rows, t, &labels);
+    let fits = classical_fits(s, t, train_labels);
     let parts = [prep.split.validation.clone(), prep.split.test.clone()];
     let rows = parts
         .clone()
@@ -738,7 +810,8 @@ fn select_shipped(
             .zip(c.classical)
             .map(|(f, [v, te])| (f, v, te))
             .collect(),
-        neural: (net_val, net_test),
+        network: (net_val, net_test),
+        base: info.residual.as_ref().map(|b| b.target.name.clone()),
         validation,
         test,
     };
@@ -887,10 +960,11 @@ pub struct EvalReport {
     pub reason: String,
     /// The classical corrections, by name (see [`crate::classical`]).
     pub baselines: BTreeMap<String, Scores>,
-    /// The network's own figures.
+    /// The network's own figures (under `auto`: on top of its classical base, weight 1).
     pub neural: Scores,
-    /// The network shrunk onto the best classical correction.
-    pub neural_blend: Option<Scores>,
+    /// Under `auto`, the network's correction shrunk by the weight that scores best on
+    /// validation.
+    pub neural_shrunk: Option<Scores>,
     /// The prediction interval's measured test coverage.
     pub interval: IntervalReport,
     /// Referenced rows and labels.
@@ -924,7 +998,7 @@ pub fn interval_report(sel: &Selection, p: &TestPredictions, coverage: f64) -> I
 pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
     let run = load_run(dir)?;
     let info = &run.info;
-    let (s, t, _, strata) = load_pair(&info.source, &info.target)?;
+    let (s, t, strata) = load_pair(&info.source, &info.target)?;
     let (train_labels, _) = masks(&t, &info.settings)?;
     let prep = Prepared::new(&info.target.name, &t, &run.norm, &strata);
     let c = candidate_values(
@@ -949,12 +1023,27 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         .zip(&c.classical)
         .map(|(f, v)| (f.name.clone(), scores(v)))
         .collect();
-    let neural = scores(&c.network);
+    // The network's own figure: on top of its classical base under auto.
+    let base = info
+        .residual
+        .as_ref()
+        .and_then(|b| c.fits.iter().position(|f| f.name == b.target.name));
+    let network = match base {
+        Some(i) => [0, 1].map(|k| {
+            c.classical[i][k]
+                .iter()
+                .zip(&c.network[k])
+                .map(|(a, b)| a + b)
+                .collect::<Vec<f64>>()
+        }),
+        None => c.network.clone(),
+    };
+    let neural = scores(&network);
     let sel = &run.selection;
-    let neural_blend = sel
+    let neural_shrunk = sel
         .candidates
         .iter()
-        .find(|c| c.name == select::BLEND)
+        .find(|c| c.name == select::SHRUNK)
         .map(|c| Scores {
             rmse: c.test_rmse,
             validation_rmse: c.validation_rmse,
@@ -982,7 +1071,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         reason: sel.reason.clone(),
         baselines,
         neural,
-        neural_blend,
+        neural_shrunk,
         interval: interval_report(sel, &p, DEFAULT_COVERAGE),
         referenced: ReferencedRows {
             train: info.referenced[0],

@@ -115,6 +115,8 @@ pub struct RunInfo {
     pub selection: Option<crate::select::Selection>,
     /// Warnings about the data (few referenced validation or test rows).
     pub warnings: Vec<String>,
+    /// Under `--method auto`, the classical corrections the network is trained on top of.
+    pub residual: Option<crate::pipeline::ResidualBases>,
 }
 
 /// Fewest referenced rows a validation or test part should have for its figures to mean much.

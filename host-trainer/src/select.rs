@@ -1,13 +1,16 @@
 //! What a run ships, why, and how far to trust each value.
 //!
-//! Every run measures the classical corrections ([`crate::classical`]) beside its neural
-//! transfer on the same validation and test rows. `--method auto` then ships whichever has the
-//! lowest *validation* RMSE (test figures are recorded, never used to choose): a classical
-//! correction, the neural transfer, or the neural transfer shrunk onto the best classical
-//! correction (`c + w (n - c)`, `w` chosen on validation), so that the neural model's worst
-//! case is the line fit and its best case beats it. Any other method ships its model as
-//! trained. The interval around each value is split-conformal on the shipped model's
-//! validation residuals, per stratum where the stratum has enough rows.
+//! Every run measures the classical corrections ([`crate::classical`]) beside its network on
+//! the same validation and test rows. Under `--method auto` the network does not start from
+//! nothing: it is trained on what the best classical correction (by validation RMSE, before
+//! any network exists) leaves over, `y - c(x)`, and its value is `c(x) + w r(x)`. `w = 1` is
+//! the candidate `neural`; `neural_shrunk` takes the `w < 1` that scores best on validation (a
+//! prior that shrinks the network to the line where its labels do not support it). The run
+//! then ships whichever candidate has the lowest *validation* RMSE (test figures are recorded,
+//! never used to choose), so its worst case is the classical correction. Any other method
+//! ships its network as trained. The interval around each value is split-conformal on the
+//! shipped model's validation residuals, per stratum where the file names strata and a
+//! stratum has enough rows.
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -15,9 +18,9 @@ use std::collections::BTreeMap;
 use crate::classical::Linear;
 use crate::metrics::rmse_of;
 
-/// Weights tried for the shrunk neural candidate (0 is the classical candidate itself, 1 the
-/// neural one: both are candidates of their own).
-pub const BLEND_WEIGHTS: [f64; 3] = [0.25, 0.5, 0.75];
+/// Weights tried for the shrunk network (0 is the classical correction itself, 1 the full
+/// network: both are candidates of their own).
+pub const SHRINK_WEIGHTS: [f64; 3] = [0.25, 0.5, 0.75];
 
 /// Fewest validation rows a stratum needs for an interval of its own.
 pub const MIN_STRATUM_ROWS: usize = 30;
@@ -25,13 +28,13 @@ pub const MIN_STRATUM_ROWS: usize = 30;
 /// Name of the neural transfer's candidate.
 pub const NEURAL: &str = "neural";
 
-/// Name of the shrunk neural candidate.
-pub const BLEND: &str = "neural_blend";
+/// Name of the shrunk network's candidate.
+pub const SHRUNK: &str = "neural_shrunk";
 
 /// One candidate's scores (engineering units).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Candidate {
-    /// Name: a classical correction, [`NEURAL`] or [`BLEND`].
+    /// Name: a classical correction, [`NEURAL`] or [`SHRUNK`].
     pub name: String,
     /// RMSE on the target's referenced validation rows (what selection looks at).
     pub validation_rmse: f64,
@@ -50,11 +53,11 @@ pub enum Shipped {
         /// The correction.
         correction: Linear,
     },
-    /// `base + weight * (neural - base)`.
-    Blend {
-        /// The classical correction the network is shrunk onto.
+    /// `base + weight * network`: a network trained on what `base` leaves over.
+    Residual {
+        /// The classical correction the network corrects.
         base: Linear,
-        /// Weight of the network's departure from it.
+        /// Weight of the network's correction.
         weight: f64,
     },
 }
@@ -65,13 +68,13 @@ impl Shipped {
         !matches!(self, Shipped::Classical { .. })
     }
 
-    /// The shipped value from the network's value `neural` (when it takes part) and the
-    /// classical value `classical` of the correction this holds.
-    pub fn combine(&self, neural: f64, classical: f64) -> f64 {
+    /// The shipped value from the network's value `network` (when it takes part) and the
+    /// value `classical` of the correction this holds.
+    pub fn combine(&self, network: f64, classical: f64) -> f64 {
         match self {
-            Shipped::Neural => neural,
+            Shipped::Neural => network,
             Shipped::Classical { .. } => classical,
-            Shipped::Blend { weight, .. } => classical + weight * (neural - classical),
+            Shipped::Residual { weight, .. } => classical + weight * network,
         }
     }
 
@@ -80,7 +83,7 @@ impl Shipped {
         match self {
             Shipped::Neural => None,
             Shipped::Classical { correction } => Some(correction),
-            Shipped::Blend { base, .. } => Some(base),
+            Shipped::Residual { base, .. } => Some(base),
         }
     }
 }
@@ -158,7 +161,9 @@ pub struct Scored<'a> {
     /// Classical corrections and their values on the validation and test rows.
     pub classical: Vec<(&'a Linear, Vec<f64>, Vec<f64>)>,
     /// The network's values on the validation and test rows.
-    pub neural: (Vec<f64>, Vec<f64>),
+    pub network: (Vec<f64>, Vec<f64>),
+    /// The correction the network was trained on top of (`auto`), by name.
+    pub base: Option<String>,
     /// References of the validation rows.
     pub validation: Vec<f64>,
     /// References of the test rows.
@@ -169,11 +174,23 @@ fn rmse(pred: &[f64], reference: &[f64]) -> f64 {
     rmse_of(pred.iter().zip(reference).map(|(p, r)| p - r))
 }
 
-fn blend(base: &[f64], neural: &[f64], w: f64) -> Vec<f64> {
-    base.iter()
-        .zip(neural)
-        .map(|(c, n)| c + w * (n - c))
-        .collect()
+fn on_top(base: &[f64], network: &[f64], w: f64) -> Vec<f64> {
+    base.iter().zip(network).map(|(c, n)| c + w * n).collect()
+}
+
+/// The classical correction with the lowest validation RMSE (what `auto` trains its network
+/// on top of), from each correction's validation values.
+pub fn best_classical<'a>(
+    fits: &'a [Linear],
+    values: &[Vec<f64>],
+    reference: &[f64],
+) -> Option<&'a Linear> {
+    fits.iter()
+        .zip(values)
+        .map(|(f, v)| (f, rmse(v, reference)))
+        .filter(|(_, r)| r.is_finite())
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(f, _)| f)
 }
 
 /// Scores every candidate and chooses: by validation RMSE when `auto`, else the network.
@@ -182,67 +199,63 @@ fn blend(base: &[f64], neural: &[f64], w: f64) -> Vec<f64> {
 pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> (Selection, Vec<f64>) {
     let mut candidates = Vec::new();
     let mut values: Vec<(Shipped, Vec<f64>)> = Vec::new();
-    for (lin, val, test) in &scored.classical {
+    let mut push = |name: &str, shipped: Shipped, val: Vec<f64>, test: &[f64]| {
         candidates.push(Candidate {
-            name: lin.name.clone(),
-            validation_rmse: rmse(val, &scored.validation),
+            name: name.into(),
+            validation_rmse: rmse(&val, &scored.validation),
             test_rmse: rmse(test, &scored.test),
         });
-        values.push((
-            Shipped::Classical {
-                correction: (*lin).clone(),
-            },
-            val.clone(),
-        ));
-    }
-    let best_classical = (0..scored.classical.len()).min_by(|&a, &b| {
-        candidates[a]
-            .validation_rmse
-            .total_cmp(&candidates[b].validation_rmse)
-    });
-    let (nv, nt) = &scored.neural;
-    candidates.push(Candidate {
-        name: NEURAL.into(),
-        validation_rmse: rmse(nv, &scored.validation),
-        test_rmse: rmse(nt, &scored.test),
-    });
-    values.push((Shipped::Neural, nv.clone()));
-    if let Some(b) = best_classical {
-        let (lin, cv, ct) = &scored.classical[b];
-        let w = BLEND_WEIGHTS
-            .into_iter()
-            .min_by(|&x, &y| {
-                rmse(&blend(cv, nv, x), &scored.validation)
-                    .total_cmp(&rmse(&blend(cv, nv, y), &scored.validation))
-            })
-            .unwrap_or(0.5);
-        candidates.push(Candidate {
-            name: BLEND.into(),
-            validation_rmse: rmse(&blend(cv, nv, w), &scored.validation),
-            test_rmse: rmse(&blend(ct, nt, w), &scored.test),
-        });
-        values.push((
-            Shipped::Blend {
-                base: (*lin).clone(),
-                weight: w,
-            },
-            blend(cv, nv, w),
-        ));
-    }
-    let by_validation = |i: &usize, j: &usize| {
-        candidates[*i]
-            .validation_rmse
-            .total_cmp(&candidates[*j].validation_rmse)
+        values.push((shipped, val));
     };
+    for (lin, val, test) in &scored.classical {
+        let shipped = Shipped::Classical {
+            correction: (*lin).clone(),
+        };
+        push(&lin.name, shipped, val.clone(), test);
+    }
+    let (nv, nt) = &scored.network;
+    let base = scored
+        .base
+        .as_ref()
+        .and_then(|name| scored.classical.iter().find(|(l, _, _)| &l.name == name));
+    match base {
+        None => push(NEURAL, Shipped::Neural, nv.clone(), nt),
+        Some((lin, cv, ct)) => {
+            let residual = |weight: f64| Shipped::Residual {
+                base: (*lin).clone(),
+                weight,
+            };
+            push(
+                NEURAL,
+                residual(1.0),
+                on_top(cv, nv, 1.0),
+                &on_top(ct, nt, 1.0),
+            );
+            let w = SHRINK_WEIGHTS
+                .into_iter()
+                .min_by(|&x, &y| {
+                    rmse(&on_top(cv, nv, x), &scored.validation)
+                        .total_cmp(&rmse(&on_top(cv, nv, y), &scored.validation))
+                })
+                .unwrap_or(0.5);
+            push(SHRUNK, residual(w), on_top(cv, nv, w), &on_top(ct, nt, w));
+        }
+    }
     let mut order: Vec<usize> = (0..candidates.len()).collect();
-    order.sort_by(by_validation);
+    order.sort_by(|&i, &j| {
+        candidates[i]
+            .validation_rmse
+            .total_cmp(&candidates[j].validation_rmse)
+    });
     let neural_index = scored.classical.len();
     let pick = if auto { order[0] } else { neural_index };
-    let c = &candidates[pick];
     let describe = |i: usize| {
         let name = match &values[i].0 {
-            Shipped::Blend { base, weight } => {
-                format!("{BLEND} ({} + {weight} x network)", base.name)
+            Shipped::Residual { base, weight } => {
+                format!(
+                    "{} ({} + {weight} x network)",
+                    candidates[i].name, base.name
+                )
             }
             _ => candidates[i].name.clone(),
         };
@@ -259,14 +272,15 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> (Selection, Vec<
     } else {
         format!(
             "--method {method} ships its network; validation RMSE {:.4} (best candidate: {})",
-            c.validation_rmse,
+            candidates[pick].validation_rmse,
             describe(order[0])
         )
     };
+    let chosen = candidates[pick].name.clone();
     let (shipped, val) = values.swap_remove(pick);
     (
         Selection {
-            chosen: c.name.clone(),
+            chosen,
             candidates,
             reason,
             shipped,
@@ -297,37 +311,52 @@ mod tests {
         // mlr_labels is better on validation, slope_bias on test: validation wins.
         let scored = Scored {
             classical: vec![(&a, off(0.5), off(0.0)), (&b, off(0.2), off(0.9))],
-            neural: (off(0.4), off(0.1)),
+            network: (vec![0.2; 4], vec![0.2; 4]),
+            base: None,
             validation: reference.clone(),
             test: reference.clone(),
         };
         let (s, val) = choose(&scored, true, "auto");
         assert_eq!(s.chosen, "mlr_labels", "{}", s.reason);
         assert_eq!(val, off(0.2));
-        assert_eq!(s.candidates.len(), 4);
+        assert_eq!(s.candidates.len(), 3);
         assert!((s.candidates[0].test_rmse - 0.0).abs() < 1e-12);
-        // The blend of mlr_labels (+0.2) and the network (+0.4) is worse than either's best.
-        let blend = s.candidates.iter().find(|c| c.name == BLEND).unwrap();
-        assert!((blend.validation_rmse - 0.25).abs() < 1e-9, "{blend:?}");
         // Without auto the network ships, whatever the scores.
         let (s, _) = choose(&scored, false, "pi-longnet-cnn");
         assert_eq!((s.chosen.as_str(), &s.shipped), (NEURAL, &Shipped::Neural));
+        assert_eq!(
+            best_classical(&[a, b], &[off(0.5), off(0.2)], &reference)
+                .unwrap()
+                .name,
+            "mlr_labels"
+        );
     }
 
     #[test]
-    fn a_blend_wins_where_network_and_line_err_in_opposite_directions() {
+    fn the_network_corrects_its_base_and_is_shrunk_where_that_scores_better() {
         let a = lin("slope_bias");
         let reference = vec![0.0, 1.0, 2.0, 3.0];
         let off = |d: f64| reference.iter().map(|r| r + d).collect::<Vec<_>>();
+        // The base is 0.4 high; the network's correction is -0.8 (twice too strong).
         let scored = Scored {
-            classical: vec![(&a, off(-0.3), off(-0.3))],
-            neural: (off(0.3), off(0.3)),
+            classical: vec![(&a, off(0.4), off(0.4))],
+            network: (vec![-0.8; 4], vec![-0.8; 4]),
+            base: Some("slope_bias".into()),
             validation: reference.clone(),
             test: reference,
         };
         let (s, _) = choose(&scored, true, "auto");
-        assert_eq!(s.chosen, BLEND);
-        assert_eq!(s.shipped.combine(1.3, 0.7), 1.0);
+        assert_eq!(s.chosen, SHRUNK, "{}", s.reason);
+        assert_eq!(
+            s.shipped,
+            Shipped::Residual {
+                base: a.clone(),
+                weight: 0.5
+            }
+        );
+        assert!((s.shipped.combine(-0.8, 1.4) - 1.0).abs() < 1e-12);
+        let full = s.candidates.iter().find(|c| c.name == NEURAL).unwrap();
+        assert!((full.validation_rmse - 0.4).abs() < 1e-12);
         assert!(s.candidates.last().unwrap().test_rmse < 1e-12);
     }
 

@@ -112,8 +112,9 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
         assert!(bytes.starts_with(b"\x89PNG"), "{file}");
         assert!(md.contains(file), "results.md does not show {file}");
     }
-    // Phase 1 once per (donor, backbone): LongNet, CNN, dense attention and LSTM on S, and
-    // LongNet on T1 for the matrix.
+    // Phase 1 once per (donor, backbone, source data): LongNet, CNN, dense attention and LSTM
+    // on S, LongNet on S's residual of its own multi-linear fit (auto), and LongNet on T1 for
+    // the matrix.
     let phase1 = std::fs::read_dir(out.join("pretrain"))
         .unwrap()
         .filter(|e| {
@@ -124,7 +125,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
                 .is_some_and(|x| x == "bpk")
         })
         .count();
-    assert_eq!(phase1, 5);
+    assert_eq!(phase1, 6);
 
     // A finished bench recomputes nothing and writes the same numbers.
     let cell = out

@@ -205,11 +205,7 @@ fn int_engine_matches_the_float_model_within_bounds() {
         r.rmse_int,
         r.rmse_float
     );
-    assert!(
-        r.p99_abs_diff <= r.p99_bound,
-        "p99 {}",
-        r.p99_abs_diff
-    );
+    assert!(r.p99_abs_diff <= r.p99_bound, "p99 {}", r.p99_abs_diff);
     assert!(r.passed);
 }
 

@@ -1,5 +1,5 @@
-//! A run that ships a classical correction or its blend with the network (`--method auto` on
-//! the real UCI record) exports to a blob whose integer engine computes what the run ships,
+//! A run that ships a classical correction, or its network on top of one (`--method auto` on
+//! the real UCI record), exports to a blob whose integer engine computes what the run ships,
 //! within the same bounds as the network alone; the principal's history terms (PDS) included.
 
 use std::path::{Path, PathBuf};
@@ -59,8 +59,8 @@ fn blobs_of_runs_shipping_a_correction_compute_what_the_run_ships() {
             },
         ),
         (
-            "blend",
-            Shipped::Blend {
+            "residual",
+            Shipped::Residual {
                 base: lin.clone(),
                 weight: 0.5,
             },
@@ -82,7 +82,8 @@ fn blobs_of_runs_shipping_a_correction_compute_what_the_run_ships() {
         let c = engine.model().correction;
         assert_eq!(c.weights.len(), 4, "{name}");
         assert_eq!(c.lags.len(), 2, "{name}");
-        assert_eq!(c.network_q15, if name == "blend" { 1 << 14 } else { 0 });
+        assert_eq!(c.linear_q15, 1 << 15);
+        assert_eq!(c.network_q15, if name == "residual" { 1 << 14 } else { 0 });
         let path = dir.path().join(format!("{name}.blob"));
         std::fs::write(&path, &bytes).unwrap();
         let r = verify::verify(&run, &path).unwrap();

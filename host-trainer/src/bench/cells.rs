@@ -73,7 +73,7 @@ pub struct CellResult {
     pub int_engine: Option<int_engine::Verified>,
     /// Wall seconds of training and scoring (0 parts when already finished).
     pub seconds: f64,
-    /// What the run ships (`auto`: a classical correction, the network or their blend).
+    /// What the run ships (`auto`: a classical correction, or the network on top of one).
     #[serde(default)]
     pub chosen: Option<String>,
     /// Test coverage of the shipped model's 90 % interval.

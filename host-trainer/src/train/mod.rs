@@ -77,6 +77,10 @@ pub struct TrainSettings {
     pub violation_weight: f64,
     /// Nudge of the principal channel for the monotonicity probe (normalised units).
     pub mono_eps: f32,
+    /// Slope of the network's output in the principal reading that still counts as rising:
+    /// 0, or under `auto` minus the classical base's slope (its network learns `y - c(x)`).
+    #[serde(default)]
+    pub mono_floor: f32,
     /// Positions sampled per stratum and domain for the MMD.
     pub mmd_samples: usize,
 }
@@ -110,6 +114,7 @@ impl TrainSettings {
             eval_every,
             violation_weight: 1.0,
             mono_eps: 0.1,
+            mono_floor: 0.0,
             mmd_samples: 32,
         }
     }
@@ -646,8 +651,8 @@ impl<'a> Trainer<'a> {
                 .narrow(0, TARGET_DEVICE, 1);
             let a = tau.recip().mul_scalar(-cfg.dt_s).exp();
             let kappa = model.eta.kappa.val().narrow(0, TARGET_DEVICE, 1);
-            let phys =
-                mono_loss(yt, y_up, s.mono_eps) + relax_loss(delta_t, t.temp.clone(), a, kappa);
+            let phys = mono_loss(yt, y_up, s.mono_eps, s.mono_floor)
+                + relax_loss(delta_t, t.temp.clone(), a, kappa);
             loss = loss + phys.mul_scalar(lp);
         }
         let mixed = s.method.recipe().adapt.is_some_and(|a| a.source);
@@ -748,7 +753,8 @@ impl<'a> Trainer<'a> {
             .filter(|&r| d.val_labels[r] && d.target.has_ref[r])
             .collect();
         let rmse = rmse_rows(&p.y, &d.target.target, &rows, v.start);
-        let violations = p.sensitivity.iter().filter(|&&x| x < 0.0).count() as f64
+        let floor = -self.settings.mono_floor;
+        let violations = p.sensitivity.iter().filter(|&&x| x < floor).count() as f64
             / p.sensitivity.len().max(1) as f64;
         rmse + self.settings.violation_weight * violations
     }

@@ -114,9 +114,9 @@ const fn fine_tune(backbone: Backbone, source: bool) -> Recipe {
 }
 
 impl Method {
-    /// Every method the bench trains, the product's network first and `auto` (the product's
-    /// default: that network, the classical corrections or their blend, chosen on validation)
-    /// last.
+    /// Every method the bench trains: the product's network first, `auto` last (the product's
+    /// default: the classical corrections and that network trained on top of the best of them,
+    /// chosen on validation).
     pub const ALL: [Method; 13] = [
         Method::PiLongnetCnn,
         Method::SourceOnly,
