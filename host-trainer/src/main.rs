@@ -670,12 +670,16 @@ fn run(cli: Cli) -> Result<(), String> {
             )
             .map_err(|e| e.to_string())?;
             println!(
-                "wrote {}: {} rows, {} with a value ({} warming up), {} with an alarm",
+                "wrote {}: {} rows, {} with a value ({} warming up), {} with an alarm{}",
                 out.display(),
                 s.rows,
                 s.valued,
                 s.warming_up,
-                s.alarmed
+                s.alarmed,
+                host_trainer::predict::peak_memory_bytes().map_or(String::new(), |b| format!(
+                    "; peak memory {:.0} MB",
+                    b as f64 / 1e6
+                ))
             );
             Ok(())
         }

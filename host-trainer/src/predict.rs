@@ -342,6 +342,14 @@ fn write_block(
     })
 }
 
+/// Peak resident memory of this process so far (Linux `VmHWM`), bytes; None elsewhere.
+pub fn peak_memory_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
 /// Loads the run, checks the output path and predicts.
 pub fn predict_cli(
     dir: &crate::run::RunDir,

@@ -10,6 +10,7 @@
 use std::process::{Command, ExitCode};
 use std::time::Instant;
 
+mod bench_predict;
 mod firmware;
 
 /// The MCU target the firmware core must build for.
@@ -178,6 +179,7 @@ tasks:
                    thumbv7em-none-eabihf, all workspace tests in release; installs missing
                    rustup components and targets
   bench-sim [N]    time simulating the full default benchmark N times (default 5)
+  bench-predict [GB]  host-trainer predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   firmware [--preset edge|paper|tiny] [--json]
                    build targets/cortex-m4 with a freshly exported blob and a recorded
                    stream, run it in QEMU (installed with apt-get when missing), check every
@@ -192,6 +194,11 @@ fn main() -> ExitCode {
             None => bench_sim(5),
             Some(Ok(n)) if n > 0 => bench_sim(n),
             Some(_) => Err("bench-sim takes a positive number of runs".into()),
+        },
+        Some("bench-predict") => match std::env::args().nth(2).map(|n| n.parse::<f64>()) {
+            None => bench_predict::bench_predict(1.0),
+            Some(Ok(gb)) if gb > 0.0 => bench_predict::bench_predict(gb),
+            Some(_) => Err("bench-predict takes a positive size in gigabytes".into()),
         },
         Some("firmware") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
