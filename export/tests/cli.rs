@@ -87,6 +87,7 @@ fn runs_the_int_engine_cannot_run_are_refused_by_method() {
             settings,
             out: run.clone(),
             preset_reason: None,
+            more_sources: Vec::new(),
         };
         pipeline::run_training(Some(&request), None, None, &NoProgress).unwrap();
         let blob = dir.path().join(format!("{}.blob", method.name()));

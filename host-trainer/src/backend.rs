@@ -86,6 +86,7 @@ pub fn time_training_steps(
         settings,
         out: out.path().join("run"),
         preset_reason: None,
+        more_sources: Vec::new(),
     };
     let timer = StepTimer {
         last: std::cell::Cell::new(None),

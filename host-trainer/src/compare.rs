@@ -56,6 +56,7 @@ pub fn compare(
                     settings,
                     out: run.clone(),
                     preset_reason: None,
+                    more_sources: Vec::new(),
                 };
                 pipeline::run_training(Some(&request), None, None, progress.as_ref())?;
             }

@@ -77,7 +77,7 @@ impl TrainArgs {
     /// files (with its reason).
     fn preset(
         &self,
-        source: &std::path::Path,
+        sources: &[PathBuf],
         target: &std::path::Path,
         schema: &Schema,
     ) -> Result<(Preset, Option<String>), String> {
@@ -87,7 +87,7 @@ impl TrainArgs {
             PresetArg::Tiny => (Preset::Tiny, None),
             PresetArg::Auto => {
                 let (size, channels) =
-                    pipeline::data_size(source, target, schema).map_err(|e| e.to_string())?;
+                    pipeline::data_size(sources, target, schema).map_err(|e| e.to_string())?;
                 let (p, why) = Preset::auto(&size, channels)?;
                 (p, Some(why))
             }
@@ -187,9 +187,10 @@ enum Command {
         /// Folder of a simulated benchmark; --source/--target may then name its lines.
         #[arg(long)]
         data: Option<PathBuf>,
-        /// Source line: a name inside --data, or a CSV path.
+        /// Source line: a name inside --data, or a CSV path. Give it more than once to merge
+        /// several well-calibrated units into one source domain (each split on its own).
         #[arg(long, required_unless_present = "resume")]
-        source: Option<String>,
+        source: Vec<String>,
         /// Target line: a name inside --data, or a CSV path.
         #[arg(long, required_unless_present = "resume")]
         target: Option<String>,
@@ -330,7 +331,8 @@ enum Command {
 /// Where a new run's data comes from.
 struct NewRun {
     data: Option<PathBuf>,
-    source: String,
+    /// One or more source units.
+    sources: Vec<String>,
     target: String,
     schema: Option<PathBuf>,
     out: PathBuf,
@@ -355,13 +357,23 @@ fn train_cmd(
             };
             let resolve =
                 |l: &str| pipeline::resolve_line(n.data.as_deref(), l).map_err(|e| e.to_string());
-            let (source, target) = (resolve(&n.source)?, resolve(&n.target)?);
-            let (preset, preset_reason) = train.preset(&source, &target, &schema)?;
+            let sources: Vec<PathBuf> = n
+                .sources
+                .iter()
+                .map(|s| resolve(s))
+                .collect::<Result<_, _>>()?;
+            let target = resolve(&n.target)?;
+            let (preset, preset_reason) = train.preset(&sources, &target, &schema)?;
             if let Some(why) = &preset_reason {
                 eprintln!("preset auto -> {why}");
             }
+            let (source, more_sources) = match sources.split_first() {
+                Some((first, more)) => (first.clone(), more.to_vec()),
+                None => return Err("--source names no line".into()),
+            };
             Some(TrainRequest {
                 source,
+                more_sources,
                 target,
                 schema,
                 settings: train.settings(method, preset)?,
@@ -424,10 +436,10 @@ fn run(cli: Cli) -> Result<(), String> {
             out,
             resume,
         } => {
-            let new = match (source, target, out) {
-                (Some(source), Some(target), Some(out)) => Some(NewRun {
+            let new = match (source.is_empty(), target, out) {
+                (false, Some(target), Some(out)) => Some(NewRun {
                     data,
-                    source,
+                    sources: source,
                     target,
                     schema,
                     out,
@@ -447,7 +459,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let resolve =
                 |l: &str| pipeline::resolve_line(Some(&data), l).map_err(|e| e.to_string());
             let (preset, _) =
-                train.preset(&resolve("S")?, &resolve(first)?, &Schema::simulator())?;
+                train.preset(&[resolve("S")?], &resolve(first)?, &Schema::simulator())?;
             let base = train.settings(Method::PiLongnetCnn, preset)?;
             let cells =
                 host_trainer::compare::compare(&data, &targets, &base, &out, &|log, label| {

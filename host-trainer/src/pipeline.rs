@@ -129,6 +129,8 @@ pub struct TrainRequest {
     pub out: PathBuf,
     /// Why `--preset auto` chose the preset, if it did.
     pub preset_reason: Option<String>,
+    /// Further well-calibrated source units, merged with `source` into one domain.
+    pub more_sources: Vec<PathBuf>,
 }
 
 /// Rows of each split part and how many carry a reference.
@@ -141,13 +143,23 @@ pub fn referenced_rows(series: &Series) -> ([usize; 3], [usize; 3]) {
     )
 }
 
-/// What `--preset auto` sizes the model by, read from the two files, and the channel count.
+/// What `--preset auto` sizes the model by, read from the files (every source unit), and
+/// the channel count.
 pub fn data_size(
-    source: &Path,
+    sources: &[PathBuf],
     target: &Path,
     schema: &Schema,
 ) -> Result<(crate::model::DataSize, usize), PipelineError> {
-    let s = data::read_series(source, schema)?;
+    let refs: Vec<DataRef> = sources
+        .iter()
+        .map(|p| DataRef {
+            name: line_name(p),
+            path: p.clone(),
+            schema: schema.clone(),
+        })
+        .collect();
+    let (first, more) = refs.split_first().ok_or(PipelineError::NothingToTrain)?;
+    let s = read_sources(first, more)?;
     let t = data::read_series(target, schema)?;
     let (s_rows, s_ref) = referenced_rows(&s);
     let (t_rows, _) = referenced_rows(&t);
@@ -167,13 +179,8 @@ fn line_name(path: &Path) -> String {
         .map_or("line".to_string(), |s| s.to_string_lossy().into_owned())
 }
 
-/// Reads both lines, checks they fit together and lists their strata.
-fn load_pair(
-    source: &DataRef,
-    target: &DataRef,
-) -> Result<(Series, Series, Vec<String>), PipelineError> {
-    let s = data::read_series(&source.path, &source.schema)?;
-    let t = data::read_series(&target.path, &target.schema)?;
+/// Refuses two lines with other channels or sampling intervals.
+fn fit_together(s: &Series, t: &Series) -> Result<(), PipelineError> {
     if s.channel_names.len() != t.channel_names.len() {
         return Err(PipelineError::ChannelMismatch {
             source_path: s.source.clone(),
@@ -188,6 +195,33 @@ fn load_pair(
             target_dt: t.dt_s,
         });
     }
+    Ok(())
+}
+
+/// Reads the source units (merged into one domain, see [`data::merge`]), each checked
+/// against the first.
+fn read_sources(first: &DataRef, more: &[DataRef]) -> Result<Series, PipelineError> {
+    let mut units = vec![data::read_series(&first.path, &first.schema)?];
+    for m in more {
+        let u = data::read_series(&m.path, &m.schema)?;
+        fit_together(&units[0], &u)?;
+        units.push(u);
+    }
+    Ok(data::merge::merge_units(
+        &units,
+        &data::SplitFractions::default(),
+    ))
+}
+
+/// Reads the source units and the target, checks they fit together and lists their strata.
+fn load_pair(
+    source: &DataRef,
+    more_sources: &[DataRef],
+    target: &DataRef,
+) -> Result<(Series, Series, Vec<String>), PipelineError> {
+    let s = read_sources(source, more_sources)?;
+    let t = data::read_series(&target.path, &target.schema)?;
+    fit_together(&s, &t)?;
     let mut strata = s.strata.names.clone();
     for name in &t.strata.names {
         if !strata.contains(name) {
@@ -308,7 +342,16 @@ pub fn run_training(
                 path: absolute(&req.target),
                 schema: req.schema.clone(),
             };
-            let (s, t, strata) = load_pair(&source, &target)?;
+            let more_sources: Vec<DataRef> = req
+                .more_sources
+                .iter()
+                .map(|p| DataRef {
+                    name: line_name(p),
+                    path: absolute(p),
+                    schema: req.schema.clone(),
+                })
+                .collect();
+            let (s, t, strata) = load_pair(&source, &more_sources, &target)?;
             let labels = masks(&t, &req.settings)?;
             let referenced = referenced_rows(&t).1;
             let residual = (req.settings.method == crate::train::Method::Auto)
@@ -361,6 +404,7 @@ pub fn run_training(
                 selection: None,
                 warnings: crate::run::few_reference_warnings(referenced),
                 residual,
+                more_sources,
             };
             write_json(&dir.info(), &info)?;
             (dir, info, Some((s, t, norm, strata, labels)))
@@ -373,7 +417,7 @@ pub fn run_training(
     let (s, t, norm, strata, (train_labels, val_labels)) = match loaded {
         Some(l) => l,
         None => {
-            let (s, t, strata) = load_pair(&info.source, &info.target)?;
+            let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
             let labels = masks(&t, &info.settings)?;
             (s, t, dir.load_norm()?, strata, labels)
         }
@@ -574,7 +618,7 @@ pub fn fine_tune_run(
     constrain: &dyn Fn(PiLongNet) -> PiLongNet,
 ) -> Result<(PiLongNet, f64), PipelineError> {
     let info = dir.load_finished()?;
-    let (s, t, strata) = load_pair(&info.source, &info.target)?;
+    let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
     let (train_labels, val_labels) = masks(&t, &info.settings)?;
     let norm = dir.load_norm()?;
     let (source, target) = prepare_pair(&info, &s, &t, &norm, &strata);
@@ -998,7 +1042,7 @@ pub fn interval_report(sel: &Selection, p: &TestPredictions, coverage: f64) -> I
 pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
     let run = load_run(dir)?;
     let info = &run.info;
-    let (s, t, strata) = load_pair(&info.source, &info.target)?;
+    let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
     let (train_labels, _) = masks(&t, &info.settings)?;
     let prep = Prepared::new(&info.target.name, &t, &run.norm, &strata);
     let c = candidate_values(

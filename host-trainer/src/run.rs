@@ -117,6 +117,9 @@ pub struct RunInfo {
     pub warnings: Vec<String>,
     /// Under `--method auto`, the classical corrections the network is trained on top of.
     pub residual: Option<crate::pipeline::ResidualBases>,
+    /// Further source units merged with `source` into one domain.
+    #[serde(default)]
+    pub more_sources: Vec<DataRef>,
 }
 
 /// Fewest referenced rows a validation or test part should have for its figures to mean much.

@@ -247,6 +247,7 @@ fn predict_does_not_depend_on_where_blocks_start() {
         settings,
         out: run.clone(),
         preset_reason: None,
+        more_sources: Vec::new(),
     };
     host_trainer::pipeline::run_training(Some(&req), None, None, &host_trainer::train::NoProgress)
         .unwrap();
@@ -302,4 +303,57 @@ fn predict_does_not_depend_on_where_blocks_start() {
     .unwrap_err();
     assert!(err.to_string().contains("coverage"), "{err}");
     assert!(!dir.path().join("x.csv").exists());
+}
+
+#[test]
+fn several_source_units_make_one_source_domain() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(d.join("source.csv")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let (a, b) = (dir.path().join("unit-a.csv"), dir.path().join("unit-b.csv"));
+    std::fs::write(&a, lines[..1000].join("\n")).unwrap();
+    std::fs::write(&b, [&lines[..1], &lines[1000..]].concat().join("\n")).unwrap();
+    let run = dir.path().join("run");
+    let args = |sources: &[&Path], out: &Path| -> Vec<String> {
+        let mut v: Vec<String> = vec!["train".into()];
+        for s in sources {
+            v.push("--source".into());
+            v.push(s.display().to_string());
+        }
+        v.extend(
+            [
+                "--target",
+                &d.join("target.csv").display().to_string(),
+                "--schema",
+                &d.join("co.toml").display().to_string(),
+                "--preset",
+                "tiny",
+                "--steps",
+                "10,5,5",
+                "--out",
+                &out.display().to_string(),
+            ]
+            .map(String::from),
+        );
+        v
+    };
+    let a_args = args(&[&a, &b], &run);
+    let (ok, _, stderr) = cli(&a_args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{stderr}");
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+    assert_eq!(info["more_sources"].as_array().unwrap().len(), 1);
+    assert!(
+        info["more_sources"][0]["path"]
+            .as_str()
+            .unwrap()
+            .ends_with("unit-b.csv")
+    );
+    // A unit with other channels is refused naming both files.
+    let odd = dir.path().join("odd.csv");
+    std::fs::write(&odd, "time_s,raw,temp_body,reference\n0,1,20,1\n1,1,20,1\n").unwrap();
+    let bad_args = args(&[&a, &odd], &dir.path().join("bad"));
+    let (ok, _, stderr) = cli(&bad_args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!ok && stderr.contains("odd.csv"), "{stderr}");
 }

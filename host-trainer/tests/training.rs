@@ -71,6 +71,7 @@ fn request(out: PathBuf, settings: TrainSettings) -> TrainRequest {
         settings,
         out,
         preset_reason: None,
+        more_sources: Vec::new(),
     }
 }
 
@@ -325,6 +326,7 @@ fn a_target_shorter_than_the_receptive_field_still_trains() {
         settings,
         out: dir.path().join("run"),
         preset_reason: None,
+        more_sources: Vec::new(),
     };
     let info = pipeline::run_training(Some(&req), None, None, &Quiet::new(None)).unwrap();
     assert!(info.model.receptive_field() > 54);

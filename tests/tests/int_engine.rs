@@ -55,6 +55,7 @@ fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
                 settings: s,
                 out: run.clone(),
                 preset_reason: None,
+                more_sources: Vec::new(),
             }),
             None,
             None,

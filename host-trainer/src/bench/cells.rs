@@ -121,6 +121,7 @@ pub fn run_cell(
             settings,
             out: run.clone(),
             preset_reason: None,
+            more_sources: Vec::new(),
         };
         pipeline::run_training(Some(&request), None, Some(&cache), &quiet)
     };

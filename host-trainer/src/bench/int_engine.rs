@@ -149,6 +149,7 @@ pub fn latency(data: &Path, config: &BenchConfig, dir: &BenchDir) -> Option<Vec<
             settings,
             out: run.clone(),
             preset_reason: None,
+            more_sources: Vec::new(),
         };
         pipeline::run_training(Some(&request), None, None, &crate::train::NoProgress).ok()?;
     }

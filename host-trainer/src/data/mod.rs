@@ -7,6 +7,7 @@
 
 pub mod chunk;
 pub mod labels;
+pub mod merge;
 pub mod norm;
 pub mod read;
 pub mod schema;
