@@ -22,9 +22,9 @@ use crate::stream::{self, AnyEngine};
 
 /// `rmse_int` may exceed `rmse_float` by this factor at most.
 pub const MAX_RMSE_RATIO: f64 = 1.02;
-/// The 99th percentile of |float - int| may not exceed this share of the reference's standard
-/// deviation (source training part): 0.02 units on the simulator's lines, whose reference
-/// spreads 1.2 units; the integer path's precision is relative to the signal's scale.
+/// The 99th percentile of |float - int| may not exceed this share of the standard deviation of
+/// the float values on the test part: about 0.02 units on the simulator's lines, whose values
+/// spread 1.2 units; the integer path's precision is relative to the signal's scale.
 pub const MAX_P99_SHARE: f64 = 0.016;
 /// Injected offset, engineering units of the principal reading.
 pub const OFFSET: f32 = 0.6;
@@ -52,7 +52,7 @@ pub struct VerifyReport {
     pub p99_abs_diff: f64,
     /// Largest |float - int|.
     pub max_abs_diff: f64,
-    /// The bound on `p99_abs_diff`: [`MAX_P99_SHARE`] of the reference's standard deviation.
+    /// The bound on `p99_abs_diff`: [`MAX_P99_SHARE`] of the float values' standard deviation.
     pub p99_bound: f64,
     /// Mean of int - float (a systematic offset of the integer path).
     pub mean_diff: f64,
@@ -269,7 +269,14 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     }
     let dt_s = run.info.model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
-    let p99_bound = MAX_P99_SHARE * f64::from(run.norm.reference_std);
+    let mean_float = float_eng.iter().sum::<f64>() / float_eng.len().max(1) as f64;
+    let spread = (float_eng
+        .iter()
+        .map(|v| (v - mean_float).powi(2))
+        .sum::<f64>()
+        / float_eng.len().max(1) as f64)
+        .sqrt();
+    let p99_bound = MAX_P99_SHARE * spread;
     Ok(VerifyReport {
         rows: test.len(),
         labelled_rows: labelled.len(),

@@ -197,9 +197,10 @@ enum Command {
         /// Column-role schema (TOML) for files not in the simulator's format.
         #[arg(long)]
         schema: Option<PathBuf>,
-        /// Training procedure: auto (the default) trains the PI-LongNet-CNN transfer and ships
-        /// it, a classical correction, or the two combined, whichever scores best on the
-        /// target's validation rows; any other method ships its network.
+        /// Training procedure: auto (the default) fits the classical corrections, trains the
+        /// PI-LongNet-CNN network on what the best of them leaves over, and ships whichever
+        /// candidate scores best on the target's validation rows; any other method ships its
+        /// network (evaluate reports the classical corrections beside it).
         #[arg(long, value_enum, default_value = "auto")]
         method: Method,
         #[command(flatten)]

@@ -449,7 +449,7 @@ pub fn run_training(
     info.initial_scores = trained.initial_scores;
     info.stage_scores = trained.stage_scores;
     info.correction = trained.correction;
-    let selection = select_shipped(
+    let candidates = candidate_values(
         &info,
         &trained.model,
         &s,
@@ -459,6 +459,7 @@ pub fn run_training(
         &train_labels,
         &plain,
     );
+    let selection = select_shipped(&info, &t, candidates);
     info.selection = Some(selection);
     info.finished = true;
     write_json(&dir.info(), &info)?;
@@ -831,20 +832,9 @@ fn candidate_values(
     }
 }
 
-/// Scores every candidate of a just-trained run and chooses what it ships (see
+/// Chooses what a just-trained run ships from its candidates' values on the target `t` (see
 /// [`crate::select`]), with the interval fitted on the shipped model's validation residuals.
-#[allow(clippy::too_many_arguments)]
-fn select_shipped(
-    info: &RunInfo,
-    model: &PiLongNet,
-    s: &Series,
-    t: &Series,
-    prep: &Prepared,
-    norm: &NormStats,
-    train_labels: &[bool],
-    device: &burn::tensor::Device,
-) -> Selection {
-    let c = candidate_values(info, model, s, t, prep, norm, train_labels, device);
+fn select_shipped(info: &RunInfo, t: &Series, c: CandidateValues) -> Selection {
     let [validation, test] = c.reference;
     let [net_val, net_test] = c.network;
     let scored = Scored {

@@ -16,6 +16,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::data::series::segments_at;
 use crate::data::{Categorical, CsvRows, Row, Schema, Series};
 use crate::pipeline::{Loaded, PipelineError, shipped_values};
 use crate::run::RunError;
@@ -93,22 +94,6 @@ struct Block {
     rows: Vec<Row>,
     /// Rows of `rows` that are carried context (already written).
     carried: usize,
-}
-
-/// Gap-free segments of `time_s` at the run's sampling interval.
-fn segments_at(time_s: &[f64], dt_s: f64) -> Vec<std::ops::Range<usize>> {
-    let mut out = Vec::new();
-    let mut start = 0;
-    for i in 1..time_s.len() {
-        if time_s[i] - time_s[i - 1] > 1.5 * dt_s {
-            out.push(start..i);
-            start = i;
-        }
-    }
-    if !time_s.is_empty() {
-        out.push(start..time_s.len());
-    }
-    out
 }
 
 /// Formats a time for the `time` column: ISO 8601 UTC for datetimes, else seconds.

@@ -91,16 +91,23 @@ pub fn sampling(time_s: &[f64]) -> (f64, Vec<Range<usize>>) {
     }
     steps.sort_by(f64::total_cmp);
     let dt = steps[steps.len() / 2];
+    (dt, segments_at(time_s, dt))
+}
+
+/// Maximal runs of `time_s` without a step over 1.5 `dt_s` (none for no rows).
+pub fn segments_at(time_s: &[f64], dt_s: f64) -> Vec<Range<usize>> {
     let mut segments = Vec::new();
     let mut start = 0;
     for i in 1..time_s.len() {
-        if time_s[i] - time_s[i - 1] > 1.5 * dt {
+        if time_s[i] - time_s[i - 1] > 1.5 * dt_s {
             segments.push(start..i);
             start = i;
         }
     }
-    segments.push(start..time_s.len());
-    (dt, segments)
+    if !time_s.is_empty() {
+        segments.push(start..time_s.len());
+    }
+    segments
 }
 
 #[cfg(test)]

@@ -11,9 +11,10 @@ use crate::model::Backbone;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
-    /// The product's default: trains the PI-LongNet-CNN transfer, fits the classical
-    /// corrections on the same labels and ships whichever scores best on the target's
-    /// validation rows (see `select`).
+    /// The product's default: fits the classical corrections on the labels, trains the
+    /// PI-LongNet-CNN network on what the best of them leaves over, and ships the classical
+    /// correction, the network on top of it, or the network shrunk towards it, whichever scores
+    /// best on the target's validation rows (see `select`).
     Auto,
     /// All three phases with physics and alignment losses (the product).
     PiLongnetCnn,
