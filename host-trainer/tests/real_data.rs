@@ -357,3 +357,66 @@ fn several_source_units_make_one_source_domain() {
     let (ok, _, stderr) = cli(&bad_args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(!ok && stderr.contains("odd.csv"), "{stderr}");
 }
+
+#[test]
+fn predict_refuses_other_channels_and_its_own_input_as_output() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let (ok, _, stderr) = cli(&[
+        "train",
+        "--source",
+        d.join("source.csv").to_str().unwrap(),
+        "--target",
+        d.join("target.csv").to_str().unwrap(),
+        "--schema",
+        d.join("co.toml").to_str().unwrap(),
+        "--preset",
+        "tiny",
+        "--steps",
+        "5,3,3",
+        "--method",
+        "pi-longnet-cnn",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    // A schema with one auxiliary less: the run was trained on four channels.
+    let schema = dir.path().join("three.toml");
+    let text = std::fs::read_to_string(d.join("co.toml"))
+        .unwrap()
+        .replace("[\"RH\", \"AH\"]", "[\"RH\"]");
+    std::fs::write(&schema, text).unwrap();
+    let out = dir.path().join("out.csv");
+    let (ok, _, stderr) = cli(&[
+        "predict",
+        "--run",
+        run.to_str().unwrap(),
+        "--csv",
+        d.join("target.csv").to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && stderr.contains("trained on [PT08_S1_CO, T, RH, AH]"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
+    // The input itself as --out is refused and left alone.
+    let copy = dir.path().join("target.csv");
+    std::fs::copy(d.join("target.csv"), &copy).unwrap();
+    let before = std::fs::read(&copy).unwrap();
+    let (ok, _, stderr) = cli(&[
+        "predict",
+        "--run",
+        run.to_str().unwrap(),
+        "--csv",
+        copy.to_str().unwrap(),
+        "--out",
+        copy.to_str().unwrap(),
+    ]);
+    assert!(!ok && stderr.contains("is the input file"), "{stderr}");
+    assert_eq!(std::fs::read(&copy).unwrap(), before);
+}
