@@ -216,7 +216,7 @@ enum Command {
     ///
     /// Trains both methods per target (runs in OUT/runs/, resumable: a finished run is not
     /// retrained), evaluates each on its test part and writes OUT/compare.json and
-    /// OUT/compare.md.
+    /// OUT/compare.md. Labels: 8 % of the referenced training rows unless a label flag is given.
     Compare {
         /// Folder of a simulated benchmark (S.csv, T1.csv, ...).
         #[arg(long)]
@@ -461,7 +461,14 @@ fn run(cli: Cli) -> Result<(), String> {
                 |l: &str| pipeline::resolve_line(Some(&data), l).map_err(|e| e.to_string());
             let (preset, _) =
                 train.preset(&[resolve("S")?], &resolve(first)?, &Schema::simulator())?;
-            let base = train.settings(Method::PiLongnetCnn, preset)?;
+            let mut base = train.settings(Method::PiLongnetCnn, preset)?;
+            if train.labels.is_none()
+                && train.label_fraction.is_none()
+                && train.max_labels.is_none()
+            {
+                // The study's protocol: 8 % of the referenced training rows.
+                base.labels = LabelBudget::Fraction(0.08);
+            }
             let cells =
                 host_trainer::compare::compare(&data, &targets, &base, &out, &|log, label| {
                     Box::new(TerminalProgress::new(log.to_path_buf(), label))
