@@ -1,4 +1,5 @@
-//! `predict`: a finished run applied to a new CSV, streamed in bounded memory.
+//! `predict`: a finished run applied to a new CSV, streamed in bounded memory. The file needs
+//! the run's input columns and time; a reference column is read when present, not required.
 //!
 //! The file is read row by row ([`CsvRows`]) in blocks; each block carries the end of the
 //! previous one as context (at least a receptive field, aligned to the model's dilation
@@ -127,7 +128,7 @@ pub fn predict_file(
             expected: run.norm.channels.join(", "),
         });
     }
-    let mut rows = CsvRows::open(csv, schema).map_err(PipelineError::from)?;
+    let mut rows = CsvRows::open_unreferenced(csv, schema).map_err(PipelineError::from)?;
     let time_header: String = schema.columns.time.names().join(" ");
     let per_stratum = schema.columns.regime.is_some();
     let mut summary = PredictSummary::default();

@@ -404,6 +404,29 @@ fn predict_refuses_other_channels_and_its_own_input_as_output() {
         "{stderr}"
     );
     assert!(!out.exists());
+    // New data without a reference column is what predict is for.
+    let bare = dir.path().join("bare.csv");
+    let text = std::fs::read_to_string(d.join("target.csv")).unwrap();
+    let bare_text: Vec<String> = text
+        .lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(2); // CO_GT
+            f.join(",")
+        })
+        .collect();
+    std::fs::write(&bare, bare_text.join("\n")).unwrap();
+    let (ok, stdout, stderr) = cli(&[
+        "predict",
+        "--run",
+        run.to_str().unwrap(),
+        "--csv",
+        bare.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(stdout.contains("5175 rows, 4938 with a value"), "{stdout}");
     // The input itself as --out is refused and left alone.
     let copy = dir.path().join("target.csv");
     std::fs::copy(d.join("target.csv"), &copy).unwrap();

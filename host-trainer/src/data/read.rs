@@ -41,7 +41,8 @@ pub struct CsvRows {
     time_cols: Vec<usize>,
     time_format: Option<String>,
     input_cols: Vec<usize>,
-    reference_col: usize,
+    /// None when the file has no reference column and the caller allowed that.
+    reference_col: Option<usize>,
     regime_col: Option<usize>,
     device_col: Option<usize>,
     form: Option<TimeForm>,
@@ -69,6 +70,20 @@ impl CsvRows {
     /// Opens `path` and resolves every column the schema names (a mismatch is reported
     /// before any row is read).
     pub fn open(path: &Path, schema: &Schema) -> Result<CsvRows, DataError> {
+        CsvRows::open_with(path, schema, false)
+    }
+
+    /// As [`CsvRows::open`], but a file without the reference column reads as unlabelled
+    /// (new data to correct has no reference).
+    pub fn open_unreferenced(path: &Path, schema: &Schema) -> Result<CsvRows, DataError> {
+        CsvRows::open_with(path, schema, true)
+    }
+
+    fn open_with(
+        path: &Path,
+        schema: &Schema,
+        reference_optional: bool,
+    ) -> Result<CsvRows, DataError> {
         let io = |source| DataError::Io {
             path: path.to_path_buf(),
             source,
@@ -97,10 +112,13 @@ impl CsvRows {
                     hint: separator_hint(&header, &schema.format),
                 })
         };
-        for (role, name) in schema.roles() {
-            column(&role, name)?;
-        }
         let c = &schema.columns;
+        let no_reference = reference_optional && !header.iter().any(|h| h == c.reference);
+        for (role, name) in schema.roles() {
+            if !(no_reference && role == "reference") {
+                column(&role, name)?;
+            }
+        }
         let optional = |role: &str, name: &Option<String>| {
             name.as_deref().map(|n| column(role, n)).transpose()
         };
@@ -118,7 +136,11 @@ impl CsvRows {
                 .iter()
                 .map(|n| column("input", n))
                 .collect::<Result<_, _>>()?,
-            reference_col: column("reference", &c.reference)?,
+            reference_col: if no_reference {
+                None
+            } else {
+                Some(column("reference", &c.reference)?)
+            },
             regime_col: optional("regime", &c.regime)?,
             device_col: optional("device", &c.device)?,
             format: schema.format.clone(),
@@ -247,8 +269,9 @@ impl CsvRows {
                 }
             }
         }
-        let reference = present(self.reference_col)
-            .map(|v| number(self.reference_col, v))
+        let reference = self
+            .reference_col
+            .and_then(|col| present(col).map(|v| number(col, v)))
             .transpose()?;
         let regime = self
             .regime_col
