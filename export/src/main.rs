@@ -86,8 +86,8 @@ enum Command {
         out: PathBuf,
     },
     /// The end-to-end demo on built-in defaults: simulate the benchmark, train source-only and
-    /// PI-LongNet-CNN (edge preset, S -> T4, 8 % labels), compare them, then build the blob of
-    /// the PI-LongNet-CNN run, inspect, verify and bench it.
+    /// the product's default, --method auto (edge preset, S -> T4, 8 % labels), compare them,
+    /// then build the blob of the auto run (with what it ships), inspect, verify and bench it.
     Demo {
         /// Keep data, runs, figures and the blob here (default: a temporary folder, removed
         /// at the end).

@@ -27,18 +27,22 @@ pub struct Cell {
     pub train_s: f64,
 }
 
+/// The methods `host-trainer compare` sets side by side.
+pub const COMPARED: [Method; 2] = [Method::SourceOnly, Method::PiLongnetCnn];
+
 /// Trains and evaluates every (target, method) and writes `OUT/compare.json` and
 /// `OUT/compare.md`. `make_progress` gives the progress reporter of each run.
 pub fn compare(
     data: &Path,
     targets: &[String],
+    methods: &[Method],
     base: &TrainSettings,
     out: &Path,
     make_progress: &dyn Fn(&Path, &str) -> Box<dyn Progress>,
 ) -> Result<Vec<Cell>, PipelineError> {
     let mut cells = Vec::new();
     for target in targets {
-        for method in [Method::SourceOnly, Method::PiLongnetCnn] {
+        for &method in methods {
             let run = out.join("runs").join(format!("{target}-{}", method.name()));
             let dir = RunDir(run.clone());
             let started = Instant::now();

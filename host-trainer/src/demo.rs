@@ -72,9 +72,10 @@ pub fn folder(out: Option<PathBuf>) -> Result<(PathBuf, Option<tempfile::TempDir
     }
 }
 
-/// Simulates the default benchmark into `dir/data`, trains and compares source-only and
-/// PI-LongNet-CNN on T4 (edge preset, 8 % labels) and prints the comparison. Returns the
-/// PI-LongNet-CNN run folder.
+/// Simulates the default benchmark into `dir/data`, trains and compares source-only and the
+/// product's default, `--method auto` (the classical corrections and the PI-LongNet-CNN network
+/// trained on top of the best of them), on T4 (edge preset, 8 % labels) and prints the
+/// comparison and what auto ships. Returns the auto run folder.
 pub fn float_part(dir: &Path, seed: u64) -> Result<PathBuf, String> {
     let mut bench = Benchmark::builtin();
     bench.seed = seed;
@@ -85,27 +86,38 @@ pub fn float_part(dir: &Path, seed: u64) -> Result<PathBuf, String> {
     base.seed = seed;
     base.grid_align = DEMO_GRID_ALIGN.to_vec();
     eprintln!(
-        "training the edge preset S -> T4 with 8 % target labels, source-only and PI-LongNet-CNN (lambda_a {:?}, lambda_p {:?})",
+        "training the edge preset S -> T4 with 8 % target labels, source-only and auto (lambda_a {:?}, lambda_p {:?})",
         base.grid_align, base.grid_physics
     );
-    let cells = crate::compare::compare(&data, &["T4".to_string()], &base, dir, &|log, label| {
-        Box::new(TerminalProgress::new(log.to_path_buf(), label))
-    })
+    let methods = [Method::SourceOnly, Method::Auto];
+    let cells = crate::compare::compare(
+        &data,
+        &["T4".to_string()],
+        &methods,
+        &base,
+        dir,
+        &|log, label| Box::new(TerminalProgress::new(log.to_path_buf(), label)),
+    )
     .map_err(|e| e.to_string())?;
     println!();
     for c in &cells {
         print_report(&c.method, &c.report);
     }
-    if let [so, pi] = cells.as_slice() {
+    let run = dir.join("runs").join(format!("T4-{}", Method::Auto.name()));
+    let shipped = crate::run::RunDir(run.clone())
+        .load_finished()
+        .map_err(|e| e.to_string())?
+        .selection
+        .map(|s| format!("{} ({})", s.chosen, s.reason));
+    if let [so, auto] = cells.as_slice() {
         println!(
-            "PI-LongNet-CNN / source-only on T4: RMSE x{:.3}, slope error x{:.3}",
-            pi.report.rmse / so.report.rmse,
-            pi.report.slope_error / so.report.slope_error.max(1e-12)
+            "auto / source-only on T4: RMSE x{:.3}, slope error x{:.3}; auto ships {}",
+            auto.report.rmse / so.report.rmse,
+            auto.report.slope_error / so.report.slope_error.max(1e-12),
+            shipped.unwrap_or_default()
         );
     }
-    Ok(dir
-        .join("runs")
-        .join(format!("T4-{}", Method::PiLongnetCnn.name())))
+    Ok(run)
 }
 
 /// Prints how long the demo took and where its files are.

@@ -318,7 +318,7 @@ enum Command {
         json: bool,
     },
     /// End-to-end demo on built-in defaults: simulate the benchmark, train the edge preset
-    /// S -> T4 with 8 % labels by source-only and by PI-LongNet-CNN, and compare them.
+    /// S -> T4 with 8 % labels by source-only and by --method auto, and compare them.
     Demo {
         /// Keep the data, runs and figures here (default: a temporary folder, removed at the end).
         #[arg(long)]
@@ -469,11 +469,15 @@ fn run(cli: Cli) -> Result<(), String> {
                 // The study's protocol: 8 % of the referenced training rows.
                 base.labels = LabelBudget::Fraction(0.08);
             }
-            let cells =
-                host_trainer::compare::compare(&data, &targets, &base, &out, &|log, label| {
-                    Box::new(TerminalProgress::new(log.to_path_buf(), label))
-                })
-                .map_err(|e| e.to_string())?;
+            let cells = host_trainer::compare::compare(
+                &data,
+                &targets,
+                &host_trainer::compare::COMPARED,
+                &base,
+                &out,
+                &|log, label| Box::new(TerminalProgress::new(log.to_path_buf(), label)),
+            )
+            .map_err(|e| e.to_string())?;
             for c in &cells {
                 print_report(&format!("{} {}", c.target, c.method), &c.report);
             }
