@@ -27,6 +27,28 @@ fn cli(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `host-trainer predict` of `csv` with `run` into `out` (and `--schema` when given).
+fn predict_cli(
+    run: &Path,
+    csv: &Path,
+    schema: Option<&Path>,
+    out: &Path,
+) -> (bool, String, String) {
+    let mut args = vec![
+        "predict".to_string(),
+        "--run".into(),
+        run.display().to_string(),
+        "--csv".into(),
+        csv.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    if let Some(s) = schema {
+        args.extend(["--schema".into(), s.display().to_string()]);
+    }
+    cli(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 fn schema(gas: &str) -> Schema {
     Schema::from_file(&uci().join(format!("{gas}.toml"))).unwrap()
 }
@@ -170,15 +192,7 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
         // predict: one row per input row, missing inputs have no value, and the test part
         // scores what evaluate scored.
         let out = dir.path().join(format!("{gas}.csv"));
-        let (ok, _, stderr) = cli(&[
-            "predict",
-            "--run",
-            run.to_str().unwrap(),
-            "--csv",
-            d.join("target.csv").to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let (ok, _, stderr) = predict_cli(&run, &d.join("target.csv"), None, &out);
         assert!(ok, "{stderr}");
         let mut pred = csv::Reader::from_path(&out).unwrap();
         assert_eq!(
@@ -388,17 +402,7 @@ fn predict_refuses_other_channels_and_its_own_input_as_output() {
         .replace("[\"RH\", \"AH\"]", "[\"RH\"]");
     std::fs::write(&schema, text).unwrap();
     let out = dir.path().join("out.csv");
-    let (ok, _, stderr) = cli(&[
-        "predict",
-        "--run",
-        run.to_str().unwrap(),
-        "--csv",
-        d.join("target.csv").to_str().unwrap(),
-        "--schema",
-        schema.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let (ok, _, stderr) = predict_cli(&run, &d.join("target.csv"), Some(&schema), &out);
     assert!(
         !ok && stderr.contains("trained on [PT08_S1_CO, T, RH, AH]"),
         "{stderr}"
@@ -416,30 +420,14 @@ fn predict_refuses_other_channels_and_its_own_input_as_output() {
         })
         .collect();
     std::fs::write(&bare, bare_text.join("\n")).unwrap();
-    let (ok, stdout, stderr) = cli(&[
-        "predict",
-        "--run",
-        run.to_str().unwrap(),
-        "--csv",
-        bare.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let (ok, stdout, stderr) = predict_cli(&run, &bare, None, &out);
     assert!(ok, "{stderr}");
     assert!(stdout.contains("5175 rows, 4938 with a value"), "{stdout}");
     // The input itself as --out is refused and left alone.
     let copy = dir.path().join("target.csv");
     std::fs::copy(d.join("target.csv"), &copy).unwrap();
     let before = std::fs::read(&copy).unwrap();
-    let (ok, _, stderr) = cli(&[
-        "predict",
-        "--run",
-        run.to_str().unwrap(),
-        "--csv",
-        copy.to_str().unwrap(),
-        "--out",
-        copy.to_str().unwrap(),
-    ]);
+    let (ok, _, stderr) = predict_cli(&run, &copy, None, &copy);
     assert!(!ok && stderr.contains("is the input file"), "{stderr}");
     assert_eq!(std::fs::read(&copy).unwrap(), before);
 }

@@ -282,15 +282,18 @@ fn compare_writes_tables_and_does_not_retrain_finished_runs() {
     base.grid_physics = vec![0.1];
     let targets = vec!["T1".to_string()];
     let quiet = |_: &Path, _: &str| -> Box<dyn Progress> { Box::new(Quiet::new(None)) };
-    let cells = host_trainer::compare::compare(
-        data_dir(),
-        &targets,
-        &host_trainer::compare::COMPARED,
-        &base,
-        dir.path(),
-        &quiet,
-    )
-    .unwrap();
+    let run_compare = || {
+        host_trainer::compare::compare(
+            data_dir(),
+            &targets,
+            &host_trainer::compare::COMPARED,
+            &base,
+            dir.path(),
+            &quiet,
+        )
+        .unwrap()
+    };
+    let cells = run_compare();
     assert_eq!(cells.len(), 2);
     assert_eq!(
         (cells[0].method.as_str(), cells[1].method.as_str()),
@@ -301,15 +304,7 @@ fn compare_writes_tables_and_does_not_retrain_finished_runs() {
         md.contains("| T1 | source-only |") && md.contains("Mean RMSE ratio"),
         "{md}"
     );
-    let again = host_trainer::compare::compare(
-        data_dir(),
-        &targets,
-        &host_trainer::compare::COMPARED,
-        &base,
-        dir.path(),
-        &quiet,
-    )
-    .unwrap();
+    let again = run_compare();
     assert_eq!(
         cells[1].report, again[1].report,
         "a finished run must be reused, not retrained"
