@@ -186,6 +186,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
                 &run.prep,
                 &run.norm,
                 test.clone(),
+                pipeline::Sensitivity::Skip,
                 &run.device,
             )
             .0

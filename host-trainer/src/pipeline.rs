@@ -694,14 +694,25 @@ pub struct TestPredictions {
     pub time_s: Vec<f64>,
 }
 
+/// Whether a prediction also probes the sensitivity to the principal reading (a second
+/// forward pass with the reading nudged).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sensitivity {
+    /// Values only.
+    Skip,
+    /// Values and sensitivities.
+    Probe,
+}
+
 /// Predictions of a run's model on `range` of a prepared target line, as its method makes
-/// them: the method's device correction, its classical correction if any, and the
-/// sensitivity to the principal reading.
+/// them: the method's device correction, its classical correction if any, and with
+/// [`Sensitivity::Probe`] the sensitivity to the principal reading.
 pub fn predict_run(
     info: &RunInfo,
     model: &PiLongNet,
     prep: &Prepared,
     range: std::ops::Range<usize>,
+    sensitivity: Sensitivity,
     device: &burn::tensor::Device,
 ) -> Predictions {
     let corrected = info.correction.as_ref().and_then(|c| c.inputs(prep));
@@ -710,7 +721,7 @@ pub fn predict_run(
         corrected.as_ref().unwrap_or(prep),
         range,
         info.settings.method.device(),
-        Some(info.settings.mono_eps),
+        (sensitivity == Sensitivity::Probe).then_some(info.settings.mono_eps),
         false,
         device,
     );
@@ -720,16 +731,18 @@ pub fn predict_run(
     p
 }
 
-/// The network's values (engineering units) and sensitivities (normalised units) on `range`.
+/// The network's values (engineering units) and, with [`Sensitivity::Probe`], sensitivities
+/// (normalised units; empty otherwise) on `range`.
 pub fn network_values(
     info: &RunInfo,
     model: &PiLongNet,
     prep: &Prepared,
     norm: &NormStats,
     range: std::ops::Range<usize>,
+    sensitivity: Sensitivity,
     device: &burn::tensor::Device,
 ) -> (Vec<f64>, Vec<f64>) {
-    let p = predict_run(info, model, prep, range, device);
+    let p = predict_run(info, model, prep, range, sensitivity, device);
     (
         p.y.iter()
             .map(|&y| f64::from(norm.denormalize_reference(y)))
@@ -745,8 +758,8 @@ fn linear_sensitivity(lin: &crate::classical::Linear, norm: &NormStats) -> f64 {
     w * f64::from(norm.std[0]) / f64::from(norm.reference_std)
 }
 
-/// Values and sensitivities of what `shipped` ships on `range` of the target (the network is
-/// run only when it takes part).
+/// Values and (with [`Sensitivity::Probe`]; empty otherwise) sensitivities of what
+/// `shipped` ships on `range` of the target (the network is run only when it takes part).
 #[allow(clippy::too_many_arguments)]
 pub fn shipped_values(
     info: &RunInfo,
@@ -756,12 +769,18 @@ pub fn shipped_values(
     prep: &Prepared,
     norm: &NormStats,
     range: std::ops::Range<usize>,
+    sensitivity: Sensitivity,
     device: &burn::tensor::Device,
 ) -> (Vec<f64>, Vec<f64>) {
     let (net, net_sens) = if shipped.uses_network() {
-        network_values(info, model, prep, norm, range.clone(), device)
+        network_values(info, model, prep, norm, range.clone(), sensitivity, device)
     } else {
-        (vec![0.0; range.len()], vec![0.0; range.len()])
+        let probed = if sensitivity == Sensitivity::Probe {
+            range.len()
+        } else {
+            0
+        };
+        (vec![0.0; range.len()], vec![0.0; probed])
     };
     let Some(lin) = shipped.linear() else {
         return (net, net_sens);
@@ -815,7 +834,15 @@ fn candidate_values(
         .map(|f| [0, 1].map(|k| f.predict_rows(t, &rows[k])))
         .collect();
     let network = [0, 1].map(|k| {
-        let (v, _) = network_values(info, model, prep, norm, parts[k].clone(), device);
+        let (v, _) = network_values(
+            info,
+            model,
+            prep,
+            norm,
+            parts[k].clone(),
+            Sensitivity::Skip,
+            device,
+        );
         rows[k].iter().map(|&r| v[r - parts[k].start]).collect()
     });
     let reference = rows.clone().map(|r| {
@@ -920,6 +947,7 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
         &prep,
         &run.norm,
         test.clone(),
+        Sensitivity::Probe,
         &run.device,
     );
     let mut out = TestPredictions {

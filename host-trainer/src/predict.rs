@@ -246,6 +246,7 @@ fn write_block(
         &prep,
         &run.norm,
         first_new..series.len(),
+        crate::pipeline::Sensitivity::Skip,
         &run.device,
     );
     let rf = info.model.receptive_field();

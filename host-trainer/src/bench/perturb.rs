@@ -97,7 +97,14 @@ fn score(
 ) -> Point {
     let test = prep.split.test.clone();
     let device = info.settings.backend.device();
-    let p = pipeline::predict_run(info, model, prep, test.clone(), &device);
+    let p = pipeline::predict_run(
+        info,
+        model,
+        prep,
+        test.clone(),
+        pipeline::Sensitivity::Probe,
+        &device,
+    );
     let err = test.clone().enumerate().filter_map(|(i, row)| {
         series.reference[row].map(|r| f64::from(norm.denormalize_reference(p.y[i])) - f64::from(r))
     });
