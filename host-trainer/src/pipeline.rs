@@ -938,13 +938,20 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
     let info = &run.info;
     let t = data::read_series(&info.target.path, &info.target.schema)?;
     let prep = Prepared::new(&info.target.name, &t, &run.norm, &info.strata);
+    let p = test_predictions(&run, &t, &prep);
+    Ok((run.info, p))
+}
+
+/// What a loaded run ships on the referenced rows of its target `t`'s test part.
+fn test_predictions(run: &Loaded, t: &Series, prep: &Prepared) -> TestPredictions {
+    let info = &run.info;
     let test = prep.split.test.clone();
     let (values, sens) = shipped_values(
         info,
         &run.selection.shipped,
         &run.model,
-        &t,
-        &prep,
+        t,
+        prep,
         &run.norm,
         test.clone(),
         Sensitivity::Probe,
@@ -966,14 +973,19 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
             out.time_s.push(t.time_s[row]);
         }
     }
-    Ok((run.info, out))
+    out
+}
+
+/// The metrics of test predictions.
+fn report_of(p: &TestPredictions) -> Report {
+    let regimes: Vec<&str> = p.regime.iter().map(String::as_str).collect();
+    metrics::report(&p.pred, &p.reference, &regimes, &p.sensitivity)
 }
 
 /// A finished run's test-part predictions and their metrics.
 pub fn test_report(dir: &RunDir) -> Result<(TestPredictions, Report), PipelineError> {
     let (_, p) = predict_test(dir)?;
-    let regimes: Vec<&str> = p.regime.iter().map(String::as_str).collect();
-    let report = metrics::report(&p.pred, &p.reference, &regimes, &p.sensitivity);
+    let report = report_of(&p);
     Ok((p, report))
 }
 
@@ -1073,7 +1085,9 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         &train_labels,
         &run.device,
     );
-    let (p, metrics) = test_report(dir)?;
+    // The run, its data and its model are loaded once, above, for every figure.
+    let p = test_predictions(&run, &t, &prep);
+    let metrics = report_of(&p);
     let rmse = |v: &[f64], r: &[f64]| metrics::rmse_of(v.iter().zip(r).map(|(a, b)| a - b));
     let scores = |[v, te]: &[Vec<f64>; 2]| Scores {
         rmse: rmse(te, &c.reference[1]),
