@@ -270,14 +270,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     }
     let dt_s = run.info.model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
-    let mean_float = float_eng.iter().sum::<f64>() / float_eng.len().max(1) as f64;
-    let spread = (float_eng
-        .iter()
-        .map(|v| (v - mean_float).powi(2))
-        .sum::<f64>()
-        / float_eng.len().max(1) as f64)
-        .sqrt();
-    let p99_bound = MAX_P99_SHARE * spread;
+    let p99_bound = MAX_P99_SHARE * pipeline::summary_of(&float_eng).std;
     Ok(VerifyReport {
         rows: test.len(),
         labelled_rows: labelled.len(),

@@ -517,7 +517,8 @@ pub struct ResidualStats {
     pub centroids: Vec<Vec<f32>>,
 }
 
-fn summary_of(v: &[f64]) -> ResidualSummary {
+/// Mean, (population) standard deviation and 99th percentile of the magnitude of `v`.
+pub fn summary_of(v: &[f64]) -> ResidualSummary {
     let n = v.len().max(1) as f64;
     let mean = v.iter().sum::<f64>() / n;
     let std = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
