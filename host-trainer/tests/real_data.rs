@@ -27,6 +27,30 @@ fn cli(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `host-trainer train` from the `sources` to the UCI target with `schema` into `out`, plus
+/// `extra` options.
+fn train_cli(
+    sources: &[&Path],
+    schema: &Path,
+    out: &Path,
+    extra: &[&str],
+) -> (bool, String, String) {
+    let mut args = vec!["train".to_string()];
+    for s in sources {
+        args.extend(["--source".into(), s.display().to_string()]);
+    }
+    args.extend([
+        "--target".into(),
+        uci().join("target.csv").display().to_string(),
+        "--schema".into(),
+        schema.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ]);
+    args.extend(extra.iter().map(|e| e.to_string()));
+    cli(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
 /// `host-trainer predict` of `csv` with `run` into `out` (and `--schema` when given).
 fn predict_cli(
     run: &Path,
@@ -136,23 +160,19 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
     for (gas, reference) in [("co", "CO_GT"), ("no2", "NO2_GT")] {
         let run = dir.path().join(format!("run-{gas}"));
         let schema_path = d.join(format!("{gas}.toml"));
-        let (ok, _, stderr) = cli(&[
-            "train",
-            "--source",
-            d.join("source.csv").to_str().unwrap(),
-            "--target",
-            d.join("target.csv").to_str().unwrap(),
-            "--schema",
-            schema_path.to_str().unwrap(),
-            "--label-fraction",
-            "0.08",
-            "--seed",
-            "0",
-            "--preset",
-            "tiny",
-            "--out",
-            run.to_str().unwrap(),
-        ]);
+        let (ok, _, stderr) = train_cli(
+            &[&d.join("source.csv")],
+            &schema_path,
+            &run,
+            &[
+                "--label-fraction",
+                "0.08",
+                "--seed",
+                "0",
+                "--preset",
+                "tiny",
+            ],
+        );
         assert!(ok, "{stderr}");
         assert!(stderr.contains("ships: "), "{stderr}");
         let eval = run.join("eval");
@@ -329,31 +349,8 @@ fn several_source_units_make_one_source_domain() {
     std::fs::write(&a, lines[..1000].join("\n")).unwrap();
     std::fs::write(&b, [&lines[..1], &lines[1000..]].concat().join("\n")).unwrap();
     let run = dir.path().join("run");
-    let args = |sources: &[&Path], out: &Path| -> Vec<String> {
-        let mut v: Vec<String> = vec!["train".into()];
-        for s in sources {
-            v.push("--source".into());
-            v.push(s.display().to_string());
-        }
-        v.extend(
-            [
-                "--target",
-                &d.join("target.csv").display().to_string(),
-                "--schema",
-                &d.join("co.toml").display().to_string(),
-                "--preset",
-                "tiny",
-                "--steps",
-                "10,5,5",
-                "--out",
-                &out.display().to_string(),
-            ]
-            .map(String::from),
-        );
-        v
-    };
-    let a_args = args(&[&a, &b], &run);
-    let (ok, _, stderr) = cli(&a_args.iter().map(String::as_str).collect::<Vec<_>>());
+    let quick = ["--preset", "tiny", "--steps", "10,5,5"];
+    let (ok, _, stderr) = train_cli(&[&a, &b], &d.join("co.toml"), &run, &quick);
     assert!(ok, "{stderr}");
     let info: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
@@ -367,8 +364,12 @@ fn several_source_units_make_one_source_domain() {
     // A unit with other channels is refused naming both files.
     let odd = dir.path().join("odd.csv");
     std::fs::write(&odd, "time_s,raw,temp_body,reference\n0,1,20,1\n1,1,20,1\n").unwrap();
-    let bad_args = args(&[&a, &odd], &dir.path().join("bad"));
-    let (ok, _, stderr) = cli(&bad_args.iter().map(String::as_str).collect::<Vec<_>>());
+    let (ok, _, stderr) = train_cli(
+        &[&a, &odd],
+        &d.join("co.toml"),
+        &dir.path().join("bad"),
+        &quick,
+    );
     assert!(!ok && stderr.contains("odd.csv"), "{stderr}");
 }
 
@@ -377,23 +378,19 @@ fn predict_refuses_other_channels_and_its_own_input_as_output() {
     let d = uci();
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let (ok, _, stderr) = cli(&[
-        "train",
-        "--source",
-        d.join("source.csv").to_str().unwrap(),
-        "--target",
-        d.join("target.csv").to_str().unwrap(),
-        "--schema",
-        d.join("co.toml").to_str().unwrap(),
-        "--preset",
-        "tiny",
-        "--steps",
-        "5,3,3",
-        "--method",
-        "pi-longnet-cnn",
-        "--out",
-        run.to_str().unwrap(),
-    ]);
+    let (ok, _, stderr) = train_cli(
+        &[&d.join("source.csv")],
+        &d.join("co.toml"),
+        &run,
+        &[
+            "--preset",
+            "tiny",
+            "--steps",
+            "5,3,3",
+            "--method",
+            "pi-longnet-cnn",
+        ],
+    );
     assert!(ok, "{stderr}");
     // A schema with one auxiliary less: the run was trained on four channels.
     let schema = dir.path().join("three.toml");
