@@ -23,17 +23,17 @@ enum LabelsArg {
     All,
 }
 
-/// `--preset`: a named size, or one chosen for the data.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum PresetArg {
-    /// The largest preset the record supports (window in time, capacity by referenced rows).
-    Auto,
-    /// The paper's size: window 256, d = 128, four attention blocks.
-    Paper,
-    /// Sized for a Cortex-M4: d = 32, three blocks, window 239.
-    Edge,
-    /// Window 63, trains in seconds.
-    Tiny,
+/// `--preset`: a named size, or None for `auto` (one chosen for the data).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct PresetArg(Option<Preset>);
+
+fn parse_preset(s: &str) -> Result<PresetArg, String> {
+    if s == "auto" {
+        return Ok(PresetArg(None));
+    }
+    <Preset as clap::ValueEnum>::from_str(s, false)
+        .map(|p| PresetArg(Some(p)))
+        .map_err(|_| format!("{s:?} is not auto, paper, edge or tiny"))
 }
 
 /// Training settings shared by `train` and `compare`.
@@ -55,8 +55,9 @@ struct TrainArgs {
     /// Seed of initialisation, label masks and sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Model size: auto sizes it to the data (see README, "A model that fits the data").
-    #[arg(long, value_enum, default_value = "auto")]
+    /// Model size: auto (sizes it to the data: the largest preset whose window fits the record
+    /// and whose capacity its referenced rows support), paper, edge or tiny.
+    #[arg(long, default_value = "auto", value_parser = parse_preset)]
     preset: PresetArg,
     /// Compute backend (default: the faster one measured, see README).
     #[arg(long, value_enum)]
@@ -81,11 +82,9 @@ impl TrainArgs {
         target: &std::path::Path,
         schema: &Schema,
     ) -> Result<(Preset, Option<String>), String> {
-        Ok(match self.preset {
-            PresetArg::Paper => (Preset::Paper, None),
-            PresetArg::Edge => (Preset::Edge, None),
-            PresetArg::Tiny => (Preset::Tiny, None),
-            PresetArg::Auto => {
+        Ok(match self.preset.0 {
+            Some(p) => (p, None),
+            None => {
                 let (size, channels) =
                     pipeline::data_size(sources, target, schema).map_err(|e| e.to_string())?;
                 let (p, why) = Preset::auto(&size, channels)?;
@@ -97,7 +96,7 @@ impl TrainArgs {
     /// The settings these arguments describe for `method` at `preset`.
     fn settings(&self, method: Method, preset: Preset) -> Result<TrainSettings, String> {
         let mut settings = TrainSettings::for_preset(preset, method);
-        if self.preset == PresetArg::Auto && preset == Preset::Tiny {
+        if self.preset.0.is_none() && preset == Preset::Tiny {
             settings.steps = host_trainer::train::AUTO_TINY_STEPS;
         }
         settings.labels = match (self.labels, self.label_fraction, self.max_labels) {
