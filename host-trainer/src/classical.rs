@@ -60,7 +60,7 @@ impl Linear {
 
     /// Values at every row of `range`.
     pub fn predict(&self, series: &Series, range: Range<usize>) -> Vec<f64> {
-        let starts = segment_starts(series);
+        let starts = series.segment_starts();
         range.map(|r| self.at(series, r, starts[r])).collect()
     }
 
@@ -73,17 +73,6 @@ impl Linear {
             lags: self.lags.iter().map(|w| b * w).collect(),
         }
     }
-}
-
-/// The first row of each row's gap-free segment.
-pub fn segment_starts(series: &Series) -> Vec<usize> {
-    let mut out = vec![0; series.len()];
-    for seg in &series.segments {
-        for r in seg.clone() {
-            out[r] = seg.start;
-        }
-    }
-    out
 }
 
 /// Gaussian elimination with partial pivoting; None for a singular system.
@@ -231,7 +220,7 @@ pub fn fit_all(
 impl Linear {
     /// Values at the given rows.
     pub fn predict_rows(&self, series: &Series, rows: &[usize]) -> Vec<f64> {
-        let starts = segment_starts(series);
+        let starts = series.segment_starts();
         rows.iter()
             .map(|&r| self.at(series, r, starts[r]))
             .collect()
@@ -254,7 +243,7 @@ fn fit_pds(
         .map(|&r| f64::from(source.principal()[r]))
         .collect();
     let (o, g) = line_fit(&references(source, source_rows), &reading);
-    let starts = segment_starts(target);
+    let starts = target.segment_starts();
     let x = target.principal();
     let windows: Vec<Vec<f64>> = labels
         .iter()

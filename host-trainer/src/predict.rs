@@ -250,12 +250,7 @@ fn write_block(
         &run.device,
     );
     let rf = info.model.receptive_field();
-    let mut seg_of = vec![0usize; series.len()];
-    for s in &segments {
-        for r in s.clone() {
-            seg_of[r] = s.start;
-        }
-    }
+    let seg_of = series.segment_starts();
     let mut writer = csv::Writer::from_writer(Vec::new());
     let mut k = first_new;
     for row in &block.rows[block.carried..] {

@@ -77,6 +77,17 @@ impl Series {
         self.inputs.len()
     }
 
+    /// The first row of every row's gap-free segment.
+    pub fn segment_starts(&self) -> Vec<usize> {
+        let mut out = vec![0; self.len()];
+        for seg in &self.segments {
+            for r in seg.clone() {
+                out[r] = seg.start;
+            }
+        }
+        out
+    }
+
     /// Rows inside `range` that carry a reference value.
     pub fn referenced_in(&self, range: std::ops::Range<usize>) -> impl Iterator<Item = usize> + '_ {
         range.filter(|&i| self.reference[i].is_some())
