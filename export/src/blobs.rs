@@ -1,4 +1,4 @@
-//! `export build` and `export inspect`: a finished run to a checked blob, and a blob back to
+//! `calib export` and `calib inspect`: a finished run to a checked blob, and a blob back to
 //! a table a person can read.
 //!
 //! Build = load the run → calibrate activation ranges on target rows → prune and quantize →
@@ -36,7 +36,7 @@ pub const CLEAR_AFTER: u16 = 10;
 /// Thresholds sit this factor beyond the validation residuals' 99.9th percentile.
 pub const THRESHOLD_MARGIN: f64 = 1.5;
 
-/// What `export build` is asked.
+/// What `calib export` is asked.
 #[derive(Clone, Debug)]
 pub struct BuildRequest {
     /// The run folder.
@@ -319,7 +319,7 @@ pub struct LayerRow {
     pub bytes: usize,
 }
 
-/// `export inspect`.
+/// `calib inspect`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Inspection {
     /// Blob format version.

@@ -4,12 +4,12 @@
 //! [`calibrate`] records activation ranges, [`prune`] makes pruning masks and fine-tunes under
 //! them, [`quantize`] prunes, folds and quantizes,
 //! [`blobs`] builds and inspects blob files, [`stream`] drives the engine over a line on the
-//! host, [`verify`] compares engine and float model and measures the alarms, [`bench`]
+//! host, [`verify`] compares engine and float model and measures the alarms, [`latency`]
 //! times both, [`record`] writes an input stream and the host's outputs for the firmware.
 
-pub mod bench;
 pub mod blobs;
 pub mod calibrate;
+pub mod latency;
 pub mod prune;
 pub mod quantize;
 pub mod record;

@@ -1,4 +1,4 @@
-//! `export record`: an input stream for the firmware, and what the host engine outputs on it.
+//! `calib record`: an input stream for the firmware, and what the host engine outputs on it.
 //!
 //! The stream is a run of the target's rows starting where the engine's sample index has the
 //! float model's phase (so warm-up is included) and running into the test part, with two

@@ -1,4 +1,4 @@
-//! `export verify`: the integer engine against the float model on the run's target test
+//! `calib verify`: the integer engine against the float model on the run's target test
 //! part, and the residual alarms on clean and on offset-injected streams.
 //!
 //! Accuracy: both predict every test row (the engine streams from a row aligned so that
@@ -35,7 +35,7 @@ pub const SWEEP: [f32; 4] = [1.2, 2.4, 4.8, 9.6];
 /// Samples after an injection within which a detection counts.
 pub const HORIZON: usize = 300;
 
-/// What `export verify` reports.
+/// What `calib verify` reports.
 #[derive(Clone, Debug, Serialize)]
 pub struct VerifyReport {
     /// Test rows compared.

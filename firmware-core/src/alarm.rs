@@ -1,4 +1,4 @@
-//! Residual alarms and the confidence flag (DESIGN 5.4).
+//! Residual alarms and the confidence flag (docs/design.md 6.4).
 //!
 //! Three residuals are scored every step against thresholds exported in the blob (from the
 //! engine's own residuals on the target's validation part, so the statistics describe

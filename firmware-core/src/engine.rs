@@ -1,7 +1,7 @@
 //! The streaming engine: one sample in, one calibrated value out, in integers.
 //!
 //! Per sample the engine checks the reading (finite, in range, no time gap), quantizes it,
-//! and computes only the new position through every layer (DESIGN 5.3). What the new position
+//! and computes only the new position through every layer (docs/design.md 6.3). What the new position
 //! needs from the past is held in fixed-size rings: the last `K` quantized inputs for the
 //! causal convolutions, and per attention block and branch the keys and values of the most
 //! recent positions whose index (counted from the engine's start) is a multiple of the

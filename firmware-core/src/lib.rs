@@ -1,7 +1,7 @@
 //! The firmware core: what runs on the edge controller next to the sensor.
 //!
 //! `#![no_std]`, no `alloc`, no reachable panic, integer arithmetic only, every buffer
-//! sized at compile time (see `DESIGN.md` section 5). This crate depends on nothing else
+//! sized at compile time (see the repository's `docs/design.md`, section 6). This crate depends on nothing else
 //! in the workspace: the blob schema lives here so that the host-side `export` tool and
 //! the firmware agree on one definition.
 //!

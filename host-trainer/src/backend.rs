@@ -1,7 +1,7 @@
 //! The one place the compute backend is chosen.
 //!
 //! burn 0.22 picks devices at run time; both pure-Rust CPU backends are compiled in so they
-//! can be compared (`host-trainer backend-bench`). The default is the one measured faster on
+//! can be compared (`calib backends`). The default is the one measured faster on
 //! this machine's training workload (see README, Backend); switching is one line here.
 
 use burn::tensor::Device;

@@ -27,7 +27,7 @@ pub struct Cell {
     pub train_s: f64,
 }
 
-/// The methods `host-trainer compare` sets side by side.
+/// The methods `calib compare` sets side by side.
 pub const COMPARED: [Method; 2] = [Method::SourceOnly, Method::PiLongnetCnn];
 
 /// Trains and evaluates every (target, method) and writes `OUT/compare.json` and

@@ -1,17 +1,17 @@
-//! Host side of the calibration-transfer product: the benchmark simulator, the data
-//! pipeline (CSV with a column-role schema, normalisation, splits, causal chunks, label
-//! masks) and, built on them, the float model, training and metrics.
+//! Host side of the calibration-transfer product: the plant simulator, the data pipeline
+//! (CSV with a column-role schema, normalisation, splits, causal chunks, label masks) and,
+//! built on them, the float model, training, the classical corrections, selection, predict,
+//! metrics and the study.
 //!
-//! The `host-trainer` binary is the command-line front end; everything it does is reachable
-//! from this library so that the workspace's integration tests drive the same code.
+//! This crate is below the `export` crate (which reads its float model) and the `calib`
+//! command line (which drives both); it depends on neither. Where the study needs the
+//! integer engine it asks through [`study::int_engine::EdgeMeasure`].
 
 pub mod atomic_file;
 pub mod backend;
-pub mod bench;
 pub mod classical;
 pub mod compare;
 pub mod data;
-pub mod demo;
 pub mod losses;
 pub mod metrics;
 pub mod model;
@@ -23,5 +23,6 @@ pub mod regime;
 pub mod run;
 pub mod select;
 pub mod sim;
+pub mod study;
 pub mod summary;
 pub mod train;

@@ -1,4 +1,4 @@
-//! Training objective terms (DESIGN.md section 1):
+//! Training objective terms (docs/design.md 4.2):
 //! `L = L_sup_source + gamma L_sup_target + lambda_a MMD(z_s, z_t | stratum)
 //!  + lambda_p (L_mono + L_relax)`.
 //!

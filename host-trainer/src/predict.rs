@@ -49,7 +49,7 @@ impl Default for PredictOptions {
 }
 
 /// What `predict` wrote.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct PredictSummary {
     /// Output rows (= input rows).
     pub rows: usize,

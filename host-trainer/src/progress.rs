@@ -31,11 +31,11 @@ pub fn stop_requested() -> bool {
 
 /// The bench's bar: cells finished of the study, with the elapsed time and an estimate of
 /// the rest, and one line per finished cell.
-pub struct BenchBar(ProgressBar);
+pub struct StudyBar(ProgressBar);
 
-impl BenchBar {
+impl StudyBar {
     /// A bar with no length yet.
-    pub fn new() -> BenchBar {
+    pub fn new() -> StudyBar {
         let bar = ProgressBar::new(0);
         bar.set_style(
             ProgressStyle::with_template(
@@ -43,17 +43,17 @@ impl BenchBar {
             )
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
-        BenchBar(bar)
+        StudyBar(bar)
     }
 }
 
-impl Default for BenchBar {
+impl Default for StudyBar {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl BenchBar {
+impl StudyBar {
     /// A line above the bar, or on stderr when there is no terminal to draw the bar on.
     fn say(&self, line: String) {
         if self.0.is_hidden() {
@@ -64,7 +64,7 @@ impl BenchBar {
     }
 }
 
-impl crate::bench::BenchProgress for BenchBar {
+impl crate::study::StudyProgress for StudyBar {
     fn start(&self, total: usize, done: usize) {
         self.0.set_length(total as u64);
         self.0.set_position(done as u64);
@@ -78,8 +78,8 @@ impl crate::bench::BenchProgress for BenchBar {
 
     fn finished(
         &self,
-        spec: &crate::bench::cells::CellSpec,
-        result: Option<&crate::bench::cells::CellResult>,
+        spec: &crate::study::cells::CellSpec,
+        result: Option<&crate::study::cells::CellResult>,
         seconds: f64,
     ) {
         match result {

@@ -1,4 +1,4 @@
-//! The five operating regimes of the benchmark (DESIGN.md 4.1).
+//! The five operating regimes of the simulated plant (docs/design.md 3).
 //!
 //! They are shared by the simulator (which schedules them), the data pipeline (which
 //! stratifies label masks and splits by them) and later the alignment loss (MMD within

@@ -34,7 +34,7 @@ pub enum RunError {
         message: String,
     },
     /// The folder is not a run.
-    #[error("{0} is not a run folder (no run.json): train one with `host-trainer train --out DIR`")]
+    #[error("{0} is not a run folder (no run.json): train one with `calib train --out DIR`")]
     NotARun(PathBuf),
     /// The run was written by another version of the tool.
     #[error(
@@ -49,7 +49,7 @@ pub enum RunError {
         expected: u32,
     },
     /// The run did not finish training.
-    #[error("{0} has not finished training: continue it with `host-trainer train --resume {0}`")]
+    #[error("{0} has not finished training: continue it with `calib train --resume {0}`")]
     Unfinished(PathBuf),
 }
 

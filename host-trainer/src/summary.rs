@@ -5,7 +5,7 @@
 //! operation, and the error of the uncorrected reading.
 
 use crate::regime::Regime;
-use crate::sim::{Benchmark, LineRecord};
+use crate::sim::{LineRecord, Plant};
 
 /// Ordinary least squares `y = slope * x + intercept`.
 pub fn ols(x: &[f64], y: &[f64]) -> (f64, f64) {
@@ -45,7 +45,7 @@ pub fn raw_rmse(rec: &LineRecord) -> f64 {
 }
 
 /// The table printed after simulating.
-pub fn table(bench: &Benchmark, lines: &[(String, &LineRecord)]) -> String {
+pub fn table(bench: &Plant, lines: &[(String, &LineRecord)]) -> String {
     let mut out = String::new();
     out.push_str(
         "line  role    hours  samples  gain  offset  lag_s  hyst   fit_slope  fit_icpt  raw_rmse  regimes\n",

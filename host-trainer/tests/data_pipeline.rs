@@ -8,14 +8,14 @@ use host_trainer::data::{
     LabelPolicy, NormStats, Schema, Series, Split, SplitFractions, label_mask, read_series,
 };
 use host_trainer::regime::Regime;
-use host_trainer::sim::{Benchmark, simulate_into};
+use host_trainer::sim::{Plant, simulate_into};
 
 /// One simulated benchmark (24 h targets, 6 h source) shared by the tests of this file.
 fn bench_dir() -> &'static Path {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
-        let mut b = Benchmark::builtin();
+        let mut b = Plant::builtin();
         b.source_hours = 6.0;
         simulate_into(&b, dir.path(), &|_| {}).unwrap();
         dir

@@ -6,9 +6,9 @@ use std::path::Path;
 
 use host_trainer::data::{Schema, Series, Split, SplitFractions, read_series};
 use host_trainer::regime::Regime;
-use host_trainer::sim::{Benchmark, LineParams, simulate_into};
+use host_trainer::sim::{LineParams, Plant, simulate_into};
 
-fn simulate(bench: &Benchmark, dir: &Path) {
+fn simulate(bench: &Plant, dir: &Path) {
     simulate_into(bench, dir, &|_| {}).expect("simulation succeeds");
 }
 
@@ -16,8 +16,8 @@ fn read(dir: &Path, line: &str) -> Series {
     read_series(&dir.join(format!("{line}.csv")), &Schema::simulator()).expect("readable CSV")
 }
 
-fn short_bench(seed: u64) -> Benchmark {
-    let mut b = Benchmark::builtin();
+fn short_bench(seed: u64) -> Plant {
+    let mut b = Plant::builtin();
     b.seed = seed;
     b.source_hours = 3.0;
     b.target_hours = 2.0;
@@ -51,7 +51,7 @@ fn same_seed_same_bytes_other_seed_other_bytes() {
     }
     // lines.toml reproduces the run.
     let again = tempfile::tempdir().unwrap();
-    let bench = Benchmark::from_file(&a.path().join("lines.toml")).unwrap();
+    let bench = Plant::from_file(&a.path().join("lines.toml")).unwrap();
     simulate(&bench, again.path());
     assert_eq!(
         std::fs::read(a.path().join("T4.csv")).unwrap(),
@@ -113,7 +113,7 @@ fn fit_rows(series: &Series, dt: f64) -> Vec<usize> {
 #[test]
 fn least_squares_fit_recovers_configured_gain_and_offset() {
     let dir = tempfile::tempdir().unwrap();
-    let bench = Benchmark::builtin();
+    let bench = Plant::builtin();
     simulate(&bench, dir.path());
     for p in &bench.lines {
         let s = read(dir.path(), &p.name);
@@ -222,7 +222,7 @@ fn xcorr_lag(s: &Series, max_lag: usize) -> usize {
 #[test]
 fn t4_lags_more_than_t1() {
     let dir = tempfile::tempdir().unwrap();
-    let mut bench = Benchmark::builtin();
+    let mut bench = Plant::builtin();
     bench.target_hours = 8.0;
     simulate(&bench, dir.path());
     let lag_t1 = xcorr_lag(&read(dir.path(), "T1"), 60);
@@ -238,7 +238,7 @@ fn t4_lags_more_than_t1() {
 #[test]
 fn every_regime_in_both_split_parts_of_every_line() {
     let dir = tempfile::tempdir().unwrap();
-    let bench = Benchmark::builtin();
+    let bench = Plant::builtin();
     simulate(&bench, dir.path());
     for p in &bench.lines {
         let s = read(dir.path(), &p.name);

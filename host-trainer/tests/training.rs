@@ -11,7 +11,7 @@ use host_trainer::data::Schema;
 use host_trainer::model::Preset;
 use host_trainer::pipeline::{self, PipelineError, TrainRequest};
 use host_trainer::run::{RunDir, RunError};
-use host_trainer::sim::{Benchmark, simulate_into};
+use host_trainer::sim::{Plant, simulate_into};
 use host_trainer::train::{Method, Progress, Stage, TrainError, TrainSettings};
 
 /// A short simulated benchmark shared by the tests of this file.
@@ -19,7 +19,7 @@ fn data_dir() -> &'static Path {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
-        let mut b = Benchmark::builtin();
+        let mut b = Plant::builtin();
         b.source_hours = 4.0;
         b.target_hours = 3.0;
         simulate_into(&b, dir.path(), &|_| {}).unwrap();
@@ -321,7 +321,7 @@ fn compare_writes_tables_and_does_not_retrain_finished_runs() {
 #[test]
 fn a_target_shorter_than_the_receptive_field_still_trains() {
     let dir = tempfile::tempdir().unwrap();
-    let mut b = Benchmark::builtin();
+    let mut b = Plant::builtin();
     b.source_hours = 2.0;
     b.target_hours = 0.03; // 54 rows, the tiny model's receptive field is 63
     simulate_into(&b, dir.path(), &|_| {}).unwrap();

@@ -17,7 +17,7 @@ use host_trainer::data::{Schema, read_series};
 use host_trainer::model::mask;
 use host_trainer::model::{BlockConfig, BranchConfig};
 use host_trainer::pipeline::{self, TrainRequest};
-use host_trainer::sim::{Benchmark, simulate_into};
+use host_trainer::sim::{Plant, simulate_into};
 use host_trainer::train::{Method, Progress, Stage, TrainSettings};
 use rand::{Rng, SeedableRng};
 
@@ -37,7 +37,7 @@ fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
     F.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let data = dir.path().join("data");
-        let mut b = Benchmark::builtin();
+        let mut b = Plant::builtin();
         b.source_hours = 4.0;
         b.target_hours = 3.0;
         simulate_into(&b, &data, &|_| {}).unwrap();

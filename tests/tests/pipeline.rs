@@ -1,16 +1,16 @@
-//! The data flow of DESIGN.md section 3 up to training input: simulate the benchmark, read
+//! The data flow of docs/design.md section 3 up to training input: simulate the benchmark, read
 //! source and target back through the schema, fit normalisation on the source training part,
 //! choose target labels and cut causal chunks. Checks what later stages rely on.
 
 use host_trainer::data::{
     LabelPolicy, NormStats, Schema, Split, SplitFractions, causal_chunks, label_mask, read_series,
 };
-use host_trainer::sim::{Benchmark, simulate_into};
+use host_trainer::sim::{Plant, simulate_into};
 
 #[test]
 fn simulate_read_normalise_mask_and_chunk() {
     let dir = tempfile::tempdir().unwrap();
-    let mut bench = Benchmark::builtin();
+    let mut bench = Plant::builtin();
     bench.source_hours = 4.0;
     bench.target_hours = 3.0;
     simulate_into(&bench, dir.path(), &|_| {}).unwrap();

@@ -1,4 +1,4 @@
-//! `cargo xtask bench-predict [GB]`: `host-trainer predict` on a large CSV, for its memory.
+//! `cargo xtask bench-predict [GB]`: `calib predict` on a large CSV, for its memory.
 //!
 //! `predict` streams its input in blocks, so its memory must not grow with the file. This
 //! trains a small run on the UCI record (`tests/data/air-quality-uci`, carbon monoxide,
@@ -12,19 +12,19 @@ use std::process::Command;
 use std::time::Instant;
 
 fn host_trainer(target_dir: &Path) -> std::path::PathBuf {
-    target_dir.join("release").join("host-trainer")
+    target_dir.join("release").join("calib")
 }
 
 /// Runs the benchmark with a CSV of about `gb` gigabytes.
 pub fn bench_predict(gb: f64) -> Result<(), String> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let status = crate::cargo()
-        .args(["build", "--release", "-p", "host-trainer"])
+        .args(["build", "--release", "-p", "calib"])
         .current_dir(&root)
         .status()
         .map_err(|e| format!("cargo build: {e}"))?;
     if !status.success() {
-        return Err("cargo build -p host-trainer failed".into());
+        return Err("cargo build -p calib failed".into());
     }
     let target_dir = std::env::var("CARGO_TARGET_DIR")
         .map_or_else(|_| root.join("target"), std::path::PathBuf::from);
@@ -43,7 +43,7 @@ pub fn bench_predict(gb: f64) -> Result<(), String> {
         .args(["--label-fraction", "0.08", "--preset", "tiny", "--out"])
         .arg(&run)
         .output()
-        .map_err(|e| format!("host-trainer train: {e}"))?;
+        .map_err(|e| format!("calib train: {e}"))?;
     if !out.status.success() {
         return Err(format!(
             "train failed: {}",
@@ -105,7 +105,7 @@ pub fn bench_predict(gb: f64) -> Result<(), String> {
         .arg("--out")
         .arg(&corrected)
         .output()
-        .map_err(|e| format!("host-trainer predict: {e}"))?;
+        .map_err(|e| format!("calib predict: {e}"))?;
     let seconds = started.elapsed().as_secs_f64();
     if !out.status.success() {
         return Err(format!(

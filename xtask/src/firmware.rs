@@ -1,9 +1,9 @@
 //! `cargo xtask firmware`: the engine on an emulated Cortex-M4, checked bit for bit against the
 //! host engine, with its instruction count, flash, static RAM and stack.
 //!
-//! Steps: simulate a short benchmark, train a run of the preset for a few steps (the figures
-//! depend on the network's shape, not on how well it is trained), `export build` its blob,
-//! `export record` an input stream of the target (warm-up, test rows, a planted non-finite
+//! Steps: simulate a short plant, train a run of the preset for a few steps (the figures
+//! depend on the network's shape, not on how well it is trained), `calib export` its blob,
+//! `calib record` an input stream of the target (warm-up, test rows, a planted non-finite
 //! reading and the gap it leaves) with the host engine's outputs, build `targets/cortex-m4`
 //! with both embedded, run it in QEMU (`mps2-an386`, `-icount shift=0`) and compare every
 //! output line. Instructions per step: the firmware reads SysTick (core clock) around each
@@ -182,8 +182,8 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
     crate::ensure_rustup("target", MCU_TARGET)?;
     ensure_qemu()?;
     run(
-        "build host-trainer and export (release)",
-        cargo().args(["build", "--release", "-p", "host-trainer", "-p", "export"]),
+        "build calib (release)",
+        cargo().args(["build", "--release", "-p", "calib"]),
     )?;
     let work = absolute(&target_dir()).join("firmware-work").join(preset);
     let _ = std::fs::remove_dir_all(&work);
@@ -193,11 +193,10 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
         "==> firmware assets for the {preset} preset in {}",
         work.display()
     );
-    let ht = host_bin("host-trainer");
-    let ex = host_bin("export");
+    let calib = host_bin("calib");
     step(
-        "simulate a short benchmark",
-        &ht,
+        "simulate a short plant",
+        &calib,
         &[
             "simulate",
             "--out",
@@ -210,7 +209,7 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
     )?;
     step(
         "train a few steps",
-        &ht,
+        &calib,
         &[
             "train",
             "--data",
@@ -232,14 +231,14 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
         ],
     )?;
     step(
-        "export build",
-        &ex,
-        &["build", "--run", &w("run"), "--out", &w("model.blob")],
+        "export the blob",
+        &calib,
+        &["export", "--run", &w("run"), "--out", &w("model.blob")],
     )?;
     let rows = if preset == "paper" { "320" } else { "400" };
     step(
-        "export record",
-        &ex,
+        "record the stream",
+        &calib,
         &[
             "record",
             "--run",

@@ -131,15 +131,15 @@ fn test() -> Result<(), String> {
     Ok(())
 }
 
-/// Times `host-trainer simulate` on the full default benchmark, `runs` times, and reports
+/// Times `calib simulate` on the full default plant, `runs` times, and reports
 /// the median, min and max wall time (each run writes all six CSVs to a fresh folder).
 fn bench_sim(runs: usize) -> Result<(), String> {
     run(
-        "build host-trainer (release)",
-        cargo().args(["build", "--release", "-p", "host-trainer"]),
+        "build calib (release)",
+        cargo().args(["build", "--release", "-p", "calib"]),
     )?;
     let target = std::env::var("CARGO_TARGET_DIR").unwrap_or_else(|_| "target".into());
-    let bin = std::path::Path::new(&target).join("release/host-trainer");
+    let bin = std::path::Path::new(&target).join("release/calib");
     let out = std::env::temp_dir().join(format!("calib-bench-sim-{}", std::process::id()));
     let mut times = Vec::with_capacity(runs);
     for i in 0..runs {
@@ -164,7 +164,7 @@ fn bench_sim(runs: usize) -> Result<(), String> {
     times.sort_by(f64::total_cmp);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
-        "simulate full default benchmark (S 72 h + 5 x 24 h, 345,600 samples, 6 CSVs): median {:.3} s, min {:.3} s, max {:.3} s over {runs} runs on {cores} cores",
+        "simulate full default plant (S 72 h + 5 x 24 h, 345,600 samples, 6 CSVs): median {:.3} s, min {:.3} s, max {:.3} s over {runs} runs on {cores} cores",
         times[times.len() / 2],
         times[0],
         times[times.len() - 1]
@@ -178,13 +178,32 @@ tasks:
   test             every check: fmt, clippy -D warnings, the firmware core for
                    thumbv7em-none-eabihf, all workspace tests in release; installs missing
                    rustup components and targets
-  bench-sim [N]    time simulating the full default benchmark N times (default 5)
-  bench-predict [GB]  host-trainer predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
+  bench-sim [N]    time simulating the full default plant N times (default 5)
+  bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   firmware [--preset edge|paper|tiny] [--json]
                    build targets/cortex-m4 with a freshly exported blob and a recorded
                    stream, run it in QEMU (installed with apt-get when missing), check every
                    output against the host engine bit for bit, and report instructions per
                    step, flash, static RAM and stack";
+
+/// `firmware`'s options: `--preset P` (default edge) and `--json`; anything else is refused.
+fn firmware_args(args: &[String]) -> Result<(&str, bool), String> {
+    let (mut preset, mut json) = ("edge", false);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--json" => json = true,
+            "--preset" => {
+                preset = it
+                    .next()
+                    .ok_or(format!("--preset takes edge, paper or tiny\n\n{HELP}"))?
+                    .as_str()
+            }
+            other => return Err(format!("firmware: unknown option {other:?}\n\n{HELP}")),
+        }
+    }
+    Ok((preset, json))
+}
 
 fn main() -> ExitCode {
     let task = std::env::args().nth(1);
@@ -193,27 +212,27 @@ fn main() -> ExitCode {
         Some("bench-sim") => match std::env::args().nth(2).map(|n| n.parse::<usize>()) {
             None => bench_sim(5),
             Some(Ok(n)) if n > 0 => bench_sim(n),
-            Some(_) => Err("bench-sim takes a positive number of runs".into()),
+            Some(_) => Err(format!(
+                "bench-sim takes a positive number of runs\n\n{HELP}"
+            )),
         },
         Some("bench-predict") => match std::env::args().nth(2).map(|n| n.parse::<f64>()) {
             None => bench_predict::bench_predict(1.0),
             Some(Ok(gb)) if gb > 0.0 => bench_predict::bench_predict(gb),
-            Some(_) => Err("bench-predict takes a positive size in gigabytes".into()),
+            Some(_) => Err(format!(
+                "bench-predict takes a positive size in gigabytes\n\n{HELP}"
+            )),
         },
         Some("firmware") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
-            let json = args.iter().any(|a| a == "--json");
-            let preset = args
-                .iter()
-                .position(|a| a == "--preset")
-                .and_then(|i| args.get(i + 1))
-                .map_or("edge", String::as_str);
-            match firmware::firmware(preset) {
-                Ok(f) if json => {
+            match firmware_args(&args)
+                .and_then(|(preset, json)| firmware::firmware(preset).map(|f| (f, json)))
+            {
+                Ok((f, true)) => {
                     println!("{}", serde_json::to_string_pretty(&f).unwrap_or_default());
                     Ok(())
                 }
-                Ok(f) => {
+                Ok((f, false)) => {
                     println!("{}", f.text());
                     Ok(())
                 }
@@ -230,7 +249,8 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::FAILURE
+            // 2: the task was asked for wrongly; 1: it ran and a step failed.
+            ExitCode::from(if e.contains(HELP) { 2 } else { 1 })
         }
     }
 }

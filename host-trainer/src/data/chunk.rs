@@ -1,4 +1,4 @@
-//! Causal chunks (DESIGN.md 4.3).
+//! Causal chunks (docs/design.md 3.3).
 //!
 //! The model is causal and its per-position outputs do not depend on where a chunk starts,
 //! so one forward pass over `receptive_field - 1 + n` samples yields `n` predictions. A chunk

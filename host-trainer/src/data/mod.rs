@@ -1,4 +1,4 @@
-//! The data pipeline (DESIGN.md 4.2): read a line's CSV through a column-role schema, then
+//! The data pipeline (docs/design.md 3): read a line's CSV through a column-role schema, then
 //! split it chronologically, normalise it with statistics fitted on the source training
 //! part, cut it into causal chunks and choose which target positions carry labels.
 //!

@@ -1,11 +1,11 @@
-//! PI-LongNet-CNN, the float reference model (DESIGN.md section 1), in burn.
+//! PI-LongNet-CNN, the float reference model (docs/design.md 4.1), in burn.
 //!
 //! `[batch, time, channels]` normalised inputs go through the multi-scale causal CNN, the
 //! dilated attention blocks, the gated fusion and the calibration head; every position gets a
 //! prediction, and a position's output depends only on the `receptive_field` samples ending at
 //! it and on absolute sample indices (for the dilation pattern), never on where the chunk
-//! starts. That is what makes chunked training (DESIGN 4.3) and exact streaming inference on
-//! the MCU (DESIGN 5.3) possible; both properties are tested.
+//! starts. That is what makes chunked training (docs/design.md 3.3) and exact streaming inference on
+//! the MCU (docs/design.md 6.3) possible; both properties are tested.
 
 pub mod attention;
 pub mod cnn;

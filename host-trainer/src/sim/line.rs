@@ -9,7 +9,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use super::params::{Benchmark, LineParams};
+use super::params::{LineParams, Plant};
 use crate::regime::Regime;
 
 /// The columns of one simulated line, one entry per sample.
@@ -120,7 +120,7 @@ fn decay(dt: f64, tau: f64) -> f64 {
 
 /// Simulates `line` over the given regime schedule.
 pub fn simulate_line(
-    bench: &Benchmark,
+    bench: &Plant,
     line: &LineParams,
     regimes: Vec<Regime>,
     rng: &mut impl Rng,

@@ -1,7 +1,7 @@
-//! The benchmark simulator (DESIGN.md 4.1): six virtual production lines, source S and
+//! The plant simulator (docs/design.md 3): six virtual production lines, source S and
 //! targets T1..T5, doing the same nominal sensing task with different sensors.
 //!
-//! A run is fully determined by the seed and the [`Benchmark`] parameters; each line draws
+//! A run is fully determined by the seed and the [`Plant`] parameters; each line draws
 //! from its own random stream (keyed by its name), so adding or editing one line does not
 //! change the others.
 
@@ -16,7 +16,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 pub use line::LineRecord;
-pub use params::{Benchmark, LineParams, ProcessParams, Role, SplitFractions};
+pub use params::{LineParams, Plant, ProcessParams, Role, SplitFractions};
 
 use crate::atomic_file::write_atomic;
 
@@ -73,7 +73,7 @@ fn stream_of(name: &str) -> u64 {
 }
 
 /// Simulates one line of `bench`.
-pub fn simulate_line(bench: &Benchmark, line: &LineParams) -> LineRecord {
+pub fn simulate_line(bench: &Plant, line: &LineParams) -> LineRecord {
     let mut rng = ChaCha8Rng::seed_from_u64(bench.seed);
     rng.set_stream(stream_of(&line.name));
     let regimes = schedule::schedule(bench, line, &mut rng);
@@ -122,7 +122,7 @@ pub struct WrittenLine {
 /// exact parameters). Lines are simulated in parallel on the available cores; each file is
 /// written atomically. `progress` is called with each line's name when it is done.
 pub fn simulate_into(
-    bench: &Benchmark,
+    bench: &Plant,
     dir: &Path,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<WrittenLine>, SimError> {
@@ -158,7 +158,7 @@ pub fn simulate_into(
         .collect::<Result<Vec<_>, _>>()?;
     let toml_path = dir.join("lines.toml");
     let text = format!(
-        "# Exact parameters of this simulated benchmark: `host-trainer simulate --lines lines.toml` reproduces it.\n{}",
+        "# Exact parameters of this simulated plant: `calib simulate --lines lines.toml` reproduces it.\n{}",
         bench.to_toml_string()
     );
     write_atomic(&toml_path, |w| w.write_all(text.as_bytes())).map_err(|source| SimError::Io {

@@ -17,7 +17,7 @@ pub const DEFAULT_LINES_TOML: &str = include_str!("default_lines.toml");
 /// Whole benchmark: what `lines.toml` holds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Benchmark {
+pub struct Plant {
     /// Seed of every random draw; the CLI's `--seed` replaces it.
     pub seed: u64,
     /// Sampling interval, seconds.
@@ -129,10 +129,10 @@ pub struct LineParams {
     pub reset_interval_hours: f64,
 }
 
-impl Benchmark {
+impl Plant {
     /// The built-in default benchmark.
-    pub fn builtin() -> Benchmark {
-        Benchmark::from_toml_str(
+    pub fn builtin() -> Plant {
+        Plant::from_toml_str(
             DEFAULT_LINES_TOML,
             Path::new("<built-in default_lines.toml>"),
         )
@@ -140,17 +140,17 @@ impl Benchmark {
     }
 
     /// Reads and validates a benchmark file.
-    pub fn from_file(path: &Path) -> Result<Benchmark, SimError> {
+    pub fn from_file(path: &Path) -> Result<Plant, SimError> {
         let text = std::fs::read_to_string(path).map_err(|source| SimError::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        Benchmark::from_toml_str(&text, path)
+        Plant::from_toml_str(&text, path)
     }
 
     /// Parses and validates benchmark TOML; `path` only names the source in errors.
-    pub fn from_toml_str(text: &str, path: &Path) -> Result<Benchmark, SimError> {
-        let bench: Benchmark = toml::from_str(text).map_err(|e| SimError::Parse {
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Plant, SimError> {
+        let bench: Plant = toml::from_str(text).map_err(|e| SimError::Parse {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
@@ -344,7 +344,7 @@ mod tests {
 
     #[test]
     fn builtin_benchmark_has_source_and_five_targets() {
-        let b = Benchmark::builtin();
+        let b = Plant::builtin();
         let names: Vec<&str> = b.lines.iter().map(|l| l.name.as_str()).collect();
         assert_eq!(names, ["S", "T1", "T2", "T3", "T4", "T5"]);
         assert_eq!(b.samples_of(b.line("S").unwrap()), 129_600);
@@ -353,7 +353,7 @@ mod tests {
 
     #[test]
     fn t1_differs_from_source_by_gain_and_offset_only() {
-        let b = Benchmark::builtin();
+        let b = Plant::builtin();
         let s = b.line("S").unwrap();
         let mut t1 = b.line("T1").unwrap().clone();
         assert!(t1.gain != s.gain && t1.offset != s.offset);
@@ -366,7 +366,7 @@ mod tests {
 
     #[test]
     fn t4_has_the_largest_lag_and_hysteresis() {
-        let b = Benchmark::builtin();
+        let b = Plant::builtin();
         let t4 = b.line("T4").unwrap();
         for l in b.lines.iter().filter(|l| l.name != "T4") {
             assert!(
@@ -380,27 +380,27 @@ mod tests {
 
     #[test]
     fn toml_round_trip_is_exact() {
-        let b = Benchmark::builtin();
-        let again = Benchmark::from_toml_str(&b.to_toml_string(), Path::new("x")).unwrap();
+        let b = Plant::builtin();
+        let again = Plant::from_toml_str(&b.to_toml_string(), Path::new("x")).unwrap();
         assert_eq!(b, again);
     }
 
     #[test]
     fn invalid_parameters_name_the_field() {
         let text = DEFAULT_LINES_TOML.replacen("lag_s = 36.0", "lag_s = -1.0", 1);
-        let err = Benchmark::from_toml_str(&text, Path::new("x")).unwrap_err();
+        let err = Plant::from_toml_str(&text, Path::new("x")).unwrap_err();
         match err {
             SimError::InvalidParameter { field, .. } => assert_eq!(field, "line[4] (T4).lag_s"),
             other => panic!("unexpected {other:?}"),
         }
         let text = DEFAULT_LINES_TOML.replacen("test = 0.3", "test = 0.4", 1);
         assert!(matches!(
-            Benchmark::from_toml_str(&text, Path::new("x")),
+            Plant::from_toml_str(&text, Path::new("x")),
             Err(SimError::InvalidParameter { field, .. }) if field == "split"
         ));
         let text = DEFAULT_LINES_TOML.replacen("gain = 0.88", "gian = 0.88", 1);
         assert!(matches!(
-            Benchmark::from_toml_str(&text, Path::new("x")),
+            Plant::from_toml_str(&text, Path::new("x")),
             Err(SimError::Parse { .. })
         ));
     }

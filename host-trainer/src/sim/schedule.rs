@@ -8,7 +8,7 @@
 use rand::Rng;
 use rand::seq::SliceRandom;
 
-use super::params::{Benchmark, LineParams};
+use super::params::{LineParams, Plant};
 use crate::data::split::part_lengths;
 use crate::regime::Regime;
 
@@ -16,7 +16,7 @@ use crate::regime::Regime;
 pub const MIN_SAMPLES_PER_PART: usize = Regime::ALL.len();
 
 /// The regime of every sample of `line`.
-pub fn schedule(bench: &Benchmark, line: &LineParams, rng: &mut impl Rng) -> Vec<Regime> {
+pub fn schedule(bench: &Plant, line: &LineParams, rng: &mut impl Rng) -> Vec<Regime> {
     let n = bench.samples_of(line);
     let samples_per_minute = 60.0 / bench.dt_s;
     let mut out = Vec::with_capacity(n);
@@ -60,7 +60,7 @@ mod tests {
 
     #[test]
     fn every_part_holds_every_regime_even_when_short() {
-        let mut bench = Benchmark::builtin();
+        let mut bench = Plant::builtin();
         for hours in [24.0, 1.0, 0.05] {
             bench.target_hours = hours;
             let line = bench.line("T2").unwrap().clone();

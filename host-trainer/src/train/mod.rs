@@ -1,4 +1,4 @@
-//! Physics-informed transfer training (DESIGN.md section 1): phase 1 source pre-training,
+//! Physics-informed transfer training (docs/design.md 4.2): phase 1 source pre-training,
 //! phase 2 mixed adaptation (source, labelled target and the unlabelled target positions of
 //! the same chunks), phase 3 device-specific tuning of gain, offset, residual head, tau and
 //! kappa with everything else frozen. Phases 2 and 3 run once per cell of a small grid of

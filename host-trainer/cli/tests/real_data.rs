@@ -12,14 +12,14 @@ use host_trainer::predict::{PredictOptions, predict_file};
 use host_trainer::run::RunDir;
 
 fn uci() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/air-quality-uci")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/air-quality-uci")
 }
 
 fn cli(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_host-trainer"))
+    let out = Command::new(env!("CARGO_BIN_EXE_calib"))
         .args(args)
         .output()
-        .expect("host-trainer runs");
+        .expect("calib runs");
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -27,7 +27,7 @@ fn cli(args: &[&str]) -> (bool, String, String) {
     )
 }
 
-/// `host-trainer train` from the `sources` to the UCI target with `schema` into `out`, plus
+/// `calib train` from the `sources` to the UCI target with `schema` into `out`, plus
 /// `extra` options.
 fn train_cli(
     sources: &[&Path],
@@ -51,7 +51,7 @@ fn train_cli(
     cli(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
-/// `host-trainer predict` of `csv` with `run` into `out` (and `--schema` when given).
+/// `calib predict` of `csv` with `run` into `out` (and `--schema` when given).
 fn predict_cli(
     run: &Path,
     csv: &Path,
@@ -160,7 +160,7 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
     for (gas, reference) in [("co", "CO_GT"), ("no2", "NO2_GT")] {
         let run = dir.path().join(format!("run-{gas}"));
         let schema_path = d.join(format!("{gas}.toml"));
-        let (ok, _, stderr) = train_cli(
+        let (ok, stdout, stderr) = train_cli(
             &[&d.join("source.csv")],
             &schema_path,
             &run,
@@ -174,12 +174,26 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
             ],
         );
         assert!(ok, "{stderr}");
-        assert!(stderr.contains("ships: "), "{stderr}");
+        assert!(stdout.contains("ships: "), "{stdout}");
         let eval = run.join("eval");
         let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap()]);
         assert!(ok, "{stderr}");
         assert!(stdout.contains("<- shipped"), "{stdout}");
         let r = report_of(&eval);
+        // --json prints the same report on stdout.
+        let json_out = dir.path().join(format!("eval-json-{gas}"));
+        let (ok, stdout, stderr) = cli(&[
+            "evaluate",
+            "--run",
+            run.to_str().unwrap(),
+            "--out",
+            json_out.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(ok, "{stderr}");
+        let printed: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON document");
+        assert_eq!(printed, report_of(&json_out));
+        assert_eq!(printed["chosen"], r["chosen"]);
         let names = [
             "uncorrected",
             "slope_bias",

@@ -11,7 +11,7 @@ use std::fmt::Write;
 use super::cells::CellResult;
 use super::int_engine::LatencyPoint;
 use super::perturb::{Point, Robustness};
-use super::{BenchConfig, BenchDir};
+use super::{StudyConfig, StudyDir};
 use crate::run::{RunError, write_json};
 use crate::train::Method;
 
@@ -140,7 +140,7 @@ pub struct AlarmSummary {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Results {
     /// What ran.
-    pub config: BenchConfig,
+    pub config: StudyConfig,
     /// Main protocol per method name.
     pub methods: BTreeMap<String, MethodResult>,
     /// The goals.
@@ -213,7 +213,7 @@ fn curve(
 
 /// Aggregates every cell of the study.
 pub fn aggregate(
-    config: &BenchConfig,
+    config: &StudyConfig,
     cells: &[CellResult],
     latency: Option<Vec<LatencyPoint>>,
 ) -> Results {
@@ -692,7 +692,7 @@ pub fn markdown(r: &Results) -> String {
         None => {
             let _ = writeln!(
                 s,
-                "\n### Int engine\n\nNot measured: the `export` program was not found next to `host-trainer`."
+                "\n### Int engine\n\nNot measured: the study ran without the integer engine (the `calib study` command measures it)."
             );
         }
     }
@@ -757,7 +757,7 @@ pub fn markdown(r: &Results) -> String {
 }
 
 /// Writes `results.json` and `results.md`.
-pub fn write(dir: &BenchDir, r: &Results) -> Result<(), RunError> {
+pub fn write(dir: &StudyDir, r: &Results) -> Result<(), RunError> {
     write_json(&dir.0.join("results.json"), r)?;
     let md = markdown(r);
     let path = dir.0.join("results.md");

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use super::BenchConfig;
+use super::StudyConfig;
 use crate::data::{self, NormStats, Series};
 use crate::model::PiLongNet;
 use crate::pipeline::{self, PipelineError};
@@ -119,7 +119,7 @@ fn score(
 /// Every sweep of `config` on a finished run (noise drawn from `seed`).
 pub fn robustness(
     dir: &RunDir,
-    config: &BenchConfig,
+    config: &StudyConfig,
     seed: u64,
 ) -> Result<Robustness, PipelineError> {
     let info = dir.load_finished()?;

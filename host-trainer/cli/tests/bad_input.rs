@@ -278,7 +278,7 @@ fn policy_needing_an_absent_regime_says_which() {
 }
 
 fn cli(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_host-trainer"))
+    let out = Command::new(env!("CARGO_BIN_EXE_calib"))
         .args(args)
         .output()
         .unwrap();

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{BenchConfig, BenchDir, BenchProgress, MAIN_FRACTION, int_engine, perturb};
+use super::{MAIN_FRACTION, StudyConfig, StudyDir, StudyProgress, int_engine, perturb};
 use crate::data::{LabelPolicy, Schema};
 use crate::metrics::{self, Report};
 use crate::model::Backbone;
@@ -51,7 +51,7 @@ impl CellSpec {
     }
 
     /// True for the main protocol (source donor, 8 % random-stratified labels).
-    pub fn is_main(&self, config: &BenchConfig) -> bool {
+    pub fn is_main(&self, config: &StudyConfig) -> bool {
         self.donor == config.source
             && self.fraction == MAIN_FRACTION
             && self.policy == LabelPolicy::RandomStratified
@@ -82,7 +82,7 @@ pub struct CellResult {
 }
 
 /// Training progress of a cell: silent, stops on Ctrl-C through the bench.
-struct Quiet<'a>(&'a dyn BenchProgress);
+struct Quiet<'a>(&'a dyn StudyProgress);
 
 impl Progress for Quiet<'_> {
     fn stage(&self, _: usize, _: usize, _: Stage, _: usize, _: usize) {}
@@ -95,10 +95,11 @@ impl Progress for Quiet<'_> {
 /// Trains (or resumes) and scores one cell; Ok(None) when it was interrupted.
 pub fn run_cell(
     data: &std::path::Path,
-    config: &BenchConfig,
-    dir: &BenchDir,
+    config: &StudyConfig,
+    dir: &StudyDir,
     spec: &CellSpec,
-    progress: &dyn BenchProgress,
+    progress: &dyn StudyProgress,
+    edge: Option<&dyn int_engine::EdgeMeasure>,
 ) -> Result<Option<CellResult>, PipelineError> {
     let started = std::time::Instant::now();
     let key = spec.key();
@@ -152,7 +153,7 @@ pub fn run_cell(
         None
     };
     let int_engine = if main && spec.method == Method::PiLongnetCnn {
-        int_engine::verify(&run, &dir.0.join("int").join(format!("{key}.blob")))
+        int_engine::verify(edge, &run, &dir.0.join("int").join(format!("{key}.blob")))
     } else {
         None
     };

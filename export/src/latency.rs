@@ -1,4 +1,4 @@
-//! `export bench`: the engine's step time against the float model's full-window forward,
+//! `calib latency`: the engine's step time against the float model's full-window forward,
 //! measured in one run on the same machine.
 //!
 //! The engine streams the target's test part (each `push` timed alone, probe included);
@@ -19,9 +19,9 @@ use crate::stream::{self, AnyEngine};
 /// Float forwards timed.
 pub const FLOAT_REPS: usize = 30;
 
-/// What `export bench` reports.
+/// What `calib latency` reports.
 #[derive(Clone, Debug, Serialize)]
-pub struct BenchReport {
+pub struct LatencyReport {
     /// Median ns of one engine step (`push`, probe included).
     pub int_step_ns_median: f64,
     /// Median ns of one float forward over a receptive-field window.
@@ -43,7 +43,7 @@ pub struct BenchReport {
 }
 
 /// Benchmarks `blob` against the run in `run_dir`.
-pub fn bench(run_dir: &Path, blob: &Path) -> Result<BenchReport, ExportError> {
+pub fn bench(run_dir: &Path, blob: &Path) -> Result<LatencyReport, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
     let mut engine = AnyEngine::open(&bytes, blob)?;
@@ -79,7 +79,7 @@ pub fn bench(run_dir: &Path, blob: &Path) -> Result<BenchReport, ExportError> {
     let int_med = quantile(&times, 0.5);
     let float_med = quantile(&float_times, 0.5);
     let (kind, size) = engine.kind();
-    Ok(BenchReport {
+    Ok(LatencyReport {
         int_step_ns_median: int_med,
         float_window_ns_median: float_med,
         speedup: float_med / int_med,
@@ -92,7 +92,7 @@ pub fn bench(run_dir: &Path, blob: &Path) -> Result<BenchReport, ExportError> {
     })
 }
 
-impl BenchReport {
+impl LatencyReport {
     /// The human-readable summary.
     pub fn text(&self) -> String {
         format!(

@@ -7,9 +7,9 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use host_trainer::bench::cells::{CellResult, CellSpec};
-use host_trainer::bench::{self, BenchConfig, BenchError, BenchProgress};
-use host_trainer::sim::{Benchmark, simulate_into};
+use host_trainer::sim::{Plant, simulate_into};
+use host_trainer::study::cells::{CellResult, CellSpec};
+use host_trainer::study::{self, StudyConfig, StudyError, StudyProgress};
 use host_trainer::train::Method;
 
 /// Counts cells; stops the bench once `stop_after` cells finished.
@@ -29,7 +29,7 @@ impl Count {
     }
 }
 
-impl BenchProgress for Count {
+impl StudyProgress for Count {
     fn start(&self, total: usize, done: usize) {
         *self.started.lock().unwrap() = Some((total, done));
     }
@@ -44,19 +44,19 @@ impl BenchProgress for Count {
     }
 }
 
-fn tiny() -> BenchConfig {
-    BenchConfig {
+fn tiny() -> StudyConfig {
+    StudyConfig {
         steps: [3, 2, 2],
         targets: vec!["T1".into()],
         noise: vec![0.0, 0.12],
         sync: vec![0, 8],
         thermal: vec![0.0, 20.0],
-        ..BenchConfig::quick()
+        ..StudyConfig::quick()
     }
 }
 
 fn data(dir: &Path) {
-    let mut b = Benchmark::builtin();
+    let mut b = Plant::builtin();
     b.source_hours = 3.0;
     b.target_hours = 2.0;
     simulate_into(&b, dir, &|_| {}).unwrap();
@@ -70,7 +70,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
     let config = tiny();
     let out = tmp.path().join("bench");
     let first = Count::new(None);
-    let results = bench::run(&d, &config, &out, &first).unwrap();
+    let results = study::run(&d, &config, &out, &first, None).unwrap();
     let total = config.cells().len();
     assert_eq!(*first.started.lock().unwrap(), Some((total, 0)));
     assert_eq!(first.finished.load(Ordering::SeqCst), total);
@@ -107,7 +107,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
     for m in Method::ALL {
         assert!(md.contains(m.name()), "results.md lacks {}", m.name());
     }
-    for (file, _) in bench::figures::FIGURES {
+    for (file, _) in study::figures::FIGURES {
         let bytes = std::fs::read(out.join("figures").join(file)).unwrap();
         assert!(bytes.starts_with(b"\x89PNG"), "{file}");
         assert!(md.contains(file), "results.md does not show {file}");
@@ -133,7 +133,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
         .join(format!("{}.json", config.cells()[0].key()));
     let before = std::fs::metadata(&cell).unwrap().modified().unwrap();
     let again = Count::new(None);
-    let repeated = bench::run(&d, &config, &out, &again).unwrap();
+    let repeated = study::run(&d, &config, &out, &again, None).unwrap();
     assert_eq!(*again.started.lock().unwrap(), Some((total, total)));
     assert_eq!(again.finished.load(Ordering::SeqCst), 0);
     assert_eq!(
@@ -145,21 +145,21 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
     // Interrupted after a few cells, then resumed: the same numbers as the straight run.
     let out2 = tmp.path().join("bench2");
     let stop = Count::new(Some(4));
-    let err = bench::run(&d, &config, &out2, &stop).unwrap_err();
-    assert!(matches!(err, BenchError::Interrupted { .. }), "{err}");
-    let resumed = bench::run(&d, &config, &out2, &Count::new(None)).unwrap();
+    let err = study::run(&d, &config, &out2, &stop, None).unwrap_err();
+    assert!(matches!(err, StudyError::Interrupted { .. }), "{err}");
+    let resumed = study::run(&d, &config, &out2, &Count::new(None), None).unwrap();
     assert_eq!(resumed.methods, results.methods);
     assert_eq!(resumed.transfer_matrix, results.transfer_matrix);
     assert_eq!(resumed.label_policies, results.label_policies);
 
     // Other settings in the same folder are refused, naming the difference.
-    let other = BenchConfig {
+    let other = StudyConfig {
         seeds: 2,
         ..config.clone()
     };
-    let err = bench::run(&d, &other, &out, &Count::new(None)).unwrap_err();
+    let err = study::run(&d, &other, &out, &Count::new(None), None).unwrap_err();
     assert!(
-        matches!(&err, BenchError::OtherConfig { why, .. } if why.contains("seeds")),
+        matches!(&err, StudyError::OtherConfig { why, .. } if why.contains("seeds")),
         "{err}"
     );
 }

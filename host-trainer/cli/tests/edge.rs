@@ -1,10 +1,10 @@
-//! The `export` command line refuses bad input loudly: a non-zero exit and a message that
+//! The edge commands of `calib` refuses bad input loudly: a non-zero exit and a message that
 //! names the file and what is wrong.
 
 use std::process::Command;
 
-fn export(args: &[&str]) -> (i32, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_export"))
+fn calib(args: &[&str]) -> (i32, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_calib"))
         .args(args)
         .output()
         .unwrap();
@@ -19,7 +19,7 @@ fn bad_blobs_and_runs_are_refused_with_a_message() {
     let dir = tempfile::tempdir().unwrap();
     let junk = dir.path().join("junk.blob");
     std::fs::write(&junk, b"PICB\x01\x00tooshort").unwrap();
-    let (code, err) = export(&["inspect", junk.to_str().unwrap()]);
+    let (code, err) = calib(&["inspect", junk.to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
     assert!(
         err.contains("junk.blob") && err.contains("truncated"),
@@ -28,17 +28,17 @@ fn bad_blobs_and_runs_are_refused_with_a_message() {
 
     let other = dir.path().join("other.bin");
     std::fs::write(&other, vec![7u8; 100]).unwrap();
-    let (code, err) = export(&["inspect", other.to_str().unwrap()]);
+    let (code, err) = calib(&["inspect", other.to_str().unwrap()]);
     assert_eq!(code, 2);
     assert!(err.contains("not a blob"), "{err}");
 
-    let (code, err) = export(&["inspect", dir.path().join("missing.blob").to_str().unwrap()]);
+    let (code, err) = calib(&["inspect", dir.path().join("missing.blob").to_str().unwrap()]);
     assert_eq!(code, 2);
     assert!(err.contains("missing.blob"), "{err}");
 
     let run = dir.path().join("no-run");
-    let (code, err) = export(&[
-        "build",
+    let (code, err) = calib(&[
+        "export",
         "--run",
         run.to_str().unwrap(),
         "--out",
@@ -49,8 +49,8 @@ fn bad_blobs_and_runs_are_refused_with_a_message() {
     // A refused build leaves the existing file alone.
     assert_eq!(std::fs::read(&junk).unwrap(), b"PICB\x01\x00tooshort");
 
-    let (code, _) = export(&[
-        "build",
+    let (code, _) = calib(&[
+        "export",
         "--run",
         run.to_str().unwrap(),
         "--out",
@@ -70,7 +70,7 @@ fn runs_the_int_engine_cannot_run_are_refused_by_method() {
 
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    let mut b = host_trainer::sim::Benchmark::builtin();
+    let mut b = host_trainer::sim::Plant::builtin();
     b.source_hours = 3.0;
     b.target_hours = 2.0;
     host_trainer::sim::simulate_into(&b, &data, &|_| {}).unwrap();
@@ -91,8 +91,8 @@ fn runs_the_int_engine_cannot_run_are_refused_by_method() {
         };
         pipeline::run_training(Some(&request), None, None, &NoProgress).unwrap();
         let blob = dir.path().join(format!("{}.blob", method.name()));
-        let (code, err) = export(&[
-            "build",
+        let (code, err) = calib(&[
+            "export",
             "--run",
             run.to_str().unwrap(),
             "--out",

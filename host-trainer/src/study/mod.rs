@@ -35,7 +35,7 @@ pub const MAIN_FRACTION: f64 = 0.08;
 
 /// What a bench runs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct BenchConfig {
+pub struct StudyConfig {
     /// Model size of every trained cell.
     pub preset: Preset,
     /// Seeds 0..seeds (initialisation, label masks, sampling, injected noise).
@@ -68,10 +68,10 @@ pub struct BenchConfig {
     pub workers: usize,
 }
 
-impl BenchConfig {
+impl StudyConfig {
     /// The default study: 3 seeds, every sweep (26-33 minutes on 2 shared cores).
-    pub fn full() -> BenchConfig {
-        BenchConfig {
+    pub fn full() -> StudyConfig {
+        StudyConfig {
             preset: Preset::Tiny,
             seeds: 3,
             steps: [240, 120, 40],
@@ -105,12 +105,12 @@ impl BenchConfig {
     }
 
     /// `--quick`: one seed, short training, the same sweeps (under 10 minutes on 2 cores).
-    pub fn quick() -> BenchConfig {
-        BenchConfig {
+    pub fn quick() -> StudyConfig {
+        StudyConfig {
             seeds: 1,
             steps: [100, 50, 20],
             efficiency_methods: vec![Method::PiLongnetCnn, Method::NoPhysics],
-            ..BenchConfig::full()
+            ..StudyConfig::full()
         }
     }
 
@@ -176,7 +176,7 @@ impl BenchConfig {
 
 /// Why a bench stopped.
 #[derive(Debug, thiserror::Error)]
-pub enum BenchError {
+pub enum StudyError {
     /// A cell's training or evaluation failed.
     #[error("cell {cell}: {error}")]
     Cell {
@@ -211,9 +211,9 @@ pub enum BenchError {
 }
 
 /// Files of a bench folder.
-pub struct BenchDir(pub PathBuf);
+pub struct StudyDir(pub PathBuf);
 
-impl BenchDir {
+impl StudyDir {
     /// The configuration, written at the first start and checked on every resume.
     pub fn config(&self) -> PathBuf {
         self.0.join("bench.json")
@@ -237,7 +237,7 @@ impl BenchDir {
 }
 
 /// What the caller sees of a running bench.
-pub trait BenchProgress: Sync {
+pub trait StudyProgress: Sync {
     /// The study has `total` cells, `done` of them finished before this start.
     fn start(&self, total: usize, done: usize);
     /// A cell finished (`None` result: it failed).
@@ -250,11 +250,12 @@ pub trait BenchProgress: Sync {
 /// writes `results.json`, `results.md` and the figures. Returns the results.
 pub fn run(
     data: &Path,
-    config: &BenchConfig,
+    config: &StudyConfig,
     out: &Path,
-    progress: &dyn BenchProgress,
-) -> Result<results::Results, BenchError> {
-    let dir = BenchDir(out.to_path_buf());
+    progress: &dyn StudyProgress,
+    edge: Option<&dyn int_engine::EdgeMeasure>,
+) -> Result<results::Results, StudyError> {
+    let dir = StudyDir(out.to_path_buf());
     check_config(&dir, config)?;
     for d in [dir.0.join("cells"), dir.0.join("runs")] {
         std::fs::create_dir_all(&d).map_err(|e| RunError::File {
@@ -276,16 +277,16 @@ pub fn run(
         .into_iter()
         .partition(|s| s.pretrain_group().is_some_and(|g| seen.insert(g)));
     for wave in [first, rest] {
-        run_wave(data, config, &dir, wave, progress)?;
+        run_wave(data, config, &dir, wave, progress, edge)?;
         if progress.should_stop() {
             let done = specs.iter().filter(|s| dir.cell(&s.key()).exists()).count();
-            return Err(BenchError::Interrupted {
+            return Err(StudyError::Interrupted {
                 done,
                 total: specs.len(),
             });
         }
     }
-    let latency = int_engine::latency(data, config, &dir);
+    let latency = int_engine::latency(edge, data, config, &dir);
     let mut all = Vec::new();
     for s in &specs {
         all.push(crate::run::read_json::<CellResult>(&dir.cell(&s.key()))?);
@@ -299,12 +300,12 @@ pub fn run(
     Ok(res)
 }
 
-fn check_config(dir: &BenchDir, config: &BenchConfig) -> Result<(), BenchError> {
+fn check_config(dir: &StudyDir, config: &StudyConfig) -> Result<(), StudyError> {
     let path = dir.config();
     if path.exists() {
-        let old: BenchConfig = crate::run::read_json(&path)?;
+        let old: StudyConfig = crate::run::read_json(&path)?;
         // The worker count does not change any result.
-        let same = BenchConfig {
+        let same = StudyConfig {
             workers: config.workers,
             ..old.clone()
         };
@@ -319,7 +320,7 @@ fn check_config(dir: &BenchDir, config: &BenchConfig) -> Result<(), BenchError> 
                         .map(|(k, v)| format!("{k} was {v}, now {}", b[k.as_str()]))
                 })
                 .unwrap_or_default();
-            return Err(BenchError::OtherConfig { path, why });
+            return Err(StudyError::OtherConfig { path, why });
         }
     } else {
         std::fs::create_dir_all(&dir.0).map_err(|e| RunError::File {
@@ -334,13 +335,14 @@ fn check_config(dir: &BenchDir, config: &BenchConfig) -> Result<(), BenchError> 
 /// Runs `cells` on the configured number of threads; the first failure stops the wave.
 fn run_wave(
     data: &Path,
-    config: &BenchConfig,
-    dir: &BenchDir,
+    config: &StudyConfig,
+    dir: &StudyDir,
     cells: Vec<CellSpec>,
-    progress: &dyn BenchProgress,
-) -> Result<(), BenchError> {
+    progress: &dyn StudyProgress,
+    edge: Option<&dyn int_engine::EdgeMeasure>,
+) -> Result<(), StudyError> {
     let queue = Mutex::new(VecDeque::from(cells));
-    let failure: Mutex<Option<BenchError>> = Mutex::new(None);
+    let failure: Mutex<Option<StudyError>> = Mutex::new(None);
     std::thread::scope(|scope| {
         for _ in 0..config.workers.max(1) {
             scope.spawn(|| {
@@ -355,7 +357,7 @@ fn run_wave(
                         return;
                     };
                     let started = Instant::now();
-                    match cells::run_cell(data, config, dir, &spec, progress) {
+                    match cells::run_cell(data, config, dir, &spec, progress, edge) {
                         Ok(Some(r)) => {
                             progress.finished(&spec, Some(&r), started.elapsed().as_secs_f64())
                         }
@@ -363,7 +365,7 @@ fn run_wave(
                         Err(error) => {
                             progress.finished(&spec, None, started.elapsed().as_secs_f64());
                             *failure.lock().unwrap_or_else(|e| e.into_inner()) =
-                                Some(BenchError::Cell {
+                                Some(StudyError::Cell {
                                     cell: spec.key(),
                                     error: Box::new(error),
                                 });

@@ -1,0 +1,153 @@
+//! `simulate` and `check`: making data and reading it the way training will.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use host_trainer::data::{Split, SplitFractions, read_series};
+use host_trainer::pipeline;
+use host_trainer::sim::{self, Plant};
+use serde::Serialize;
+
+use crate::args::schema_or_simulator;
+use crate::error::CliError;
+use crate::output::Output;
+
+/// What `simulate` wrote.
+#[derive(Serialize)]
+struct Simulated {
+    folder: PathBuf,
+    seed: u64,
+    lines: Vec<PathBuf>,
+    seconds: f64,
+}
+
+/// Simulates `plant` into `out`, printing progress and the lines' summary.
+pub fn simulate(plant: &Plant, out: &Path, output: Output) -> Result<(), CliError> {
+    let started = Instant::now();
+    let total = plant.lines.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    eprintln!(
+        "simulating {total} lines into {} (seed {})",
+        out.display(),
+        plant.seed
+    );
+    let written = sim::simulate_into(plant, out, &|name| {
+        let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        eprintln!("  [{k}/{total}] {name} written");
+    })?;
+    let report = Simulated {
+        folder: out.to_path_buf(),
+        seed: plant.seed,
+        lines: written.iter().map(|w| w.path.clone()).collect(),
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    output.emit(&report, || {
+        let lines: Vec<(String, &sim::LineRecord)> = written
+            .iter()
+            .map(|w| (w.name.clone(), &w.record))
+            .collect();
+        println!("{}", host_trainer::summary::table(plant, &lines));
+        println!(
+            "wrote {} CSV files and lines.toml to {} in {:.2} s",
+            written.len(),
+            out.display(),
+            report.seconds
+        );
+    });
+    Ok(())
+}
+
+/// What `check` found in a file.
+#[derive(Serialize)]
+struct Checked {
+    file: PathBuf,
+    rows: usize,
+    dt_s: f64,
+    segments: usize,
+    rows_left_out: usize,
+    channels: Vec<String>,
+    referenced: usize,
+    split_rows: [usize; 3],
+    referenced_per_part: [usize; 3],
+    strata_derived: bool,
+    strata: Vec<(String, usize)>,
+    warnings: Vec<String>,
+}
+
+/// Reads `csv` with `schema` (default: the simulator's) and reports what is in it.
+pub fn check(csv: &Path, schema: Option<&Path>, output: Output) -> Result<(), CliError> {
+    let schema = schema_or_simulator(schema)?;
+    let s = read_series(csv, &schema)?;
+    let split = Split::chronological(s.len(), &SplitFractions::default());
+    let (_, referenced) = pipeline::referenced_rows(&s);
+    let strata = s
+        .strata
+        .names
+        .iter()
+        .enumerate()
+        .map(|(code, name)| {
+            let n = s
+                .strata
+                .codes
+                .iter()
+                .filter(|&&c| usize::from(c) == code)
+                .count();
+            (name.clone(), n)
+        })
+        .collect();
+    let c = Checked {
+        file: csv.to_path_buf(),
+        rows: s.len(),
+        dt_s: s.dt_s,
+        segments: s.segments.len(),
+        rows_left_out: s.rows_without_inputs,
+        channels: s.channel_names.clone(),
+        referenced: s.reference.iter().filter(|r| r.is_some()).count(),
+        split_rows: [&split.train, &split.validation, &split.test].map(|p| p.len()),
+        referenced_per_part: referenced,
+        strata_derived: s.strata_derived,
+        strata,
+        warnings: host_trainer::run::few_reference_warnings(referenced)
+            .into_iter()
+            .map(|w| format!("as a target, {w}"))
+            .collect(),
+    };
+    for w in &c.warnings {
+        eprintln!("warning: {w}");
+    }
+    output.emit(&c, || {
+        println!(
+            "{}: {} rows, dt {} s, {} gap-free segment(s)",
+            csv.display(),
+            c.rows,
+            c.dt_s,
+            c.segments
+        );
+        if c.rows_left_out > 0 {
+            println!(
+                "rows left out: {} (a missing input cell; each makes a gap)",
+                c.rows_left_out
+            );
+        }
+        println!("input channels: {}", c.channels.join(", "));
+        println!("reference: {} of {} rows referenced", c.referenced, c.rows);
+        println!(
+            "split (rows): train {:?}, validation {:?}, test {:?}",
+            split.train, split.validation, split.test
+        );
+        let [tr, va, te] = c.referenced_per_part;
+        println!("referenced rows: train {tr}, validation {va}, test {te}");
+        println!(
+            "strata ({}):",
+            if c.strata_derived {
+                "derived from the operating variables"
+            } else {
+                "from the regime column"
+            }
+        );
+        for (name, n) in &c.strata {
+            println!("  {name:<20} {n:>8} rows");
+        }
+    });
+    Ok(())
+}

@@ -1,0 +1,108 @@
+//! The end-to-end demo on built-in defaults: simulate the plant, train source-only and the
+//! product's default (`--method auto`) on T4 (edge preset, 8 % labels), compare them, then
+//! export the auto run's blob and inspect, verify and time it.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use export::{latency, verify};
+use host_trainer::model::Preset;
+use host_trainer::run::RunDir;
+use host_trainer::sim::Plant;
+use host_trainer::train::{Method, TrainSettings};
+
+use crate::data_cmd::simulate;
+use crate::edge::{ExportArgs, passed, write_blob};
+use crate::error::{CliError, io};
+use crate::output::Output;
+use crate::run_cmd::{compare, print_report};
+
+/// The demo tries one alignment weight (halving the grid) to stay inside its time budget on
+/// a 2-core machine; `train` and `compare` search the full grid.
+pub const DEMO_GRID_ALIGN: [f64; 1] = [0.1];
+
+/// The demo into `out` (default: a temporary folder, removed at the end) with `seed`.
+pub fn demo(out: Option<PathBuf>, seed: u64) -> Result<(), CliError> {
+    let started = Instant::now();
+    let (dir, tmp) = match out {
+        Some(d) => (d, None),
+        None => {
+            let t = tempfile::tempdir().map_err(io(std::env::temp_dir()))?;
+            (t.path().to_path_buf(), Some(t))
+        }
+    };
+    let kept = tmp.is_none();
+    let run = float_part(&dir, seed)?;
+    let blob = dir.join("T4.blob");
+    eprintln!("exporting {} to {}", run.display(), blob.display());
+    let info = write_blob(&ExportArgs {
+        run: run.clone(),
+        out: blob.clone(),
+        prune: 0.0,
+        calib: None,
+        fine_tune: 0,
+    })?;
+    println!(
+        "\nblob {}: {} bytes ({:.1}x smaller than the f32 layers), receptive field {} samples",
+        blob.display(),
+        info.blob_bytes,
+        info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+        info.receptive_field
+    );
+    let v = verify::verify(&run, &blob)?;
+    print!("{}", v.text());
+    print!("{}", latency::bench(&run, &blob)?.text());
+    let whereabouts = if kept {
+        format!("runs, reports and figures are in {}", dir.display())
+    } else {
+        "its temporary folder is removed now; pass --out DIR to keep runs, reports and figures"
+            .to_string()
+    };
+    println!(
+        "demo finished in {:.0} s ({whereabouts})",
+        started.elapsed().as_secs_f64()
+    );
+    passed(&v)
+}
+
+/// Simulates the default plant into `dir/data`, trains and compares source-only and auto on
+/// T4 and prints the comparison and what auto ships. Returns the auto run folder.
+fn float_part(dir: &Path, seed: u64) -> Result<PathBuf, CliError> {
+    let mut plant = Plant::builtin();
+    plant.seed = seed;
+    let data = dir.join("data");
+    simulate(&plant, &data, Output { json: false })?;
+    let mut base = TrainSettings::for_preset(Preset::Edge, Method::PiLongnetCnn);
+    base.seed = seed;
+    base.grid_align = DEMO_GRID_ALIGN.to_vec();
+    eprintln!(
+        "training the edge preset S -> T4 with 8 % target labels, source-only and auto (lambda_a {:?}, lambda_p {:?})",
+        base.grid_align, base.grid_physics
+    );
+    let cells = compare(
+        &data,
+        &["T4".to_string()],
+        &[Method::SourceOnly, Method::Auto],
+        &base,
+        dir,
+    )?;
+    println!();
+    for c in &cells {
+        print_report(&c.method, &c.report);
+    }
+    let run = dir.join("runs").join(format!("T4-{}", Method::Auto.name()));
+    let shipped = RunDir(run.clone())
+        .load_finished()
+        .map_err(host_trainer::pipeline::PipelineError::from)?
+        .selection
+        .map(|s| format!("{} ({})", s.chosen, s.reason));
+    if let [so, auto] = cells.as_slice() {
+        println!(
+            "auto / source-only on T4: RMSE x{:.3}, slope error x{:.3}; auto ships {}",
+            auto.report.rmse / so.report.rmse,
+            auto.report.slope_error / so.report.slope_error.max(1e-12),
+            shipped.unwrap_or_default()
+        );
+    }
+    Ok(run)
+}

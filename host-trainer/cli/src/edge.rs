@@ -1,0 +1,209 @@
+//! `export`, `inspect`, `verify`, `record`, `latency`: a finished run becomes an integer
+//! blob for the firmware core, and the blob is checked and timed against the run. Also the
+//! study's view of these (`EdgeMeasure`), so that the study calls the export library directly.
+
+use std::path::{Path, PathBuf};
+
+use export::blobs::{self, BuildRequest, Inspection};
+use export::verify::{self, VerifyReport};
+use export::{ExportError, latency};
+use host_trainer::atomic_file::write_atomic;
+use host_trainer::study::int_engine::{AlarmPoint, EdgeError, EdgeMeasure, LatencyPoint, Verified};
+use serde::Serialize;
+
+use crate::error::{CliError, io};
+use crate::output::Output;
+
+/// `export`'s options.
+pub struct ExportArgs {
+    /// Finished run folder.
+    pub run: PathBuf,
+    /// Blob file to write.
+    pub out: PathBuf,
+    /// Share of each matrix's smallest weights set to zero.
+    pub prune: f64,
+    /// CSV to calibrate activation ranges on.
+    pub calib: Option<PathBuf>,
+    /// Fine-tuning steps under the pruning masks.
+    pub fine_tune: usize,
+}
+
+/// Builds the blob of `args.run` and writes it atomically to `args.out`; returns its
+/// inspection.
+pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
+    let bytes = blobs::build(&BuildRequest {
+        run: args.run.clone(),
+        prune: args.prune,
+        calib: args.calib.clone(),
+        fine_tune: args.fine_tune,
+    })?;
+    write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
+    blobs::inspect_bytes(&bytes).map_err(|error| {
+        CliError::Export(ExportError::Blob {
+            path: args.out.clone(),
+            error,
+        })
+    })
+}
+
+/// What `export` wrote.
+#[derive(Serialize)]
+struct Exported<'a> {
+    blob: &'a Path,
+    #[serde(flatten)]
+    inspection: &'a Inspection,
+}
+
+/// `export`.
+pub fn export_cmd(args: &ExportArgs, output: Output) -> Result<(), CliError> {
+    eprintln!(
+        "export: building {} from {}",
+        args.out.display(),
+        args.run.display()
+    );
+    let info = write_blob(args)?;
+    output.emit(
+        &Exported {
+            blob: &args.out,
+            inspection: &info,
+        },
+        || {
+            println!(
+                "wrote {} ({} bytes, {:.1}x smaller than f32, {:.1} % zero weights)",
+                args.out.display(),
+                info.blob_bytes,
+                info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+                100.0 * info.sparsity
+            )
+        },
+    );
+    Ok(())
+}
+
+/// `inspect`.
+pub fn inspect(blob: &Path, output: Output) -> Result<(), CliError> {
+    let info = blobs::inspect(blob)?;
+    output.emit(&info, || print!("{}", info.table()));
+    Ok(())
+}
+
+/// `verify`: the report, and a failed check (exit 1) when a bound is missed.
+pub fn verify_cmd(run: &Path, blob: &Path, output: Output) -> Result<(), CliError> {
+    let r = verify::verify(run, blob)?;
+    output.emit(&r, || print!("{}", r.text()));
+    passed(&r)
+}
+
+/// Ok when both accuracy bounds of `r` hold.
+pub fn passed(r: &VerifyReport) -> Result<(), CliError> {
+    if r.passed {
+        Ok(())
+    } else {
+        Err(CliError::CheckFailed(format!(
+            "verify: an accuracy bound is exceeded (RMSE ratio {:.4}, p99 |float - int| {:.4} against bound {:.4})",
+            r.rmse_ratio, r.p99_abs_diff, r.p99_bound
+        )))
+    }
+}
+
+/// What `record` wrote.
+#[derive(Serialize)]
+struct Recorded<'a> {
+    folder: &'a Path,
+    samples: usize,
+}
+
+/// `record`.
+pub fn record(
+    run: &Path,
+    blob: &Path,
+    rows: usize,
+    out: &Path,
+    output: Output,
+) -> Result<(), CliError> {
+    let samples = export::record::record(run, blob, rows, out)?;
+    output.emit(
+        &Recorded {
+            folder: out,
+            samples,
+        },
+        || println!("recorded {samples} samples into {}", out.display()),
+    );
+    Ok(())
+}
+
+/// What `latency` measured.
+#[derive(Serialize)]
+struct Latency {
+    #[serde(flatten)]
+    step: latency::LatencyReport,
+    windows: Vec<latency::WindowRow>,
+}
+
+/// `latency`: an engine step against the float model's full-window forward.
+pub fn latency_cmd(run: &Path, blob: &Path, windows: bool, output: Output) -> Result<(), CliError> {
+    let l = Latency {
+        step: latency::bench(run, blob)?,
+        windows: if windows {
+            latency::windows(run)?
+        } else {
+            Vec::new()
+        },
+    };
+    output.emit(&l, || {
+        print!("{}", l.step.text());
+        for row in &l.windows {
+            println!(
+                "  window {:>5}: int step {:>8.1} us, float full-window {:>9.1} us",
+                row.window,
+                row.int_step_ns_median / 1e3,
+                row.float_window_ns_median / 1e3
+            );
+        }
+    });
+    Ok(())
+}
+
+/// The study's integer-engine figures, from the export library.
+pub struct Edge;
+
+impl EdgeMeasure for Edge {
+    fn verify(&self, run: &Path, blob: &Path) -> Result<Verified, EdgeError> {
+        write_blob(&ExportArgs {
+            run: run.to_path_buf(),
+            out: blob.to_path_buf(),
+            prune: 0.0,
+            calib: None,
+            fine_tune: 0,
+        })?;
+        let r = verify::verify(run, blob)?;
+        let point = |i: &verify::Injection| AlarmPoint {
+            offset: f64::from(i.offset),
+            injections: i.injections as u64,
+            detected: i.detected as u64,
+            delay_median: i.delay_median,
+        };
+        let mut sweep: Vec<AlarmPoint> = std::iter::once(&r.injected)
+            .chain(&r.sweep)
+            .map(point)
+            .collect();
+        sweep.sort_by(|a, b| a.offset.total_cmp(&b.offset));
+        Ok(Verified {
+            rmse_ratio: r.rmse_ratio,
+            p99_abs_diff: r.p99_abs_diff,
+            false_alarms_per_24h: r.false_alarms_per_24h,
+            sweep,
+        })
+    }
+
+    fn latency(&self, run: &Path) -> Result<Vec<LatencyPoint>, EdgeError> {
+        Ok(latency::windows(run)?
+            .iter()
+            .map(|w| LatencyPoint {
+                window: w.window as u64,
+                float_ms: w.float_window_ns_median / 1e6,
+                int_us: w.int_step_ns_median / 1e3,
+            })
+            .collect())
+    }
+}

@@ -1,0 +1,83 @@
+//! Why a command failed, and the exit code that says so: 0 ok, 1 a check failed, 2 bad usage
+//! or input, 130 interrupted (the shell's code for Ctrl-C).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use export::ExportError;
+use host_trainer::data::DataError;
+use host_trainer::pipeline::PipelineError;
+use host_trainer::predict::PredictError;
+use host_trainer::sim::SimError;
+use host_trainer::study::StudyError;
+use host_trainer::train::TrainError;
+
+/// Everything a command can fail with; each layer's error keeps its type (and its source).
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// An option out of its range or a combination that makes no sense.
+    #[error("{0}")]
+    Usage(String),
+    /// The data files or schema.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The simulator's description.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// Training, evaluating or reading a run.
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    /// Applying a run to a new file.
+    #[error(transparent)]
+    Predict(#[from] PredictError),
+    /// The study.
+    #[error(transparent)]
+    Study(#[from] StudyError),
+    /// Building, reading or checking a blob.
+    #[error(transparent)]
+    Export(#[from] ExportError),
+    /// A file or folder of the command itself.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A check ran and did not pass (its report is printed).
+    #[error("{0}")]
+    CheckFailed(String),
+}
+
+impl CliError {
+    /// Whether the command stopped on Ctrl-C (training checkpointed, study cells kept).
+    pub fn interrupted(&self) -> bool {
+        let train =
+            |e: &PipelineError| matches!(e, PipelineError::Train(TrainError::Interrupted { .. }));
+        match self {
+            CliError::Pipeline(e) => train(e),
+            CliError::Predict(PredictError::Pipeline(e)) => train(e),
+            CliError::Export(ExportError::Pipeline(e)) => train(e),
+            CliError::Study(StudyError::Interrupted { .. }) => true,
+            CliError::Study(StudyError::Cell { error, .. }) => train(error),
+            _ => false,
+        }
+    }
+
+    /// The process exit code.
+    pub fn exit_code(&self) -> ExitCode {
+        ExitCode::from(if self.interrupted() {
+            130
+        } else if matches!(self, CliError::CheckFailed(_)) {
+            1
+        } else {
+            2
+        })
+    }
+}
+
+/// `Io` for `path`.
+pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> CliError {
+    let path = path.into();
+    move |source| CliError::Io { path, source }
+}

@@ -1,0 +1,426 @@
+//! `calib`: the product's command line. Every command is a thin layer over the libraries
+//! (`host-trainer` for data, training and runs; `export` for blobs): it parses, calls one
+//! library function, and prints a table or `--json`. Exit codes: 0 ok, 1 a check failed,
+//! 2 bad usage or input, 130 interrupted.
+
+mod args;
+mod data_cmd;
+mod demo;
+mod edge;
+mod error;
+mod output;
+mod run_cmd;
+mod study;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use host_trainer::model::Preset;
+use host_trainer::sim::Plant;
+use host_trainer::train::Method;
+
+use crate::args::TrainArgs;
+use crate::edge::ExportArgs;
+use crate::error::CliError;
+use crate::output::Output;
+use crate::run_cmd::NewRun;
+
+/// Physics-informed calibration transfer for industrial sensors: check data, train a
+/// correction from a well-calibrated source to a target sensor, evaluate it against the
+/// classical corrections, apply it to new files, and export it to the integer engine.
+#[derive(Parser)]
+#[command(
+    name = "calib",
+    version,
+    long_about = "Physics-informed calibration transfer for industrial sensors.\n\n\
+                  Typical use on your own files:\n  \
+                  calib check target.csv --schema schema.toml\n  \
+                  calib train --source source.csv --target target.csv --schema schema.toml --out run\n  \
+                  calib evaluate --run run\n  \
+                  calib predict --run run --csv new.csv --out corrected.csv\n  \
+                  calib export --run run --out model.blob\n  \
+                  calib verify --run run --blob model.blob\n\n\
+                  Exit codes: 0 ok, 1 a check failed (verify's bounds), 2 bad usage or input, \
+                  130 interrupted (training resumes with --resume)."
+)]
+struct Cli {
+    /// Print the command's report as one JSON document on stdout (progress stays on stderr).
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate the plant (source S, targets T1..T5) into CSV files.
+    ///
+    /// Writes DIR/<line>.csv for every line and DIR/lines.toml with the exact parameters
+    /// used, so the run can be reproduced with `--lines DIR/lines.toml`.
+    Simulate {
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of every random draw (overrides the seed in --lines).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Length of source lines, hours (default 72, or the value in --lines).
+        #[arg(long)]
+        source_hours: Option<f64>,
+        /// Length of target lines, hours (default 24, or the value in --lines).
+        #[arg(long)]
+        target_hours: Option<f64>,
+        /// Plant description (TOML); default: the built-in S, T1..T5.
+        #[arg(long)]
+        lines: Option<PathBuf>,
+    },
+    /// Read a CSV file the way training will, and report what is in it (or what is wrong).
+    Check {
+        /// The CSV file.
+        csv: PathBuf,
+        /// Column-role schema (TOML); default: the simulator's column names.
+        #[arg(long)]
+        schema: Option<PathBuf>,
+    },
+    /// Train a calibration-transfer model from a source line to a target line.
+    ///
+    /// Writes RUN/ (model, normalisation, device correction vector, residual statistics, log).
+    /// Ctrl-C saves a checkpoint; `train --resume RUN` continues from it.
+    Train {
+        /// Folder of a simulated plant; --source/--target may then name its lines.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Source line: a name inside --data, or a CSV path. Give it more than once to merge
+        /// several well-calibrated units into one source domain (each split on its own).
+        #[arg(long, required_unless_present = "resume")]
+        source: Vec<String>,
+        /// Target line: a name inside --data, or a CSV path.
+        #[arg(long, required_unless_present = "resume")]
+        target: Option<String>,
+        /// Column-role schema (TOML) for files not in the simulator's format.
+        #[arg(long)]
+        schema: Option<PathBuf>,
+        /// Training procedure: auto (the default) fits the classical corrections, trains the
+        /// PI-LongNet-CNN network on what the best of them leaves over, and ships whichever
+        /// candidate scores best on the target's validation rows; any other method ships its
+        /// network (evaluate reports the classical corrections beside it).
+        #[arg(long, value_enum, default_value = "auto")]
+        method: Method,
+        #[command(flatten)]
+        train: TrainArgs,
+        /// Run folder to create.
+        #[arg(long, required_unless_present = "resume")]
+        out: Option<PathBuf>,
+        /// Continue an interrupted run (all settings come from RUN/run.json).
+        #[arg(long, conflicts_with_all = ["data", "source", "target", "schema", "out"])]
+        resume: Option<PathBuf>,
+    },
+    /// Source-only against PI-LongNet-CNN on several targets of a simulated plant.
+    ///
+    /// Trains both methods per target (runs in OUT/runs/, resumable: a finished run is not
+    /// retrained), evaluates each on its test part and writes OUT/compare.json and
+    /// OUT/compare.md. Labels: 8 % of the referenced training rows unless a label flag is given.
+    Compare {
+        /// Folder of a simulated plant (S.csv, T1.csv, ...).
+        #[arg(long)]
+        data: PathBuf,
+        /// Targets to compare on.
+        #[arg(long, value_delimiter = ',', default_value = "T1,T2,T3,T4,T5")]
+        targets: Vec<String>,
+        #[command(flatten)]
+        train: TrainArgs,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// The paper's study: every method, baseline and ablation on every target, and the sweeps.
+    ///
+    /// Main table (12 methods x targets x seeds, 8 % random-stratified labels), label
+    /// efficiency (2/6/8/24 %), label policies, the donor/target transfer matrix, test-time
+    /// noise, synchronisation and thermal shifts, the int engine's accuracy and alarm delay, and
+    /// latency against window. Writes OUT/results.json, OUT/results.md and OUT/figures/*.png.
+    /// Resumable: run the same command again after Ctrl-C or a crash; a finished cell is never
+    /// recomputed. Default: 3 seeds, about 30 minutes on 2 cores; --quick: 1 seed, short
+    /// training, under 10 minutes.
+    Study {
+        /// Folder of a simulated plant (S.csv, T1.csv, ...; see `simulate`).
+        #[arg(long)]
+        data: PathBuf,
+        /// Output folder (created; an existing study there is resumed).
+        #[arg(long)]
+        out: PathBuf,
+        /// One seed and short training (the same studies).
+        #[arg(long)]
+        quick: bool,
+        /// Seeds (default 3, or 1 with --quick).
+        #[arg(long)]
+        seeds: Option<u64>,
+        /// Target lines (default T1..T5).
+        #[arg(long, value_delimiter = ',')]
+        targets: Option<Vec<String>>,
+        /// Steps of phases 1, 2, 3 (default 240,120,40, or 100,50,20 with --quick).
+        #[arg(long, value_delimiter = ',')]
+        steps: Option<Vec<usize>>,
+        /// Model size of the trained cells (default tiny: the 60-minute budget).
+        #[arg(long, value_enum)]
+        preset: Option<Preset>,
+        /// Leave out the transfer matrix (every line as donor).
+        #[arg(long)]
+        no_matrix: bool,
+        /// Only the main table (with its robustness and int-engine figures): no label-efficiency,
+        /// label-policy or transfer-matrix cells. For larger presets, whose full study takes hours.
+        #[arg(long)]
+        main_only: bool,
+        /// Parallel training threads.
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+    },
+    /// Score a finished run on its target's test part; writes report.json.
+    Evaluate {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Where report.json goes (default RUN/eval).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Apply a finished run to a new CSV: one output row per input row with the calibrated
+    /// value, its prediction interval, a confidence and alarms.
+    ///
+    /// Columns: the input's time column(s) as given, time (ISO 8601 UTC or seconds), value,
+    /// lower, upper, confidence (ok, warming_up, missing_input), alarms (gap, out_of_range).
+    /// Streams the file in blocks (bounded memory, any length); the output is written whole
+    /// or not at all.
+    Predict {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// The CSV to correct (same columns as the run's target).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Column-role schema (default: the run's target schema).
+        #[arg(long)]
+        schema: Option<PathBuf>,
+        /// Output CSV.
+        #[arg(long)]
+        out: PathBuf,
+        /// Nominal coverage of the prediction interval.
+        #[arg(long, default_value_t = 0.9)]
+        coverage: f64,
+    },
+    /// Measure training throughput of each compute backend on a preset's default batch.
+    Backends {
+        /// Model size.
+        #[arg(long, value_enum, default_value = "edge")]
+        preset: Preset,
+        /// Timed steps per backend (after 3 untimed ones).
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+    },
+    /// Prune, calibrate, quantize and write a run's integer blob (same inputs, same bytes).
+    Export {
+        /// Finished run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// Blob file to write (written atomically).
+        #[arg(long)]
+        out: PathBuf,
+        /// Share of each matrix's smallest weights set to zero, in [0, 1). Pruned matrices
+        /// are stored as a bitmap plus the non-zero weights when that is smaller.
+        #[arg(long, default_value_t = 0.0)]
+        prune: f64,
+        /// CSV with the target's columns to calibrate activation ranges on (default: the
+        /// target's training part).
+        #[arg(long)]
+        calib: Option<PathBuf>,
+        /// With --prune: training steps of the float model under the pruning masks before
+        /// quantizing (the run's loss, labels and chosen weights; 0 prunes without them).
+        #[arg(long, default_value_t = 100)]
+        fine_tune: usize,
+    },
+    /// Print a blob's header, layer table, sizes, CRC and sparsity.
+    Inspect {
+        /// The blob.
+        blob: PathBuf,
+    },
+    /// Compare the integer engine with the float model on the run's target test part, and
+    /// measure the residual alarms. Exits with 1 when an accuracy bound is exceeded.
+    Verify {
+        /// Finished run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// The blob exported from it.
+        #[arg(long)]
+        blob: PathBuf,
+    },
+    /// Record an input stream of the run's target for the firmware (`input.bin`) and the host
+    /// engine's output on it (`expected.txt`), for the bit-exactness check on the MCU.
+    Record {
+        /// Finished run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// The blob exported from it.
+        #[arg(long)]
+        blob: PathBuf,
+        /// Samples to record (warm-up included).
+        #[arg(long, default_value_t = 600)]
+        rows: usize,
+        /// Folder for input.bin and expected.txt.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Time an engine step against the float model's full-window forward, in one run.
+    Latency {
+        /// Finished run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// The blob exported from it.
+        #[arg(long)]
+        blob: PathBuf,
+        /// Also time the run's weights with the far branches' dilations scaled x0.5, x1, x2,
+        /// x4 (receptive fields of about 128 to 1024 samples).
+        #[arg(long)]
+        windows: bool,
+    },
+    /// The end-to-end demo on built-in defaults: simulate the plant, train source-only and
+    /// the product's default, --method auto (edge preset, S -> T4, 8 % labels), compare them,
+    /// then export the auto run's blob and inspect, verify and time it.
+    Demo {
+        /// Keep data, runs, figures and the blob here (default: a temporary folder, removed
+        /// at the end).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Seed of every random draw.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+fn run(cli: Cli) -> Result<(), CliError> {
+    let output = Output { json: cli.json };
+    match cli.command {
+        Command::Simulate {
+            out,
+            seed,
+            source_hours,
+            target_hours,
+            lines,
+        } => {
+            let mut plant = match lines {
+                Some(path) => Plant::from_file(&path)?,
+                None => Plant::builtin(),
+            };
+            if let Some(s) = seed {
+                plant.seed = s;
+            }
+            if let Some(h) = source_hours {
+                plant.source_hours = h;
+            }
+            if let Some(h) = target_hours {
+                plant.target_hours = h;
+            }
+            data_cmd::simulate(&plant, &out, output)
+        }
+        Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
+        Command::Train {
+            data,
+            source,
+            target,
+            schema,
+            method,
+            train,
+            out,
+            resume,
+        } => {
+            let new = match (source.is_empty(), target, out) {
+                (false, Some(target), Some(out)) => Some(NewRun {
+                    data,
+                    sources: source,
+                    target,
+                    schema,
+                    out,
+                }),
+                _ => None,
+            };
+            run_cmd::train(new, method, &train, resume, output).map(|_| ())
+        }
+        Command::Compare {
+            data,
+            targets,
+            train,
+            out,
+        } => run_cmd::compare_cmd(&data, &targets, &train, &out, output),
+        Command::Evaluate { run, out } => run_cmd::evaluate(&run, out, output),
+        Command::Predict {
+            run,
+            csv,
+            schema,
+            out,
+            coverage,
+        } => run_cmd::predict(&run, &csv, schema.as_deref(), &out, coverage, output),
+        Command::Export {
+            run,
+            out,
+            prune,
+            calib,
+            fine_tune,
+        } => edge::export_cmd(
+            &ExportArgs {
+                run,
+                out,
+                prune,
+                calib,
+                fine_tune,
+            },
+            output,
+        ),
+        Command::Inspect { blob } => edge::inspect(&blob, output),
+        Command::Verify { run, blob } => edge::verify_cmd(&run, &blob, output),
+        Command::Record {
+            run,
+            blob,
+            rows,
+            out,
+        } => edge::record(&run, &blob, rows, &out, output),
+        Command::Latency { run, blob, windows } => edge::latency_cmd(&run, &blob, windows, output),
+        Command::Study {
+            data,
+            out,
+            quick,
+            seeds,
+            targets,
+            steps,
+            preset,
+            no_matrix,
+            main_only,
+            workers,
+        } => study::study(
+            &data,
+            &out,
+            study::StudyArgs {
+                quick,
+                seeds,
+                targets,
+                steps,
+                preset,
+                no_matrix,
+                main_only,
+                workers,
+            },
+            output,
+        ),
+        Command::Backends { preset, steps } => study::backends(preset, steps, output),
+        Command::Demo { out, seed } => demo::demo(out, seed),
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            e.exit_code()
+        }
+    }
+}

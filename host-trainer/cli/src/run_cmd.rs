@@ -1,0 +1,292 @@
+//! `train`, `compare`, `evaluate`, `predict`: a run folder from data, scored, and applied.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use host_trainer::compare;
+use host_trainer::data::{LabelBudget, Schema};
+use host_trainer::metrics::Report;
+use host_trainer::pipeline::{self, TrainRequest};
+use host_trainer::predict::{self, PredictOptions};
+use host_trainer::progress::{TerminalProgress, install_ctrl_c};
+use host_trainer::run::{RunDir, RunInfo};
+use host_trainer::train::{Method, TrainSettings};
+use serde::Serialize;
+
+use crate::args::{TrainArgs, schema_or_simulator};
+use crate::error::CliError;
+use crate::output::Output;
+
+/// Where a new run's data comes from.
+pub struct NewRun {
+    /// `--data`.
+    pub data: Option<PathBuf>,
+    /// One or more source units.
+    pub sources: Vec<String>,
+    /// The target line.
+    pub target: String,
+    /// `--schema`.
+    pub schema: Option<PathBuf>,
+    /// The run folder to create.
+    pub out: PathBuf,
+}
+
+/// One line of a report's headline figures.
+pub fn print_report(label: &str, r: &Report) {
+    println!(
+        "{label:<16} rmse {:.4}  mae {:.4}  slope_err {:.4}  intercept {:+.4}  bias {:+.4} [{:+.3}, {:+.3}]  drift_p95 {:.4}  violations {:.2} %",
+        r.rmse,
+        r.mae,
+        r.slope_error,
+        r.intercept,
+        r.bland_altman.mean,
+        r.bland_altman.lo,
+        r.bland_altman.hi,
+        r.drift_overshoot_p95,
+        100.0 * r.violation_rate
+    );
+}
+
+fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainRequest, CliError> {
+    let schema = schema_or_simulator(new.schema.as_deref())?;
+    let resolve = |l: &str| pipeline::resolve_line(new.data.as_deref(), l);
+    let sources: Vec<PathBuf> = new
+        .sources
+        .iter()
+        .map(|s| resolve(s))
+        .collect::<Result<_, _>>()?;
+    let target = resolve(&new.target)?;
+    let (preset, preset_reason) = train.preset(&sources, &target, &schema)?;
+    if let Some(why) = &preset_reason {
+        eprintln!("preset auto -> {why}");
+    }
+    let Some((source, more_sources)) = sources.split_first() else {
+        return Err(CliError::Usage("--source names no line".into()));
+    };
+    Ok(TrainRequest {
+        source: source.clone(),
+        more_sources: more_sources.to_vec(),
+        target,
+        schema,
+        settings: train.settings(method, preset)?,
+        out: new.out,
+        preset_reason,
+    })
+}
+
+/// Trains a new run (`new`) or resumes one; returns the run folder.
+pub fn train(
+    new: Option<NewRun>,
+    method: Method,
+    train: &TrainArgs,
+    resume: Option<PathBuf>,
+    output: Output,
+) -> Result<PathBuf, CliError> {
+    install_ctrl_c();
+    let run_dir = resume
+        .clone()
+        .or(new.as_ref().map(|n| n.out.clone()))
+        .ok_or_else(|| CliError::Usage("--out or --resume is required".into()))?;
+    let request = new.map(|n| request(n, method, train)).transpose()?;
+    let progress = TerminalProgress::new(RunDir(run_dir.clone()).log(), "");
+    let started = Instant::now();
+    let info = pipeline::run_training(request.as_ref(), resume.as_deref(), None, &progress);
+    drop(progress);
+    let info = info.inspect_err(|e| {
+        if matches!(
+            e,
+            pipeline::PipelineError::Train(host_trainer::train::TrainError::Interrupted { .. })
+        ) {
+            eprintln!("continue with: calib train --resume {}", run_dir.display());
+        }
+    })?;
+    for w in &info.warnings {
+        eprintln!("warning: {w}");
+    }
+    output.emit(&info, || print_trained(&run_dir, &info, started));
+    Ok(run_dir)
+}
+
+fn print_trained(run_dir: &Path, info: &RunInfo, started: Instant) {
+    let [tr, va, te] = info.referenced;
+    println!(
+        "trained {} ({} preset, {}) {} -> {} in {:.1} s; target referenced rows: train {tr}, validation {va}, test {te}; labels used: {} ({}){}",
+        run_dir.display(),
+        info.settings.preset.name(),
+        info.settings.method.name(),
+        info.source.name,
+        info.target.name,
+        started.elapsed().as_secs_f64(),
+        info.labels[0],
+        info.settings.labels.describe(),
+        info.lambdas.map_or(String::new(), |(a, p)| format!(
+            "; chosen lambda_a {a}, lambda_p {p}"
+        ))
+    );
+    if let Some(sel) = &info.selection {
+        println!("ships: {} ({})", sel.chosen, sel.reason);
+        println!("  {:<24} {:>14}", "candidate", "validation RMSE");
+        for c in &sel.candidates {
+            println!("  {:<24} {:>14.4}", c.name, c.validation_rmse);
+        }
+    }
+}
+
+/// `compare`: `methods` on `targets` of the simulated plant in `data`, into `out`.
+pub fn compare(
+    data: &Path,
+    targets: &[String],
+    methods: &[Method],
+    base: &TrainSettings,
+    out: &Path,
+) -> Result<Vec<compare::Cell>, CliError> {
+    install_ctrl_c();
+    Ok(compare::compare(
+        data,
+        targets,
+        methods,
+        base,
+        out,
+        &|log, label| Box::new(TerminalProgress::new(log.to_path_buf(), label)),
+    )?)
+}
+
+/// The `compare` command: the settings from `train` (8 % labels unless a label flag is
+/// given), source-only against PI-LongNet-CNN.
+pub fn compare_cmd(
+    data: &Path,
+    targets: &[String],
+    train: &TrainArgs,
+    out: &Path,
+    output: Output,
+) -> Result<(), CliError> {
+    let first = targets
+        .first()
+        .ok_or_else(|| CliError::Usage("--targets names no line".into()))?;
+    let resolve = |l: &str| pipeline::resolve_line(Some(data), l);
+    let (preset, _) = train.preset(&[resolve("S")?], &resolve(first)?, &Schema::simulator())?;
+    let mut base = train.settings(Method::PiLongnetCnn, preset)?;
+    if train.labels.is_none() && train.label_fraction.is_none() && train.max_labels.is_none() {
+        // The study's protocol: 8 % of the referenced training rows.
+        base.labels = LabelBudget::Fraction(0.08);
+    }
+    let cells = compare(data, targets, &compare::COMPARED, &base, out)?;
+    output.emit(&cells, || {
+        for c in &cells {
+            print_report(&format!("{} {}", c.target, c.method), &c.report);
+        }
+        println!("\n{}", compare::markdown(&cells, &base));
+        println!(
+            "wrote {} and {}",
+            out.join("compare.json").display(),
+            out.join("compare.md").display()
+        );
+    });
+    Ok(())
+}
+
+/// `evaluate`: scores the run on its test part, writes `OUT/report.json`.
+pub fn evaluate(run: &Path, out: Option<PathBuf>, output: Output) -> Result<(), CliError> {
+    let out = out.unwrap_or_else(|| run.join("eval"));
+    let report = pipeline::evaluate(&RunDir(run.to_path_buf()), &out)?;
+    for w in &report.warnings {
+        eprintln!("WARNING: {w}");
+    }
+    output.emit(&report, || {
+        print_report(&run.display().to_string(), &report.metrics);
+        for (regime, rmse) in &report.metrics.regime_rmse {
+            println!("  {regime:<16} rmse {rmse:.4}");
+        }
+        let r = &report.referenced;
+        println!(
+            "target referenced rows: train {} ({} used as labels), validation {}, test {}",
+            r.train, r.labels, r.validation, r.test
+        );
+        println!("ships {}: {}", report.chosen, report.reason);
+        println!(
+            "  {:<24} {:>15} {:>10}",
+            "candidate", "validation RMSE", "test RMSE"
+        );
+        let mut rows: Vec<(&str, &pipeline::Scores)> = report
+            .baselines
+            .iter()
+            .map(|(k, v)| (k.as_str(), v))
+            .collect();
+        rows.push(("neural", &report.neural));
+        if let Some(b) = &report.neural_shrunk {
+            rows.push(("neural_shrunk", b));
+        }
+        for (name, s) in rows {
+            let mark = if name == report.chosen {
+                "  <- shipped"
+            } else {
+                ""
+            };
+            println!(
+                "  {name:<24} {:>15.4} {:>10.4}{mark}",
+                s.validation_rmse, s.rmse
+            );
+        }
+        println!(
+            "interval: {:.0} % nominal, test coverage {:.1} %, mean width {:.4}",
+            100.0 * report.interval.nominal,
+            100.0 * report.interval.coverage,
+            report.interval.mean_width
+        );
+        println!("wrote {}", out.join("report.json").display());
+    });
+    Ok(())
+}
+
+/// What `predict` wrote.
+#[derive(Serialize)]
+struct Predicted {
+    out: PathBuf,
+    #[serde(flatten)]
+    summary: predict::PredictSummary,
+    peak_memory_bytes: Option<u64>,
+}
+
+/// `predict`: applies the run to `csv`, one output row per input row, into `out`.
+pub fn predict(
+    run: &Path,
+    csv: &Path,
+    schema: Option<&Path>,
+    out: &Path,
+    coverage: f64,
+    output: Output,
+) -> Result<(), CliError> {
+    let schema = schema.map(Schema::from_file).transpose()?;
+    let options = PredictOptions {
+        coverage,
+        ..Default::default()
+    };
+    let summary = predict::predict_cli(
+        &RunDir(run.to_path_buf()),
+        csv,
+        schema.as_ref(),
+        out,
+        &options,
+    )?;
+    let p = Predicted {
+        out: out.to_path_buf(),
+        summary,
+        peak_memory_bytes: predict::peak_memory_bytes(),
+    };
+    output.emit(&p, || {
+        let s = &p.summary;
+        println!(
+            "wrote {}: {} rows, {} with a value ({} warming up), {} with an alarm{}",
+            out.display(),
+            s.rows,
+            s.valued,
+            s.warming_up,
+            s.alarmed,
+            p.peak_memory_bytes.map_or(String::new(), |b| format!(
+                "; peak memory {:.0} MB",
+                b as f64 / 1e6
+            ))
+        );
+    });
+    Ok(())
+}
