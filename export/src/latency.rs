@@ -10,7 +10,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::tensor::{Tensor, TensorData};
-use host_trainer::metrics::quantile;
+use host_trainer::stats::quantile;
 
 use crate::ExportError;
 use crate::blobs::LoadedRun;

@@ -12,8 +12,8 @@ use serde::Serialize;
 use std::path::Path;
 
 use firmware_core::Output;
-use host_trainer::metrics::quantile;
 use host_trainer::pipeline;
+use host_trainer::stats::quantile;
 use host_trainer::train::predict::predict;
 
 use crate::ExportError;

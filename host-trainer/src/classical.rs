@@ -143,10 +143,10 @@ pub fn ridge(x: &[Vec<f64>], y: &[f64], ridge: f64) -> (f64, Vec<f64>) {
     (intercept, weights)
 }
 
-/// Least-squares line `y = a + b x` as `(a, b)` ([`crate::summary::ols`]); `b = 1` and the
+/// Least-squares line `y = a + b x` as `(a, b)` ([`crate::stats::ols`]); `b = 1` and the
 /// offset of the means when `x` has no spread.
 pub fn line_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
-    let (slope, intercept) = crate::summary::ols(x, y);
+    let (slope, intercept) = crate::stats::ols(x, y);
     if slope.is_finite() {
         return (intercept, slope);
     }
@@ -268,6 +268,17 @@ fn fit_pds(
         weights,
         lags: taps[1..].iter().map(|t| w0 * t).collect(),
     }
+}
+
+/// The classical corrections `--method auto` trains its network on top of: on the target
+/// the one with the lowest RMSE on the referenced validation rows (fitted on the training
+/// labels, before any network exists), on the source the source's own multi-linear fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResidualBases {
+    /// Subtracted from the source's references.
+    pub source: Linear,
+    /// Subtracted from the target's references; the shipped value adds it back.
+    pub target: Linear,
 }
 
 #[cfg(test)]

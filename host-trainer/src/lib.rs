@@ -23,6 +23,6 @@ pub mod regime;
 pub mod run;
 pub mod select;
 pub mod sim;
+pub mod stats;
 pub mod study;
-pub mod summary;
 pub mod train;

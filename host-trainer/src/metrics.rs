@@ -12,6 +12,8 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+use crate::stats::{ols, quantile, rmse_of};
+
 /// Bland-Altman agreement summary.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BlandAltman {
@@ -46,35 +48,13 @@ pub struct Report {
     pub rows: usize,
 }
 
-/// Quantile by linear interpolation (`q` in [0, 1]); NaN for an empty slice.
-pub fn quantile(values: &[f64], q: f64) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let pos = q * (v.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
-}
-
-/// Root mean square of `errors`; NaN when there are none.
-pub fn rmse_of(errors: impl Iterator<Item = f64>) -> f64 {
-    let (n, s) = errors.fold((0usize, 0.0), |(n, s), e| (n + 1, s + e * e));
-    if n == 0 {
-        f64::NAN
-    } else {
-        (s / n as f64).sqrt()
-    }
-}
-
 /// Computes the report from per-row predictions, references, regime names and sensitivities.
 pub fn report(pred: &[f64], reference: &[f64], regime: &[&str], sensitivity: &[f64]) -> Report {
     let n = pred.len();
     let err: Vec<f64> = pred.iter().zip(reference).map(|(p, r)| p - r).collect();
     let rmse = rmse_of(err.iter().copied());
     let mae = err.iter().map(|e| e.abs()).sum::<f64>() / n as f64;
-    let (slope, intercept) = crate::summary::ols(reference, pred);
+    let (slope, intercept) = ols(reference, pred);
     let mean = err.iter().sum::<f64>() / n as f64;
     let sd = (err.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64).sqrt();
     let warm: Vec<f64> = err
@@ -111,6 +91,21 @@ pub fn report(pred: &[f64], reference: &[f64], regime: &[&str], sensitivity: &[f
         regime_rmse,
         rows: n,
     }
+}
+
+/// Predictions of a finished run on the target's test part, in engineering units, with the
+/// references and regime names of those rows.
+pub struct TestPredictions {
+    /// Predicted value (the shipped model).
+    pub pred: Vec<f64>,
+    /// Reference value.
+    pub reference: Vec<f64>,
+    /// Regime name.
+    pub regime: Vec<String>,
+    /// Sensitivity to the principal reading.
+    pub sensitivity: Vec<f64>,
+    /// Time of the row, seconds.
+    pub time_s: Vec<f64>,
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@ use std::path::Path;
 use std::sync::Once;
 
 use crate::metrics::Report;
-use crate::pipeline::TestPredictions;
+use crate::metrics::TestPredictions;
 
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
@@ -108,7 +108,7 @@ fn scatter(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
         1,
         "identity".into(),
     )?;
-    let (b, a) = crate::summary::ols(&p.reference, &p.pred);
+    let (b, a) = crate::stats::ols(&p.reference, &p.pred);
     let fit = vec![(lo, a + b * lo), (hi, a + b * hi)];
     line(&mut chart, fit, RED, 2, format!("fit: {a:+.3} + {b:.3} x"))?;
     legend(&mut chart)?;

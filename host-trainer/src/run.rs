@@ -116,7 +116,7 @@ pub struct RunInfo {
     /// Warnings about the data (few referenced validation or test rows).
     pub warnings: Vec<String>,
     /// Under `--method auto`, the classical corrections the network is trained on top of.
-    pub residual: Option<crate::pipeline::ResidualBases>,
+    pub residual: Option<crate::classical::ResidualBases>,
     /// Further source units merged with `source` into one domain.
     #[serde(default)]
     pub more_sources: Vec<DataRef>,

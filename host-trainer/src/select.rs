@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 use crate::classical::Linear;
-use crate::metrics::rmse_of;
+use crate::stats::rmse_of;
 
 /// Weights tried for the shrunk network (0 is the classical correction itself, 1 the full
 /// network: both are candidates of their own).

@@ -107,7 +107,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
     for m in Method::ALL {
         assert!(md.contains(m.name()), "results.md lacks {}", m.name());
     }
-    for (file, _) in study::figures::FIGURES {
+    for (file, _) in study::results::FIGURES {
         let bytes = std::fs::read(out.join("figures").join(file)).unwrap();
         assert!(bytes.starts_with(b"\x89PNG"), "{file}");
         assert!(md.contains(file), "results.md does not show {file}");

@@ -46,7 +46,7 @@ pub fn simulate(plant: &Plant, out: &Path, output: Output) -> Result<(), CliErro
             .iter()
             .map(|w| (w.name.clone(), &w.record))
             .collect();
-        println!("{}", host_trainer::summary::table(plant, &lines));
+        println!("{}", host_trainer::sim::summary::table(plant, &lines));
         println!(
             "wrote {} CSV files and lines.toml to {} in {:.2} s",
             written.len(),

@@ -4,6 +4,7 @@
 //! 2 bad usage or input, 130 interrupted.
 
 mod args;
+mod backends;
 mod data_cmd;
 mod demo;
 mod edge;
@@ -410,7 +411,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             },
             output,
         ),
-        Command::Backends { preset, steps } => study::backends(preset, steps, output),
+        Command::Backends { preset, steps } => backends::backends(preset, steps, output),
         Command::Demo { out, seed } => demo::demo(out, seed),
     }
 }

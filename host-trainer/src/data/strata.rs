@@ -17,8 +17,8 @@
 //! regime column where the regimes are known.
 
 use super::series::Categorical;
-use crate::metrics::quantile;
 use crate::regime::Regime;
+use crate::stats::quantile;
 
 /// Trailing-window length used for the derived strata, seconds.
 pub const WINDOW_S: f64 = 300.0;

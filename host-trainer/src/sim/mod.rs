@@ -8,6 +8,7 @@
 pub mod line;
 pub mod params;
 pub mod schedule;
+pub mod summary;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

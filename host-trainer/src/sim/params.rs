@@ -9,6 +9,9 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 use super::SimError;
+
+/// Fewest samples a split part may have: one per regime.
+pub const MIN_SAMPLES_PER_PART: usize = crate::regime::Regime::ALL.len();
 pub use crate::data::split::SplitFractions;
 
 /// The built-in default benchmark (S, T1..T5), as shipped in `default_lines.toml`.
@@ -327,11 +330,11 @@ impl Plant {
             .train
             .min(self.split.validation)
             .min(self.split.test);
-        if (n * shortest).floor() < super::schedule::MIN_SAMPLES_PER_PART as f64 {
+        if (n * shortest).floor() < MIN_SAMPLES_PER_PART as f64 {
             return Err(SimError::LineTooShort {
                 line: line.name.clone(),
                 samples: n as usize,
-                needed: (super::schedule::MIN_SAMPLES_PER_PART as f64 / shortest).ceil() as usize,
+                needed: (MIN_SAMPLES_PER_PART as f64 / shortest).ceil() as usize,
             });
         }
         Ok(())

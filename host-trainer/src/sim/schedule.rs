@@ -12,8 +12,7 @@ use super::params::{LineParams, Plant};
 use crate::data::split::part_lengths;
 use crate::regime::Regime;
 
-/// Fewest samples a split part may have: one per regime.
-pub const MIN_SAMPLES_PER_PART: usize = Regime::ALL.len();
+pub use super::params::MIN_SAMPLES_PER_PART;
 
 /// The regime of every sample of `line`.
 pub fn schedule(bench: &Plant, line: &LineParams, rng: &mut impl Rng) -> Vec<Regime> {

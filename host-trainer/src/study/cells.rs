@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{MAIN_FRACTION, StudyConfig, StudyDir, StudyProgress, int_engine, perturb};
 use crate::data::{LabelPolicy, Schema};
-use crate::metrics::{self, Report};
+use crate::metrics::Report;
 use crate::model::Backbone;
 use crate::pipeline::{self, PipelineError, TrainRequest};
 use crate::run::{RunDir, write_json};
@@ -144,7 +144,7 @@ pub fn run_cell(
         .map(|(a, b)| (a - b).abs())
         .collect();
     let abs_error_quantiles = (0..=50)
-        .map(|i| metrics::quantile(&abs, f64::from(i) / 50.0))
+        .map(|i| crate::stats::quantile(&abs, f64::from(i) / 50.0))
         .collect();
     let main = spec.is_main(config);
     let robustness = if main && config.robustness_methods.contains(&spec.method) {

@@ -5,23 +5,8 @@ use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::results::{CurvePoint, Results};
+use super::results::{CurvePoint, FIGURES, Results};
 use crate::plots::{Err, bounds, category_label, legend, line, register};
-
-/// Every figure file with its caption.
-pub const FIGURES: [(&str, &str); 11] = [
-    ("rmse_per_target.png", "RMSE per target and method"),
-    ("mae_vs_slope.png", "MAE against slope error"),
-    ("error_distribution.png", "Absolute error distribution"),
-    ("label_efficiency.png", "Label efficiency"),
-    ("label_policies.png", "Label policies"),
-    ("noise.png", "Noise sensitivity"),
-    ("sync.png", "Synchronisation error"),
-    ("thermal_violations.png", "Violations under thermal shift"),
-    ("transfer_matrix.png", "Transfer matrix"),
-    ("latency.png", "Latency against window"),
-    ("alarm_delay.png", "Alarm detection after an offset jump"),
-];
 
 /// A figure for a study this bench did not run.
 fn not_run(path: &Path, title: &str) -> Result<(), Err> {

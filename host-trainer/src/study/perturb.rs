@@ -110,7 +110,7 @@ fn score(
     });
     Point {
         level,
-        rmse: crate::metrics::rmse_of(err),
+        rmse: crate::stats::rmse_of(err),
         violation_rate: p.sensitivity.iter().filter(|&&s| s < 0.0).count() as f64
             / p.sensitivity.len().max(1) as f64,
     }

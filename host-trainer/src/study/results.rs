@@ -15,6 +15,21 @@ use super::{StudyConfig, StudyDir};
 use crate::run::{RunError, write_json};
 use crate::train::Method;
 
+/// Every figure file with its caption.
+pub const FIGURES: [(&str, &str); 11] = [
+    ("rmse_per_target.png", "RMSE per target and method"),
+    ("mae_vs_slope.png", "MAE against slope error"),
+    ("error_distribution.png", "Absolute error distribution"),
+    ("label_efficiency.png", "Label efficiency"),
+    ("label_policies.png", "Label policies"),
+    ("noise.png", "Noise sensitivity"),
+    ("sync.png", "Synchronisation error"),
+    ("thermal_violations.png", "Violations under thermal shift"),
+    ("transfer_matrix.png", "Transfer matrix"),
+    ("latency.png", "Latency against window"),
+    ("alarm_delay.png", "Alarm detection after an offset jump"),
+];
+
 /// Mean and spread over seeds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Stat {
@@ -178,7 +193,7 @@ fn pooled_box(cells: &[&CellResult]) -> [f64; 5] {
         .iter()
         .flat_map(|c| c.abs_error_quantiles.iter().copied())
         .collect();
-    [0.05, 0.25, 0.5, 0.75, 0.95].map(|q| crate::metrics::quantile(&pooled, q))
+    [0.05, 0.25, 0.5, 0.75, 0.95].map(|q| crate::stats::quantile(&pooled, q))
 }
 
 /// A curve over seeds from per-cell point lists (`pick` chooses the sweep and the value).
@@ -750,7 +765,7 @@ pub fn markdown(r: &Results) -> String {
         r.cell_seconds
     );
     let _ = writeln!(s, "\n### Figures\n");
-    for (file, caption) in super::figures::FIGURES {
+    for (file, caption) in FIGURES {
         let _ = writeln!(s, "![{caption}](figures/{file})");
     }
     s

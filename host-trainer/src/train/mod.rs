@@ -766,7 +766,7 @@ fn rmse_rows(pred: &[f32], target: &[f32], rows: &[usize], offset: usize) -> f64
     if rows.is_empty() {
         return f64::INFINITY;
     }
-    crate::metrics::rmse_of(
+    crate::stats::rmse_of(
         rows.iter()
             .map(|&r| f64::from(pred[r - offset]) - f64::from(target[r])),
     )

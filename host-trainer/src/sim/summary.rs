@@ -6,17 +6,7 @@
 
 use crate::regime::Regime;
 use crate::sim::{LineRecord, Plant};
-
-/// Ordinary least squares `y = slope * x + intercept`.
-pub fn ols(x: &[f64], y: &[f64]) -> (f64, f64) {
-    let n = x.len() as f64;
-    let mx = x.iter().sum::<f64>() / n;
-    let my = y.iter().sum::<f64>() / n;
-    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
-    let sxx: f64 = x.iter().map(|a| (a - mx) * (a - mx)).sum();
-    let slope = sxy / sxx;
-    (slope, my - slope * mx)
-}
+use crate::stats::ols;
 
 /// Rows whose reference has stayed within `band` units over the previous `window` rows,
 /// outside high vibration: settled operation, where lag does not matter.

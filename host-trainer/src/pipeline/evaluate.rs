@@ -1,0 +1,294 @@
+//! Scoring a finished run on its target's test part: predictions, metrics beside every
+//! classical correction, the interval's coverage, `report.json` and the figures.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use super::PipelineError;
+use super::bases::masks;
+use super::lines::load_pair;
+use super::model::load_model;
+use super::values::{Sensitivity, candidate_values, shipped_values};
+use crate::data::{self, NormStats, Series};
+use crate::metrics::TestPredictions;
+use crate::metrics::{self, Report};
+use crate::model::PiLongNet;
+use crate::run::{RunDir, RunError, RunInfo, read_json, write_json};
+use crate::select::{self, Selection};
+use crate::train::batch::Prepared;
+
+/// A finished run with its normalisation and model, ready to predict.
+pub struct Loaded {
+    /// `run.json`.
+    pub info: RunInfo,
+    /// What it ships.
+    pub selection: Selection,
+    /// Input normalisation.
+    pub norm: NormStats,
+    /// The network.
+    pub model: PiLongNet,
+    /// Compute device.
+    pub device: burn::tensor::Device,
+}
+
+/// Loads a finished run.
+pub fn load_run(dir: &RunDir) -> Result<Loaded, PipelineError> {
+    let info = dir.load_finished()?;
+    let norm = dir.load_norm()?;
+    let device = info.settings.backend.device();
+    let model = load_model(dir, &info, &device)?;
+    let selection = info.selection.clone().ok_or_else(|| RunError::File {
+        path: dir.info(),
+        message: "the run has no selection record: retrain it with this version".into(),
+    })?;
+    Ok(Loaded {
+        info,
+        selection,
+        norm,
+        model,
+        device,
+    })
+}
+
+/// Predicts the target's test part of a finished run with what it ships.
+pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), PipelineError> {
+    let run = load_run(dir)?;
+    let info = &run.info;
+    let t = data::read_series(&info.target.path, &info.target.schema)?;
+    let prep = Prepared::new(&info.target.name, &t, &run.norm, &info.strata);
+    let p = test_predictions(&run, &t, &prep);
+    Ok((run.info, p))
+}
+
+/// What a loaded run ships on the referenced rows of its target `t`'s test part.
+pub(super) fn test_predictions(run: &Loaded, t: &Series, prep: &Prepared) -> TestPredictions {
+    let info = &run.info;
+    let test = prep.split.test.clone();
+    let (values, sens) = shipped_values(
+        info,
+        &run.selection.shipped,
+        &run.model,
+        t,
+        prep,
+        &run.norm,
+        test.clone(),
+        Sensitivity::Probe,
+        &run.device,
+    );
+    let mut out = TestPredictions {
+        pred: Vec::new(),
+        reference: Vec::new(),
+        regime: Vec::new(),
+        sensitivity: Vec::new(),
+        time_s: Vec::new(),
+    };
+    for (i, row) in test.enumerate() {
+        if let Some(r) = t.reference[row] {
+            out.pred.push(values[i]);
+            out.reference.push(f64::from(r));
+            out.regime.push(t.strata.name_at(row).to_string());
+            out.sensitivity.push(sens[i]);
+            out.time_s.push(t.time_s[row]);
+        }
+    }
+    out
+}
+
+/// The metrics of test predictions.
+pub(super) fn report_of(p: &TestPredictions) -> Report {
+    let regimes: Vec<&str> = p.regime.iter().map(String::as_str).collect();
+    metrics::report(&p.pred, &p.reference, &regimes, &p.sensitivity)
+}
+
+/// A finished run's test-part predictions and their metrics.
+pub fn test_report(dir: &RunDir) -> Result<(TestPredictions, Report), PipelineError> {
+    let (_, p) = predict_test(dir)?;
+    let report = report_of(&p);
+    Ok((p, report))
+}
+
+/// One candidate's figures in `report.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scores {
+    /// RMSE on the target's referenced test rows.
+    pub rmse: f64,
+    /// RMSE on its referenced validation rows (what `auto` chose by).
+    pub validation_rmse: f64,
+}
+
+/// Measured coverage of the shipped model's prediction interval.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct IntervalReport {
+    /// Nominal coverage.
+    pub nominal: f64,
+    /// Share of referenced test rows inside their interval.
+    pub coverage: f64,
+    /// Mean full width of the interval on those rows.
+    pub mean_width: f64,
+}
+
+/// Referenced rows per part of the target, and labels used.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReferencedRows {
+    /// Referenced rows of the training part.
+    pub train: usize,
+    /// Of these, labels the run used.
+    pub labels: usize,
+    /// Referenced rows of the validation part.
+    pub validation: usize,
+    /// Referenced rows of the test part.
+    pub test: usize,
+}
+
+/// `report.json`: the shipped model's metrics beside every candidate's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// The shipped model's test metrics (`rmse` etc.).
+    #[serde(flatten)]
+    pub metrics: Report,
+    /// The shipped candidate.
+    pub chosen: String,
+    /// Why it was chosen.
+    pub reason: String,
+    /// The classical corrections, by name (see [`crate::classical`]).
+    pub baselines: BTreeMap<String, Scores>,
+    /// The network's own figures (under `auto`: on top of its classical base, weight 1).
+    pub neural: Scores,
+    /// Under `auto`, the network's correction shrunk by the weight that scores best on
+    /// validation.
+    pub neural_shrunk: Option<Scores>,
+    /// The prediction interval's measured test coverage.
+    pub interval: IntervalReport,
+    /// Referenced rows and labels.
+    pub referenced: ReferencedRows,
+    /// What the reader should know: few rows, a shipped model beaten on test.
+    pub warnings: Vec<String>,
+}
+
+/// Nominal coverage of the intervals `evaluate` measures.
+pub const DEFAULT_COVERAGE: f64 = 0.9;
+
+/// The interval's measured coverage on a run's test predictions.
+pub fn interval_report(sel: &Selection, p: &TestPredictions, coverage: f64) -> IntervalReport {
+    let (mut inside, mut width) = (0usize, 0.0);
+    for i in 0..p.pred.len() {
+        let h = sel.interval.half_width(&p.regime[i], coverage);
+        inside += usize::from((p.pred[i] - p.reference[i]).abs() <= h);
+        width += 2.0 * h;
+    }
+    let n = p.pred.len().max(1) as f64;
+    IntervalReport {
+        nominal: coverage,
+        coverage: inside as f64 / n,
+        mean_width: width / n,
+    }
+}
+
+/// Scores a finished run on the target's test part, beside every classical correction on
+/// the same rows and labels, and writes `report.json` and the PNG figures (see
+/// [`crate::plots`]) into `out`.
+pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
+    let run = load_run(dir)?;
+    let info = &run.info;
+    let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
+    let (train_labels, _) = masks(&t, &info.settings)?;
+    let prep = Prepared::new(&info.target.name, &t, &run.norm, &strata);
+    let c = candidate_values(
+        info,
+        &run.model,
+        &s,
+        &t,
+        &prep,
+        &run.norm,
+        &train_labels,
+        &run.device,
+    );
+    // The run, its data and its model are loaded once, above, for every figure.
+    let p = test_predictions(&run, &t, &prep);
+    let metrics = report_of(&p);
+    let rmse = |v: &[f64], r: &[f64]| crate::stats::rmse_of(v.iter().zip(r).map(|(a, b)| a - b));
+    let scores = |[v, te]: &[Vec<f64>; 2]| Scores {
+        rmse: rmse(te, &c.reference[1]),
+        validation_rmse: rmse(v, &c.reference[0]),
+    };
+    let baselines: BTreeMap<String, Scores> = c
+        .fits
+        .iter()
+        .zip(&c.classical)
+        .map(|(f, v)| (f.name.clone(), scores(v)))
+        .collect();
+    // The network's own figure: on top of its classical base under auto.
+    let base = info
+        .residual
+        .as_ref()
+        .and_then(|b| c.fits.iter().position(|f| f.name == b.target.name));
+    let network = match base {
+        Some(i) => [0, 1].map(|k| {
+            c.classical[i][k]
+                .iter()
+                .zip(&c.network[k])
+                .map(|(a, b)| a + b)
+                .collect::<Vec<f64>>()
+        }),
+        None => c.network.clone(),
+    };
+    let neural = scores(&network);
+    let sel = &run.selection;
+    let neural_shrunk = sel
+        .candidates
+        .iter()
+        .find(|c| c.name == select::SHRUNK)
+        .map(|c| Scores {
+            rmse: c.test_rmse,
+            validation_rmse: c.validation_rmse,
+        });
+    let mut warnings = crate::run::few_reference_warnings(info.referenced);
+    let mut others: Vec<(&str, f64)> = baselines
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.rmse))
+        .collect();
+    others.push((select::NEURAL, neural.rmse));
+    if let Some((name, best)) = others
+        .iter()
+        .filter(|(name, _)| *name != sel.chosen)
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        && *best < metrics.rmse
+    {
+        warnings.push(format!(
+            "the shipped model ({}) has test RMSE {:.4}, worse than {name} ({best:.4}) on the same rows",
+            sel.chosen, metrics.rmse
+        ));
+    }
+    let report = EvalReport {
+        metrics,
+        chosen: sel.chosen.clone(),
+        reason: sel.reason.clone(),
+        baselines,
+        neural,
+        neural_shrunk,
+        interval: interval_report(sel, &p, DEFAULT_COVERAGE),
+        referenced: ReferencedRows {
+            train: info.referenced[0],
+            labels: info.labels[0],
+            validation: info.referenced[1],
+            test: info.referenced[2],
+        },
+        warnings,
+    };
+    std::fs::create_dir_all(out).map_err(|e| RunError::File {
+        path: out.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    write_json(&out.join("report.json"), &report)?;
+    crate::plots::write_all(out, &p, &report.metrics).map_err(|message| RunError::File {
+        path: out.to_path_buf(),
+        message,
+    })?;
+    Ok(report)
+}
+
+/// Reads a report written by [`evaluate`].
+pub fn read_report(path: &Path) -> Result<EvalReport, PipelineError> {
+    Ok(read_json(path)?)
+}

@@ -1,0 +1,173 @@
+//! Training a run: the request, the classical bases `--method auto` trains on top of, the
+//! loop started or resumed, and the run folder written.
+
+use std::path::Path;
+
+use super::PipelineError;
+use super::bases::{masks, residual_bases, residualized};
+use super::lines::{TrainRequest, line_name, load_pair, referenced_rows};
+use super::model::eta_of;
+use super::model::prepare_pair;
+use super::residuals::residual_stats;
+use super::values::{candidate_values, linear_sensitivity, select_shipped};
+use crate::data::{self, NormStats};
+use crate::run::{DataRef, RUN_FORMAT_VERSION, RunDir, RunError, RunInfo, write_json};
+use crate::train::{Progress, TrainData, train};
+
+/// Starts a new run (refusing an existing one) or, with `resume`, continues `out`.
+///
+/// `pretrain_cache` is a folder of phase-1 models shared between runs (see
+/// [`crate::train::pretrain_key`]); None trains phase 1 in the run itself.
+pub fn run_training(
+    request: Option<&TrainRequest>,
+    resume: Option<&Path>,
+    pretrain_cache: Option<&Path>,
+    progress: &dyn Progress,
+) -> Result<RunInfo, PipelineError> {
+    // A new run reads its data once here; a resumed one below.
+    let (dir, mut info, loaded) = match (request, resume) {
+        (_, Some(run)) => {
+            let dir = RunDir(run.to_path_buf());
+            let info = dir.load_info()?;
+            (dir, info, None)
+        }
+        (Some(req), None) => {
+            let dir = RunDir(req.out.clone());
+            if dir.info().exists() {
+                return Err(PipelineError::RunExists(req.out.clone()));
+            }
+            let absolute = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+            let source = DataRef {
+                name: line_name(&req.source),
+                path: absolute(&req.source),
+                schema: req.schema.clone(),
+            };
+            let target = DataRef {
+                name: line_name(&req.target),
+                path: absolute(&req.target),
+                schema: req.schema.clone(),
+            };
+            let more_sources: Vec<DataRef> = req
+                .more_sources
+                .iter()
+                .map(|p| DataRef {
+                    name: line_name(p),
+                    path: absolute(p),
+                    schema: req.schema.clone(),
+                })
+                .collect();
+            let (s, t, strata) = load_pair(&source, &more_sources, &target)?;
+            let labels = masks(&t, &req.settings)?;
+            let referenced = referenced_rows(&t).1;
+            let residual = (req.settings.method == crate::train::Method::Auto)
+                .then(|| residual_bases(&s, &t, &labels.0))
+                .flatten();
+            let mut settings = req.settings.clone();
+            let norm = {
+                let fit = match &residual {
+                    Some(b) => residualized(&s, &b.source),
+                    None => s.clone(),
+                };
+                NormStats::fit(
+                    &fit,
+                    data::Split::chronological(s.len(), &data::SplitFractions::default()).train,
+                )
+            };
+            if let Some(b) = &residual {
+                // The network learns y - c(x): its own slope may fall as far as -c'(x) before
+                // the shipped value stops rising with the reading.
+                settings.mono_floor = linear_sensitivity(&b.target, &norm) as f32;
+            }
+            let model = req
+                .settings
+                .preset
+                .config(s.channels(), s.dt_s)
+                .with_backbone(req.settings.method.recipe().backbone);
+            std::fs::create_dir_all(&req.out).map_err(|e| RunError::File {
+                path: req.out.clone(),
+                message: e.to_string(),
+            })?;
+            write_json(&dir.norm(), &norm)?;
+            let info = RunInfo {
+                format_version: RUN_FORMAT_VERSION,
+                settings,
+                model,
+                source,
+                target,
+                strata: strata.clone(),
+                labels: [
+                    labels.0.iter().filter(|&&l| l).count(),
+                    labels.1.iter().filter(|&&l| l).count(),
+                ],
+                lambdas: None,
+                finished: false,
+                initial_scores: Vec::new(),
+                stage_scores: Vec::new(),
+                correction: None,
+                referenced,
+                preset_reason: req.preset_reason.clone(),
+                selection: None,
+                warnings: crate::run::few_reference_warnings(referenced),
+                residual,
+                more_sources,
+            };
+            write_json(&dir.info(), &info)?;
+            (dir, info, Some((s, t, norm, strata, labels)))
+        }
+        (None, None) => return Err(PipelineError::NothingToTrain),
+    };
+    if info.finished {
+        return Ok(info);
+    }
+    let (s, t, norm, strata, (train_labels, val_labels)) = match loaded {
+        Some(l) => l,
+        None => {
+            let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
+            let labels = masks(&t, &info.settings)?;
+            (s, t, dir.load_norm()?, strata, labels)
+        }
+    };
+    let (source, target) = prepare_pair(&info, &s, &t, &norm, &strata);
+    let data = TrainData {
+        source: &source,
+        target: &target,
+        train_labels: &train_labels,
+        val_labels: &val_labels,
+        pretrain_cache,
+    };
+    let trained = train(&info.settings, &info.model, &data, &dir.0, progress)?;
+    crate::train::checkpoint::save_record(
+        burn::module::Module::into_record(trained.model.clone()),
+        &dir.model(),
+    )
+    .map_err(|message| RunError::File {
+        path: dir.model(),
+        message,
+    })?;
+    let plain = info.settings.backend.device();
+    write_json(&dir.eta(), &eta_of(&trained.model))?;
+    write_json(
+        &dir.residuals(),
+        &residual_stats(&trained.model, &target, &strata, &plain),
+    )?;
+    info.lambdas = trained.lambdas;
+    info.initial_scores = trained.initial_scores;
+    info.stage_scores = trained.stage_scores;
+    info.correction = trained.correction;
+    let candidates = candidate_values(
+        &info,
+        &trained.model,
+        &s,
+        &t,
+        &target,
+        &norm,
+        &train_labels,
+        &plain,
+    );
+    let selection = select_shipped(&info, &t, candidates);
+    info.selection = Some(selection);
+    info.finished = true;
+    write_json(&dir.info(), &info)?;
+    let _ = std::fs::remove_dir_all(crate::train::checkpoint::Checkpoint::of(&dir.0).dir());
+    Ok(info)
+}
