@@ -1,5 +1,7 @@
 //! PNG figures of an evaluation: predicted vs reference with the fitted line, Bland-Altman,
-//! the drift trajectory through a warm-up, and the error per regime.
+//! the drift trajectory through a warm-up, and the error per regime; each names the run, what
+//! it ships and its target, and draws the best classical correction beside the product.
+//! Also the drawing helpers and the colour-blind-safe palette the study's figures share.
 //!
 //! Text is drawn with the DejaVu Sans font compiled into the binary (`assets/`), so figures
 //! render the same on any machine, with or without system fonts.
@@ -24,6 +26,24 @@ pub(crate) fn register() {
 
 pub(crate) type Err = Box<dyn std::error::Error>;
 
+/// The Okabe-Ito palette (safe for the common colour-vision deficiencies).
+pub(crate) const OKABE_ITO: [RGBColor; 8] = [
+    RGBColor(0, 0, 0),
+    RGBColor(230, 159, 0),
+    RGBColor(86, 180, 233),
+    RGBColor(0, 158, 115),
+    RGBColor(240, 228, 66),
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(204, 121, 167),
+];
+/// The product (what a run ships): vermillion.
+pub(crate) const PRODUCT: RGBColor = OKABE_ITO[6];
+/// The paper's network: blue.
+pub(crate) const NETWORK: RGBColor = OKABE_ITO[5];
+/// A baseline drawn beside the product: grey.
+pub(crate) const BASELINE: RGBColor = RGBColor(120, 120, 120);
+
 /// Every figure's chart: a bitmap with f64 axes.
 pub(crate) type Chart<'a> =
     ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
@@ -43,10 +63,12 @@ pub(crate) fn line(
     Ok(())
 }
 
-/// Draws the legend box.
+/// Draws the legend box in the upper left corner (where the data of these figures are
+/// sparsest: low references, high values do not occur together).
 pub(crate) fn legend(chart: &mut Chart<'_>) -> Result<(), Err> {
     chart
         .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font(("sans-serif", 16))
@@ -74,15 +96,35 @@ pub(crate) fn bounds(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// Predicted against reference, with the identity and the OLS line.
-fn scatter(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
-    let root = BitMapBackend::new(path, (800, 700)).into_drawing_area();
+/// Fewest rows of a warm-up block the drift figure shows (shorter ones are not a trajectory).
+const MIN_DRIFT_ROWS: usize = 20;
+
+/// What every evaluation figure names and draws beside the product.
+pub struct FigureContext<'a> {
+    /// "run NAME, ships CANDIDATE, target LINE": the start of every title.
+    pub title: String,
+    /// The best classical correction by validation RMSE and its values on the same rows as
+    /// the product's (`None`: not comparable, e.g. the run ships it).
+    pub baseline: Option<(&'a str, &'a [f64])>,
+}
+
+/// Points of a scatter, thinned to at most about 6,000.
+fn thinned<'a>(x: &'a [f64], y: &'a [f64]) -> impl Iterator<Item = (f64, f64)> + 'a {
+    let step = (x.len() / 6000).max(1);
+    x.iter().zip(y).step_by(step).map(|(&a, &b)| (a, b))
+}
+
+/// Predicted against reference for the product and the baseline, with the identity and the
+/// product's OLS line.
+fn scatter(path: &Path, p: &TestPredictions, r: &Report, cx: &FigureContext) -> Result<(), Err> {
+    let root = BitMapBackend::new(path, (800, 720)).into_drawing_area();
     root.fill(&WHITE)?;
-    let (lo, hi) = bounds(p.reference.iter().chain(&p.pred).copied());
+    let base = cx.baseline.map_or(&[][..], |b| b.1);
+    let (lo, hi) = bounds(p.reference.iter().chain(&p.pred).chain(base).copied());
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            format!("Predicted vs reference (RMSE {:.3})", r.rmse),
-            ("sans-serif", 24),
+            format!("{}: predicted vs reference", cx.title),
+            ("sans-serif", 20),
         )
         .margin(15)
         .x_label_area_size(45)
@@ -93,14 +135,21 @@ fn scatter(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
         .x_desc("reference (units)")
         .y_desc("predicted (units)")
         .draw()?;
-    let step = (p.pred.len() / 6000).max(1);
-    chart.draw_series(
-        p.reference
-            .iter()
-            .zip(&p.pred)
-            .step_by(step)
-            .map(|(&x, &y)| Circle::new((x, y), 1, BLUE.mix(0.3).filled())),
-    )?;
+    if let Some((name, v)) = cx.baseline {
+        let rmse = crate::stats::rmse_of(v.iter().zip(&p.reference).map(|(a, b)| a - b));
+        chart
+            .draw_series(
+                thinned(&p.reference, v).map(|xy| Circle::new(xy, 2, BASELINE.mix(0.5).filled())),
+            )?
+            .label(format!("{name} (best classical), RMSE {rmse:.3}"))
+            .legend(|(x, y)| Circle::new((x + 10, y), 4, BASELINE.filled()));
+    }
+    chart
+        .draw_series(
+            thinned(&p.reference, &p.pred).map(|xy| Circle::new(xy, 2, PRODUCT.mix(0.5).filled())),
+        )?
+        .label(format!("shipped, RMSE {:.3}", r.rmse))
+        .legend(|(x, y)| Circle::new((x + 10, y), 4, PRODUCT.filled()));
     line(
         &mut chart,
         vec![(lo, lo), (hi, hi)],
@@ -110,14 +159,25 @@ fn scatter(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
     )?;
     let (b, a) = crate::stats::ols(&p.reference, &p.pred);
     let fit = vec![(lo, a + b * lo), (hi, a + b * hi)];
-    line(&mut chart, fit, RED, 2, format!("fit: {a:+.3} + {b:.3} x"))?;
+    line(
+        &mut chart,
+        fit,
+        NETWORK,
+        2,
+        format!("shipped fit: {a:+.3} + {b:.3} x"),
+    )?;
     legend(&mut chart)?;
     root.present()?;
     Ok(())
 }
 
 /// Difference against mean, with the bias and the 95 % limits of agreement.
-fn bland_altman(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err> {
+fn bland_altman(
+    path: &Path,
+    p: &TestPredictions,
+    r: &Report,
+    cx: &FigureContext,
+) -> Result<(), Err> {
     let root = BitMapBackend::new(path, (800, 600)).into_drawing_area();
     root.fill(&WHITE)?;
     let mean: Vec<f64> = p
@@ -136,7 +196,7 @@ fn bland_altman(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err>
     let ba = &r.bland_altman;
     let (ylo, yhi) = bounds(diff.iter().copied().chain([ba.lo, ba.hi]));
     let mut chart = ChartBuilder::on(&root)
-        .caption("Bland-Altman", ("sans-serif", 24))
+        .caption(format!("{}: Bland-Altman", cx.title), ("sans-serif", 20))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
@@ -146,15 +206,11 @@ fn bland_altman(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err>
         .x_desc("mean of predicted and reference (units)")
         .y_desc("predicted - reference (units)")
         .draw()?;
-    let step = (diff.len() / 6000).max(1);
     chart.draw_series(
-        mean.iter()
-            .zip(&diff)
-            .step_by(step)
-            .map(|(&x, &y)| Circle::new((x, y), 1, BLUE.mix(0.3).filled())),
+        thinned(&mean, &diff).map(|xy| Circle::new(xy, 1, PRODUCT.mix(0.4).filled())),
     )?;
     for (v, color, label) in [
-        (ba.mean, RED, format!("bias {:+.3}", ba.mean)),
+        (ba.mean, NETWORK, format!("bias {:+.3}", ba.mean)),
         (ba.lo, BLACK, format!("-1.96 sd {:+.3}", ba.lo)),
         (ba.hi, BLACK, format!("+1.96 sd {:+.3}", ba.hi)),
     ] {
@@ -165,78 +221,147 @@ fn bland_altman(path: &Path, p: &TestPredictions, r: &Report) -> Result<(), Err>
     Ok(())
 }
 
-/// Reference, prediction and error through the first warm-up block of the test part.
-fn drift(path: &Path, p: &TestPredictions) -> Result<(), Err> {
-    let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
+/// Reference, the product and the baseline through the first warm-up block of the test part
+/// (or its first rows), with the product's error on its own axis below.
+fn drift(path: &Path, p: &TestPredictions, cx: &FigureContext) -> Result<(), Err> {
+    let root = BitMapBackend::new(path, (1000, 700)).into_drawing_area();
     root.fill(&WHITE)?;
-    let first = p.regime.iter().position(|r| r == "warm_up");
+    // The first warm-up block long enough to show a trajectory, else the first rows.
+    let first = (0..p.regime.len())
+        .filter(|&i| p.regime[i] == "warm_up" && (i == 0 || p.regime[i - 1] != "warm_up"))
+        .find(|&f| {
+            p.regime[f..]
+                .iter()
+                .take_while(|r| r.as_str() == "warm_up")
+                .count()
+                >= MIN_DRIFT_ROWS
+        });
     let rows: Vec<usize> = match first {
         Some(f) => (f..p.regime.len())
             .take_while(|&i| p.regime[i] == "warm_up")
             .collect(),
-        None => (0..p.pred.len().min(1800)).collect(),
+        None => (0..p.pred.len().min(600)).collect(),
     };
     let t0 = rows.first().map_or(0.0, |&i| p.time_s[i]);
-    let minutes = |i: usize| (p.time_s[i] - t0) / 60.0;
-    let (ylo, yhi) = bounds(
-        rows.iter()
-            .flat_map(|&i| [p.pred[i], p.reference[i], p.pred[i] - p.reference[i]]),
-    );
-    let xhi = rows.last().map_or(1.0, |&i| minutes(i)).max(1e-3);
-    let mut chart = ChartBuilder::on(&root)
+    let span = rows.last().map_or(0.0, |&i| p.time_s[i] - t0);
+    let (unit, per) = if span > 3.0 * 86400.0 {
+        ("days", 86400.0)
+    } else if span > 3.0 * 3600.0 {
+        ("hours", 3600.0)
+    } else {
+        ("minutes", 60.0)
+    };
+    let at = |i: usize| (p.time_s[i] - t0) / per;
+    let base = cx.baseline.map(|b| b.1);
+    let (ylo, yhi) = bounds(rows.iter().flat_map(|&i| {
+        [p.pred[i], p.reference[i]]
+            .into_iter()
+            .chain(base.map(|b| b[i]))
+    }));
+    let xhi = rows.last().map_or(1.0, |&i| at(i)).max(1e-3);
+    let (upper, lower) = root.split_vertically(470);
+    let mut chart = ChartBuilder::on(&upper)
         .caption(
-            if first.is_some() {
-                "Drift trajectory through a warm-up"
-            } else {
-                "Trajectory (no warm-up in the test part)"
-            },
-            ("sans-serif", 24),
+            format!(
+                "{}: {}",
+                cx.title,
+                if first.is_some() {
+                    "through a warm-up"
+                } else {
+                    "first test rows (no warm-up in the test part)"
+                }
+            ),
+            ("sans-serif", 20),
         )
         .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(55)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
         .build_cartesian_2d(0.0..xhi, ylo..yhi)?;
-    chart
-        .configure_mesh()
-        .x_desc("minutes")
-        .y_desc("units")
-        .draw()?;
-    for (values, color, label) in [
-        (
-            rows.iter()
-                .map(|&i| (minutes(i), p.reference[i]))
-                .collect::<Vec<_>>(),
-            BLACK,
-            "reference",
-        ),
-        (
-            rows.iter().map(|&i| (minutes(i), p.pred[i])).collect(),
-            BLUE,
-            "predicted",
-        ),
-        (
-            rows.iter()
-                .map(|&i| (minutes(i), p.pred[i] - p.reference[i]))
-                .collect(),
-            RED,
-            "error",
-        ),
-    ] {
-        line(&mut chart, values, color, 1, label.to_string())?;
+    chart.configure_mesh().y_desc("units").draw()?;
+    // One polyline per stretch without a gap (a jump of more than 3 typical steps).
+    let mut steps: Vec<f64> = rows.windows(2).map(|w| at(w[1]) - at(w[0])).collect();
+    steps.sort_by(f64::total_cmp);
+    let typical = steps.get(steps.len() / 2).copied().unwrap_or(0.0);
+    let stretches: Vec<&[usize]> = rows
+        .chunk_by(|&a, &b| typical <= 0.0 || at(b) - at(a) <= 3.0 * typical)
+        .collect();
+    let mut draw = |v: &[f64], color: RGBColor, width: u32, label: String| -> Result<(), Err> {
+        for (k, part) in stretches.iter().enumerate() {
+            let pts: Vec<(f64, f64)> = part.iter().map(|&i| (at(i), v[i])).collect();
+            let s = chart.draw_series(LineSeries::new(pts, color.stroke_width(width)))?;
+            if k == 0 {
+                s.label(label.clone())
+                    .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color));
+            }
+        }
+        Ok(())
+    };
+    draw(&p.reference, BLACK, 1, "reference".into())?;
+    draw(&p.pred, PRODUCT, 2, "shipped".into())?;
+    if let Some((name, b)) = cx.baseline {
+        draw(b, BASELINE, 1, format!("{name} (best classical)"))?;
     }
     legend(&mut chart)?;
+    let err: Vec<f64> = p
+        .pred
+        .iter()
+        .zip(&p.reference)
+        .map(|(a, b)| a - b)
+        .collect();
+    let (elo, ehi) = bounds(rows.iter().map(|&i| err[i]).chain([0.0]));
+    let mut below = ChartBuilder::on(&lower)
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..xhi, elo..ehi)?;
+    below
+        .configure_mesh()
+        .x_desc(unit)
+        .y_desc("shipped - reference")
+        .draw()?;
+    for part in &stretches {
+        below.draw_series(LineSeries::new(
+            part.iter().map(|&i| (at(i), err[i])),
+            PRODUCT.stroke_width(1),
+        ))?;
+    }
     root.present()?;
     Ok(())
 }
 
-/// RMSE per regime as bars.
-fn regime_error(path: &Path, r: &Report) -> Result<(), Err> {
-    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
+/// RMSE per regime, the product beside the baseline.
+fn regime_error(
+    path: &Path,
+    p: &TestPredictions,
+    r: &Report,
+    cx: &FigureContext,
+) -> Result<(), Err> {
+    let root = BitMapBackend::new(path, (900, 520)).into_drawing_area();
     root.fill(&WHITE)?;
     let names: Vec<&String> = r.regime_rmse.keys().collect();
-    let top = r.regime_rmse.values().copied().fold(0.0, f64::max) * 1.15;
+    let base: Vec<f64> = match cx.baseline {
+        Some((_, b)) => names
+            .iter()
+            .map(|n| {
+                crate::stats::rmse_of(
+                    (0..p.pred.len())
+                        .filter(|&i| &&p.regime[i] == n)
+                        .map(|i| b[i] - p.reference[i]),
+                )
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    let top = r
+        .regime_rmse
+        .values()
+        .chain(&base)
+        .copied()
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max)
+        * 1.25;
     let mut chart = ChartBuilder::on(&root)
-        .caption("RMSE per regime", ("sans-serif", 24))
+        .caption(format!("{}: RMSE per regime", cx.title), ("sans-serif", 20))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
@@ -248,12 +373,29 @@ fn regime_error(path: &Path, r: &Report) -> Result<(), Err> {
         .x_label_formatter(&|x| category_label(&names, *x))
         .y_desc("RMSE (units)")
         .draw()?;
-    chart.draw_series(r.regime_rmse.values().enumerate().map(|(i, &v)| {
-        Rectangle::new(
-            [(i as f64 + 0.15, 0.0), (i as f64 + 0.85, v)],
-            BLUE.mix(0.6).filled(),
-        )
-    }))?;
+    let w = if base.is_empty() { 0.7 } else { 0.35 };
+    chart
+        .draw_series(r.regime_rmse.values().enumerate().map(|(i, &v)| {
+            let x = i as f64 + 0.15;
+            Rectangle::new([(x, 0.0), (x + w, v)], PRODUCT.filled())
+        }))?
+        .label("shipped")
+        .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], PRODUCT.filled()));
+    if let Some((name, _)) = cx.baseline {
+        chart
+            .draw_series(
+                base.iter()
+                    .enumerate()
+                    .filter(|(_, v)| v.is_finite())
+                    .map(|(i, &v)| {
+                        let x = i as f64 + 0.15 + w;
+                        Rectangle::new([(x, 0.0), (x + w, v)], BASELINE.filled())
+                    }),
+            )?
+            .label(format!("{name} (best classical)"))
+            .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], BASELINE.filled()));
+    }
+    legend(&mut chart)?;
     root.present()?;
     Ok(())
 }
@@ -263,8 +405,13 @@ pub fn write_all(
     dir: &Path,
     p: &TestPredictions,
     r: &Report,
+    cx: &FigureContext,
 ) -> Result<Vec<std::path::PathBuf>, String> {
     register();
+    let cx = FigureContext {
+        title: cx.title.clone(),
+        baseline: cx.baseline.filter(|b| b.1.len() == p.pred.len()),
+    };
     let files = [
         "scatter.png",
         "bland_altman.png",
@@ -273,10 +420,10 @@ pub fn write_all(
     ]
     .map(|f| dir.join(f));
     let results: [Result<(), Err>; 4] = [
-        scatter(&files[0], p, r),
-        bland_altman(&files[1], p, r),
-        drift(&files[2], p),
-        regime_error(&files[3], r),
+        scatter(&files[0], p, r, &cx),
+        bland_altman(&files[1], p, r, &cx),
+        drift(&files[2], p, &cx),
+        regime_error(&files[3], p, r, &cx),
     ];
     for (f, res) in files.iter().zip(results) {
         res.map_err(|e| format!("{}: {e}", f.display()))?;

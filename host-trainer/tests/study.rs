@@ -112,6 +112,21 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
         assert!(bytes.starts_with(b"\x89PNG"), "{file}");
         assert!(md.contains(file), "results.md does not show {file}");
     }
+    // --redraw rebuilds the figures and results.md from results.json alone.
+    std::fs::remove_dir_all(out.join("figures")).unwrap();
+    std::fs::remove_file(out.join("results.md")).unwrap();
+    let json_before = std::fs::read(out.join("results.json")).unwrap();
+    let redrawn = study::redraw(&out).unwrap();
+    // (serde_json reads floats to within an ulp, so the texts are compared, not the floats.)
+    assert_eq!(redrawn.goals, results.goals);
+    assert_eq!(std::fs::read_to_string(out.join("results.md")).unwrap(), md);
+    assert_eq!(
+        std::fs::read(out.join("results.json")).unwrap(),
+        json_before
+    );
+    for (file, _) in study::results::FIGURES {
+        assert!(out.join("figures").join(file).is_file(), "{file} redrawn");
+    }
     // Phase 1 once per (donor, backbone, source data): LongNet, CNN, dense attention and LSTM
     // on S, LongNet on S's residual of its own multi-linear fit (auto), and LongNet on T1 for
     // the matrix.

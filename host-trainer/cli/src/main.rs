@@ -146,8 +146,12 @@ enum Command {
     /// training, under 10 minutes.
     Study {
         /// Folder of a simulated plant (S.csv, T1.csv, ...; see `simulate`).
+        #[arg(long, required_unless_present = "redraw")]
+        data: Option<PathBuf>,
+        /// Only redraw OUT/figures and rewrite OUT/results.md from OUT/results.json (a
+        /// finished study; nothing is trained).
         #[arg(long)]
-        data: PathBuf,
+        redraw: bool,
         /// Output folder (created; an existing study there is resumed).
         #[arg(long)]
         out: PathBuf,
@@ -387,6 +391,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Latency { run, blob, windows } => edge::latency_cmd(&run, &blob, windows, output),
         Command::Study {
             data,
+            redraw,
             out,
             quick,
             seeds,
@@ -397,7 +402,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             main_only,
             workers,
         } => study::study(
-            &data,
+            data.as_deref().filter(|_| !redraw),
             &out,
             study::StudyArgs {
                 quick,

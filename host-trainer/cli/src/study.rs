@@ -73,7 +73,25 @@ impl StudyArgs {
 }
 
 /// `study`: runs (or resumes) the study on the plant in `data` into `out`.
-pub fn study(data: &Path, out: &Path, args: StudyArgs, output: Output) -> Result<(), CliError> {
+/// With no `data`, only redraws the finished study in `out` ([`study::redraw`]).
+pub fn study(
+    data: Option<&Path>,
+    out: &Path,
+    args: StudyArgs,
+    output: Output,
+) -> Result<(), CliError> {
+    let Some(data) = data else {
+        let results = study::redraw(out)?;
+        output.emit(&results.goals, || {
+            println!(
+                "redrew {} and {} from {}",
+                out.join("figures").display(),
+                out.join("results.md").display(),
+                out.join("results.json").display()
+            )
+        });
+        return Ok(());
+    };
     let config = args.config()?;
     for line in config.lines() {
         pipeline::resolve_line(Some(data), &line)?;

@@ -281,7 +281,28 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         message: e.to_string(),
     })?;
     write_json(&out.join("report.json"), &report)?;
-    crate::plots::write_all(out, &p, &report.metrics).map_err(|message| RunError::File {
+    // The best classical correction by validation, drawn beside the product unless shipped.
+    let best = c
+        .fits
+        .iter()
+        .zip(&c.classical)
+        .filter(|(f, _)| f.name != report.chosen)
+        .min_by(|a, b| {
+            let v = |x: &[Vec<f64>; 2]| rmse(&x[0], &c.reference[0]);
+            v(a.1).total_cmp(&v(b.1))
+        });
+    let cx = crate::plots::FigureContext {
+        title: format!(
+            "run {} · ships {} · target {}",
+            dir.0
+                .file_name()
+                .map_or(String::new(), |n| n.to_string_lossy().into_owned()),
+            report.chosen,
+            info.target.name
+        ),
+        baseline: best.map(|(f, v)| (f.name.as_str(), v[1].as_slice())),
+    };
+    crate::plots::write_all(out, &p, &report.metrics, &cx).map_err(|message| RunError::File {
         path: out.to_path_buf(),
         message,
     })?;

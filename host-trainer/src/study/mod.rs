@@ -300,6 +300,20 @@ pub fn run(
     Ok(res)
 }
 
+/// Redraws the figures and rewrites `results.md` of the finished study in `out` from its
+/// `results.json` alone (no cell is read or run): for a new figure style, or after the
+/// figures were lost.
+pub fn redraw(out: &Path) -> Result<results::Results, StudyError> {
+    let dir = StudyDir(out.to_path_buf());
+    let res: results::Results = crate::run::read_json(&dir.0.join("results.json"))?;
+    results::write_markdown(&dir, &res)?;
+    figures::write_all(&dir.figures(), &res).map_err(|message| RunError::File {
+        path: dir.figures(),
+        message,
+    })?;
+    Ok(res)
+}
+
 fn check_config(dir: &StudyDir, config: &StudyConfig) -> Result<(), StudyError> {
     let path = dir.config();
     if path.exists() {

@@ -24,7 +24,7 @@ pub const FIGURES: [(&str, &str); 11] = [
     ("label_policies.png", "Label policies"),
     ("noise.png", "Noise sensitivity"),
     ("sync.png", "Synchronisation error"),
-    ("thermal_violations.png", "Violations under thermal shift"),
+    ("thermal.png", "RMSE under thermal shift"),
     ("transfer_matrix.png", "Transfer matrix"),
     ("latency.png", "Latency against window"),
     ("alarm_delay.png", "Alarm detection after an offset jump"),
@@ -774,6 +774,11 @@ pub fn markdown(r: &Results) -> String {
 /// Writes `results.json` and `results.md`.
 pub fn write(dir: &StudyDir, r: &Results) -> Result<(), RunError> {
     write_json(&dir.0.join("results.json"), r)?;
+    write_markdown(dir, r)
+}
+
+/// Writes `results.md` of `r` into `dir`.
+pub fn write_markdown(dir: &StudyDir, r: &Results) -> Result<(), RunError> {
     let md = markdown(r);
     let path = dir.0.join("results.md");
     crate::atomic_file::write_atomic(&path, |w| std::io::Write::write_all(w, md.as_bytes()))
