@@ -10,6 +10,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use firmware_core::recording;
 use firmware_core::{InputError, Output};
 
 use crate::ExportError;
@@ -47,10 +48,12 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     let channels = run.target.channels();
     let n = to - from;
     let fault = n * 3 / 4;
-    let mut input = Vec::with_capacity(10 + n * (8 + 4 * channels));
-    input.extend_from_slice(b"PIIN");
-    input.extend_from_slice(&(n as u32).to_le_bytes());
-    input.extend_from_slice(&(channels as u16).to_le_bytes());
+    let stride = recording::sample_bytes(channels);
+    let mut input = vec![0u8; recording::HEADER_BYTES + n * stride];
+    input[..recording::HEADER_BYTES].copy_from_slice(&recording::write_header(
+        u32::try_from(n).unwrap_or(u32::MAX),
+        u16::try_from(channels).unwrap_or(u16::MAX),
+    ));
     let mut expected = String::new();
     for (i, row) in (from..to).enumerate() {
         let t = stream::time_ms(&run.target, row);
@@ -58,10 +61,8 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
         if i == fault {
             x[1] = f32::NAN;
         }
-        input.extend_from_slice(&t.to_le_bytes());
-        for v in &x {
-            input.extend_from_slice(&v.to_bits().to_le_bytes());
-        }
+        let at = recording::HEADER_BYTES + i * stride;
+        recording::write_sample(&mut input[at..], t, &x);
         let r = engine.push(t, &x);
         let _ = writeln!(expected, "{}", line(i, &r));
     }

@@ -58,11 +58,13 @@ pub enum InputError {
         /// Time given, ms.
         found_ms: u64,
     },
+    /// No blob is loaded (an [`Engine::EMPTY`] that was never reloaded): nothing to run.
+    NoModel,
 }
 
 impl InputError {
     /// The fault as a number (0 wrong channel count, 1 not finite, 2 out of range, 3 time not
-    /// increasing, 4 gap), for compact logs such as the firmware's output lines.
+    /// increasing, 4 gap, 5 no model), for compact logs such as the firmware's output lines.
     pub const fn code(self) -> u8 {
         match self {
             InputError::WrongChannelCount { .. } => 0,
@@ -70,6 +72,7 @@ impl InputError {
             InputError::OutOfRange { .. } => 2,
             InputError::TimeNotIncreasing { .. } => 3,
             InputError::Gap { .. } => 4,
+            InputError::NoModel => 5,
         }
     }
 }
@@ -93,6 +96,7 @@ impl core::fmt::Display for InputError {
                 f,
                 "gap from {last_ms} ms to {found_ms} ms: the engine restarted (push the reading again)"
             ),
+            InputError::NoModel => write!(f, "no blob is loaded: reload the engine with one"),
         }
     }
 }
@@ -537,7 +541,7 @@ impl<
         concat: CW as u16,
     };
 
-    /// An engine with no model (every `push` is refused as a wrong channel count): a
+    /// An engine with no model (every `push` is refused with [`InputError::NoModel`]): a
     /// constant, so that it can sit in a `static` and be loaded in place with
     /// [`Engine::reload`], without an engine-sized temporary on the stack.
     pub const EMPTY: Self = Engine {
@@ -601,6 +605,9 @@ impl<
     pub fn quantize(&self, values: &[f32]) -> Result<[i16; C], InputError> {
         let input = &self.model.input;
         let n = self.model.channels();
+        if n == 0 {
+            return Err(InputError::NoModel);
+        }
         if values.len() != n {
             return Err(InputError::WrongChannelCount {
                 expected: n,

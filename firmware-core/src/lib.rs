@@ -1,15 +1,4 @@
-//! The firmware core: what runs on the edge controller next to the sensor.
-//!
-//! `#![no_std]`, no `alloc`, no reachable panic, integer arithmetic only, every buffer
-//! sized at compile time (see the repository's `docs/design.md`, section 6). This crate depends on nothing else
-//! in the workspace: the blob schema lives here so that the host-side `export` tool and
-//! the firmware agree on one definition.
-//!
-//! Layers: [`fixed`] and [`quant`] (number formats, requantization, dot products, layer-norm
-//! standardisation), [`lut`] (sigmoid/tanh/exp tables, integer softmax), [`layers`] (the
-//! network's layers as stored in a blob), [`model`] (the blob payload and its load-time
-//! checks), [`blob`] (the checked container), [`engine`] (streaming inference over ring
-//! buffers) and [`alarm`] (residual alarms, confidence).
+#![doc = include_str!("../README.md")]
 #![no_std]
 #![deny(unsafe_code)]
 
@@ -29,11 +18,58 @@ pub mod lut;
 pub mod model;
 /// Requantization by multiplier and shift, int8 x int16 dot products, integer square root.
 pub mod quant;
+/// The recorded input stream the host writes and the firmware replays.
+pub mod recording;
 
 pub use alarm::{Alarms, Confidence, Scores};
 pub use engine::{Engine, InputError, Output};
 
-/// An engine sized for the `edge` preset (6 channels, d = 32, three blocks).
-pub type EdgeEngine<'a> = Engine<'a, 8, 32, 64, 16, 4, 24>;
-/// An engine sized for the `paper` preset (d = 128, four blocks).
-pub type PaperEngine<'a> = Engine<'a, 8, 128, 128, 16, 4, 24>;
+/// The capacities the engine types are built with, named where they are chosen. A blob whose
+/// model needs more than an engine type holds is refused by that type at load.
+pub mod capacity {
+    /// Input channels (principal, temperature, auxiliaries), both presets.
+    pub const CHANNELS: usize = 8;
+    /// Longest causal kernel (samples).
+    pub const KERNEL: usize = 16;
+    /// Dilated-attention blocks.
+    pub const BLOCKS: usize = 4;
+    /// Key slots per block, the position itself included.
+    pub const SLOTS: usize = 24;
+
+    /// The `edge` preset (and the smaller `tiny`): hidden width 32.
+    pub mod edge {
+        /// Hidden width `d_model`.
+        pub const D_MODEL: usize = 32;
+        /// Concatenated CNN branch width.
+        pub const CNN_WIDTH: usize = 64;
+    }
+
+    /// The `paper` preset: hidden width 128.
+    pub mod paper {
+        /// Hidden width `d_model`.
+        pub const D_MODEL: usize = 128;
+        /// Concatenated CNN branch width.
+        pub const CNN_WIDTH: usize = 128;
+    }
+}
+
+/// An engine sized for the `edge` preset (and `tiny`): 8 channels, d = 32, 4 blocks.
+pub type EdgeEngine<'a> = Engine<
+    'a,
+    { capacity::CHANNELS },
+    { capacity::edge::D_MODEL },
+    { capacity::edge::CNN_WIDTH },
+    { capacity::KERNEL },
+    { capacity::BLOCKS },
+    { capacity::SLOTS },
+>;
+/// An engine sized for the `paper` preset: 8 channels, d = 128, 4 blocks.
+pub type PaperEngine<'a> = Engine<
+    'a,
+    { capacity::CHANNELS },
+    { capacity::paper::D_MODEL },
+    { capacity::paper::CNN_WIDTH },
+    { capacity::KERNEL },
+    { capacity::BLOCKS },
+    { capacity::SLOTS },
+>;

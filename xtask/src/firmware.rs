@@ -174,25 +174,12 @@ fn step(what: &str, bin: &Path, args: &[&str]) -> Result<(), String> {
     }
 }
 
-/// Builds, runs and checks the firmware for `preset` (`edge` or `paper`).
-pub fn firmware(preset: &str) -> Result<Figures, String> {
-    if !matches!(preset, "edge" | "paper" | "tiny") {
-        return Err(format!("unknown preset {preset:?}: edge, paper or tiny"));
-    }
-    crate::ensure_rustup("target", MCU_TARGET)?;
-    ensure_qemu()?;
-    run(
-        "build calib (release)",
-        cargo().args(["build", "--release", "-p", "calib"]),
-    )?;
-    let work = absolute(&target_dir()).join("firmware-work").join(preset);
-    let _ = std::fs::remove_dir_all(&work);
-    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
+/// Simulates a short plant, trains `preset` for a few steps (the figures depend on the
+/// network's shape, not on how well it is trained), exports its blob and records `rows`
+/// samples with the host engine's outputs, all into `work` (`model.blob`, `input.bin`,
+/// `expected.txt`).
+fn assets(preset: &str, work: &Path, rows: usize) -> Result<(), String> {
     let w = |p: &str| work.join(p).to_string_lossy().into_owned();
-    eprintln!(
-        "==> firmware assets for the {preset} preset in {}",
-        work.display()
-    );
     let calib = host_bin("calib");
     step(
         "simulate a short plant",
@@ -235,7 +222,7 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
         &calib,
         &["export", "--run", &w("run"), "--out", &w("model.blob")],
     )?;
-    let rows = if preset == "paper" { "320" } else { "400" };
+    let rows = rows.to_string();
     step(
         "record the stream",
         &calib,
@@ -246,11 +233,63 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
             "--blob",
             &w("model.blob"),
             "--rows",
-            rows,
+            &rows,
             "--out",
             &w(""),
         ],
     )?;
+    Ok(())
+}
+
+/// Where the golden assets of firmware-core's own test live.
+pub fn golden_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware-core/tests/golden")
+}
+
+/// `cargo xtask golden`: regenerates firmware-core's golden blob, recording and expected
+/// outputs (the `tiny` preset, 300 samples), so that the core's tests check `push` bit for
+/// bit without burn. The same inputs give the same bytes; run it only when the blob format or
+/// the engine's arithmetic changes on purpose, and commit the result.
+pub fn golden() -> Result<(), String> {
+    run(
+        "build calib (release)",
+        cargo().args(["build", "--release", "-p", "calib"]),
+    )?;
+    let work = absolute(&target_dir()).join("golden-work");
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
+    assets("tiny", &work, 300)?;
+    let dir = golden_dir();
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    for f in ["model.blob", "input.bin", "expected.txt"] {
+        std::fs::copy(work.join(f), dir.join(f))
+            .map_err(|e| format!("{}: {e}", dir.join(f).display()))?;
+    }
+    eprintln!("wrote {}", dir.display());
+    Ok(())
+}
+
+/// Builds, runs and checks the firmware for `preset` (`edge` or `paper`).
+pub fn firmware(preset: &str) -> Result<Figures, String> {
+    if !matches!(preset, "edge" | "paper" | "tiny") {
+        return Err(format!("unknown preset {preset:?}: edge, paper or tiny"));
+    }
+    crate::ensure_rustup("target", MCU_TARGET)?;
+    ensure_qemu()?;
+    run(
+        "build calib (release)",
+        cargo().args(["build", "--release", "-p", "calib"]),
+    )?;
+    let work = absolute(&target_dir()).join("firmware-work").join(preset);
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
+    let w = |p: &str| work.join(p).to_string_lossy().into_owned();
+    eprintln!(
+        "==> firmware assets for the {preset} preset in {}",
+        work.display()
+    );
+    let rows = if preset == "paper" { 320 } else { 400 };
+    assets(preset, &work, rows)?;
     let fw_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/cortex-m4");
     let fw_target = absolute(&target_dir()).join("firmware-m4");
     // `cargo <args> [--features paper] [-- <tool args>]` in the firmware's folder.

@@ -180,6 +180,8 @@ tasks:
                    rustup components and targets
   bench-sim [N]    time simulating the full default plant N times (default 5)
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
+  golden           regenerate firmware-core/tests/golden (a tiny blob, a recording, the host
+                   engine's outputs) for the core's own bit-exact test
   firmware [--preset edge|paper|tiny] [--json]
                    build targets/cortex-m4 with a freshly exported blob and a recorded
                    stream, run it in QEMU (installed with apt-get when missing), check every
@@ -223,6 +225,7 @@ fn main() -> ExitCode {
                 "bench-predict takes a positive size in gigabytes\n\n{HELP}"
             )),
         },
+        Some("golden") => firmware::golden(),
         Some("firmware") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
             match firmware_args(&args)

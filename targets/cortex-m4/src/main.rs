@@ -1,4 +1,5 @@
-//! The firmware core on a Cortex-M4: a blob from `export build` and an input stream recorded
+//! The firmware core on a Cortex-M4: a blob from `calib export` and an input stream recorded
+//! (`firmware_core::recording`, written by `calib record`)
 //! from a simulated target's test part are embedded in flash; every sample goes through
 //! `Engine::push`, and every output is written over semihosting, one line each, for the host
 //! to compare with its own engine bit for bit.
@@ -19,6 +20,7 @@ use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
+use firmware_core::recording::Recording;
 use firmware_core::{InputError, Output};
 
 /// Capacities sized for the `edge` preset (and smaller models).
@@ -53,80 +55,6 @@ fn exit(ok: bool) -> ! {
     }
 }
 
-fn u16_at(b: &[u8], at: usize) -> Option<u16> {
-    Some(u16::from_le_bytes(b.get(at..at + 2)?.try_into().ok()?))
-}
-
-fn u32_at(b: &[u8], at: usize) -> Option<u32> {
-    Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?))
-}
-
-fn u64_at(b: &[u8], at: usize) -> Option<u64> {
-    Some(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
-}
-
-/// The recorded stream: "PIIN", sample count (u32), channels (u16), then per sample the time
-/// in ms (u64) and the readings (f32 each), little endian.
-struct Stream {
-    count: usize,
-    channels: usize,
-}
-
-impl Stream {
-    const HEADER: usize = 10;
-
-    fn parse(b: &[u8]) -> Option<Stream> {
-        if b.get(..4)? != b"PIIN" {
-            return None;
-        }
-        let count = u32_at(b, 4)? as usize;
-        let channels = usize::from(u16_at(b, 8)?);
-        let s = Stream { count, channels };
-        (channels <= MAX_CHANNELS && b.len() == Self::HEADER + count * s.stride()).then_some(s)
-    }
-
-    fn stride(&self) -> usize {
-        8 + 4 * self.channels
-    }
-
-    fn sample(&self, b: &[u8], i: usize, out: &mut [f32; MAX_CHANNELS]) -> Option<u64> {
-        let at = Self::HEADER + i * self.stride();
-        for (c, v) in out.iter_mut().take(self.channels).enumerate() {
-            *v = f32::from_bits(u32_at(b, at + 8 + 4 * c)?);
-        }
-        u64_at(b, at)
-    }
-}
-
-/// Fills the unused RAM between static data and the current stack with [`PAINT`].
-fn paint_stack() {
-    let bottom = ptr::addr_of!(__sheap) as usize;
-    let sp = cortex_m::register::msp::read() as usize;
-    let mut a = (bottom + 3) & !3;
-    while a + 256 < sp {
-        // SAFETY: the region between the end of static data and 256 bytes below the current
-        // stack pointer is unused RAM (no heap in this firmware).
-        unsafe { ptr::write_volatile(a as *mut u32, PAINT) };
-        a += 4;
-    }
-}
-
-/// Bytes of stack ever used: from the top down to the lowest overwritten paint word.
-fn stack_peak() -> usize {
-    let bottom = (ptr::addr_of!(__sheap) as usize + 3) & !3;
-    let top = ptr::addr_of!(_stack_start) as usize;
-    let mut a = bottom;
-    // SAFETY: reads within RAM between static data and the stack top.
-    while a < top && unsafe { ptr::read_volatile(a as *const u32) } == PAINT {
-        a += 4;
-    }
-    top - a
-}
-
-fn ticks_between(before: u32, after: u32) -> u32 {
-    before.wrapping_sub(after) & 0x00FF_FFFF
-}
-
 /// The engine, in static RAM from the start (a constant initialiser: no stack temporary).
 static mut ENGINE: Engine = Engine::EMPTY;
 
@@ -145,14 +73,14 @@ fn start() -> &'static mut Engine {
 
 /// Streams every recorded sample through the engine, printing each output.
 #[inline(never)]
-fn run(engine: &mut Engine, stream: &Stream, overhead: u32) {
+fn run(engine: &mut Engine, stream: &Recording, overhead: u32) {
     let mut x = [0.0f32; MAX_CHANNELS];
-    for i in 0..stream.count {
-        let Some(t) = stream.sample(INPUT, i, &mut x) else {
+    for i in 0..stream.samples() {
+        let Some(t) = stream.sample(i, &mut x) else {
             exit(false)
         };
         let before = SYST::get_current();
-        let r: Result<Output, InputError> = engine.push(t, x.get(..stream.channels).unwrap_or(&x));
+        let r: Result<Output, InputError> = engine.push(t, x.get(..stream.channels()).unwrap_or(&x));
         let after = SYST::get_current();
         let ticks = ticks_between(before, after).saturating_sub(overhead);
         match r {
@@ -181,7 +109,7 @@ fn main() -> ! {
     cp.SYST.clear_current();
     cp.SYST.enable_counter();
 
-    let Some(stream) = Stream::parse(INPUT) else {
+    let Ok(stream) = Recording::parse(INPUT, MAX_CHANNELS) else {
         hprintln!("input stream refused");
         exit(false)
     };
@@ -196,7 +124,7 @@ fn main() -> ! {
     hprintln!("overhead {}", overhead);
     run(engine, &stream, overhead);
     hprintln!("stack {} {}", load_stack, stack_peak());
-    hprintln!("done {}", stream.count);
+    hprintln!("done {}", stream.samples());
     exit(true)
 }
 

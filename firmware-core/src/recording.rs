@@ -1,0 +1,173 @@
+//! The recorded input stream: a file of timestamped readings that the host writes and the
+//! firmware replays through the engine, so that host and chip can be compared output by
+//! output. Defined here, beside the blob, so that the writer (`calib record`) and every reader
+//! (the Cortex-M4 firmware, this crate's golden test) agree on one layout.
+//!
+//! Layout, little endian: `"PIIN"`, the sample count (`u32`), the channel count (`u16`), then
+//! per sample the time in milliseconds (`u64`) and one `f32` per channel. Reading is
+//! zero-copy and bounds-checked; writing fills caller-provided buffers (no allocation).
+
+/// First four bytes of a recording.
+pub const MAGIC: [u8; 4] = *b"PIIN";
+/// Bytes before the first sample.
+pub const HEADER_BYTES: usize = 10;
+
+/// Why bytes are not a recording.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum RecordingError {
+    /// Shorter than the header, or does not start with [`MAGIC`].
+    NotARecording,
+    /// More channels than the reader's buffer holds.
+    TooManyChannels {
+        /// Channels in the recording.
+        channels: u16,
+        /// Channels the reader accepts.
+        capacity: u16,
+    },
+    /// The length is not the header plus the stated samples.
+    WrongLength {
+        /// Bytes expected from the header.
+        expected: usize,
+        /// Bytes present.
+        found: usize,
+    },
+}
+
+/// A checked recording over borrowed bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct Recording<'a> {
+    bytes: &'a [u8],
+    samples: usize,
+    channels: usize,
+}
+
+/// Bytes of one sample with `channels` readings.
+pub const fn sample_bytes(channels: usize) -> usize {
+    8 + 4 * channels
+}
+
+fn le_u32(b: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?))
+}
+
+impl<'a> Recording<'a> {
+    /// Checks `bytes` as a recording of at most `max_channels` channels.
+    pub fn parse(bytes: &'a [u8], max_channels: usize) -> Result<Self, RecordingError> {
+        if bytes.len() < HEADER_BYTES || bytes[..4] != MAGIC {
+            return Err(RecordingError::NotARecording);
+        }
+        let samples = le_u32(bytes, 4).ok_or(RecordingError::NotARecording)? as usize;
+        let channels = u16::from_le_bytes([bytes[8], bytes[9]]);
+        if usize::from(channels) > max_channels {
+            return Err(RecordingError::TooManyChannels {
+                channels,
+                capacity: u16::try_from(max_channels).unwrap_or(u16::MAX),
+            });
+        }
+        let channels = usize::from(channels);
+        let expected = samples
+            .checked_mul(sample_bytes(channels))
+            .and_then(|n| n.checked_add(HEADER_BYTES))
+            .ok_or(RecordingError::NotARecording)?;
+        if bytes.len() != expected {
+            return Err(RecordingError::WrongLength {
+                expected,
+                found: bytes.len(),
+            });
+        }
+        Ok(Recording {
+            bytes,
+            samples,
+            channels,
+        })
+    }
+
+    /// Samples in the recording.
+    pub fn samples(&self) -> usize {
+        self.samples
+    }
+
+    /// Readings per sample.
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// Sample `i`: its time in milliseconds, with its readings written into `out[..channels]`
+    /// (`None` past the end or when `out` is shorter than a sample).
+    pub fn sample(&self, i: usize, out: &mut [f32]) -> Option<u64> {
+        if i >= self.samples || out.len() < self.channels {
+            return None;
+        }
+        let at = HEADER_BYTES + i * sample_bytes(self.channels);
+        let time = u64::from_le_bytes(self.bytes.get(at..at + 8)?.try_into().ok()?);
+        for (c, v) in out.iter_mut().take(self.channels).enumerate() {
+            *v = f32::from_bits(le_u32(self.bytes, at + 8 + 4 * c)?);
+        }
+        Some(time)
+    }
+}
+
+/// Writes the header of a recording of `samples` samples of `channels` readings.
+pub fn write_header(samples: u32, channels: u16) -> [u8; HEADER_BYTES] {
+    let mut h = [0u8; HEADER_BYTES];
+    h[..4].copy_from_slice(&MAGIC);
+    h[4..8].copy_from_slice(&samples.to_le_bytes());
+    h[8..].copy_from_slice(&channels.to_le_bytes());
+    h
+}
+
+/// Writes one sample into `out` (at least [`sample_bytes`] long); returns the bytes written,
+/// or None when `out` is too short.
+pub fn write_sample(out: &mut [u8], time_ms: u64, readings: &[f32]) -> Option<usize> {
+    let n = sample_bytes(readings.len());
+    let out = out.get_mut(..n)?;
+    out[..8].copy_from_slice(&time_ms.to_le_bytes());
+    for (c, v) in readings.iter().enumerate() {
+        out[8 + 4 * c..12 + 4 * c].copy_from_slice(&v.to_bits().to_le_bytes());
+    }
+    Some(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_written_recording_reads_back_and_bad_ones_are_refused() {
+        let mut buf = [0u8; HEADER_BYTES + 2 * 16];
+        buf[..HEADER_BYTES].copy_from_slice(&write_header(2, 2));
+        let a = write_sample(&mut buf[HEADER_BYTES..], 1000, &[1.5, -2.0]).unwrap();
+        write_sample(&mut buf[HEADER_BYTES + a..], 3000, &[f32::NAN, 4.0]).unwrap();
+        let r = Recording::parse(&buf, 8).unwrap();
+        assert_eq!((r.samples(), r.channels()), (2, 2));
+        let mut x = [0.0f32; 8];
+        assert_eq!(r.sample(0, &mut x), Some(1000));
+        assert_eq!(&x[..2], &[1.5, -2.0]);
+        assert_eq!(r.sample(1, &mut x), Some(3000));
+        assert!(x[0].is_nan());
+        assert_eq!(r.sample(2, &mut x), None);
+        assert_eq!(r.sample(0, &mut x[..1]), None);
+        assert_eq!(
+            Recording::parse(&buf, 1).unwrap_err(),
+            RecordingError::TooManyChannels {
+                channels: 2,
+                capacity: 1
+            }
+        );
+        assert!(matches!(
+            Recording::parse(&buf[..buf.len() - 1], 8),
+            Err(RecordingError::WrongLength { .. })
+        ));
+        let mut other = buf;
+        other[0] = b'X';
+        assert_eq!(
+            Recording::parse(&other, 8).unwrap_err(),
+            RecordingError::NotARecording
+        );
+        assert_eq!(
+            Recording::parse(&buf[..4], 8).unwrap_err(),
+            RecordingError::NotARecording
+        );
+    }
+}
