@@ -383,10 +383,7 @@ fn layer_name(n: LayerName) -> String {
 
 /// Reads a blob file and checks it (header, CRCs, every shape) without capacity limits.
 pub fn inspect(path: &Path) -> Result<Inspection, ExportError> {
-    let bytes = std::fs::read(path).map_err(|e| ExportError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    let bytes = crate::read_blob(path)?;
     inspect_bytes(&bytes).map_err(|error| ExportError::Blob {
         path: path.to_path_buf(),
         error,

@@ -19,6 +19,7 @@ pub mod verify;
 use std::path::{Path, PathBuf};
 
 use firmware_core::blob::BlobError;
+use host_trainer::files::FileError;
 use host_trainer::pipeline::PipelineError;
 use host_trainer::run::RunError;
 
@@ -28,9 +29,9 @@ pub enum ExportError {
     /// Reading the run or its data failed.
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
-    /// A run folder problem.
+    /// A file could not be read or written.
     #[error(transparent)]
-    Run(#[from] RunError),
+    File(#[from] FileError),
     /// A blob was refused.
     #[error("{path}: blob refused: {error}")]
     Blob {
@@ -38,14 +39,6 @@ pub enum ExportError {
         path: PathBuf,
         /// Why.
         error: BlobError,
-    },
-    /// A file could not be read or written.
-    #[error("{path}: {message}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What went wrong.
-        message: String,
     },
     /// An option out of its range.
     #[error("{0}")]
@@ -64,8 +57,12 @@ pub enum ExportError {
 
 /// Reads a blob file.
 pub fn read_blob(path: &Path) -> Result<Vec<u8>, ExportError> {
-    std::fs::read(path).map_err(|e| ExportError::Io {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })
+    Ok(std::fs::read(path).map_err(FileError::io(path))?)
+}
+
+impl From<RunError> for ExportError {
+    /// A run folder problem is a problem reading the run (one variant, not two paths to it).
+    fn from(e: RunError) -> Self {
+        ExportError::Pipeline(e.into())
+    }
 }

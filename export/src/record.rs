@@ -66,19 +66,14 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
         let r = engine.push(t, &x);
         let _ = writeln!(expected, "{}", line(i, &r));
     }
-    std::fs::create_dir_all(out).map_err(|e| ExportError::Io {
-        path: out.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    host_trainer::files::create_dir_all(out)?;
     for (name, data) in [
         ("input.bin", input),
         ("expected.txt", expected.into_bytes()),
     ] {
         let p = out.join(name);
-        std::fs::write(&p, data).map_err(|e| ExportError::Io {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
+        host_trainer::files::write_atomic(&p, |w| std::io::Write::write_all(w, &data))
+            .map_err(host_trainer::files::FileError::io(&p))?;
     }
     Ok(n)
 }

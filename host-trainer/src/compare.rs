@@ -77,13 +77,11 @@ pub fn compare(
     }
     write_json(&out.join("compare.json"), &cells)?;
     let md = markdown(&cells, base);
-    crate::atomic_file::write_atomic(&out.join("compare.md"), |w| {
+    crate::files::write_atomic(&out.join("compare.md"), |w| {
         std::io::Write::write_all(w, md.as_bytes())
     })
-    .map_err(|e| crate::run::RunError::File {
-        path: out.join("compare.md"),
-        message: e.to_string(),
-    })?;
+    .map_err(crate::files::FileError::io(out.join("compare.md")))
+    .map_err(crate::run::RunError::from)?;
     Ok(cells)
 }
 

@@ -7,11 +7,11 @@
 //! command line (which drives both); it depends on neither. Where the study needs the
 //! integer engine it asks through [`study::int_engine::EdgeMeasure`].
 
-pub mod atomic_file;
 pub mod backend;
 pub mod classical;
 pub mod compare;
 pub mod data;
+pub mod files;
 pub mod losses;
 pub mod metrics;
 pub mod model;

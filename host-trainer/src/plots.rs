@@ -12,6 +12,7 @@ use plotters::style::{FontStyle, register_font};
 use std::path::Path;
 use std::sync::Once;
 
+use crate::files::FileError;
 use crate::metrics::Report;
 use crate::metrics::TestPredictions;
 
@@ -406,7 +407,7 @@ pub fn write_all(
     p: &TestPredictions,
     r: &Report,
     cx: &FigureContext,
-) -> Result<Vec<std::path::PathBuf>, String> {
+) -> Result<Vec<std::path::PathBuf>, FileError> {
     register();
     let cx = FigureContext {
         title: cx.title.clone(),
@@ -426,7 +427,10 @@ pub fn write_all(
         regime_error(&files[3], p, r, &cx),
     ];
     for (f, res) in files.iter().zip(results) {
-        res.map_err(|e| format!("{}: {e}", f.display()))?;
+        res.map_err(|e| FileError::Figure {
+            path: f.clone(),
+            message: e.to_string(),
+        })?;
     }
     Ok(files.to_vec())
 }

@@ -20,7 +20,6 @@ use std::path::{Path, PathBuf};
 use crate::data::series::segments_at;
 use crate::data::{Categorical, CsvRows, Row, Schema, Series};
 use crate::pipeline::{Loaded, PipelineError, shipped_values};
-use crate::run::RunError;
 use crate::train::batch::Prepared;
 
 /// Inputs further than this many source standard deviations from the source mean raise
@@ -81,13 +80,11 @@ pub enum PredictError {
         expected: String,
     },
     /// The output could not be written.
-    #[error("{path}: {source}")]
-    Write {
-        /// The output file.
-        path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] crate::files::FileError),
+    /// `--out` names the input file.
+    #[error("{0} is the input file: choose another --out")]
+    OutputIsInput(PathBuf),
 }
 
 /// One block's rows: the carried context first, then the new rows with their values.
@@ -133,7 +130,7 @@ pub fn predict_file(
     let per_stratum = schema.columns.regime.is_some();
     let mut summary = PredictSummary::default();
     let mut failure: Option<PredictError> = None;
-    let written = crate::atomic_file::write_atomic(out, |w| {
+    let written = crate::files::write_atomic(out, |w| {
         let mut header = csv::Writer::from_writer(Vec::new());
         header
             .write_record([
@@ -179,10 +176,7 @@ pub fn predict_file(
     if let Some(e) = failure {
         return Err(e);
     }
-    written.map_err(|source| PredictError::Write {
-        path: out.to_path_buf(),
-        source,
-    })?;
+    written.map_err(crate::files::FileError::io(out))?;
     Ok(summary)
 }
 
@@ -345,11 +339,7 @@ pub fn predict_cli(
         .cloned()
         .unwrap_or_else(|| run.info.target.schema.clone());
     if std::fs::canonicalize(out).ok() == std::fs::canonicalize(csv).ok() && out.exists() {
-        return Err(PipelineError::Run(RunError::File {
-            path: out.to_path_buf(),
-            message: "is the input file: choose another --out".into(),
-        })
-        .into());
+        return Err(PredictError::OutputIsInput(out.to_path_buf()));
     }
     let started = std::time::Instant::now();
     predict_file(&run, csv, &schema, out, options, &|n| {

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use crate::data::{NormStats, Schema};
+use crate::files::FileError;
 use crate::model::ModelConfig;
 use crate::train::TrainSettings;
 
@@ -26,13 +27,11 @@ pub const RUN_FORMAT_VERSION: u32 = 2;
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     /// A file of the run could not be read or written.
-    #[error("{path}: {message}")]
-    File {
-        /// The file.
-        path: PathBuf,
-        /// What went wrong.
-        message: String,
-    },
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// The run has no record of what it ships (written by an older version).
+    #[error("{0}: the run has no selection record: retrain it with this version")]
+    NoSelection(PathBuf),
     /// The folder is not a run.
     #[error("{0} is not a run folder (no run.json): train one with `calib train --out DIR`")]
     NotARun(PathBuf),
@@ -186,10 +185,7 @@ impl RunDir {
                 expected: RUN_FORMAT_VERSION,
             });
         }
-        serde_json::from_value(value).map_err(|e| RunError::File {
-            path,
-            message: e.to_string(),
-        })
+        Ok(serde_json::from_value(value).map_err(FileError::json(path))?)
     }
 
     /// Reads `run.json` and requires a finished run.
@@ -209,22 +205,15 @@ impl RunDir {
 
 /// Reads a JSON file.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, RunError> {
-    let text = std::fs::read_to_string(path).map_err(|e| RunError::File {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    serde_json::from_str(&text).map_err(|e| RunError::File {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })
+    let text = std::fs::read_to_string(path).map_err(FileError::io(path))?;
+    Ok(serde_json::from_str(&text).map_err(FileError::json(path))?)
 }
 
 /// Writes a JSON file atomically.
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RunError> {
     let text = serde_json::to_string_pretty(value).expect("run files serialize");
-    crate::atomic_file::write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))
-        .map_err(|e| RunError::File {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+    Ok(
+        crate::files::write_atomic(path, |w| std::io::Write::write_all(w, text.as_bytes()))
+            .map_err(FileError::io(path))?,
+    )
 }

@@ -100,7 +100,7 @@ impl TrainArgs {
             Some(p) => (p, None),
             None => {
                 let (size, channels) = pipeline::data_size(sources, target, schema)?;
-                let (p, why) = Preset::auto(&size, channels).map_err(CliError::Usage)?;
+                let (p, why) = Preset::auto(&size, channels)?;
                 (p, Some(why))
             }
         })

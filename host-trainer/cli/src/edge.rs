@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use export::blobs::{self, BuildRequest, Inspection};
 use export::verify::{self, VerifyReport};
 use export::{ExportError, latency};
-use host_trainer::atomic_file::write_atomic;
+use host_trainer::files::write_atomic;
 use host_trainer::study::int_engine::{AlarmPoint, EdgeError, EdgeMeasure, LatencyPoint, Verified};
 use serde::Serialize;
 

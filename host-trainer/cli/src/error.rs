@@ -6,6 +6,8 @@ use std::process::ExitCode;
 
 use export::ExportError;
 use host_trainer::data::DataError;
+use host_trainer::files::FileError;
+use host_trainer::model::RecordTooShort;
 use host_trainer::pipeline::PipelineError;
 use host_trainer::predict::PredictError;
 use host_trainer::sim::SimError;
@@ -21,6 +23,9 @@ pub enum CliError {
     /// The data files or schema.
     #[error(transparent)]
     Data(#[from] DataError),
+    /// `--preset auto` found no model the record can train.
+    #[error(transparent)]
+    TooShort(#[from] RecordTooShort),
     /// The simulator's description.
     #[error(transparent)]
     Sim(#[from] SimError),
@@ -37,13 +42,8 @@ pub enum CliError {
     #[error(transparent)]
     Export(#[from] ExportError),
     /// A file or folder of the command itself.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] FileError),
     /// A check ran and did not pass (its report is printed).
     #[error("{0}")]
     CheckFailed(String),
@@ -76,8 +76,8 @@ impl CliError {
     }
 }
 
-/// `Io` for `path`.
+/// A file error for `path`, as a `map_err` argument.
 pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> CliError {
-    let path = path.into();
-    move |source| CliError::Io { path, source }
+    let f = FileError::io(path);
+    move |source| CliError::File(f(source))
 }

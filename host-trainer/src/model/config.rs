@@ -201,7 +201,7 @@ impl Preset {
     /// both training parts and whose capacity the referenced source rows can support (`edge`
     /// needs [`EDGE_MIN_REFERENCED`]; `paper` is never chosen, it is the paper's size for the
     /// study). Err: the record is too short for any model, with the numbers.
-    pub fn auto(size: &DataSize, channels: usize) -> Result<(Preset, String), String> {
+    pub fn auto(size: &DataSize, channels: usize) -> Result<(Preset, String), RecordTooShort> {
         let shortest = size.source_train_rows.min(size.target_train_rows);
         let mut refused = Vec::new();
         for preset in [Preset::Edge, Preset::Tiny] {
@@ -239,11 +239,21 @@ impl Preset {
                 ),
             ));
         }
-        Err(format!(
-            "the record is too short for any model: {}; give a longer record (source and target)",
-            refused.join("; ")
-        ))
+        Err(RecordTooShort {
+            refused: refused.join("; "),
+        })
     }
+}
+
+/// `--preset auto` found no preset the record can train: each preset's refusal, with the
+/// numbers.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error(
+    "the record is too short for any model: {refused}; give a longer record (source and target)"
+)]
+pub struct RecordTooShort {
+    /// Why each preset was refused, joined.
+    pub refused: String,
 }
 
 impl ModelConfig {
@@ -324,7 +334,7 @@ mod tests {
             source_train_rows: 400,
             ..hourly
         };
-        let err = Preset::auto(&short, 5).unwrap_err();
+        let err = Preset::auto(&short, 5).unwrap_err().to_string();
         assert!(
             err.contains("too short") && err.contains("504") && err.contains("400"),
             "{err}"

@@ -21,7 +21,9 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use attention::DilatedAttentionBlock;
 use cnn::MultiScaleCnn;
-pub use config::{Backbone, BlockConfig, BranchConfig, DataSize, ModelConfig, Preset};
+pub use config::{
+    Backbone, BlockConfig, BranchConfig, DataSize, ModelConfig, Preset, RecordTooShort,
+};
 use fusion::GatedFusion;
 use head::{CalibrationHead, DeviceCorrection};
 

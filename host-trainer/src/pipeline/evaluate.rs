@@ -38,10 +38,10 @@ pub fn load_run(dir: &RunDir) -> Result<Loaded, PipelineError> {
     let norm = dir.load_norm()?;
     let device = info.settings.backend.device();
     let model = load_model(dir, &info, &device)?;
-    let selection = info.selection.clone().ok_or_else(|| RunError::File {
-        path: dir.info(),
-        message: "the run has no selection record: retrain it with this version".into(),
-    })?;
+    let selection = info
+        .selection
+        .clone()
+        .ok_or_else(|| RunError::NoSelection(dir.info()))?;
     Ok(Loaded {
         info,
         selection,
@@ -276,10 +276,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         },
         warnings,
     };
-    std::fs::create_dir_all(out).map_err(|e| RunError::File {
-        path: out.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    crate::files::create_dir_all(out).map_err(RunError::from)?;
     write_json(&out.join("report.json"), &report)?;
     // The best classical correction by validation, drawn beside the product unless shipped.
     let best = c
@@ -302,10 +299,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         ),
         baseline: best.map(|(f, v)| (f.name.as_str(), v[1].as_slice())),
     };
-    crate::plots::write_all(out, &p, &report.metrics, &cx).map_err(|message| RunError::File {
-        path: out.to_path_buf(),
-        message,
-    })?;
+    crate::plots::write_all(out, &p, &report.metrics, &cx).map_err(RunError::from)?;
     Ok(report)
 }
 

@@ -6,6 +6,7 @@ use super::bases::masks;
 use super::bases::training_pair;
 use super::lines::load_pair;
 use crate::data::{NormStats, Series};
+use crate::files::FileError;
 use crate::model::PiLongNet;
 use crate::run::Eta;
 use crate::run::{RunDir, RunError, RunInfo};
@@ -69,15 +70,12 @@ pub fn load_model(
     info: &RunInfo,
     device: &burn::tensor::Device,
 ) -> Result<PiLongNet, PipelineError> {
-    let record = burn::store::ModuleRecord::load(dir.model()).map_err(|e| RunError::File {
-        path: dir.model(),
-        message: e.to_string(),
-    })?;
+    let record = burn::store::ModuleRecord::load(dir.model())
+        .map_err(FileError::record(dir.model()))
+        .map_err(RunError::from)?;
     let model = burn::module::Module::try_load_record(PiLongNet::new(&info.model, device), record)
-        .map_err(|e| RunError::File {
-            path: dir.model(),
-            message: e.to_string(),
-        })?;
+        .map_err(FileError::record(dir.model()))
+        .map_err(RunError::from)?;
     Ok(model)
 }
 

@@ -83,10 +83,7 @@ pub fn run_training(
                 .preset
                 .config(s.channels(), s.dt_s)
                 .with_backbone(req.settings.method.recipe().backbone);
-            std::fs::create_dir_all(&req.out).map_err(|e| RunError::File {
-                path: req.out.clone(),
-                message: e.to_string(),
-            })?;
+            crate::files::create_dir_all(&req.out).map_err(RunError::from)?;
             write_json(&dir.norm(), &norm)?;
             let info = RunInfo {
                 format_version: RUN_FORMAT_VERSION,
@@ -140,10 +137,7 @@ pub fn run_training(
         burn::module::Module::into_record(trained.model.clone()),
         &dir.model(),
     )
-    .map_err(|message| RunError::File {
-        path: dir.model(),
-        message,
-    })?;
+    .map_err(RunError::from)?;
     let plain = info.settings.backend.device();
     write_json(&dir.eta(), &eta_of(&trained.model))?;
     write_json(

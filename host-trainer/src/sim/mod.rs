@@ -19,7 +19,7 @@ use rand_chacha::ChaCha8Rng;
 pub use line::LineRecord;
 pub use params::{LineParams, Plant, ProcessParams, Role, SplitFractions};
 
-use crate::atomic_file::write_atomic;
+use crate::files::write_atomic;
 
 /// The header of every simulated CSV file.
 pub const CSV_HEADER: &str =

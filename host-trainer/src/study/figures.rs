@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::results::{CurvePoint, FIGURES, Results};
+use crate::files::FileError;
 use crate::plots::{
     BASELINE, Chart, Err, NETWORK, OKABE_ITO, PRODUCT, bounds, category_label, register,
 };
@@ -599,9 +600,9 @@ fn alarm_delay(path: &Path, r: &Results) -> Result<(), Err> {
 }
 
 /// Writes every figure of [`FIGURES`] into `dir`.
-pub fn write_all(dir: &Path, r: &Results) -> Result<(), String> {
+pub fn write_all(dir: &Path, r: &Results) -> Result<(), FileError> {
     register();
-    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    crate::files::create_dir_all(dir)?;
     let f = |name: &str| dir.join(name);
     let targets = r.config.targets.clone();
     let per_target: Vec<(String, Vec<(f64, f64)>)> = r
@@ -720,7 +721,10 @@ pub fn write_all(dir: &Path, r: &Results) -> Result<(), String> {
         (FIGURES[10].0, alarm_delay(&f(FIGURES[10].0), r)),
     ];
     for (name, res) in results {
-        res.map_err(|e| format!("{}: {e}", f(name).display()))?;
+        res.map_err(|e| FileError::Figure {
+            path: f(name),
+            message: e.to_string(),
+        })?;
     }
     Ok(())
 }

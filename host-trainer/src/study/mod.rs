@@ -258,10 +258,7 @@ pub fn run(
     let dir = StudyDir(out.to_path_buf());
     check_config(&dir, config)?;
     for d in [dir.0.join("cells"), dir.0.join("runs")] {
-        std::fs::create_dir_all(&d).map_err(|e| RunError::File {
-            path: d.clone(),
-            message: e.to_string(),
-        })?;
+        crate::files::create_dir_all(&d).map_err(RunError::from)?;
     }
     let specs = config.cells();
     let pending: Vec<CellSpec> = specs
@@ -293,10 +290,7 @@ pub fn run(
     }
     let res = results::aggregate(config, &all, latency);
     results::write(&dir, &res)?;
-    figures::write_all(&dir.figures(), &res).map_err(|message| RunError::File {
-        path: dir.figures(),
-        message,
-    })?;
+    figures::write_all(&dir.figures(), &res).map_err(RunError::from)?;
     Ok(res)
 }
 
@@ -307,10 +301,7 @@ pub fn redraw(out: &Path) -> Result<results::Results, StudyError> {
     let dir = StudyDir(out.to_path_buf());
     let res: results::Results = crate::run::read_json(&dir.0.join("results.json"))?;
     results::write_markdown(&dir, &res)?;
-    figures::write_all(&dir.figures(), &res).map_err(|message| RunError::File {
-        path: dir.figures(),
-        message,
-    })?;
+    figures::write_all(&dir.figures(), &res).map_err(RunError::from)?;
     Ok(res)
 }
 
@@ -337,10 +328,7 @@ fn check_config(dir: &StudyDir, config: &StudyConfig) -> Result<(), StudyError> 
             return Err(StudyError::OtherConfig { path, why });
         }
     } else {
-        std::fs::create_dir_all(&dir.0).map_err(|e| RunError::File {
-            path: dir.0.clone(),
-            message: e.to_string(),
-        })?;
+        crate::files::create_dir_all(&dir.0).map_err(RunError::from)?;
         crate::run::write_json(&path, config)?;
     }
     Ok(())

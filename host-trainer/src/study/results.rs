@@ -781,9 +781,8 @@ pub fn write(dir: &StudyDir, r: &Results) -> Result<(), RunError> {
 pub fn write_markdown(dir: &StudyDir, r: &Results) -> Result<(), RunError> {
     let md = markdown(r);
     let path = dir.0.join("results.md");
-    crate::atomic_file::write_atomic(&path, |w| std::io::Write::write_all(w, md.as_bytes()))
-        .map_err(|e| RunError::File {
-            path,
-            message: e.to_string(),
-        })
+    Ok(
+        crate::files::write_atomic(&path, |w| std::io::Write::write_all(w, md.as_bytes()))
+            .map_err(crate::files::FileError::io(&path))?,
+    )
 }

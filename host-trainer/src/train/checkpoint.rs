@@ -9,6 +9,8 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+use crate::files::FileError;
+
 /// Progress of a run, as saved in `checkpoint/state.json`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct State {
@@ -67,35 +69,28 @@ impl Checkpoint {
     }
 
     /// Reads the state (a missing file is a fresh run).
-    pub fn load_state(&self) -> Result<State, String> {
+    pub fn load_state(&self) -> Result<State, FileError> {
         match std::fs::read_to_string(self.state()) {
-            Ok(text) => serde_json::from_str(&text).map_err(|e| {
-                format!(
-                    "{}: unreadable checkpoint state: {e}",
-                    self.state().display()
-                )
-            }),
+            Ok(text) => serde_json::from_str(&text).map_err(FileError::json(self.state())),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(State::default()),
-            Err(e) => Err(format!("{}: {e}", self.state().display())),
+            Err(e) => Err(FileError::io(self.state())(e)),
         }
     }
 
     /// Writes the state atomically.
-    pub fn save_state(&self, state: &State) -> Result<(), String> {
-        let text = serde_json::to_string_pretty(state).expect("state serializes");
-        crate::atomic_file::write_atomic(&self.state(), |w| {
+    pub fn save_state(&self, state: &State) -> Result<(), FileError> {
+        let text = serde_json::to_string_pretty(state).map_err(FileError::json(self.state()))?;
+        crate::files::write_atomic(&self.state(), |w| {
             std::io::Write::write_all(w, text.as_bytes())
         })
-        .map_err(|e| format!("{}: {e}", self.state().display()))
+        .map_err(FileError::io(self.state()))
     }
 }
 
 /// Saves a burn record to `path` through a temporary file, so a kill mid-write leaves the
 /// previous file intact.
-pub fn save_record(record: burn::store::ModuleRecord, path: &Path) -> Result<(), String> {
+pub fn save_record(record: burn::store::ModuleRecord, path: &Path) -> Result<(), FileError> {
     let tmp = path.with_extension("bpk.partial");
-    record
-        .save(&tmp)
-        .map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
+    record.save(&tmp).map_err(FileError::record(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(FileError::io(path))
 }

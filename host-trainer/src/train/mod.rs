@@ -27,6 +27,7 @@ use std::path::Path;
 
 use crate::backend::Backend;
 use crate::data::LabelPolicy;
+use crate::files::FileError;
 use crate::losses::{masked_mse, mmd, mono_loss, relax_loss};
 use crate::model::{ModelConfig, PiLongNet, Preset};
 use batch::{Batch, Prepared, make_batch, sample_starts};
@@ -204,7 +205,10 @@ pub enum TrainError {
     },
     /// Writing or reading the checkpoint failed.
     #[error("checkpoint: {0}")]
-    Checkpoint(String),
+    Checkpoint(#[from] FileError),
+    /// The method's recipe has no stage of its final phase (a recipe bug, not a data one).
+    #[error("the method has no stage of its final phase")]
+    NoFinalStage,
 }
 
 /// The result of a finished run.
@@ -305,15 +309,14 @@ pub fn train(
 ) -> Result<Trained, TrainError> {
     let device = settings.backend.training_device();
     let ck = Checkpoint::of(run_dir);
-    std::fs::create_dir_all(ck.dir()).map_err(|e| TrainError::Checkpoint(e.to_string()))?;
-    let mut state = ck.load_state().map_err(TrainError::Checkpoint)?;
+    crate::files::create_dir_all(ck.dir())?;
+    let mut state = ck.load_state()?;
     let stages = settings.stages();
     let load = |path: &Path| -> Result<PiLongNet, TrainError> {
-        let record = ModuleRecord::load(path)
-            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))?;
-        PiLongNet::new(config, &device)
+        let record = ModuleRecord::load(path).map_err(FileError::record(path))?;
+        Ok(PiLongNet::new(config, &device)
             .try_load_record(record)
-            .map_err(|e| TrainError::Checkpoint(format!("{}: {e}", path.display())))
+            .map_err(FileError::record(path))?)
     };
     let trainer = Trainer::new(settings, config, data, &device);
     for (k, stage) in stages.iter().enumerate() {
@@ -359,7 +362,7 @@ pub fn train(
         state.finished.push(score);
         state.step = 0;
         state.best_score = None;
-        ck.save_state(&state).map_err(TrainError::Checkpoint)?;
+        ck.save_state(&state)?;
     }
     // Final model: the best stage of the method's last phase.
     let final_phase = settings.method.final_phase();
@@ -369,7 +372,7 @@ pub fn train(
         .filter(|(_, s)| s.phase == final_phase)
         .min_by(|a, b| state.finished[a.0].total_cmp(&state.finished[b.0]))
         .map(|(k, s)| (k, *s))
-        .ok_or_else(|| TrainError::Checkpoint("the method has no stage".to_string()))?;
+        .ok_or(TrainError::NoFinalStage)?;
     let model = load(&ck.stage(final_stage.0))?.valid();
     let lambdas = final_stage.1.cell.map(|c| settings.lambdas(c));
     let correction = settings.method.recipe().correction.map(|kind| match kind {
@@ -414,18 +417,18 @@ fn cached_stage(cache: &Path, dest: &Path) -> Option<(f64, f64)> {
 /// Stores a finished phase-1 model in the cache (model first, scores last and atomically:
 /// an entry without its scores is ignored).
 fn store_stage(cache: &Path, stage: &Path, initial: f64, score: f64) -> Result<(), TrainError> {
-    let err = |e: std::io::Error| TrainError::Checkpoint(format!("{}: {e}", cache.display()));
     if let Some(dir) = cache.parent() {
-        std::fs::create_dir_all(dir).map_err(err)?;
+        crate::files::create_dir_all(dir)?;
     }
     let tmp = cache.with_extension("bpk.tmp");
-    std::fs::copy(stage, &tmp).map_err(err)?;
-    std::fs::rename(&tmp, cache.with_extension("bpk")).map_err(err)?;
-    let json = serde_json::to_vec(&(initial, score)).map_err(|e| err(e.into()))?;
-    crate::atomic_file::write_atomic(&cache.with_extension("json"), |w| {
-        std::io::Write::write_all(w, &json)
-    })
-    .map_err(err)
+    std::fs::copy(stage, &tmp).map_err(FileError::io(&tmp))?;
+    std::fs::rename(&tmp, cache.with_extension("bpk")).map_err(FileError::io(cache))?;
+    let scores = cache.with_extension("json");
+    let json = serde_json::to_vec(&(initial, score)).map_err(FileError::json(&scores))?;
+    Ok(
+        crate::files::write_atomic(&scores, |w| std::io::Write::write_all(w, &json))
+            .map_err(FileError::io(&scores))?,
+    )
 }
 
 /// Stage index the step RNGs of [`fine_tune`] are derived from (apart from every training stage).
@@ -528,7 +531,6 @@ impl<'a> Trainer<'a> {
     ) -> Result<f64, TrainError> {
         let s = self.settings;
         let steps = s.stage_steps(stage);
-        let ckerr = TrainError::Checkpoint;
         // Phase 3 moves only the device-specific part: gain, offset, residual head, tau, kappa.
         let freeze = |m: PiLongNet| {
             if stage.phase == 3 {
@@ -547,7 +549,7 @@ impl<'a> Trainer<'a> {
         let (mut model, mut best) = if state.step > 0 {
             optim = optim
                 .load(ck.optimizer())
-                .map_err(|e| ckerr(format!("{}: {e}", ck.optimizer().display())))?;
+                .map_err(FileError::record(ck.optimizer()))?;
             (freeze(load(&ck.current())?), state.best_score)
         } else {
             (freeze(start()?), None)
@@ -555,7 +557,7 @@ impl<'a> Trainer<'a> {
         if state.step == 0 {
             // The starting point is a candidate too (phase 3 may not improve on phase 2).
             let score = self.validate(&model, stage);
-            save_record(model.clone().into_record(), &ck.best()).map_err(ckerr)?;
+            save_record(model.clone().into_record(), &ck.best())?;
             best = Some(score);
             state.initial.truncate(k);
             state.initial.push(score);
@@ -563,11 +565,11 @@ impl<'a> Trainer<'a> {
         progress.stage(k, s.stages().len(), stage, steps, state.step);
         let save =
             |model: &PiLongNet, optim: &ModuleOptimizer, state: &State| -> Result<(), TrainError> {
-                save_record(model.clone().into_record(), &ck.current()).map_err(ckerr)?;
+                save_record(model.clone().into_record(), &ck.current())?;
                 optim
                     .save(ck.optimizer())
-                    .map_err(|e| ckerr(format!("{}: {e}", ck.optimizer().display())))?;
-                ck.save_state(state).map_err(ckerr)
+                    .map_err(FileError::record(ck.optimizer()))?;
+                ck.save_state(state).map_err(TrainError::from)
             };
         for step in state.step..steps {
             if progress.should_stop() {
@@ -585,7 +587,7 @@ impl<'a> Trainer<'a> {
                 let score = self.validate(&model, stage);
                 if best.is_none_or(|b| score < b) {
                     best = Some(score);
-                    save_record(model.clone().into_record(), &ck.best()).map_err(ckerr)?;
+                    save_record(model.clone().into_record(), &ck.best())?;
                 }
                 // Periodic checkpoint, so a kill loses at most `eval_every` steps.
                 state.step = step + 1;
@@ -593,7 +595,7 @@ impl<'a> Trainer<'a> {
                 save(&model, &optim, state)?;
             }
         }
-        std::fs::rename(ck.best(), ck.stage(k)).map_err(|e| ckerr(e.to_string()))?;
+        std::fs::rename(ck.best(), ck.stage(k)).map_err(FileError::io(ck.stage(k)))?;
         Ok(best.unwrap_or(f64::INFINITY))
     }
 

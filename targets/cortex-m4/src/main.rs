@@ -80,7 +80,8 @@ fn run(engine: &mut Engine, stream: &Recording, overhead: u32) {
             exit(false)
         };
         let before = SYST::get_current();
-        let r: Result<Output, InputError> = engine.push(t, x.get(..stream.channels()).unwrap_or(&x));
+        let r: Result<Output, InputError> =
+            engine.push(t, x.get(..stream.channels()).unwrap_or(&x));
         let after = SYST::get_current();
         let ticks = ticks_between(before, after).saturating_sub(overhead);
         match r {
