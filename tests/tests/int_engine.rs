@@ -151,10 +151,7 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
 
     // An engine before its blob refuses readings; a bad blob leaves a loaded engine as it was.
     let mut empty = EdgeEngine::EMPTY;
-    assert!(matches!(
-        empty.push(0, &[1.0; 6]),
-        Err(InputError::WrongChannelCount { expected: 0, .. })
-    ));
+    assert_eq!(empty.push(0, &[1.0; 6]), Err(InputError::NoModel));
     let mut truncated = bytes.clone();
     truncated.pop();
     let mut e = EdgeEngine::load(bytes).unwrap();
