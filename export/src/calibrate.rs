@@ -10,7 +10,7 @@ use std::ops::Range;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use host_trainer::data::causal_chunks;
-use host_trainer::model::{PiLongNet, Probe, Tap};
+use host_trainer::model::{PiLongNet, Probe, SensorId, Tap};
 use host_trainer::train::batch::Prepared;
 
 /// Outputs per calibration forward pass.
@@ -55,7 +55,7 @@ pub fn ranges(
     model: &PiLongNet,
     p: &Prepared,
     rows: Range<usize>,
-    dev: usize,
+    sensor: SensorId,
     device: &Device,
 ) -> Ranges {
     let mut r = Ranges::default();
@@ -63,7 +63,7 @@ pub fn ranges(
     for chunk in causal_chunks(rows, &p.segments, model.receptive_field(), CHUNK_OUTPUTS) {
         let len = chunk.input().len();
         let x = Tensor::<3>::from_data(TensorData::new(p.chunk_input(&chunk), [1, len, c]), device);
-        model.forward_probed(x, chunk.index_of_first(), dev, &mut r);
+        model.forward_probed(x, chunk.index_of_first(), sensor, &mut r);
     }
     r
 }

@@ -13,8 +13,8 @@ use burn::tensor::{Tensor, TensorData};
 use host_trainer::stats::quantile;
 
 use crate::ExportError;
-use crate::blobs::LoadedRun;
-use crate::stream::{self, AnyEngine};
+use crate::blob_file::LoadedRun;
+use crate::replay::{self, AnyEngine};
 
 /// Float forwards timed.
 pub const FLOAT_REPS: usize = 30;
@@ -53,8 +53,8 @@ pub fn bench(run_dir: &Path, blob: &Path) -> Result<LatencyReport, ExportError> 
     engine.warm_up(&run.target, &test);
     let mut times = Vec::with_capacity(test.len());
     for row in test.clone() {
-        let t = stream::time_ms(&run.target, row);
-        let x = stream::readings(&run.target, row);
+        let t = replay::time_ms(&run.target, row);
+        let x = replay::readings(&run.target, row);
         let start = Instant::now();
         let out = engine.push(t, &x);
         let ns = start.elapsed().as_nanos() as f64;
@@ -68,7 +68,7 @@ pub fn bench(run_dir: &Path, blob: &Path) -> Result<LatencyReport, ExportError> 
     for rep in 0..FLOAT_REPS + 3 {
         let x = Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
         let start = Instant::now();
-        let out = run.model.forward(x, 0, run.device_index);
+        let out = run.model.forward(x, 0, run.sensor);
         let y = out.y.into_data();
         let ns = start.elapsed().as_nanos() as f64;
         std::hint::black_box(&y);
@@ -148,7 +148,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
         }
         let model = host_trainer::pipeline::load_model(&dir, &info, &run.device)?;
         let rf = model.receptive_field();
-        let qm = crate::blobs::quantize_run(
+        let qm = crate::blob_file::quantize_run(
             &run,
             &model,
             &residuals,
@@ -156,15 +156,15 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
             0.0,
             4096,
         );
-        let bytes = crate::blobs::serialize(&qm.view());
+        let bytes = crate::blob_file::serialize(&qm.view());
         let mut engine = AnyEngine::open(&bytes, &run_dir.join("<window study>"))?;
         let test = run.prep.split.test.clone();
         engine.warm_up(&run.target, &test);
         let mut times = Vec::new();
         for row in test.start..(test.start + WINDOW_STEPS).min(test.end) {
             let (t, x) = (
-                stream::time_ms(&run.target, row),
-                stream::readings(&run.target, row),
+                replay::time_ms(&run.target, row),
+                replay::readings(&run.target, row),
             );
             let start = Instant::now();
             let out = engine.push(t, &x);
@@ -178,7 +178,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
             let x =
                 Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
             let start = Instant::now();
-            let y = model.forward(x, 0, run.device_index).y.into_data();
+            let y = model.forward(x, 0, run.sensor).y.into_data();
             let ns = start.elapsed().as_nanos() as f64;
             std::hint::black_box(&y);
             if rep >= 3 {

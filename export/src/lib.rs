@@ -3,17 +3,17 @@
 //!
 //! [`calibrate`] records activation ranges, [`prune`] makes pruning masks and fine-tunes under
 //! them, [`quantize`] prunes, folds and quantizes,
-//! [`blobs`] builds and inspects blob files, [`stream`] drives the engine over a line on the
+//! [`blob_file`] builds and inspects blob files, [`replay`] drives the engine over a line on the
 //! host, [`verify`] compares engine and float model and measures the alarms, [`latency`]
 //! times both, [`record`] writes an input stream and the host's outputs for the firmware.
 
-pub mod blobs;
+pub mod blob_file;
 pub mod calibrate;
 pub mod latency;
 pub mod prune;
 pub mod quantize;
 pub mod record;
-pub mod stream;
+pub mod replay;
 pub mod verify;
 
 use std::path::{Path, PathBuf};

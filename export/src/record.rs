@@ -14,8 +14,8 @@ use firmware_core::recording;
 use firmware_core::{InputError, Output};
 
 use crate::ExportError;
-use crate::blobs::LoadedRun;
-use crate::stream::{self, AnyEngine};
+use crate::blob_file::LoadedRun;
+use crate::replay::{self, AnyEngine};
 
 /// One output in the firmware's line format (without the tick count).
 pub fn line(i: usize, r: &Result<Output, InputError>) -> String {
@@ -38,7 +38,7 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     let bytes = crate::read_blob(blob)?;
     let mut engine = AnyEngine::open(&bytes, blob)?;
     let test = run.prep.split.test.clone();
-    let from = stream::aligned_start(
+    let from = replay::aligned_start(
         &run.target,
         &test,
         engine.receptive_field(),
@@ -56,8 +56,8 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     ));
     let mut expected = String::new();
     for (i, row) in (from..to).enumerate() {
-        let t = stream::time_ms(&run.target, row);
-        let mut x = stream::readings(&run.target, row);
+        let t = replay::time_ms(&run.target, row);
+        let mut x = replay::readings(&run.target, row);
         if i == fault {
             x[1] = f32::NAN;
         }

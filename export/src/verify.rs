@@ -2,7 +2,7 @@
 //! part, and the residual alarms on clean and on offset-injected streams.
 //!
 //! Accuracy: both predict every test row (the engine streams from a row aligned so that
-//! its sample indices have the float model's phase, see [`stream::aligned_start`]); RMSE of
+//! its sample indices have the float model's phase, see [`replay::aligned_start`]); RMSE of
 //! each against the references, and the distribution of |float - int| over all test rows.
 //! Alarms: raise events on the clean test stream give the false-alarm rate; an unmodelled
 //! offset added to the principal reading from a row on gives the detection delay, repeated
@@ -17,8 +17,8 @@ use host_trainer::stats::quantile;
 use host_trainer::train::predict::predict;
 
 use crate::ExportError;
-use crate::blobs::LoadedRun;
-use crate::stream::{self, AnyEngine};
+use crate::blob_file::LoadedRun;
+use crate::replay::{self, AnyEngine};
 
 /// `rmse_int` may exceed `rmse_float` by this factor at most.
 pub const MAX_RMSE_RATIO: f64 = 1.02;
@@ -117,7 +117,7 @@ fn inject(
         tried += 1;
         let mut e = snap.clone();
         let mut hit = None;
-        stream::stream(
+        replay::replay(
             &mut e,
             &run.target,
             p..(p + HORIZON).min(test.end),
@@ -195,7 +195,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
             &run.model,
             &run.prep,
             test.clone(),
-            run.device_index,
+            run.sensor,
             None,
             false,
             &run.device,
@@ -205,7 +205,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
         .map(|&y| f64::from(run.norm.denormalize_reference(y)))
         .collect(),
     };
-    let from = stream::aligned_start(
+    let from = replay::aligned_start(
         &run.target,
         &test,
         engine.receptive_field(),
@@ -221,7 +221,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     let mut snapshots = Vec::new();
     let mut at = from;
     for &p in points.iter().chain(std::iter::once(&test.end)) {
-        stream::stream(
+        replay::replay(
             &mut engine,
             &run.target,
             at..p.max(at),
@@ -283,7 +283,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
         refused_rows: refused,
         p99_bound,
         passed: rmse_int <= MAX_RMSE_RATIO * rmse_float && p99 <= p99_bound && refused == 0,
-        sparsity: crate::blobs::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
+        sparsity: crate::blob_file::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,

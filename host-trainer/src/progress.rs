@@ -102,25 +102,44 @@ impl crate::study::StudyProgress for StudyBar {
     }
 }
 
-/// Progress bars on stderr plus the training log (per stage: steps, mean and last loss,
-/// wall seconds).
+/// Seconds between progress lines when stderr is not a terminal (a log file, CI).
+const LINE_EVERY_S: u64 = 10;
+
+/// Training progress on stderr: one bar over every stage of the run, with the overall
+/// estimate, the stage (counted from 1), the running loss and the best validation score; a
+/// line every [`LINE_EVERY_S`] seconds instead when stderr is not a terminal. Also the
+/// training log (per stage: steps, mean and last loss, wall seconds).
 pub struct TerminalProgress {
-    bar: Mutex<Option<ProgressBar>>,
+    bar: ProgressBar,
     log: PathBuf,
     losses: Mutex<Vec<f32>>,
+    /// Steps per stage, from [`Progress::plan`].
+    plan: Mutex<Vec<usize>>,
     stage: Mutex<(usize, Stage)>,
     started: Mutex<std::time::Instant>,
-    /// Prefix of each bar (e.g. the method when the demo trains several).
+    last_line: Mutex<std::time::Instant>,
+    best: Mutex<Option<f64>>,
+    /// Prefix of the bar (e.g. the method when the demo trains several).
     pub label: String,
 }
 
 impl TerminalProgress {
     /// Progress that logs into `log`.
     pub fn new(log: PathBuf, label: &str) -> TerminalProgress {
+        let bar = ProgressBar::new(0);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix} [{bar:30}] {pos}/{len} steps {msg} ({elapsed}, eta {eta})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        let now = std::time::Instant::now();
         TerminalProgress {
-            bar: Mutex::new(None),
+            bar,
             log,
             losses: Mutex::new(Vec::new()),
+            plan: Mutex::new(Vec::new()),
             stage: Mutex::new((
                 0,
                 Stage {
@@ -128,7 +147,9 @@ impl TerminalProgress {
                     cell: None,
                 },
             )),
-            started: Mutex::new(std::time::Instant::now()),
+            started: Mutex::new(now),
+            last_line: Mutex::new(now),
+            best: Mutex::new(None),
             label: label.to_string(),
         }
     }
@@ -160,43 +181,63 @@ impl TerminalProgress {
         }
         losses.clear();
     }
+
+    /// "loss 0.1234, best validation 0.0567".
+    fn message(&self, loss: Option<f32>) -> String {
+        let best = *self.best.lock().expect("progress lock");
+        [
+            loss.map(|l| format!("loss {l:.4}")),
+            best.map(|b| format!("stage best validation {b:.4}")),
+        ]
+        .into_iter()
+        .flatten()
+        .collect::<Vec<_>>()
+        .join(", ")
+    }
+}
+
+/// "stage 2/9 phase 2, cell 1·2" (cells count from 1 too).
+fn stage_name(label: &str, index: usize, stages: usize, stage: Stage) -> String {
+    let cell = stage.cell.map_or(String::new(), |(a, p)| {
+        format!(", cell {}·{}", a + 1, p + 1)
+    });
+    format!(
+        "{label}stage {}/{stages} phase {}{cell}",
+        index + 1,
+        stage.phase
+    )
 }
 
 impl Progress for TerminalProgress {
+    fn plan(&self, stages: &[(Stage, usize)]) {
+        let steps: Vec<usize> = stages.iter().map(|s| s.1).collect();
+        self.bar.set_length(steps.iter().sum::<usize>() as u64);
+        *self.plan.lock().expect("progress lock") = steps;
+    }
+
     fn stage(&self, index: usize, stages: usize, stage: Stage, steps: usize, done: usize) {
         self.flush_log();
-        if let Some(bar) = self.bar.lock().expect("progress lock").take() {
-            bar.finish();
-        }
         *self.stage.lock().expect("progress lock") = (index, stage);
         *self.started.lock().expect("progress lock") = std::time::Instant::now();
-        let bar = ProgressBar::new(steps as u64);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed}, eta {eta})",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        let cell = stage
-            .cell
-            .map_or(String::new(), |(a, p)| format!(" cell {a}/{p}"));
-        bar.set_prefix(format!(
-            "{}stage {}/{} phase {}{cell}",
-            self.label,
-            index + 1,
-            stages,
-            stage.phase
-        ));
-        bar.set_position(done as u64);
-        if bar.is_hidden() {
-            // No terminal (a log file, CI): one line per stage instead of a bar.
+        // Each stage validates its own objective: the best score is the stage's.
+        *self.best.lock().expect("progress lock") = None;
+        let plan = self.plan.lock().expect("progress lock").clone();
+        let before: usize = plan.iter().take(index).sum();
+        if plan.is_empty() {
+            // No plan: the bar covers this stage alone.
+            self.bar.set_length(steps as u64);
+            self.bar.set_position(done as u64);
+        } else {
+            self.bar.set_position((before + done) as u64);
+        }
+        if index == 0 || done > 0 {
+            self.bar.reset_eta();
+        }
+        let name = stage_name(&self.label, index, stages, stage);
+        self.bar.set_prefix(name.clone());
+        if self.bar.is_hidden() {
             eprintln!(
-                "{}stage {}/{} phase {}{cell}: {steps} steps{}",
-                self.label,
-                index + 1,
-                stages,
-                stage.phase,
+                "{name}: {steps} steps{}",
                 if done > 0 {
                     format!(" (resuming at {done})")
                 } else {
@@ -204,14 +245,35 @@ impl Progress for TerminalProgress {
                 }
             );
         }
-        *self.bar.lock().expect("progress lock") = Some(bar);
     }
 
     fn step(&self, loss: f32) {
         self.losses.lock().expect("progress lock").push(loss);
-        if let Some(bar) = self.bar.lock().expect("progress lock").as_ref() {
-            bar.set_message(format!("loss {loss:.4}"));
-            bar.inc(1);
+        self.bar.set_message(self.message(Some(loss)));
+        self.bar.inc(1);
+        if self.bar.is_hidden() {
+            let mut last = self.last_line.lock().expect("progress lock");
+            if last.elapsed().as_secs() >= LINE_EVERY_S {
+                *last = std::time::Instant::now();
+                let (k, stage) = *self.stage.lock().expect("progress lock");
+                let stages = self.plan.lock().expect("progress lock").len().max(k + 1);
+                eprintln!(
+                    "{}: {}/{} steps overall, {}, elapsed {:.0} s, eta {:.0} s",
+                    stage_name(&self.label, k, stages, stage),
+                    self.bar.position(),
+                    self.bar.length().unwrap_or(0),
+                    self.message(Some(loss)),
+                    self.bar.elapsed().as_secs_f64(),
+                    self.bar.eta().as_secs_f64()
+                );
+            }
+        }
+    }
+
+    fn validated(&self, score: f64) {
+        let mut best = self.best.lock().expect("progress lock");
+        if best.is_none_or(|b| score < b) {
+            *best = Some(score);
         }
     }
 
@@ -219,6 +281,8 @@ impl Progress for TerminalProgress {
         let stop = STOP.load(Ordering::SeqCst);
         if stop {
             self.flush_log();
+            self.bar
+                .abandon_with_message("interrupted: saving the checkpoint".to_string());
         }
         stop
     }
@@ -227,8 +291,8 @@ impl Progress for TerminalProgress {
 impl Drop for TerminalProgress {
     fn drop(&mut self) {
         self.flush_log();
-        if let Some(bar) = self.bar.lock().ok().and_then(|mut b| b.take()) {
-            bar.finish();
+        if !self.bar.is_finished() {
+            self.bar.finish_with_message(self.message(None));
         }
     }
 }

@@ -3,7 +3,7 @@
 
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use host_trainer::backend::DEFAULT_BACKEND;
-use host_trainer::model::{PiLongNet, Preset};
+use host_trainer::model::{PiLongNet, Preset, SensorId};
 
 fn setup() -> (PiLongNet, Device) {
     let device = DEFAULT_BACKEND.device();
@@ -21,13 +21,13 @@ fn changing_future_samples_never_changes_an_earlier_prediction() {
     let (model, device) = setup();
     let len = 150;
     let x = Tensor::<3>::random([1, len, 6], Distribution::Normal(0.0, 1.0), &device);
-    let base = values(model.forward(x.clone(), 0, 1).y);
+    let base = values(model.forward(x.clone(), 0, SensorId::TARGET).y);
     for cut in [40usize, 100, 149] {
         // Replace every sample from `cut` on with other values.
         let future =
             Tensor::<3>::random([1, len - cut, 6], Distribution::Normal(3.0, 2.0), &device);
         let changed = Tensor::cat(vec![x.clone().narrow(1, 0, cut), future], 1);
-        let y = values(model.forward(changed, 0, 1).y);
+        let y = values(model.forward(changed, 0, SensorId::TARGET).y);
         for t in 0..cut {
             assert!(
                 (y[t] - base[t]).abs() < 1e-5,
@@ -48,11 +48,15 @@ fn a_prediction_does_not_depend_on_the_chunk_start() {
     let n = 400;
     let series: Vec<f32> = (0..n * 6).map(|i| ((i as f32) * 0.37).sin()).collect();
     let x = Tensor::<3>::from_data(TensorData::new(series, [1, n, 6]), &device);
-    let whole = values(model.forward(x.clone(), 1000, 0).y);
+    let whole = values(model.forward(x.clone(), 1000, SensorId::SOURCE).y);
     // Chunks starting at other offsets, each long enough for a full receptive field.
     for start in [5usize, 37, 64, 130] {
         let len = n - start;
-        let chunk = model.forward(x.clone().narrow(1, start, len), 1000 + start as i64, 0);
+        let chunk = model.forward(
+            x.clone().narrow(1, start, len),
+            1000 + start as i64,
+            SensorId::SOURCE,
+        );
         let y = values(chunk.y);
         for p in (rf - 1)..len {
             let t = start + p;
@@ -73,9 +77,9 @@ fn the_absolute_index_matters_through_the_dilation_pattern() {
     let (model, device) = setup();
     let x = Tensor::<3>::random([1, 120, 6], Distribution::Normal(0.0, 1.0), &device);
     let period = model.config.dilation_period() as i64;
-    let a = values(model.forward(x.clone(), 0, 0).y);
-    let b = values(model.forward(x.clone(), period * 3, 0).y);
-    let c = values(model.forward(x, 1, 0).y);
+    let a = values(model.forward(x.clone(), 0, SensorId::SOURCE).y);
+    let b = values(model.forward(x.clone(), period * 3, SensorId::SOURCE).y);
+    let c = values(model.forward(x, 1, SensorId::SOURCE).y);
     assert!(a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-6));
     assert!(a.iter().zip(&c).any(|(p, q)| (p - q).abs() > 1e-4));
 }

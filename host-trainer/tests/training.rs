@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use host_trainer::data::Schema;
-use host_trainer::model::Preset;
+use host_trainer::model::{Preset, SensorId};
 use host_trainer::pipeline::{self, PipelineError, TrainRequest};
 use host_trainer::run::{RunDir, RunError};
 use host_trainer::sim::{Plant, simulate_into};
@@ -356,7 +356,7 @@ fn the_target_correction_starts_from_the_sources() {
             .detach()
             .require_grad()
     });
-    let copied = eta.copied_from(0);
+    let copied = eta.copied_from(SensorId::SOURCE);
     let v = copied.alpha.val().into_data().try_to_vec::<f32>().unwrap();
     assert_eq!(v, vec![1.3, 1.3]);
     assert!(copied.alpha.val().is_require_grad());
@@ -399,8 +399,17 @@ fn inference_restarts_at_a_gap_in_the_time_column() {
     let device = host_trainer::backend::DEFAULT_BACKEND.device();
     device.seed(5);
     let model = host_trainer::model::PiLongNet::new(&Preset::Tiny.config(6, 2.0), &device);
-    let ya = predict(&model, &pa, 0..2 * cut, 0, None, false, &device).y;
-    let yb = predict(&model, &pb, 0..cut, 0, None, false, &device).y;
+    let ya = predict(
+        &model,
+        &pa,
+        0..2 * cut,
+        SensorId::SOURCE,
+        None,
+        false,
+        &device,
+    )
+    .y;
+    let yb = predict(&model, &pb, 0..cut, SensorId::SOURCE, None, false, &device).y;
     for i in 0..cut {
         assert!(
             (ya[cut + i] - yb[i]).abs() < 1e-5,

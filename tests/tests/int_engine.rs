@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Instant;
 
-use export::blobs::{self, BuildRequest};
-use export::stream::{self, AnyEngine};
+use export::blob_file::{self, BuildRequest};
+use export::replay::{self, AnyEngine};
 use export::verify;
 use firmware_core::blob::{self, BlobError, HEADER_LEN};
 use firmware_core::engine::{History, Position, evaluate};
@@ -62,7 +62,7 @@ fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
             &Quiet,
         )
         .unwrap();
-        let bytes = blobs::build(&BuildRequest {
+        let bytes = blob_file::build(&BuildRequest {
             run: run.clone(),
             prune: 0.0,
             calib: None,
@@ -82,7 +82,7 @@ fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
 #[test]
 fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     let (_, run, bytes) = fixture();
-    let again = blobs::build(&BuildRequest {
+    let again = blob_file::build(&BuildRequest {
         run: run.clone(),
         prune: 0.0,
         calib: None,
@@ -90,15 +90,15 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     })
     .unwrap();
     assert!(again == *bytes, "two builds of one run differ");
-    let pruned = blobs::build(&BuildRequest {
+    let pruned = blob_file::build(&BuildRequest {
         run: run.clone(),
         prune: 0.6,
         calib: None,
         fine_tune: 0,
     })
     .unwrap();
-    let a = blobs::inspect_bytes(bytes).unwrap();
-    let b = blobs::inspect_bytes(&pruned).unwrap();
+    let a = blob_file::inspect_bytes(bytes).unwrap();
+    let b = blob_file::inspect_bytes(&pruned).unwrap();
     assert!(a.sparsity < 0.05, "unpruned sparsity {}", a.sparsity);
     assert!(b.sparsity > 0.5, "pruned sparsity {}", b.sparsity);
     assert!(
@@ -113,7 +113,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     assert!(AnyEngine::load(&pruned).is_ok());
     // Bad requests are typed errors.
     assert!(matches!(
-        blobs::build(&BuildRequest {
+        blob_file::build(&BuildRequest {
             run: run.clone(),
             prune: 1.5,
             calib: None,
@@ -122,7 +122,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         Err(export::ExportError::BadArgument(_))
     ));
     assert!(
-        blobs::build(&BuildRequest {
+        blob_file::build(&BuildRequest {
             run: run.join("missing"),
             prune: 0.0,
             calib: None,
@@ -136,7 +136,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
 fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothing() {
     let (dir, run, bytes) = fixture();
     let calib = |path: PathBuf| {
-        blobs::build(&BuildRequest {
+        blob_file::build(&BuildRequest {
             run: run.clone(),
             prune: 0.0,
             calib: Some(path),
@@ -168,7 +168,7 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
 fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
     let (dir, run, _) = fixture();
     let build = |fine_tune| {
-        blobs::build(&BuildRequest {
+        blob_file::build(&BuildRequest {
             run: run.clone(),
             prune: 0.6,
             calib: None,
@@ -179,7 +179,7 @@ fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
     let (plain, tuned) = (build(0), build(30));
     assert!(plain != tuned, "fine-tuning changed nothing");
     // The masked weights stay zero through training and quantization.
-    let s = blobs::inspect_bytes(&tuned).unwrap().sparsity;
+    let s = blob_file::inspect_bytes(&tuned).unwrap().sparsity;
     assert!(s > 0.5, "sparsity after fine-tuning {s}");
     let rmse = |bytes: &[u8], name| {
         let p = write_blob(dir.path(), name, bytes);
@@ -264,9 +264,9 @@ fn streaming_equals_a_full_history_recomputation_bit_for_bit() {
     let mut inputs = Vec::new();
     let mut positions: Vec<Position<32, 4>> = Vec::new();
     for row in 0..n {
-        let x = stream::readings(&series, row);
+        let x = replay::readings(&series, row);
         let q = engine.quantize(&x).unwrap();
-        let streamed = engine.push(stream::time_ms(&series, row), &x).unwrap();
+        let streamed = engine.push(replay::time_ms(&series, row), &x).unwrap();
         let mut full = Position::<32, 4>::new();
         evaluate::<_, 32, 64, 4, 24>(
             &model,
@@ -362,14 +362,14 @@ fn bad_readings_are_faults_that_leave_the_state_alone() {
     let mut e = EdgeEngine::load(bytes).unwrap();
     for row in 0..100 {
         e.push(
-            stream::time_ms(&series, row),
-            &stream::readings(&series, row),
+            replay::time_ms(&series, row),
+            &replay::readings(&series, row),
         )
         .unwrap();
     }
     let reference = e.clone();
-    let t = stream::time_ms(&series, 100);
-    let mut x = stream::readings(&series, 100);
+    let t = replay::time_ms(&series, 100);
+    let mut x = replay::readings(&series, 100);
     x[2] = f32::NAN;
     assert_eq!(e.push(t, &x), Err(InputError::NotFinite { channel: 2 }));
     x[2] = 1.0e6;
@@ -381,7 +381,7 @@ fn bad_readings_are_faults_that_leave_the_state_alone() {
             found: 5
         })
     ));
-    let good = stream::readings(&series, 100);
+    let good = replay::readings(&series, 100);
     assert!(matches!(
         e.push(t - 2000, &good),
         Err(InputError::TimeNotIncreasing { .. })
@@ -409,8 +409,8 @@ fn a_step_takes_well_under_the_design_bound() {
     let mut times = Vec::new();
     for row in 0..600 {
         let (t, x) = (
-            stream::time_ms(&series, row),
-            stream::readings(&series, row),
+            replay::time_ms(&series, row),
+            replay::readings(&series, row),
         );
         let start = Instant::now();
         let out = e.push(t, &x);

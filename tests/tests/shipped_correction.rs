@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use export::blobs::{self, BuildRequest};
+use export::blob_file::{self, BuildRequest};
 use export::verify;
 use firmware_core::EdgeEngine;
 use host_trainer::classical::Linear;
@@ -72,7 +72,7 @@ fn blobs_of_runs_shipping_a_correction_compute_what_the_run_ships() {
         sel.shipped = shipped.clone();
         sel.chosen = name.into();
         write_json(&dir_.info(), &info).unwrap();
-        let bytes = blobs::build(&BuildRequest {
+        let bytes = blob_file::build(&BuildRequest {
             run: run.clone(),
             prune: 0.0,
             calib: None,

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use export::blobs::{self, BuildRequest, Inspection};
+use export::blob_file::{self, BuildRequest, Inspection};
 use export::verify::{self, VerifyReport};
 use export::{ExportError, latency};
 use host_trainer::files::write_atomic;
@@ -31,14 +31,14 @@ pub struct ExportArgs {
 /// Builds the blob of `args.run` and writes it atomically to `args.out`; returns its
 /// inspection.
 pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
-    let bytes = blobs::build(&BuildRequest {
+    let bytes = blob_file::build(&BuildRequest {
         run: args.run.clone(),
         prune: args.prune,
         calib: args.calib.clone(),
         fine_tune: args.fine_tune,
     })?;
     write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
-    blobs::inspect_bytes(&bytes).map_err(|error| {
+    blob_file::inspect_bytes(&bytes).map_err(|error| {
         CliError::Export(ExportError::Blob {
             path: args.out.clone(),
             error,
@@ -82,7 +82,7 @@ pub fn export_cmd(args: &ExportArgs, output: Output) -> Result<(), CliError> {
 
 /// `inspect`.
 pub fn inspect(blob: &Path, output: Output) -> Result<(), CliError> {
-    let info = blobs::inspect(blob)?;
+    let info = blob_file::inspect(blob)?;
     output.emit(&info, || print!("{}", info.table()));
     Ok(())
 }

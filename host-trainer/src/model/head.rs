@@ -19,6 +19,8 @@ use burn::tensor::{Device, Tensor};
 
 use super::{Probe, Tap};
 
+use super::SensorId;
+
 /// Per-position outputs of the head, each `[batch, time]`.
 #[derive(Clone, Debug)]
 pub struct HeadOutput {
@@ -69,12 +71,12 @@ impl CalibrationHead {
         }
     }
 
-    /// Applies the head with device `dev`'s correction to fused features `z: [batch, time, d]`.
+    /// Applies the head with `sensor`'s correction to fused features `z: [batch, time, d]`.
     pub fn forward(
         &self,
         z: Tensor<3>,
         eta: &DeviceCorrection,
-        dev: usize,
+        sensor: SensorId,
         probe: &mut dyn Probe,
     ) -> HeadOutput {
         let [b, t, _] = z.dims();
@@ -84,8 +86,8 @@ impl CalibrationHead {
         let hidden = pre.tanh();
         let r = self.residual_out.forward(hidden).reshape([b, t]);
         let delta = self.drift.forward(z).reshape([b, t]);
-        let alpha = eta.alpha.val().narrow(0, dev, 1).reshape([1, 1]);
-        let beta = eta.beta.val().narrow(0, dev, 1).reshape([1, 1]);
+        let alpha = eta.alpha.val().narrow(0, sensor.0, 1).reshape([1, 1]);
+        let beta = eta.beta.val().narrow(0, sensor.0, 1).reshape([1, 1]);
         HeadOutput {
             y: g * alpha + beta + r + delta.clone(),
             delta,
@@ -104,9 +106,10 @@ impl DeviceCorrection {
         }
     }
 
-    /// Every device starts from device `from`'s correction (the target begins where the
+    /// Every sensor starts from sensor `from`'s correction (the target begins where the
     /// source calibration is, not at the identity).
-    pub fn copied_from(self, from: usize) -> Self {
+    pub fn copied_from(self, from: SensorId) -> Self {
+        let from = from.0;
         let spread = |t: Tensor<1>| {
             let n = t.dims()[0];
             // A new leaf: the copy must not carry the autodiff graph of the narrow and repeat.

@@ -98,6 +98,18 @@ pub struct ModelOutput {
 /// so that a seeded one (seed, then draw) is never interleaved with another thread's draws.
 static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// Which sensor a row comes from: the index of its correction vector (gain, offset, lag, drift
+/// constants) in the model. Not burn's compute device, which is a `burn::tensor::Device`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub struct SensorId(pub usize);
+
+impl SensorId {
+    /// The well-calibrated source sensor.
+    pub const SOURCE: SensorId = SensorId(0);
+    /// The target sensor the correction is transferred to.
+    pub const TARGET: SensorId = SensorId(1);
+}
+
 /// The whole model.
 #[derive(Module, Debug)]
 pub struct PiLongNet {
@@ -196,9 +208,9 @@ impl PiLongNet {
     }
 
     /// Forward pass over `x: [batch, len, channels]` whose first position has absolute sample
-    /// index `start`, with device `dev`'s correction.
-    pub fn forward(&self, x: Tensor<3>, start: i64, dev: usize) -> ModelOutput {
-        self.forward_probed(x, start, dev, &mut NoProbe)
+    /// index `start`, with `sensor`'s correction.
+    pub fn forward(&self, x: Tensor<3>, start: i64, sensor: SensorId) -> ModelOutput {
+        self.forward_probed(x, start, sensor, &mut NoProbe)
     }
 
     /// [`Self::forward`], showing every [`Tap`] to `probe`.
@@ -206,7 +218,7 @@ impl PiLongNet {
         &self,
         x: Tensor<3>,
         start: i64,
-        dev: usize,
+        sensor: SensorId,
         probe: &mut dyn Probe,
     ) -> ModelOutput {
         let [_, len, _] = x.dims();
@@ -230,7 +242,7 @@ impl PiLongNet {
         }
         let z = self.fusion.forward(h, local, probe);
         probe.record(Tap::Fused, &z);
-        let out = self.head.forward(z.clone(), &self.eta, dev, probe);
+        let out = self.head.forward(z.clone(), &self.eta, sensor, probe);
         ModelOutput {
             y: out.y,
             delta: out.delta,

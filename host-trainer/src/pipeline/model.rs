@@ -8,11 +8,11 @@ use super::lines::load_pair;
 use crate::data::{NormStats, Series};
 use crate::files::FileError;
 use crate::model::PiLongNet;
+use crate::model::SensorId;
 use crate::run::Eta;
 use crate::run::{RunDir, RunError, RunInfo};
 use crate::train::TrainData;
 use crate::train::batch::Prepared;
-use crate::train::{SOURCE_DEVICE, TARGET_DEVICE};
 
 /// [`crate::train::fine_tune`] of a finished run's model on the run's own data, labels and
 /// chosen weights: `constrain` is applied to the model after every step (pruning masks).
@@ -87,9 +87,9 @@ pub fn eta_of(model: &PiLongNet) -> std::collections::BTreeMap<String, Eta> {
     let beta = v(model.eta.beta.val());
     let tau = v(model.eta.tau(cfg.tau_min_s, cfg.tau_max_s));
     let kappa = v(model.eta.kappa.val());
-    [("source", SOURCE_DEVICE), ("target", TARGET_DEVICE)]
+    [("source", SensorId::SOURCE), ("target", SensorId::TARGET)]
         .into_iter()
-        .map(|(name, d)| {
+        .map(|(name, SensorId(d))| {
             (
                 name.to_string(),
                 Eta {

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::model::eta_of;
 use crate::model::PiLongNet;
-use crate::train::TARGET_DEVICE;
+use crate::model::SensorId;
 use crate::train::batch::Prepared;
 use crate::train::predict::{Predictions, predict};
 
@@ -62,7 +62,7 @@ pub fn residual_stats(
         model,
         target,
         target.split.train.clone(),
-        TARGET_DEVICE,
+        SensorId::TARGET,
         None,
         true,
         device,
@@ -89,7 +89,7 @@ pub fn residual_stats(
         model,
         target,
         target.split.validation.clone(),
-        TARGET_DEVICE,
+        SensorId::TARGET,
         Some(0.1),
         true,
         device,

@@ -35,7 +35,7 @@ pub fn predict_run(
         model,
         corrected.as_ref().unwrap_or(prep),
         range,
-        info.settings.method.device(),
+        info.settings.method.sensor(),
         (sensitivity == Sensitivity::Probe).then_some(info.settings.mono_eps),
         false,
         device,

@@ -178,7 +178,7 @@ mod tests {
             name: "x".into(),
             inputs: (0..rows * 3).map(|i| i as f32).collect(),
             channels: 3,
-            target: vec![0.0; rows],
+            reference: vec![0.0; rows],
             has_ref: vec![true; rows],
             strata: vec![0; rows],
             split: Split::chronological(rows, &SplitFractions::default()),

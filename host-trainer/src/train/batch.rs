@@ -22,7 +22,7 @@ pub struct Prepared {
     /// Input channels.
     pub channels: usize,
     /// Normalised reference (0 where there is none).
-    pub target: Vec<f32>,
+    pub reference: Vec<f32>,
     /// Rows with a reference value.
     pub has_ref: Vec<bool>,
     /// Stratum of every row, as an index into the run's stratum names.
@@ -61,7 +61,7 @@ impl Prepared {
             name: name.to_string(),
             inputs,
             channels: c,
-            target: series
+            reference: series
                 .reference
                 .iter()
                 .map(|r| r.map_or(0.0, |v| norm.normalize_reference(v)))
@@ -155,7 +155,7 @@ pub fn make_batch(
         x.extend(p.window(o as i64 - context as i64, len));
         for r in o..o + n {
             let inside = r < p.len();
-            y.push(if inside { p.target[r] } else { 0.0 });
+            y.push(if inside { p.reference[r] } else { 0.0 });
             mask.push(if inside && labels[r] && p.has_ref[r] {
                 1.0
             } else {

@@ -58,7 +58,10 @@ pub fn fit_bias_slope(
         .iter()
         .map(|&r| f64::from(pred[r - range_start]))
         .collect();
-    let y: Vec<f64> = rows.iter().map(|&r| f64::from(target.target[r])).collect();
+    let y: Vec<f64> = rows
+        .iter()
+        .map(|&r| f64::from(target.reference[r]))
+        .collect();
     let (intercept, slope) = line_fit(&x, &y);
     Correction::BiasSlope { intercept, slope }
 }
@@ -87,7 +90,10 @@ pub fn fit_pds(data: &TrainData<'_>) -> Correction {
         .iter()
         .map(|&r| f64::from(s.inputs[r * s.channels]))
         .collect();
-    let reference: Vec<f64> = src_rows.iter().map(|&r| f64::from(s.target[r])).collect();
+    let reference: Vec<f64> = src_rows
+        .iter()
+        .map(|&r| f64::from(s.reference[r]))
+        .collect();
     let (o, g) = line_fit(&reference, &reading);
     let t = data.target;
     let rows: Vec<usize> = t
@@ -102,7 +108,7 @@ pub fn fit_pds(data: &TrainData<'_>) -> Correction {
         .collect();
     let standard: Vec<f64> = rows
         .iter()
-        .map(|&r| o + g * f64::from(t.target[r]))
+        .map(|&r| o + g * f64::from(t.reference[r]))
         .collect();
     let (bias, weights) = ridge(&windows, &standard, PDS_RIDGE);
     Correction::Pds { weights, bias }
@@ -155,7 +161,7 @@ mod tests {
                 .flat_map(|&r| [gain * r + offset, 0.0])
                 .collect(),
             channels: 2,
-            target: reference.to_vec(),
+            reference: reference.to_vec(),
             has_ref: vec![true; n],
             strata: vec![0; n],
             split: Split::chronological(n, &SplitFractions::default()),

@@ -29,18 +29,13 @@ use crate::backend::Backend;
 use crate::data::LabelPolicy;
 use crate::files::FileError;
 use crate::losses::{masked_mse, mmd, mono_loss, relax_loss};
-use crate::model::{ModelConfig, PiLongNet, Preset};
+use crate::model::{ModelConfig, PiLongNet, Preset, SensorId};
 use batch::{Batch, Prepared, make_batch, sample_starts};
 use checkpoint::{Checkpoint, State, save_record};
 use correction::Correction;
 use predict::predict;
 use recipe::CorrectionKind;
 pub use recipe::Method;
-
-/// Device index of the source line's correction vector.
-pub const SOURCE_DEVICE: usize = 0;
-/// Device index of the target line's correction vector.
-pub const TARGET_DEVICE: usize = 1;
 
 /// Everything that determines a training run besides the data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -196,9 +191,9 @@ pub struct Stage {
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// Stopped on request (Ctrl-C); the checkpoint is saved.
-    #[error("interrupted at stage {stage}, step {step}; the checkpoint is saved")]
+    #[error("interrupted at stage {}, step {step}; the checkpoint is saved", .stage + 1)]
     Interrupted {
-        /// Stage index.
+        /// Stage index (from 0).
         stage: usize,
         /// Next step.
         step: usize,
@@ -227,8 +222,14 @@ pub struct Trained {
 
 /// Progress callbacks of a run.
 pub trait Progress {
-    /// A stage starts with `steps` steps, `done` of them already done (resume).
+    /// Every stage of the run with its steps, once before the first starts (for one overall
+    /// bar and estimate).
+    fn plan(&self, _stages: &[(Stage, usize)]) {}
+    /// A stage starts with `steps` steps, `done` of them already done (resume); `index` counts
+    /// from 0.
     fn stage(&self, index: usize, stages: usize, stage: Stage, steps: usize, done: usize);
+    /// A validation pass scored `score` (RMSE on the validation rows, lower is better).
+    fn validated(&self, _score: f64) {}
     /// A step finished with its loss.
     fn step(&self, loss: f32);
     /// Asked before every step: true stops the run with a checkpoint.
@@ -274,7 +275,7 @@ fn fnv(hash: u64, bytes: &[u8]) -> u64 {
 /// learning rate and validation interval).
 pub fn pretrain_key(settings: &TrainSettings, config: &ModelConfig, source: &Prepared) -> String {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for v in source.inputs.iter().chain(&source.target) {
+    for v in source.inputs.iter().chain(&source.reference) {
         h = fnv(h, &v.to_le_bytes());
     }
     let described = serde_json::json!({
@@ -312,6 +313,11 @@ pub fn train(
     crate::files::create_dir_all(ck.dir())?;
     let mut state = ck.load_state()?;
     let stages = settings.stages();
+    let plan: Vec<(Stage, usize)> = stages
+        .iter()
+        .map(|s| (*s, settings.stage_steps(*s)))
+        .collect();
+    progress.plan(&plan);
     let load = |path: &Path| -> Result<PiLongNet, TrainError> {
         let record = ModuleRecord::load(path).map_err(FileError::record(path))?;
         Ok(PiLongNet::new(config, &device)
@@ -330,7 +336,7 @@ pub fn train(
                 1 => PiLongNet::seeded(config, settings.seed, &device),
                 2 if settings.method.recipe().pretrain => {
                     let mut m = load(&ck.stage(0))?;
-                    m.eta = m.eta.copied_from(SOURCE_DEVICE);
+                    m.eta = m.eta.copied_from(SensorId::SOURCE);
                     m
                 }
                 2 => PiLongNet::seeded(config, settings.seed, &device),
@@ -384,7 +390,7 @@ pub fn train(
                 &model,
                 t,
                 part.clone(),
-                settings.method.device(),
+                settings.method.sensor(),
                 None,
                 false,
                 &settings.backend.device(),
@@ -557,6 +563,7 @@ impl<'a> Trainer<'a> {
         if state.step == 0 {
             // The starting point is a candidate too (phase 3 may not improve on phase 2).
             let score = self.validate(&model, stage);
+            progress.validated(score);
             save_record(model.clone().into_record(), &ck.best())?;
             best = Some(score);
             state.initial.truncate(k);
@@ -585,6 +592,7 @@ impl<'a> Trainer<'a> {
             model = optim.step(s.lr, model, grads);
             if (step + 1) % s.eval_every == 0 || step + 1 == steps {
                 let score = self.validate(&model, stage);
+                progress.validated(score);
                 if best.is_none_or(|b| score < b) {
                     best = Some(score);
                     save_record(model.clone().into_record(), &ck.best())?;
@@ -615,7 +623,7 @@ impl<'a> Trainer<'a> {
         let s = self.settings;
         let d = self.data;
         let (la, lp) = stage.cell.map_or((0.0, 0.0), |c| s.lambdas(c));
-        let outputs = |b: &Batch, dev: usize, x: Tensor<3>| {
+        let outputs = |b: &Batch, dev: SensorId, x: Tensor<3>| {
             let o = model.forward(x, b.start, dev);
             let [bb, len] = o.y.dims();
             (
@@ -629,11 +637,11 @@ impl<'a> Trainer<'a> {
         let all_source = &d.source.has_ref;
         if stage.phase == 1 {
             let b = self.batch(d.source, &d.source.split.train, all_source, rng);
-            let (y, _, _) = outputs(&b, SOURCE_DEVICE, b.x.clone());
+            let (y, _, _) = outputs(&b, SensorId::SOURCE, b.x.clone());
             return masked_mse(y, b.y.clone(), b.mask.clone());
         }
         let t = self.batch(d.target, &d.target.split.train, d.train_labels, rng);
-        let (yt, delta_t, zt) = outputs(&t, TARGET_DEVICE, t.x.clone());
+        let (yt, delta_t, zt) = outputs(&t, SensorId::TARGET, t.x.clone());
         let mut loss = masked_mse(yt.clone(), t.y.clone(), t.mask.clone()).mul_scalar(s.gamma);
         if lp > 0.0 {
             let nudge = Tensor::<3>::from_data(
@@ -645,14 +653,14 @@ impl<'a> Trainer<'a> {
                 ),
                 &self.device,
             );
-            let (y_up, _, _) = outputs(&t, TARGET_DEVICE, t.x.clone() + nudge);
+            let (y_up, _, _) = outputs(&t, SensorId::TARGET, t.x.clone() + nudge);
             let cfg = &model.config;
             let tau = model
                 .eta
                 .tau(cfg.tau_min_s, cfg.tau_max_s)
-                .narrow(0, TARGET_DEVICE, 1);
+                .narrow(0, SensorId::TARGET.0, 1);
             let a = tau.recip().mul_scalar(-cfg.dt_s).exp();
-            let kappa = model.eta.kappa.val().narrow(0, TARGET_DEVICE, 1);
+            let kappa = model.eta.kappa.val().narrow(0, SensorId::TARGET.0, 1);
             let phys = mono_loss(yt, y_up, s.mono_eps, s.mono_floor)
                 + relax_loss(delta_t, t.temp.clone(), a, kappa);
             loss = loss + phys.mul_scalar(lp);
@@ -660,7 +668,7 @@ impl<'a> Trainer<'a> {
         let mixed = s.method.recipe().adapt.is_some_and(|a| a.source);
         if stage.phase == 2 && mixed {
             let sb = self.batch(d.source, &d.source.split.train, all_source, rng);
-            let (ys, _, zs) = outputs(&sb, SOURCE_DEVICE, sb.x.clone());
+            let (ys, _, zs) = outputs(&sb, SensorId::SOURCE, sb.x.clone());
             loss = loss + masked_mse(ys, sb.y.clone(), sb.mask.clone());
             if la > 0.0
                 && let Some(align) = self.stratified_mmd(zs, &sb.strata, zt, &t.strata, rng)
@@ -727,7 +735,7 @@ impl<'a> Trainer<'a> {
                 &m,
                 d.source,
                 range.clone(),
-                SOURCE_DEVICE,
+                SensorId::SOURCE,
                 None,
                 false,
                 &plain,
@@ -735,7 +743,7 @@ impl<'a> Trainer<'a> {
             let rows: Vec<usize> = range.filter(|&r| d.source.has_ref[r]).collect();
             return rmse_rows(
                 &p.y,
-                &d.source.target,
+                &d.source.reference,
                 &rows,
                 d.source.split.validation.start,
             );
@@ -745,7 +753,7 @@ impl<'a> Trainer<'a> {
             &m,
             d.target,
             v.clone(),
-            TARGET_DEVICE,
+            SensorId::TARGET,
             Some(self.settings.mono_eps),
             false,
             &plain,
@@ -754,7 +762,7 @@ impl<'a> Trainer<'a> {
             .clone()
             .filter(|&r| d.val_labels[r] && d.target.has_ref[r])
             .collect();
-        let rmse = rmse_rows(&p.y, &d.target.target, &rows, v.start);
+        let rmse = rmse_rows(&p.y, &d.target.reference, &rows, v.start);
         let floor = -self.settings.mono_floor;
         let violations = p.sensitivity.iter().filter(|&&x| x < floor).count() as f64
             / p.sensitivity.len().max(1) as f64;

@@ -8,7 +8,7 @@ use std::ops::Range;
 
 use super::batch::Prepared;
 use crate::data::causal_chunks;
-use crate::model::PiLongNet;
+use crate::model::{PiLongNet, SensorId};
 
 /// Outputs chunk length used for inference.
 const CHUNK_OUTPUTS: usize = 1024;
@@ -32,7 +32,7 @@ pub fn predict(
     model: &PiLongNet,
     p: &Prepared,
     range: Range<usize>,
-    dev: usize,
+    sensor: SensorId,
     nudge: Option<f32>,
     keep_z: bool,
     device: &Device,
@@ -48,7 +48,7 @@ pub fn predict(
         let window = p.chunk_input(&chunk);
         let run = |data: Vec<f32>| {
             let x = Tensor::<3>::from_data(TensorData::new(data, [1, len, c]), device);
-            model.forward(x, start, dev)
+            model.forward(x, start, sensor)
         };
         let base = run(window.clone());
         let y: Vec<f32> = tail(base.y, n);

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::Backbone;
+use crate::model::{Backbone, SensorId};
 
 /// Which training procedure to run: the product's method, its baselines and its ablations.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum, Serialize, Deserialize)]
@@ -203,13 +203,13 @@ impl Method {
         }
     }
 
-    /// The device correction the method predicts the target with: the target's own vector
+    /// The sensor correction the method predicts the target with: the target's own vector
     /// when it adapts, else the source's.
-    pub fn device(self) -> usize {
+    pub fn sensor(self) -> SensorId {
         if self.recipe().adapt.is_some() {
-            super::TARGET_DEVICE
+            SensorId::TARGET
         } else {
-            super::SOURCE_DEVICE
+            SensorId::SOURCE
         }
     }
 

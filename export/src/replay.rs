@@ -43,7 +43,7 @@ impl<'a> AnyEngine<'a> {
     /// that the next row pushed is `rows.start` with the float model's history and phase.
     pub fn warm_up(&mut self, series: &Series, rows: &Range<usize>) {
         let from = aligned_start(series, rows, self.receptive_field(), self.period());
-        stream(self, series, from..rows.start, |_, _| {}, |_, _| {});
+        replay(self, series, from..rows.start, |_, _| {}, |_, _| {});
     }
 
     /// Feeds one reading.
@@ -107,10 +107,10 @@ pub fn aligned_start(series: &Series, rows: &Range<usize>, rf: usize, period: us
     seg + (want - seg) / period.max(1) * period.max(1)
 }
 
-/// Streams rows `from..to` through `engine`, calling `each(row, output)` for every row of
+/// Replays rows `from..to` through `engine`, calling `each(row, output)` for every row of
 /// `keep`. A gap restarts the engine and the row is pushed again, as the engine's contract
 /// says. Readings the engine refuses for other reasons give `None`.
-pub fn stream(
+pub fn replay(
     engine: &mut AnyEngine<'_>,
     series: &Series,
     rows: Range<usize>,

@@ -15,17 +15,17 @@ use firmware_core::model::{LayerName, Model, Monitors};
 use firmware_core::quant::Multiplier;
 use host_trainer::data::{self, NormStats};
 use host_trainer::model::PiLongNet;
+use host_trainer::model::SensorId;
 use host_trainer::pipeline::{self, ResidualStats, eta_of};
 use host_trainer::run::{RunDir, RunInfo, read_json};
 use host_trainer::stats::quantile;
-use host_trainer::train::TARGET_DEVICE;
 use host_trainer::train::batch::Prepared;
 use serde::Serialize;
 
 use crate::ExportError;
 use crate::calibrate;
 use crate::quantize::{QCorrection, QModel, QuantizeInputs};
-use crate::stream::{self, AnyEngine};
+use crate::replay::{self, AnyEngine};
 
 /// Rows of calibration data used at most (spread over the part).
 pub const MAX_CALIBRATION_ROWS: usize = 20_000;
@@ -63,7 +63,7 @@ pub struct LoadedRun {
     /// The target, normalised.
     pub prep: Prepared,
     /// Device whose correction the run applies to the target.
-    pub device_index: usize,
+    pub sensor: SensorId,
     /// burn device.
     pub device: burn::tensor::Device,
 }
@@ -86,14 +86,14 @@ impl LoadedRun {
         let target = data::read_series(&info.target.path, &info.target.schema)
             .map_err(pipeline::PipelineError::from)?;
         let prep = Prepared::new(&info.target.name, &target, &norm, &info.strata);
-        let device_index = info.settings.method.device();
+        let sensor = info.settings.method.sensor();
         Ok(LoadedRun {
             info,
             norm,
             model,
             target,
             prep,
-            device_index,
+            sensor,
             device,
         })
     }
@@ -145,7 +145,7 @@ pub fn quantize_run(
     let (calib_prep, calib_range) = calib;
     let mut ranges = calibrate::Ranges::default();
     for rows in calibration_rows(calib_range.clone(), max_rows) {
-        let r = calibrate::ranges(model, calib_prep, rows, run.device_index, &run.device);
+        let r = calibrate::ranges(model, calib_prep, rows, run.sensor, &run.device);
         for (tap, m) in r.0 {
             let e = ranges.0.entry(tap).or_insert(0.0);
             *e = e.max(m);
@@ -156,7 +156,7 @@ pub fn quantize_run(
         (&run.prep, run.prep.split.train.clone()),
     ]);
     let eta = eta_of(model);
-    let e = &eta[if run.device_index == TARGET_DEVICE {
+    let e = &eta[if run.sensor == SensorId::TARGET {
         "target"
     } else {
         "source"
@@ -248,14 +248,14 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
 fn validation_scores(bytes: &[u8], run: &LoadedRun) -> Result<Vec<Scores>, ExportError> {
     let mut engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
     let rows = run.prep.split.validation.clone();
-    let from = stream::aligned_start(
+    let from = replay::aligned_start(
         &run.target,
         &rows,
         engine.receptive_field(),
         engine.period(),
     );
     let mut scores = Vec::new();
-    stream::stream(
+    replay::replay(
         &mut engine,
         &run.target,
         from..rows.end,
