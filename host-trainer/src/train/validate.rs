@@ -1,0 +1,68 @@
+//! Validation: the score each stage keeps its best model by.
+
+use burn::module::Module;
+
+use super::predict::predict;
+use super::{Stage, Trainer};
+use crate::model::{PiLongNet, SensorId};
+
+impl Trainer<'_> {
+    /// Validation score of `model` for `stage` (lower is better).
+    pub(super) fn validate(&self, model: &PiLongNet, stage: Stage) -> f64 {
+        let d = self.data;
+        let m = model.valid();
+        let plain = self.settings.backend.device();
+        if stage.phase == 1 {
+            // Source validation RMSE on (at most) the first 2048 validation rows.
+            let v = &d.source.split.validation;
+            let range = v.start..v.end.min(v.start + 2048);
+            let p = predict(
+                &m,
+                d.source,
+                range.clone(),
+                SensorId::SOURCE,
+                None,
+                false,
+                &plain,
+            );
+            let rows: Vec<usize> = range.filter(|&r| d.source.has_ref[r]).collect();
+            return rmse_rows(
+                &p.y,
+                &d.source.reference,
+                &rows,
+                d.source.split.validation.start,
+            );
+        }
+        let v = d.target.split.validation.clone();
+        let p = predict(
+            &m,
+            d.target,
+            v.clone(),
+            SensorId::TARGET,
+            Some(self.settings.mono_eps),
+            false,
+            &plain,
+        );
+        let rows: Vec<usize> = v
+            .clone()
+            .filter(|&r| d.val_labels[r] && d.target.has_ref[r])
+            .collect();
+        let rmse = rmse_rows(&p.y, &d.target.reference, &rows, v.start);
+        let floor = -self.settings.mono_floor;
+        let violations = p.sensitivity.iter().filter(|&&x| x < floor).count() as f64
+            / p.sensitivity.len().max(1) as f64;
+        rmse + self.settings.violation_weight * violations
+    }
+}
+
+/// RMSE of predictions `pred` (starting at row `offset`) against `target` on `rows`;
+/// infinite without rows, so that such a score never wins early stopping.
+fn rmse_rows(pred: &[f32], target: &[f32], rows: &[usize], offset: usize) -> f64 {
+    if rows.is_empty() {
+        return f64::INFINITY;
+    }
+    crate::stats::rmse_of(
+        rows.iter()
+            .map(|&r| f64::from(pred[r - offset]) - f64::from(target[r])),
+    )
+}
