@@ -29,7 +29,7 @@ pub fn stop_requested() -> bool {
     STOP.load(Ordering::SeqCst)
 }
 
-/// The bench's bar: cells finished of the study, with the elapsed time and an estimate of
+/// The study's bar: cells finished of the study, with the elapsed time and an estimate of
 /// the rest, and one line per finished cell.
 pub struct StudyBar(ProgressBar);
 
@@ -39,7 +39,7 @@ impl StudyBar {
         let bar = ProgressBar::new(0);
         bar.set_style(
             ProgressStyle::with_template(
-                "bench [{bar:30}] {pos}/{len} cells ({elapsed}, eta {eta}) {msg}",
+                "study [{bar:30}] {pos}/{len} cells ({elapsed}, eta {eta}) {msg}",
             )
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );

@@ -1,7 +1,7 @@
-//! The bench on a tiny configuration: every method and sweep runs, `results.json` holds the
+//! The study on a tiny configuration: every method and sweep runs, `results.json` holds the
 //! promised fields, every figure is a PNG, phase 1 is trained once per (donor, backbone), a
-//! finished bench recomputes nothing, an interrupted one resumes to the same numbers, and a
-//! bench folder refuses other settings.
+//! finished study recomputes nothing, an interrupted one resumes to the same numbers, and a
+//! study folder refuses other settings.
 
 use std::path::Path;
 use std::sync::Mutex;
@@ -12,7 +12,7 @@ use host_trainer::study::cells::{CellResult, CellSpec};
 use host_trainer::study::{self, StudyConfig, StudyError, StudyProgress};
 use host_trainer::train::Method;
 
-/// Counts cells; stops the bench once `stop_after` cells finished.
+/// Counts cells; stops the study once `stop_after` cells finished.
 struct Count {
     started: Mutex<Option<(usize, usize)>>,
     finished: AtomicUsize,
@@ -68,7 +68,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
     let d = tmp.path().join("data");
     data(&d);
     let config = tiny();
-    let out = tmp.path().join("bench");
+    let out = tmp.path().join("study");
     let first = Count::new(None);
     let results = study::run(&d, &config, &out, &first, None).unwrap();
     let total = config.cells().len();
@@ -142,7 +142,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
         .count();
     assert_eq!(phase1, 6);
 
-    // A finished bench recomputes nothing and writes the same numbers.
+    // A finished study recomputes nothing and writes the same numbers.
     let cell = out
         .join("cells")
         .join(format!("{}.json", config.cells()[0].key()));

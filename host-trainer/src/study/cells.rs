@@ -1,4 +1,4 @@
-//! One cell of the bench: a (method, donor, target, seed, label share, label policy) run,
+//! One cell of the study: a (method, donor, target, seed, label share, label policy) run,
 //! trained through the same pipeline as `train`, scored on the target's test part, and
 //! stored as one JSON file.
 
@@ -81,7 +81,7 @@ pub struct CellResult {
     pub interval_coverage: Option<f64>,
 }
 
-/// Training progress of a cell: silent, stops on Ctrl-C through the bench.
+/// Training progress of a cell: silent, stops on Ctrl-C through the study.
 struct Quiet<'a>(&'a dyn StudyProgress);
 
 impl Progress for Quiet<'_> {

@@ -1,8 +1,8 @@
-//! The bench's integer-engine figures: int against float accuracy and the alarm sweep, and
+//! The study's integer-engine figures: int against float accuracy and the alarm sweep, and
 //! step latency against window length. The integer engine and the blob writer are built on
-//! this crate (the `export` crate), so the bench asks for these figures through
+//! this crate (the `export` crate), so the study asks for these figures through
 //! [`EdgeMeasure`], which the command line implements with the export library; without one
-//! (`None`) the figures are left out and the bench says so.
+//! (`None`) the figures are left out and the study says so.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -54,7 +54,7 @@ pub struct LatencyPoint {
 /// this crate does not depend on it).
 pub type EdgeError = Box<dyn std::error::Error + Send + Sync>;
 
-/// The integer-engine measurements the bench needs, implemented above this crate.
+/// The integer-engine measurements the study needs, implemented above this crate.
 pub trait EdgeMeasure: Sync {
     /// Builds the blob of the finished run `run` into `blob` and compares the integer engine
     /// with the float model on the run's test part, with the alarm sweep.
@@ -71,13 +71,13 @@ pub fn verify(edge: Option<&dyn EdgeMeasure>, run: &Path, blob: &Path) -> Option
         std::fs::create_dir_all(dir).ok()?;
     }
     edge.verify(run, blob)
-        .map_err(|e| eprintln!("bench: int engine of {}: {e}", run.display()))
+        .map_err(|e| eprintln!("study: int engine of {}: {e}", run.display()))
         .ok()
 }
 
 /// Latency against window length: the product's method at the `edge` size (latency depends
 /// on the architecture and the window, not on how long it was trained, so the run trains a
-/// few steps only), timed by [`EdgeMeasure::latency`]. Cached in `BENCH/cells/latency.json`.
+/// few steps only), timed by [`EdgeMeasure::latency`]. Cached in `STUDY/cells/latency.json`.
 pub fn latency(
     edge: Option<&dyn EdgeMeasure>,
     data: &Path,
@@ -109,7 +109,7 @@ pub fn latency(
     }
     let points = edge
         .latency(&run)
-        .map_err(|e| eprintln!("bench: latency of {}: {e}", run.display()))
+        .map_err(|e| eprintln!("study: latency of {}: {e}", run.display()))
         .ok()?;
     crate::run::write_json(&cached, &points).ok()?;
     Some(points)

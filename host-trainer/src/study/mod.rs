@@ -1,14 +1,14 @@
-//! `bench`: the reference paper's study on our simulator, one command. Every method on every
+//! `calib study`: the reference paper's study on our simulator, one command. Every method on every
 //! target with the same splits, label masks and seeds (the main table), then the sweeps: label
 //! efficiency, label policies, the donor/target transfer matrix, test-time noise,
 //! synchronisation and thermal shifts, the int engine's accuracy and alarm delay, and latency
 //! against window length.
 //!
 //! Work is cut into cells (one trained run and its evaluation each). A finished cell is a JSON
-//! file under `BENCH/cells/`, so a stopped bench resumes where it was and never recomputes a
+//! file under `STUDY/cells/`, so a stopped study resumes where it was and never recomputes a
 //! finished cell; an interrupted cell resumes from its run's checkpoint. Phase 1 depends only
 //! on the source, the backbone and the seed, so it is trained once per (donor, backbone, seed)
-//! into `BENCH/pretrain/` and shared. Cells run on `workers` threads (training is
+//! into `STUDY/pretrain/` and shared. Cells run on `workers` threads (training is
 //! single-threaded on the CPU backends).
 
 pub mod cells;
@@ -33,7 +33,7 @@ use cells::{CellResult, CellSpec};
 /// The main protocol's label share (the paper's 8 %).
 pub const MAIN_FRACTION: f64 = 0.08;
 
-/// What a bench runs.
+/// What a study runs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StudyConfig {
     /// Model size of every trained cell.
@@ -174,7 +174,7 @@ impl StudyConfig {
     }
 }
 
-/// Why a bench stopped.
+/// Why a study stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
     /// A cell's training or evaluation failed.
@@ -185,15 +185,15 @@ pub enum StudyError {
         /// What failed.
         error: Box<PipelineError>,
     },
-    /// A bench file could not be read or written.
+    /// A study file could not be read or written.
     #[error(transparent)]
     Run(#[from] RunError),
-    /// `BENCH` holds a bench of another configuration.
+    /// `STUDY` holds a study of another configuration.
     #[error(
-        "{path} holds a bench with other settings ({why}): resume it with the same options or choose another --out"
+        "{path} holds a study with other settings ({why}): resume it with the same options or choose another --out"
     )]
     OtherConfig {
-        /// `bench.json`.
+        /// `study.json`.
         path: PathBuf,
         /// The first difference.
         why: String,
@@ -210,13 +210,13 @@ pub enum StudyError {
     },
 }
 
-/// Files of a bench folder.
+/// Files of a study folder.
 pub struct StudyDir(pub PathBuf);
 
 impl StudyDir {
     /// The configuration, written at the first start and checked on every resume.
     pub fn config(&self) -> PathBuf {
-        self.0.join("bench.json")
+        self.0.join("study.json")
     }
     /// A finished cell's result.
     pub fn cell(&self, key: &str) -> PathBuf {
@@ -236,17 +236,17 @@ impl StudyDir {
     }
 }
 
-/// What the caller sees of a running bench.
+/// What the caller sees of a running study.
 pub trait StudyProgress: Sync {
     /// The study has `total` cells, `done` of them finished before this start.
     fn start(&self, total: usize, done: usize);
     /// A cell finished (`None` result: it failed).
     fn finished(&self, spec: &CellSpec, result: Option<&CellResult>, seconds: f64);
-    /// True stops the bench after the running cells checkpoint.
+    /// True stops the study after the running cells checkpoint.
     fn should_stop(&self) -> bool;
 }
 
-/// Runs (or resumes) the bench described by `config` on the simulated lines in `data`, then
+/// Runs (or resumes) the study described by `config` on the simulated lines in `data`, then
 /// writes `results.json`, `results.md` and the figures. Returns the results.
 pub fn run(
     data: &Path,

@@ -1,4 +1,4 @@
-//! Aggregation of the bench's cells into `results.json` and `results.md`.
+//! Aggregation of the study's cells into `results.json` and `results.md`.
 //!
 //! Spread is over seeds: for each seed the metric is averaged over the targets (or taken at
 //! the one target), then the mean and sample standard deviation of those per-seed values

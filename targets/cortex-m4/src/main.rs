@@ -55,6 +55,35 @@ fn exit(ok: bool) -> ! {
     }
 }
 
+/// Fills the unused RAM between static data and the current stack with [`PAINT`].
+fn paint_stack() {
+    let bottom = ptr::addr_of!(__sheap) as usize;
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut a = (bottom + 3) & !3;
+    while a + 256 < sp {
+        // SAFETY: the region between the end of static data and 256 bytes below the current
+        // stack pointer is unused RAM (no heap in this firmware).
+        unsafe { ptr::write_volatile(a as *mut u32, PAINT) };
+        a += 4;
+    }
+}
+
+/// Bytes of stack ever used: from the top down to the lowest overwritten paint word.
+fn stack_peak() -> usize {
+    let bottom = (ptr::addr_of!(__sheap) as usize + 3) & !3;
+    let top = ptr::addr_of!(_stack_start) as usize;
+    let mut a = bottom;
+    // SAFETY: reads within RAM between static data and the stack top.
+    while a < top && unsafe { ptr::read_volatile(a as *const u32) } == PAINT {
+        a += 4;
+    }
+    top - a
+}
+
+fn ticks_between(before: u32, after: u32) -> u32 {
+    before.wrapping_sub(after) & 0x00FF_FFFF
+}
+
 /// The engine, in static RAM from the start (a constant initialiser: no stack temporary).
 static mut ENGINE: Engine = Engine::EMPTY;
 
