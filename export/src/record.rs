@@ -1,9 +1,9 @@
 //! `calib record`: an input stream for the firmware, and what the host engine outputs on it.
 //!
 //! The stream is a run of the target's rows starting where the engine's sample index has the
-//! float model's phase (so warm-up is included) and running into the test part, with two
-//! faults planted (a non-finite reading, and the gap its refusal leaves) so that the fault
-//! paths are compared too. `expected.txt` holds one line per sample in the firmware's format
+//! float model's phase (so warm-up is included) and running into the test part, with faults
+//! planted so that the fault paths are compared too: an isolated non-finite reading (bridged),
+//! and a burst one longer than the engine bridges (refused, then the gap restarts the engine). `expected.txt` holds one line per sample in the firmware's format
 //! (`o i value_q16 delta_q16 confidence alarms` or `e i fault`); the firmware adds the SysTick
 //! count as a last field, which the comparison ignores.
 
@@ -47,7 +47,8 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     let to = (from + rows).min(run.target.len());
     let channels = run.target.channels();
     let n = to - from;
-    let fault = n * 3 / 4;
+    let isolated = n / 2;
+    let burst = n * 3 / 4..n * 3 / 4 + firmware_core::engine::BRIDGE_MAX as usize + 1;
     let stride = recording::sample_bytes(channels);
     let mut input = vec![0u8; recording::HEADER_BYTES + n * stride];
     input[..recording::HEADER_BYTES].copy_from_slice(&recording::write_header(
@@ -58,7 +59,7 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     for (i, row) in (from..to).enumerate() {
         let t = replay::time_ms(&run.target, row);
         let mut x = replay::readings(&run.target, row);
-        if i == fault {
+        if i == isolated || burst.contains(&i) {
             x[1] = f32::NAN;
         }
         let at = recording::HEADER_BYTES + i * stride;

@@ -108,8 +108,8 @@ pub fn aligned_start(series: &Series, rows: &Range<usize>, rf: usize, period: us
 }
 
 /// Replays rows `from..to` through `engine`, calling `each(row, output)` for every row of
-/// `keep`. A gap restarts the engine and the row is pushed again, as the engine's contract
-/// says. Readings the engine refuses for other reasons give `None`.
+/// `keep`. A gap or a clock going backwards restarts the engine and the row is pushed again,
+/// as the engine's contract says. Readings the engine refuses for other reasons give `None`.
 pub fn replay(
     engine: &mut AnyEngine<'_>,
     series: &Series,
@@ -122,7 +122,9 @@ pub fn replay(
         let mut x = readings(series, row);
         modify(row, &mut x);
         let out = match engine.push(t, &x) {
-            Err(InputError::Gap { .. }) => engine.push(t, &x).ok(),
+            Err(InputError::Gap { .. } | InputError::ClockBackwards { .. }) => {
+                engine.push(t, &x).ok()
+            }
             r => r.ok(),
         };
         each(row, out);

@@ -124,7 +124,9 @@ fn inject(
             |row, out| {
                 if hit.is_none() {
                     match out {
+                        // Refused, or bridged (refused and held): the engine flagged the reading.
                         None => hit = Some((row - p, None)),
+                        Some(o) if o.bridged.is_some() => hit = Some((row - p, None)),
                         Some(o) if !o.alarms.is_empty() => hit = Some((row - p, Some(o.alarms))),
                         Some(_) => {}
                     }

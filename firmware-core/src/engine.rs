@@ -60,11 +60,21 @@ pub enum InputError {
     },
     /// No blob is loaded (an [`Engine::EMPTY`] that was never reloaded): nothing to run.
     NoModel,
+    /// The clock went backwards (a reset clock, or an earlier reading after a wrong future
+    /// one). The engine has restarted (warm-up again) so that stale context is never used; the
+    /// sample was not used: push it again to begin the new segment.
+    ClockBackwards {
+        /// Time of the previous sample, ms.
+        last_ms: u64,
+        /// Time given, ms.
+        found_ms: u64,
+    },
 }
 
 impl InputError {
     /// The fault as a number (0 wrong channel count, 1 not finite, 2 out of range, 3 time not
-    /// increasing, 4 gap, 5 no model), for compact logs such as the firmware's output lines.
+    /// increasing, 4 gap, 5 no model, 6 clock backwards), for compact logs such as the
+    /// firmware's output lines.
     pub const fn code(self) -> u8 {
         match self {
             InputError::WrongChannelCount { .. } => 0,
@@ -73,6 +83,7 @@ impl InputError {
             InputError::TimeNotIncreasing { .. } => 3,
             InputError::Gap { .. } => 4,
             InputError::NoModel => 5,
+            InputError::ClockBackwards { .. } => 6,
         }
     }
 }
@@ -97,6 +108,10 @@ impl core::fmt::Display for InputError {
                 "gap from {last_ms} ms to {found_ms} ms: the engine restarted (push the reading again)"
             ),
             InputError::NoModel => write!(f, "no blob is loaded: reload the engine with one"),
+            InputError::ClockBackwards { last_ms, found_ms } => write!(
+                f,
+                "time {found_ms} ms is before the previous sample's {last_ms} ms: the engine restarted (push the reading again)"
+            ),
         }
     }
 }
@@ -117,7 +132,15 @@ pub struct Output {
     pub request_reference: bool,
     /// The residual scores of this sample.
     pub scores: Scores,
+    /// The reading was refused (this fault) and bridged: the engine used the last accepted
+    /// reading in its place so that its context continues; the confidence is at most
+    /// `Degraded`. At most [`BRIDGE_MAX`] consecutive readings are bridged.
+    pub bridged: Option<InputError>,
 }
+
+/// Most consecutive refused readings (non-finite or out of range) the engine bridges by
+/// holding the last accepted reading; one more and it refuses, and the hole restarts it.
+pub const BRIDGE_MAX: u32 = 3;
 
 impl Output {
     /// The calibrated value in engineering units.
@@ -420,6 +443,8 @@ struct State<const C: usize, const D: usize, const K: usize, const B: usize, con
     /// The latest probe's sensitivity.
     sensitivity: i32,
     alarms: AlarmState,
+    /// Consecutive bridged readings up to now.
+    bridged: u32,
 }
 
 impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
@@ -438,6 +463,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
             previous: None,
             sensitivity: 0,
             alarms: AlarmState::new(),
+            bridged: 0,
         }
     }
 
@@ -455,6 +481,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
         self.previous = None;
         self.sensitivity = 0;
         self.alarms = AlarmState::new();
+        self.bridged = 0;
     }
 }
 
@@ -637,10 +664,23 @@ impl<
 
     /// Feeds one reading taken at `time_ms`: checks it, computes the new position, updates
     /// the rings and the alarms.
+    ///
+    /// Faults: a repeated time is refused and changes nothing; a clock that goes backwards or
+    /// a jump of more than 1.5 sampling intervals restarts the engine (the reading is not
+    /// used: push it again); a non-finite or out-of-range reading inside a running segment is
+    /// bridged (the last accepted reading stands in, the output says so and is at most
+    /// `Degraded`) up to [`BRIDGE_MAX`] in a row, and refused beyond.
     pub fn push(&mut self, time_ms: u64, values: &[f32]) -> Result<Output, InputError> {
         if let Some(last_ms) = self.state.last_ms {
-            if time_ms <= last_ms {
+            if time_ms == last_ms {
                 return Err(InputError::TimeNotIncreasing {
+                    last_ms,
+                    found_ms: time_ms,
+                });
+            }
+            if time_ms < last_ms {
+                self.reset();
+                return Err(InputError::ClockBackwards {
                     last_ms,
                     found_ms: time_ms,
                 });
@@ -653,7 +693,21 @@ impl<
                 });
             }
         }
-        let x = self.quantize(values)?;
+        let (x, bridged) = match self.quantize(values) {
+            Ok(x) => (x, None),
+            Err(e @ (InputError::NotFinite { .. } | InputError::OutOfRange { .. }))
+                if self.state.count > 0 && self.state.bridged < BRIDGE_MAX =>
+            {
+                let held = self.state.inputs.get(self.state.input_head).copied();
+                (held.unwrap_or([0; C]), Some(e))
+            }
+            Err(e) => return Err(e),
+        };
+        self.state.bridged = if bridged.is_some() {
+            self.state.bridged.saturating_add(1)
+        } else {
+            0
+        };
         let mut now = Position::<D, B>::new();
         evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &x, &mut now);
         now.value_q16 = self.shipped(now.value_q16, &x);
@@ -672,7 +726,7 @@ impl<
             Confidence::WarmingUp
         } else if !alarms.is_empty() {
             Confidence::Untrusted
-        } else if !over.is_empty() {
+        } else if !over.is_empty() || bridged.is_some() {
             Confidence::Degraded
         } else {
             Confidence::Ok
@@ -684,6 +738,7 @@ impl<
             alarms,
             request_reference: !alarms.is_empty(),
             scores,
+            bridged,
         })
     }
 

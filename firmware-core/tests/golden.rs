@@ -81,3 +81,156 @@ fn an_engine_without_a_blob_refuses_every_push() {
     let t = rec.sample(0, &mut x).unwrap();
     assert!(e.push(t, &x[..rec.channels()]).is_ok());
 }
+
+/// The recording's samples as (time, readings).
+fn samples() -> Vec<(u64, [f32; 8])> {
+    let rec = Recording::parse(INPUT, 8).unwrap();
+    (0..rec.samples())
+        .map(|i| {
+            let mut x = [0.0f32; 8];
+            let t = rec.sample(i, &mut x).unwrap();
+            (t, x)
+        })
+        .collect()
+}
+
+const CHANNELS: usize = 6;
+
+#[test]
+fn an_isolated_fault_is_bridged_and_the_engine_continues_as_on_the_held_stream() {
+    let s = samples();
+    // The recording's clean first part, with a NaN planted at `k`.
+    let k = 120;
+    let mut a = EdgeEngine::load(BLOB).unwrap();
+    let mut b = EdgeEngine::load(BLOB).unwrap();
+    for (i, (t, x)) in s.iter().enumerate().take(140) {
+        let mut faulty = *x;
+        if i == k {
+            faulty[1] = f32::NAN;
+        }
+        // The held stream: the bad reading replaced by the last good one.
+        let held = if i == k { s[i - 1].1 } else { *x };
+        let oa = a.push(*t, &faulty[..CHANNELS]).unwrap();
+        let ob = b.push(*t, &held[..CHANNELS]).unwrap();
+        if i == k {
+            assert_eq!(oa.bridged, Some(InputError::NotFinite { channel: 1 }));
+            assert_ne!(oa.confidence, firmware_core::Confidence::Ok);
+            assert_eq!((oa.value_q16, oa.delta_q16), (ob.value_q16, ob.delta_q16));
+        } else {
+            assert_eq!(oa, ob, "sample {i}");
+        }
+    }
+}
+
+#[test]
+fn a_burst_longer_than_the_bridge_is_refused_and_restarts() {
+    let s = samples();
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    let bridge = firmware_core::engine::BRIDGE_MAX as usize;
+    let start = 100;
+    for (i, (t, x)) in s.iter().enumerate().take(start + bridge + 3) {
+        let mut y = *x;
+        if (start..=start + bridge).contains(&i) {
+            y[0] = f32::INFINITY;
+        }
+        let r = e.push(*t, &y[..CHANNELS]);
+        if (start..start + bridge).contains(&i) {
+            assert!(r.unwrap().bridged.is_some(), "sample {i} bridged");
+        } else if i == start + bridge {
+            assert_eq!(r, Err(InputError::NotFinite { channel: 0 }));
+        } else if i == start + bridge + 1 {
+            assert!(matches!(r, Err(InputError::Gap { .. })), "{r:?}");
+        }
+    }
+}
+
+#[test]
+fn time_faults_restart_the_engine_and_never_refuse_forever() {
+    let s = samples();
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    for (t, x) in s.iter().take(50) {
+        e.push(*t, &x[..CHANNELS]).unwrap();
+    }
+    let (t50, x50) = s[50];
+    // A repeated time is refused and changes nothing.
+    let (t49, x49) = s[49];
+    assert!(matches!(
+        e.push(t49, &x49[..CHANNELS]),
+        Err(InputError::TimeNotIncreasing { .. })
+    ));
+    // A reading a day in the future restarts (a gap), and is then accepted...
+    let future = t50 + 86_400_000;
+    assert!(matches!(
+        e.push(future, &x50[..CHANNELS]),
+        Err(InputError::Gap { .. })
+    ));
+    assert!(e.push(future, &x50[..CHANNELS]).is_ok());
+    // ...and the real clock after it restarts the engine instead of being refused for a day.
+    assert!(matches!(
+        e.push(t50, &x50[..CHANNELS]),
+        Err(InputError::ClockBackwards { .. })
+    ));
+    let fresh_start = e.push(t50, &x50[..CHANNELS]).unwrap();
+    assert_eq!(fresh_start.confidence, firmware_core::Confidence::WarmingUp);
+    // A clock reset to 0 recovers the same way; no stale context is used: the restarted
+    // engine equals a fresh one from that sample.
+    let mut fresh = EdgeEngine::load(BLOB).unwrap();
+    assert!(matches!(
+        e.push(0, &x50[..CHANNELS]),
+        Err(InputError::ClockBackwards { .. })
+    ));
+    let dt = s[1].0 - s[0].0;
+    for (k, (_, x)) in s.iter().enumerate().skip(51).take(40) {
+        let t = k as u64 * dt;
+        assert_eq!(e.push(t, &x[..CHANNELS]), fresh.push(t, &x[..CHANNELS]));
+    }
+}
+
+/// Share of outputs `WarmingUp` over 24 h with 1 % of readings refused at random: `bridge`
+/// true is this engine; false replays what an engine without bridging saw (the refused
+/// reading leaves a hole, the next one is a gap and restarts it).
+fn warming_share(bridge: bool) -> f64 {
+    let s = samples();
+    let clean: Vec<&(u64, [f32; 8])> = s.iter().take(140).collect();
+    let dt = s[1].0 - s[0].0;
+    let n = (86_400_000 / dt) as usize;
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    let mut lcg: u64 = 0x2545_F491_4F6C_DD1D;
+    let (mut outputs, mut warming) = (0usize, 0usize);
+    for i in 0..n {
+        lcg = lcg.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        let faulty = (lcg >> 33).is_multiple_of(100);
+        let t = 1_000 + i as u64 * dt;
+        let mut x = clean[i % clean.len()].1;
+        if faulty {
+            if !bridge {
+                continue;
+            }
+            x[1] = f32::NAN;
+        }
+        let r = match e.push(t, &x[..CHANNELS]) {
+            Err(InputError::Gap { .. }) => e.push(t, &x[..CHANNELS]),
+            r => r,
+        };
+        let o = r.expect("a clean or bridged reading is accepted");
+        assert!(o.value().is_finite());
+        outputs += 1;
+        if o.confidence == firmware_core::Confidence::WarmingUp {
+            warming += 1;
+        }
+    }
+    warming as f64 / outputs as f64
+}
+
+#[test]
+fn one_percent_faulty_readings_cost_almost_no_warm_up() {
+    let bridged = warming_share(true);
+    let unbridged = warming_share(false);
+    eprintln!(
+        "24 h, 1 % faulty: {:.2} % of outputs warming up with bridging, {:.1} % without",
+        100.0 * bridged,
+        100.0 * unbridged
+    );
+    assert!(bridged <= 0.02, "{bridged}");
+    assert!(unbridged > 5.0 * bridged, "{unbridged} vs {bridged}");
+}

@@ -355,7 +355,7 @@ fn corrupted_payloads_with_valid_crcs_never_panic() {
 }
 
 #[test]
-fn bad_readings_are_faults_that_leave_the_state_alone() {
+fn bad_readings_are_bridged_or_refused_as_typed_faults() {
     let (_, run, bytes) = fixture();
     let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();
     let series = read_series(&info.target.path, &info.target.schema).unwrap();
@@ -370,10 +370,7 @@ fn bad_readings_are_faults_that_leave_the_state_alone() {
     let reference = e.clone();
     let t = replay::time_ms(&series, 100);
     let mut x = replay::readings(&series, 100);
-    x[2] = f32::NAN;
-    assert_eq!(e.push(t, &x), Err(InputError::NotFinite { channel: 2 }));
-    x[2] = 1.0e6;
-    assert_eq!(e.push(t, &x), Err(InputError::OutOfRange { channel: 2 }));
+    // A wrong channel count and a repeated time are refused and touch nothing.
     assert!(matches!(
         e.push(t, &x[..5]),
         Err(InputError::WrongChannelCount {
@@ -382,16 +379,36 @@ fn bad_readings_are_faults_that_leave_the_state_alone() {
         })
     ));
     let good = replay::readings(&series, 100);
+    let t99 = replay::time_ms(&series, 99);
     assert!(matches!(
-        e.push(t - 2000, &good),
+        e.push(t99, &good),
         Err(InputError::TimeNotIncreasing { .. })
     ));
-    // None of that touched the state: the next good reading gives what it gives on an
-    // engine that never saw the bad ones.
-    let mut r = reference;
-    assert_eq!(e.push(t, &good), r.push(t, &good));
+    let mut r = reference.clone();
+    assert_eq!(e.clone().push(t, &good), r.push(t, &good));
+    // A non-finite or out-of-range reading is bridged: the last accepted reading stands in,
+    // the output says which fault it replaced, and the engine's context continues exactly
+    // as on the held stream.
+    x[2] = f32::NAN;
+    let bridged = e.push(t, &x).unwrap();
+    assert_eq!(bridged.bridged, Some(InputError::NotFinite { channel: 2 }));
+    let mut held = reference;
+    let held_out = held.push(t, &replay::readings(&series, 99)).unwrap();
+    assert_eq!(bridged.value_q16, held_out.value_q16);
+    let t101 = replay::time_ms(&series, 101);
+    let mut y = replay::readings(&series, 101);
+    y[2] = 1.0e6;
+    let out_of_range = e.push(t101, &y).unwrap();
+    assert_eq!(
+        out_of_range.bridged,
+        Some(InputError::OutOfRange { channel: 2 })
+    );
+    held.push(t101, &replay::readings(&series, 99)).unwrap();
+    let t102 = replay::time_ms(&series, 102);
+    let next = replay::readings(&series, 102);
+    assert_eq!(e.push(t102, &next), held.push(t102, &next));
     // A gap restarts the engine (warm-up again); the reading is pushed again to begin.
-    let late = t + 10_000;
+    let late = t102 + 10_000;
     assert!(matches!(e.push(late, &good), Err(InputError::Gap { .. })));
     let first = e.push(late, &good).unwrap();
     assert_eq!(first.confidence, firmware_core::Confidence::WarmingUp);
