@@ -15,6 +15,7 @@
 //! float model does at a series start) and flagged as warming up.
 
 use crate::alarm::{AlarmState, Alarms, Confidence, Scores};
+use crate::anchor::{Anchor, Recalibration, ReferenceError};
 use crate::blob::{self, BlobError, Dims};
 use crate::fixed;
 use crate::lut;
@@ -419,6 +420,11 @@ pub struct Engine<
 > {
     model: Model<'a>,
     state: State<C, D, K, B, S>,
+    /// The output correction from reference points (kept across restarts: it belongs to the
+    /// sensor, not to the stream).
+    anchor: Anchor,
+    /// Time and uncorrected value of the latest output, for [`Engine::reference`].
+    last_raw: Option<(u64, i32)>,
     /// Lowest common multiple of the dilations: the key pattern's period.
     period: u32,
     receptive_field: u32,
@@ -574,6 +580,8 @@ impl<
     pub const EMPTY: Self = Engine {
         model: Model::EMPTY,
         state: State::new(),
+        anchor: Anchor::new(),
+        last_raw: None,
         period: 1,
         receptive_field: 0,
     };
@@ -605,7 +613,31 @@ impl<
         self.model = model;
         self.period = period as u32;
         self.state.clear();
+        self.anchor = Anchor::new();
+        self.last_raw = None;
         Ok(())
+    }
+
+    /// A reference measurement `value` (engineering units) taken at `time_ms`, the time of the
+    /// latest pushed reading: the output correction is refitted (one point moves the offset,
+    /// points spread over the range the gain too) and returned, for the caller to persist
+    /// ([`Recalibration::to_bytes`]). Later outputs are corrected by it.
+    pub fn reference(&mut self, time_ms: u64, value: f32) -> Result<Recalibration, ReferenceError> {
+        match self.last_raw {
+            Some((t, raw)) if t == time_ms => self.anchor.add(raw, value),
+            _ => Err(ReferenceError::NoOutputAt { time_ms }),
+        }
+    }
+
+    /// The output recalibration in use ([`Recalibration::IDENTITY`] until a reference point).
+    pub fn recalibration(&self) -> Recalibration {
+        self.anchor.current()
+    }
+
+    /// Starts from a persisted correction (its points are not kept: the next reference point
+    /// moves the offset from there).
+    pub fn set_recalibration(&mut self, c: Recalibration) {
+        self.anchor.set(c);
     }
 
     /// The loaded model.
@@ -714,6 +746,8 @@ impl<
         let scores = self.scores(&x, &now);
         self.state.sensitivity = scores.sensitivity_q16;
         self.commit(time_ms, &x, &now);
+        self.last_raw = Some((time_ms, now.value_q16));
+        let value_q16 = self.anchor.current().apply(now.value_q16);
         let m = &self.model.monitors;
         let warm = self.state.count >= self.receptive_field;
         let over = if warm {
@@ -732,7 +766,7 @@ impl<
             Confidence::Ok
         };
         Ok(Output {
-            value_q16: now.value_q16,
+            value_q16,
             delta_q16: now.delta_q16,
             confidence,
             alarms,

@@ -4,6 +4,8 @@
 
 /// Residual alarms and the confidence flag.
 pub mod alarm;
+/// Re-anchoring the output from reference points taken on the device.
+pub mod anchor;
 /// The weight blob container: header, CRCs, capacity checks, zero-copy payload.
 pub mod blob;
 /// The streaming engine.

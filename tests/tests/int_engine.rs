@@ -438,3 +438,102 @@ fn a_step_takes_well_under_the_design_bound() {
     let median = times[times.len() / 2];
     assert!(median < 0.020, "median step {:.3} ms", median * 1e3);
 }
+
+/// RMSE of the engine's values against the references over `rows`.
+fn rmse_over(
+    values: &[Option<f64>],
+    reference: &[Option<f32>],
+    rows: std::ops::Range<usize>,
+) -> f64 {
+    let e: Vec<f64> = rows
+        .filter_map(|r| Some(values[r]? - f64::from(reference[r]?)))
+        .collect();
+    (e.iter().map(|d| d * d).sum::<f64>() / e.len().max(1) as f64).sqrt()
+}
+
+#[test]
+fn one_reference_point_after_a_maintenance_jump_restores_the_accuracy() {
+    // A run of the product's default (`auto`: the best classical correction with the network
+    // on top) on T4, a held-out stream of that line (another seed, 16 h), a +0.6 offset on the
+    // principal reading from hour 8 (what a maintenance or a knock does), and one reference
+    // measurement ten minutes later.
+    let (dir, _, _) = fixture();
+    let mut s = TrainSettings::for_preset(host_trainer::model::Preset::Tiny, Method::Auto);
+    s.steps = [200, 100, 40];
+    s.grid_align = vec![0.1];
+    s.grid_physics = vec![1.0];
+    let run_dir = dir.path().join("run-auto");
+    pipeline::run_training(
+        Some(&TrainRequest {
+            source: dir.path().join("data/S.csv"),
+            target: dir.path().join("data/T4.csv"),
+            schema: Schema::simulator(),
+            settings: s,
+            out: run_dir.clone(),
+            preset_reason: None,
+            more_sources: Vec::new(),
+        }),
+        None,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    let blob = blob_file::build(&BuildRequest {
+        run: run_dir,
+        prune: 0.0,
+        calib: None,
+        fine_tune: 0,
+    })
+    .unwrap();
+    let bytes = &blob;
+    let data = dir.path().join("held-out");
+    let mut plant = Plant::builtin();
+    plant.seed = 7;
+    plant.source_hours = 1.0;
+    plant.target_hours = 16.0;
+    simulate_into(&plant, &data, &|_| {}).unwrap();
+    let series = read_series(&data.join("T4.csv"), &Schema::simulator()).unwrap();
+    let dt = 2; // seconds per sample in the simulator
+    let jump = 8 * 3600 / dt;
+    let anchor_at = jump + 600 / dt;
+    let after = anchor_at + 1..(anchor_at + 1 + 6 * 3600 / dt).min(series.len());
+    let run = |anchor: bool| -> Vec<Option<f64>> {
+        let mut e = EdgeEngine::load(bytes).unwrap();
+        let mut out = vec![None; series.len()];
+        for row in 0..series.len() {
+            let t = replay::time_ms(&series, row);
+            let mut x = replay::readings(&series, row);
+            if row >= jump {
+                x[0] += 0.6;
+            }
+            let o = match e.push(t, &x) {
+                Err(InputError::Gap { .. }) => e.push(t, &x),
+                o => o,
+            };
+            out[row] = o.ok().map(|o| f64::from(o.value()));
+            if anchor && row == anchor_at {
+                let truth = series.reference[row].unwrap();
+                let c = e.reference(t, truth).unwrap();
+                assert_eq!(e.recalibration(), c);
+                assert_eq!(c.gain_q16, 1 << 16, "one point moves the offset only");
+            }
+        }
+        out
+    };
+    let anchored = run(true);
+    let plain = run(false);
+    let warm = 600;
+    let before = rmse_over(&anchored, &series.reference, warm..jump);
+    let fixed = rmse_over(&anchored, &series.reference, after.clone());
+    let unfixed = rmse_over(&plain, &series.reference, after.clone());
+    eprintln!(
+        "maintenance jump +0.6: RMSE before {before:.4}, over the 6 h after one reference point {fixed:.4}, without it {unfixed:.4}"
+    );
+    assert!(fixed <= 1.10 * before, "{fixed} vs {before}");
+    assert!(
+        unfixed > 1.25 * before,
+        "the jump shows without the reference: {unfixed}"
+    );
+    // Before the reference both runs are the same engine.
+    assert_eq!(anchored[..=anchor_at], plain[..=anchor_at]);
+}

@@ -1,0 +1,207 @@
+//! Re-anchoring from reference points taken on the device: when an alarm says the calibration
+//! can no longer be trusted (or after maintenance), a technician measures the true value once;
+//! the engine turns that point into a correction of its own output, so the reading is right
+//! again without a new blob. One point moves the offset; points spread over the range move the
+//! gain too. Integer only, bounded, and a few bytes the caller can persist.
+
+use crate::fixed;
+
+/// Points a correction is fitted on (the most recent ones).
+pub const POINTS: usize = 8;
+/// The gain is fitted only when the points' engine outputs spread at least this much (Q16.16
+/// units, 0.25): closer points cannot tell gain from noise, and only move the offset.
+pub const MIN_SPREAD_Q16: i64 = 1 << 14;
+/// Bounds of a fitted gain (Q16.16): a sensor drifting further needs a new calibration.
+pub const GAIN_BOUNDS_Q16: (i32, i32) = (1 << 15, 1 << 17);
+
+/// The output correction `value = gain * raw + offset`, in Q16.16 (`gain` 1.0 = 65536).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Recalibration {
+    /// Gain, Q16.16.
+    pub gain_q16: i32,
+    /// Offset, Q16.16 engineering units.
+    pub offset_q16: i32,
+}
+
+impl Recalibration {
+    /// No correction.
+    pub const IDENTITY: Recalibration = Recalibration {
+        gain_q16: 1 << 16,
+        offset_q16: 0,
+    };
+
+    /// `gain * raw + offset`, saturating.
+    pub fn apply(&self, raw_q16: i32) -> i32 {
+        let v =
+            ((i64::from(self.gain_q16) * i64::from(raw_q16)) >> 16) + i64::from(self.offset_q16);
+        v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+    }
+
+    /// The 8 bytes to persist (little endian gain, then offset).
+    pub fn to_bytes(&self) -> [u8; 8] {
+        let mut b = [0u8; 8];
+        b[..4].copy_from_slice(&self.gain_q16.to_le_bytes());
+        b[4..].copy_from_slice(&self.offset_q16.to_le_bytes());
+        b
+    }
+
+    /// A correction from [`Recalibration::to_bytes`]; None when the gain is outside
+    /// [`GAIN_BOUNDS_Q16`] (not bytes this engine wrote).
+    pub fn from_bytes(b: [u8; 8]) -> Option<Recalibration> {
+        let gain_q16 = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        let offset_q16 = i32::from_le_bytes([b[4], b[5], b[6], b[7]]);
+        (GAIN_BOUNDS_Q16.0..=GAIN_BOUNDS_Q16.1)
+            .contains(&gain_q16)
+            .then_some(Recalibration {
+                gain_q16,
+                offset_q16,
+            })
+    }
+}
+
+/// Why a reference point was not used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ReferenceError {
+    /// The engine has no output at that time (push the reading taken with the reference
+    /// first, then give the reference with the same time).
+    NoOutputAt {
+        /// Time given, ms.
+        time_ms: u64,
+    },
+    /// The reference value is NaN or infinite, or outside Q16.16.
+    NotFinite,
+}
+
+/// The recent reference points and the correction fitted on them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Anchor {
+    /// (engine output before correction, reference), Q16.16, oldest first.
+    points: [(i32, i32); POINTS],
+    len: usize,
+    correction: Recalibration,
+}
+
+impl Anchor {
+    /// No points, no correction.
+    pub const fn new() -> Anchor {
+        Anchor {
+            points: [(0, 0); POINTS],
+            len: 0,
+            correction: Recalibration::IDENTITY,
+        }
+    }
+
+    /// The current correction.
+    pub fn current(&self) -> Recalibration {
+        self.correction
+    }
+
+    /// Starts from `c` (a persisted correction), with no points.
+    pub fn set(&mut self, c: Recalibration) {
+        *self = Anchor::new();
+        self.correction = c;
+    }
+
+    /// Adds the point (`raw_q16`: the engine's output before correction at the reference's
+    /// time, `reference`: the true value) and refits: the gain on the points when they spread
+    /// enough, then the offset so that the newest point is met exactly.
+    pub fn add(&mut self, raw_q16: i32, reference: f32) -> Result<Recalibration, ReferenceError> {
+        let y = fixed::to_q16(reference).ok_or(ReferenceError::NotFinite)?;
+        if self.len == POINTS {
+            self.points.rotate_left(1);
+            self.len -= 1;
+        }
+        if let Some(p) = self.points.get_mut(self.len) {
+            *p = (raw_q16, y);
+            self.len += 1;
+        }
+        let pts = self.points.get(..self.len).unwrap_or(&[]);
+        let n = pts.len() as i128;
+        let (sx, sy) = pts.iter().fold((0i128, 0i128), |(a, b), &(x, y)| {
+            (a + i128::from(x), b + i128::from(y))
+        });
+        let (lo, hi) = pts.iter().fold((i32::MAX, i32::MIN), |(lo, hi), &(x, _)| {
+            (lo.min(x), hi.max(x))
+        });
+        if n >= 2 && i64::from(hi) - i64::from(lo) >= MIN_SPREAD_Q16 {
+            let (mut sxx, mut sxy) = (0i128, 0i128);
+            for &(x, y) in pts {
+                let dx = n * i128::from(x) - sx;
+                sxx += dx * dx;
+                sxy += dx * (n * i128::from(y) - sy);
+            }
+            if let Some(gain) = (sxy << 16).checked_div(sxx).filter(|_| sxx > 0) {
+                self.correction.gain_q16 =
+                    gain.clamp(i128::from(GAIN_BOUNDS_Q16.0), i128::from(GAIN_BOUNDS_Q16.1)) as i32;
+            }
+        }
+        let Recalibration { gain_q16, .. } = self.correction;
+        let fitted = ((i64::from(gain_q16) * i64::from(raw_q16)) >> 16) as i128;
+        self.correction.offset_q16 =
+            (i128::from(y) - fitted).clamp(i128::from(i32::MIN), i128::from(i32::MAX)) as i32;
+        Ok(self.correction)
+    }
+}
+
+impl Default for Anchor {
+    fn default() -> Self {
+        Anchor::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ONE: i32 = 1 << 16;
+
+    #[test]
+    fn one_point_moves_the_offset_and_spread_points_the_gain() {
+        let mut a = Anchor::new();
+        // Output reads 2.0 where the truth is 2.5: offset +0.5, gain untouched.
+        let c = a.add(2 * ONE, 2.5).unwrap();
+        assert_eq!(c.gain_q16, ONE);
+        assert_eq!(c.offset_q16, ONE / 2);
+        assert_eq!(c.apply(2 * ONE), 2 * ONE + ONE / 2);
+        // A second point far away: truth = 1.2 raw + 0.1 through both.
+        let mut b = Anchor::new();
+        b.add(ONE, 1.3).unwrap();
+        let c = b.add(5 * ONE, 6.1).unwrap();
+        assert!((c.gain_q16 - (ONE * 6 / 5)).abs() <= 2, "{c:?}");
+        assert!((c.apply(3 * ONE) - (ONE * 37 / 10)).abs() <= 8, "{c:?}");
+        // Close points move the offset only.
+        let mut d = Anchor::new();
+        d.add(ONE, 1.0).unwrap();
+        let c = d.add(ONE + 100, 1.5).unwrap();
+        assert_eq!(c.gain_q16, ONE);
+        // The gain stays within its bounds.
+        let mut e = Anchor::new();
+        e.add(0, 0.0).unwrap();
+        let c = e.add(ONE, 10.0).unwrap();
+        assert_eq!(c.gain_q16, GAIN_BOUNDS_Q16.1);
+        assert_eq!(e.add(ONE, f32::NAN), Err(ReferenceError::NotFinite));
+    }
+
+    #[test]
+    fn a_correction_round_trips_through_its_bytes_and_saturates() {
+        let c = Recalibration {
+            gain_q16: ONE + 123,
+            offset_q16: -456,
+        };
+        assert_eq!(Recalibration::from_bytes(c.to_bytes()), Some(c));
+        assert_eq!(Recalibration::from_bytes([0xFF; 8]), None);
+        let big = Recalibration {
+            gain_q16: GAIN_BOUNDS_Q16.1,
+            offset_q16: i32::MAX,
+        };
+        assert_eq!(big.apply(i32::MAX), i32::MAX);
+        let mut a = Anchor::new();
+        for k in 0..20 {
+            a.add(k * ONE / 4, (k as f32) * 0.25 + 1.0).unwrap();
+        }
+        assert_eq!(a.current().gain_q16, ONE);
+        assert_eq!(a.current().offset_q16, ONE);
+    }
+}
