@@ -9,7 +9,7 @@
 //! from [`INJECTIONS`] rows spread over the test part.
 
 use serde::Serialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use firmware_core::Output;
 use host_trainer::pipeline;
@@ -73,6 +73,93 @@ pub struct VerifyReport {
     pub injected: Injection,
     /// The same for larger offsets ([`SWEEP`]): where detection starts.
     pub sweep: Vec<Injection>,
+    /// False alarms on other recordings of the line (`--stream`), which the thresholds were
+    /// not fitted on; None when none was given.
+    pub held_out: Option<HeldOut>,
+}
+
+/// False alarms on held-out recordings of the run's line.
+#[derive(Clone, Debug, Serialize)]
+pub struct HeldOut {
+    /// Recordings read.
+    pub streams: usize,
+    /// Hours of them.
+    pub hours: f64,
+    /// Alarm raise events (an alarm already raised at a stream's start is not one).
+    pub false_alarms: usize,
+    /// Per 24 h.
+    pub false_alarms_per_24h: f64,
+    /// Readings refused (beyond what the engine bridges).
+    pub refused_rows: usize,
+    /// Readings bridged.
+    pub bridged_rows: usize,
+}
+
+/// Alarm raise events in a stream of outputs (`None`: refused), and the refused and bridged
+/// counts.
+fn raise_events<'o>(outputs: impl Iterator<Item = &'o Option<Output>>) -> (usize, usize, usize) {
+    let (mut events, mut refused, mut bridged) = (0, 0, 0);
+    let mut before = true; // an alarm already raised at the start is not a new event
+    for o in outputs {
+        let Some(o) = o else {
+            refused += 1;
+            continue;
+        };
+        bridged += usize::from(o.bridged.is_some());
+        let raised = !o.alarms.is_empty();
+        if raised && !before {
+            events += 1;
+        }
+        before = raised;
+    }
+    (events, refused, bridged)
+}
+
+/// Replays `blob` over each of `streams` (CSVs of the run's target line, read with its
+/// schema) and counts false alarms.
+pub fn held_out(
+    run: &LoadedRun,
+    bytes: &[u8],
+    blob: &Path,
+    streams: &[PathBuf],
+) -> Result<HeldOut, ExportError> {
+    let schema = &run.info.target.schema;
+    let mut out = HeldOut {
+        streams: streams.len(),
+        hours: 0.0,
+        false_alarms: 0,
+        false_alarms_per_24h: 0.0,
+        refused_rows: 0,
+        bridged_rows: 0,
+    };
+    for path in streams {
+        let series = host_trainer::data::read_series(path, schema)
+            .map_err(host_trainer::pipeline::PipelineError::from)?;
+        if series.channel_names != run.target.channel_names {
+            return Err(ExportError::BadArgument(format!(
+                "{}: input channels [{}] but the run was trained on [{}]",
+                path.display(),
+                series.channel_names.join(", "),
+                run.target.channel_names.join(", ")
+            )));
+        }
+        let mut engine = AnyEngine::open(bytes, blob)?;
+        let mut outputs = vec![None; series.len()];
+        replay::replay(
+            &mut engine,
+            &series,
+            0..series.len(),
+            |row, o| outputs[row] = o,
+            |_, _| {},
+        );
+        let (events, refused, bridged) = raise_events(outputs.iter());
+        out.false_alarms += events;
+        out.refused_rows += refused;
+        out.bridged_rows += bridged;
+        out.hours += series.len() as f64 * series.dt_s / 3600.0;
+    }
+    out.false_alarms_per_24h = out.false_alarms as f64 / out.hours.max(1e-9) * 24.0;
+    Ok(out)
 }
 
 /// Detection of one injected offset over the injection points.
@@ -172,6 +259,15 @@ fn rmse(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
 
 /// Verifies `blob` against the run in `run_dir`.
 pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> {
+    verify_with(run_dir, blob, &[])
+}
+
+/// [`verify`], with the false alarms on held-out `streams` too.
+pub fn verify_with(
+    run_dir: &Path,
+    blob: &Path,
+    streams: &[PathBuf],
+) -> Result<VerifyReport, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
     let mut engine = AnyEngine::open(&bytes, blob)?;
@@ -261,15 +357,7 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
     let p99 = quantile(&diffs, 0.99);
     let max = diffs.iter().copied().fold(0.0, f64::max);
     // False alarms on the clean stream: raise events (none -> some).
-    let mut false_alarms = 0;
-    let mut before = true; // an alarm already raised at the start is not a new event
-    for o in ints.iter().flatten() {
-        let raised = !o.alarms.is_empty();
-        if raised && !before {
-            false_alarms += 1;
-        }
-        before = raised;
-    }
+    let (false_alarms, _, _) = raise_events(ints.iter().filter(|o| o.is_some()));
     let dt_s = run.info.model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
     let p99_bound = MAX_P99_SHARE * pipeline::summary_of(&float_eng).std;
@@ -294,6 +382,11 @@ pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> 
             .iter()
             .map(|&o| inject(&run, &snapshots, &ints, &test, o))
             .collect(),
+        held_out: if streams.is_empty() {
+            None
+        } else {
+            Some(held_out(&run, &bytes, blob, streams)?)
+        },
     })
 }
 
@@ -318,6 +411,12 @@ impl VerifyReport {
             self.clean_hours,
             self.false_alarms_per_24h,
         );
+        if let Some(h) = &self.held_out {
+            s.push_str(&format!(
+                "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h), {} readings bridged, {} refused\n",
+                h.streams, h.hours, h.false_alarms, h.false_alarms_per_24h, h.bridged_rows, h.refused_rows
+            ));
+        }
         if self.sparsity > 0.05 {
             s.push_str(&format!(
                 "note: {:.0} % of the blob's weights are pruned; |float - int| compares with the unpruned run, read rmse_int against rmse_float\n",

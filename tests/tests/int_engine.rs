@@ -537,3 +537,47 @@ fn one_reference_point_after_a_maintenance_jump_restores_the_accuracy() {
     // Before the reference both runs are the same engine.
     assert_eq!(anchored[..=anchor_at], plain[..=anchor_at]);
 }
+
+#[test]
+fn verify_counts_false_alarms_on_held_out_streams() {
+    let (dir, run, bytes) = fixture();
+    let path = write_blob(dir.path(), "held-out.blob", bytes);
+    // Two recordings of the run's line the thresholds never saw (other seeds, 6 h each).
+    let mut streams = Vec::new();
+    for seed in [11, 12] {
+        let data = dir.path().join(format!("stream-{seed}"));
+        let mut plant = Plant::builtin();
+        plant.seed = seed;
+        plant.source_hours = 1.0;
+        plant.target_hours = 6.0;
+        simulate_into(&plant, &data, &|_| {}).unwrap();
+        streams.push(data.join("T4.csv"));
+    }
+    let r = verify::verify_with(run, &path, &streams).unwrap();
+    let h = r.held_out.clone().expect("held-out figures");
+    assert_eq!(h.streams, 2);
+    assert!((h.hours - 12.0).abs() < 0.01, "{}", h.hours);
+    assert!(h.false_alarms_per_24h.is_finite());
+    assert!(
+        (h.false_alarms_per_24h - h.false_alarms as f64 / h.hours * 24.0).abs() < 1e-9,
+        "{h:?}"
+    );
+    assert_eq!(h.refused_rows, 0);
+    assert!(
+        r.text().contains("held out: 2 stream(s), 12.0 h"),
+        "{}",
+        r.text()
+    );
+    assert!(verify::verify(run, &path).unwrap().held_out.is_none());
+    // A recording of another shape is refused, naming it.
+    let other = dir.path().join("other.csv");
+    std::fs::write(
+        &other,
+        "time_s,raw,temp_body,reference\n0,1,20,1\n2,1,20,1\n4,1,20,1\n",
+    )
+    .unwrap();
+    let err = verify::verify_with(run, &path, &[other])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("other.csv"), "{err}");
+}

@@ -87,9 +87,15 @@ pub fn inspect(blob: &Path, output: Output) -> Result<(), CliError> {
     Ok(())
 }
 
-/// `verify`: the report, and a failed check (exit 1) when a bound is missed.
-pub fn verify_cmd(run: &Path, blob: &Path, output: Output) -> Result<(), CliError> {
-    let r = verify::verify(run, blob)?;
+/// `verify`: the report (with the false alarms on held-out `streams`), and a failed check
+/// (exit 1) when a bound is missed.
+pub fn verify_cmd(
+    run: &Path,
+    blob: &Path,
+    streams: &[PathBuf],
+    output: Output,
+) -> Result<(), CliError> {
+    let r = verify::verify_with(run, blob, streams)?;
     output.emit(&r, || print!("{}", r.text()));
     passed(&r)
 }

@@ -258,6 +258,10 @@ enum Command {
         /// The blob exported from it.
         #[arg(long)]
         blob: PathBuf,
+        /// Another recording of the run's target line (its columns and schema) to count false
+        /// alarms on, which the thresholds were not fitted on; give it more than once.
+        #[arg(long = "stream")]
+        streams: Vec<PathBuf>,
     },
     /// Record an input stream of the run's target for the firmware (`input.bin`) and the host
     /// engine's output on it (`expected.txt`), for the bit-exactness check on the MCU.
@@ -381,7 +385,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             output,
         ),
         Command::Inspect { blob } => edge::inspect(&blob, output),
-        Command::Verify { run, blob } => edge::verify_cmd(&run, &blob, output),
+        Command::Verify { run, blob, streams } => edge::verify_cmd(&run, &blob, &streams, output),
         Command::Record {
             run,
             blob,
