@@ -237,11 +237,139 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         req.prune,
         MAX_CALIBRATION_ROWS,
     );
-    // Alarm thresholds from the engine's own residuals on the validation part.
+    // The step detector's predictor from the training part (no reference needed), then every
+    // alarm threshold from the engine's own residuals on the validation part.
+    let step = fit_step_predictor(&serialize(&qm.view()), &run)?;
+    qm.monitors.step_ar_q15 = step.ar_q15;
+    qm.step_inv_sigma = step
+        .inv_sigma_q16
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    qm.monitors.step_k_q8 = STEP_K_Q8;
     let provisional = serialize(&qm.view());
     let scores = validation_scores(&provisional, &run)?;
-    qm.monitors = thresholds(&scores, qm.monitors.sensitivity_scale);
+    let mut monitors = thresholds(&scores, qm.monitors.sensitivity_scale);
+    monitors.step_ar_q15 = step.ar_q15;
+    monitors.step_k_q8 = STEP_K_Q8;
+    monitors.step_h_q8 = step_level(&scores);
+    eprintln!(
+        "export: step detector: predictor {:?} (Q15), innovation sigma per stratum {:?} int16 units, CUSUM level {:.1} sigma",
+        step.ar_q15,
+        step.inv_sigma_q16
+            .iter()
+            .map(|&v| (65536.0 / f64::from(v)).round())
+            .collect::<Vec<_>>(),
+        f64::from(monitors.step_h_q8) / 256.0
+    );
+    qm.monitors = monitors;
     Ok(serialize(&qm.view()))
+}
+
+/// CUSUM allowance: four sigma per sample (Q8 sigma units). The process drifts and ramps: a
+/// smaller allowance lets ordinary trends accumulate; a jump is one large innovation.
+pub const STEP_K_Q8: i32 = 4 * 256;
+/// Lowest CUSUM level that raises the step alarm, Q8 sigma units: 14 sigma beyond the
+/// allowance, whatever the validation part showed (it is short; held-out streams have rarer,
+/// larger excursions). Measured on the `edge` T4 run over 240 h of held-out streams: no step
+/// false alarm at 14 (six at 10), and +0.6 jumps still caught in the sample itself.
+pub const STEP_MIN_H_Q8: i32 = 14 * 256;
+
+/// The fitted one-step predictor of the principal's difference.
+struct StepPredictor {
+    ar_q15: [i16; 3],
+    /// One per stratum centroid, in the centroids' order.
+    inv_sigma_q16: Vec<i32>,
+}
+
+/// Least squares of the principal's quantized difference on its three previous differences
+/// over the target's training part (consecutive rows only), and the innovation's robust
+/// spread (1.4826 x the median absolute deviation).
+fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, ExportError> {
+    let engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
+    let rows = run.prep.split.train.clone();
+    let mut x: Vec<Option<f64>> = Vec::with_capacity(rows.len());
+    for row in rows.clone() {
+        x.push(
+            engine
+                .quantize(&replay::readings(&run.target, row))
+                .ok()
+                .and_then(|q| q.first().map(|&v| f64::from(v))),
+        );
+    }
+    let starts = run.target.segment_starts();
+    let mut samples: Vec<([f64; 3], f64, u16)> = Vec::new();
+    for i in 4..x.len() {
+        let row = rows.start + i;
+        // Five consecutive rows of one gap-free segment.
+        if starts.get(row - 4) != starts.get(row) {
+            continue;
+        }
+        let (Some(a), Some(b), Some(c), Some(d), Some(e)) =
+            (x[i], x[i - 1], x[i - 2], x[i - 3], x[i - 4])
+        else {
+            continue;
+        };
+        samples.push(([b - c, c - d, d - e], a - b, run.prep.strata[row]));
+    }
+    let mut ata = vec![vec![0.0; 3]; 3];
+    let mut atb = vec![0.0; 3];
+    for (f, y, _) in &samples {
+        for i in 0..3 {
+            atb[i] += f[i] * y;
+            for j in 0..3 {
+                ata[i][j] += f[i] * f[j];
+            }
+        }
+    }
+    for (i, row) in ata.iter_mut().enumerate() {
+        row[i] += 1e-6 * samples.len() as f64;
+    }
+    let ar = host_trainer::classical::solve(ata, atb).unwrap_or_else(|| vec![0.0; 3]);
+    // The centroids are the training part's strata present, in code order (as the residual
+    // statistics build them); each gets the robust spread of its own innovations.
+    let mut codes: Vec<u16> = run.prep.strata[rows.clone()].to_vec();
+    codes.sort_unstable();
+    codes.dedup();
+    codes.retain(|&c| c != u16::MAX);
+    let robust_sigma = |pick: &dyn Fn(u16) -> bool| -> Option<f64> {
+        let mut r: Vec<f64> = samples
+            .iter()
+            .filter(|s| pick(s.2))
+            .map(|(f, y, _)| y - f.iter().zip(&ar).map(|(a, b)| a * b).sum::<f64>())
+            .collect();
+        if r.len() < 30 {
+            return None;
+        }
+        let med = quantile(&r, 0.5);
+        r.iter_mut().for_each(|v| *v = (*v - med).abs());
+        Some((1.4826 * quantile(&r, 0.5)).max(1.0))
+    };
+    let pooled = robust_sigma(&|_| true).unwrap_or(1.0);
+    let inv = |sigma: f64| (65536.0 / sigma).round().clamp(1.0, f64::from(i32::MAX)) as i32;
+    let per_stratum: Vec<i32> = if codes.is_empty() {
+        vec![inv(pooled)]
+    } else {
+        codes
+            .iter()
+            .map(|&c| inv(robust_sigma(&|s| s == c).unwrap_or(pooled)))
+            .collect()
+    };
+    let q15 = |a: f64| (a * 32768.0).round().clamp(-32768.0, 32767.0) as i16;
+    Ok(StepPredictor {
+        ar_q15: [q15(ar[0]), q15(ar[1]), q15(ar[2])],
+        inv_sigma_q16: per_stratum,
+    })
+}
+
+/// The step alarm's level: [`THRESHOLD_MARGIN`] beyond the highest CUSUM the clean
+/// validation part reaches, and at least [`STEP_MIN_H_Q8`].
+fn step_level(scores: &[Scores]) -> i32 {
+    let top = scores.iter().map(|s| s.step_q8).max().unwrap_or(0);
+    ((f64::from(top) * THRESHOLD_MARGIN) as i64)
+        .clamp(i64::from(STEP_MIN_H_Q8), i64::from(i32::MAX))
+        .try_into()
+        .unwrap_or(i32::MAX)
 }
 
 /// The engine's residual scores on every warmed-up row of the target's validation part.
@@ -298,6 +426,10 @@ pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> Monitors<
         raise_after: RAISE_AFTER,
         clear_after: CLEAR_AFTER,
         probe_every: crate::quantize::PROBE_EVERY,
+        step_ar_q15: [0; 3],
+        step_inv_sigma_q16: firmware_core::layers::I32s(&[]),
+        step_k_q8: 0,
+        step_h_q8: i32::MAX,
         centroids: firmware_core::layers::I16s(&[]),
     }
 }

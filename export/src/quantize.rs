@@ -356,6 +356,8 @@ pub struct QModel {
     /// Alarm thresholds (set after the engine has run on validation data).
     pub monitors: Monitors<'static>,
     centroids: Vec<u8>,
+    /// The step detector's 1/sigma per stratum centroid (Q16), little endian.
+    pub step_inv_sigma: Vec<u8>,
     /// Scale of the fused feature's int16 values.
     pub z_scale: f64,
     /// Scale of every input channel's int16 values (normalised units).
@@ -704,9 +706,14 @@ impl QModel {
                 raise_after: 3,
                 clear_after: 10,
                 probe_every: PROBE_EVERY,
+                step_ar_q15: [0; 3],
+                step_inv_sigma_q16: I32s(&[]),
+                step_k_q8: 0,
+                step_h_q8: i32::MAX,
                 centroids: I16s(&[]),
             },
             centroids: le16(&centroids),
+            step_inv_sigma: Vec::new(),
             z_scale: s_z,
             input_scale,
             correction: QCorrection::network(),
@@ -785,6 +792,7 @@ impl QModel {
             physics: self.physics,
             monitors: Monitors {
                 centroids: I16s(&self.centroids),
+                step_inv_sigma_q16: I32s(&self.step_inv_sigma),
                 ..self.monitors
             },
             correction: self.correction.view(),

@@ -54,6 +54,22 @@ impl<'a> AnyEngine<'a> {
         }
     }
 
+    /// Clears a latched step alarm (what an operator's acknowledgement does).
+    pub fn acknowledge(&mut self) {
+        match self {
+            AnyEngine::Edge(e) => e.acknowledge(),
+            AnyEngine::Paper(e) => e.acknowledge(),
+        }
+    }
+
+    /// The reading as the engine quantizes it (int16 input units), or its fault.
+    pub fn quantize(&self, values: &[f32]) -> Result<Vec<i16>, InputError> {
+        match self {
+            AnyEngine::Edge(e) => e.quantize(values).map(|x| x.to_vec()),
+            AnyEngine::Paper(e) => e.quantize(values).map(|x| x.to_vec()),
+        }
+    }
+
     /// Receptive field of the loaded model.
     pub fn receptive_field(&self) -> usize {
         match self {
@@ -110,6 +126,8 @@ pub fn aligned_start(series: &Series, rows: &Range<usize>, rf: usize, period: us
 /// Replays rows `from..to` through `engine`, calling `each(row, output)` for every row of
 /// `keep`. A gap or a clock going backwards restarts the engine and the row is pushed again,
 /// as the engine's contract says. Readings the engine refuses for other reasons give `None`.
+/// A latched step alarm is acknowledged right after the output that raised it, as an operator
+/// would, so that every later alarm is a new event (and counted as one).
 pub fn replay(
     engine: &mut AnyEngine<'_>,
     series: &Series,
@@ -127,6 +145,9 @@ pub fn replay(
             }
             r => r.ok(),
         };
+        if out.is_some_and(|o| o.alarms.contains(firmware_core::alarm::Alarms::STEP)) {
+            engine.acknowledge();
+        }
         each(row, out);
     }
 }

@@ -175,9 +175,9 @@ pub struct Injection {
     pub delay_median: Option<f64>,
     /// Largest such delay.
     pub delay_max: Option<usize>,
-    /// What detected it, counted: relaxation, monotonicity, OOD alarms, and readings
-    /// refused as out of range (a fault the engine reports at once).
-    pub kinds: [usize; 4],
+    /// What detected it, counted: relaxation, monotonicity, OOD alarms, readings refused or
+    /// bridged as out of range (a fault the engine reports at once), and the step alarm.
+    pub kinds: [usize; 5],
 }
 
 /// Streams `offset` injected from each snapshot's row on and records the first alarm.
@@ -189,7 +189,7 @@ fn inject(
     offset: f32,
 ) -> Injection {
     let mut delays = Vec::new();
-    let mut kinds = [0usize; 4];
+    let mut kinds = [0usize; 5];
     let mut tried = 0;
     for (p, snap) in snapshots {
         let p = *p;
@@ -228,6 +228,9 @@ fn inject(
                     if alarms.0 & (1 << k) != 0 {
                         *kind += 1;
                     }
+                }
+                if alarms.contains(firmware_core::alarm::Alarms::STEP) {
+                    kinds[4] += 1;
                 }
             }
             Some((delay, None)) => {
@@ -425,7 +428,7 @@ impl VerifyReport {
         }
         for i in std::iter::once(&self.injected).chain(&self.sweep) {
             s.push_str(&format!(
-                "  offset +{:.1} at {} points: {} detected within {HORIZON} samples, delay median {} max {} (by relax/mono/ood/refused {:?})\n",
+                "  offset +{:.1} at {} points: {} detected within {HORIZON} samples, delay median {} max {} (by relax/mono/ood/refused/step {:?})\n",
                 i.offset,
                 i.injections,
                 i.detected,

@@ -22,6 +22,9 @@ impl Alarms {
     pub const MONOTONICITY: Alarms = Alarms(2);
     /// The operating point is far from every training stratum.
     pub const OUT_OF_DISTRIBUTION: Alarms = Alarms(4);
+    /// The principal reading jumped: its one-step innovation's CUSUM crossed its level.
+    /// Latched until [`crate::Engine::acknowledge`], a reference point or maintenance.
+    pub const STEP: Alarms = Alarms(8);
 
     /// No alarm.
     pub const fn none() -> Alarms {
@@ -74,6 +77,10 @@ pub struct Scores {
     pub sensitivity_q16: i32,
     /// Squared distance to the nearest stratum centroid, fused-feature units squared.
     pub ood_sq: u64,
+    /// The step detector's CUSUM (the larger direction), Q8 sigma units.
+    pub step_q8: i32,
+    /// Index of the nearest stratum centroid (its noise scale is the step detector's).
+    pub stratum: u16,
 }
 
 impl Scores {

@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 pub const MAGIC: [u8; 4] = *b"PICB";
 /// Version of the layout this crate reads and writes.
 /// (2: the payload ends with the shipped correction, `model::Correction`.)
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;
 
@@ -392,8 +392,9 @@ mod tests {
 
     #[test]
     fn other_versions_and_oversized_models_are_refused_by_kind() {
-        // Version 1 (before the shipped correction) and a future one are refused.
-        for v in [1u8, 3] {
+        // Version 1 (before the shipped correction), 2 (before the step detector) and a future
+        // one are refused.
+        for v in [1u8, 2, 4] {
             let mut b = sample_blob();
             b[4] = v;
             assert_eq!(

@@ -425,6 +425,8 @@ pub struct Engine<
     anchor: Anchor,
     /// Time and uncorrected value of the latest output, for [`Engine::reference`].
     last_raw: Option<(u64, i32)>,
+    /// The step alarm, latched until acknowledged, a reference point or maintenance.
+    step_latched: bool,
     /// Lowest common multiple of the dilations: the key pattern's period.
     period: u32,
     receptive_field: u32,
@@ -451,6 +453,8 @@ struct State<const C: usize, const D: usize, const K: usize, const B: usize, con
     alarms: AlarmState,
     /// Consecutive bridged readings up to now.
     bridged: u32,
+    /// The step detector's CUSUM, upward and downward, Q8 sigma units.
+    cusum: (i32, i32),
 }
 
 impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
@@ -470,6 +474,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
             sensitivity: 0,
             alarms: AlarmState::new(),
             bridged: 0,
+            cusum: (0, 0),
         }
     }
 
@@ -488,6 +493,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
         self.sensitivity = 0;
         self.alarms = AlarmState::new();
         self.bridged = 0;
+        self.cusum = (0, 0);
     }
 }
 
@@ -582,6 +588,7 @@ impl<
         state: State::new(),
         anchor: Anchor::new(),
         last_raw: None,
+        step_latched: false,
         period: 1,
         receptive_field: 0,
     };
@@ -615,7 +622,23 @@ impl<
         self.state.clear();
         self.anchor = Anchor::new();
         self.last_raw = None;
+        self.step_latched = false;
         Ok(())
+    }
+
+    /// Clears the latched step alarm (the operator has seen it).
+    pub fn acknowledge(&mut self) {
+        self.step_latched = false;
+        self.state.cusum = (0, 0);
+    }
+
+    /// Maintenance the operator announces (a sensor swapped, cleaned, re-mounted): the engine
+    /// restarts its context (warm-up again) without an alarm, and clears a latched one. The
+    /// recalibration is kept; give a reference point afterwards to re-anchor.
+    pub fn maintenance(&mut self) {
+        self.reset();
+        self.step_latched = false;
+        self.last_raw = None;
     }
 
     /// A reference measurement `value` (engineering units) taken at `time_ms`, the time of the
@@ -623,10 +646,13 @@ impl<
     /// points spread over the range the gain too) and returned, for the caller to persist
     /// ([`Recalibration::to_bytes`]). Later outputs are corrected by it.
     pub fn reference(&mut self, time_ms: u64, value: f32) -> Result<Recalibration, ReferenceError> {
-        match self.last_raw {
-            Some((t, raw)) if t == time_ms => self.anchor.add(raw, value),
-            _ => Err(ReferenceError::NoOutputAt { time_ms }),
-        }
+        let fitted = match self.last_raw {
+            Some((t, raw)) if t == time_ms => self.anchor.add(raw, value)?,
+            _ => return Err(ReferenceError::NoOutputAt { time_ms }),
+        };
+        // A new reference point answers a step alarm.
+        self.acknowledge();
+        Ok(fitted)
     }
 
     /// The output recalibration in use ([`Recalibration::IDENTITY`] until a reference point).
@@ -743,8 +769,13 @@ impl<
         let mut now = Position::<D, B>::new();
         evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &x, &mut now);
         now.value_q16 = self.shipped(now.value_q16, &x);
-        let scores = self.scores(&x, &now);
+        let mut scores = self.scores(&x, &now);
         self.state.sensitivity = scores.sensitivity_q16;
+        scores.step_q8 = self.step_cusum(&x, scores.stratum);
+        if scores.step_q8 > self.model.monitors.step_h_q8 {
+            self.step_latched = true;
+            self.state.cusum = (0, 0);
+        }
         self.commit(time_ms, &x, &now);
         self.last_raw = Some((time_ms, now.value_q16));
         let value_q16 = self.anchor.current().apply(now.value_q16);
@@ -755,7 +786,10 @@ impl<
         } else {
             crate::alarm::Alarms::none()
         };
-        let alarms = self.state.alarms.update(over, m.raise_after, m.clear_after);
+        let mut alarms = self.state.alarms.update(over, m.raise_after, m.clear_after);
+        if self.step_latched {
+            alarms = Alarms(alarms.0 | Alarms::STEP.0);
+        }
         let confidence = if !warm {
             Confidence::WarmingUp
         } else if !alarms.is_empty() {
@@ -812,9 +846,10 @@ impl<
             self.state.sensitivity
         };
         let d = self.model.d_model();
-        let ood_sq = (0..self.model.centroids())
+        let (ood_sq, nearest) = (0..self.model.centroids())
             .map(|c| {
-                now.z
+                let dist = now
+                    .z
                     .iter()
                     .take(d)
                     .enumerate()
@@ -822,15 +857,54 @@ impl<
                         let e = i64::from(z) - i64::from(m.centroids.get(c * d + i));
                         (e * e) as u64
                     })
-                    .fold(0u64, u64::saturating_add)
+                    .fold(0u64, u64::saturating_add);
+                (dist, c)
             })
             .min()
-            .unwrap_or(0);
+            .unwrap_or((0, 0));
         Scores {
             relax_q16,
             sensitivity_q16,
             ood_sq,
+            step_q8: 0,
+            stratum: u16::try_from(nearest).unwrap_or(u16::MAX),
         }
+    }
+
+    /// The step detector on reading `x`: the principal's difference against its prediction
+    /// from the three previous differences, in sigma units of the nearest stratum, into a
+    /// two-sided CUSUM; returns
+    /// the larger side (Q8 sigma units). Needs four earlier samples since the last restart.
+    fn step_cusum(&mut self, x: &[i16; C], stratum: u16) -> i32 {
+        let m = &self.model.monitors;
+        if m.step_inv_sigma_q16.is_empty() {
+            return 0;
+        }
+        let inv = m
+            .step_inv_sigma_q16
+            .get(usize::from(stratum).min(m.step_inv_sigma_q16.len().saturating_sub(1)));
+        let rings = self.rings();
+        let past = |age: usize| rings.input(age).first().copied().map(i32::from);
+        let (Some(p1), Some(p2), Some(p3), Some(p4)) = (past(1), past(2), past(3), past(4)) else {
+            return 0;
+        };
+        let now = i32::from(x.first().copied().unwrap_or(0));
+        let d = [now - p1, p1 - p2, p2 - p3, p3 - p4];
+        let predicted: i64 = m
+            .step_ar_q15
+            .iter()
+            .zip(&d[1..])
+            .map(|(&a, &v)| i64::from(a) * i64::from(v))
+            .sum::<i64>()
+            >> 15;
+        let e = i64::from(d[0]) - predicted;
+        let z = ((e * i64::from(inv)) >> 8).clamp(-(1 << 24), 1 << 24) as i32;
+        let (up, down) = self.state.cusum;
+        let k = m.step_k_q8;
+        let up = up.saturating_add(z).saturating_sub(k).clamp(0, 1 << 28);
+        let down = down.saturating_sub(z).saturating_sub(k).clamp(0, 1 << 28);
+        self.state.cusum = (up, down);
+        up.max(down)
     }
 
     /// The shipped value of a position whose network value is `network_q16` and whose input is

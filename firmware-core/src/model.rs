@@ -197,6 +197,18 @@ pub struct Monitors<'a> {
     /// The monotonicity probe (a second evaluation of the position) runs on every this many
     /// samples; in between, its last value stands.
     pub probe_every: u16,
+    /// The step detector's one-step predictor of the principal reading's difference from its
+    /// three previous differences, Q15, newest first (format version 3).
+    pub step_ar_q15: [i16; 3],
+    /// 1/sigma of the predictor's innovation (int16 input units), Q16, one per stratum
+    /// centroid (the nearest one chooses: the noise differs between regimes, e.g. under
+    /// vibration); `e * inv >> 8` is the innovation in Q8 sigma units. Empty: no detector.
+    #[serde(borrow)]
+    pub step_inv_sigma_q16: I32s<'a>,
+    /// CUSUM allowance per sample, Q8 sigma units.
+    pub step_k_q8: i32,
+    /// CUSUM level that raises the (latched) step alarm, Q8 sigma units; `i32::MAX` disables.
+    pub step_h_q8: i32,
     /// Centroids of the training strata in the fused feature's int16 scale, `[n, d]`.
     #[serde(borrow)]
     pub centroids: I16s<'a>,
@@ -338,6 +350,10 @@ impl Model<'_> {
             raise_after: 1,
             clear_after: 1,
             probe_every: 1,
+            step_ar_q15: [0; 3],
+            step_inv_sigma_q16: I32s(&[]),
+            step_k_q8: 0,
+            step_h_q8: i32::MAX,
             centroids: I16s(&[]),
         },
         correction: Correction::NETWORK,
@@ -484,6 +500,9 @@ impl Model<'_> {
         let m = &self.monitors;
         ensure(m.centroids.len() == self.centroids() * d && m.raise_after > 0)?;
         ensure(m.probe_every > 0)?;
+        let sigmas = &m.step_inv_sigma_q16;
+        ensure(sigmas.0.len().is_multiple_of(4))?;
+        ensure(sigmas.is_empty() || sigmas.len() == self.centroids().max(1))?;
         let k = &self.correction;
         ensure(k.weights.is_empty() || k.weights.len() == c)?;
         ensure(k.lags.len() < self.receptive_field() && k.shift < 63)?;

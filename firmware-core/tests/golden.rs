@@ -234,3 +234,71 @@ fn one_percent_faulty_readings_cost_almost_no_warm_up() {
     assert!(bridged <= 0.02, "{bridged}");
     assert!(unbridged > 5.0 * bridged, "{unbridged} vs {bridged}");
 }
+
+/// Streams the recording's clean first 140 samples with `offset` added to the principal
+/// reading from sample `from` on; returns the outputs.
+fn with_step(e: &mut EdgeEngine<'_>, from: usize, offset: f32) -> Vec<Output> {
+    samples()
+        .iter()
+        .take(140)
+        .enumerate()
+        .map(|(i, (t, x))| {
+            let mut y = *x;
+            if i >= from {
+                y[0] += offset;
+            }
+            e.push(*t, &y[..CHANNELS]).unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn a_step_on_the_reading_raises_the_latched_step_alarm_at_once() {
+    use firmware_core::alarm::Alarms;
+    let step = |o: &Output| o.alarms.contains(Alarms::STEP);
+    // Clean: no step alarm.
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    assert!(!with_step(&mut e, 140, 0.0).iter().any(step));
+    for offset in [0.6f32, -0.6] {
+        let mut e = EdgeEngine::load(BLOB).unwrap();
+        let out = with_step(&mut e, 100, offset);
+        assert!(
+            !out[..100].iter().any(step),
+            "{offset}: no alarm before the jump"
+        );
+        // Detected in the very sample, and latched (the predictor re-adapts, the alarm stays).
+        assert!(step(&out[100]), "{offset}: {:?}", out[100]);
+        assert!(out[100..].iter().all(step));
+        assert!(out[100].request_reference);
+        // Acknowledged, it clears and stays clear on the new level.
+        e.acknowledge();
+        let s = samples();
+        let (t, x) = s[140];
+        let mut y = x;
+        y[0] += offset;
+        assert!(!step(&e.push(t, &y[..CHANNELS]).unwrap()));
+    }
+    // A reference point answers it too.
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    let out = with_step(&mut e, 100, 0.6);
+    assert!(step(&out[139]));
+    let (t, _) = samples()[139];
+    e.reference(t, out[139].value() - 0.5).unwrap();
+    let (t, x) = samples()[140];
+    let mut y = x;
+    y[0] += 0.6;
+    assert!(!step(&e.push(t, &y[..CHANNELS]).unwrap()));
+    // Announced maintenance is not an alarm: the jump right after it starts a new context.
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    let s = samples();
+    for (i, (t, x)) in s.iter().take(140).enumerate() {
+        let mut y = *x;
+        if i == 100 {
+            e.maintenance();
+        }
+        if i >= 100 {
+            y[0] += 0.6;
+        }
+        assert!(!step(&e.push(*t, &y[..CHANNELS]).unwrap()), "sample {i}");
+    }
+}
