@@ -93,6 +93,8 @@ pub struct HeldOut {
     pub refused_rows: usize,
     /// Readings bridged.
     pub bridged_rows: usize,
+    /// Raise events per alarm kind: relaxation, monotonicity, out of distribution, step.
+    pub by_kind: [usize; 4],
 }
 
 /// Alarm raise events in a stream of outputs (`None`: refused), and the refused and bridged
@@ -115,6 +117,20 @@ fn raise_events<'o>(outputs: impl Iterator<Item = &'o Option<Output>>) -> (usize
     (events, refused, bridged)
 }
 
+/// Raise events of the alarm bit `bit` alone.
+fn kind_raises<'o>(outputs: impl Iterator<Item = &'o Option<Output>>, bit: u8) -> usize {
+    let mut before = true;
+    let mut events = 0;
+    for o in outputs.flatten() {
+        let raised = o.alarms.0 & bit != 0;
+        if raised && !before {
+            events += 1;
+        }
+        before = raised;
+    }
+    events
+}
+
 /// Replays `blob` over each of `streams` (CSVs of the run's target line, read with its
 /// schema) and counts false alarms.
 pub fn held_out(
@@ -131,6 +147,7 @@ pub fn held_out(
         false_alarms_per_24h: 0.0,
         refused_rows: 0,
         bridged_rows: 0,
+        by_kind: [0; 4],
     };
     for path in streams {
         let series = host_trainer::data::read_series(path, schema)
@@ -153,6 +170,9 @@ pub fn held_out(
             |_, _| {},
         );
         let (events, refused, bridged) = raise_events(outputs.iter());
+        for (k, n) in out.by_kind.iter_mut().enumerate() {
+            *n += kind_raises(outputs.iter(), 1 << k);
+        }
         out.false_alarms += events;
         out.refused_rows += refused;
         out.bridged_rows += bridged;
@@ -416,8 +436,8 @@ impl VerifyReport {
         );
         if let Some(h) = &self.held_out {
             s.push_str(&format!(
-                "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h), {} readings bridged, {} refused\n",
-                h.streams, h.hours, h.false_alarms, h.false_alarms_per_24h, h.bridged_rows, h.refused_rows
+                "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step {:?}), {} readings bridged, {} refused\n",
+                h.streams, h.hours, h.false_alarms, h.false_alarms_per_24h, h.by_kind, h.bridged_rows, h.refused_rows
             ));
         }
         if self.sparsity > 0.05 {
