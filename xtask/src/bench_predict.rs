@@ -17,7 +17,7 @@ fn host_trainer(target_dir: &Path) -> std::path::PathBuf {
 
 /// Runs the benchmark with a CSV of about `gb` gigabytes.
 pub fn bench_predict(gb: f64) -> Result<(), String> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = crate::workspace_root();
     let status = crate::cargo()
         .args(["build", "--release", "-p", "calib"])
         .current_dir(&root)

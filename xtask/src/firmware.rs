@@ -243,7 +243,7 @@ fn assets(preset: &str, work: &Path, rows: usize) -> Result<(), String> {
 
 /// Where the golden assets of firmware-core's own test live.
 pub fn golden_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../firmware-core/tests/golden")
+    crate::workspace_root().join("firmware-core/tests/golden")
 }
 
 /// `cargo xtask golden`: regenerates firmware-core's golden blob, recording and expected
@@ -290,7 +290,7 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
     );
     let rows = if preset == "paper" { 320 } else { 400 };
     assets(preset, &work, rows)?;
-    let fw_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../targets/cortex-m4");
+    let fw_dir = crate::workspace_root().join("targets/cortex-m4");
     let fw_target = absolute(&target_dir()).join("firmware-m4");
     // `cargo <args> [--features paper] [-- <tool args>]` in the firmware's folder.
     let firmware_cargo = |args: &[&str], tool_args: &[&str]| {

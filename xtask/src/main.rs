@@ -172,6 +172,16 @@ fn bench_sim(runs: usize) -> Result<(), String> {
     Ok(())
 }
 
+/// The workspace root. `cargo run` sets `CARGO_MANIFEST_DIR` for the program it runs, so this
+/// is the checkout being worked on even when the build cache is shared with another checkout
+/// (the compile-time value would be the path the binary was first built from).
+pub fn workspace_root() -> std::path::PathBuf {
+    let xtask = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")));
+    xtask.join("..")
+}
+
 const HELP: &str = "usage: cargo xtask <task>
 
 tasks:
