@@ -240,7 +240,11 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
     // The step detector's predictor from the training part (no reference needed), then every
     // alarm threshold from the engine's own residuals on the validation part.
     let step = fit_step_predictor(&serialize(&qm.view()), &run)?;
-    qm.monitors.step_ar_q15 = step.ar_q15;
+    qm.step_predictor = step
+        .weights_q12
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     qm.step_inv_sigma = step
         .inv_sigma_q16
         .iter()
@@ -250,12 +254,11 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
     let provisional = serialize(&qm.view());
     let scores = validation_scores(&provisional, &run)?;
     let mut monitors = thresholds(&scores, qm.monitors.sensitivity_scale);
-    monitors.step_ar_q15 = step.ar_q15;
     monitors.step_k_q8 = STEP_K_Q8;
     monitors.step_h_q8 = step_level(&scores);
     eprintln!(
-        "export: step detector: predictor {:?} (Q15), innovation sigma per stratum {:?} int16 units, CUSUM level {:.1} sigma",
-        step.ar_q15,
+        "export: step detector: predictor {:?} (Q12), innovation sigma per stratum {:?} int16 units, CUSUM level {:.1} sigma",
+        step.weights_q12,
         step.inv_sigma_q16
             .iter()
             .map(|&v| (65536.0 / f64::from(v)).round())
@@ -277,7 +280,8 @@ pub const STEP_MIN_H_Q8: i32 = 14 * 256;
 
 /// The fitted one-step predictor of the principal's difference.
 struct StepPredictor {
-    ar_q15: [i16; 3],
+    /// Weights in the engine's order (see `Monitors::step_predictor_q12`), Q12.
+    weights_q12: Vec<i16>,
     /// One per stratum centroid, in the centroids' order.
     inv_sigma_q16: Vec<i32>,
 }
@@ -288,17 +292,19 @@ struct StepPredictor {
 fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, ExportError> {
     let engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
     let rows = run.prep.split.train.clone();
-    let mut x: Vec<Option<f64>> = Vec::with_capacity(rows.len());
-    for row in rows.clone() {
-        x.push(
+    let channels = run.target.channels();
+    let x: Vec<Option<Vec<f64>>> = rows
+        .clone()
+        .map(|row| {
             engine
                 .quantize(&replay::readings(&run.target, row))
                 .ok()
-                .and_then(|q| q.first().map(|&v| f64::from(v))),
-        );
-    }
+                .map(|q| q.iter().map(|&v| f64::from(v)).collect())
+        })
+        .collect();
     let starts = run.target.segment_starts();
-    let mut samples: Vec<([f64; 3], f64, u16)> = Vec::new();
+    let width = 3 + 2 * channels.saturating_sub(1);
+    let mut samples: Vec<(Vec<f64>, f64, u16)> = Vec::new();
     for i in 4..x.len() {
         let row = rows.start + i;
         // Five consecutive rows of one gap-free segment.
@@ -306,26 +312,31 @@ fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, Ex
             continue;
         }
         let (Some(a), Some(b), Some(c), Some(d), Some(e)) =
-            (x[i], x[i - 1], x[i - 2], x[i - 3], x[i - 4])
+            (&x[i], &x[i - 1], &x[i - 2], &x[i - 3], &x[i - 4])
         else {
             continue;
         };
-        samples.push(([b - c, c - d, d - e], a - b, run.prep.strata[row]));
+        let mut f = vec![b[0] - c[0], c[0] - d[0], d[0] - e[0]];
+        for ch in 1..channels {
+            f.push(a[ch] - b[ch]);
+            f.push(b[ch] - c[ch]);
+        }
+        samples.push((f, a[0] - b[0], run.prep.strata[row]));
     }
-    let mut ata = vec![vec![0.0; 3]; 3];
-    let mut atb = vec![0.0; 3];
+    let mut ata = vec![vec![0.0; width]; width];
+    let mut atb = vec![0.0; width];
     for (f, y, _) in &samples {
-        for i in 0..3 {
+        for i in 0..width {
             atb[i] += f[i] * y;
-            for j in 0..3 {
+            for j in 0..width {
                 ata[i][j] += f[i] * f[j];
             }
         }
     }
     for (i, row) in ata.iter_mut().enumerate() {
-        row[i] += 1e-6 * samples.len() as f64;
+        row[i] += 1e-6 * samples.len() as f64 + 1e-9;
     }
-    let ar = host_trainer::classical::solve(ata, atb).unwrap_or_else(|| vec![0.0; 3]);
+    let ar = host_trainer::classical::solve(ata, atb).unwrap_or_else(|| vec![0.0; width]);
     // The centroids are the training part's strata present, in code order (as the residual
     // statistics build them); each gets the robust spread of its own innovations.
     let mut codes: Vec<u16> = run.prep.strata[rows.clone()].to_vec();
@@ -355,9 +366,9 @@ fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, Ex
             .map(|&c| inv(robust_sigma(&|s| s == c).unwrap_or(pooled)))
             .collect()
     };
-    let q15 = |a: f64| (a * 32768.0).round().clamp(-32768.0, 32767.0) as i16;
+    let q12 = |a: &f64| (a * 4096.0).round().clamp(-32768.0, 32767.0) as i16;
     Ok(StepPredictor {
-        ar_q15: [q15(ar[0]), q15(ar[1]), q15(ar[2])],
+        weights_q12: ar.iter().map(q12).collect(),
         inv_sigma_q16: per_stratum,
     })
 }
@@ -426,7 +437,7 @@ pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> Monitors<
         raise_after: RAISE_AFTER,
         clear_after: CLEAR_AFTER,
         probe_every: crate::quantize::PROBE_EVERY,
-        step_ar_q15: [0; 3],
+        step_predictor_q12: firmware_core::layers::I16s(&[]),
         step_inv_sigma_q16: firmware_core::layers::I32s(&[]),
         step_k_q8: 0,
         step_h_q8: i32::MAX,

@@ -358,6 +358,8 @@ pub struct QModel {
     centroids: Vec<u8>,
     /// The step detector's 1/sigma per stratum centroid (Q16), little endian.
     pub step_inv_sigma: Vec<u8>,
+    /// The step detector's predictor weights (Q12), little endian.
+    pub step_predictor: Vec<u8>,
     /// Scale of the fused feature's int16 values.
     pub z_scale: f64,
     /// Scale of every input channel's int16 values (normalised units).
@@ -706,7 +708,7 @@ impl QModel {
                 raise_after: 3,
                 clear_after: 10,
                 probe_every: PROBE_EVERY,
-                step_ar_q15: [0; 3],
+                step_predictor_q12: I16s(&[]),
                 step_inv_sigma_q16: I32s(&[]),
                 step_k_q8: 0,
                 step_h_q8: i32::MAX,
@@ -714,6 +716,7 @@ impl QModel {
             },
             centroids: le16(&centroids),
             step_inv_sigma: Vec::new(),
+            step_predictor: Vec::new(),
             z_scale: s_z,
             input_scale,
             correction: QCorrection::network(),
@@ -793,6 +796,7 @@ impl QModel {
             monitors: Monitors {
                 centroids: I16s(&self.centroids),
                 step_inv_sigma_q16: I32s(&self.step_inv_sigma),
+                step_predictor_q12: I16s(&self.step_predictor),
                 ..self.monitors
             },
             correction: self.correction.view(),

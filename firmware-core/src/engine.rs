@@ -872,8 +872,8 @@ impl<
     }
 
     /// The step detector on reading `x`: the principal's difference against its prediction
-    /// from the three previous differences, in sigma units of the nearest stratum, into a
-    /// two-sided CUSUM; returns
+    /// from its three previous differences and the other channels' changes, in sigma units of
+    /// the nearest stratum, into a two-sided CUSUM; returns
     /// the larger side (Q8 sigma units). Needs four earlier samples since the last restart.
     fn step_cusum(&mut self, x: &[i16; C], stratum: u16) -> i32 {
         let m = &self.model.monitors;
@@ -884,19 +884,35 @@ impl<
             .step_inv_sigma_q16
             .get(usize::from(stratum).min(m.step_inv_sigma_q16.len().saturating_sub(1)));
         let rings = self.rings();
-        let past = |age: usize| rings.input(age).first().copied().map(i32::from);
-        let (Some(p1), Some(p2), Some(p3), Some(p4)) = (past(1), past(2), past(3), past(4)) else {
+        let (p1, p2, p3, p4) = (
+            rings.input(1),
+            rings.input(2),
+            rings.input(3),
+            rings.input(4),
+        );
+        if p4.is_empty() {
             return 0;
-        };
-        let now = i32::from(x.first().copied().unwrap_or(0));
-        let d = [now - p1, p1 - p2, p2 - p3, p3 - p4];
-        let predicted: i64 = m
-            .step_ar_q15
-            .iter()
-            .zip(&d[1..])
-            .map(|(&a, &v)| i64::from(a) * i64::from(v))
-            .sum::<i64>()
-            >> 15;
+        }
+        let at = |v: &[i16], ch: usize| i32::from(v.get(ch).copied().unwrap_or(0));
+        let now = at(x, 0);
+        let d = [
+            now - at(p1, 0),
+            at(p1, 0) - at(p2, 0),
+            at(p2, 0) - at(p3, 0),
+            at(p3, 0) - at(p4, 0),
+        ];
+        let w = &m.step_predictor_q12;
+        let mut acc: i64 = (0..3)
+            .map(|j| i64::from(w.get(j)) * i64::from(d[j + 1]))
+            .sum();
+        for ch in 1..self.model.channels() {
+            let now_d = at(x, ch) - at(p1, ch);
+            let before_d = at(p1, ch) - at(p2, ch);
+            let k = 3 + 2 * (ch - 1);
+            acc += i64::from(w.get(k)) * i64::from(now_d)
+                + i64::from(w.get(k + 1)) * i64::from(before_d);
+        }
+        let predicted = acc >> 12;
         let e = i64::from(d[0]) - predicted;
         let z = ((e * i64::from(inv)) >> 8).clamp(-(1 << 24), 1 << 24) as i32;
         let (up, down) = self.state.cusum;

@@ -197,9 +197,12 @@ pub struct Monitors<'a> {
     /// The monotonicity probe (a second evaluation of the position) runs on every this many
     /// samples; in between, its last value stands.
     pub probe_every: u16,
-    /// The step detector's one-step predictor of the principal reading's difference from its
-    /// three previous differences, Q15, newest first (format version 3).
-    pub step_ar_q15: [i16; 3],
+    /// The step detector's one-step predictor of the principal reading's difference, Q12
+    /// (format version 3): weights of its three previous differences (newest first), then of
+    /// each other channel's current and previous difference (channel 1 now, channel 1 before,
+    /// channel 2 now, ...): the actuator follows the load command, the reading the process.
+    #[serde(borrow)]
+    pub step_predictor_q12: I16s<'a>,
     /// 1/sigma of the predictor's innovation (int16 input units), Q16, one per stratum
     /// centroid (the nearest one chooses: the noise differs between regimes, e.g. under
     /// vibration); `e * inv >> 8` is the innovation in Q8 sigma units. Empty: no detector.
@@ -350,7 +353,7 @@ impl Model<'_> {
             raise_after: 1,
             clear_after: 1,
             probe_every: 1,
-            step_ar_q15: [0; 3],
+            step_predictor_q12: I16s(&[]),
             step_inv_sigma_q16: I32s(&[]),
             step_k_q8: 0,
             step_h_q8: i32::MAX,
@@ -500,6 +503,9 @@ impl Model<'_> {
         let m = &self.monitors;
         ensure(m.centroids.len() == self.centroids() * d && m.raise_after > 0)?;
         ensure(m.probe_every > 0)?;
+        let w = &m.step_predictor_q12;
+        ensure(w.0.len().is_multiple_of(2))?;
+        ensure(w.is_empty() || w.len() == 3 + 2 * c.saturating_sub(1))?;
         let sigmas = &m.step_inv_sigma_q16;
         ensure(sigmas.0.len().is_multiple_of(4))?;
         ensure(sigmas.is_empty() || sigmas.len() == self.centroids().max(1))?;
