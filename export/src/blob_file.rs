@@ -12,7 +12,6 @@ use firmware_core::Scores;
 use firmware_core::blob::{self, BlobError, Dims};
 use firmware_core::layers::Linear;
 use firmware_core::model::{LayerName, Model, Monitors};
-use firmware_core::quant::Multiplier;
 use host_trainer::data::{self, NormStats};
 use host_trainer::model::PiLongNet;
 use host_trainer::model::SensorId;
@@ -253,9 +252,7 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
     qm.monitors.step_k_q8 = STEP_K_Q8;
     let provisional = serialize(&qm.view());
     let scores = validation_scores(&provisional, &run)?;
-    let mut monitors = thresholds(&scores, qm.monitors.sensitivity_scale);
-    monitors.step_k_q8 = STEP_K_Q8;
-    monitors.step_h_q8 = step_level(&scores);
+    let monitors = thresholds(&scores, &qm.monitors);
     eprintln!(
         "export: step detector: predictor {:?} (Q12), innovation sigma per stratum {:?} int16 units, CUSUM level {:.1} sigma",
         step.weights_q12,
@@ -412,8 +409,10 @@ fn validation_scores(bytes: &[u8], run: &LoadedRun) -> Result<Vec<Scores>, Expor
 }
 
 /// Thresholds [`THRESHOLD_MARGIN`] beyond the 99.9th percentile of the validation residuals
-/// (the lower 0.1th percentile for the sensitivity, whose alarm is a drop).
-pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> Monitors<'static> {
+/// (the lower 0.1th percentile for the sensitivity, whose alarm is a drop), and the step
+/// detector's level ([`step_level`]); every other field (scales, probe interval,
+/// the step predictor) is the provisional blob's.
+pub fn thresholds(scores: &[Scores], provisional: &Monitors<'static>) -> Monitors<'static> {
     let relax: Vec<f64> = scores
         .iter()
         .map(|s| f64::from(s.relax_q16).abs())
@@ -432,16 +431,11 @@ pub fn thresholds(scores: &[Scores], sensitivity_scale: Multiplier) -> Monitors<
     Monitors {
         relax_q16: relax_t.clamp(1.0, f64::from(i32::MAX)) as i32,
         sensitivity_min_q16: sens_t.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
-        sensitivity_scale,
         ood_sq: (dist_t * dist_t).min(u64::MAX as f64) as u64,
         raise_after: RAISE_AFTER,
         clear_after: CLEAR_AFTER,
-        probe_every: crate::quantize::PROBE_EVERY,
-        step_predictor_q12: firmware_core::layers::I16s(&[]),
-        step_inv_sigma_q16: firmware_core::layers::I32s(&[]),
-        step_k_q8: 0,
-        step_h_q8: i32::MAX,
-        centroids: firmware_core::layers::I16s(&[]),
+        step_h_q8: step_level(scores),
+        ..*provisional
     }
 }
 

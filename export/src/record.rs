@@ -11,25 +11,10 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use firmware_core::recording;
-use firmware_core::{InputError, Output};
 
 use crate::ExportError;
 use crate::blob_file::LoadedRun;
 use crate::replay::{self, AnyEngine};
-
-/// One output in the firmware's line format (without the tick count).
-pub fn line(i: usize, r: &Result<Output, InputError>) -> String {
-    match r {
-        Ok(o) => format!(
-            "o {i} {} {} {} {}",
-            o.value_q16,
-            o.delta_q16,
-            o.confidence.code(),
-            o.alarms.0
-        ),
-        Err(e) => format!("e {i} {}", e.code()),
-    }
-}
 
 /// Writes `out/input.bin` (the firmware's stream format) and `out/expected.txt` for `rows`
 /// samples of the run's target; returns the number of samples.
@@ -65,7 +50,7 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
         let at = recording::HEADER_BYTES + i * stride;
         recording::write_sample(&mut input[at..], t, &x);
         let r = engine.push(t, &x);
-        let _ = writeln!(expected, "{}", line(i, &r));
+        let _ = writeln!(expected, "{}", recording::OutputLine(i, &r));
     }
     host_trainer::files::create_dir_all(out)?;
     for (name, data) in [

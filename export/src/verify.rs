@@ -97,32 +97,13 @@ pub struct HeldOut {
     pub by_kind: [usize; 4],
 }
 
-/// Alarm raise events in a stream of outputs (`None`: refused), and the refused and bridged
-/// counts.
-fn raise_events<'o>(outputs: impl Iterator<Item = &'o Option<Output>>) -> (usize, usize, usize) {
-    let (mut events, mut refused, mut bridged) = (0, 0, 0);
-    let mut before = true; // an alarm already raised at the start is not a new event
-    for o in outputs {
-        let Some(o) = o else {
-            refused += 1;
-            continue;
-        };
-        bridged += usize::from(o.bridged.is_some());
-        let raised = !o.alarms.is_empty();
-        if raised && !before {
-            events += 1;
-        }
-        before = raised;
-    }
-    (events, refused, bridged)
-}
-
-/// Raise events of the alarm bit `bit` alone.
-fn kind_raises<'o>(outputs: impl Iterator<Item = &'o Option<Output>>, bit: u8) -> usize {
+/// Raise events (none -> some) of the alarm bits in `mask` over the accepted outputs of a
+/// stream; an alarm already raised at the start is not a new event.
+fn raises<'o>(outputs: impl Iterator<Item = &'o Option<Output>>, mask: u8) -> usize {
     let mut before = true;
     let mut events = 0;
     for o in outputs.flatten() {
-        let raised = o.alarms.0 & bit != 0;
+        let raised = o.alarms.0 & mask != 0;
         if raised && !before {
             events += 1;
         }
@@ -169,13 +150,16 @@ pub fn held_out(
             |row, o| outputs[row] = o,
             |_, _| {},
         );
-        let (events, refused, bridged) = raise_events(outputs.iter());
         for (k, n) in out.by_kind.iter_mut().enumerate() {
-            *n += kind_raises(outputs.iter(), 1 << k);
+            *n += raises(outputs.iter(), 1 << k);
         }
-        out.false_alarms += events;
-        out.refused_rows += refused;
-        out.bridged_rows += bridged;
+        out.false_alarms += raises(outputs.iter(), u8::MAX);
+        out.refused_rows += outputs.iter().filter(|o| o.is_none()).count();
+        out.bridged_rows += outputs
+            .iter()
+            .flatten()
+            .filter(|o| o.bridged.is_some())
+            .count();
         out.hours += series.len() as f64 * series.dt_s / 3600.0;
     }
     out.false_alarms_per_24h = out.false_alarms as f64 / out.hours.max(1e-9) * 24.0;
@@ -380,7 +364,7 @@ pub fn verify_with(
     let p99 = quantile(&diffs, 0.99);
     let max = diffs.iter().copied().fold(0.0, f64::max);
     // False alarms on the clean stream: raise events (none -> some).
-    let (false_alarms, _, _) = raise_events(ints.iter().filter(|o| o.is_some()));
+    let false_alarms = raises(ints.iter(), u8::MAX);
     let dt_s = run.info.model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
     let p99_bound = MAX_P99_SHARE * pipeline::summary_of(&float_eng).std;

@@ -7,6 +7,30 @@
 //! per sample the time in milliseconds (`u64`) and one `f32` per channel. Reading is
 //! zero-copy and bounds-checked; writing fills caller-provided buffers (no allocation).
 
+use crate::engine::{InputError, Output};
+
+/// One result of [`crate::Engine::push`] as a line of the comparison format the host writes
+/// (`calib record`'s `expected.txt`) and the firmware prints: `o <i> <value_q16> <delta_q16>
+/// <confidence> <alarms>` for an output, `e <i> <fault code>` for a refused reading.
+pub struct OutputLine<'r>(pub usize, pub &'r Result<Output, InputError>);
+
+impl core::fmt::Display for OutputLine<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let i = self.0;
+        match self.1 {
+            Ok(o) => write!(
+                f,
+                "o {i} {} {} {} {}",
+                o.value_q16,
+                o.delta_q16,
+                o.confidence.code(),
+                o.alarms.0
+            ),
+            Err(e) => write!(f, "e {i} {}", e.code()),
+        }
+    }
+}
+
 /// First four bytes of a recording.
 pub const MAGIC: [u8; 4] = *b"PIIN";
 /// Bytes before the first sample.

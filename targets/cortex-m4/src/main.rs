@@ -20,7 +20,7 @@ use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use firmware_core::recording::Recording;
+use firmware_core::recording::{OutputLine, Recording};
 use firmware_core::{InputError, Output};
 
 /// Capacities sized for the `edge` preset (and smaller models).
@@ -113,18 +113,7 @@ fn run(engine: &mut Engine, stream: &Recording, overhead: u32) {
             engine.push(t, x.get(..stream.channels()).unwrap_or(&x));
         let after = SYST::get_current();
         let ticks = ticks_between(before, after).saturating_sub(overhead);
-        match r {
-            Ok(o) => hprintln!(
-                "o {} {} {} {} {} {}",
-                i,
-                o.value_q16,
-                o.delta_q16,
-                o.confidence.code(),
-                o.alarms.0,
-                ticks
-            ),
-            Err(e) => hprintln!("e {} {} {}", i, e.code(), ticks),
-        }
+        hprintln!("{} {}", OutputLine(i, &r), ticks);
     }
 }
 
