@@ -41,36 +41,41 @@ fn fixture() -> &'static (tempfile::TempDir, PathBuf, Vec<u8>) {
         b.source_hours = 4.0;
         b.target_hours = 3.0;
         simulate_into(&b, &data, &|_| {}).unwrap();
-        let mut s =
-            TrainSettings::for_preset(host_trainer::model::Preset::Tiny, Method::PiLongnetCnn);
-        s.steps = [60, 30, 15];
-        s.grid_align = vec![0.1];
-        s.grid_physics = vec![1.0];
         let run = dir.path().join("run");
-        pipeline::run_training(
-            Some(&TrainRequest {
-                source: data.join("S.csv"),
-                target: data.join("T4.csv"),
-                schema: Schema::simulator(),
-                settings: s,
-                out: run.clone(),
-                preset_reason: None,
-                more_sources: Vec::new(),
-            }),
-            None,
-            None,
-            &Quiet,
-        )
-        .unwrap();
-        let bytes = blob_file::build(&BuildRequest {
-            run: run.clone(),
-            prune: 0.0,
-            calib: None,
-            fine_tune: 0,
-        })
-        .unwrap();
+        let bytes = train_tiny(&data, Method::PiLongnetCnn, [60, 30, 15], &run);
         (dir, run, bytes)
     })
+}
+
+/// Trains `method` at the `tiny` preset S -> T4 on the plant in `data` (one grid cell) into
+/// `run`, and builds its blob.
+fn train_tiny(data: &Path, method: Method, steps: [usize; 3], run: &Path) -> Vec<u8> {
+    let mut s = TrainSettings::for_preset(host_trainer::model::Preset::Tiny, method);
+    s.steps = steps;
+    s.grid_align = vec![0.1];
+    s.grid_physics = vec![1.0];
+    pipeline::run_training(
+        Some(&TrainRequest {
+            source: data.join("S.csv"),
+            target: data.join("T4.csv"),
+            schema: Schema::simulator(),
+            settings: s,
+            out: run.to_path_buf(),
+            preset_reason: None,
+            more_sources: Vec::new(),
+        }),
+        None,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    blob_file::build(&BuildRequest {
+        run: run.to_path_buf(),
+        prune: 0.0,
+        calib: None,
+        fine_tune: 0,
+    })
+    .unwrap()
 }
 
 fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
@@ -458,33 +463,12 @@ fn one_reference_point_after_a_maintenance_jump_restores_the_accuracy() {
     // principal reading from hour 8 (what a maintenance or a knock does), and one reference
     // measurement ten minutes later.
     let (dir, _, _) = fixture();
-    let mut s = TrainSettings::for_preset(host_trainer::model::Preset::Tiny, Method::Auto);
-    s.steps = [200, 100, 40];
-    s.grid_align = vec![0.1];
-    s.grid_physics = vec![1.0];
-    let run_dir = dir.path().join("run-auto");
-    pipeline::run_training(
-        Some(&TrainRequest {
-            source: dir.path().join("data/S.csv"),
-            target: dir.path().join("data/T4.csv"),
-            schema: Schema::simulator(),
-            settings: s,
-            out: run_dir.clone(),
-            preset_reason: None,
-            more_sources: Vec::new(),
-        }),
-        None,
-        None,
-        &Quiet,
-    )
-    .unwrap();
-    let blob = blob_file::build(&BuildRequest {
-        run: run_dir,
-        prune: 0.0,
-        calib: None,
-        fine_tune: 0,
-    })
-    .unwrap();
+    let blob = train_tiny(
+        &dir.path().join("data"),
+        Method::Auto,
+        [200, 100, 40],
+        &dir.path().join("run-auto"),
+    );
     let bytes = &blob;
     let data = dir.path().join("held-out");
     let mut plant = Plant::builtin();
