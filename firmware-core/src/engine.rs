@@ -226,6 +226,21 @@ pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, con
     x: &[i16],
     out: &mut Position<D, B>,
 ) {
+    let (mut h, local) = front::<H, D, CW>(model, history, x);
+    for (l, block) in model.blocks.iter().enumerate().take(B) {
+        attend::<H, D, B, S>(model, block, l, history, &mut h, out);
+        feed_forward(model, block, &mut h);
+    }
+    back(model, &h, &local, out);
+}
+
+/// The CNN streams and the projection of a position: its hidden state entering the first
+/// block, which is also the fusion's local path.
+fn front<H: History, const D: usize, const CW: usize>(
+    model: &Model<'_>,
+    history: &H,
+    x: &[i16],
+) -> ([i16; D], [i16; D]) {
     let c = model.channels();
     let d = model.d_model().min(D);
     // CNN streams into one concatenation (each part keeps its own scale; the projection's
@@ -267,15 +282,24 @@ pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, con
         .project
         .rows_into(0, &[pre(&cat, at)], pre_mut(&mut h, d));
     let local = h;
-    for (l, block) in model.blocks.iter().enumerate().take(B) {
-        attention_block::<H, D, B, S>(model, block, l, history, &mut h, out);
-    }
+    (h, local)
+}
+
+/// The fusion of the last block's output `h` with the local path, and the heads: the
+/// position's fused feature, drift state and network value.
+fn back<const D: usize, const B: usize>(
+    model: &Model<'_>,
+    h: &[i16; D],
+    local: &[i16; D],
+    out: &mut Position<D, B>,
+) {
+    let d = model.d_model().min(D);
     // Fusion.
     let f = &model.fusion;
     let mut logits = [0i16; D];
     f.gate
-        .rows_into(0, &[pre(&h, d), pre(&local, d)], pre_mut(&mut logits, d));
-    for (((z, &lg), &long), &loc) in out.z.iter_mut().zip(&logits).zip(&h).zip(&local).take(d) {
+        .rows_into(0, &[pre(h, d), pre(local, d)], pre_mut(&mut logits, d));
+    for (((z, &lg), &long), &loc) in out.z.iter_mut().zip(&logits).zip(h).zip(local).take(d) {
         let g = i64::from(f.sigmoid.at(lg));
         let long = f.long.apply(g * i64::from(long));
         let loc = f.local.apply((32767 - g) * i64::from(loc));
@@ -301,9 +325,9 @@ pub fn evaluate<H: History, const D: usize, const CW: usize, const B: usize, con
         .saturating_add(hd.drift_to_value.apply(i64::from(delta)));
 }
 
-/// One attention block at the current position: `h` is its input and becomes its output;
-/// the position's key and value are left in `out`.
-fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
+/// The attention half of block `l` at the current position: `h` is its input and becomes
+/// its output (with the residual connection); the position's key and value are left in `out`.
+fn attend<H: History, const D: usize, const B: usize, const S: usize>(
     model: &Model<'_>,
     block: &Block<'_>,
     l: usize,
@@ -388,6 +412,13 @@ fn attention_block<H: History, const D: usize, const B: usize, const S: usize>(
     block
         .add_attn
         .apply(pre(h, d), pre(&ao, d), pre_mut(&mut x1, d));
+    *h = x1;
+}
+
+/// The feed-forward half of a block: `h` is its input and becomes its output.
+fn feed_forward<const D: usize>(model: &Model<'_>, block: &Block<'_>, h: &mut [i16; D]) {
+    let d = model.d_model().min(D);
+    let x1 = *h;
     let mut n2 = [0i16; D];
     normalize(pre(&x1, d), block.ff_eps, pre_mut(&mut n2, d));
     let mut a = [0i16; D];

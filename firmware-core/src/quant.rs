@@ -251,7 +251,7 @@ mod tests {
     #[test]
     fn dense_matches_a_float_reference() {
         let w: std::vec::Vec<u8> = (0..12)
-            .map(|i| ((i * 29 % 255) as i8 - 100) as u8)
+            .map(|i| ((i * 29 % 255) as i8).wrapping_sub(100) as u8)
             .collect();
         let x = [300i16, -1200, 77, 4000];
         let bias = [10, -20, 30];
