@@ -28,9 +28,6 @@ pub const LN_EPS: f64 = 1e-5;
 pub const INPUT_LIMIT: i16 = 32000;
 /// Matrices with fewer columns are never pruned.
 pub const MIN_PRUNED_COLS: usize = 16;
-/// Samples between monotonicity probes: the probe costs a second evaluation of the
-/// position, and the sensitivity changes slowly.
-pub const PROBE_EVERY: u16 = 4;
 /// Table output scale: 1.0 is stored as this.
 const ONE_Q15: f64 = 32767.0;
 
@@ -657,6 +654,9 @@ impl QModel {
                     .map(|&v| (f64::from(v) / s_z).round().clamp(-32767.0, 32767.0) as i16)
             })
             .collect();
+        // One probe after another.
+        let probe_every =
+            u16::try_from(firmware_core::model::probe_stages(blocks.len())).unwrap_or(u16::MAX);
         QModel {
             dt_ms: (q.dt_s * 1000.0).round().max(1.0) as u32,
             mean_q16: le32(
@@ -707,7 +707,7 @@ impl QModel {
                 ood_sq: u64::MAX,
                 raise_after: 3,
                 clear_after: 10,
-                probe_every: PROBE_EVERY,
+                probe_every,
                 step_predictor_q12: I16s(&[]),
                 step_inv_sigma_q16: I32s(&[]),
                 step_k_q8: 0,

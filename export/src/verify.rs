@@ -34,6 +34,65 @@ pub const INJECTIONS: usize = 12;
 pub const SWEEP: [f32; 4] = [1.2, 2.4, 4.8, 9.6];
 /// Samples after an injection within which a detection counts.
 pub const HORIZON: usize = 300;
+/// Samples after an injection within which a detection is prompt (the goal for a step).
+pub const PROMPT: usize = 10;
+/// Smaller, negative and slow offsets reported beside [`OFFSET`]: steps of these sizes and a
+/// ramp of [`OFFSET`] over [`RAMP_MINUTES`] (expected to pass unseen: it looks like drift).
+pub const OTHER_STEPS: [f32; 3] = [0.15, 0.3, -0.6];
+/// Duration of the reported ramp, minutes.
+pub const RAMP_MINUTES: f64 = 30.0;
+
+/// An unmodelled offset added to the principal reading from an injection row on.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Offset {
+    /// All of it at once.
+    Step(f32),
+    /// Growing linearly to `total` over `samples`, then held.
+    Ramp {
+        /// Final offset, engineering units.
+        total: f32,
+        /// Samples to reach it.
+        samples: usize,
+    },
+}
+
+impl Offset {
+    /// The offset `k` samples after the injection (`k = 0` is the injection row).
+    fn at(self, k: usize) -> f32 {
+        match self {
+            Offset::Step(o) => o,
+            Offset::Ramp { total, samples } => {
+                total * ((k + 1) as f32 / samples.max(1) as f32).min(1.0)
+            }
+        }
+    }
+
+    /// Samples after the injection within which a detection counts: [`HORIZON`] after the
+    /// offset is complete.
+    fn horizon(self) -> usize {
+        match self {
+            Offset::Step(_) => HORIZON,
+            Offset::Ramp { samples, .. } => samples + HORIZON,
+        }
+    }
+
+    /// The final offset.
+    fn total(self) -> f32 {
+        match self {
+            Offset::Step(o) | Offset::Ramp { total: o, .. } => o,
+        }
+    }
+}
+
+impl std::fmt::Display for Offset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Offset::Step(o) => write!(f, "step {o:+.2}"),
+            Offset::Ramp { total, samples } => write!(f, "ramp {total:+.2} over {samples} samples"),
+        }
+    }
+}
 
 /// What `calib verify` reports.
 #[derive(Clone, Debug, Serialize)]
@@ -73,6 +132,8 @@ pub struct VerifyReport {
     pub injected: Injection,
     /// The same for larger offsets ([`SWEEP`]): where detection starts.
     pub sweep: Vec<Injection>,
+    /// Smaller and negative steps ([`OTHER_STEPS`]) and a slow ramp of [`OFFSET`].
+    pub others: Vec<Injection>,
     /// False alarms on other recordings of the line (`--stream`), which the thresholds were
     /// not fitted on; None when none was given.
     pub held_out: Option<HeldOut>,
@@ -95,6 +156,8 @@ pub struct HeldOut {
     pub bridged_rows: usize,
     /// Raise events per alarm kind: relaxation, monotonicity, out of distribution, step.
     pub by_kind: [usize; 4],
+    /// A step of [`OFFSET`] injected at [`INJECTIONS`] points of each stream.
+    pub injected: Injection,
 }
 
 /// Raise events (none -> some) of the alarm bits in `mask` over the accepted outputs of a
@@ -129,6 +192,7 @@ pub fn held_out(
         refused_rows: 0,
         bridged_rows: 0,
         by_kind: [0; 4],
+        injected: Injection::none(Offset::Step(OFFSET)),
     };
     for path in streams {
         let series = host_trainer::data::read_series(path, schema)
@@ -142,14 +206,16 @@ pub fn held_out(
             )));
         }
         let mut engine = AnyEngine::open(bytes, blob)?;
-        let mut outputs = vec![None; series.len()];
-        replay::replay(
-            &mut engine,
+        let all = 0..series.len();
+        let points = injection_points(&all, engine.receptive_field());
+        let (outputs, snapshots) = stream_with_snapshots(&mut engine, &series, 0, &all, &points);
+        out.injected.add(&inject(
             &series,
-            0..series.len(),
-            |row, o| outputs[row] = o,
-            |_, _| {},
-        );
+            &snapshots,
+            &outputs,
+            &all,
+            Offset::Step(OFFSET),
+        ));
         for (k, n) in out.by_kind.iter_mut().enumerate() {
             *n += raises(outputs.iter(), 1 << k);
         }
@@ -169,12 +235,19 @@ pub fn held_out(
 /// Detection of one injected offset over the injection points.
 #[derive(Clone, Debug, Serialize)]
 pub struct Injection {
-    /// Offset added to the principal reading, engineering units.
+    /// Offset added to the principal reading (the final one of a ramp), engineering units.
     pub offset: f32,
+    /// Its shape.
+    pub shape: Offset,
     /// Injections tried (points with no alarm raised just before).
     pub injections: usize,
-    /// Injections detected within [`HORIZON`] samples.
+    /// Injections detected within [`HORIZON`] samples (of a ramp's end).
     pub detected: usize,
+    /// Injections detected within [`PROMPT`] samples.
+    pub detected_promptly: usize,
+    /// Samples from each detected injection to its alarm.
+    #[serde(skip)]
+    delays: Vec<usize>,
     /// Median samples from the injection to the alarm (detected injections).
     pub delay_median: Option<f64>,
     /// Largest such delay.
@@ -184,13 +257,92 @@ pub struct Injection {
     pub kinds: [usize; 5],
 }
 
+impl Injection {
+    /// No injection yet.
+    fn none(shape: Offset) -> Self {
+        Injection {
+            offset: shape.total(),
+            shape,
+            injections: 0,
+            detected: 0,
+            detected_promptly: 0,
+            delays: Vec::new(),
+            delay_median: None,
+            delay_max: None,
+            kinds: [0; 5],
+        }
+    }
+
+    /// Pools `other`'s injections (of the same offset) into these.
+    fn add(&mut self, other: &Injection) {
+        self.injections += other.injections;
+        for (k, o) in self.kinds.iter_mut().zip(other.kinds) {
+            *k += o;
+        }
+        self.delays.extend(&other.delays);
+        self.summarise();
+    }
+
+    /// The counts and delay figures from `delays`.
+    fn summarise(&mut self) {
+        let d = &self.delays;
+        let as_f64: Vec<f64> = d.iter().map(|&v| v as f64).collect();
+        self.detected = d.len();
+        self.detected_promptly = d.iter().filter(|&&v| v < PROMPT).count();
+        self.delay_median = (!d.is_empty()).then(|| quantile(&as_f64, 0.5));
+        self.delay_max = d.iter().copied().max();
+    }
+}
+
+/// Injection rows over `rows`: [`INJECTIONS`] of them, spread evenly after a full receptive
+/// field, the last [`HORIZON`] samples before the end.
+fn injection_points(rows: &std::ops::Range<usize>, receptive_field: usize) -> Vec<usize> {
+    let first = (rows.start + receptive_field).min(rows.end);
+    let last = rows.end.saturating_sub(HORIZON).max(first);
+    (0..INJECTIONS)
+        .map(|i| first + (last - first) * i / INJECTIONS)
+        .collect()
+}
+
+/// Streams `series` from row `from` to the end of `rows`, keeping the outputs of `rows` and a
+/// copy of the engine at each of `points` (before that row is pushed).
+fn stream_with_snapshots<'b>(
+    engine: &mut AnyEngine<'b>,
+    series: &host_trainer::data::Series,
+    from: usize,
+    rows: &std::ops::Range<usize>,
+    points: &[usize],
+) -> (Vec<Option<Output>>, Vec<(usize, AnyEngine<'b>)>) {
+    let mut outputs: Vec<Option<Output>> = vec![None; rows.len()];
+    let mut snapshots = Vec::new();
+    let mut at = from;
+    for &p in points.iter().chain(std::iter::once(&rows.end)) {
+        replay::replay(
+            engine,
+            series,
+            at..p.max(at),
+            |row, out| {
+                if rows.contains(&row) {
+                    outputs[row - rows.start] = out;
+                }
+            },
+            |_, _| {},
+        );
+        at = p.max(at);
+        if p < rows.end {
+            snapshots.push((p, engine.clone()));
+        }
+    }
+    (outputs, snapshots)
+}
+
 /// Streams `offset` injected from each snapshot's row on and records the first alarm.
 fn inject(
-    run: &LoadedRun,
+    series: &host_trainer::data::Series,
     snapshots: &[(usize, AnyEngine<'_>)],
     clean: &[Option<Output>],
     test: &std::ops::Range<usize>,
-    offset: f32,
+    offset: Offset,
 ) -> Injection {
     let mut delays = Vec::new();
     let mut kinds = [0usize; 5];
@@ -210,8 +362,8 @@ fn inject(
         let mut hit = None;
         replay::replay(
             &mut e,
-            &run.target,
-            p..(p + HORIZON).min(test.end),
+            series,
+            p..(p + offset.horizon()).min(test.end),
             |row, out| {
                 if hit.is_none() {
                     match out {
@@ -223,7 +375,7 @@ fn inject(
                     }
                 }
             },
-            |_, x| x[0] += offset,
+            |row, x| x[0] += offset.at(row - p),
         );
         match hit {
             Some((delay, Some(alarms))) => {
@@ -244,15 +396,14 @@ fn inject(
             None => {}
         }
     }
-    let delays_f: Vec<f64> = delays.iter().map(|&d| d as f64).collect();
-    Injection {
-        offset,
+    let mut out = Injection {
         injections: tried,
-        detected: delays.len(),
-        delay_median: (!delays.is_empty()).then(|| quantile(&delays_f, 0.5)),
-        delay_max: delays.iter().copied().max(),
         kinds,
-    }
+        delays,
+        ..Injection::none(offset)
+    };
+    out.summarise();
+    out
 }
 
 fn rmse(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
@@ -316,32 +467,8 @@ pub fn verify_with(
         engine.receptive_field(),
         engine.period(),
     );
-    // Injection rows: spread over the test part, after a full receptive field.
-    let first = (test.start + engine.receptive_field()).min(test.end);
-    let last = test.end.saturating_sub(HORIZON).max(first);
-    let points: Vec<usize> = (0..INJECTIONS)
-        .map(|i| first + (last - first) * i / INJECTIONS)
-        .collect();
-    let mut ints: Vec<Option<Output>> = vec![None; test.len()];
-    let mut snapshots = Vec::new();
-    let mut at = from;
-    for &p in points.iter().chain(std::iter::once(&test.end)) {
-        replay::replay(
-            &mut engine,
-            &run.target,
-            at..p.max(at),
-            |row, out| {
-                if test.contains(&row) {
-                    ints[row - test.start] = out;
-                }
-            },
-            |_, _| {},
-        );
-        at = p.max(at);
-        if p < test.end {
-            snapshots.push((p, engine.clone()));
-        }
-    }
+    let points = injection_points(&test, engine.receptive_field());
+    let (ints, snapshots) = stream_with_snapshots(&mut engine, &run.target, from, &test, &points);
     // Accuracy.
     let mut diffs = Vec::new();
     let mut labelled = Vec::new();
@@ -384,10 +511,19 @@ pub fn verify_with(
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,
-        injected: inject(&run, &snapshots, &ints, &test, OFFSET),
+        injected: inject(&run.target, &snapshots, &ints, &test, Offset::Step(OFFSET)),
         sweep: SWEEP
             .iter()
-            .map(|&o| inject(&run, &snapshots, &ints, &test, o))
+            .map(|&o| inject(&run.target, &snapshots, &ints, &test, Offset::Step(o)))
+            .collect(),
+        others: OTHER_STEPS
+            .iter()
+            .map(|&o| Offset::Step(o))
+            .chain(std::iter::once(Offset::Ramp {
+                total: OFFSET,
+                samples: (RAMP_MINUTES * 60.0 / dt_s).round().max(1.0) as usize,
+            }))
+            .map(|o| inject(&run.target, &snapshots, &ints, &test, o))
             .collect(),
         held_out: if streams.is_empty() {
             None
@@ -423,6 +559,7 @@ impl VerifyReport {
                 "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step {:?}), {} readings bridged, {} refused\n",
                 h.streams, h.hours, h.false_alarms, h.false_alarms_per_24h, h.by_kind, h.bridged_rows, h.refused_rows
             ));
+            s.push_str(&format!("held out, {}\n", h.injected.line()));
         }
         if self.sparsity > 0.05 {
             s.push_str(&format!(
@@ -430,17 +567,30 @@ impl VerifyReport {
                 100.0 * self.sparsity
             ));
         }
-        for i in std::iter::once(&self.injected).chain(&self.sweep) {
-            s.push_str(&format!(
-                "  offset +{:.1} at {} points: {} detected within {HORIZON} samples, delay median {} max {} (by relax/mono/ood/refused/step {:?})\n",
-                i.offset,
-                i.injections,
-                i.detected,
-                i.delay_median.map_or("-".to_string(), |d| format!("{d:.0}")),
-                i.delay_max.map_or("-".to_string(), |d| d.to_string()),
-                i.kinds,
-            ));
+        for i in std::iter::once(&self.injected)
+            .chain(&self.sweep)
+            .chain(&self.others)
+        {
+            s.push_str(&format!("  {}\n", i.line()));
         }
         s
+    }
+}
+
+impl Injection {
+    /// One line of the summary.
+    fn line(&self) -> String {
+        format!(
+            "{} at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step {:?})",
+            self.shape,
+            self.injections,
+            self.detected_promptly,
+            self.detected,
+            self.shape.horizon(),
+            self.delay_median
+                .map_or("-".to_string(), |d| format!("{d:.0}")),
+            self.delay_max.map_or("-".to_string(), |d| d.to_string()),
+            self.kinds,
+        )
     }
 }

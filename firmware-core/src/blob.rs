@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 pub const MAGIC: [u8; 4] = *b"PICB";
 /// Version of the layout this crate reads and writes.
 /// (2: the payload ends with the shipped correction, `model::Correction`.)
-pub const FORMAT_VERSION: u16 = 3;
+pub const FORMAT_VERSION: u16 = 4;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;
 
@@ -212,15 +212,16 @@ pub fn open<'a>(bytes: &'a [u8], capacity: &Dims) -> Result<Blob<'a>, BlobError>
     if header[..4] != MAGIC {
         return Err(BlobError::BadMagic);
     }
+    // The CRC first: a flipped bit in the version field is corruption, not an old blob.
+    if CRC.checksum(&header[..30]) != u32_at(header, 30) {
+        return Err(BlobError::HeaderCorrupted);
+    }
     let version = u16::from_le_bytes([header[4], header[5]]);
     if version != FORMAT_VERSION {
         return Err(BlobError::UnsupportedVersion {
             found: version,
             supported: FORMAT_VERSION,
         });
-    }
-    if CRC.checksum(&header[..30]) != u32_at(header, 30) {
-        return Err(BlobError::HeaderCorrupted);
     }
     let mut dims_bytes = [0u8; 16];
     dims_bytes.copy_from_slice(&header[6..22]);
@@ -392,11 +393,15 @@ mod tests {
 
     #[test]
     fn other_versions_and_oversized_models_are_refused_by_kind() {
-        // Version 1 (before the shipped correction), 2 (before the step detector) and a future
-        // one are refused.
-        for v in [1u8, 2, 4] {
+        // Version 1 (before the shipped correction), 2 (before the step detector), 3 (a probe
+        // every fourth sample in one piece) and a future one are refused.
+        for v in [1u8, 2, 3, 5] {
             let mut b = sample_blob();
             b[4] = v;
+            // The same version bit flipped without its CRC is corruption.
+            assert_eq!(open(&b, &CAP), Err(BlobError::HeaderCorrupted));
+            let crc = CRC.checksum(&b[..30]).to_le_bytes();
+            b[30..34].copy_from_slice(&crc);
             assert_eq!(
                 open(&b, &CAP),
                 Err(BlobError::UnsupportedVersion {

@@ -451,6 +451,7 @@ pub struct Engine<
 > {
     model: Model<'a>,
     state: State<C, D, K, B, S>,
+    probe: Probe<C, D, K, B, S>,
     /// The output correction from reference points (kept across restarts: it belongs to the
     /// sensor, not to the stream).
     anchor: Anchor,
@@ -509,6 +510,17 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
         }
     }
 
+    /// Copies what [`Rings`] reads (the inputs, keys and values and where they stand).
+    fn copy_rings(&mut self, from: &Self) {
+        self.inputs = from.inputs;
+        self.input_head = from.input_head;
+        self.keys = from.keys;
+        self.values = from.values;
+        self.branch_head = from.branch_head;
+        self.count = from.count;
+        self.phase = from.phase;
+    }
+
     /// [`State::new`] in place (no temporary of the state's size on the stack).
     fn clear(&mut self) {
         self.inputs.iter_mut().for_each(|r| r.fill(0));
@@ -528,12 +540,72 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
     }
 }
 
+/// The monotonicity probe in flight: the probed sample's position computed again with the
+/// principal reading nudged, one piece per sample from that sample on (the CNN, then each
+/// block's attention and feed-forward halves), so that no sample pays for a second
+/// evaluation. The rings move on meanwhile, so the probe works on a copy of them as the
+/// probed sample found them.
+#[derive(Clone)]
+struct Probe<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize> {
+    /// Stages done; 0 when no probe is in flight.
+    done: u16,
+    /// The nudged input.
+    x: [i16; C],
+    /// The shipped value of the probed position without the nudge.
+    base_q16: i32,
+    /// The hidden state between stages, and the fusion's local path.
+    h: [i16; D],
+    local: [i16; D],
+    position: Position<D, B>,
+    /// The engine's rings before the probed sample was committed.
+    past: State<C, D, K, B, S>,
+}
+
+impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
+    Probe<C, D, K, B, S>
+{
+    const fn new() -> Self {
+        Probe {
+            done: 0,
+            x: [0; C],
+            base_q16: 0,
+            h: [0; D],
+            local: [0; D],
+            position: Position::new(),
+            past: State::new(),
+        }
+    }
+}
+
 /// The engine's rings seen as the past of the next position.
 struct Rings<'s, 'm, const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
 {
     state: &'s State<C, D, K, B, S>,
     model: &'s Model<'m>,
     period: u32,
+}
+
+impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
+    Rings<'_, '_, C, D, K, B, S>
+{
+    /// The principal reading `age >= 1` samples before the next position as the shipped
+    /// correction sees it: the oldest sample since the last restart stands for the ones
+    /// before it, and `now` (the next position's) right after a restart.
+    fn principal_before(&self, age: usize, now: i16) -> i16 {
+        match age.min(self.state.count as usize) {
+            0 => now,
+            age => self.input(age).first().copied().unwrap_or(now),
+        }
+    }
+
+    /// The shipped value of the next position, whose network value is `network_q16` and
+    /// whose input is `x` (see [`crate::model::Correction`]).
+    fn shipped(&self, network_q16: i32, x: &[i16]) -> i32 {
+        let now = x.first().copied().unwrap_or(0);
+        self.model
+            .correction
+            .apply(network_q16, x, |age| self.principal_before(age, now))
+    }
 }
 
 impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize> History
@@ -617,6 +689,7 @@ impl<
     pub const EMPTY: Self = Engine {
         model: Model::EMPTY,
         state: State::new(),
+        probe: Probe::new(),
         anchor: Anchor::new(),
         last_raw: None,
         step_latched: false,
@@ -650,7 +723,7 @@ impl<
         self.receptive_field = model.receptive_field() as u32;
         self.model = model;
         self.period = period as u32;
-        self.state.clear();
+        self.reset();
         self.anchor = Anchor::new();
         self.last_raw = None;
         self.step_latched = false;
@@ -715,6 +788,7 @@ impl<
     /// Forgets the past (as after a gap): the next sample starts a new warm-up.
     pub fn reset(&mut self) {
         self.state.clear();
+        self.probe.done = 0;
     }
 
     /// Checks and quantizes a reading (what [`Engine::push`] does first).
@@ -800,8 +874,10 @@ impl<
         let mut now = Position::<D, B>::new();
         evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &x, &mut now);
         now.value_q16 = self.shipped(now.value_q16, &x);
+        if let Some(sensitivity) = self.probe_stage(&x, now.value_q16) {
+            self.state.sensitivity = sensitivity;
+        }
         let mut scores = self.scores(&x, &now);
-        self.state.sensitivity = scores.sensitivity_q16;
         scores.step_q8 = self.step_cusum(&x, scores.stratum);
         if scores.step_q8 > self.model.monitors.step_h_q8 {
             self.step_latched = true;
@@ -842,8 +918,8 @@ impl<
     }
 
     /// The residual scores of position `now` (input `x`): the relaxation residual against
-    /// the previous sample, the probe with the principal reading nudged (evaluated without
-    /// touching the rings), the distance to the nearest stratum.
+    /// the previous sample, the latest finished probe's sensitivity, the distance to the
+    /// nearest stratum.
     fn scores(&self, x: &[i16; C], now: &Position<D, B>) -> Scores {
         let input = &self.model.input;
         let physics = &self.model.physics;
@@ -859,23 +935,6 @@ impl<
             None => 0,
         };
         let m = &self.model.monitors;
-        let sensitivity_q16 = if self
-            .state
-            .count
-            .is_multiple_of(u32::from(m.probe_every.max(1)))
-        {
-            let mut nudged = *x;
-            if let Some(p) = nudged.first_mut() {
-                *p = p.saturating_add(input.nudge);
-            }
-            let mut probe = Position::<D, B>::new();
-            evaluate::<_, D, CW, B, S>(&self.model, &self.rings(), &nudged, &mut probe);
-            probe.value_q16 = self.shipped(probe.value_q16, &nudged);
-            let change = i64::from(probe.value_q16) - i64::from(now.value_q16);
-            m.sensitivity_scale.apply(change)
-        } else {
-            self.state.sensitivity
-        };
         let d = self.model.d_model();
         let (ood_sq, nearest) = (0..self.model.centroids())
             .map(|c| {
@@ -895,7 +954,7 @@ impl<
             .unwrap_or((0, 0));
         Scores {
             relax_q16,
-            sensitivity_q16,
+            sensitivity_q16: self.state.sensitivity,
             ood_sq,
             step_q8: 0,
             stratum: u16::try_from(nearest).unwrap_or(u16::MAX),
@@ -954,19 +1013,58 @@ impl<
         up.max(down)
     }
 
-    /// The shipped value of a position whose network value is `network_q16` and whose input is
-    /// `x` (see [`crate::model::Correction`]); the principal's history before the last restart
-    /// is its oldest sample since, or `x` itself right after it.
+    /// The shipped value of the next position (see [`Rings::shipped`]).
     fn shipped(&self, network_q16: i32, x: &[i16; C]) -> i32 {
-        let rings = self.rings();
-        let count = self.state.count as usize;
-        let now = x.first().copied().unwrap_or(0);
-        self.model
-            .correction
-            .apply(network_q16, x, |k| match k.min(count) {
-                0 => now,
-                age => rings.input(age).first().copied().unwrap_or(now),
-            })
+        self.rings().shipped(network_q16, x)
+    }
+
+    /// Runs the monotonicity probe's next stage on sample `x`, whose shipped value is
+    /// `shipped_q16`, before the sample is committed: a new probe starts on every
+    /// `probe_every`-th sample when none is in flight. Returns the sensitivity when the probe
+    /// finishes.
+    fn probe_stage(&mut self, x: &[i16; C], shipped_q16: i32) -> Option<i32> {
+        let model = &self.model;
+        let p = &mut self.probe;
+        let done = usize::from(p.done);
+        if done == 0 {
+            if !self
+                .state
+                .count
+                .is_multiple_of(u32::from(model.monitors.probe_every.max(1)))
+            {
+                return None;
+            }
+            p.past.copy_rings(&self.state);
+            p.x = *x;
+            if let Some(v) = p.x.first_mut() {
+                *v = v.saturating_add(model.input.nudge);
+            }
+            p.base_q16 = shipped_q16;
+        }
+        let past = Rings {
+            state: &p.past,
+            model,
+            period: self.period,
+        };
+        if done == 0 {
+            (p.h, p.local) = front::<_, D, CW>(model, &past, &p.x);
+            p.position = Position::new();
+        } else if let Some(block) = model.blocks.get((done - 1) / 2) {
+            let l = (done - 1) / 2;
+            if done % 2 == 1 {
+                attend::<_, D, B, S>(model, block, l, &past, &mut p.h, &mut p.position);
+            } else {
+                feed_forward(model, block, &mut p.h);
+            }
+        }
+        p.done = p.done.saturating_add(1);
+        if usize::from(p.done) < model.probe_stages() {
+            return None;
+        }
+        p.done = 0;
+        back(model, &p.h, &p.local, &mut p.position);
+        let change = i64::from(past.shipped(p.position.value_q16, &p.x)) - i64::from(p.base_q16);
+        Some(model.monitors.sensitivity_scale.apply(change))
     }
 
     /// Makes position `now` part of the past.

@@ -194,8 +194,9 @@ pub struct Monitors<'a> {
     pub raise_after: u16,
     /// Consecutive samples under threshold that clear it.
     pub clear_after: u16,
-    /// The monotonicity probe (a second evaluation of the position) runs on every this many
-    /// samples; in between, its last value stands.
+    /// A monotonicity probe (the position evaluated again with the principal nudged, spread
+    /// over [`Model::probe_stages`] samples) starts on every this many samples; in between,
+    /// the last finished probe's value stands.
     pub probe_every: u16,
     /// The step detector's one-step predictor of the principal reading's difference, Q12
     /// (format version 3): weights of its three previous differences (newest first), then of
@@ -272,6 +273,13 @@ impl Correction<'_> {
             >> 15;
         v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
     }
+}
+
+/// Samples one monotonicity probe of a model with `blocks` attention blocks takes: it runs
+/// one piece per sample (the CNN, then each block's attention and feed-forward halves), so
+/// that no sample pays for a second evaluation. A blob's `probe_every` is at least this.
+pub const fn probe_stages(blocks: usize) -> usize {
+    1 + 2 * blocks
 }
 
 /// The whole payload.
@@ -408,6 +416,10 @@ impl Model<'_> {
             .max()
             .unwrap_or(1)
     }
+    /// Samples one monotonicity probe takes (see [`probe_stages`]).
+    pub fn probe_stages(&self) -> usize {
+        probe_stages(self.blocks.len())
+    }
     /// Samples of history one output depends on, itself included.
     pub fn receptive_field(&self) -> usize {
         self.kernel_max() + self.blocks.iter().map(Block::reach).sum::<usize>()
@@ -502,7 +514,7 @@ impl Model<'_> {
         ensure(self.exp.is_consistent())?;
         let m = &self.monitors;
         ensure(m.centroids.len() == self.centroids() * d && m.raise_after > 0)?;
-        ensure(m.probe_every > 0)?;
+        ensure(usize::from(m.probe_every) >= self.probe_stages())?;
         let w = &m.step_predictor_q12;
         ensure(w.0.len().is_multiple_of(2))?;
         ensure(w.is_empty() || w.len() == 3 + 2 * c.saturating_sub(1))?;

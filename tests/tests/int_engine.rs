@@ -266,12 +266,53 @@ fn streaming_equals_a_full_history_recomputation_bit_for_bit() {
         })
         .collect();
     let n = 3 * engine.receptive_field() + 17;
-    let mut inputs = Vec::new();
+    let mut inputs: Vec<[i16; 8]> = Vec::new();
     let mut positions: Vec<Position<32, 4>> = Vec::new();
+    // The monotonicity probe runs in stages; each finished probe must equal a full
+    // evaluation of its sample with the principal nudged.
+    let stages = model.probe_stages();
+    let every = usize::from(model.monitors.probe_every);
+    assert!(stages > 1 && every >= stages);
+    let mut pending: Vec<(usize, i32)> = Vec::new();
+    let mut probes_checked = 0;
     for row in 0..n {
         let x = replay::readings(&series, row);
         let q = engine.quantize(&x).unwrap();
         let streamed = engine.push(replay::time_ms(&series, row), &x).unwrap();
+        if row % every == 0 {
+            let mut nudged = q;
+            nudged[0] = nudged[0].saturating_add(model.input.nudge);
+            let mut probe = Position::<32, 4>::new();
+            let past = FullHistory {
+                inputs: &inputs,
+                keys: &positions,
+                blocks: &blocks,
+                t: row,
+            };
+            evaluate::<_, 32, 64, 4, 24>(&model, &past, &nudged, &mut probe);
+            let shipped =
+                model
+                    .correction
+                    .apply(probe.value_q16, &nudged, |age| match age.min(row) {
+                        a if a == 0 || a > 16 => nudged[0],
+                        a => inputs[row - a][0],
+                    });
+            let change = i64::from(shipped) - i64::from(streamed.value_q16);
+            let sensitivity = model.monitors.sensitivity_scale.apply(change);
+            pending.push((row + stages - 1, sensitivity));
+        }
+        if let Some(&(at, sensitivity)) = pending.first()
+            && at == row
+        {
+            assert_eq!(
+                streamed.scores.sensitivity_q16,
+                sensitivity,
+                "probe of sample {}",
+                row + 1 - stages
+            );
+            pending.remove(0);
+            probes_checked += 1;
+        }
         let mut full = Position::<32, 4>::new();
         evaluate::<_, 32, 64, 4, 24>(
             &model,
@@ -289,6 +330,10 @@ fn streaming_equals_a_full_history_recomputation_bit_for_bit() {
         inputs.push(q);
         positions.push(full);
     }
+    assert!(
+        probes_checked >= n / every - 1,
+        "{probes_checked} probes checked"
+    );
 }
 
 #[test]
@@ -547,6 +592,26 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         "{h:?}"
     );
     assert_eq!(h.refused_rows, 0);
+    // The +0.6 step is injected at 12 points of each held-out stream too (fewer where an
+    // alarm was already raised), and pooled.
+    let inj = &h.injected;
+    assert!(inj.injections > 12 && inj.injections <= 24, "{inj:?}");
+    assert!(inj.detected_promptly <= inj.detected && inj.detected <= inj.injections);
+    assert_eq!(inj.shape, verify::Offset::Step(verify::OFFSET));
+    // Beside the test part's +0.6: smaller and negative steps and the slow ramp.
+    let shapes: Vec<verify::Offset> = r.others.iter().map(|i| i.shape).collect();
+    assert_eq!(shapes.len(), verify::OTHER_STEPS.len() + 1);
+    assert!(matches!(
+        shapes.last(),
+        Some(verify::Offset::Ramp { total, samples }) if *total == verify::OFFSET && *samples == 900
+    ));
+    // A ramp this slow is drift to every residual: nothing catches it within 10 samples.
+    assert_eq!(r.others.last().unwrap().detected_promptly, 0);
+    assert!(
+        r.text().contains("ramp +0.60 over 900 samples at"),
+        "{}",
+        r.text()
+    );
     assert!(
         r.text().contains("held out: 2 stream(s), 12.0 h"),
         "{}",
