@@ -13,6 +13,11 @@
 //!   model's window: a value, computed from the history there is); `missing_input` (no value);
 //! - `alarms` (`|`-separated): `gap` (first row after a gap), `out_of_range` (an input more
 //!   than [`OUT_OF_RANGE_Z`] standard deviations of the source's training part from its mean).
+//!
+//! With reference points ([`Reanchoring`]: `predict --references`), each point is matched to
+//! the valued row nearest its time (within half a sampling interval) and refits the output
+//! correction after that row, as `Engine::reference` does on the device: later values,
+//! bounds included, are corrected by it.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -25,6 +30,64 @@ use crate::train::batch::Prepared;
 /// Inputs further than this many source standard deviations from the source mean raise
 /// `out_of_range`.
 pub const OUT_OF_RANGE_Z: f32 = 6.0;
+
+/// A correction of the shipped value that reference points refit (`calib` gives the
+/// device's own integer one, so that host and device re-anchor alike).
+pub trait Reanchor {
+    /// The corrected value.
+    fn apply(&self, value: f64) -> f64;
+    /// A reference measurement `reference` for a row whose uncorrected value is `value`.
+    fn add(&mut self, value: f64, reference: f64);
+    /// The correction now: (gain, offset).
+    fn current(&self) -> (f64, f64);
+}
+
+/// Reference points and the correction they refit, for [`predict_file`].
+pub struct Reanchoring<'a> {
+    /// The file the points come from (for messages).
+    pub path: &'a Path,
+    /// The points, in time order.
+    pub points: &'a [crate::data::ReferencePoint],
+    /// The correction.
+    pub correction: &'a mut dyn Reanchor,
+    /// Points matched so far.
+    used: usize,
+}
+
+impl<'a> Reanchoring<'a> {
+    /// Points from `path` refitting `correction`.
+    pub fn new(
+        path: &'a Path,
+        points: &'a [crate::data::ReferencePoint],
+        correction: &'a mut dyn Reanchor,
+    ) -> Self {
+        Reanchoring {
+            path,
+            points,
+            correction,
+            used: 0,
+        }
+    }
+
+    /// The next unused point if it belongs to the row at `time_s` (within `dt_s / 2`); a
+    /// point that no row can take any more is an error.
+    fn take(&mut self, time_s: f64, dt_s: f64) -> Result<Option<f64>, PredictError> {
+        let Some(p) = self.points.get(self.used) else {
+            return Ok(None);
+        };
+        if p.time_s < time_s - dt_s / 2.0 {
+            return Err(PredictError::ReferenceUnmatched {
+                path: self.path.to_path_buf(),
+                time_s: p.time_s,
+            });
+        }
+        if p.time_s <= time_s + dt_s / 2.0 {
+            self.used += 1;
+            return Ok(Some(p.value));
+        }
+        Ok(None)
+    }
+}
 
 /// Rows per block by default.
 pub const BLOCK_ROWS: usize = 65_536;
@@ -58,6 +121,10 @@ pub struct PredictSummary {
     pub warming_up: usize,
     /// Rows with any alarm.
     pub alarmed: usize,
+    /// Reference points used (`--references`).
+    pub references_used: usize,
+    /// The output correction after the last of them: (gain, offset); None without references.
+    pub recalibration: Option<(f64, f64)>,
 }
 
 /// Errors of `predict` beyond those of the data and the run.
@@ -85,6 +152,16 @@ pub enum PredictError {
     /// `--out` names the input file.
     #[error("{0} is the input file: choose another --out")]
     OutputIsInput(PathBuf),
+    /// A reference point has no row with a value within half a sampling interval.
+    #[error(
+        "{path}: the reference at time {time_s} s matches no row of the input with a value (within half a sampling interval): give the time of the reading it was taken with"
+    )]
+    ReferenceUnmatched {
+        /// The references file.
+        path: PathBuf,
+        /// The point's time, seconds.
+        time_s: f64,
+    },
 }
 
 /// One block's rows: the carried context first, then the new rows with their values.
@@ -105,13 +182,15 @@ fn time_cell(t: f64, datetime: bool) -> String {
     })
 }
 
-/// Applies the loaded run to `csv` (read with `schema`) and writes `out` atomically.
+/// Applies the loaded run to `csv` (read with `schema`) and writes `out` atomically,
+/// re-anchored from reference points when `reanchor` is given.
 pub fn predict_file(
     run: &Loaded,
     csv: &Path,
     schema: &Schema,
     out: &Path,
     options: &PredictOptions,
+    mut reanchor: Option<Reanchoring<'_>>,
     progress: &dyn Fn(usize),
 ) -> Result<PredictSummary, PredictError> {
     if !(options.coverage > 0.0 && options.coverage < 1.0) {
@@ -164,12 +243,39 @@ pub fn predict_file(
                 || (end && block.rows.len() > block.carried)
             {
                 let datetime = rows.time_is_datetime();
-                block = write_block(run, block, w, options, per_stratum, datetime, &mut summary)?;
+                let written = write_block(
+                    run,
+                    block,
+                    w,
+                    (options, per_stratum, datetime),
+                    reanchor.as_mut(),
+                    &mut summary,
+                );
+                block = match written {
+                    Ok(b) => b,
+                    Err(BlockError::Io(e)) => return Err(e),
+                    Err(BlockError::Predict(e)) => {
+                        failure = Some(e);
+                        return Err(std::io::Error::other("stopped"));
+                    }
+                };
                 progress(summary.rows);
             }
             if end {
                 break;
             }
+        }
+        if let Some(r) = &reanchor {
+            // A point after the last row.
+            if let Some(p) = r.points.get(r.used) {
+                failure = Some(PredictError::ReferenceUnmatched {
+                    path: r.path.to_path_buf(),
+                    time_s: p.time_s,
+                });
+                return Err(std::io::Error::other("stopped"));
+            }
+            summary.references_used = r.used;
+            summary.recalibration = Some(r.correction.current());
         }
         Ok(())
     });
@@ -180,16 +286,28 @@ pub fn predict_file(
     Ok(summary)
 }
 
-/// Predicts and writes the new rows of `block`; returns the next block with its context.
+/// Why a block was not written.
+enum BlockError {
+    Io(std::io::Error),
+    Predict(PredictError),
+}
+
+impl From<std::io::Error> for BlockError {
+    fn from(e: std::io::Error) -> Self {
+        BlockError::Io(e)
+    }
+}
+
+/// Predicts and writes the new rows of `block` (with the options, whether the file has
+/// strata, whether its time is a datetime); returns the next block with its context.
 fn write_block(
     run: &Loaded,
     block: Block,
     w: &mut impl Write,
-    options: &PredictOptions,
-    per_stratum: bool,
-    datetime: bool,
+    (options, per_stratum, datetime): (&PredictOptions, bool, bool),
+    mut reanchor: Option<&mut Reanchoring<'_>>,
     summary: &mut PredictSummary,
-) -> std::io::Result<Block> {
+) -> Result<Block, BlockError> {
     let info = &run.info;
     let dt = info.model.dt_s;
     // The valid rows (inputs present) form the block's series.
@@ -279,6 +397,21 @@ fn write_block(
                     alarms.push("out_of_range");
                 }
                 let warming = history < rf;
+                // Corrected by the reference points before this row; a point taken with
+                // this row's reading refits the correction for the rows after it.
+                let (value, lower, upper) = match reanchor.as_deref_mut() {
+                    Some(r) => {
+                        let c = &*r.correction;
+                        let corrected = (c.apply(v), c.apply(v - h), c.apply(v + h));
+                        if let Some(reference) =
+                            r.take(row.time_s, dt).map_err(BlockError::Predict)?
+                        {
+                            r.correction.add(v, reference);
+                        }
+                        corrected
+                    }
+                    None => (v, v - h, v + h),
+                };
                 summary.valued += 1;
                 summary.warming_up += usize::from(warming);
                 summary.alarmed += usize::from(!alarms.is_empty());
@@ -286,9 +419,9 @@ fn write_block(
                 [
                     row.time_text.clone(),
                     time,
-                    format!("{v:.6}"),
-                    format!("{:.6}", v - h),
-                    format!("{:.6}", v + h),
+                    format!("{value:.6}"),
+                    format!("{:.6}", lower.min(upper)),
+                    format!("{:.6}", upper.max(lower)),
                     if warming { "warming_up" } else { "ok" }.into(),
                     alarms.join("|"),
                 ]
@@ -333,6 +466,7 @@ pub fn predict_cli(
     schema: Option<&Schema>,
     out: &Path,
     options: &PredictOptions,
+    reanchor: Option<Reanchoring<'_>>,
 ) -> Result<PredictSummary, PredictError> {
     let run = crate::pipeline::load_run(dir)?;
     let schema = schema
@@ -342,7 +476,7 @@ pub fn predict_cli(
         return Err(PredictError::OutputIsInput(out.to_path_buf()));
     }
     let started = std::time::Instant::now();
-    predict_file(&run, csv, &schema, out, options, &|n| {
+    predict_file(&run, csv, &schema, out, options, reanchor, &|n| {
         eprintln!(
             "  {n} rows predicted ({:.1} s)",
             started.elapsed().as_secs_f64()

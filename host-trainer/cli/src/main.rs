@@ -10,6 +10,7 @@ mod demo;
 mod edge;
 mod error;
 mod output;
+mod reanchor;
 mod run_cmd;
 mod study;
 
@@ -213,6 +214,12 @@ enum Command {
         /// Nominal coverage of the prediction interval.
         #[arg(long, default_value_t = 0.9)]
         coverage: f64,
+        /// Reference points taken in the field (CSV `time,reference`, time in the input's
+        /// form): each refits the output correction after the row it was taken with, as the
+        /// device's `Engine::reference` does (one point moves the offset, points spread over
+        /// the range the gain too).
+        #[arg(long)]
+        references: Option<PathBuf>,
     },
     /// Measure training throughput of each compute backend on a preset's default batch.
     Backends {
@@ -367,7 +374,15 @@ fn run(cli: Cli) -> Result<(), CliError> {
             schema,
             out,
             coverage,
-        } => run_cmd::predict(&run, &csv, schema.as_deref(), &out, coverage, output),
+            references,
+        } => run_cmd::predict(
+            &run,
+            &csv,
+            schema.as_deref(),
+            &out,
+            (coverage, references.as_deref()),
+            output,
+        ),
         Command::Export {
             run,
             out,

@@ -247,13 +247,14 @@ struct Predicted {
     peak_memory_bytes: Option<u64>,
 }
 
-/// `predict`: applies the run to `csv`, one output row per input row, into `out`.
+/// `predict`: applies the run to `csv`, one output row per input row, into `out` (with the
+/// interval's coverage, re-anchored from a references file when one is given).
 pub fn predict(
     run: &Path,
     csv: &Path,
     schema: Option<&Path>,
     out: &Path,
-    coverage: f64,
+    (coverage, references): (f64, Option<&Path>),
     output: Output,
 ) -> Result<(), CliError> {
     let schema = schema.map(Schema::from_file).transpose()?;
@@ -261,12 +262,20 @@ pub fn predict(
         coverage,
         ..Default::default()
     };
+    let points = references
+        .map(host_trainer::data::read_references)
+        .transpose()?;
+    let mut anchor = crate::reanchor::DeviceAnchor::new();
+    let reanchor = references
+        .zip(points.as_deref())
+        .map(|(path, points)| predict::Reanchoring::new(path, points, &mut anchor));
     let summary = predict::predict_cli(
         &RunDir(run.to_path_buf()),
         csv,
         schema.as_ref(),
         out,
         &options,
+        reanchor,
     )?;
     let p = Predicted {
         out: out.to_path_buf(),
@@ -276,12 +285,16 @@ pub fn predict(
     output.emit(&p, || {
         let s = &p.summary;
         println!(
-            "wrote {}: {} rows, {} with a value ({} warming up), {} with an alarm{}",
+            "wrote {}: {} rows, {} with a value ({} warming up), {} with an alarm{}{}",
             out.display(),
             s.rows,
             s.valued,
             s.warming_up,
             s.alarmed,
+            s.recalibration.map_or(String::new(), |(gain, offset)| format!(
+                "; {} reference point(s) used, correction after the last: gain {gain:.4}, offset {offset:+.4}",
+                s.references_used
+            )),
             p.peak_memory_bytes.map_or(String::new(), |b| format!(
                 "; peak memory {:.0} MB",
                 b as f64 / 1e6

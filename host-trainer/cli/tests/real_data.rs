@@ -312,6 +312,7 @@ fn predict_does_not_depend_on_where_blocks_start() {
             &schema("co"),
             &out,
             &options,
+            None,
             &|_| {},
         )
         .unwrap();
@@ -346,6 +347,7 @@ fn predict_does_not_depend_on_where_blocks_start() {
         &schema("co"),
         &dir.path().join("x.csv"),
         &bad,
+        None,
         &|_| {},
     )
     .unwrap_err();
@@ -441,4 +443,102 @@ fn predict_refuses_other_channels_and_its_own_input_as_output() {
     let (ok, _, stderr) = predict_cli(&run, &copy, None, &copy);
     assert!(!ok && stderr.contains("is the input file"), "{stderr}");
     assert_eq!(std::fs::read(&copy).unwrap(), before);
+}
+
+/// The `time` and `value` columns of a `predict` output (rows with a value only).
+fn predicted_values(out: &Path) -> Vec<(String, f64)> {
+    let mut r = csv::Reader::from_path(out).unwrap();
+    r.records()
+        .map(|rec| rec.unwrap())
+        .filter(|rec| !rec[2].is_empty())
+        .map(|rec| (rec[1].to_string(), rec[2].parse().unwrap()))
+        .collect()
+}
+
+#[test]
+fn predict_re_anchors_from_reference_points_like_the_device() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let (ok, _, stderr) = train_cli(
+        &[&d.join("source.csv")],
+        &d.join("co.toml"),
+        &run,
+        &[
+            "--preset",
+            "tiny",
+            "--steps",
+            "5,3,3",
+            "--method",
+            "pi-longnet-cnn",
+        ],
+    );
+    assert!(ok, "{stderr}");
+    let plain_out = dir.path().join("plain.csv");
+    let (ok, _, stderr) = predict_cli(&run, &d.join("target.csv"), None, &plain_out);
+    assert!(ok, "{stderr}");
+    let plain = predicted_values(&plain_out);
+    let with_refs = |name: &str, refs: &str| {
+        let path = dir.path().join(format!("{name}-refs.csv"));
+        std::fs::write(&path, refs).unwrap();
+        let out = dir.path().join(format!("{name}.csv"));
+        let mut args = vec![
+            "--json".to_string(),
+            "predict".into(),
+            "--run".into(),
+            run.display().to_string(),
+            "--csv".into(),
+            d.join("target.csv").display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+            "--references".into(),
+            path.display().to_string(),
+        ];
+        let (ok, stdout, stderr) = cli(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        (ok, stdout, stderr, out)
+    };
+    // One point: the offset moves by what the reference says, from the next row on.
+    let k = 1000;
+    let (t_k, v_k) = plain[k].clone();
+    let (ok, stdout, stderr, out) =
+        with_refs("one", &format!("time,reference\n{t_k},{}\n", v_k + 0.5));
+    assert!(ok, "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(summary["references_used"], 1);
+    let (gain, offset) = (
+        summary["recalibration"][0].as_f64().unwrap(),
+        summary["recalibration"][1].as_f64().unwrap(),
+    );
+    assert_eq!(gain, 1.0);
+    assert!((offset - 0.5).abs() < 1e-3, "{offset}");
+    let anchored = predicted_values(&out);
+    assert_eq!(anchored.len(), plain.len());
+    for (i, ((_, a), (_, p))) in anchored.iter().zip(&plain).enumerate() {
+        let expected = if i <= k { *p } else { p + 0.5 };
+        assert!((a - expected).abs() < 1e-3, "row {i}: {a} vs {expected}");
+    }
+    // Two points spread over the range: the gain moves too.
+    let j = (k + 1..plain.len())
+        .find(|&j| (plain[j].1 - v_k).abs() > 0.5)
+        .expect("a value far enough from row k's");
+    let (t_j, v_j) = plain[j].clone();
+    let refs = format!(
+        "time,reference\n{t_k},{}\n{t_j},{}\n",
+        v_k + 0.5,
+        v_k + 0.5 + 1.5 * (v_j - v_k)
+    );
+    let (ok, stdout, stderr, _) = with_refs("two", &refs);
+    assert!(ok, "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let gain = summary["recalibration"][0].as_f64().unwrap();
+    assert!((gain - 1.5).abs() < 0.01, "{gain}");
+    // A point no row was taken with is refused, naming the file; nothing is written.
+    let (ok, _, stderr, out) = with_refs("late", "time,reference\n2030-01-01T00:00:00Z,1\n");
+    assert!(
+        !ok && stderr.contains("late-refs.csv") && stderr.contains("matches no row"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
+    let (ok, _, stderr, _) = with_refs("bad", "when,value\n1,2\n");
+    assert!(!ok && stderr.contains("time,reference"), "{stderr}");
 }
