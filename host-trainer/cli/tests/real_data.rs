@@ -482,7 +482,7 @@ fn predict_re_anchors_from_reference_points_like_the_device() {
         let path = dir.path().join(format!("{name}-refs.csv"));
         std::fs::write(&path, refs).unwrap();
         let out = dir.path().join(format!("{name}.csv"));
-        let mut args = vec![
+        let args = vec![
             "--json".to_string(),
             "predict".into(),
             "--run".into(),
