@@ -244,21 +244,19 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         .iter()
         .flat_map(|v| v.to_le_bytes())
         .collect();
-    qm.step_inv_sigma = step
-        .inv_sigma_q16
-        .iter()
-        .flat_map(|v| v.to_le_bytes())
-        .collect();
+    qm.step_noise = step.noise.iter().flat_map(|v| v.to_le_bytes()).collect();
     qm.monitors.step_k_q8 = STEP_K_Q8;
     let provisional = serialize(&qm.view());
     let scores = validation_scores(&provisional, &run)?;
     let monitors = thresholds(&scores, &qm.monitors);
     eprintln!(
-        "export: step detector: predictor {:?} (Q12), innovation sigma per stratum {:?} int16 units, CUSUM level {:.1} sigma",
+        "export: step detector: predictor {:?} (Q12), noise sigma = max({:.1}, {:.1} + {:?} . x) int16 units, CUSUM level {:.1} sigma",
         step.weights_q12,
-        step.inv_sigma_q16
+        f64::from(step.noise[0]) / 256.0,
+        f64::from(step.noise[1]) / 256.0,
+        step.noise[2..]
             .iter()
-            .map(|&v| (65536.0 / f64::from(v)).round())
+            .map(|&v| (f64::from(v) / 65536.0 * 1e4).round() / 1e4)
             .collect::<Vec<_>>(),
         f64::from(monitors.step_h_q8) / 256.0
     );
@@ -273,19 +271,19 @@ pub const STEP_K_Q8: i32 = 4 * 256;
 /// allowance, whatever the validation part showed (it is short; held-out streams have rarer,
 /// larger excursions). Measured on the `edge` T4 run over 240 h of held-out streams: no step
 /// false alarm at 14 (six at 10), and +0.6 jumps still caught in the sample itself.
-pub const STEP_MIN_H_Q8: i32 = 14 * 256;
+pub const STEP_MIN_H_Q8: i32 = 3 * 256;
 
 /// The fitted one-step predictor of the principal's difference.
 struct StepPredictor {
     /// Weights in the engine's order (see `Monitors::step_predictor_q12`), Q12.
     weights_q12: Vec<i16>,
-    /// One per stratum centroid, in the centroids' order.
-    inv_sigma_q16: Vec<i32>,
+    /// The noise model (`Monitors::step_noise`).
+    noise: Vec<i32>,
 }
 
 /// Least squares of the principal's quantized difference on its three previous differences
-/// over the target's training part (consecutive rows only), and the innovation's robust
-/// spread (1.4826 x the median absolute deviation).
+/// and the other channels' current and previous differences over the target's training part
+/// (consecutive rows only), and the innovation's scale ([`fit_noise_model`]).
 fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, ExportError> {
     let engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
     let rows = run.prep.split.train.clone();
@@ -301,7 +299,8 @@ fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, Ex
         .collect();
     let starts = run.target.segment_starts();
     let width = 3 + 2 * channels.saturating_sub(1);
-    let mut samples: Vec<(Vec<f64>, f64, u16)> = Vec::new();
+    // (predictor features, the principal's difference, the other channels' current values)
+    let mut samples: Vec<(Vec<f64>, f64, Vec<f64>)> = Vec::new();
     for i in 4..x.len() {
         let row = rows.start + i;
         // Five consecutive rows of one gap-free segment.
@@ -318,7 +317,7 @@ fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, Ex
             f.push(a[ch] - b[ch]);
             f.push(b[ch] - c[ch]);
         }
-        samples.push((f, a[0] - b[0], run.prep.strata[row]));
+        samples.push((f, a[0] - b[0], a[1..channels].to_vec()));
     }
     let mut ata = vec![vec![0.0; width]; width];
     let mut atb = vec![0.0; width];
@@ -334,40 +333,61 @@ fn fit_step_predictor(bytes: &[u8], run: &LoadedRun) -> Result<StepPredictor, Ex
         row[i] += 1e-6 * samples.len() as f64 + 1e-9;
     }
     let ar = host_trainer::classical::solve(ata, atb).unwrap_or_else(|| vec![0.0; width]);
-    // The centroids are the training part's strata present, in code order (as the residual
-    // statistics build them); each gets the robust spread of its own innovations.
-    let mut codes: Vec<u16> = run.prep.strata[rows.clone()].to_vec();
-    codes.sort_unstable();
-    codes.dedup();
-    codes.retain(|&c| c != u16::MAX);
-    let robust_sigma = |pick: &dyn Fn(u16) -> bool| -> Option<f64> {
-        let mut r: Vec<f64> = samples
-            .iter()
-            .filter(|s| pick(s.2))
-            .map(|(f, y, _)| y - f.iter().zip(&ar).map(|(a, b)| a * b).sum::<f64>())
-            .collect();
-        if r.len() < 30 {
-            return None;
-        }
-        let med = quantile(&r, 0.5);
-        r.iter_mut().for_each(|v| *v = (*v - med).abs());
-        Some((1.4826 * quantile(&r, 0.5)).max(1.0))
-    };
-    let pooled = robust_sigma(&|_| true).unwrap_or(1.0);
-    let inv = |sigma: f64| (65536.0 / sigma).round().clamp(1.0, f64::from(i32::MAX)) as i32;
-    let per_stratum: Vec<i32> = if codes.is_empty() {
-        vec![inv(pooled)]
-    } else {
-        codes
-            .iter()
-            .map(|&c| inv(robust_sigma(&|s| s == c).unwrap_or(pooled)))
-            .collect()
-    };
+    let noise = fit_noise_model(&samples, &ar);
     let q12 = |a: &f64| (a * 4096.0).round().clamp(-32768.0, 32767.0) as i16;
     Ok(StepPredictor {
         weights_q12: ar.iter().map(q12).collect(),
-        inv_sigma_q16: per_stratum,
+        noise,
     })
+}
+
+/// The innovation's scale as a linear function of the other channels' current values
+/// (`Monitors::step_noise`): least squares of |innovation| (clipped at five times its median,
+/// so that a few spikes do not set it) on a constant and the channels, times sqrt(pi / 2)
+/// (the mean absolute value of a normal variable is sigma sqrt(2 / pi)); the floor is half the
+/// pooled robust sigma, so that no operating point the training part lacks gets a tiny scale.
+fn fit_noise_model(samples: &[(Vec<f64>, f64, Vec<f64>)], ar: &[f64]) -> Vec<i32> {
+    let innovations: Vec<f64> = samples
+        .iter()
+        .map(|(f, y, _)| (y - f.iter().zip(ar).map(|(a, b)| a * b).sum::<f64>()).abs())
+        .collect();
+    let median = quantile(&innovations, 0.5).max(1e-9);
+    let width = 1 + samples.first().map_or(0, |s| s.2.len());
+    let mut ata = vec![vec![0.0; width]; width];
+    let mut atb = vec![0.0; width];
+    for ((_, _, x), &e) in samples.iter().zip(&innovations) {
+        let row: Vec<f64> = std::iter::once(1.0).chain(x.iter().copied()).collect();
+        let e = e.min(5.0 * median);
+        for i in 0..width {
+            atb[i] += row[i] * e;
+            for j in 0..width {
+                ata[i][j] += row[i] * row[j];
+            }
+        }
+    }
+    for (i, row) in ata.iter_mut().enumerate() {
+        row[i] += 1e-6 * samples.len() as f64 + 1e-9;
+    }
+    let mean_abs_to_sigma = (std::f64::consts::PI / 2.0).sqrt();
+    let fit = host_trainer::classical::solve(ata, atb).unwrap_or_else(|| {
+        let mut flat = vec![0.0; width];
+        flat[0] = median;
+        flat
+    });
+    let pooled = 1.4826 * median;
+    let q = |v: f64| v.round().clamp(1.0, f64::from(i32::MAX)) as i32;
+    let mut model = vec![
+        q(0.5 * pooled * 256.0),
+        (fit[0] * mean_abs_to_sigma * 256.0)
+            .round()
+            .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
+    ];
+    model.extend(fit[1..].iter().map(|c| {
+        (c * mean_abs_to_sigma * 65536.0)
+            .round()
+            .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+    }));
+    model
 }
 
 /// The step alarm's level: [`THRESHOLD_MARGIN`] beyond the highest CUSUM the clean
@@ -640,5 +660,51 @@ impl Inspection {
             ));
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic normal draw (Box-Muller on a linear congruential sequence).
+    fn normals(n: usize) -> Vec<f64> {
+        let mut s: u64 = 12345;
+        let mut u = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        (0..n)
+            .map(|_| (-2.0 * u().ln()).sqrt() * (2.0 * std::f64::consts::PI * u()).cos())
+            .collect()
+    }
+
+    #[test]
+    fn the_noise_model_recovers_a_scale_that_grows_with_a_channel() {
+        // sigma = 40 + 0.05 x1 (x1 from 0 to 4000: a vibration channel), x2 irrelevant.
+        let z = normals(40_000);
+        let samples: Vec<(Vec<f64>, f64, Vec<f64>)> = z
+            .iter()
+            .enumerate()
+            .map(|(i, &z)| {
+                let x1 = (i % 4001) as f64;
+                let x2 = ((i * 7) % 1000) as f64 - 500.0;
+                (vec![0.0], z * (40.0 + 0.05 * x1), vec![x1, x2])
+            })
+            .collect();
+        let m = fit_noise_model(&samples, &[0.0]);
+        assert_eq!(m.len(), 4);
+        let bias = f64::from(m[1]) / 256.0;
+        let w1 = f64::from(m[2]) / 65536.0;
+        let w2 = f64::from(m[3]) / 65536.0;
+        // The clipping at five medians costs a little of the tail: within 10 %.
+        assert!((bias - 40.0).abs() < 4.0, "bias {bias}");
+        assert!((w1 - 0.05).abs() < 0.005, "w1 {w1}");
+        assert!(w2.abs() < 0.002, "w2 {w2}");
+        // The floor: half the pooled robust sigma, positive.
+        let floor = f64::from(m[0]) / 256.0;
+        assert!(floor > 10.0 && floor < 100.0, "floor {floor}");
     }
 }

@@ -353,8 +353,8 @@ pub struct QModel {
     /// Alarm thresholds (set after the engine has run on validation data).
     pub monitors: Monitors<'static>,
     centroids: Vec<u8>,
-    /// The step detector's 1/sigma per stratum centroid (Q16), little endian.
-    pub step_inv_sigma: Vec<u8>,
+    /// The step detector's noise model (`Monitors::step_noise`), little endian.
+    pub step_noise: Vec<u8>,
     /// The step detector's predictor weights (Q12), little endian.
     pub step_predictor: Vec<u8>,
     /// Scale of the fused feature's int16 values.
@@ -709,13 +709,13 @@ impl QModel {
                 clear_after: 10,
                 probe_every,
                 step_predictor_q12: I16s(&[]),
-                step_inv_sigma_q16: I32s(&[]),
+                step_noise: I32s(&[]),
                 step_k_q8: 0,
                 step_h_q8: i32::MAX,
                 centroids: I16s(&[]),
             },
             centroids: le16(&centroids),
-            step_inv_sigma: Vec::new(),
+            step_noise: Vec::new(),
             step_predictor: Vec::new(),
             z_scale: s_z,
             input_scale,
@@ -795,7 +795,7 @@ impl QModel {
             physics: self.physics,
             monitors: Monitors {
                 centroids: I16s(&self.centroids),
-                step_inv_sigma_q16: I32s(&self.step_inv_sigma),
+                step_noise: I32s(&self.step_noise),
                 step_predictor_q12: I16s(&self.step_predictor),
                 ..self.monitors
             },

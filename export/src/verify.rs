@@ -9,6 +9,7 @@
 //! from [`INJECTIONS`] rows spread over the test part.
 
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use firmware_core::Output;
@@ -245,6 +246,9 @@ pub struct Injection {
     pub detected: usize,
     /// Injections detected within [`PROMPT`] samples.
     pub detected_promptly: usize,
+    /// Per regime of the injection row (the record's regime column, or the derived strata):
+    /// injections tried, and detected within [`PROMPT`] samples.
+    pub by_regime: BTreeMap<String, [usize; 2]>,
     /// Samples from each detected injection to its alarm.
     #[serde(skip)]
     delays: Vec<usize>,
@@ -266,6 +270,7 @@ impl Injection {
             injections: 0,
             detected: 0,
             detected_promptly: 0,
+            by_regime: BTreeMap::new(),
             delays: Vec::new(),
             delay_median: None,
             delay_max: None,
@@ -280,6 +285,11 @@ impl Injection {
             *k += o;
         }
         self.delays.extend(&other.delays);
+        for (regime, [tried, caught]) in &other.by_regime {
+            let c = self.by_regime.entry(regime.clone()).or_default();
+            c[0] += tried;
+            c[1] += caught;
+        }
         self.summarise();
     }
 
@@ -347,6 +357,7 @@ fn inject(
     let mut delays = Vec::new();
     let mut kinds = [0usize; 5];
     let mut tried = 0;
+    let mut by_regime: BTreeMap<String, [usize; 2]> = BTreeMap::new();
     for (p, snap) in snapshots {
         let p = *p;
         let clean_raised = clean
@@ -358,6 +369,15 @@ fn inject(
             continue;
         }
         tried += 1;
+        let regime = series
+            .strata
+            .codes
+            .get(p)
+            .and_then(|&c| series.strata.names.get(usize::from(c)))
+            .cloned()
+            .unwrap_or_default();
+        let counts = by_regime.entry(regime).or_default();
+        counts[0] += 1;
         let mut e = snap.clone();
         let mut hit = None;
         replay::replay(
@@ -377,6 +397,9 @@ fn inject(
             },
             |row, x| x[0] += offset.at(row - p),
         );
+        if hit.is_some_and(|(delay, _)| delay < PROMPT) {
+            counts[1] += 1;
+        }
         match hit {
             Some((delay, Some(alarms))) => {
                 delays.push(delay);
@@ -400,6 +423,7 @@ fn inject(
         injections: tried,
         kinds,
         delays,
+        by_regime,
         ..Injection::none(offset)
     };
     out.summarise();
@@ -591,6 +615,15 @@ impl Injection {
                 .map_or("-".to_string(), |d| format!("{d:.0}")),
             self.delay_max.map_or("-".to_string(), |d| d.to_string()),
             self.kinds,
-        )
+        ) + &if self.by_regime.len() > 1 {
+            let parts: Vec<String> = self
+                .by_regime
+                .iter()
+                .map(|(r, [tried, caught])| format!("{r} {caught}/{tried}"))
+                .collect();
+            format!("; promptly by regime: {}", parts.join(", "))
+        } else {
+            String::new()
+        }
     }
 }

@@ -878,7 +878,7 @@ impl<
             self.state.sensitivity = sensitivity;
         }
         let mut scores = self.scores(&x, &now);
-        scores.step_q8 = self.step_cusum(&x, scores.stratum);
+        scores.step_q8 = self.step_cusum(&x);
         if scores.step_q8 > self.model.monitors.step_h_q8 {
             self.step_latched = true;
             self.state.cusum = (0, 0);
@@ -962,17 +962,21 @@ impl<
     }
 
     /// The step detector on reading `x`: the principal's difference against its prediction
-    /// from its three previous differences and the other channels' changes, in sigma units of
-    /// the nearest stratum, into a two-sided CUSUM; returns
+    /// from its three previous differences and the other channels' changes, in units of the
+    /// noise scale the other channels' current values give, into a two-sided CUSUM; returns
     /// the larger side (Q8 sigma units). Needs four earlier samples since the last restart.
-    fn step_cusum(&mut self, x: &[i16; C], stratum: u16) -> i32 {
+    fn step_cusum(&mut self, x: &[i16; C]) -> i32 {
         let m = &self.model.monitors;
-        if m.step_inv_sigma_q16.is_empty() {
+        let noise = &m.step_noise;
+        if noise.is_empty() {
             return 0;
         }
-        let inv = m
-            .step_inv_sigma_q16
-            .get(usize::from(stratum).min(m.step_inv_sigma_q16.len().saturating_sub(1)));
+        let weighted: i64 = (1..self.model.channels())
+            .map(|ch| i64::from(noise.get(1 + ch)) * i64::from(x.get(ch).copied().unwrap_or(0)))
+            .sum();
+        let sigma_q8 = (i64::from(noise.get(1)) + (weighted >> 8))
+            .max(i64::from(noise.get(0)))
+            .max(1);
         let rings = self.rings();
         let (p1, p2, p3, p4) = (
             rings.input(1),
@@ -1004,7 +1008,10 @@ impl<
         }
         let predicted = acc >> 12;
         let e = i64::from(d[0]) - predicted;
-        let z = ((e * i64::from(inv)) >> 8).clamp(-(1 << 24), 1 << 24) as i32;
+        let z = (e << 16)
+            .checked_div(sigma_q8)
+            .unwrap_or(0)
+            .clamp(-(1 << 24), 1 << 24) as i32;
         let (up, down) = self.state.cusum;
         let k = m.step_k_q8;
         let up = up.saturating_add(z).saturating_sub(k).clamp(0, 1 << 28);

@@ -204,11 +204,14 @@ pub struct Monitors<'a> {
     /// channel 2 now, ...): the actuator follows the load command, the reading the process.
     #[serde(borrow)]
     pub step_predictor_q12: I16s<'a>,
-    /// 1/sigma of the predictor's innovation (int16 input units), Q16, one per stratum
-    /// centroid (the nearest one chooses: the noise differs between regimes, e.g. under
-    /// vibration); `e * inv >> 8` is the innovation in Q8 sigma units. Empty: no detector.
+    /// The predictor's noise scale as a function of the reading's other channels (format
+    /// version 5; the noise differs between operating points, e.g. under vibration):
+    /// `[floor, bias, w_1, ..., w_{C-1}]`, sigma in int16 input units, Q8:
+    /// `sigma = max(floor, bias + (sum w_ch * x_ch) >> 8)` with `x_ch` the quantized channel
+    /// and `w_ch` Q16. The innovation in Q8 sigma units is `(e << 16) / sigma`. Empty: no
+    /// detector.
     #[serde(borrow)]
-    pub step_inv_sigma_q16: I32s<'a>,
+    pub step_noise: I32s<'a>,
     /// CUSUM allowance per sample, Q8 sigma units.
     pub step_k_q8: i32,
     /// CUSUM level that raises the (latched) step alarm, Q8 sigma units; `i32::MAX` disables.
@@ -362,7 +365,7 @@ impl Model<'_> {
             clear_after: 1,
             probe_every: 1,
             step_predictor_q12: I16s(&[]),
-            step_inv_sigma_q16: I32s(&[]),
+            step_noise: I32s(&[]),
             step_k_q8: 0,
             step_h_q8: i32::MAX,
             centroids: I16s(&[]),
@@ -518,9 +521,9 @@ impl Model<'_> {
         let w = &m.step_predictor_q12;
         ensure(w.0.len().is_multiple_of(2))?;
         ensure(w.is_empty() || w.len() == 3 + 2 * c.saturating_sub(1))?;
-        let sigmas = &m.step_inv_sigma_q16;
-        ensure(sigmas.0.len().is_multiple_of(4))?;
-        ensure(sigmas.is_empty() || sigmas.len() == self.centroids().max(1))?;
+        let noise = &m.step_noise;
+        ensure(noise.0.len().is_multiple_of(4))?;
+        ensure(noise.is_empty() || (noise.len() == 1 + c && noise.get(0) > 0))?;
         let k = &self.correction;
         ensure(k.weights.is_empty() || k.weights.len() == c)?;
         ensure(k.lags.len() < self.receptive_field() && k.shift < 63)?;

@@ -592,6 +592,9 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         "{h:?}"
     );
     assert_eq!(h.refused_rows, 0);
+    // The step detector's noise scale holds on streams it was not fitted on: no step alarm
+    // in the clean 12 hours (a scale fitted too small would raise them by the hundred).
+    assert_eq!(h.by_kind[3], 0, "{h:?}");
     // The +0.6 step is injected at 12 points of each held-out stream too (fewer where an
     // alarm was already raised), and pooled.
     let inj = &h.injected;
