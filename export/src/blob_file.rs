@@ -17,7 +17,7 @@ use host_trainer::model::PiLongNet;
 use host_trainer::model::SensorId;
 use host_trainer::pipeline::{self, ResidualStats, eta_of};
 use host_trainer::run::{RunDir, RunInfo, read_json};
-use host_trainer::stats::quantile;
+use host_trainer::stats::{quantile, tail_level};
 use host_trainer::train::batch::Prepared;
 use serde::Serialize;
 
@@ -47,6 +47,26 @@ pub struct BuildRequest {
     pub calib: Option<PathBuf>,
     /// Fine-tuning steps under the pruning masks (when `prune > 0`; 0 = prune only).
     pub fine_tune: usize,
+    /// Alarm raise events per day on clean data the thresholds are set for
+    /// ([`DEFAULT_FALSE_ALARMS_PER_DAY`] by default).
+    pub false_alarms_per_day: f64,
+}
+
+/// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
+pub const DEFAULT_FALSE_ALARMS_PER_DAY: f64 = 1.0;
+
+impl BuildRequest {
+    /// The blob of `run` as it is: no pruning, calibrated on the target's training part, the
+    /// default false-alarm budget.
+    pub fn of(run: &Path) -> Self {
+        BuildRequest {
+            run: run.to_path_buf(),
+            prune: 0.0,
+            calib: None,
+            fine_tune: 0,
+            false_alarms_per_day: DEFAULT_FALSE_ALARMS_PER_DAY,
+        }
+    }
 }
 
 /// A loaded finished run with its data.
@@ -192,6 +212,12 @@ pub fn quantize_run(
 
 /// Builds the blob of a finished run.
 pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
+    if !(req.false_alarms_per_day > 0.0 && req.false_alarms_per_day.is_finite()) {
+        return Err(ExportError::BadArgument(format!(
+            "--false-alarms-per-day {} is not a positive number (e.g. 1, or 0.1 for one in ten days)",
+            req.false_alarms_per_day
+        )));
+    }
     if !(0.0..1.0).contains(&req.prune) {
         return Err(ExportError::BadArgument(format!(
             "--prune {} is not a share in [0, 1)",
@@ -247,8 +273,18 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
     qm.step_noise = step.noise.iter().flat_map(|v| v.to_le_bytes()).collect();
     qm.monitors.step_k_q8 = STEP_K_Q8;
     let provisional = serialize(&qm.view());
-    let scores = validation_scores(&provisional, &run)?;
-    let monitors = thresholds(&scores, &qm.monitors);
+    let validation = part_scores(&provisional, &run, run.prep.split.validation.clone())?;
+    let mut longer = part_scores(&provisional, &run, run.prep.split.train.clone())?;
+    longer.extend_from_slice(&validation);
+    let budget = Budget {
+        per_day: req.false_alarms_per_day,
+        samples_per_day: 86_400.0 / run.info.model.dt_s.max(1e-6),
+    };
+    let fit = FitScores {
+        validation: &validation,
+        longer: &longer,
+    };
+    let monitors = thresholds(&fit, &qm.monitors, &budget);
     eprintln!(
         "export: step detector: predictor {:?} (Q12), noise sigma = max({:.1}, {:.1} + {:?} . x) int16 units, CUSUM level {:.1} sigma",
         step.weights_q12,
@@ -390,20 +426,13 @@ fn fit_noise_model(samples: &[(Vec<f64>, f64, Vec<f64>)], ar: &[f64]) -> Vec<i32
     model
 }
 
-/// The step alarm's level: [`THRESHOLD_MARGIN`] beyond the highest CUSUM the clean
-/// validation part reaches, and at least [`STEP_MIN_H_Q8`].
-fn step_level(scores: &[Scores]) -> i32 {
-    let top = scores.iter().map(|s| s.step_q8).max().unwrap_or(0);
-    ((f64::from(top) * THRESHOLD_MARGIN) as i64)
-        .clamp(i64::from(STEP_MIN_H_Q8), i64::from(i32::MAX))
-        .try_into()
-        .unwrap_or(i32::MAX)
-}
-
-/// The engine's residual scores on every warmed-up row of the target's validation part.
-fn validation_scores(bytes: &[u8], run: &LoadedRun) -> Result<Vec<Scores>, ExportError> {
+/// The engine's residual scores on every warmed-up row of `rows` of the target.
+fn part_scores(
+    bytes: &[u8],
+    run: &LoadedRun,
+    rows: std::ops::Range<usize>,
+) -> Result<Vec<Scores>, ExportError> {
     let mut engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
-    let rows = run.prep.split.validation.clone();
     let from = replay::aligned_start(
         &run.target,
         &rows,
@@ -428,33 +457,89 @@ fn validation_scores(bytes: &[u8], run: &LoadedRun) -> Result<Vec<Scores>, Expor
     Ok(scores)
 }
 
-/// Thresholds [`THRESHOLD_MARGIN`] beyond the 99.9th percentile of the validation residuals
-/// (the lower 0.1th percentile for the sensitivity, whose alarm is a drop), and the step
-/// detector's level ([`step_level`]); every other field (scales, probe interval,
-/// the step predictor) is the provisional blob's.
-pub fn thresholds(scores: &[Scores], provisional: &Monitors<'static>) -> Monitors<'static> {
-    let relax: Vec<f64> = scores
+/// The false-alarm budget the thresholds are set for.
+#[derive(Clone, Copy, Debug)]
+pub struct Budget {
+    /// Alarm raise events per day on clean data, all residuals together (`calib export
+    /// --false-alarms-per-day`); each of the four residuals gets a quarter.
+    pub per_day: f64,
+    /// Samples per day at the run's sampling interval.
+    pub samples_per_day: f64,
+}
+
+impl Budget {
+    /// One residual's share of the budget, as a share of samples.
+    fn per_sample(&self) -> f64 {
+        self.per_day / 4.0 / self.samples_per_day.max(1.0)
+    }
+}
+
+/// The clean scores the thresholds are fitted on: the validation part for the residuals the
+/// network was fitted to (relaxation, distance: optimistic on the training part), and the
+/// training and validation parts for the sensitivity and the step detector (properties of the
+/// model's slope and of the reading's noise; the longer the stream, the more operating points).
+pub struct FitScores<'s> {
+    /// Validation part.
+    pub validation: &'s [Scores],
+    /// Training and validation parts.
+    pub longer: &'s [Scores],
+}
+
+/// One residual's threshold on clean `values` (larger is worse): the level the budget's
+/// share `p` extrapolates to ([`tail_level`]), at least the largest clean value, then
+/// [`THRESHOLD_MARGIN`] further from the median (for what the fitting stream cannot show).
+fn budget_level(values: &[f64], p: f64) -> Option<f64> {
+    let top = values.iter().copied().fold(f64::NAN, f64::max);
+    if !top.is_finite() {
+        return None;
+    }
+    let mid = quantile(values, 0.5);
+    let level = tail_level(values, p).map_or(top, |l| l.max(top));
+    Some(mid + THRESHOLD_MARGIN * (level - mid))
+}
+
+/// Thresholds for `budget` ([`budget_level`] of each residual: relaxation |r| and the
+/// distance on the validation part; the sensitivity's drop below its median, per probe, and
+/// the step detector's CUSUM on the longer stream; the step level at least
+/// [`STEP_MIN_H_Q8`]); every other field (scales, probe interval, the step predictor) is the
+/// provisional blob's.
+pub fn thresholds(
+    fit: &FitScores<'_>,
+    provisional: &Monitors<'static>,
+    budget: &Budget,
+) -> Monitors<'static> {
+    let p = budget.per_sample();
+    let relax: Vec<f64> = fit
+        .validation
         .iter()
         .map(|s| f64::from(s.relax_q16).abs())
         .collect();
-    let sens: Vec<f64> = scores
+    let dist: Vec<f64> = fit
+        .validation
+        .iter()
+        .map(|s| (s.ood_sq as f64).sqrt())
+        .collect();
+    let sens: Vec<f64> = fit
+        .longer
         .iter()
         .map(|s| f64::from(s.sensitivity_q16))
         .collect();
-    let dist: Vec<f64> = scores.iter().map(|s| (s.ood_sq as f64).sqrt()).collect();
-    let or = |v: f64, d: f64| if v.is_finite() { v } else { d };
-    let relax_t = or(quantile(&relax, 0.999), f64::from(i32::MAX) / 2.0) * THRESHOLD_MARGIN;
-    let s_lo = or(quantile(&sens, 0.001), 0.0);
-    let s_mid = or(quantile(&sens, 0.5), 0.0);
-    let sens_t = s_lo - (THRESHOLD_MARGIN - 1.0) * (s_mid - s_lo).abs();
-    let dist_t = or(quantile(&dist, 0.999), 1e9) * THRESHOLD_MARGIN;
+    let s_mid = quantile(&sens, 0.5);
+    let drop: Vec<f64> = sens.iter().map(|s| s_mid - s).collect();
+    // A probe's value stands for `probe_every` samples: one low probe is one raise.
+    let per_probe = p * f64::from(provisional.probe_every.max(1));
+    let step: Vec<f64> = fit.longer.iter().map(|s| f64::from(s.step_q8)).collect();
+    let relax_t = budget_level(&relax, p).unwrap_or(f64::from(i32::MAX));
+    let sens_t = budget_level(&drop, per_probe).map_or(f64::from(i32::MIN), |d| s_mid - d);
+    let dist_t = budget_level(&dist, p).unwrap_or(1e9);
+    let step_t = budget_level(&step, p).unwrap_or(0.0);
     Monitors {
         relax_q16: relax_t.clamp(1.0, f64::from(i32::MAX)) as i32,
         sensitivity_min_q16: sens_t.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32,
         ood_sq: (dist_t * dist_t).min(u64::MAX as f64) as u64,
         raise_after: RAISE_AFTER,
         clear_after: CLEAR_AFTER,
-        step_h_q8: step_level(scores),
+        step_h_q8: step_t.clamp(f64::from(STEP_MIN_H_Q8), f64::from(i32::MAX)) as i32,
         ..*provisional
     }
 }

@@ -53,3 +53,47 @@ mod tests {
         assert!((slope - 2.0).abs() < 1e-12 && (intercept + 1.0).abs() < 1e-12);
     }
 }
+
+/// The level `values` exceed at a rate of `p` (a share of the values), extrapolated beyond the
+/// data: an exponential tail fitted to the excesses over the values' 99th percentile (peaks
+/// over a threshold, with the generalised Pareto shape taken as 0: light tails like those of
+/// normalised residuals). Used to set an alarm for a budget rarer than the data can show
+/// (one a day is one in 43,200 samples at 2 s). None when no value exceeds the 99th
+/// percentile (too few or constant values).
+pub fn tail_level(values: &[f64], p: f64) -> Option<f64> {
+    if values.is_empty() || p.is_nan() || p <= 0.0 {
+        return None;
+    }
+    let anchor = quantile(values, 0.99);
+    let excess: Vec<f64> = values
+        .iter()
+        .filter(|&&v| v > anchor)
+        .map(|&v| v - anchor)
+        .collect();
+    if excess.is_empty() {
+        return None;
+    }
+    let share = excess.len() as f64 / values.len() as f64;
+    let scale = excess.iter().sum::<f64>() / excess.len() as f64;
+    Some(anchor + scale * (share / p).ln().max(0.0))
+}
+
+#[cfg(test)]
+mod tail_tests {
+    use super::tail_level;
+
+    #[test]
+    fn an_exponential_tail_is_extrapolated_to_its_own_quantile() {
+        // Exponential values with mean 1: P(x > u) = exp(-u), so the level for p is -ln p.
+        let n = 100_000;
+        let values: Vec<f64> = (0..n)
+            .map(|i| -((i as f64 + 0.5) / n as f64).ln())
+            .collect();
+        for p in [1e-3, 1e-5, 1e-7] {
+            let level = tail_level(&values, p).unwrap();
+            assert!((level - (-p.ln())).abs() < 0.05 * -p.ln(), "p {p}: {level}");
+        }
+        assert_eq!(tail_level(&[1.0; 50], 1e-5), None);
+        assert_eq!(tail_level(&[], 1e-5), None);
+    }
+}

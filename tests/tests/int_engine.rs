@@ -69,13 +69,7 @@ fn train_tiny(data: &Path, method: Method, steps: [usize; 3], run: &Path) -> Vec
         &Quiet,
     )
     .unwrap();
-    blob_file::build(&BuildRequest {
-        run: run.to_path_buf(),
-        prune: 0.0,
-        calib: None,
-        fine_tune: 0,
-    })
-    .unwrap()
+    blob_file::build(&BuildRequest::of(run)).unwrap()
 }
 
 fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
@@ -87,19 +81,14 @@ fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
 #[test]
 fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     let (_, run, bytes) = fixture();
-    let again = blob_file::build(&BuildRequest {
-        run: run.clone(),
-        prune: 0.0,
-        calib: None,
-        fine_tune: 0,
-    })
-    .unwrap();
+    let again = blob_file::build(&BuildRequest::of(run)).unwrap();
     assert!(again == *bytes, "two builds of one run differ");
     let pruned = blob_file::build(&BuildRequest {
         run: run.clone(),
         prune: 0.6,
         calib: None,
         fine_tune: 0,
+        false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
     })
     .unwrap();
     let a = blob_file::inspect_bytes(bytes).unwrap();
@@ -122,7 +111,8 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             run: run.clone(),
             prune: 1.5,
             calib: None,
-            fine_tune: 0
+            fine_tune: 0,
+            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
         }),
         Err(export::ExportError::BadArgument(_))
     ));
@@ -131,7 +121,8 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             run: run.join("missing"),
             prune: 0.0,
             calib: None,
-            fine_tune: 0
+            fine_tune: 0,
+            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
         })
         .is_err()
     );
@@ -146,6 +137,7 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
             prune: 0.0,
             calib: Some(path),
             fine_tune: 0,
+            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
         })
     };
     // The source line has the target's columns: its ranges give another, valid blob.
@@ -178,6 +170,7 @@ fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
             prune: 0.6,
             calib: None,
             fine_tune,
+            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
         })
         .unwrap()
     };
@@ -608,8 +601,14 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         shapes.last(),
         Some(verify::Offset::Ramp { total, samples }) if *total == verify::OFFSET && *samples == 900
     ));
-    // A ramp this slow is drift to every residual: nothing catches it within 10 samples.
-    assert_eq!(r.others.last().unwrap().detected_promptly, 0);
+    // A ramp this slow never shows in the reading's one-step innovation: the step detector
+    // does not catch it (another residual may, late, as drift).
+    assert_eq!(
+        r.others.last().unwrap().kinds[4],
+        0,
+        "{:?}",
+        r.others.last()
+    );
     assert!(
         r.text().contains("ramp +0.60 over 900 samples at"),
         "{}",
@@ -632,4 +631,40 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("other.csv"), "{err}");
+}
+
+#[test]
+fn a_smaller_false_alarm_budget_sets_every_threshold_further_out() {
+    let (_, run, _) = fixture();
+    let monitors = |per_day: f64| {
+        let bytes = blob_file::build(&BuildRequest {
+            false_alarms_per_day: per_day,
+            ..BuildRequest::of(run)
+        })
+        .unwrap();
+        let engine = EdgeEngine::load(&bytes).unwrap();
+        let m = engine.model().monitors;
+        (m.relax_q16, m.sensitivity_min_q16, m.ood_sq, m.step_h_q8)
+    };
+    let (strict, default, loose) = (monitors(0.01), monitors(1.0), monitors(1000.0));
+    // Further out or equal (a clean value the fitting parts reached is always inside), and
+    // strictly further for at least one residual between the extremes.
+    for (a, b) in [(strict, default), (default, loose)] {
+        assert!(
+            a.0 >= b.0 && a.1 <= b.1 && a.2 >= b.2 && a.3 >= b.3,
+            "{a:?} vs {b:?}"
+        );
+    }
+    assert_ne!(strict, loose);
+    // A budget that is not a positive number is refused, saying what to give.
+    let err = blob_file::build(&BuildRequest {
+        false_alarms_per_day: 0.0,
+        ..BuildRequest::of(run)
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("--false-alarms-per-day 0 is not a positive number"),
+        "{err}"
+    );
 }

@@ -72,13 +72,7 @@ fn blobs_of_runs_shipping_a_correction_compute_what_the_run_ships() {
         sel.shipped = shipped.clone();
         sel.chosen = name.into();
         write_json(&dir_.info(), &info).unwrap();
-        let bytes = blob_file::build(&BuildRequest {
-            run: run.clone(),
-            prune: 0.0,
-            calib: None,
-            fine_tune: 0,
-        })
-        .unwrap();
+        let bytes = blob_file::build(&BuildRequest::of(&run)).unwrap();
         let engine = EdgeEngine::load(&bytes).unwrap();
         let c = engine.model().correction;
         assert_eq!(c.weights.len(), 4, "{name}");

@@ -35,13 +35,7 @@ pub fn demo(out: Option<PathBuf>, seed: u64) -> Result<(), CliError> {
     let run = float_part(&dir, seed)?;
     let blob = dir.join("T4.blob");
     eprintln!("exporting {} to {}", run.display(), blob.display());
-    let info = write_blob(&ExportArgs {
-        run: run.clone(),
-        out: blob.clone(),
-        prune: 0.0,
-        calib: None,
-        fine_tune: 0,
-    })?;
+    let info = write_blob(&ExportArgs::plain(&run, &blob))?;
     println!(
         "\nblob {}: {} bytes ({:.1}x smaller than the f32 layers), receptive field {} samples",
         blob.display(),

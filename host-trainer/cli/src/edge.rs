@@ -26,6 +26,22 @@ pub struct ExportArgs {
     pub calib: Option<PathBuf>,
     /// Fine-tuning steps under the pruning masks.
     pub fine_tune: usize,
+    /// Alarm raise events per day on clean data the thresholds are set for.
+    pub false_alarms_per_day: f64,
+}
+
+impl ExportArgs {
+    /// The blob of `run` into `out` as it is (no pruning, the default false-alarm budget).
+    pub fn plain(run: &Path, out: &Path) -> Self {
+        ExportArgs {
+            run: run.to_path_buf(),
+            out: out.to_path_buf(),
+            prune: 0.0,
+            calib: None,
+            fine_tune: 0,
+            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+        }
+    }
 }
 
 /// Builds the blob of `args.run` and writes it atomically to `args.out`; returns its
@@ -36,6 +52,7 @@ pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
         prune: args.prune,
         calib: args.calib.clone(),
         fine_tune: args.fine_tune,
+        false_alarms_per_day: args.false_alarms_per_day,
     })?;
     write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
     blob_file::inspect_bytes(&bytes).map_err(|error| {
@@ -175,13 +192,7 @@ pub struct Edge;
 
 impl EdgeMeasure for Edge {
     fn verify(&self, run: &Path, blob: &Path) -> Result<Verified, EdgeError> {
-        write_blob(&ExportArgs {
-            run: run.to_path_buf(),
-            out: blob.to_path_buf(),
-            prune: 0.0,
-            calib: None,
-            fine_tune: 0,
-        })?;
+        write_blob(&ExportArgs::plain(run, blob))?;
         let r = verify::verify(run, blob)?;
         let point = |i: &verify::Injection| AlarmPoint {
             offset: f64::from(i.offset),

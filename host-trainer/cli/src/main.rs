@@ -250,6 +250,12 @@ enum Command {
         /// quantizing (the run's loss, labels and chosen weights; 0 prunes without them).
         #[arg(long, default_value_t = 100)]
         fine_tune: usize,
+        /// Alarm raise events per day on clean data the alarm thresholds are set for, all
+        /// residuals together (each gets a quarter). Fitted on the target's clean parts and
+        /// extrapolated beyond them (an exponential tail), with a margin for what they cannot
+        /// show; a clean value the fitting parts reached never alarms.
+        #[arg(long, default_value_t = export::blob_file::DEFAULT_FALSE_ALARMS_PER_DAY)]
+        false_alarms_per_day: f64,
     },
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
@@ -389,6 +395,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             prune,
             calib,
             fine_tune,
+            false_alarms_per_day,
         } => edge::export_cmd(
             &ExportArgs {
                 run,
@@ -396,6 +403,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 prune,
                 calib,
                 fine_tune,
+                false_alarms_per_day,
             },
             output,
         ),
