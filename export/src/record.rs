@@ -3,9 +3,13 @@
 //! The stream is a run of the target's rows starting where the engine's sample index has the
 //! float model's phase (so warm-up is included) and running into the test part, with faults
 //! planted so that the fault paths are compared too: an isolated non-finite reading (bridged),
-//! and a burst one longer than the engine bridges (refused, then the gap restarts the engine). `expected.txt` holds one line per sample in the firmware's format
-//! (`o i value_q16 delta_q16 confidence alarms` or `e i fault`); the firmware adds the SysTick
-//! count as a last field, which the comparison ignores.
+//! and a burst one longer than the engine bridges (refused, then the gap restarts the engine);
+//! and reference points, so that re-anchoring is compared too: two that refit the output's
+//! correction (before the burst; the correction outlives the restart) and one for a time no
+//! reading had (refused). `expected.txt` holds one line per entry in the firmware's format
+//! (`o i value_q16 delta_q16 confidence alarms` or `e i fault` for a reading, `r i gain_q16
+//! offset_q16` or `f i error` for a reference); the firmware adds the SysTick count as a last
+//! field, which the comparison ignores.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -34,23 +38,40 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     let n = to - from;
     let isolated = n / 2;
     let burst = n * 3 / 4..n * 3 / 4 + firmware_core::engine::BRIDGE_MAX as usize + 1;
+    // Reference points after these readings: (reading, offset from its output, time shift).
+    let references = [
+        (n * 5 / 8, 0.5, 0),
+        (n * 5 / 8 + 7, 0.25, 1),
+        (n * 11 / 16, 0.3, 0),
+    ];
+    let entries = n + references.len();
     let stride = recording::sample_bytes(channels);
-    let mut input = vec![0u8; recording::HEADER_BYTES + n * stride];
+    let mut input = vec![0u8; recording::HEADER_BYTES + entries * stride];
     input[..recording::HEADER_BYTES].copy_from_slice(&recording::write_header(
-        u32::try_from(n).unwrap_or(u32::MAX),
+        u32::try_from(entries).unwrap_or(u32::MAX),
         u16::try_from(channels).unwrap_or(u16::MAX),
     ));
     let mut expected = String::new();
-    for (i, row) in (from..to).enumerate() {
+    let mut entry = 0;
+    for (k, row) in (from..to).enumerate() {
         let t = replay::time_ms(&run.target, row);
         let mut x = replay::readings(&run.target, row);
-        if i == isolated || burst.contains(&i) {
+        if k == isolated || burst.contains(&k) {
             x[1] = f32::NAN;
         }
-        let at = recording::HEADER_BYTES + i * stride;
+        let at = recording::HEADER_BYTES + entry * stride;
         recording::write_sample(&mut input[at..], t, &x);
         let r = engine.push(t, &x);
-        let _ = writeln!(expected, "{}", recording::OutputLine(i, &r));
+        let _ = writeln!(expected, "{}", recording::OutputLine(entry, &r));
+        entry += 1;
+        for &(_, offset, shift) in references.iter().filter(|r| r.0 == k) {
+            let value = r.as_ref().map_or(0.0, |o| o.value()) + offset;
+            let at = recording::HEADER_BYTES + entry * stride;
+            recording::write_reference(&mut input[at..], t + shift, value, channels);
+            let fitted = engine.reference(t + shift, value);
+            let _ = writeln!(expected, "{}", recording::ReferenceLine(entry, &fitted));
+            entry += 1;
+        }
     }
     host_trainer::files::create_dir_all(out)?;
     for (name, data) in [
@@ -61,5 +82,5 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
         host_trainer::files::write_atomic(&p, |w| std::io::Write::write_all(w, &data))
             .map_err(host_trainer::files::FileError::io(&p))?;
     }
-    Ok(n)
+    Ok(entries)
 }

@@ -54,6 +54,18 @@ impl<'a> AnyEngine<'a> {
         }
     }
 
+    /// A reference measurement for the latest reading (see `Engine::reference`).
+    pub fn reference(
+        &mut self,
+        time_ms: u64,
+        value: f32,
+    ) -> Result<firmware_core::anchor::Recalibration, firmware_core::anchor::ReferenceError> {
+        match self {
+            AnyEngine::Edge(e) => e.reference(time_ms, value),
+            AnyEngine::Paper(e) => e.reference(time_ms, value),
+        }
+    }
+
     /// Clears a latched step alarm (what an operator's acknowledgement does).
     pub fn acknowledge(&mut self) {
         match self {

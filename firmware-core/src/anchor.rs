@@ -74,6 +74,16 @@ pub enum ReferenceError {
     NotFinite,
 }
 
+impl ReferenceError {
+    /// The error as a number (0 no output at that time, 1 not finite), for compact logs.
+    pub const fn code(self) -> u8 {
+        match self {
+            ReferenceError::NoOutputAt { .. } => 0,
+            ReferenceError::NotFinite => 1,
+        }
+    }
+}
+
 /// The recent reference points and the correction fitted on them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Anchor {

@@ -4,9 +4,13 @@
 //! (the Cortex-M4 firmware, this crate's golden test) agree on one layout.
 //!
 //! Layout, little endian: `"PIIN"`, the sample count (`u32`), the channel count (`u16`), then
-//! per sample the time in milliseconds (`u64`) and one `f32` per channel. Reading is
-//! zero-copy and bounds-checked; writing fills caller-provided buffers (no allocation).
+//! per sample the time in milliseconds (`u64`) and one `f32` per channel. A time with
+//! [`REFERENCE_FLAG`] set is not a reading but a reference point for the reading at that
+//! time (its value in the first channel, the others zero), given to `Engine::reference`.
+//! Reading is zero-copy and bounds-checked; writing fills caller-provided buffers (no
+//! allocation).
 
+use crate::anchor::{Recalibration, ReferenceError};
 use crate::engine::{InputError, Output};
 
 /// One result of [`crate::Engine::push`] as a line of the comparison format the host writes
@@ -29,6 +33,41 @@ impl core::fmt::Display for OutputLine<'_> {
             Err(e) => write!(f, "e {i} {}", e.code()),
         }
     }
+}
+
+/// One result of [`crate::Engine::reference`] as a line of the comparison format: `r <i>
+/// <gain_q16> <offset_q16>` for the fitted correction, `f <i> <error code>` for a refused
+/// point.
+pub struct ReferenceLine<'r>(pub usize, pub &'r Result<Recalibration, ReferenceError>);
+
+impl core::fmt::Display for ReferenceLine<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let i = self.0;
+        match self.1 {
+            Ok(c) => write!(f, "r {i} {} {}", c.gain_q16, c.offset_q16),
+            Err(e) => write!(f, "f {i} {}", e.code()),
+        }
+    }
+}
+
+/// Set in an entry's time: the entry is a reference point, not a reading.
+pub const REFERENCE_FLAG: u64 = 1 << 63;
+
+/// One entry of a recording.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Entry {
+    /// A reading taken at this time (the readings are in the caller's buffer).
+    Reading {
+        /// Milliseconds.
+        time_ms: u64,
+    },
+    /// A reference measurement for the reading at this time.
+    Reference {
+        /// Milliseconds.
+        time_ms: u64,
+        /// The true value, engineering units.
+        value: f32,
+    },
 }
 
 /// First four bytes of a recording.
@@ -132,6 +171,35 @@ impl<'a> Recording<'a> {
     }
 }
 
+impl Recording<'_> {
+    /// Entry `i`: a reading (written into `out[..channels]`) or a reference point (`None` as
+    /// for [`Recording::sample`]).
+    pub fn entry(&self, i: usize, out: &mut [f32]) -> Option<Entry> {
+        let t = self.sample(i, out)?;
+        Some(if t & REFERENCE_FLAG != 0 {
+            Entry::Reference {
+                time_ms: t & !REFERENCE_FLAG,
+                value: out.first().copied().unwrap_or(f32::NAN),
+            }
+        } else {
+            Entry::Reading { time_ms: t }
+        })
+    }
+}
+
+/// Writes a reference point for the reading at `time_ms` as an entry of `channels` values;
+/// returns the bytes written, or None when `out` is too short or `channels` is 0.
+pub fn write_reference(out: &mut [u8], time_ms: u64, value: f32, channels: usize) -> Option<usize> {
+    let n = sample_bytes(channels);
+    if channels == 0 || out.len() < n {
+        return None;
+    }
+    out[..n].fill(0);
+    out[..8].copy_from_slice(&(time_ms | REFERENCE_FLAG).to_le_bytes());
+    out[8..12].copy_from_slice(&value.to_bits().to_le_bytes());
+    Some(n)
+}
+
 /// Writes the header of a recording of `samples` samples of `channels` readings.
 pub fn write_header(samples: u32, channels: u16) -> [u8; HEADER_BYTES] {
     let mut h = [0u8; HEADER_BYTES];
@@ -155,7 +223,9 @@ pub fn write_sample(out: &mut [u8], time_ms: u64, readings: &[f32]) -> Option<us
 
 #[cfg(test)]
 mod tests {
+    extern crate std;
     use super::*;
+    use std::string::ToString;
 
     #[test]
     fn a_written_recording_reads_back_and_bad_ones_are_refused() {
@@ -193,5 +263,28 @@ mod tests {
             Recording::parse(&buf[..4], 8).unwrap_err(),
             RecordingError::NotARecording
         );
+    }
+
+    #[test]
+    fn a_reference_entry_reads_back_as_one() {
+        let mut buf = [0u8; HEADER_BYTES + 2 * 16];
+        buf[..HEADER_BYTES].copy_from_slice(&write_header(2, 2));
+        let a = write_sample(&mut buf[HEADER_BYTES..], 1000, &[1.5, -2.0]).unwrap();
+        write_reference(&mut buf[HEADER_BYTES + a..], 1000, 3.25, 2).unwrap();
+        let r = Recording::parse(&buf, 8).unwrap();
+        let mut x = [0.0f32; 8];
+        assert_eq!(r.entry(0, &mut x), Some(Entry::Reading { time_ms: 1000 }));
+        assert_eq!(
+            r.entry(1, &mut x),
+            Some(Entry::Reference {
+                time_ms: 1000,
+                value: 3.25
+            })
+        );
+        assert_eq!(write_reference(&mut [0u8; 8], 0, 1.0, 2), None);
+        let fitted = Ok(Recalibration::IDENTITY);
+        assert_eq!(ReferenceLine(7, &fitted).to_string(), "r 7 65536 0");
+        let refused = Err(ReferenceError::NoOutputAt { time_ms: 5 });
+        assert_eq!(ReferenceLine(8, &refused).to_string(), "f 8 0");
     }
 }

@@ -87,7 +87,7 @@ fn absolute(p: &Path) -> PathBuf {
 /// One firmware line without its last field (the tick count), or `None` for other lines.
 fn output_line(line: &str) -> Option<String> {
     let l = line.trim();
-    if !(l.starts_with("o ") || l.starts_with("e ")) {
+    if !["o ", "e ", "r ", "f "].iter().any(|p| l.starts_with(p)) {
         return None;
     }
     let (head, _ticks) = l.rsplit_once(' ')?;

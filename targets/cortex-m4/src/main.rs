@@ -20,7 +20,7 @@ use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use firmware_core::recording::{OutputLine, Recording};
+use firmware_core::recording::{Entry, OutputLine, Recording, ReferenceLine};
 use firmware_core::{InputError, Output};
 
 /// Capacities sized for the `edge` preset (and smaller models).
@@ -105,15 +105,25 @@ fn start() -> &'static mut Engine {
 fn run(engine: &mut Engine, stream: &Recording, overhead: u32) {
     let mut x = [0.0f32; MAX_CHANNELS];
     for i in 0..stream.samples() {
-        let Some(t) = stream.sample(i, &mut x) else {
+        let Some(entry) = stream.entry(i, &mut x) else {
             exit(false)
         };
         let before = SYST::get_current();
-        let r: Result<Output, InputError> =
-            engine.push(t, x.get(..stream.channels()).unwrap_or(&x));
-        let after = SYST::get_current();
-        let ticks = ticks_between(before, after).saturating_sub(overhead);
-        hprintln!("{} {}", OutputLine(i, &r), ticks);
+        match entry {
+            Entry::Reading { time_ms } => {
+                let r: Result<Output, InputError> =
+                    engine.push(time_ms, x.get(..stream.channels()).unwrap_or(&x));
+                let after = SYST::get_current();
+                let ticks = ticks_between(before, after).saturating_sub(overhead);
+                hprintln!("{} {}", OutputLine(i, &r), ticks);
+            }
+            Entry::Reference { time_ms, value } => {
+                let r = engine.reference(time_ms, value);
+                let after = SYST::get_current();
+                let ticks = ticks_between(before, after).saturating_sub(overhead);
+                hprintln!("{} {}", ReferenceLine(i, &r), ticks);
+            }
+        }
     }
 }
 
