@@ -50,6 +50,9 @@ pub struct BuildRequest {
     /// Alarm raise events per day on clean data the thresholds are set for
     /// ([`DEFAULT_FALSE_ALARMS_PER_DAY`] by default).
     pub false_alarms_per_day: f64,
+    /// Consecutive refused readings the engine bridges
+    /// ([`crate::quantize::DEFAULT_BRIDGE_MAX`] by default).
+    pub bridge_max: u8,
 }
 
 /// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
@@ -65,6 +68,7 @@ impl BuildRequest {
             calib: None,
             fine_tune: 0,
             false_alarms_per_day: DEFAULT_FALSE_ALARMS_PER_DAY,
+            bridge_max: crate::quantize::DEFAULT_BRIDGE_MAX,
         }
     }
 }
@@ -262,6 +266,7 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         req.prune,
         MAX_CALIBRATION_ROWS,
     );
+    qm.bridge_max = req.bridge_max;
     // The step detector's predictor from the training part (no reference needed), then every
     // alarm threshold from the engine's own residuals on the validation part.
     let step = fit_step_predictor(&serialize(&qm.view()), &run)?;

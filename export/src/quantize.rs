@@ -28,6 +28,9 @@ pub const LN_EPS: f64 = 1e-5;
 pub const INPUT_LIMIT: i16 = 32000;
 /// Matrices with fewer columns are never pruned.
 pub const MIN_PRUNED_COLS: usize = 16;
+/// Consecutive refused readings the engine bridges unless `calib export --bridge-max` says
+/// otherwise: an isolated fault or two costs no warm-up, a longer outage restarts.
+pub const DEFAULT_BRIDGE_MAX: u8 = 3;
 /// Table output scale: 1.0 is stored as this.
 const ONE_Q15: f64 = 32767.0;
 
@@ -331,6 +334,8 @@ pub struct QBlock {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct QModel {
     dt_ms: u32,
+    /// Consecutive refused readings the engine bridges (`Input::bridge_max`).
+    pub bridge_max: u8,
     mean_q16: Vec<u8>,
     in_scale_mults: Vec<u8>,
     nudge: i16,
@@ -659,6 +664,7 @@ impl QModel {
             u16::try_from(firmware_core::model::probe_stages(blocks.len())).unwrap_or(u16::MAX);
         QModel {
             dt_ms: (q.dt_s * 1000.0).round().max(1.0) as u32,
+            bridge_max: DEFAULT_BRIDGE_MAX,
             mean_q16: le32(
                 &q.mean
                     .iter()
@@ -769,6 +775,8 @@ impl QModel {
                 limit: INPUT_LIMIT,
                 temperature: 1,
                 nudge: self.nudge,
+                gap_ms: self.dt_ms.saturating_mul(3) / 2,
+                bridge_max: self.bridge_max,
             },
             streams,
             project: self.project.view(),

@@ -37,7 +37,8 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     let channels = run.target.channels();
     let n = to - from;
     let isolated = n / 2;
-    let burst = n * 3 / 4..n * 3 / 4 + firmware_core::engine::BRIDGE_MAX as usize + 1;
+    let bridge = usize::from(engine.model_input().bridge_max);
+    let burst = n * 3 / 4..n * 3 / 4 + bridge + 1;
     // Reference points after these readings: (reading, offset from its output, time shift).
     let references = [
         (n * 5 / 8, 0.5, 0),

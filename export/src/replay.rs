@@ -98,6 +98,14 @@ impl<'a> AnyEngine<'a> {
         }
     }
 
+    /// The loaded model's input description (sampling, gap limit, bridging).
+    pub fn model_input(&self) -> firmware_core::model::Input<'a> {
+        match self {
+            AnyEngine::Edge(e) => e.model().input,
+            AnyEngine::Paper(e) => e.model().input,
+        }
+    }
+
     /// Name and `size_of` of the engine type in use (its whole RAM: rings, counters and the
     /// model's descriptors; the weights stay in the blob).
     pub fn kind(&self) -> (&'static str, usize) {

@@ -51,7 +51,8 @@ pub enum InputError {
         /// Time given, ms.
         found_ms: u64,
     },
-    /// More than 1.5 sampling intervals since the previous sample. The engine has restarted
+    /// More than the blob's `gap_ms` (1.5 sampling intervals from `calib export`) since the
+    /// previous sample. The engine has restarted
     /// (warm-up again); the sample was not used: push it again to begin the new segment.
     Gap {
         /// Time of the previous sample, ms.
@@ -135,13 +136,9 @@ pub struct Output {
     pub scores: Scores,
     /// The reading was refused (this fault) and bridged: the engine used the last accepted
     /// reading in its place so that its context continues; the confidence is at most
-    /// `Degraded`. At most [`BRIDGE_MAX`] consecutive readings are bridged.
+    /// `Degraded`. At most the blob's `bridge_max` consecutive readings are bridged.
     pub bridged: Option<InputError>,
 }
-
-/// Most consecutive refused readings (non-finite or out of range) the engine bridges by
-/// holding the last accepted reading; one more and it refuses, and the hole restarts it.
-pub const BRIDGE_MAX: u32 = 3;
 
 impl Output {
     /// The calibrated value in engineering units.
@@ -829,10 +826,10 @@ impl<
     /// the rings and the alarms.
     ///
     /// Faults: a repeated time is refused and changes nothing; a clock that goes backwards or
-    /// a jump of more than 1.5 sampling intervals restarts the engine (the reading is not
+    /// a jump of more than the blob's `gap_ms` restarts the engine (the reading is not
     /// used: push it again); a non-finite or out-of-range reading inside a running segment is
     /// bridged (the last accepted reading stands in, the output says so and is at most
-    /// `Degraded`) up to [`BRIDGE_MAX`] in a row, and refused beyond.
+    /// `Degraded`) up to the blob's `bridge_max` in a row, and refused beyond.
     pub fn push(&mut self, time_ms: u64, values: &[f32]) -> Result<Output, InputError> {
         if let Some(last_ms) = self.state.last_ms {
             if time_ms == last_ms {
@@ -848,7 +845,7 @@ impl<
                     found_ms: time_ms,
                 });
             }
-            if (time_ms - last_ms).saturating_mul(2) > u64::from(self.model.input.dt_ms) * 3 {
+            if time_ms - last_ms > u64::from(self.model.input.gap_ms) {
                 self.reset();
                 return Err(InputError::Gap {
                     last_ms,
@@ -859,7 +856,8 @@ impl<
         let (x, bridged) = match self.quantize(values) {
             Ok(x) => (x, None),
             Err(e @ (InputError::NotFinite { .. } | InputError::OutOfRange { .. }))
-                if self.state.count > 0 && self.state.bridged < BRIDGE_MAX =>
+                if self.state.count > 0
+                    && self.state.bridged < u32::from(self.model.input.bridge_max) =>
             {
                 let held = self.state.inputs.get(self.state.input_head).copied();
                 (held.unwrap_or([0; C]), Some(e))

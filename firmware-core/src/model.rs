@@ -28,7 +28,7 @@ pub const SCORE_FRAC_BITS: u32 = 12;
 /// Turning raw readings into the network's int16 inputs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Input<'a> {
-    /// Sampling interval, milliseconds (a step over 1.5 of it is a gap).
+    /// Sampling interval, milliseconds.
     pub dt_ms: u32,
     /// Channel means in Q16.16 engineering units.
     #[serde(borrow)]
@@ -42,6 +42,12 @@ pub struct Input<'a> {
     pub temperature: u16,
     /// The monotonicity probe's nudge of the principal channel (channel 0), int16 units.
     pub nudge: i16,
+    /// A step forward in time of more than this (milliseconds, at least `dt_ms`; `calib
+    /// export` writes 1.5 `dt_ms`) is a gap: the engine restarts (format version 6).
+    pub gap_ms: u32,
+    /// Most consecutive refused readings (non-finite or out of range) the engine bridges by
+    /// holding the last accepted one; one more and it refuses, and the hole restarts it.
+    pub bridge_max: u8,
 }
 
 /// One CNN stream: depthwise causal convolution, pointwise mixing, layer norm, gate.
@@ -331,6 +337,8 @@ impl Model<'_> {
             limit: 0,
             temperature: 0,
             nudge: 0,
+            gap_ms: 0,
+            bridge_max: 0,
         },
         streams: heapless::Vec::new(),
         project: Linear::EMPTY,
@@ -482,6 +490,7 @@ impl Model<'_> {
         let i = &self.input;
         ensure(c > 0 && d > 0 && !self.streams.is_empty() && !self.blocks.is_empty())?;
         ensure(i.scale.len() == c && usize::from(i.temperature) < c && i.dt_ms > 0)?;
+        ensure(i.gap_ms >= i.dt_ms)?;
         for s in &self.streams {
             let two_w = s.pointwise.rows();
             ensure(s.depthwise.is_consistent() && usize::from(s.depthwise.channels) == c)?;

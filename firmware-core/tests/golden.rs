@@ -125,7 +125,8 @@ fn an_isolated_fault_is_bridged_and_the_engine_continues_as_on_the_held_stream()
 fn a_burst_longer_than_the_bridge_is_refused_and_restarts() {
     let s = samples();
     let mut e = EdgeEngine::load(BLOB).unwrap();
-    let bridge = firmware_core::engine::BRIDGE_MAX as usize;
+    let bridge = usize::from(EdgeEngine::load(BLOB).unwrap().model().input.bridge_max);
+    assert_eq!(bridge, 3);
     let start = 100;
     for (i, (t, x)) in s.iter().enumerate().take(start + bridge + 3) {
         let mut y = *x;

@@ -89,6 +89,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         calib: None,
         fine_tune: 0,
         false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+        bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
     })
     .unwrap();
     let a = blob_file::inspect_bytes(bytes).unwrap();
@@ -113,6 +114,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             calib: None,
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         }),
         Err(export::ExportError::BadArgument(_))
     ));
@@ -123,6 +125,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             calib: None,
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         })
         .is_err()
     );
@@ -138,6 +141,7 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
             calib: Some(path),
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         })
     };
     // The source line has the target's columns: its ranges give another, valid blob.
@@ -171,6 +175,7 @@ fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
             calib: None,
             fine_tune,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         })
         .unwrap()
     };
@@ -667,4 +672,40 @@ fn a_smaller_false_alarm_budget_sets_every_threshold_further_out() {
         err.contains("--false-alarms-per-day 0 is not a positive number"),
         "{err}"
     );
+}
+
+#[test]
+fn the_bridge_length_and_the_gap_limit_come_from_the_blob() {
+    let (_, run, _) = fixture();
+    let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();
+    let series = read_series(&info.target.path, &info.target.schema).unwrap();
+    // Consecutive NaN readings after a warm start, with blobs bridging 0, 1 and 5.
+    let refused_after = |bridge_max: u8| {
+        let bytes = blob_file::build(&BuildRequest {
+            bridge_max,
+            ..BuildRequest::of(run)
+        })
+        .unwrap();
+        let mut e = EdgeEngine::load(&bytes).unwrap();
+        assert_eq!(e.model().input.bridge_max, bridge_max);
+        let dt = e.model().input.dt_ms;
+        assert_eq!(e.model().input.gap_ms, dt * 3 / 2);
+        for row in 0..50 {
+            e.push(
+                replay::time_ms(&series, row),
+                &replay::readings(&series, row),
+            )
+            .unwrap();
+        }
+        (50..60)
+            .position(|row| {
+                let mut x = replay::readings(&series, row);
+                x[1] = f32::NAN;
+                e.push(replay::time_ms(&series, row), &x).is_err()
+            })
+            .unwrap()
+    };
+    assert_eq!(refused_after(0), 0);
+    assert_eq!(refused_after(1), 1);
+    assert_eq!(refused_after(5), 5);
 }

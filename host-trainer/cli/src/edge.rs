@@ -28,6 +28,8 @@ pub struct ExportArgs {
     pub fine_tune: usize,
     /// Alarm raise events per day on clean data the thresholds are set for.
     pub false_alarms_per_day: f64,
+    /// Consecutive refused readings the engine bridges.
+    pub bridge_max: u8,
 }
 
 impl ExportArgs {
@@ -40,6 +42,7 @@ impl ExportArgs {
             calib: None,
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         }
     }
 }
@@ -53,6 +56,7 @@ pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
         calib: args.calib.clone(),
         fine_tune: args.fine_tune,
         false_alarms_per_day: args.false_alarms_per_day,
+        bridge_max: args.bridge_max,
     })?;
     write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
     blob_file::inspect_bytes(&bytes).map_err(|error| {

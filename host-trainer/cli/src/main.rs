@@ -256,6 +256,11 @@ enum Command {
         /// show; a clean value the fitting parts reached never alarms.
         #[arg(long, default_value_t = export::blob_file::DEFAULT_FALSE_ALARMS_PER_DAY)]
         false_alarms_per_day: f64,
+        /// Consecutive refused readings (NaN, out of range) the engine bridges by holding the
+        /// last good one, flagged `Degraded`; one more and it refuses, and the hole restarts it
+        /// (0: every refused reading restarts).
+        #[arg(long, default_value_t = export::quantize::DEFAULT_BRIDGE_MAX)]
+        bridge_max: u8,
     },
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
@@ -396,6 +401,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             calib,
             fine_tune,
             false_alarms_per_day,
+            bridge_max,
         } => edge::export_cmd(
             &ExportArgs {
                 run,
@@ -404,6 +410,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 calib,
                 fine_tune,
                 false_alarms_per_day,
+                bridge_max,
             },
             output,
         ),
