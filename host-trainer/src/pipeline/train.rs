@@ -162,6 +162,9 @@ pub fn run_training(
     info.selection = Some(selection);
     info.finished = true;
     write_json(&dir.info(), &info)?;
-    let _ = std::fs::remove_dir_all(crate::train::checkpoint::Checkpoint::of(&dir.0).dir());
+    // The checkpoint's own files only: anything else in that folder stays.
+    crate::train::checkpoint::Checkpoint::of(&dir.0)
+        .remove()
+        .map_err(RunError::from)?;
     Ok(info)
 }

@@ -39,13 +39,13 @@ pub fn pretrain_key(settings: &TrainSettings, config: &ModelConfig, source: &Pre
     format!("phase1-{h:016x}")
 }
 
-/// Copies a cached phase-1 model (`<cache>.bpk` with `<cache>.json` holding its initial and
-/// best validation scores) to `dest`; None when the cache has no usable entry.
-pub(super) fn cached_stage(cache: &Path, dest: &Path) -> Option<(f64, f64)> {
-    let scores: (f64, f64) =
-        serde_json::from_slice(&std::fs::read(cache.with_extension("json")).ok()?).ok()?;
-    std::fs::copy(cache.with_extension("bpk"), dest).ok()?;
-    Some(scores)
+/// The initial and best validation scores of a cached phase-1 model (`<cache>.bpk` with
+/// `<cache>.json` holding them); None when the cache has no usable entry.
+pub(super) fn cached_scores(cache: &Path) -> Option<(f64, f64)> {
+    if !cache.with_extension("bpk").exists() {
+        return None;
+    }
+    serde_json::from_slice(&std::fs::read(cache.with_extension("json")).ok()?).ok()
 }
 
 /// Stores a finished phase-1 model in the cache (model first, scores last and atomically:

@@ -36,8 +36,8 @@ use crate::files::FileError;
 use crate::model::{ModelConfig, PiLongNet, SensorId};
 use batch::{Batch, Prepared, make_batch, sample_starts};
 pub use cache::pretrain_key;
-use cache::{cached_stage, store_stage};
-use checkpoint::{Checkpoint, State, save_record};
+use cache::{cached_scores, store_stage};
+use checkpoint::{Checkpoint, Content, Generation, State, names};
 use correction::Correction;
 pub use fine_tune::fine_tune;
 use predict::predict;
@@ -138,8 +138,11 @@ pub fn train(
 ) -> Result<Trained, TrainError> {
     let device = settings.backend.training_device();
     let ck = Checkpoint::of(run_dir);
-    crate::files::create_dir_all(ck.dir())?;
-    let mut state = ck.load_state()?;
+    let mut generation = ck.open()?;
+    let mut state = generation
+        .as_ref()
+        .map(|g| g.state.clone())
+        .unwrap_or_default();
     let stages = settings.stages();
     let plan: Vec<(Stage, usize)> = stages
         .iter()
@@ -159,44 +162,64 @@ pub fn train(
         }
         // Where this stage starts from: fresh weights, phase 1's best, or this cell's phase 2.
         // Built only for a fresh stage; a resumed one continues from its checkpoint.
-        let start = || -> Result<PiLongNet, TrainError> {
+        let start = |generation: Option<&Generation>| -> Result<PiLongNet, TrainError> {
             Ok(match stage.phase {
                 1 => PiLongNet::seeded(config, settings.seed, &device),
                 2 if settings.method.recipe().pretrain => {
-                    let mut m = load(&ck.stage(0))?;
+                    let mut m = load(&committed(generation, &names::stage(0))?)?;
                     m.eta = m.eta.copied_from(SensorId::SOURCE);
                     m
                 }
                 2 => PiLongNet::seeded(config, settings.seed, &device),
-                _ => load(&ck.stage(k - 1))?,
+                _ => load(&committed(generation, &names::stage(k - 1))?)?,
             })
         };
         let cached = match (stage.phase, data.pretrain_cache) {
             (1, Some(dir)) => Some(dir.join(pretrain_key(settings, config, data.source))),
             _ => None,
         };
-        let score = match cached
-            .as_deref()
-            .and_then(|c| cached_stage(c, &ck.stage(k)))
-        {
+        let (score, best, from_cache) = match cached.as_deref().and_then(cached_scores) {
             Some((initial, score)) => {
                 state.initial.truncate(k);
                 state.initial.push(initial);
-                score
+                let model = cached.as_deref().map(|c| c.with_extension("bpk"));
+                let copy = Content::Write(Box::new(move |dest: &Path| {
+                    let src = model.unwrap_or_default();
+                    std::fs::copy(&src, dest)
+                        .map(|_| ())
+                        .map_err(FileError::io(src))
+                }));
+                (score, copy, true)
             }
             None => {
-                let score =
-                    trainer.run_stage(k, *stage, &start, &ck, &mut state, progress, &load)?;
-                if let Some(c) = &cached {
-                    store_stage(c, &ck.stage(k), state.initial[k], score)?;
-                }
-                score
+                let (score, best) = trainer.run_stage(
+                    k,
+                    *stage,
+                    &start,
+                    (&ck, &mut generation),
+                    &mut state,
+                    progress,
+                    &load,
+                )?;
+                (score, best, false)
             }
         };
+        // The stage's end: its best model joins the finished ones in one commit.
         state.finished.push(score);
         state.step = 0;
         state.best_score = None;
-        ck.save_state(&state)?;
+        let mut files = finished_stages(k);
+        files.push((names::stage(k), best));
+        let committed_gen = ck.commit(generation.as_ref(), &state, files)?;
+        if let (Some(c), false) = (&cached, from_cache) {
+            store_stage(
+                c,
+                &committed_gen.path(&names::stage(k)),
+                state.initial[k],
+                score,
+            )?;
+        }
+        generation = Some(committed_gen);
     }
     // Final model: the best stage of the method's last phase.
     let final_phase = settings.method.final_phase();
@@ -207,7 +230,11 @@ pub fn train(
         .min_by(|a, b| state.finished[a.0].total_cmp(&state.finished[b.0]))
         .map(|(k, s)| (k, *s))
         .ok_or(TrainError::NoFinalStage)?;
-    let model = load(&ck.stage(final_stage.0))?.valid();
+    let model = load(&committed(
+        generation.as_ref(),
+        &names::stage(final_stage.0),
+    )?)?
+    .valid();
     let lambdas = final_stage.1.cell.map(|c| settings.lambdas(c));
     let correction = settings.method.recipe().correction.map(|kind| match kind {
         CorrectionKind::Pds => correction::fit_pds(data),
@@ -239,6 +266,33 @@ pub fn train(
     })
 }
 
+/// File `name` of the committed generation (a stage that needs a finished one's model always
+/// has a generation).
+fn committed(
+    generation: Option<&Generation>,
+    name: &str,
+) -> Result<std::path::PathBuf, TrainError> {
+    generation.map(|g| g.path(name)).ok_or_else(|| {
+        TrainError::Checkpoint(FileError::Io {
+            path: name.into(),
+            source: std::io::Error::other("no checkpoint generation holds it"),
+        })
+    })
+}
+
+/// The finished stages' models before stage `k`, kept from the previous generation.
+fn finished_stages(k: usize) -> Vec<(String, Content<'static>)> {
+    (0..k).map(|j| (names::stage(j), Content::Keep)).collect()
+}
+
+/// A model record written by a commit.
+fn record_of(model: &PiLongNet) -> Content<'static> {
+    let record: ModuleRecord = model.clone().into_record();
+    Content::Write(Box::new(move |path: &Path| {
+        record.save(path).map_err(FileError::record(path))
+    }))
+}
+
 pub(super) struct Trainer<'a> {
     settings: &'a TrainSettings,
     data: &'a TrainData<'a>,
@@ -263,17 +317,20 @@ impl<'a> Trainer<'a> {
         }
     }
 
+    /// Runs stage `k` from `state` (fresh or resumed from the committed generation),
+    /// committing a generation at every validation and on a stop request; returns the best
+    /// score and what the stage's best model is for the commit that ends it.
     #[allow(clippy::too_many_arguments)]
     fn run_stage(
         &self,
         k: usize,
         stage: Stage,
-        start: &dyn Fn() -> Result<PiLongNet, TrainError>,
-        ck: &Checkpoint,
+        start: &dyn Fn(Option<&Generation>) -> Result<PiLongNet, TrainError>,
+        (ck, generation): (&Checkpoint, &mut Option<Generation>),
         state: &mut State,
         progress: &dyn Progress,
         load: &dyn Fn(&Path) -> Result<PiLongNet, TrainError>,
-    ) -> Result<f64, TrainError> {
+    ) -> Result<(f64, Content<'static>), TrainError> {
         let s = self.settings;
         let steps = s.stage_steps(stage);
         // Phase 3 moves only the device-specific part: gain, offset, residual head, tau, kappa.
@@ -291,37 +348,51 @@ impl<'a> Trainer<'a> {
         let mut optim: ModuleOptimizer = AdamConfig::new()
             .init()
             .with_grad_clipping(GradientClipping::Norm(1.0));
+        // The best model found since the last commit (None: the committed generation's).
+        let mut pending_best: Option<PiLongNet> = None;
         let (mut model, mut best) = if state.step > 0 {
-            optim = optim
-                .load(ck.optimizer())
-                .map_err(FileError::record(ck.optimizer()))?;
-            (freeze(load(&ck.current())?), state.best_score)
+            let path = committed(generation.as_ref(), names::OPTIMIZER)?;
+            optim = optim.load(&path).map_err(FileError::record(&path))?;
+            (
+                freeze(load(&committed(generation.as_ref(), names::CURRENT)?)?),
+                state.best_score,
+            )
         } else {
-            (freeze(start()?), None)
+            (freeze(start(generation.as_ref())?), None)
         };
         if state.step == 0 {
             // The starting point is a candidate too (phase 3 may not improve on phase 2).
             let score = self.validate(&model, stage);
             progress.validated(score);
-            save_record(model.clone().into_record(), &ck.best())?;
+            pending_best = Some(model.clone());
             best = Some(score);
             state.initial.truncate(k);
             state.initial.push(score);
         }
         progress.stage(k, s.stages().len(), stage, steps, state.step);
-        let save =
-            |model: &PiLongNet, optim: &ModuleOptimizer, state: &State| -> Result<(), TrainError> {
-                save_record(model.clone().into_record(), &ck.current())?;
-                optim
-                    .save(ck.optimizer())
-                    .map_err(FileError::record(ck.optimizer()))?;
-                ck.save_state(state).map_err(TrainError::from)
-            };
+        let mut save = |model: &PiLongNet,
+                        optim: &ModuleOptimizer,
+                        pending_best: &mut Option<PiLongNet>,
+                        state: &State|
+         -> Result<(), TrainError> {
+            let mut files = finished_stages(k);
+            files.push((names::CURRENT.into(), record_of(model)));
+            files.push((
+                names::OPTIMIZER.into(),
+                Content::Write(Box::new(move |path: &Path| {
+                    optim.save(path).map_err(FileError::record(path))
+                })),
+            ));
+            let best = pending_best.take().map_or(Content::Keep, |b| record_of(&b));
+            files.push((names::BEST.into(), best));
+            *generation = Some(ck.commit(generation.as_ref(), state, files)?);
+            Ok(())
+        };
         for step in state.step..steps {
             if progress.should_stop() {
                 state.step = step;
                 state.best_score = best;
-                save(&model, &optim, state)?;
+                save(&model, &optim, &mut pending_best, state)?;
                 return Err(TrainError::Interrupted { stage: k, step });
             }
             let mut rng = step_rng(s.seed, k, step);
@@ -334,16 +405,16 @@ impl<'a> Trainer<'a> {
                 progress.validated(score);
                 if best.is_none_or(|b| score < b) {
                     best = Some(score);
-                    save_record(model.clone().into_record(), &ck.best())?;
+                    pending_best = Some(model.clone());
                 }
                 // Periodic checkpoint, so a kill loses at most `eval_every` steps.
                 state.step = step + 1;
                 state.best_score = best;
-                save(&model, &optim, state)?;
+                save(&model, &optim, &mut pending_best, state)?;
             }
         }
-        std::fs::rename(ck.best(), ck.stage(k)).map_err(FileError::io(ck.stage(k)))?;
-        Ok(best.unwrap_or(f64::INFINITY))
+        let best_model = pending_best.map_or(Content::From(names::BEST.into()), |b| record_of(&b));
+        Ok((best.unwrap_or(f64::INFINITY), best_model))
     }
 
     fn batch(
