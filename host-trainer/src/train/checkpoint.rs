@@ -56,10 +56,13 @@ const HEAD: &str = "HEAD";
 const GENERATION: &str = "gen-";
 const PARTIAL: &str = ".partial";
 
+/// Writes one file at the path it is given.
+pub type Writer<'a> = Box<dyn FnOnce(&Path) -> Result<(), FileError> + 'a>;
+
 /// What a new generation holds under one name.
 pub enum Content<'a> {
     /// A file this closure writes at the path it is given.
-    Write(Box<dyn FnOnce(&Path) -> Result<(), FileError> + 'a>),
+    Write(Writer<'a>),
     /// The previous generation's file of this name.
     Keep,
     /// The previous generation's file of another name.
