@@ -20,6 +20,9 @@ use crate::ExportError;
 use crate::blob_file::LoadedRun;
 use crate::replay::{self, AnyEngine};
 
+/// The files [`record`] writes into its folder.
+pub const FILES: [&str; 2] = ["input.bin", "expected.txt"];
+
 /// Writes `out/input.bin` (the firmware's stream format) and `out/expected.txt` for `rows`
 /// samples of the run's target; returns the number of samples.
 pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<usize, ExportError> {
@@ -75,10 +78,7 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
         }
     }
     host_trainer::files::create_dir_all(out)?;
-    for (name, data) in [
-        ("input.bin", input),
-        ("expected.txt", expected.into_bytes()),
-    ] {
+    for (name, data) in FILES.into_iter().zip([input, expected.into_bytes()]) {
         let p = out.join(name);
         host_trainer::files::write_atomic(&p, |w| std::io::Write::write_all(w, &data))
             .map_err(host_trainer::files::FileError::io(&p))?;

@@ -61,6 +61,7 @@ pub fn compare(
                     out: run.clone(),
                     preset_reason: None,
                     more_sources: Vec::new(),
+                    force: false,
                 };
                 pipeline::run_training(Some(&request), None, None, progress.as_ref())?;
             }

@@ -73,6 +73,9 @@ pub fn create_dir_all(dir: &Path) -> Result<(), FileError> {
     std::fs::create_dir_all(dir).map_err(FileError::io(dir))
 }
 
+/// The name prefix of the temporary files [`write_atomic`] writes (what a kill can leave).
+pub const PARTIAL_PREFIX: &str = ".partial-";
+
 /// Writes `path` atomically with `fill`, which streams the content into a buffered writer.
 pub fn write_atomic<F>(path: &Path, fill: F) -> io::Result<()>
 where
@@ -83,7 +86,7 @@ where
         _ => Path::new("."),
     };
     let mut builder = tempfile::Builder::new();
-    builder.prefix(".partial-");
+    builder.prefix(PARTIAL_PREFIX);
     // Temporary files are private (0600) by default; the result is an ordinary file.
     #[cfg(unix)]
     {

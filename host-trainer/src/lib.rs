@@ -15,6 +15,7 @@ pub mod files;
 pub mod losses;
 pub mod metrics;
 pub mod model;
+pub mod outputs;
 pub mod pipeline;
 pub mod plots;
 pub mod predict;

@@ -401,6 +401,14 @@ fn regime_error(
     Ok(())
 }
 
+/// The figures [`write_all`] writes.
+pub const FIGURES: [&str; 4] = [
+    "scatter.png",
+    "bland_altman.png",
+    "drift.png",
+    "regime_error.png",
+];
+
 /// Writes `scatter.png`, `bland_altman.png`, `drift.png` and `regime_error.png` into `dir`.
 pub fn write_all(
     dir: &Path,
@@ -413,13 +421,7 @@ pub fn write_all(
         title: cx.title.clone(),
         baseline: cx.baseline.filter(|b| b.1.len() == p.pred.len()),
     };
-    let files = [
-        "scatter.png",
-        "bland_altman.png",
-        "drift.png",
-        "regime_error.png",
-    ]
-    .map(|f| dir.join(f));
+    let files = FIGURES.map(|f| dir.join(f));
     let results: [Result<(), Err>; 4] = [
         scatter(&files[0], p, r, &cx),
         bland_altman(&files[1], p, r, &cx),

@@ -29,6 +29,9 @@ pub enum RunError {
     /// A file of the run could not be read or written.
     #[error(transparent)]
     File(#[from] FileError),
+    /// The run folder is not the tool's to write (see [`crate::outputs`]).
+    #[error(transparent)]
+    Output(#[from] crate::outputs::OutputError),
     /// The run has no record of what it ships (written by an older version).
     #[error("{0}: the run has no selection record: retrain it with this version")]
     NoSelection(PathBuf),
@@ -142,29 +145,42 @@ pub fn few_reference_warnings(referenced: [usize; 3]) -> Vec<String> {
 pub struct RunDir(pub PathBuf);
 
 impl RunDir {
+    /// Every file and folder a train writes into its run folder (its manifest lists them):
+    /// `run.json`, `norm.json`, `model.bpk`, `eta.json`, `residuals.json`, `train_log.jsonl`,
+    /// `checkpoint`.
+    pub const FILES: [&str; 7] = [
+        "run.json",
+        "norm.json",
+        "model.bpk",
+        "eta.json",
+        "residuals.json",
+        "train_log.jsonl",
+        crate::train::checkpoint::DIR,
+    ];
+
     /// `run.json`.
     pub fn info(&self) -> PathBuf {
-        self.0.join("run.json")
+        self.0.join(Self::FILES[0])
     }
     /// `norm.json`.
     pub fn norm(&self) -> PathBuf {
-        self.0.join("norm.json")
+        self.0.join(Self::FILES[1])
     }
     /// `model.bpk`.
     pub fn model(&self) -> PathBuf {
-        self.0.join("model.bpk")
+        self.0.join(Self::FILES[2])
     }
     /// `eta.json`.
     pub fn eta(&self) -> PathBuf {
-        self.0.join("eta.json")
+        self.0.join(Self::FILES[3])
     }
     /// `residuals.json`.
     pub fn residuals(&self) -> PathBuf {
-        self.0.join("residuals.json")
+        self.0.join(Self::FILES[4])
     }
     /// `train_log.jsonl`.
     pub fn log(&self) -> PathBuf {
-        self.0.join("train_log.jsonl")
+        self.0.join(Self::FILES[5])
     }
 
     /// Reads `run.json`, checking the version.

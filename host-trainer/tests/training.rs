@@ -72,6 +72,7 @@ fn request(out: PathBuf, settings: TrainSettings) -> TrainRequest {
         out,
         preset_reason: None,
         more_sources: Vec::new(),
+        force: false,
     }
 }
 
@@ -336,6 +337,7 @@ fn a_target_shorter_than_the_receptive_field_still_trains() {
         out: dir.path().join("run"),
         preset_reason: None,
         more_sources: Vec::new(),
+        force: false,
     };
     let info = pipeline::run_training(Some(&req), None, None, &Quiet::new(None)).unwrap();
     assert!(info.model.receptive_field() > 54);

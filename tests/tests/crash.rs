@@ -28,6 +28,7 @@ fn request(data: &Path, out: PathBuf) -> TrainRequest {
         out,
         preset_reason: None,
         more_sources: Vec::new(),
+        force: false,
     }
 }
 

@@ -63,6 +63,7 @@ fn train_tiny(data: &Path, method: Method, steps: [usize; 3], run: &Path) -> Vec
             out: run.to_path_buf(),
             preset_reason: None,
             more_sources: Vec::new(),
+            force: false,
         }),
         None,
         None,

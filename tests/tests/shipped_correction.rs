@@ -38,6 +38,7 @@ fn blobs_of_runs_shipping_a_correction_compute_what_the_run_ships() {
             out: run.clone(),
             preset_reason: None,
             more_sources: Vec::new(),
+            force: false,
         }),
         None,
         None,

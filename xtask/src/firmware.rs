@@ -235,9 +235,14 @@ fn assets(preset: &str, work: &Path, rows: usize) -> Result<(), String> {
             "--rows",
             &rows,
             "--out",
-            &w(""),
+            &w("stream"),
         ],
     )?;
+    // The stream's files beside the blob, where the firmware build and the golden copy look.
+    for f in ["input.bin", "expected.txt"] {
+        std::fs::rename(work.join("stream").join(f), work.join(f))
+            .map_err(|e| format!("{}: {e}", work.join(f).display()))?;
+    }
     Ok(())
 }
 

@@ -139,6 +139,7 @@ fn time_training_steps(
         out: out.path().join("run"),
         preset_reason: None,
         more_sources: Vec::new(),
+        force: false,
     };
     let timer = StepTimer {
         last: std::cell::Cell::new(None),

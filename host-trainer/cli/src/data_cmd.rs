@@ -22,7 +22,13 @@ struct Simulated {
 }
 
 /// Simulates `plant` into `out`, printing progress and the lines' summary.
-pub fn simulate(plant: &Plant, out: &Path, output: Output) -> Result<(), CliError> {
+pub fn simulate(plant: &Plant, out: &Path, force: bool, output: Output) -> Result<(), CliError> {
+    plant.validate()?;
+    let mut folder = host_trainer::outputs::OutputFolder::claim(out, "simulate", force)?;
+    folder.file(host_trainer::sim::LINES_FILE)?;
+    for line in &plant.lines {
+        folder.file(&format!("{}.csv", line.name))?;
+    }
     let started = Instant::now();
     let total = plant.lines.len();
     let done = std::sync::atomic::AtomicUsize::new(0);

@@ -22,7 +22,7 @@ use crate::run_cmd::{compare, print_report};
 pub const DEMO_GRID_ALIGN: [f64; 1] = [0.1];
 
 /// The demo into `out` (default: a temporary folder, removed at the end) with `seed`.
-pub fn demo(out: Option<PathBuf>, seed: u64) -> Result<(), CliError> {
+pub fn demo(out: Option<PathBuf>, seed: u64, force: bool) -> Result<(), CliError> {
     let started = Instant::now();
     let (dir, tmp) = match out {
         Some(d) => (d, None),
@@ -32,8 +32,9 @@ pub fn demo(out: Option<PathBuf>, seed: u64) -> Result<(), CliError> {
         }
     };
     let kept = tmp.is_none();
-    let run = float_part(&dir, seed)?;
+    let run = float_part(&dir, seed, force)?;
     let blob = dir.join("T4.blob");
+    host_trainer::outputs::OutputFolder::claim_file(&blob, "demo", force)?;
     eprintln!("exporting {} to {}", run.display(), blob.display());
     let info = write_blob(&ExportArgs::plain(&run, &blob))?;
     println!(
@@ -61,11 +62,11 @@ pub fn demo(out: Option<PathBuf>, seed: u64) -> Result<(), CliError> {
 
 /// Simulates the default plant into `dir/data`, trains and compares source-only and auto on
 /// T4 and prints the comparison and what auto ships. Returns the auto run folder.
-fn float_part(dir: &Path, seed: u64) -> Result<PathBuf, CliError> {
+fn float_part(dir: &Path, seed: u64, force: bool) -> Result<PathBuf, CliError> {
     let mut plant = Plant::builtin();
     plant.seed = seed;
     let data = dir.join("data");
-    simulate(&plant, &data, Output { json: false })?;
+    simulate(&plant, &data, force, Output { json: false })?;
     let mut base = TrainSettings::for_preset(Preset::Edge, Method::PiLongnetCnn);
     base.seed = seed;
     base.grid_align = DEMO_GRID_ALIGN.to_vec();

@@ -8,6 +8,7 @@ use export::blob_file::{self, BuildRequest, Inspection};
 use export::verify::{self, VerifyReport};
 use export::{ExportError, latency};
 use host_trainer::files::write_atomic;
+use host_trainer::outputs::OutputFolder;
 use host_trainer::study::int_engine::{AlarmPoint, EdgeError, EdgeMeasure, LatencyPoint, Verified};
 use serde::Serialize;
 
@@ -76,7 +77,8 @@ struct Exported<'a> {
 }
 
 /// `export`.
-pub fn export_cmd(args: &ExportArgs, output: Output) -> Result<(), CliError> {
+pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), CliError> {
+    OutputFolder::claim_file(&args.out, "export", force)?;
     eprintln!(
         "export: building {} from {}",
         args.out.display(),
@@ -146,8 +148,11 @@ pub fn record(
     blob: &Path,
     rows: usize,
     out: &Path,
+    force: bool,
     output: Output,
 ) -> Result<(), CliError> {
+    let mut folder = OutputFolder::claim(out, "record", force)?;
+    folder.files(&export::record::FILES)?;
     let samples = export::record::record(run, blob, rows, out)?;
     output.emit(
         &Recorded {

@@ -44,6 +44,9 @@ pub enum CliError {
     /// A file or folder of the command itself.
     #[error(transparent)]
     File(#[from] FileError),
+    /// The output is in the way (exists, or is not the command's to replace).
+    #[error(transparent)]
+    Output(#[from] host_trainer::outputs::OutputError),
     /// A check ran and did not pass (its report is printed).
     #[error("{0}")]
     CheckFailed(String),

@@ -50,6 +50,11 @@ struct Cli {
     /// Print the command's report as one JSON document on stdout (progress stays on stderr).
     #[arg(long, global = true)]
     json: bool,
+    /// Let a command write into an output that exists: only the files calib's same command
+    /// wrote there (listed in the folder's `.calib-manifest.json`) are replaced, never any
+    /// other file. Without it an existing output file or non-empty folder is refused.
+    #[arg(long, global = true)]
+    force: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -347,7 +352,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             if let Some(h) = target_hours {
                 plant.target_hours = h;
             }
-            data_cmd::simulate(&plant, &out, output)
+            data_cmd::simulate(&plant, &out, cli.force, output)
         }
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
         Command::Train {
@@ -367,6 +372,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                     target,
                     schema,
                     out,
+                    force: cli.force,
                 }),
                 _ => None,
             };
@@ -378,7 +384,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             train,
             out,
         } => run_cmd::compare_cmd(&data, &targets, &train, &out, output),
-        Command::Evaluate { run, out } => run_cmd::evaluate(&run, out, output),
+        Command::Evaluate { run, out } => run_cmd::evaluate(&run, out, cli.force, output),
         Command::Predict {
             run,
             csv,
@@ -391,7 +397,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             &csv,
             schema.as_deref(),
             &out,
-            (coverage, references.as_deref()),
+            (coverage, references.as_deref(), cli.force),
             output,
         ),
         Command::Export {
@@ -412,6 +418,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 false_alarms_per_day,
                 bridge_max,
             },
+            cli.force,
             output,
         ),
         Command::Inspect { blob } => edge::inspect(&blob, output),
@@ -421,7 +428,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             blob,
             rows,
             out,
-        } => edge::record(&run, &blob, rows, &out, output),
+        } => edge::record(&run, &blob, rows, &out, cli.force, output),
         Command::Latency { run, blob, windows } => edge::latency_cmd(&run, &blob, windows, output),
         Command::Study {
             data,
@@ -451,7 +458,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             output,
         ),
         Command::Backends { preset, steps } => backends::backends(preset, steps, output),
-        Command::Demo { out, seed } => demo::demo(out, seed),
+        Command::Demo { out, seed } => demo::demo(out, seed, cli.force),
     }
 }
 

@@ -6,6 +6,7 @@ use std::time::Instant;
 use host_trainer::compare;
 use host_trainer::data::{LabelBudget, Schema};
 use host_trainer::metrics::Report;
+use host_trainer::outputs::OutputFolder;
 use host_trainer::pipeline::{self, TrainRequest};
 use host_trainer::predict::{self, PredictOptions};
 use host_trainer::progress::{TerminalProgress, install_ctrl_c};
@@ -29,6 +30,8 @@ pub struct NewRun {
     pub schema: Option<PathBuf>,
     /// The run folder to create.
     pub out: PathBuf,
+    /// `--force`: the folder may hold an earlier train's files.
+    pub force: bool,
 }
 
 /// One line of a report's headline figures.
@@ -66,6 +69,7 @@ fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainReques
     Ok(TrainRequest {
         source: source.clone(),
         more_sources: more_sources.to_vec(),
+        force: new.force,
         target,
         schema,
         settings: train.settings(method, preset)?,
@@ -186,8 +190,16 @@ pub fn compare_cmd(
 }
 
 /// `evaluate`: scores the run on its test part, writes `OUT/report.json`.
-pub fn evaluate(run: &Path, out: Option<PathBuf>, output: Output) -> Result<(), CliError> {
+pub fn evaluate(
+    run: &Path,
+    out: Option<PathBuf>,
+    force: bool,
+    output: Output,
+) -> Result<(), CliError> {
     let out = out.unwrap_or_else(|| run.join("eval"));
+    let mut folder = OutputFolder::claim(&out, "evaluate", force)?;
+    folder.file("report.json")?;
+    folder.files(&host_trainer::plots::FIGURES)?;
     let report = pipeline::evaluate(&RunDir(run.to_path_buf()), &out)?;
     for w in &report.warnings {
         eprintln!("WARNING: {w}");
@@ -254,10 +266,13 @@ pub fn predict(
     csv: &Path,
     schema: Option<&Path>,
     out: &Path,
-    (coverage, references): (f64, Option<&Path>),
+    (coverage, references, force): (f64, Option<&Path>, bool),
     output: Output,
 ) -> Result<(), CliError> {
     let schema = schema.map(Schema::from_file).transpose()?;
+    if std::fs::canonicalize(out).ok() != std::fs::canonicalize(csv).ok() {
+        OutputFolder::claim_file(out, "predict", force)?;
+    }
     let options = PredictOptions {
         coverage,
         ..Default::default()

@@ -356,6 +356,7 @@ fn cli_simulate_writes_every_line_and_the_parameters() {
     assert_eq!(
         names,
         [
+            ".calib-manifest.json",
             "S.csv",
             "T1.csv",
             "T2.csv",
@@ -384,5 +385,114 @@ fn cli_simulate_writes_every_line_and_the_parameters() {
     assert!(
         !ok && err.contains("line T1") && err.contains("raise its hours"),
         "{err}"
+    );
+}
+
+#[test]
+fn outputs_never_replace_a_users_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let sim = d.join("sim");
+    let simulate = |extra: &[&str]| {
+        let mut args = vec!["simulate", "--out", sim.to_str().unwrap()];
+        args.extend(["--source-hours", "3", "--target-hours", "2"]);
+        args.extend(extra);
+        cli(&args)
+    };
+    let (ok, _, err) = simulate(&[]);
+    assert!(ok, "{err}");
+    // Again into the same folder: refused without --force; with it, only simulate's files are
+    // replaced and a user's file beside them stays.
+    let (ok, _, err) = simulate(&[]);
+    assert!(
+        !ok && err.contains("is not empty") && err.contains("--force"),
+        "{err}"
+    );
+    std::fs::write(sim.join("notes.txt"), "keep").unwrap();
+    let (ok, _, err) = simulate(&["--force"]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        std::fs::read_to_string(sim.join("notes.txt")).unwrap(),
+        "keep"
+    );
+
+    // train --out a folder holding a user's checkpoint/notes.txt: refused, and even with
+    // --force (the checkpoint folder is not a train's), the note kept.
+    let x = d.join("x");
+    std::fs::create_dir_all(x.join("checkpoint")).unwrap();
+    std::fs::write(x.join("checkpoint/notes.txt"), "keep").unwrap();
+    let train = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "train".to_string(),
+            "--data".into(),
+            s(&sim),
+            "--source".into(),
+            "S".into(),
+            "--target".into(),
+            "T4".into(),
+            "--preset".into(),
+            "tiny".into(),
+            "--steps".into(),
+            "2,1,1".into(),
+            "--out".into(),
+            s(out),
+        ];
+        args.extend(extra.iter().map(|e| e.to_string()));
+        cli(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let (ok, _, err) = train(&x, &[]);
+    assert!(!ok && err.contains("is not empty"), "{err}");
+    let (ok, _, err) = train(&x, &["--force"]);
+    assert!(
+        !ok && err.contains("checkpoint") && err.contains("not written by calib train"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(x.join("checkpoint/notes.txt")).unwrap(),
+        "keep"
+    );
+
+    // A run trained into a new folder; export may not replace its model, nor a CSV.
+    let run = d.join("run");
+    let (ok, _, err) = train(&run, &[]);
+    assert!(ok, "{err}");
+    let model = std::fs::read(run.join("model.bpk")).unwrap();
+    let export = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "export".to_string(),
+            "--run".into(),
+            s(&run),
+            "--out".into(),
+            s(out),
+        ];
+        args.extend(extra.iter().map(|e| e.to_string()));
+        cli(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let (ok, _, err) = export(&run.join("model.bpk"), &["--force"]);
+    assert!(!ok && err.contains("but by calib train"), "{err}");
+    assert_eq!(std::fs::read(run.join("model.bpk")).unwrap(), model);
+    let csv = sim.join("T4.csv");
+    let before = std::fs::read(&csv).unwrap();
+    let (ok, _, err) = export(&csv, &[]);
+    assert!(!ok && err.contains("exists"), "{err}");
+    let (ok, _, err) = export(&csv, &["--force"]);
+    assert!(!ok && err.contains("not written by calib export"), "{err}");
+    assert_eq!(std::fs::read(&csv).unwrap(), before);
+    // A blob export wrote may be replaced with --force, and only then.
+    let blob = d.join("t4.blob");
+    assert!(export(&blob, &[]).0);
+    assert!(!export(&blob, &[]).0);
+    assert!(export(&blob, &["--force"]).0);
+    // A run finished in a folder: training into it again needs --force, and then replaces
+    // only the run's own files.
+    let (ok, _, err) = train(&run, &[]);
+    assert!(!ok && err.contains("--resume"), "{err}");
+    std::fs::write(run.join("mine.txt"), "keep").unwrap();
+    let (ok, _, err) = train(&run, &["--force"]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        std::fs::read_to_string(run.join("mine.txt")).unwrap(),
+        "keep"
     );
 }

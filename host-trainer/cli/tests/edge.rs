@@ -45,9 +45,20 @@ fn bad_blobs_and_runs_are_refused_with_a_message() {
         junk.to_str().unwrap(),
     ]);
     assert_eq!(code, 2);
-    assert!(err.contains("no-run"), "{err}");
-    // A refused build leaves the existing file alone.
+    // An existing output is refused before anything is built, and left alone.
+    assert!(err.contains("junk.blob") && err.contains("exists"), "{err}");
     assert_eq!(std::fs::read(&junk).unwrap(), b"PICB\x01\x00tooshort");
+    let fresh = dir.path().join("fresh.blob");
+    let (code, err) = calib(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        fresh.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("no-run"), "{err}");
+    assert!(!fresh.exists());
 
     let (code, _) = calib(&[
         "export",
@@ -88,6 +99,7 @@ fn runs_the_int_engine_cannot_run_are_refused_by_method() {
             out: run.clone(),
             preset_reason: None,
             more_sources: Vec::new(),
+            force: false,
         };
         pipeline::run_training(Some(&request), None, None, &NoProgress).unwrap();
         let blob = dir.path().join(format!("{}.blob", method.name()));

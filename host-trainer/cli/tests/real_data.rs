@@ -296,6 +296,7 @@ fn predict_does_not_depend_on_where_blocks_start() {
         out: run.clone(),
         preset_reason: None,
         more_sources: Vec::new(),
+        force: false,
     };
     host_trainer::pipeline::run_training(Some(&req), None, None, &host_trainer::train::NoProgress)
         .unwrap();

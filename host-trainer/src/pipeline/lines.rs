@@ -67,6 +67,9 @@ pub struct TrainRequest {
     pub preset_reason: Option<String>,
     /// Further well-calibrated source units, merged with `source` into one domain.
     pub more_sources: Vec<PathBuf>,
+    /// `out` may be a folder that is not empty: only the files a train wrote there (listed in
+    /// its manifest, see [`crate::outputs`]) are replaced.
+    pub force: bool,
 }
 
 /// Rows of each split part and how many carry a reference.

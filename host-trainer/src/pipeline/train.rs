@@ -11,6 +11,7 @@ use super::model::prepare_pair;
 use super::residuals::residual_stats;
 use super::values::{candidate_values, linear_sensitivity, select_shipped};
 use crate::data::{self, NormStats};
+use crate::outputs::OutputFolder;
 use crate::run::{DataRef, RUN_FORMAT_VERSION, RunDir, RunError, RunInfo, write_json};
 use crate::train::{Progress, TrainData, train};
 
@@ -33,8 +34,15 @@ pub fn run_training(
         }
         (Some(req), None) => {
             let dir = RunDir(req.out.clone());
-            if dir.info().exists() {
+            if dir.info().exists() && !req.force {
                 return Err(PipelineError::RunExists(req.out.clone()));
+            }
+            // Refused before any data is read when the folder is in the way.
+            if !req.force
+                && let Ok(mut entries) = std::fs::read_dir(&req.out)
+                && entries.next().is_some()
+            {
+                OutputFolder::claim(&req.out, "train", false).map_err(RunError::from)?;
             }
             let absolute = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
             let source = DataRef {
@@ -83,7 +91,19 @@ pub fn run_training(
                 .preset
                 .config(s.channels(), s.dt_s)
                 .with_backbone(req.settings.method.recipe().backbone);
-            crate::files::create_dir_all(&req.out).map_err(RunError::from)?;
+            // The folder must be new or empty, or (--force) hold only what a train wrote.
+            let mut folder =
+                OutputFolder::claim(&req.out, "train", req.force).map_err(RunError::from)?;
+            folder.files(&RunDir::FILES).map_err(RunError::from)?;
+            // A replaced run starts clean: its checkpoint and log are the old run's.
+            crate::train::checkpoint::Checkpoint::of(&req.out)
+                .remove()
+                .map_err(RunError::from)?;
+            if dir.log().exists() {
+                std::fs::remove_file(dir.log())
+                    .map_err(crate::files::FileError::io(dir.log()))
+                    .map_err(RunError::from)?;
+            }
             write_json(&dir.norm(), &norm)?;
             let info = RunInfo {
                 format_version: RUN_FORMAT_VERSION,

@@ -119,6 +119,9 @@ pub struct WrittenLine {
     pub record: LineRecord,
 }
 
+/// The plant description [`simulate_into`] writes beside the lines.
+pub const LINES_FILE: &str = "lines.toml";
+
 /// Simulates every line of `bench` into `dir` (`<name>.csv` each, plus `lines.toml` with the
 /// exact parameters). Lines are simulated in parallel on the available cores; each file is
 /// written atomically. `progress` is called with each line's name when it is done.
@@ -157,7 +160,7 @@ pub fn simulate_into(
         .into_iter()
         .map(|r| r.expect("every line was simulated"))
         .collect::<Result<Vec<_>, _>>()?;
-    let toml_path = dir.join("lines.toml");
+    let toml_path = dir.join(LINES_FILE);
     let text = format!(
         "# Exact parameters of this simulated plant: `calib simulate --lines lines.toml` reproduces it.\n{}",
         bench.to_toml_string()

@@ -123,6 +123,7 @@ pub fn run_cell(
             out: run.clone(),
             preset_reason: None,
             more_sources: Vec::new(),
+            force: false,
         };
         pipeline::run_training(Some(&request), None, Some(&cache), &quiet)
     };

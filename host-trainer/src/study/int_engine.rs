@@ -104,6 +104,7 @@ pub fn latency(
             out: run.clone(),
             preset_reason: None,
             more_sources: Vec::new(),
+            force: false,
         };
         pipeline::run_training(Some(&request), None, None, &crate::train::NoProgress).ok()?;
     }

@@ -51,6 +51,8 @@ pub mod names {
     }
 }
 
+/// The checkpoint's folder inside a run folder.
+pub const DIR: &str = "checkpoint";
 const STATE: &str = "state.json";
 const HEAD: &str = "HEAD";
 const GENERATION: &str = "gen-";
@@ -94,9 +96,7 @@ pub struct Checkpoint {
 impl Checkpoint {
     /// The checkpoint folder of `run`.
     pub fn of(run: &Path) -> Checkpoint {
-        Checkpoint {
-            dir: run.join("checkpoint"),
-        }
+        Checkpoint { dir: run.join(DIR) }
     }
 
     /// The folder.
