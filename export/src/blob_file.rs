@@ -87,11 +87,30 @@ pub struct LoadedRun {
     pub prep: Prepared,
     /// Device whose correction the run applies to the target.
     pub sensor: SensorId,
+    /// The run folder.
+    pub dir: PathBuf,
     /// burn device.
     pub device: burn::tensor::Device,
 }
 
 impl LoadedRun {
+    /// Opens `bytes` (the blob file `blob`) as an engine, refusing a blob exported from another
+    /// run (when both know their run: blobs and runs of earlier versions carry no id).
+    pub fn engine<'b>(&self, bytes: &'b [u8], blob: &Path) -> Result<AnyEngine<'b>, ExportError> {
+        let engine = AnyEngine::open(bytes, blob)?;
+        let run_id = self.info.inputs.as_ref().map_or(0, |i| i.id());
+        let blob_run = engine.run_id();
+        if run_id != 0 && blob_run != 0 && run_id != blob_run {
+            return Err(ExportError::OtherRun {
+                blob: blob.to_path_buf(),
+                blob_run,
+                run: self.dir.clone(),
+                run_id,
+            });
+        }
+        Ok(engine)
+    }
+
     /// Loads a finished run and its target data.
     pub fn open(dir: &Path) -> Result<LoadedRun, ExportError> {
         let dir = RunDir(dir.to_path_buf());
@@ -118,6 +137,7 @@ impl LoadedRun {
             prep,
             sensor,
             device,
+            dir: dir.0,
         })
     }
 }
@@ -267,6 +287,7 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         MAX_CALIBRATION_ROWS,
     );
     qm.bridge_max = req.bridge_max;
+    qm.run_id = run.info.inputs.as_ref().map_or(0, |i| i.id());
     // The step detector's predictor from the training part (no reference needed), then every
     // alarm threshold from the engine's own residuals on the validation part.
     let step = fit_step_predictor(&serialize(&qm.view()), &run)?;

@@ -46,7 +46,7 @@ pub struct LatencyReport {
 pub fn bench(run_dir: &Path, blob: &Path) -> Result<LatencyReport, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
-    let mut engine = AnyEngine::open(&bytes, blob)?;
+    let mut engine = run.engine(&bytes, blob)?;
     let rf = engine.receptive_field();
     let test = run.prep.split.test.clone();
     // Warm the engine up untimed, then time every step of the test part.

@@ -53,6 +53,20 @@ pub enum ExportError {
         /// Its method.
         method: &'static str,
     },
+    /// The blob was exported from another run than the one it is checked against.
+    #[error(
+        "{blob} was exported from another run (run id {blob_run:016x}) than {run} (run id {run_id:016x}): give the run the blob came from, or export this run's blob"
+    )]
+    OtherRun {
+        /// The blob.
+        blob: PathBuf,
+        /// The run id in the blob.
+        blob_run: u64,
+        /// The run folder.
+        run: PathBuf,
+        /// Its id.
+        run_id: u64,
+    },
 }
 
 /// Reads a blob file.

@@ -336,6 +336,8 @@ pub struct QModel {
     dt_ms: u32,
     /// Consecutive refused readings the engine bridges (`Input::bridge_max`).
     pub bridge_max: u8,
+    /// The run's identity (`Model::run_id`).
+    pub run_id: u64,
     mean_q16: Vec<u8>,
     in_scale_mults: Vec<u8>,
     nudge: i16,
@@ -665,6 +667,7 @@ impl QModel {
         QModel {
             dt_ms: (q.dt_s * 1000.0).round().max(1.0) as u32,
             bridge_max: DEFAULT_BRIDGE_MAX,
+            run_id: 0,
             mean_q16: le32(
                 &q.mean
                     .iter()
@@ -808,6 +811,7 @@ impl QModel {
                 ..self.monitors
             },
             correction: self.correction.view(),
+            run_id: self.run_id,
         }
     }
 }

@@ -18,7 +18,7 @@ use firmware_core::recording;
 
 use crate::ExportError;
 use crate::blob_file::LoadedRun;
-use crate::replay::{self, AnyEngine};
+use crate::replay;
 
 /// The files [`record`] writes into its folder.
 pub const FILES: [&str; 2] = ["input.bin", "expected.txt"];
@@ -28,7 +28,7 @@ pub const FILES: [&str; 2] = ["input.bin", "expected.txt"];
 pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<usize, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
-    let mut engine = AnyEngine::open(&bytes, blob)?;
+    let mut engine = run.engine(&bytes, blob)?;
     let test = run.prep.split.test.clone();
     let from = replay::aligned_start(
         &run.target,

@@ -98,6 +98,14 @@ impl<'a> AnyEngine<'a> {
         }
     }
 
+    /// The run the blob was exported from (`Model::run_id`; 0 unknown).
+    pub fn run_id(&self) -> u64 {
+        match self {
+            AnyEngine::Edge(e) => e.model().run_id,
+            AnyEngine::Paper(e) => e.model().run_id,
+        }
+    }
+
     /// The loaded model's input description (sampling, gap limit, bridging).
     pub fn model_input(&self) -> firmware_core::model::Input<'a> {
         match self {

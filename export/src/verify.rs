@@ -452,7 +452,7 @@ pub fn verify_with(
 ) -> Result<VerifyReport, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
-    let mut engine = AnyEngine::open(&bytes, blob)?;
+    let mut engine = run.engine(&bytes, blob)?;
     let test = run.prep.split.test.clone();
     // What the run ships, in float: the network, a classical correction, or a network on top
     // of one.

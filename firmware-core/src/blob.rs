@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 pub const MAGIC: [u8; 4] = *b"PICB";
 /// Version of the layout this crate reads and writes.
 /// (2: the payload ends with the shipped correction, `model::Correction`.)
-pub const FORMAT_VERSION: u16 = 6;
+pub const FORMAT_VERSION: u16 = 7;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;
 
@@ -395,8 +395,9 @@ mod tests {
     fn other_versions_and_oversized_models_are_refused_by_kind() {
         // Version 1 (before the shipped correction), 2 (before the step detector), 3 (a probe
         // every fourth sample in one piece), 4 (the step detector's noise per stratum), 5 (no
-        // gap limit and bridge length in the blob) and a future one are refused.
-        for v in [1u8, 2, 3, 4, 5, 7] {
+        // gap limit and bridge length in the blob), 6 (no run identity) and a future one are
+        // refused.
+        for v in [1u8, 2, 3, 4, 5, 6, 8] {
             let mut b = sample_blob();
             b[4] = v;
             // The same version bit flipped without its CRC is corruption.

@@ -325,6 +325,10 @@ pub struct Model<'a> {
     /// What is shipped on top of the network (format version 2).
     #[serde(borrow)]
     pub correction: Correction<'a>,
+    /// The identity of the run the blob was exported from (its inputs' and settings' hash,
+    /// `run.json`'s `inputs.run_id`; format version 7), so that host tools can refuse a blob
+    /// checked against another run. 0: unknown.
+    pub run_id: u64,
 }
 
 impl Model<'_> {
@@ -379,6 +383,7 @@ impl Model<'_> {
             centroids: I16s(&[]),
         },
         correction: Correction::NETWORK,
+        run_id: 0,
     };
 }
 

@@ -68,6 +68,32 @@ impl FileError {
     }
 }
 
+/// FNV-1a, 64 bits: a hash stable across Rust versions and platforms (unlike `std`'s), for
+/// names and fingerprints that outlive a build.
+pub fn fnv1a(hash: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(hash, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+/// FNV-1a's offset basis: the hash of nothing.
+pub const FNV_START: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// The FNV-1a hash of a file's bytes (streamed, bounded memory).
+pub fn hash_file(path: &Path) -> Result<u64, FileError> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).map_err(FileError::io(path))?;
+    let mut buf = vec![0u8; 1 << 20];
+    let mut h = FNV_START;
+    loop {
+        let n = f.read(&mut buf).map_err(FileError::io(path))?;
+        if n == 0 {
+            return Ok(h);
+        }
+        h = fnv1a(h, &buf[..n]);
+    }
+}
+
 /// Creates `dir` and its parents.
 pub fn create_dir_all(dir: &Path) -> Result<(), FileError> {
     std::fs::create_dir_all(dir).map_err(FileError::io(dir))

@@ -53,6 +53,14 @@ pub enum RunError {
     /// The run did not finish training.
     #[error("{0} has not finished training: continue it with `calib train --resume {0}`")]
     Unfinished(PathBuf),
+    /// An input file changed since the run started.
+    #[error(
+        "{path} changed since the run started (its content hash differs from run.json's): resuming would train on other data; restore the file, or start a new run"
+    )]
+    InputChanged {
+        /// The file.
+        path: PathBuf,
+    },
 }
 
 /// Where a line's data came from.
@@ -122,6 +130,10 @@ pub struct RunInfo {
     /// Further source units merged with `source` into one domain.
     #[serde(default)]
     pub more_sources: Vec<DataRef>,
+    /// What the run was trained from: a hash of every input file and of the settings (absent
+    /// in runs of earlier versions, which are not checked).
+    #[serde(default)]
+    pub inputs: Option<Inputs>,
 }
 
 /// Fewest referenced rows a validation or test part should have for its figures to mean much.
@@ -138,6 +150,66 @@ pub fn few_reference_warnings(referenced: [usize; 3]) -> Vec<String> {
             )
         })
         .collect()
+}
+
+/// The fingerprint of a run's inputs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Inputs {
+    /// Every data file (source units, target) and its FNV-1a hash, hexadecimal.
+    pub files: Vec<(PathBuf, String)>,
+    /// Hash of the settings, the model and the schemas as `run.json` records them.
+    pub settings: String,
+    /// Hash of all of it: the run's identity, which its blobs carry.
+    pub run_id: String,
+}
+
+impl Inputs {
+    /// Hashes the data files of `info` and its settings.
+    pub fn of(info: &RunInfo) -> Result<Inputs, FileError> {
+        let mut files = Vec::new();
+        for d in std::iter::once(&info.source)
+            .chain(&info.more_sources)
+            .chain(std::iter::once(&info.target))
+        {
+            files.push((
+                d.path.clone(),
+                format!("{:016x}", crate::files::hash_file(&d.path)?),
+            ));
+        }
+        let described = serde_json::json!({
+            "settings": info.settings,
+            "model": info.model,
+            "source": info.source,
+            "more_sources": info.more_sources,
+            "target": info.target,
+        });
+        let settings =
+            crate::files::fnv1a(crate::files::FNV_START, described.to_string().as_bytes());
+        let mut id = crate::files::fnv1a(crate::files::FNV_START, &settings.to_le_bytes());
+        for (_, h) in &files {
+            id = crate::files::fnv1a(id, h.as_bytes());
+        }
+        Ok(Inputs {
+            files,
+            settings: format!("{settings:016x}"),
+            run_id: format!("{id:016x}"),
+        })
+    }
+
+    /// The first input file whose content is not what the run was trained from.
+    pub fn changed(&self) -> Result<Option<PathBuf>, FileError> {
+        for (path, hash) in &self.files {
+            if format!("{:016x}", crate::files::hash_file(path)?) != *hash {
+                return Ok(Some(path.clone()));
+            }
+        }
+        Ok(None)
+    }
+
+    /// The run's identity as a number (what a blob's header carries).
+    pub fn id(&self) -> u64 {
+        u64::from_str_radix(&self.run_id, 16).unwrap_or(0)
+    }
 }
 
 /// Paths of a run folder.

@@ -421,3 +421,41 @@ fn inference_restarts_at_a_gap_in_the_time_column() {
         );
     }
 }
+
+#[test]
+fn resuming_after_an_input_file_changed_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    // The run's own copies of the data, so that one can change.
+    for f in ["S.csv", "T4.csv"] {
+        std::fs::copy(data_dir().join(f), dir.path().join(f)).unwrap();
+    }
+    let mut req = request(dir.path().join("run"), tiny_settings(Method::PiLongnetCnn));
+    req.source = dir.path().join("S.csv");
+    req.target = dir.path().join("T4.csv");
+    let first = pipeline::run_training(Some(&req), None, None, &Quiet::new(Some(5)));
+    assert!(matches!(
+        first,
+        Err(PipelineError::Train(TrainError::Interrupted { .. }))
+    ));
+    let info = RunDir(req.out.clone()).load_info().unwrap();
+    let inputs = info.inputs.expect("a new run records its inputs");
+    assert_eq!(inputs.files.len(), 2);
+    assert_eq!(inputs.run_id.len(), 16);
+    // One reference value edited: the resume refuses, naming the file.
+    let text = std::fs::read_to_string(&req.target).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    lines[10] = lines[10].replacen(',', ",9", 1);
+    std::fs::write(&req.target, lines.join("\n") + "\n").unwrap();
+    let err = pipeline::run_training(None, Some(&req.out), None, &Quiet::new(None)).unwrap_err();
+    assert!(
+        matches!(&err, PipelineError::Run(RunError::InputChanged { path }) if path.ends_with("T4.csv")),
+        "{err}"
+    );
+    assert!(
+        err.to_string().contains("changed since the run started"),
+        "{err}"
+    );
+    // Restored, it resumes.
+    std::fs::write(&req.target, text).unwrap();
+    pipeline::run_training(None, Some(&req.out), None, &Quiet::new(None)).unwrap();
+}

@@ -710,3 +710,29 @@ fn the_bridge_length_and_the_gap_limit_come_from_the_blob() {
     assert_eq!(refused_after(1), 1);
     assert_eq!(refused_after(5), 5);
 }
+
+#[test]
+fn a_blob_checked_against_another_run_is_refused() {
+    let (dir, run, bytes) = fixture();
+    let path = write_blob(dir.path(), "fixture-run.blob", bytes);
+    // Another run on the same data (other steps: other weights, other settings).
+    let other = dir.path().join("other-run");
+    let other_bytes = train_tiny(
+        &dir.path().join("data"),
+        Method::PiLongnetCnn,
+        [4, 2, 2],
+        &other,
+    );
+    assert_ne!(EdgeEngine::load(&other_bytes).unwrap().model().run_id, 0);
+    let err = verify::verify(&other, &path).unwrap_err().to_string();
+    assert!(
+        err.contains("fixture-run.blob") && err.contains("another run"),
+        "{err}"
+    );
+    let err = export::latency::bench(&other, &path)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("another run"), "{err}");
+    // Its own run accepts it.
+    assert!(verify::verify(run, &path).is_ok());
+}

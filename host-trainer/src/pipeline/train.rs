@@ -30,6 +30,12 @@ pub fn run_training(
         (_, Some(run)) => {
             let dir = RunDir(run.to_path_buf());
             let info = dir.load_info()?;
+            if !info.finished
+                && let Some(inputs) = &info.inputs
+                && let Some(path) = inputs.changed().map_err(RunError::from)?
+            {
+                return Err(RunError::InputChanged { path }.into());
+            }
             (dir, info, None)
         }
         (Some(req), None) => {
@@ -127,6 +133,11 @@ pub fn run_training(
                 warnings: crate::run::few_reference_warnings(referenced),
                 residual,
                 more_sources,
+                inputs: None,
+            };
+            let info = RunInfo {
+                inputs: Some(crate::run::Inputs::of(&info).map_err(RunError::from)?),
+                ..info
             };
             write_json(&dir.info(), &info)?;
             (dir, info, Some((s, t, norm, strata, labels)))

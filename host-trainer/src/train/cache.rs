@@ -9,18 +9,13 @@ use super::{TrainError, TrainSettings};
 use crate::files::FileError;
 use crate::model::ModelConfig;
 
-/// FNV-1a, 64 bits.
-fn fnv(hash: u64, bytes: &[u8]) -> u64 {
-    bytes.iter().fold(hash, |h, &b| {
-        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
-    })
-}
+use crate::files::fnv1a as fnv;
 
 /// Name of a phase-1 model in the cache: a hash of everything phase 1 depends on (the
 /// source's normalised inputs and references, the model, seed, backend, batch shape, steps,
 /// learning rate and validation interval).
 pub fn pretrain_key(settings: &TrainSettings, config: &ModelConfig, source: &Prepared) -> String {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut h = crate::files::FNV_START;
     for v in source.inputs.iter().chain(&source.reference) {
         h = fnv(h, &v.to_le_bytes());
     }
