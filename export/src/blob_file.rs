@@ -249,6 +249,19 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         )));
     }
     let run = LoadedRun::open(&req.run)?;
+    // The engine's clock counts whole milliseconds: a sampling interval it cannot hold would
+    // make every time check wrong on the device.
+    let dt_ms = run.info.model.dt_s * 1000.0;
+    if !(dt_ms >= 1.0
+        && (dt_ms - dt_ms.round()).abs() <= 1e-6 * dt_ms
+        && dt_ms <= f64::from(u32::MAX) / 2.0)
+    {
+        return Err(ExportError::BadArgument(format!(
+            "{}: the run samples every {} s, which the engine's millisecond clock cannot hold (it needs a whole number of milliseconds, at least 1): resample the data to whole milliseconds and retrain",
+            req.run.display(),
+            run.info.model.dt_s
+        )));
+    }
     let residuals: ResidualStats = read_json(&RunDir(req.run.clone()).residuals())?;
     let calib_prep = match &req.calib {
         Some(path) => {

@@ -736,3 +736,28 @@ fn a_blob_checked_against_another_run_is_refused() {
     // Its own run accepts it.
     assert!(verify::verify(run, &path).is_ok());
 }
+
+#[test]
+fn a_sampling_interval_the_millisecond_clock_cannot_hold_is_refused_at_export() {
+    let (dir, run, _) = fixture();
+    let copy = dir.path().join("half-ms-run");
+    std::fs::create_dir_all(&copy).unwrap();
+    for e in std::fs::read_dir(run).unwrap() {
+        let e = e.unwrap();
+        if e.path().is_file() {
+            std::fs::copy(e.path(), copy.join(e.file_name())).unwrap();
+        }
+    }
+    let info_path = copy.join("run.json");
+    let mut info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&info_path).unwrap()).unwrap();
+    info["model"]["dt_s"] = serde_json::json!(0.0005);
+    std::fs::write(&info_path, serde_json::to_string(&info).unwrap()).unwrap();
+    let err = blob_file::build(&BuildRequest::of(&copy))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("0.0005 s") && err.contains("millisecond clock cannot hold"),
+        "{err}"
+    );
+}

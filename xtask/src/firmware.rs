@@ -76,11 +76,11 @@ pub fn ensure_qemu() -> Result<(), String> {
     )
 }
 
-fn target_dir() -> PathBuf {
+pub fn target_dir() -> PathBuf {
     std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| PathBuf::from("target"), PathBuf::from)
 }
 
-fn absolute(p: &Path) -> PathBuf {
+pub fn absolute(p: &Path) -> PathBuf {
     std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf())
 }
 
@@ -153,7 +153,7 @@ pub fn section_sizes(elf: &[u8]) -> Result<Vec<(String, u64)>, String> {
     Ok(out)
 }
 
-fn host_bin(name: &str) -> PathBuf {
+pub fn host_bin(name: &str) -> PathBuf {
     target_dir().join("release").join(name)
 }
 

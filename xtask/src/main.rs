@@ -12,6 +12,7 @@ use std::time::Instant;
 
 mod bench_predict;
 mod firmware;
+mod kills;
 
 /// The MCU target the firmware core must build for.
 const MCU_TARGET: &str = "thumbv7em-none-eabihf";
@@ -190,6 +191,10 @@ tasks:
                    rustup components and targets
   bench-sim [N]    time simulating the full default plant N times (default 5)
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
+  kills [N] [--seed S]
+                   train a small run straight, then N times (default 100) SIGKILL the same
+                   training at seeded random times and resume it to the end; every exported
+                   blob must equal the straight run's byte for byte
   golden           regenerate firmware-core/tests/golden (a tiny blob, a recording, the host
                    engine's outputs) for the core's own bit-exact test
   firmware [--preset edge|paper|tiny] [--json]
@@ -217,6 +222,28 @@ fn firmware_args(args: &[String]) -> Result<(&str, bool), String> {
     Ok((preset, json))
 }
 
+/// `kills`' options: a number of runs (default 100) and `--seed S` (default 0).
+fn kills_args(args: &[String]) -> Result<(usize, u64), String> {
+    let (mut n, mut seed) = (100, 0);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--seed" => {
+                seed = it
+                    .next()
+                    .and_then(|s| s.parse().ok())
+                    .ok_or(format!("--seed takes a number\n\n{HELP}"))?
+            }
+            other => {
+                n = other.parse().ok().filter(|&n| n > 0).ok_or(format!(
+                    "kills: {other:?} is not a positive number of runs\n\n{HELP}"
+                ))?
+            }
+        }
+    }
+    Ok((n, seed))
+}
+
 fn main() -> ExitCode {
     let task = std::env::args().nth(1);
     let result = match task.as_deref() {
@@ -236,6 +263,16 @@ fn main() -> ExitCode {
             )),
         },
         Some("golden") => firmware::golden(),
+        Some("kills") => {
+            let args: Vec<String> = std::env::args().skip(2).collect();
+            kills_args(&args).and_then(|(n, seed)| {
+                run(
+                    "build calib (release)",
+                    cargo().args(["build", "--release", "-p", "calib"]),
+                )?;
+                kills::kills(n, seed).map(|s| println!("{s}"))
+            })
+        }
         Some("firmware") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
             match firmware_args(&args)

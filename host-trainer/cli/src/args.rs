@@ -12,13 +12,32 @@ use host_trainer::train::{Method, TrainSettings};
 
 use crate::error::CliError;
 
-/// `--steps`: exactly three numbers, phases 1, 2 and 3.
+/// `--steps`: exactly three numbers, phases 1, 2 and 3, not all zero (a run of no steps would
+/// ship its random starting weights as a finished model).
 pub fn three_steps(s: Vec<usize>) -> Result<[usize; 3], CliError> {
-    s.try_into().map_err(|s: Vec<usize>| {
+    let steps: [usize; 3] = s.try_into().map_err(|s: Vec<usize>| {
         CliError::Usage(format!(
             "--steps takes three numbers (phases 1, 2, 3), got {}",
             s.len()
         ))
+    })?;
+    if steps.iter().all(|&n| n == 0) {
+        return Err(CliError::Usage(
+            "--steps 0,0,0 trains nothing: the run would ship its random starting weights; give each phase at least one step (e.g. --steps 300,150,60)".into(),
+        ));
+    }
+    Ok(steps)
+}
+
+/// Why `channels` input channels cannot run on the edge, if they cannot: the engines are built
+/// for at most `firmware_core::capacity::CHANNELS`.
+pub fn channels_over_capacity(channels: usize) -> Option<String> {
+    let cap = firmware_core::capacity::CHANNELS;
+    (channels > cap).then(|| {
+        format!(
+            "{channels} input channels, but the edge engines hold at most {cap} (firmware_core::capacity::CHANNELS, both presets): a model of these could not be exported; keep the principal, the temperature and at most {} auxiliaries",
+            cap - 2
+        )
     })
 }
 

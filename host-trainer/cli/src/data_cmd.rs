@@ -116,6 +116,7 @@ pub fn check(csv: &Path, schema: Option<&Path>, output: Output) -> Result<(), Cl
         warnings: host_trainer::run::few_reference_warnings(referenced)
             .into_iter()
             .map(|w| format!("as a target, {w}"))
+            .chain(crate::args::channels_over_capacity(s.channel_names.len()))
             .collect(),
     };
     for w in &c.warnings {

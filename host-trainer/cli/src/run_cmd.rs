@@ -51,7 +51,14 @@ pub fn print_report(label: &str, r: &Report) {
 }
 
 fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainRequest, CliError> {
+    // Options first: a bad one is refused before any data is read.
+    if let Some(s) = &train.steps {
+        crate::args::three_steps(s.clone())?;
+    }
     let schema = schema_or_simulator(new.schema.as_deref())?;
+    if let Some(why) = crate::args::channels_over_capacity(schema.input_channels().len()) {
+        return Err(CliError::Usage(format!("the schema names {why}")));
+    }
     let resolve = |l: &str| pipeline::resolve_line(new.data.as_deref(), l);
     let sources: Vec<PathBuf> = new
         .sources

@@ -83,6 +83,18 @@ fn missing_column_is_named_with_its_role() {
 }
 
 #[test]
+fn a_repeated_column_name_is_refused_not_read_as_its_first_copy() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!("{HEADER},raw\n{},9\n", row("0", "3"));
+    let err = read_sim(&file(dir.path(), "dup.csv", &text)).unwrap_err();
+    assert!(
+        matches!(&err, DataError::DuplicateColumn { column, .. } if column == "raw"),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("appears more than once"), "{err}");
+}
+
+#[test]
 fn schema_naming_an_absent_column_is_refused_before_reading_rows() {
     let dir = tempfile::tempdir().unwrap();
     let csv = file(
@@ -168,6 +180,11 @@ fn empty_files_are_refused() {
         read_sim(&dir.path().join("absent.csv")),
         Err(DataError::Io { .. })
     ));
+    // One row: no sampling interval (it used to read as "every 0 s").
+    let one = format!("{HEADER}\n{}\n", row("0", "3"));
+    let err = read_sim(&file(dir.path(), "one.csv", &one)).unwrap_err();
+    assert!(matches!(err, DataError::OneRow { .. }), "{err:?}");
+    assert!(err.to_string().contains("at least two rows"), "{err}");
 }
 
 #[test]
@@ -495,4 +512,55 @@ fn outputs_never_replace_a_users_file() {
         std::fs::read_to_string(run.join("mine.txt")).unwrap(),
         "keep"
     );
+}
+
+#[test]
+fn more_channels_than_the_edge_engines_hold_are_refused_at_train_and_flagged_at_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let aux: Vec<String> = (1..=7).map(|i| format!("a{i}")).collect();
+    let header = format!("t,p,temp,{},ref", aux.join(","));
+    let rows: Vec<String> = (0..20)
+        .map(|i| format!("{i},{}.5,20,{},1", i % 3, ["0.1"; 7].join(",")))
+        .collect();
+    let csv = file(
+        dir.path(),
+        "wide.csv",
+        &format!("{header}\n{}\n", rows.join("\n")),
+    );
+    let schema = file(
+        dir.path(),
+        "wide.toml",
+        &format!(
+            "[columns]\ntime = \"t\"\nprincipal = \"p\"\ntemperature = \"temp\"\nauxiliary = [{}]\nreference = \"ref\"\n",
+            aux.iter()
+                .map(|a| format!("\"{a}\""))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    );
+    let (ok, _, err) = cli(&[
+        "check",
+        csv.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("9 input channels") && err.contains("at most 8"),
+        "{err}"
+    );
+    let out = dir.path().join("run");
+    let (ok, _, err) = cli(&[
+        "train",
+        "--source",
+        csv.to_str().unwrap(),
+        "--target",
+        csv.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("at most 8"), "{err}");
+    assert!(!out.exists());
 }

@@ -52,6 +52,24 @@ fn usage_and_input_errors_exit_2() {
     let (code, _, err) = calib(&["check", dir.path().join("none.csv").to_str().unwrap()]);
     assert_eq!(code, 2);
     assert!(err.contains("none.csv"), "{err}");
+    // A run of no steps would ship random weights: refused before anything is read.
+    let run = dir.path().join("untrained");
+    let (code, _, err) = calib(&[
+        "train",
+        "--data",
+        dir.path().to_str().unwrap(),
+        "--source",
+        "S",
+        "--target",
+        "T4",
+        "--steps",
+        "0,0,0",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--steps 0,0,0 trains nothing"), "{err}");
+    assert!(!run.exists());
 }
 
 #[test]

@@ -71,6 +71,26 @@ pub enum DataError {
         /// What the header suggests (another separator), or empty.
         hint: String,
     },
+    /// Only one row has inputs: no sampling interval can be read from it.
+    #[error(
+        "{path}: one row with inputs: a line needs at least two rows for its sampling interval (and hundreds to train a model: a week of hourly rows or more)"
+    )]
+    OneRow {
+        /// The file.
+        path: PathBuf,
+    },
+    /// A column the schema uses appears more than once in the header.
+    #[error(
+        "{path}, row 1: column \"{column}\" ({role}) appears more than once in the header: rename the copies so that the schema names one column"
+    )]
+    DuplicateColumn {
+        /// The file.
+        path: PathBuf,
+        /// The repeated name.
+        column: String,
+        /// The role the schema gives it.
+        role: String,
+    },
     /// A required cell is empty.
     #[error(
         "{path}, row {row}, column \"{column}\": {} (only the reference may be empty; list missing-value sentinels in the schema's [format] missing = [...])",

@@ -101,6 +101,13 @@ impl CsvRows {
             });
         }
         let column = |role: &str, name: &str| -> Result<usize, DataError> {
+            if header.iter().filter(|h| *h == name).count() > 1 {
+                return Err(DataError::DuplicateColumn {
+                    path: path.to_path_buf(),
+                    column: name.to_string(),
+                    role: role.to_string(),
+                });
+            }
             header
                 .iter()
                 .position(|h| h == name)
@@ -343,6 +350,11 @@ pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
     }
     if time_s.is_empty() {
         return Err(DataError::Empty {
+            path: path.to_path_buf(),
+        });
+    }
+    if time_s.len() < 2 {
+        return Err(DataError::OneRow {
             path: path.to_path_buf(),
         });
     }
