@@ -12,17 +12,19 @@ use firmware_core::Scores;
 use firmware_core::blob::{self, BlobError, Dims};
 use firmware_core::layers::Linear;
 use firmware_core::model::{LayerName, Model, Monitors};
-use host_trainer::data::{self, NormStats};
+use host_trainer::data;
 use host_trainer::model::PiLongNet;
 use host_trainer::model::SensorId;
 use host_trainer::pipeline::{self, ResidualStats, eta_of};
-use host_trainer::run::{RunDir, RunInfo, read_json};
+use host_trainer::run::{RunDir, read_json};
 use host_trainer::stats::{quantile, tail_level};
 use host_trainer::train::batch::Prepared;
 use serde::Serialize;
 
 use crate::ExportError;
+use crate::accuracy::{Accuracy, float_values};
 use crate::calibrate;
+use crate::loaded::LoadedRun;
 use crate::quantize::{QCorrection, QModel, QuantizeInputs};
 use crate::replay::{self, AnyEngine};
 
@@ -53,6 +55,9 @@ pub struct BuildRequest {
     /// Consecutive refused readings the engine bridges
     /// ([`crate::quantize::DEFAULT_BRIDGE_MAX`] by default).
     pub bridge_max: u8,
+    /// Write the blob even when the integer engine misses the accuracy bounds on the
+    /// validation part (`--allow-inexact`).
+    pub allow_inexact: bool,
 }
 
 /// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
@@ -69,76 +74,8 @@ impl BuildRequest {
             fine_tune: 0,
             false_alarms_per_day: DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: crate::quantize::DEFAULT_BRIDGE_MAX,
+            allow_inexact: false,
         }
-    }
-}
-
-/// A loaded finished run with its data.
-pub struct LoadedRun {
-    /// `run.json`.
-    pub info: RunInfo,
-    /// Normalisation.
-    pub norm: NormStats,
-    /// The float model.
-    pub model: PiLongNet,
-    /// The target line.
-    pub target: data::Series,
-    /// The target, normalised.
-    pub prep: Prepared,
-    /// Device whose correction the run applies to the target.
-    pub sensor: SensorId,
-    /// The run folder.
-    pub dir: PathBuf,
-    /// burn device.
-    pub device: burn::tensor::Device,
-}
-
-impl LoadedRun {
-    /// Opens `bytes` (the blob file `blob`) as an engine, refusing a blob exported from another
-    /// run (when both know their run: blobs and runs of earlier versions carry no id).
-    pub fn engine<'b>(&self, bytes: &'b [u8], blob: &Path) -> Result<AnyEngine<'b>, ExportError> {
-        let engine = AnyEngine::open(bytes, blob)?;
-        let run_id = self.info.inputs.as_ref().map_or(0, |i| i.id());
-        let blob_run = engine.run_id();
-        if run_id != 0 && blob_run != 0 && run_id != blob_run {
-            return Err(ExportError::OtherRun {
-                blob: blob.to_path_buf(),
-                blob_run,
-                run: self.dir.clone(),
-                run_id,
-            });
-        }
-        Ok(engine)
-    }
-
-    /// Loads a finished run and its target data.
-    pub fn open(dir: &Path) -> Result<LoadedRun, ExportError> {
-        let dir = RunDir(dir.to_path_buf());
-        let info = dir.load_finished()?;
-        if info.model.blocks.is_empty() || info.model.lstm_context > 0 || info.correction.is_some()
-        {
-            return Err(ExportError::Unsupported {
-                path: dir.0.clone(),
-                method: info.settings.method.name(),
-            });
-        }
-        let norm = dir.load_norm()?;
-        let device = info.settings.backend.device();
-        let model = pipeline::load_model(&dir, &info, &device)?;
-        let target = data::read_series(&info.target.path, &info.target.schema)
-            .map_err(pipeline::PipelineError::from)?;
-        let prep = Prepared::new(&info.target.name, &target, &norm, &info.strata);
-        let sensor = info.settings.method.sensor();
-        Ok(LoadedRun {
-            info,
-            norm,
-            model,
-            target,
-            prep,
-            sensor,
-            device,
-            dir: dir.0,
-        })
     }
 }
 
@@ -336,7 +273,69 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
         f64::from(monitors.step_h_q8) / 256.0
     );
     qm.monitors = monitors;
-    Ok(serialize(&qm.view()))
+    let bytes = serialize(&qm.view());
+    // The blob against the float model it was quantized from, on the validation part, before
+    // anyone gets it.
+    let model = tuned.as_ref().unwrap_or(&run.model);
+    let check = validation_accuracy(&run, model, &bytes)?;
+    let exact = req.prune == 0.0;
+    eprintln!(
+        "export: float vs int on {} validation rows: RMSE {:.4} vs {:.4}, |float - int| p99 {:.4} (bound {:.4}{}), {} refused: {}",
+        run.prep.split.validation.len(),
+        check.rmse_float,
+        check.rmse_int,
+        check.p99_abs_diff,
+        check.p99_bound,
+        if exact {
+            ""
+        } else {
+            ", not applied to a pruned blob"
+        },
+        check.refused_rows,
+        if check.passed(exact) {
+            "within bounds"
+        } else {
+            "OUTSIDE the bounds"
+        }
+    );
+    if !check.passed(exact) && !req.allow_inexact {
+        return Err(ExportError::Inexact {
+            run: req.run.clone(),
+            accuracy: Box::new(check),
+        });
+    }
+    Ok(bytes)
+}
+
+/// The blob `bytes` against `model` (the float network it was quantized from) on the target's
+/// validation part.
+fn validation_accuracy(
+    run: &LoadedRun,
+    model: &PiLongNet,
+    bytes: &[u8],
+) -> Result<Accuracy, ExportError> {
+    let mut engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
+    let rows = run.prep.split.validation.clone();
+    let from = replay::aligned_start(
+        &run.target,
+        &rows,
+        engine.receptive_field(),
+        engine.period(),
+    );
+    let mut ints = vec![None; rows.len()];
+    replay::replay(
+        &mut engine,
+        &run.target,
+        from..rows.end,
+        |row, out| {
+            if rows.contains(&row) {
+                ints[row - rows.start] = out;
+            }
+        },
+        |_, _| {},
+    );
+    let float = float_values(run, model, rows.clone());
+    Ok(Accuracy::of(run, &float, &ints, rows))
 }
 
 /// CUSUM allowance: four sigma per sample (Q8 sigma units). The process drifts and ramps: a

@@ -13,7 +13,7 @@ use burn::tensor::{Tensor, TensorData};
 use host_trainer::stats::quantile;
 
 use crate::ExportError;
-use crate::blob_file::LoadedRun;
+use crate::loaded::LoadedRun;
 use crate::replay::{self, AnyEngine};
 
 /// Float forwards timed.

@@ -3,13 +3,16 @@
 //!
 //! [`calibrate`] records activation ranges, [`prune`] makes pruning masks and fine-tunes under
 //! them, [`quantize`] prunes, folds and quantizes,
-//! [`blob_file`] builds and inspects blob files, [`replay`] drives the engine over a line on the
-//! host, [`verify`] compares engine and float model and measures the alarms, [`latency`]
+//! [`loaded`] opens a finished run, [`blob_file`] builds and inspects blob files, [`replay`] drives the engine over a line on the
+//! host, [`accuracy`] compares engine and float model on some rows, [`verify`] reports that on the
+//! test part and measures the alarms, [`latency`]
 //! times both, [`record`] writes an input stream and the host's outputs for the firmware.
 
+pub mod accuracy;
 pub mod blob_file;
 pub mod calibrate;
 pub mod latency;
+pub mod loaded;
 pub mod prune;
 pub mod quantize;
 pub mod record;
@@ -52,6 +55,17 @@ pub enum ExportError {
         path: PathBuf,
         /// Its method.
         method: &'static str,
+    },
+    /// The integer engine misses the accuracy bounds on the validation part: no blob written.
+    #[error(
+        "{run}: the integer engine misses the accuracy bounds on the validation part (RMSE {:.4} against the float model's {:.4}, bound x{}; |float - int| p99 {:.4}, bound {:.4}; {} rows refused): the blob was not written; check the data for outliers (`calib check`), or give --allow-inexact to write it anyway",
+        accuracy.rmse_int, accuracy.rmse_float, crate::accuracy::MAX_RMSE_RATIO, accuracy.p99_abs_diff, accuracy.p99_bound, accuracy.refused_rows
+    )]
+    Inexact {
+        /// The run folder.
+        run: PathBuf,
+        /// What was measured.
+        accuracy: Box<crate::accuracy::Accuracy>,
     },
     /// The blob was exported from another run than the one it is checked against.
     #[error(

@@ -17,7 +17,7 @@ use std::path::Path;
 use firmware_core::recording;
 
 use crate::ExportError;
-use crate::blob_file::LoadedRun;
+use crate::loaded::LoadedRun;
 use crate::replay;
 
 /// The files [`record`] writes into its folder.

@@ -13,20 +13,14 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use firmware_core::Output;
-use host_trainer::pipeline;
 use host_trainer::stats::quantile;
-use host_trainer::train::predict::predict;
 
 use crate::ExportError;
-use crate::blob_file::LoadedRun;
+use crate::accuracy::{Accuracy, float_values};
+use crate::loaded::LoadedRun;
 use crate::replay::{self, AnyEngine};
 
-/// `rmse_int` may exceed `rmse_float` by this factor at most.
-pub const MAX_RMSE_RATIO: f64 = 1.02;
-/// The 99th percentile of |float - int| may not exceed this share of the standard deviation of
-/// the float values on the test part: about 0.02 units on the simulator's lines, whose values
-/// spread 1.2 units; the integer path's precision is relative to the signal's scale.
-pub const MAX_P99_SHARE: f64 = 0.016;
+pub use crate::accuracy::{MAX_P99_SHARE, MAX_RMSE_RATIO};
 /// Injected offset, engineering units of the principal reading.
 pub const OFFSET: f32 = 0.6;
 /// Injection points over the test part.
@@ -430,15 +424,6 @@ fn inject(
     out
 }
 
-fn rmse(pairs: impl Iterator<Item = (f64, f64)>) -> f64 {
-    let (mut n, mut s) = (0usize, 0.0);
-    for (a, b) in pairs {
-        n += 1;
-        s += (a - b).powi(2);
-    }
-    (s / n.max(1) as f64).sqrt()
-}
-
 /// Verifies `blob` against the run in `run_dir`.
 pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> {
     verify_with(run_dir, blob, &[])
@@ -454,37 +439,7 @@ pub fn verify_with(
     let bytes = crate::read_blob(blob)?;
     let mut engine = run.engine(&bytes, blob)?;
     let test = run.prep.split.test.clone();
-    // What the run ships, in float: the network, a classical correction, or a network on top
-    // of one.
-    let float_eng: Vec<f64> = match &run.info.selection {
-        Some(sel) => {
-            pipeline::shipped_values(
-                &run.info,
-                &sel.shipped,
-                &run.model,
-                &run.target,
-                &run.prep,
-                &run.norm,
-                test.clone(),
-                pipeline::Sensitivity::Skip,
-                &run.device,
-            )
-            .0
-        }
-        None => predict(
-            &run.model,
-            &run.prep,
-            test.clone(),
-            run.sensor,
-            None,
-            false,
-            &run.device,
-        )
-        .y
-        .iter()
-        .map(|&y| f64::from(run.norm.denormalize_reference(y)))
-        .collect(),
-    };
+    let float_eng = float_values(&run, &run.model, test.clone());
     let from = replay::aligned_start(
         &run.target,
         &test,
@@ -493,44 +448,23 @@ pub fn verify_with(
     );
     let points = injection_points(&test, engine.receptive_field());
     let (ints, snapshots) = stream_with_snapshots(&mut engine, &run.target, from, &test, &points);
-    // Accuracy.
-    let mut diffs = Vec::new();
-    let mut labelled = Vec::new();
-    let mut refused = 0;
-    let mut signed_sum = 0.0;
-    for (i, row) in test.clone().enumerate() {
-        let Some(o) = ints[i] else {
-            refused += 1;
-            continue;
-        };
-        let v = f64::from(o.value());
-        diffs.push((v - float_eng[i]).abs());
-        signed_sum += v - float_eng[i];
-        if let Some(r) = run.target.reference[row] {
-            labelled.push((float_eng[i], v, f64::from(r)));
-        }
-    }
-    let rmse_float = rmse(labelled.iter().map(|&(f, _, r)| (f, r)));
-    let rmse_int = rmse(labelled.iter().map(|&(_, v, r)| (v, r)));
-    let p99 = quantile(&diffs, 0.99);
-    let max = diffs.iter().copied().fold(0.0, f64::max);
+    let a = Accuracy::of(&run, &float_eng, &ints, test.clone());
     // False alarms on the clean stream: raise events (none -> some).
     let false_alarms = raises(ints.iter(), u8::MAX);
     let dt_s = run.info.model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
-    let p99_bound = MAX_P99_SHARE * pipeline::summary_of(&float_eng).std;
     Ok(VerifyReport {
         rows: test.len(),
-        labelled_rows: labelled.len(),
-        rmse_float,
-        rmse_int,
-        rmse_ratio: rmse_int / rmse_float,
-        p99_abs_diff: p99,
-        max_abs_diff: max,
-        mean_diff: signed_sum / diffs.len().max(1) as f64,
-        refused_rows: refused,
-        p99_bound,
-        passed: rmse_int <= MAX_RMSE_RATIO * rmse_float && p99 <= p99_bound && refused == 0,
+        labelled_rows: a.labelled_rows,
+        rmse_float: a.rmse_float,
+        rmse_int: a.rmse_int,
+        rmse_ratio: a.rmse_int / a.rmse_float,
+        p99_abs_diff: a.p99_abs_diff,
+        max_abs_diff: a.max_abs_diff,
+        mean_diff: a.mean_diff,
+        refused_rows: a.refused_rows,
+        p99_bound: a.p99_bound,
+        passed: a.passed(true),
         sparsity: crate::blob_file::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
         false_alarms,
         clean_hours,

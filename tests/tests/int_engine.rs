@@ -91,6 +91,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         fine_tune: 0,
         false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
         bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
+        allow_inexact: false,
     })
     .unwrap();
     let a = blob_file::inspect_bytes(bytes).unwrap();
@@ -116,6 +117,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
+            allow_inexact: false,
         }),
         Err(export::ExportError::BadArgument(_))
     ));
@@ -127,6 +129,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
+            allow_inexact: false,
         })
         .is_err()
     );
@@ -143,6 +146,7 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
+            allow_inexact: false,
         })
     };
     // The source line has the target's columns: its ranges give another, valid blob.
@@ -177,6 +181,7 @@ fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
             fine_tune,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
+            allow_inexact: false,
         })
         .unwrap()
     };

@@ -31,6 +31,8 @@ pub struct ExportArgs {
     pub false_alarms_per_day: f64,
     /// Consecutive refused readings the engine bridges.
     pub bridge_max: u8,
+    /// Write the blob even outside the accuracy bounds.
+    pub allow_inexact: bool,
 }
 
 impl ExportArgs {
@@ -44,6 +46,7 @@ impl ExportArgs {
             fine_tune: 0,
             false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
+            allow_inexact: false,
         }
     }
 }
@@ -58,6 +61,7 @@ pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
         fine_tune: args.fine_tune,
         false_alarms_per_day: args.false_alarms_per_day,
         bridge_max: args.bridge_max,
+        allow_inexact: args.allow_inexact,
     })?;
     write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
     blob_file::inspect_bytes(&bytes).map_err(|error| {

@@ -71,7 +71,10 @@ impl CliError {
     pub fn exit_code(&self) -> ExitCode {
         ExitCode::from(if self.interrupted() {
             130
-        } else if matches!(self, CliError::CheckFailed(_)) {
+        } else if matches!(
+            self,
+            CliError::CheckFailed(_) | CliError::Export(ExportError::Inexact { .. })
+        ) {
             1
         } else {
             2

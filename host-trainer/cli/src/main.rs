@@ -266,6 +266,11 @@ enum Command {
         /// (0: every refused reading restarts).
         #[arg(long, default_value_t = export::quantize::DEFAULT_BRIDGE_MAX)]
         bridge_max: u8,
+        /// Write the blob even when the integer engine misses the accuracy bounds on the
+        /// validation part (export checks it before writing; without this a blob outside them
+        /// is not written and the exit code is 1).
+        #[arg(long)]
+        allow_inexact: bool,
     },
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
@@ -408,6 +413,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             fine_tune,
             false_alarms_per_day,
             bridge_max,
+            allow_inexact,
         } => edge::export_cmd(
             &ExportArgs {
                 run,
@@ -417,6 +423,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 fine_tune,
                 false_alarms_per_day,
                 bridge_max,
+                allow_inexact,
             },
             cli.force,
             output,

@@ -118,3 +118,63 @@ fn runs_the_int_engine_cannot_run_are_refused_by_method() {
         assert!(!blob.exists());
     }
 }
+
+#[test]
+fn a_blob_outside_the_accuracy_bounds_is_not_written_unless_allowed() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    let (code, err) = calib(&[
+        "simulate",
+        "--out",
+        &d("data"),
+        "--source-hours",
+        "4",
+        "--target-hours",
+        "3",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // One raw reading of 10000 in the target's training part: the activation ranges widen
+    // and the integer path loses its precision.
+    let t4 = dir.path().join("data/T4.csv");
+    let text = std::fs::read_to_string(&t4).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[101].split(',').map(String::from).collect();
+    cells[1] = "10000".into();
+    lines[101] = cells.join(",");
+    std::fs::write(&t4, lines.join("\n") + "\n").unwrap();
+    let (code, err) = calib(&[
+        "train",
+        "--data",
+        &d("data"),
+        "--source",
+        "S",
+        "--target",
+        "T4",
+        "--preset",
+        "tiny",
+        "--steps",
+        "20,10,5",
+        "--method",
+        "pi-longnet-cnn",
+        "--out",
+        &d("run"),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, err) = calib(&["export", "--run", &d("run"), "--out", &d("t4.blob")]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("misses the accuracy bounds") && err.contains("--allow-inexact"),
+        "{err}"
+    );
+    assert!(!dir.path().join("t4.blob").exists());
+    let (code, err) = calib(&[
+        "export",
+        "--run",
+        &d("run"),
+        "--out",
+        &d("t4.blob"),
+        "--allow-inexact",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(dir.path().join("t4.blob").exists());
+}
