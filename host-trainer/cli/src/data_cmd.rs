@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use host_trainer::data::profile::{ColumnProfile, profile, references_in_one_stratum};
 use host_trainer::data::{Split, SplitFractions, read_series};
 use host_trainer::pipeline;
 use host_trainer::sim::{self, Plant};
@@ -78,6 +79,8 @@ struct Checked {
     strata_derived: bool,
     strata: Vec<(String, usize)>,
     warnings: Vec<String>,
+    /// Robust statistics per column (median, robust sd, range, outliers, stuck).
+    columns: Vec<ColumnProfile>,
 }
 
 /// Reads `csv` with `schema` (default: the simulator's) and reports what is in it.
@@ -101,6 +104,7 @@ pub fn check(csv: &Path, schema: Option<&Path>, output: Output) -> Result<(), Cl
             (name.clone(), n)
         })
         .collect();
+    let columns = profile(&s);
     let c = Checked {
         file: csv.to_path_buf(),
         rows: s.len(),
@@ -117,7 +121,12 @@ pub fn check(csv: &Path, schema: Option<&Path>, output: Output) -> Result<(), Cl
             .into_iter()
             .map(|w| format!("as a target, {w}"))
             .chain(crate::args::channels_over_capacity(s.channel_names.len()))
+            .chain(columns.iter().filter_map(ColumnProfile::warning))
+            .chain(references_in_one_stratum(&s).map(|stratum| {
+                format!("every reference is in the stratum \"{stratum}\": the model is trained and validated on that operating regime only; take references in the others")
+            }))
             .collect(),
+        columns,
     };
     for w in &c.warnings {
         eprintln!("warning: {w}");
@@ -137,6 +146,23 @@ pub fn check(csv: &Path, schema: Option<&Path>, output: Output) -> Result<(), Cl
             );
         }
         println!("input channels: {}", c.channels.join(", "));
+        println!(
+            "  {:<16} {:>8} {:>12} {:>10} {:>12} {:>12} {:>8}",
+            "column", "values", "median", "robust sd", "min", "max", "outliers"
+        );
+        for p in &c.columns {
+            println!(
+                "  {:<16} {:>8} {:>12.4} {:>10.4} {:>12.4} {:>12.4} {:>8}{}",
+                p.name,
+                p.values,
+                p.median,
+                p.robust_sd,
+                p.range[0],
+                p.range[1],
+                p.outliers,
+                if p.stuck { "  STUCK" } else { "" }
+            );
+        }
         println!("reference: {} of {} rows referenced", c.referenced, c.rows);
         println!(
             "split (rows): train {:?}, validation {:?}, test {:?}",

@@ -564,3 +564,74 @@ fn more_channels_than_the_edge_engines_hold_are_refused_at_train_and_flagged_at_
     assert!(!ok && err.contains("at most 8"), "{err}");
     assert!(!out.exists());
 }
+
+#[test]
+fn a_huge_cell_or_a_file_without_line_breaks_is_refused_in_bounded_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    // A 3 MB cell: refused at the line limit, not read whole; the message does not echo it.
+    let huge = format!(
+        "{HEADER}\n{}\n0,{},25,0.3,50,0.7,22,3.8,cyclic\n",
+        row("0", "3"),
+        "9".repeat(3 << 20)
+    );
+    let err = read_sim(&file(dir.path(), "huge.csv", &huge)).unwrap_err();
+    assert!(
+        matches!(err, DataError::LineTooLong { row: 3, .. }),
+        "{err:?}"
+    );
+    assert!(err.to_string().len() < 400, "{err}");
+    // A long but bounded bad cell is cut in the message.
+    let long = format!("{HEADER}\n{}\n", row("0", &"x".repeat(5000)));
+    let err = read_sim(&file(dir.path(), "long.csv", &long))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("(5000 bytes)") && err.len() < 400, "{err}");
+    // A device that never ends a line (what /dev/zero does to a reader): refused.
+    let (ok, _, err) = cli(&["check", "/dev/zero"]);
+    assert!(!ok && err.contains("longer than"), "{err}");
+}
+
+#[test]
+fn check_flags_an_outlier_and_a_stuck_channel_with_robust_statistics() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut rows: Vec<String> = (0..200)
+        .map(|i| {
+            format!(
+                "{},{:.3},25.0,0.3,50.0,0.7,22.0,3.8,steady_low_load",
+                2 * i,
+                3.0 + 0.01 * f64::from(i % 17)
+            )
+        })
+        .collect();
+    rows[120] = row("240", "10000");
+    // A second regime, without references.
+    for (i, r) in rows.iter_mut().enumerate().skip(150) {
+        *r = format!("{},3.0,25.0,0.3,50.0,0.7,22.0,,cyclic", 2 * i);
+    }
+    let csv = file(
+        dir.path(),
+        "spiky.csv",
+        &format!("{HEADER}\n{}\n", rows.join("\n")),
+    );
+    let (ok, out, err) = cli(&["--json", "check", csv.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("column \"raw\": 1 value(s) beyond 20") && err.contains("10000"),
+        "{err}"
+    );
+    // line_speed is 50.0 on every row: stuck.
+    assert!(err.contains("column \"line_speed\" is stuck"), "{err}");
+    // Every reference in one regime.
+    assert!(
+        err.contains("every reference is in the stratum \"steady_low_load\""),
+        "{err}"
+    );
+    let report: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let raw = &report["columns"][0];
+    assert_eq!(raw["name"], "raw");
+    assert_eq!(raw["outliers"], 1);
+    assert!(
+        (raw["median"].as_f64().unwrap() - 3.05).abs() < 0.01,
+        "{raw}"
+    );
+}

@@ -9,6 +9,7 @@ pub mod chunk;
 pub mod labels;
 pub mod merge;
 pub mod norm;
+pub mod profile;
 pub mod read;
 pub mod references;
 pub mod schema;
@@ -70,6 +71,18 @@ pub enum DataError {
         present: String,
         /// What the header suggests (another separator), or empty.
         hint: String,
+    },
+    /// A line is longer than any row of readings (or the file has no line breaks).
+    #[error(
+        "{path}, row {row}: the line is longer than {limit} bytes: not a CSV of readings (a binary file, or a cell that swallowed the rest of the file: check the quoting)"
+    )]
+    LineTooLong {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        row: u64,
+        /// The limit, bytes.
+        limit: usize,
     },
     /// Only one row has inputs: no sampling interval can be read from it.
     #[error(

@@ -35,7 +35,7 @@ pub struct Row {
 /// [`read_series`], streamed by `predict`).
 pub struct CsvRows {
     path: std::path::PathBuf,
-    reader: csv::Reader<std::io::BufReader<std::fs::File>>,
+    reader: csv::Reader<LineLimit<std::io::BufReader<std::fs::File>>>,
     header: csv::StringRecord,
     format: Format,
     time_cols: Vec<usize>,
@@ -93,7 +93,10 @@ impl CsvRows {
             .has_headers(true)
             .delimiter(schema.format.delimiter_byte())
             .trim(csv::Trim::All)
-            .from_reader(std::io::BufReader::with_capacity(1 << 20, file));
+            .from_reader(LineLimit::new(std::io::BufReader::with_capacity(
+                1 << 20,
+                file,
+            )));
         let header = reader.headers().map_err(|e| csv_error(path, e))?.clone();
         if header.is_empty() || header.iter().all(str::is_empty) {
             return Err(DataError::Empty {
@@ -192,7 +195,7 @@ impl CsvRows {
                 path: path.to_path_buf(),
                 row: line,
                 column: name_of(col),
-                value: cell(col).to_string(),
+                value: shown(cell(col)),
             })
         };
         let number = |col: usize, v: &str| -> Result<f32, DataError> {
@@ -205,7 +208,7 @@ impl CsvRows {
                 path: path.to_path_buf(),
                 row: line,
                 column: name_of(col),
-                value: v.to_string(),
+                value: shown(v),
             })?;
             let x32 = x as f32;
             if x32.is_finite() {
@@ -215,7 +218,7 @@ impl CsvRows {
                     path: path.to_path_buf(),
                     row: line,
                     column: name_of(col),
-                    value: v.to_string(),
+                    value: shown(v),
                 })
             }
         };
@@ -240,7 +243,7 @@ impl CsvRows {
             path: path.to_path_buf(),
             row: line,
             column: time_name.clone(),
-            value: time_text.clone(),
+            value: shown(&time_text),
             expected: match (&self.time_format, self.form) {
                 (Some(f), _) => format!("the schema's time_format \"{f}\""),
                 (None, Some(form)) => form.expected().to_string(),
@@ -304,13 +307,88 @@ impl CsvRows {
     }
 }
 
+/// The longest cell an error message repeats; a longer one is cut, its length said.
+const SHOWN_CELL_CHARS: usize = 60;
+
+/// A cell as an error message shows it: whole when short, cut with its length when long.
+fn shown(cell: &str) -> String {
+    if cell.chars().count() <= SHOWN_CELL_CHARS {
+        cell.to_string()
+    } else {
+        let head: String = cell.chars().take(SHOWN_CELL_CHARS).collect();
+        format!("{head}... ({} bytes)", cell.len())
+    }
+}
+
+/// The longest line a data file may have, bytes: far beyond any row of sensor readings, and
+/// what bounds the memory one row can take (a file without line breaks, such as a device or a
+/// binary, stops here instead of filling memory).
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
+/// A reader that fails once a line grows past [`MAX_LINE_BYTES`].
+pub struct LineLimit<R> {
+    inner: R,
+    line: usize,
+    lines: u64,
+}
+
+impl<R> LineLimit<R> {
+    fn new(inner: R) -> Self {
+        LineLimit {
+            inner,
+            line: 0,
+            lines: 1,
+        }
+    }
+}
+
+/// The marker of [`LineLimit`]'s error, recognised when it comes back through the CSV reader.
+#[derive(Debug)]
+struct LineTooLong(u64);
+
+impl std::fmt::Display for LineTooLong {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "line {} is longer than {MAX_LINE_BYTES} bytes", self.0)
+    }
+}
+
+impl std::error::Error for LineTooLong {}
+
+impl<R: std::io::Read> std::io::Read for LineLimit<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        for &b in &buf[..n] {
+            if b == b'\n' {
+                self.line = 0;
+                self.lines += 1;
+            } else {
+                self.line += 1;
+                if self.line > MAX_LINE_BYTES {
+                    return Err(std::io::Error::other(LineTooLong(self.lines)));
+                }
+            }
+        }
+        Ok(n)
+    }
+}
+
 fn csv_error(path: &Path, e: csv::Error) -> DataError {
     let row = e.position().map_or(0, |p| p.line());
     let message = e.to_string();
     match e.into_kind() {
-        csv::ErrorKind::Io(source) => DataError::Io {
-            path: path.to_path_buf(),
-            source,
+        csv::ErrorKind::Io(source) => match source
+            .get_ref()
+            .and_then(|e| e.downcast_ref::<LineTooLong>())
+        {
+            Some(LineTooLong(line)) => DataError::LineTooLong {
+                path: path.to_path_buf(),
+                row: *line,
+                limit: MAX_LINE_BYTES,
+            },
+            None => DataError::Io {
+                path: path.to_path_buf(),
+                source,
+            },
         },
         _ => DataError::Csv {
             path: path.to_path_buf(),

@@ -1,0 +1,142 @@
+//! What `check` says about each column: robust statistics (median, scaled median absolute
+//! deviation), the readings beyond a robust z of [`OUTLIER_Z`] (a sentinel the schema does not
+//! list, a unit slip, a glitch: one of them widens the integer ranges of a blob), and stuck
+//! channels (no spread at all). Robust because one wild value moves a mean and a standard
+//! deviation as far as it likes and these not at all.
+
+use serde::Serialize;
+
+use super::Series;
+use crate::stats::quantile;
+
+/// Readings further than this many robust standard deviations (1.4826 x MAD) from the median
+/// are outliers.
+pub const OUTLIER_Z: f64 = 20.0;
+
+/// One column's robust profile.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ColumnProfile {
+    /// Column (channel name, or `reference`).
+    pub name: String,
+    /// Values present.
+    pub values: usize,
+    /// Median.
+    pub median: f64,
+    /// 1.4826 x the median absolute deviation (the standard deviation of normal data).
+    pub robust_sd: f64,
+    /// Smallest and largest value.
+    pub range: [f64; 2],
+    /// Values beyond [`OUTLIER_Z`] robust standard deviations.
+    pub outliers: usize,
+    /// The most extreme of them.
+    pub worst: Option<f64>,
+    /// No spread: every value (nearly) the same.
+    pub stuck: bool,
+}
+
+impl ColumnProfile {
+    fn of(name: &str, values: &[f64]) -> ColumnProfile {
+        let median = quantile(values, 0.5);
+        let dev: Vec<f64> = values.iter().map(|v| (v - median).abs()).collect();
+        let robust_sd = 1.4826 * quantile(&dev, 0.5);
+        let min = values.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let spread = max - min;
+        // Stuck: no spread beyond rounding of the values' own magnitude.
+        let stuck = !values.is_empty() && spread <= 1e-9 * median.abs().max(1.0);
+        let far = |v: f64| robust_sd > 0.0 && (v - median).abs() > OUTLIER_Z * robust_sd;
+        let outliers = values.iter().filter(|&&v| far(v)).count();
+        let worst = values
+            .iter()
+            .copied()
+            .filter(|&v| far(v))
+            .max_by(|a, b| (a - median).abs().total_cmp(&(b - median).abs()));
+        ColumnProfile {
+            name: name.into(),
+            values: values.len(),
+            median,
+            robust_sd,
+            range: [min, max],
+            outliers,
+            worst,
+            stuck,
+        }
+    }
+
+    /// What is wrong with the column, for `check`'s warnings.
+    pub fn warning(&self) -> Option<String> {
+        if self.stuck {
+            return Some(format!(
+                "column \"{}\" is stuck: every value is {} (a disconnected or frozen channel carries no information; fix it or leave it out of the schema)",
+                self.name, self.median as f32
+            ));
+        }
+        self.worst.map(|w| {
+            format!(
+                "column \"{}\": {} value(s) beyond {OUTLIER_Z} robust standard deviations of the median {:.4} (robust sd {:.4}), the worst {w}: a sentinel the schema does not list ([format] missing = [...]), a unit slip or a glitch; one such value widens the blob's integer ranges",
+                self.name, self.outliers, self.median, self.robust_sd
+            )
+        })
+    }
+}
+
+/// The profile of every input channel and of the reference.
+pub fn profile(series: &Series) -> Vec<ColumnProfile> {
+    let mut out: Vec<ColumnProfile> = series
+        .channel_names
+        .iter()
+        .zip(&series.inputs)
+        .map(|(name, col)| {
+            let v: Vec<f64> = col.iter().map(|&x| f64::from(x)).collect();
+            ColumnProfile::of(name, &v)
+        })
+        .collect();
+    let refs: Vec<f64> = series
+        .reference
+        .iter()
+        .flatten()
+        .map(|&r| f64::from(r))
+        .collect();
+    if !refs.is_empty() {
+        out.push(ColumnProfile::of("reference", &refs));
+    }
+    out
+}
+
+/// The one stratum every reference falls in, if they all do (a model validated on one
+/// operating regime says nothing of the others).
+pub fn references_in_one_stratum(series: &Series) -> Option<String> {
+    let mut codes = series
+        .reference
+        .iter()
+        .zip(&series.strata.codes)
+        .filter(|(r, _)| r.is_some())
+        .map(|(_, &c)| c);
+    let first = codes.next()?;
+    if series.strata.names.len() > 1 && codes.all(|c| c == first) {
+        series.strata.names.get(usize::from(first)).cloned()
+    } else {
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_wild_value_is_an_outlier_and_a_constant_column_is_stuck() {
+        let mut v: Vec<f64> = (0..1000).map(|i| 3.0 + 0.01 * f64::from(i % 50)).collect();
+        v[500] = 10_000.0;
+        let p = ColumnProfile::of("raw", &v);
+        assert_eq!(p.outliers, 1);
+        assert_eq!(p.worst, Some(10_000.0));
+        assert!(!p.stuck);
+        assert!(p.warning().unwrap().contains("1 value(s) beyond 20"));
+        assert!((p.median - 3.245).abs() < 0.01, "{}", p.median);
+        let clean = ColumnProfile::of("raw", &v[..500]);
+        assert_eq!((clean.outliers, clean.warning()), (0, None));
+        let stuck = ColumnProfile::of("vib", &[0.7; 100]);
+        assert!(stuck.stuck && stuck.warning().unwrap().contains("stuck"));
+    }
+}
