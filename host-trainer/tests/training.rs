@@ -459,3 +459,42 @@ fn resuming_after_an_input_file_changed_is_refused_naming_it() {
     std::fs::write(&req.target, text).unwrap();
     pipeline::run_training(None, Some(&req.out), None, &Quiet::new(None)).unwrap();
 }
+
+#[test]
+fn a_stuck_channel_trains_with_a_warning_in_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(data_dir().join("S.csv"), dir.path().join("S.csv")).unwrap();
+    // The target's vibration channel frozen at 0.7 (column 6 of the simulator's format).
+    let text = std::fs::read_to_string(data_dir().join("T4.csv")).unwrap();
+    let frozen: Vec<String> = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 0 {
+                return l.to_string();
+            }
+            let mut f: Vec<&str> = l.split(',').collect();
+            f[5] = "0.7";
+            f.join(",")
+        })
+        .collect();
+    std::fs::write(dir.path().join("T4.csv"), frozen.join("\n") + "\n").unwrap();
+    let mut settings = tiny_settings(Method::PiLongnetCnn);
+    settings.steps = [4, 2, 2];
+    let mut req = request(dir.path().join("run"), settings);
+    req.source = dir.path().join("S.csv");
+    req.target = dir.path().join("T4.csv");
+    let info = pipeline::run_training(Some(&req), None, None, &Quiet::new(None)).unwrap();
+    assert!(
+        info.warnings
+            .iter()
+            .any(|w| w.starts_with("target: column \"vibration\" is stuck")),
+        "{:?}",
+        info.warnings
+    );
+    assert!(
+        !info.warnings.iter().any(|w| w.starts_with("source:")),
+        "{:?}",
+        info.warnings
+    );
+}

@@ -594,7 +594,7 @@ fn a_huge_cell_or_a_file_without_line_breaks_is_refused_in_bounded_memory() {
 #[test]
 fn check_flags_an_outlier_and_a_stuck_channel_with_robust_statistics() {
     let dir = tempfile::tempdir().unwrap();
-    let mut rows: Vec<String> = (0..200)
+    let mut rows: Vec<String> = (0..1000)
         .map(|i| {
             format!(
                 "{},{:.3},25.0,0.3,50.0,0.7,22.0,3.8,steady_low_load",
@@ -605,7 +605,7 @@ fn check_flags_an_outlier_and_a_stuck_channel_with_robust_statistics() {
         .collect();
     rows[120] = row("240", "10000");
     // A second regime, without references.
-    for (i, r) in rows.iter_mut().enumerate().skip(150) {
+    for (i, r) in rows.iter_mut().enumerate().skip(750) {
         *r = format!("{},3.0,25.0,0.3,50.0,0.7,22.0,,cyclic", 2 * i);
     }
     let csv = file(

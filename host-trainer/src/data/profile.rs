@@ -12,6 +12,9 @@ use crate::stats::quantile;
 /// Readings further than this many robust standard deviations (1.4826 x MAD) from the median
 /// are outliers.
 pub const OUTLIER_Z: f64 = 20.0;
+/// Outliers are flagged as glitches when they are at most this many per thousand values (more
+/// are a mode of the process, unless they repeat one value: a sentinel).
+pub const ISOLATED_PER_MILLE: usize = 2;
 
 /// One column's robust profile.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -30,6 +33,8 @@ pub struct ColumnProfile {
     pub outliers: usize,
     /// The most extreme of them.
     pub worst: Option<f64>,
+    /// One value most of the outliers share (at least ten times): a sentinel, not a glitch.
+    pub repeated: Option<f64>,
     /// No spread: every value (nearly) the same.
     pub stuck: bool,
 }
@@ -51,6 +56,13 @@ impl ColumnProfile {
             .copied()
             .filter(|&v| far(v))
             .max_by(|a, b| (a - median).abs().total_cmp(&(b - median).abs()));
+        let mut far_values: Vec<f64> = values.iter().copied().filter(|&v| far(v)).collect();
+        far_values.sort_by(f64::total_cmp);
+        let repeated = far_values
+            .chunk_by(|a, b| a == b)
+            .max_by_key(|run| run.len())
+            .filter(|run| run.len() >= 10 && 2 * run.len() >= outliers)
+            .map(|run| run[0]);
         ColumnProfile {
             name: name.into(),
             values: values.len(),
@@ -59,6 +71,7 @@ impl ColumnProfile {
             range: [min, max],
             outliers,
             worst,
+            repeated,
             stuck,
         }
     }
@@ -71,7 +84,16 @@ impl ColumnProfile {
                 self.name, self.median as f32
             ));
         }
-        self.worst.map(|w| {
+        if let Some(v) = self.repeated {
+            return Some(format!(
+                "column \"{}\": the value {v} appears {} time(s) far beyond the others (median {:.4}, robust sd {:.4}): a missing-value sentinel? list it in the schema's [format] missing = [...]",
+                self.name, self.outliers, self.median, self.robust_sd
+            ));
+        }
+        // A few isolated values are glitches; more are a mode of the process (a regime with
+        // larger values, such as vibration bursts), not an error.
+        let isolated = self.outliers * 1000 <= self.values.max(1) * ISOLATED_PER_MILLE;
+        self.worst.filter(|_| isolated).map(|w| {
             format!(
                 "column \"{}\": {} value(s) beyond {OUTLIER_Z} robust standard deviations of the median {:.4} (robust sd {:.4}), the worst {w}: a sentinel the schema does not list ([format] missing = [...]), a unit slip or a glitch; one such value widens the blob's integer ranges",
                 self.name, self.outliers, self.median, self.robust_sd
@@ -136,6 +158,15 @@ mod tests {
         assert!((p.median - 3.245).abs() < 0.01, "{}", p.median);
         let clean = ColumnProfile::of("raw", &v[..500]);
         assert_eq!((clean.outliers, clean.warning()), (0, None));
+        // A burst regime of 3 % of the rows is a mode, not a glitch; a repeated -200 is a
+        // sentinel.
+        let mut bursts = v[..500].to_vec();
+        bursts.extend((0..15).map(|i| 50.0 + f64::from(i)));
+        assert!(ColumnProfile::of("vib", &bursts).warning().is_none());
+        let mut sentinel = v[..500].to_vec();
+        sentinel.extend([-200.0; 40]);
+        let w = ColumnProfile::of("raw", &sentinel).warning().unwrap();
+        assert!(w.contains("-200 appears 40 time(s)"), "{w}");
         let stuck = ColumnProfile::of("vib", &[0.7; 100]);
         assert!(stuck.stuck && stuck.warning().unwrap().contains("stuck"));
     }

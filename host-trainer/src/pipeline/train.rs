@@ -15,6 +15,21 @@ use crate::outputs::OutputFolder;
 use crate::run::{DataRef, RUN_FORMAT_VERSION, RunDir, RunError, RunInfo, write_json};
 use crate::train::{Progress, TrainData, train};
 
+/// What `check` would flag in a line (stuck channels, outliers, references in one regime),
+/// for the run's warnings: training goes on, but the run says so.
+fn data_warnings(role: &str, series: &data::Series) -> Vec<String> {
+    let columns = data::profile::profile(series);
+    columns
+        .iter()
+        .filter_map(data::profile::ColumnProfile::warning)
+        .chain(
+            data::profile::references_in_one_stratum(series)
+                .map(|s| format!("every reference is in the stratum \"{s}\"")),
+        )
+        .map(|w| format!("{role}: {w}"))
+        .collect()
+}
+
 /// Starts a new run (refusing an existing one) or, with `resume`, continues `out`.
 ///
 /// `pretrain_cache` is a folder of phase-1 models shared between runs (see
@@ -130,7 +145,11 @@ pub fn run_training(
                 referenced,
                 preset_reason: req.preset_reason.clone(),
                 selection: None,
-                warnings: crate::run::few_reference_warnings(referenced),
+                warnings: crate::run::few_reference_warnings(referenced)
+                    .into_iter()
+                    .chain(data_warnings("source", &s))
+                    .chain(data_warnings("target", &t))
+                    .collect(),
                 residual,
                 more_sources,
                 inputs: None,
