@@ -123,6 +123,17 @@ pub fn quantize_run(
     max_rows: usize,
 ) -> QModel {
     let (calib_prep, calib_range) = calib;
+    // Ranges from the readings the engine will take: isolated glitches bridged, as it does.
+    let mut calib_prep = calib_prep.clone();
+    let in_calib = calibrate::bridge_outliers(&mut calib_prep, calib_range.clone());
+    let mut train_prep = run.prep.clone();
+    let in_train = calibrate::bridge_outliers(&mut train_prep, run.prep.split.train.clone());
+    if in_calib + in_train > 0 {
+        eprintln!(
+            "export: isolated outlier readings left out of the ranges (the engine refuses and bridges such a reading): {in_calib} in the calibration rows, {in_train} in the training part"
+        );
+    }
+    let calib_prep = &calib_prep;
     let mut ranges = calibrate::Ranges::default();
     for rows in calibration_rows(calib_range.clone(), max_rows) {
         let r = calibrate::ranges(model, calib_prep, rows, run.sensor, &run.device);
@@ -133,7 +144,7 @@ pub fn quantize_run(
     }
     let limits = calibrate::input_limits(&[
         (calib_prep, calib_range),
-        (&run.prep, run.prep.split.train.clone()),
+        (&train_prep, run.prep.split.train.clone()),
     ]);
     let eta = eta_of(model);
     let e = &eta[if run.sensor == SensorId::TARGET {

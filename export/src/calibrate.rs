@@ -68,6 +68,32 @@ pub fn ranges(
     r
 }
 
+/// `rows` of `p` with every isolated outlier reading (by `check`'s rule, per channel) replaced
+/// by the channel's previous reading, as the engine bridges a refused reading: one glitch in
+/// the calibration rows would otherwise set the int16 range of the inputs and of every
+/// activation it reaches, and cost the whole blob its precision. Returns the number replaced.
+pub fn bridge_outliers(p: &mut Prepared, rows: Range<usize>) -> usize {
+    let c = p.channels;
+    let mut replaced = 0;
+    for ch in 0..c {
+        let values: Vec<f64> = rows
+            .clone()
+            .map(|r| f64::from(p.inputs[r * c + ch]))
+            .collect();
+        for i in host_trainer::data::profile::isolated_outliers(&values) {
+            let row = rows.start + i;
+            let held = if row > rows.start {
+                p.inputs[(row - 1) * c + ch]
+            } else {
+                0.0
+            };
+            p.inputs[row * c + ch] = held;
+            replaced += 1;
+        }
+    }
+    replaced
+}
+
 /// Accepted magnitude of every normalised input channel over `rows` of each line.
 pub fn input_limits(lines: &[(&Prepared, Range<usize>)]) -> Vec<f64> {
     let c = lines.first().map_or(0, |(p, _)| p.channels);

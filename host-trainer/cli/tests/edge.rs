@@ -120,7 +120,7 @@ fn runs_the_int_engine_cannot_run_are_refused_by_method() {
 }
 
 #[test]
-fn a_blob_outside_the_accuracy_bounds_is_not_written_unless_allowed() {
+fn a_glitch_does_not_cost_the_blob_its_precision_and_an_inexact_blob_is_not_written() {
     let dir = tempfile::tempdir().unwrap();
     let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
     let (code, err) = calib(&[
@@ -160,21 +160,43 @@ fn a_blob_outside_the_accuracy_bounds_is_not_written_unless_allowed() {
         &d("run"),
     ]);
     assert_eq!(code, 0, "{err}");
+    // The glitch is left out of the ranges (the engine bridges it like any refused reading):
+    // the blob keeps its precision (p99 |float - int| was 0.17 against a bound of 0.01).
     let (code, err) = calib(&["export", "--run", &d("run"), "--out", &d("t4.blob")]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("isolated outlier readings left out of the ranges")
+            && err.contains("within bounds"),
+        "{err}"
+    );
+    // A blob that misses the bounds (95 % of its weights pruned without fine-tuning) is not
+    // written, exit code 1, unless --allow-inexact.
+    let pruned = |extra: &[&str]| {
+        let mut args = vec![
+            "export",
+            "--run",
+            &d("run"),
+            "--out",
+            &d("pruned.blob"),
+            "--prune",
+            "0.95",
+            "--fine-tune",
+            "0",
+        ]
+        .into_iter()
+        .map(String::from)
+        .collect::<Vec<_>>();
+        args.extend(extra.iter().map(|e| e.to_string()));
+        calib(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let (code, err) = pruned(&[]);
     assert_eq!(code, 1, "{err}");
     assert!(
         err.contains("misses the accuracy bounds") && err.contains("--allow-inexact"),
         "{err}"
     );
-    assert!(!dir.path().join("t4.blob").exists());
-    let (code, err) = calib(&[
-        "export",
-        "--run",
-        &d("run"),
-        "--out",
-        &d("t4.blob"),
-        "--allow-inexact",
-    ]);
+    assert!(!dir.path().join("pruned.blob").exists());
+    let (code, err) = pruned(&["--allow-inexact"]);
     assert_eq!(code, 0, "{err}");
-    assert!(dir.path().join("t4.blob").exists());
+    assert!(dir.path().join("pruned.blob").exists());
 }

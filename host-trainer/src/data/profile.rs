@@ -102,6 +102,22 @@ impl ColumnProfile {
     }
 }
 
+/// The values of `values` that are isolated outliers by `check`'s rule (beyond [`OUTLIER_Z`]
+/// robust standard deviations, at most [`ISOLATED_PER_MILLE`] per thousand, or repeating
+/// one value): their indices. A process mode (many such values) gives none.
+pub fn isolated_outliers(values: &[f64]) -> Vec<usize> {
+    let p = ColumnProfile::of("", values);
+    if p.warning().is_none() || p.stuck {
+        return Vec::new();
+    }
+    values
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| (*v - p.median).abs() > OUTLIER_Z * p.robust_sd)
+        .map(|(i, _)| i)
+        .collect()
+}
+
 /// The profile of every input channel and of the reference.
 pub fn profile(series: &Series) -> Vec<ColumnProfile> {
     let mut out: Vec<ColumnProfile> = series
