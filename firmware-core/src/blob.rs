@@ -267,14 +267,29 @@ pub fn write<T: Serialize + ?Sized>(
     payload: &T,
     buf: &mut [u8],
 ) -> Result<usize, BlobError> {
-    let (head, body) = if buf.len() >= HEADER_LEN {
+    let body = buf.get_mut(HEADER_LEN..).ok_or(BlobError::BufferTooSmall)?;
+    let payload_len = postcard::to_slice(payload, body)
+        .map_err(|_| BlobError::BufferTooSmall)?
+        .len();
+    finish(dims, payload_len, buf)
+}
+
+/// Wraps an already serialized `payload` into a blob in `buf` (header and both CRCs): what a
+/// tool that edits a payload's bytes (a fuzzer, a patcher) needs to reach the decoder.
+pub fn wrap(dims: &Dims, payload: &[u8], buf: &mut [u8]) -> Result<usize, BlobError> {
+    buf.get_mut(HEADER_LEN..HEADER_LEN + payload.len())
+        .ok_or(BlobError::BufferTooSmall)?
+        .copy_from_slice(payload);
+    finish(dims, payload.len(), buf)
+}
+
+/// Writes the header for the `payload_len` payload bytes that follow it in `buf`.
+fn finish(dims: &Dims, payload_len: usize, buf: &mut [u8]) -> Result<usize, BlobError> {
+    let (head, body) = if buf.len() >= HEADER_LEN + payload_len {
         buf.split_at_mut(HEADER_LEN)
     } else {
         return Err(BlobError::BufferTooSmall);
     };
-    let payload_len = postcard::to_slice(payload, body)
-        .map_err(|_| BlobError::BufferTooSmall)?
-        .len();
     let payload_crc = CRC.checksum(&body[..payload_len]);
     head[..4].copy_from_slice(&MAGIC);
     head[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());

@@ -365,20 +365,6 @@ fn every_bit_flip_and_truncation_of_a_real_blob_is_refused() {
     }
 }
 
-/// Serializes raw bytes without a length prefix.
-struct Raw<'a>(&'a [u8]);
-
-impl serde::Serialize for Raw<'_> {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        use serde::ser::SerializeTuple;
-        let mut t = s.serialize_tuple(self.0.len())?;
-        for b in self.0 {
-            t.serialize_element(b)?;
-        }
-        t.end()
-    }
-}
-
 #[test]
 fn corrupted_payloads_with_valid_crcs_never_panic() {
     // Random edits of a real payload, re-wrapped with correct CRCs so that they reach the
@@ -396,7 +382,7 @@ fn corrupted_payloads_with_valid_crcs_never_panic() {
             p[i] = rng.random();
         }
         let mut buf = vec![0u8; HEADER_LEN + p.len() + 16];
-        let n = blob::write(&dims, &Raw(&p), &mut buf).unwrap();
+        let n = blob::wrap(&dims, &p, &mut buf).unwrap();
         if let Ok(mut e) = EdgeEngine::load(&buf[..n]) {
             loaded += 1;
             for k in 0..100u64 {

@@ -195,6 +195,11 @@ tasks:
                    train a small run straight, then N times (default 100) SIGKILL the same
                    training at seeded random times and resume it to the end; every exported
                    blob must equal the straight run's byte for byte
+  fuzz [--execs N] [--seed S]
+                   the seeded fuzz campaign of tests/tests/fuzz.rs at length (default
+                   1,000,000 executions, seed 1): mutated blobs (raw, payload with valid
+                   CRCs, header dimensions) through load and push, mutated CSVs through the
+                   reader; any panic fails and its input is saved in the target folder
   golden           regenerate firmware-core/tests/golden (a tiny blob, a recording, the host
                    engine's outputs) for the core's own bit-exact test
   firmware [--preset edge|paper|tiny] [--json]
@@ -220,6 +225,25 @@ fn firmware_args(args: &[String]) -> Result<(&str, bool), String> {
         }
     }
     Ok((preset, json))
+}
+
+/// `fuzz`'s options: `--execs N` (default 1,000,000) and `--seed S` (default 1).
+fn fuzz_args(args: &[String]) -> Result<(u64, u64), String> {
+    let (mut execs, mut seed) = (1_000_000u64, 1u64);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        let value = |it: &mut std::slice::Iter<'_, String>| -> Result<u64, String> {
+            it.next()
+                .and_then(|s| s.parse().ok())
+                .ok_or(format!("fuzz: {a} takes a number\n\n{HELP}"))
+        };
+        match a.as_str() {
+            "--execs" => execs = value(&mut it)?,
+            "--seed" => seed = value(&mut it)?,
+            other => return Err(format!("fuzz: unknown option {other:?}\n\n{HELP}")),
+        }
+    }
+    Ok((execs, seed))
 }
 
 /// `kills`' options: a number of runs (default 100) and `--seed S` (default 0).
@@ -263,6 +287,27 @@ fn main() -> ExitCode {
             )),
         },
         Some("golden") => firmware::golden(),
+        Some("fuzz") => {
+            let args: Vec<String> = std::env::args().skip(2).collect();
+            fuzz_args(&args).and_then(|(execs, seed)| {
+                run(
+                    &format!("fuzz campaign: {execs} executions, seed {seed}"),
+                    cargo()
+                        .args([
+                            "test",
+                            "--release",
+                            "-p",
+                            "tests",
+                            "--test",
+                            "fuzz",
+                            "--",
+                            "--nocapture",
+                        ])
+                        .env("FUZZ_EXECS", execs.to_string())
+                        .env("FUZZ_SEED", seed.to_string()),
+                )
+            })
+        }
         Some("kills") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
             kills_args(&args).and_then(|(n, seed)| {
