@@ -325,26 +325,8 @@ fn validation_accuracy(
     model: &PiLongNet,
     bytes: &[u8],
 ) -> Result<Accuracy, ExportError> {
-    let mut engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
     let rows = run.prep.split.validation.clone();
-    let from = replay::aligned_start(
-        &run.target,
-        &rows,
-        engine.receptive_field(),
-        engine.period(),
-    );
-    let mut ints = vec![None; rows.len()];
-    replay::replay(
-        &mut engine,
-        &run.target,
-        from..rows.end,
-        |row, out| {
-            if rows.contains(&row) {
-                ints[row - rows.start] = out;
-            }
-        },
-        |_, _| {},
-    );
+    let ints = part_outputs(bytes, run, rows.clone())?;
     let float = float_values(run, model, rows.clone());
     Ok(Accuracy::of(run, &float, &ints, rows))
 }
@@ -475,12 +457,13 @@ fn fit_noise_model(samples: &[(Vec<f64>, f64, Vec<f64>)], ar: &[f64]) -> Vec<i32
     model
 }
 
-/// The engine's residual scores on every warmed-up row of `rows` of the target.
-fn part_scores(
+/// The engine's output (None: refused) on each of `rows` of the target, streamed from the
+/// aligned start before them.
+fn part_outputs(
     bytes: &[u8],
     run: &LoadedRun,
     rows: std::ops::Range<usize>,
-) -> Result<Vec<Scores>, ExportError> {
+) -> Result<Vec<Option<firmware_core::Output>>, ExportError> {
     let mut engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
     let from = replay::aligned_start(
         &run.target,
@@ -488,22 +471,33 @@ fn part_scores(
         engine.receptive_field(),
         engine.period(),
     );
-    let mut scores = Vec::new();
+    let mut outputs = vec![None; rows.len()];
     replay::replay(
         &mut engine,
         &run.target,
         from..rows.end,
         |row, out| {
-            if let Some(o) = out
-                && rows.contains(&row)
-                && o.confidence != firmware_core::Confidence::WarmingUp
-            {
-                scores.push(o.scores);
+            if rows.contains(&row) {
+                outputs[row - rows.start] = out;
             }
         },
         |_, _| {},
     );
-    Ok(scores)
+    Ok(outputs)
+}
+
+/// The engine's residual scores on every warmed-up row of `rows` of the target.
+fn part_scores(
+    bytes: &[u8],
+    run: &LoadedRun,
+    rows: std::ops::Range<usize>,
+) -> Result<Vec<Scores>, ExportError> {
+    Ok(part_outputs(bytes, run, rows)?
+        .into_iter()
+        .flatten()
+        .filter(|o| o.confidence != firmware_core::Confidence::WarmingUp)
+        .map(|o| o.scores)
+        .collect())
 }
 
 /// The false-alarm budget the thresholds are set for.

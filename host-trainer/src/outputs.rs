@@ -65,15 +65,15 @@ pub enum OutputError {
 pub struct OutputFolder {
     dir: PathBuf,
     command: String,
-    force: bool,
     files: BTreeMap<String, String>,
 }
 
 impl OutputFolder {
-    /// Claims folder `dir` for `command`'s output: created when missing; an existing one must
-    /// be empty (its manifest and stray temporary files aside) unless `force`.
+    /// Claims folder `dir` for `command`'s output: an existing one must be empty (its manifest
+    /// and stray temporary files aside) unless `force`. Nothing is created until a file is
+    /// listed, so a command refused later leaves no folder behind.
     pub fn claim(dir: &Path, command: &str, force: bool) -> Result<Self, OutputError> {
-        let folder = Self::open(dir, command, force)?;
+        let folder = Self::open(dir, command)?;
         if !force && let Some(entry) = folder.first_entry()? {
             return Err(OutputError::NotEmpty {
                 dir: dir.to_path_buf(),
@@ -91,7 +91,7 @@ impl OutputFolder {
             Some(p) if !p.as_os_str().is_empty() => p,
             _ => Path::new("."),
         };
-        let mut folder = Self::open(dir, command, force)?;
+        let mut folder = Self::open(dir, command)?;
         let name = path
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
@@ -140,13 +140,7 @@ impl OutputFolder {
         Ok(())
     }
 
-    /// The folder.
-    pub fn dir(&self) -> &Path {
-        &self.dir
-    }
-
-    fn open(dir: &Path, command: &str, force: bool) -> Result<Self, OutputError> {
-        crate::files::create_dir_all(dir)?;
+    fn open(dir: &Path, command: &str) -> Result<Self, OutputError> {
         let manifest = dir.join(MANIFEST);
         let files = match std::fs::read_to_string(&manifest) {
             Ok(text) => serde_json::from_str(&text).map_err(FileError::json(&manifest))?,
@@ -157,14 +151,17 @@ impl OutputFolder {
         Ok(OutputFolder {
             dir: dir.to_path_buf(),
             command: command.into(),
-            force,
             files,
         })
     }
 
     /// Some entry of the folder other than the manifest and temporary files.
     fn first_entry(&self) -> Result<Option<String>, OutputError> {
-        let entries = std::fs::read_dir(&self.dir).map_err(FileError::io(&self.dir))?;
+        let entries = match std::fs::read_dir(&self.dir) {
+            Ok(e) => e,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(FileError::io(&self.dir)(e).into()),
+        };
         for e in entries {
             let e = e.map_err(FileError::io(&self.dir))?;
             let name = e.file_name().to_string_lossy().into_owned();
@@ -176,16 +173,12 @@ impl OutputFolder {
     }
 
     fn save(&self) -> Result<(), OutputError> {
+        crate::files::create_dir_all(&self.dir)?;
         let path = self.dir.join(MANIFEST);
         let text = serde_json::to_string_pretty(&self.files).map_err(FileError::json(&path))?;
         crate::files::write_atomic(&path, |w| std::io::Write::write_all(w, text.as_bytes()))
             .map_err(FileError::io(&path))?;
         Ok(())
-    }
-
-    /// Whether `--force` was given.
-    pub fn forced(&self) -> bool {
-        self.force
     }
 }
 

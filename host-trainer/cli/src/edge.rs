@@ -15,54 +15,28 @@ use serde::Serialize;
 use crate::error::{CliError, io};
 use crate::output::Output;
 
-/// `export`'s options.
+/// `export`'s options: what to build, and where to write it.
 pub struct ExportArgs {
-    /// Finished run folder.
-    pub run: PathBuf,
+    /// The blob to build.
+    pub build: BuildRequest,
     /// Blob file to write.
     pub out: PathBuf,
-    /// Share of each matrix's smallest weights set to zero.
-    pub prune: f64,
-    /// CSV to calibrate activation ranges on.
-    pub calib: Option<PathBuf>,
-    /// Fine-tuning steps under the pruning masks.
-    pub fine_tune: usize,
-    /// Alarm raise events per day on clean data the thresholds are set for.
-    pub false_alarms_per_day: f64,
-    /// Consecutive refused readings the engine bridges.
-    pub bridge_max: u8,
-    /// Write the blob even outside the accuracy bounds.
-    pub allow_inexact: bool,
 }
 
 impl ExportArgs {
-    /// The blob of `run` into `out` as it is (no pruning, the default false-alarm budget).
+    /// The blob of `run` into `out` as it is (see [`BuildRequest::of`]).
     pub fn plain(run: &Path, out: &Path) -> Self {
         ExportArgs {
-            run: run.to_path_buf(),
+            build: BuildRequest::of(run),
             out: out.to_path_buf(),
-            prune: 0.0,
-            calib: None,
-            fine_tune: 0,
-            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
-            bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
-            allow_inexact: false,
         }
     }
 }
 
-/// Builds the blob of `args.run` and writes it atomically to `args.out`; returns its
+/// Builds the blob of `args.build` and writes it atomically to `args.out`; returns its
 /// inspection.
 pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
-    let bytes = blob_file::build(&BuildRequest {
-        run: args.run.clone(),
-        prune: args.prune,
-        calib: args.calib.clone(),
-        fine_tune: args.fine_tune,
-        false_alarms_per_day: args.false_alarms_per_day,
-        bridge_max: args.bridge_max,
-        allow_inexact: args.allow_inexact,
-    })?;
+    let bytes = blob_file::build(&args.build)?;
     write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
     blob_file::inspect_bytes(&bytes).map_err(|error| {
         CliError::Export(ExportError::Blob {
@@ -86,7 +60,7 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
     eprintln!(
         "export: building {} from {}",
         args.out.display(),
-        args.run.display()
+        args.build.run.display()
     );
     let info = write_blob(args)?;
     output.emit(

@@ -18,6 +18,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use export::blob_file::BuildRequest;
 use host_trainer::model::Preset;
 use host_trainer::sim::Plant;
 use host_trainer::train::Method;
@@ -416,14 +417,16 @@ fn run(cli: Cli) -> Result<(), CliError> {
             allow_inexact,
         } => edge::export_cmd(
             &ExportArgs {
-                run,
+                build: BuildRequest {
+                    run,
+                    prune,
+                    calib,
+                    fine_tune,
+                    false_alarms_per_day,
+                    bridge_max,
+                    allow_inexact,
+                },
                 out,
-                prune,
-                calib,
-                fine_tune,
-                false_alarms_per_day,
-                bridge_max,
-                allow_inexact,
             },
             cli.force,
             output,

@@ -51,6 +51,28 @@ fn train_cli(
     cli(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
+/// A few steps of `pi-longnet-cnn` at `tiny` on the UCI record's carbon monoxide, into
+/// `dir/run`: a run for the tests of what is done with one, not of how well it learns.
+fn tiny_co_run(dir: &Path) -> PathBuf {
+    let d = uci();
+    let run = dir.join("run");
+    let (ok, _, stderr) = train_cli(
+        &[&d.join("source.csv")],
+        &d.join("co.toml"),
+        &run,
+        &[
+            "--preset",
+            "tiny",
+            "--steps",
+            "5,3,3",
+            "--method",
+            "pi-longnet-cnn",
+        ],
+    );
+    assert!(ok, "{stderr}");
+    run
+}
+
 /// `calib predict` of `csv` with `run` into `out` (and `--schema` when given).
 fn predict_cli(
     run: &Path,
@@ -394,21 +416,7 @@ fn several_source_units_make_one_source_domain() {
 fn predict_refuses_other_channels_and_its_own_input_as_output() {
     let d = uci();
     let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("run");
-    let (ok, _, stderr) = train_cli(
-        &[&d.join("source.csv")],
-        &d.join("co.toml"),
-        &run,
-        &[
-            "--preset",
-            "tiny",
-            "--steps",
-            "5,3,3",
-            "--method",
-            "pi-longnet-cnn",
-        ],
-    );
-    assert!(ok, "{stderr}");
+    let run = tiny_co_run(dir.path());
     // A schema with one auxiliary less: the run was trained on four channels.
     let schema = dir.path().join("three.toml");
     let text = std::fs::read_to_string(d.join("co.toml"))
@@ -460,21 +468,7 @@ fn predicted_values(out: &Path) -> Vec<(String, f64)> {
 fn predict_re_anchors_from_reference_points_like_the_device() {
     let d = uci();
     let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("run");
-    let (ok, _, stderr) = train_cli(
-        &[&d.join("source.csv")],
-        &d.join("co.toml"),
-        &run,
-        &[
-            "--preset",
-            "tiny",
-            "--steps",
-            "5,3,3",
-            "--method",
-            "pi-longnet-cnn",
-        ],
-    );
-    assert!(ok, "{stderr}");
+    let run = tiny_co_run(dir.path());
     let plain_out = dir.path().join("plain.csv");
     let (ok, _, stderr) = predict_cli(&run, &d.join("target.csv"), None, &plain_out);
     assert!(ok, "{stderr}");

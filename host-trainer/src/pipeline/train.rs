@@ -58,13 +58,10 @@ pub fn run_training(
             if dir.info().exists() && !req.force {
                 return Err(PipelineError::RunExists(req.out.clone()));
             }
-            // Refused before any data is read when the folder is in the way.
-            if !req.force
-                && let Ok(mut entries) = std::fs::read_dir(&req.out)
-                && entries.next().is_some()
-            {
-                OutputFolder::claim(&req.out, "train", false).map_err(RunError::from)?;
-            }
+            // The folder must be new or empty, or (--force) hold only what a train wrote:
+            // refused before any data is read; created when the first file is listed.
+            let mut folder =
+                OutputFolder::claim(&req.out, "train", req.force).map_err(RunError::from)?;
             let absolute = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
             let source = DataRef {
                 name: line_name(&req.source),
@@ -112,9 +109,6 @@ pub fn run_training(
                 .preset
                 .config(s.channels(), s.dt_s)
                 .with_backbone(req.settings.method.recipe().backbone);
-            // The folder must be new or empty, or (--force) hold only what a train wrote.
-            let mut folder =
-                OutputFolder::claim(&req.out, "train", req.force).map_err(RunError::from)?;
             folder.files(&RunDir::FILES).map_err(RunError::from)?;
             // A replaced run starts clean: its checkpoint and log are the old run's.
             crate::train::checkpoint::Checkpoint::of(&req.out)
