@@ -152,14 +152,14 @@ pub fn quantize_run(
     } else {
         "source"
     }];
-    let mean: Vec<f64> = run.norm.mean.iter().map(|&v| f64::from(v)).collect();
-    let std: Vec<f64> = run.norm.std.iter().map(|&v| f64::from(v)).collect();
+    let center: Vec<f64> = run.norm.center.iter().map(|&v| f64::from(v)).collect();
+    let scale: Vec<f64> = run.norm.scale.iter().map(|&v| f64::from(v)).collect();
     let q = QuantizeInputs {
-        mean: &mean,
-        std: &std,
+        center: &center,
+        scale: &scale,
         reference: (
-            f64::from(run.norm.reference_mean),
-            f64::from(run.norm.reference_std),
+            f64::from(run.norm.reference_center),
+            f64::from(run.norm.reference_scale),
         ),
         input_limit: &limits,
         eta: [e.alpha, e.beta, e.tau_s, e.kappa],
@@ -180,6 +180,49 @@ pub fn quantize_run(
         qm.correction = QCorrection::of(&sel.shipped, &mean, &unit);
     }
     qm
+}
+
+/// Largest engineering magnitude the engine's Q16.16 interface holds.
+const Q16_MAX_ABS: f64 = i32::MAX as f64 / 65_536.0;
+
+/// Refuses a run whose training readings or references (isolated glitches bridged, as the
+/// engine does) the engine's Q16.16 interface cannot hold: every such reading would saturate.
+fn within_edge_reach(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
+    let mut prep = run.prep.clone();
+    let train = run.prep.split.train.clone();
+    calibrate::bridge_outliers(&mut prep, train.clone());
+    let c = prep.channels;
+    let norm = &run.norm;
+    let mut worst: Option<(String, f64)> = None;
+    let mut consider = |name: &str, v: f64| {
+        if v.abs() > Q16_MAX_ABS && worst.as_ref().is_none_or(|(_, w)| v.abs() > w.abs()) {
+            worst = Some((name.to_string(), v));
+        }
+    };
+    for row in train.clone() {
+        for ch in 0..c {
+            let x = f64::from(prep.inputs[row * c + ch]);
+            consider(
+                &norm.channels[ch],
+                f64::from(norm.center[ch]) + x * f64::from(norm.scale[ch]),
+            );
+        }
+        if prep.has_ref[row] {
+            let r = f64::from(prep.reference[row]);
+            consider(
+                "reference",
+                f64::from(norm.reference_center) + r * f64::from(norm.reference_scale),
+            );
+        }
+    }
+    match worst {
+        Some((column, value)) => Err(ExportError::BeyondEdgeReach {
+            run: dir.to_path_buf(),
+            column,
+            value,
+        }),
+        None => Ok(()),
+    }
 }
 
 /// Builds the blob of a finished run.
@@ -210,6 +253,7 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
             run.info.model.dt_s
         )));
     }
+    within_edge_reach(&req.run, &run)?;
     let residuals: ResidualStats = read_json(&RunDir(req.run.clone()).residuals())?;
     let calib_prep = match &req.calib {
         Some(path) => {
@@ -625,6 +669,10 @@ pub struct Inspection {
     pub dt_ms: u32,
     /// Alarm thresholds.
     pub alarms: AlarmJson,
+    /// Multiply-accumulates of one evaluated position (`Model::macs_per_position`).
+    pub macs_per_position: usize,
+    /// Multiply-accumulates of one `push`, the probe's share included (`Model::macs_per_step`).
+    pub macs_per_step: usize,
     /// Fully connected layers.
     pub layers: Vec<LayerRow>,
 }
@@ -741,6 +789,8 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
             clear_after: m.clear_after,
             centroids: model.centroids(),
         },
+        macs_per_position: model.macs_per_position(),
+        macs_per_step: model.macs_per_step(),
         layers,
     })
 }
@@ -752,7 +802,7 @@ impl Inspection {
             "blob format {}: {} bytes (f32 dense {} bytes, {:.1}x smaller), payload CRC-32 {}\n\
              dims: {} channels, CNN width {}, kernels up to {}, d {}, {} heads, {} blocks, \
              up to {} key slots, receptive field {} samples, dt {} ms\n\
-             weights: {:.1} % zero\n\
+             weights: {:.1} % zero; {} multiply-accumulates per position, {} per step (the probe's share included)\n\
              alarms: relaxation > {:.5}, sensitivity < {:.4}, distance > {:.0}; raise after {}, \
              clear after {} samples; {} strata centroids\n\n",
             self.format_version,
@@ -770,6 +820,8 @@ impl Inspection {
             self.receptive_field,
             self.dt_ms,
             100.0 * self.sparsity,
+            self.macs_per_position,
+            self.macs_per_step,
             self.alarms.relax,
             self.alarms.sensitivity_min,
             self.alarms.ood_distance,

@@ -67,6 +67,18 @@ pub enum ExportError {
         /// What was measured.
         accuracy: Box<crate::accuracy::Accuracy>,
     },
+    /// The run's values are beyond what the engine's Q16.16 interface holds.
+    #[error(
+        "{run}: column \"{column}\" reaches {value:e} in the training part, beyond the ±32767 the edge engine reads (engineering values cross its interface as Q16.16): every such reading would saturate; convert the column to a larger unit (kPa, not Pa) in the data and retrain"
+    )]
+    BeyondEdgeReach {
+        /// The run folder.
+        run: PathBuf,
+        /// The column.
+        column: String,
+        /// Its largest-magnitude value.
+        value: f64,
+    },
     /// The blob was exported from another run than the one it is checked against.
     #[error(
         "{blob} was exported from another run (run id {blob_run:016x}) than {run} (run id {run_id:016x}): give the run the blob came from, or export this run's blob"

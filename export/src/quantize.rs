@@ -468,11 +468,11 @@ const Q16: f64 = 65_536.0;
 /// What quantization needs besides the model and the ranges.
 #[derive(Clone, Debug)]
 pub struct QuantizeInputs<'a> {
-    /// Channel means and standard deviations (engineering units).
-    pub mean: &'a [f64],
-    /// Standard deviations.
-    pub std: &'a [f64],
-    /// Reference mean and standard deviation.
+    /// Channel normalisation centres (engineering units; the run's `NormStats`).
+    pub center: &'a [f64],
+    /// Channel normalisation scales.
+    pub scale: &'a [f64],
+    /// Reference centre and scale.
     pub reference: (f64, f64),
     /// Largest accepted |normalised input| per channel.
     pub input_limit: &'a [f64],
@@ -669,13 +669,13 @@ impl QModel {
             bridge_max: DEFAULT_BRIDGE_MAX,
             run_id: 0,
             mean_q16: le32(
-                &q.mean
+                &q.center
                     .iter()
                     .map(|m| round_i32(m * q16))
                     .collect::<Vec<_>>(),
             ),
             in_scale_mults: mults(
-                &q.std
+                &q.scale
                     .iter()
                     .zip(&input_scale)
                     .map(|(sd, si)| Multiplier::from_real(1.0 / (sd * q16 * si)))

@@ -145,6 +145,13 @@ pub enum BlobError {
     },
     /// The payload does not decode, or its shapes disagree with the header.
     Inconsistent,
+    /// The payload decodes and its shapes agree, but a number lies outside what an export
+    /// writes (a requantization multiplier not normalised or its shift out of range, a
+    /// threshold at or below zero): the blob was edited or made by another tool.
+    Implausible {
+        /// Which field.
+        field: &'static str,
+    },
     /// The output buffer is too small to write the blob into.
     BufferTooSmall,
 }
@@ -180,6 +187,10 @@ impl core::fmt::Display for BlobError {
             BlobError::Inconsistent => write!(
                 f,
                 "payload does not decode or its shapes disagree with the header"
+            ),
+            BlobError::Implausible { field } => write!(
+                f,
+                "payload field {field} holds a value no export writes (edited, or made by another tool): re-export the blob"
             ),
             BlobError::BufferTooSmall => write!(f, "output buffer too small for the blob"),
         }

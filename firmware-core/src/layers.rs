@@ -163,6 +163,16 @@ impl Matrix<'_> {
         })
     }
 
+    /// Multiply-accumulates one product with an input performs: every weight of a dense
+    /// matrix, the stored (non-zero) ones of a pruned matrix.
+    pub fn macs(&self) -> usize {
+        if self.is_sparse() {
+            self.values.len()
+        } else {
+            usize::from(self.rows) * usize::from(self.cols)
+        }
+    }
+
     /// Non-zero weights.
     pub fn nonzeros(&self) -> usize {
         if self.is_sparse() {

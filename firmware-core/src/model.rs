@@ -30,10 +30,10 @@ pub const SCORE_FRAC_BITS: u32 = 12;
 pub struct Input<'a> {
     /// Sampling interval, milliseconds.
     pub dt_ms: u32,
-    /// Channel means in Q16.16 engineering units.
+    /// Channel normalisation centres (the run's medians) in Q16.16 engineering units.
     #[serde(borrow)]
     pub mean_q16: I32s<'a>,
-    /// Per channel: from Q16.16 deviation to the int16 input scale (`1 / (std 2^16 s_in)`).
+    /// Per channel: from Q16.16 deviation to the int16 input scale (`1 / (scale 2^16 s_in)`, the run's robust scale).
     #[serde(borrow)]
     pub scale: Mults<'a>,
     /// Largest accepted magnitude of a quantized input; beyond it the reading is refused.
@@ -407,6 +407,34 @@ fn over(dimension: &'static str, found: usize, capacity: u16) -> Result<(), Blob
     Ok(())
 }
 
+/// Whether `m` is a multiplier an export writes: zero, or a mantissa normalised to
+/// `[2^30, 2^31)` with a shift in `-31..=30` ([`Multiplier::from_real`]).
+fn plausible(m: Multiplier) -> bool {
+    m == Multiplier::ZERO || (m.multiplier >= 1 << 30 && (-31..=30).contains(&m.shift))
+}
+
+/// Refuses `field` unless `ok`.
+fn plausible_if(field: &'static str, ok: bool) -> Result<(), BlobError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(BlobError::Implausible { field })
+    }
+}
+
+/// Refuses `field` unless every multiplier in it is [`plausible`].
+fn plausible_all(
+    field: &'static str,
+    mut ms: impl Iterator<Item = Multiplier>,
+) -> Result<(), BlobError> {
+    plausible_if(field, ms.all(plausible))
+}
+
+/// The multipliers of a per-row or per-channel list.
+fn each(ms: Mults<'_>) -> impl Iterator<Item = Multiplier> + '_ {
+    (0..ms.len()).map(move |i| ms.get(i))
+}
+
 fn ensure(ok: bool) -> Result<(), BlobError> {
     if ok {
         Ok(())
@@ -542,7 +570,64 @@ impl Model<'_> {
         ensure(k.weights.is_empty() || k.weights.len() == c)?;
         ensure(k.lags.len() < self.receptive_field() && k.shift < 63)?;
         ensure((0..=1 << 15).contains(&k.network_q15) && (0..=1 << 15).contains(&k.linear_q15))?;
-        ensure(m.clear_after > 0)
+        ensure(m.clear_after > 0)?;
+        self.check_plausible()
+    }
+
+    /// Numbers a consistent payload could hold but no export writes: every requantization
+    /// multiplier normalised, thresholds and limits positive, the decay a fraction.
+    fn check_plausible(&self) -> Result<(), BlobError> {
+        let mut linear = Ok(());
+        self.for_each_linear(|_, l| {
+            if linear.is_ok() {
+                linear = plausible_all("linear multiplier", each(l.mult));
+            }
+        });
+        linear?;
+        plausible_all("input scale", each(self.input.scale))?;
+        for s in &self.streams {
+            plausible_all("stream multiplier", each(s.depthwise.mult))?;
+            plausible_all("stream multiplier", each(s.affine.mult))?;
+            plausible_all("stream gate", core::iter::once(s.gate.mult))?;
+        }
+        for b in &self.blocks {
+            let scalars = [b.score, b.add_attn.ma, b.add_attn.mb, b.ff_gate.mult];
+            plausible_all("block multiplier", scalars.into_iter())?;
+            plausible_all("block multiplier", [b.add_ff.ma, b.add_ff.mb].into_iter())?;
+        }
+        let f = &self.fusion;
+        let scalars = [f.long, f.local, self.head.drift_to_value, self.to_exp];
+        plausible_all("fusion or head multiplier", scalars.into_iter())?;
+        let m = &self.monitors;
+        plausible_all("sensitivity scale", core::iter::once(m.sensitivity_scale))?;
+        plausible_if("input limit", self.input.limit > 0)?;
+        plausible_if("probe nudge", self.input.nudge > 0)?;
+        plausible_if("decay", self.physics.decay_q31 >= 0)?;
+        plausible_if("relaxation threshold", m.relax_q16 > 0)?;
+        plausible_if("distance threshold", m.ood_sq > 0)?;
+        plausible_if("step level", m.step_h_q8 > 0 && m.step_k_q8 >= 0)
+    }
+
+    /// Multiply-accumulates of one evaluated position: every matrix product (dense weights,
+    /// or a pruned matrix's stored ones), the CNN's depthwise taps and per-channel affine
+    /// maps, and attention's `q . k` and `p v` over every key slot (`2 slots d` per block).
+    /// Requantization, layer-norm statistics, tables and the alarms are not counted.
+    pub fn macs_per_position(&self) -> usize {
+        let mut macs = 0;
+        self.for_each_linear(|_, l| macs += l.w.macs());
+        for s in &self.streams {
+            macs += s.depthwise.w.len() + s.affine.w.len();
+        }
+        let d = self.d_model();
+        macs + self.blocks.iter().map(|b| 2 * b.slots() * d).sum::<usize>()
+    }
+
+    /// Multiply-accumulates of one `push` in steady state: a position, plus the share of the
+    /// monotonicity probe (one more position every `probe_every` samples), rounded.
+    pub fn macs_per_step(&self) -> usize {
+        let p = self.macs_per_position();
+        let every = usize::from(self.monitors.probe_every.max(1));
+        p + (p + every / 2) / every
     }
 
     /// Weights stored, and how many of them are non-zero, over every matrix.

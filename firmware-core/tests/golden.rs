@@ -302,3 +302,86 @@ fn a_step_on_the_reading_raises_the_latched_step_alarm_at_once() {
         assert!(!step(&e.push(*t, &y[..CHANNELS]).unwrap()), "sample {i}");
     }
 }
+
+/// The golden model with `edit` applied, written back into a blob with valid CRCs.
+fn edited<'a>(edit: impl FnOnce(&mut firmware_core::model::Model<'a>)) -> Vec<u8> {
+    let engine = EdgeEngine::load(BLOB).unwrap();
+    let mut model: firmware_core::model::Model<'a> = engine.model().clone();
+    edit(&mut model);
+    let mut buf = vec![0u8; BLOB.len() + 4096];
+    let n = firmware_core::blob::write(&model.dims(), &model, &mut buf).unwrap();
+    buf.truncate(n);
+    buf
+}
+
+#[test]
+fn consistent_but_implausible_numbers_are_refused() {
+    use firmware_core::blob::BlobError;
+    use firmware_core::layers::Mults;
+    use firmware_core::quant::Multiplier;
+    // Unchanged, the rewritten blob loads (so each refusal below is the edit's).
+    assert!(EdgeEngine::load(&edited(|_| {})).is_ok());
+    // A requantization mantissa below 2^30 (not normalised) in the first linear layer.
+    let small: Vec<u8> = {
+        let m = EdgeEngine::load(BLOB).unwrap().model().project.mult;
+        let mut b = m.0.to_vec();
+        b[..4].copy_from_slice(&5i32.to_le_bytes());
+        b
+    };
+    let shift_out = |m: &mut Multiplier| m.shift = 100;
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        (
+            "linear multiplier",
+            edited(|m| m.project.mult = Mults(&small)),
+        ),
+        (
+            "block multiplier",
+            edited(|m| shift_out(&mut m.blocks[0].score)),
+        ),
+        (
+            "fusion or head multiplier",
+            edited(|m| m.fusion.long.multiplier = -(1 << 30)),
+        ),
+        ("relaxation threshold", edited(|m| m.monitors.relax_q16 = 0)),
+        ("distance threshold", edited(|m| m.monitors.ood_sq = 0)),
+        ("step level", edited(|m| m.monitors.step_h_q8 = -1)),
+        ("input limit", edited(|m| m.input.limit = -3)),
+        ("decay", edited(|m| m.physics.decay_q31 = -5)),
+    ];
+    for (field, blob) in cases {
+        assert_eq!(
+            EdgeEngine::load(&blob).err(),
+            Some(BlobError::Implausible { field }),
+            "{field}"
+        );
+    }
+}
+
+#[test]
+fn multiply_accumulates_are_counted_from_the_shapes() {
+    // An independent count from the dimensions of the (dense) golden model.
+    let engine = EdgeEngine::load(BLOB).unwrap();
+    let m = engine.model();
+    let (c, d) = (m.channels(), m.d_model());
+    let mut want = 0;
+    for s in &m.streams {
+        let two_w = s.pointwise.rows();
+        want += c * usize::from(s.depthwise.taps) + two_w * c + two_w;
+    }
+    want += m.concat_width() * d;
+    for b in &m.blocks {
+        want += 3 * d * d + d * d + 2 * d * d + d * d + 2 * b.slots() * d;
+    }
+    let hidden = m.head.residual_in.rows();
+    want += 2 * d * d + d + hidden * d + hidden + d;
+    // A pruned matrix multiplies only its stored weights (the golden drift head is all zero).
+    m.for_each_linear(|_, l| {
+        if l.w.is_sparse() {
+            want -= l.rows() * l.cols() - l.w.values.len();
+        }
+    });
+    assert_eq!(m.macs_per_position(), want);
+    let every = usize::from(m.monitors.probe_every);
+    assert!(every >= 3);
+    assert_eq!(m.macs_per_step(), want + (want + every / 2) / every);
+}

@@ -4,7 +4,8 @@
 //! - `slope_error = |1 - b|` and `intercept = a` of the OLS line `prediction = a + b reference`;
 //! - `bland_altman`: mean of prediction minus reference and the 95 % limits `mean -+ 1.96 sd`;
 //! - `drift_overshoot_p95`: 95th percentile of |error| over the `warm_up` rows (thermal
-//!   ramping), the error a drifting calibration shows while the sensor body heats;
+//!   ramping), the error a drifting calibration shows while the sensor body heats (NaN, null
+//!   in JSON, when the test part has no `warm_up` rows);
 //! - `violation_rate`: share of rows where raising the principal reading lowers the
 //!   prediction (negative finite-difference sensitivity);
 //! - `regime_rmse`: RMSE per regime.

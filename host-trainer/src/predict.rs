@@ -12,7 +12,7 @@
 //! - `confidence`: `ok`; `warming_up` (less history since the file start or a gap than the
 //!   model's window: a value, computed from the history there is); `missing_input` (no value);
 //! - `alarms` (`|`-separated): `gap` (first row after a gap), `out_of_range` (an input more
-//!   than [`OUT_OF_RANGE_Z`] standard deviations of the source's training part from its mean).
+//!   than [`OUT_OF_RANGE_Z`] robust scales of the source's training part from its median).
 //!
 //! With reference points ([`Reanchoring`]: `predict --references`), each point is matched to
 //! the valued row nearest its time (within half a sampling interval) and refits the output
@@ -27,7 +27,7 @@ use crate::data::{Categorical, CsvRows, Row, Schema, Series};
 use crate::pipeline::{Loaded, PipelineError, shipped_values};
 use crate::train::batch::Prepared;
 
-/// Inputs further than this many source standard deviations from the source mean raise
+/// Inputs further than this many source scales from the source centre (`NormStats`) raise
 /// `out_of_range`.
 pub const OUT_OF_RANGE_Z: f32 = 6.0;
 
@@ -391,7 +391,7 @@ fn write_block(
                     alarms.push("gap");
                 }
                 if x.iter()
-                    .zip(run.norm.mean.iter().zip(&run.norm.std))
+                    .zip(run.norm.center.iter().zip(&run.norm.scale))
                     .any(|(v, (m, s))| ((v - m) / s).abs() > OUT_OF_RANGE_Z)
                 {
                     alarms.push("out_of_range");

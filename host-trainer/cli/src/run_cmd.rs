@@ -36,8 +36,15 @@ pub struct NewRun {
 
 /// One line of a report's headline figures.
 pub fn print_report(label: &str, r: &Report) {
+    // No warm-up rows among the test references (labels in one regime, a line that never
+    // heats): the figure is not measured, and `--json` writes null.
+    let drift = if r.drift_overshoot_p95.is_finite() {
+        format!("{:.4}", r.drift_overshoot_p95)
+    } else {
+        "n/a (no warm_up rows)".into()
+    };
     println!(
-        "{label:<16} rmse {:.4}  mae {:.4}  slope_err {:.4}  intercept {:+.4}  bias {:+.4} [{:+.3}, {:+.3}]  drift_p95 {:.4}  violations {:.2} %",
+        "{label:<16} rmse {:.4}  mae {:.4}  slope_err {:.4}  intercept {:+.4}  bias {:+.4} [{:+.3}, {:+.3}]  drift_p95 {drift}  violations {:.2} %",
         r.rmse,
         r.mae,
         r.slope_error,
@@ -45,7 +52,6 @@ pub fn print_report(label: &str, r: &Report) {
         r.bland_altman.mean,
         r.bland_altman.lo,
         r.bland_altman.hi,
-        r.drift_overshoot_p95,
         100.0 * r.violation_rate
     );
 }

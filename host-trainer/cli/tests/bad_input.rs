@@ -635,3 +635,116 @@ fn check_flags_an_outlier_and_a_stuck_channel_with_robust_statistics() {
         "{raw}"
     );
 }
+
+/// A hand-made line of `rows` hourly rows whose principal reads around `principal_center`
+/// (engineering units), with a reference on every fourth row.
+fn pressure_line(dir: &Path, name: &str, rows: usize, principal_center: f64) -> PathBuf {
+    let body: Vec<String> = (0..rows)
+        .map(|i| {
+            let x = (i as f64 * 0.37).sin() + 0.3 * (i as f64 * 0.05).cos();
+            let temp = 20.0 + 3.0 * (i as f64 * 0.02).sin();
+            let reference = if i % 4 == 0 {
+                format!("{:.4}", 2.0 * x + 0.05 * (temp - 20.0))
+            } else {
+                String::new()
+            };
+            format!(
+                "{},{:.3},{temp:.3},{:.3},{reference}",
+                3600 * i,
+                principal_center * (1.0 + 0.01 * x),
+                0.5 + 0.1 * x
+            )
+        })
+        .collect();
+    file(
+        dir,
+        name,
+        &format!("t,p,temp,load,ref\n{}\n", body.join("\n")),
+    )
+}
+
+const PRESSURE_SCHEMA: &str = "[columns]\ntime = \"t\"\nprincipal = \"p\"\ntemperature = \"temp\"\nauxiliary = [\"load\"]\nreference = \"ref\"\n";
+
+#[test]
+fn a_line_too_short_to_split_is_refused_saying_how_many_rows_it_needs() {
+    let dir = tempfile::tempdir().unwrap();
+    let schema = file(dir.path(), "p.toml", PRESSURE_SCHEMA);
+    let source = pressure_line(dir.path(), "source.csv", 300, 100.0);
+    let target = pressure_line(dir.path(), "target.csv", 2, 100.0);
+    let out = dir.path().join("run");
+    let (ok, _, err) = cli(&[
+        "train",
+        "--source",
+        source.to_str().unwrap(),
+        "--target",
+        target.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains("target.csv") && err.contains("2 rows") && err.contains("at least 30"),
+        "{err}"
+    );
+    assert!(!err.contains("reference column is empty"), "{err}");
+}
+
+#[test]
+fn a_column_beyond_the_edge_engines_reach_is_flagged_at_check_and_refused_at_export() {
+    // A principal in Pa (around 1e5): the float model trains (robust normalisation), but the
+    // engine takes engineering values as Q16.16 (|v| < 32768), so no blob can hold it.
+    let dir = tempfile::tempdir().unwrap();
+    let schema = file(dir.path(), "p.toml", PRESSURE_SCHEMA);
+    let line = pressure_line(dir.path(), "pa.csv", 400, 1.0e5);
+    let (ok, _, err) = cli(&[
+        "check",
+        line.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("column \"p\" reaches") && err.contains("kPa"),
+        "{err}"
+    );
+    let run = dir.path().join("run");
+    let (ok, _, err) = cli(&[
+        "train",
+        "--source",
+        line.to_str().unwrap(),
+        "--target",
+        line.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--preset",
+        "tiny",
+        "--steps",
+        "5,3,3",
+        "--method",
+        "pi-longnet-cnn",
+    ]);
+    assert!(ok, "{err}");
+    let info = std::fs::read_to_string(run.join("run.json")).unwrap();
+    assert!(
+        info.contains("beyond the ±32767"),
+        "run.json keeps the warning"
+    );
+    let blob = dir.path().join("pa.blob");
+    let (ok, _, err) = cli(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        blob.to_str().unwrap(),
+    ]);
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains("column \"p\" reaches") && err.contains("Q16.16"),
+        "{err}"
+    );
+    assert!(!blob.exists());
+}

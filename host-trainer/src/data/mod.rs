@@ -217,9 +217,21 @@ pub enum DataError {
         /// Eligible positions.
         available: usize,
     },
+    /// Too few rows to split into training, validation and test parts.
+    #[error(
+        "{path}: {rows} rows with inputs; a line needs at least {needed} to be split in time into training (60 %), validation (10 %) and test (30 %) parts that each hold referenced rows (a few hundred rows are usual: a week of hourly readings)"
+    )]
+    TooFewRows {
+        /// The data file.
+        path: PathBuf,
+        /// Rows with inputs.
+        rows: usize,
+        /// The minimum.
+        needed: usize,
+    },
     /// No labelled position is left.
     #[error(
-        "{path}: no labelled positions in the {part} part (the reference column is empty there)"
+        "{path}: no referenced rows in the {part} part (the reference column is empty there): the parts are split in time (first 60 % training, then 10 % validation, last 30 % test), so take reference values across the whole record"
     )]
     NoLabels {
         /// The data file.

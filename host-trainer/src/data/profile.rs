@@ -16,6 +16,11 @@ pub const OUTLIER_Z: f64 = 20.0;
 /// are a mode of the process, unless they repeat one value: a sentinel).
 pub const ISOLATED_PER_MILLE: usize = 2;
 
+/// Largest magnitude the edge engines read: readings and outputs cross the firmware
+/// interface as Q16.16 (`firmware_core::fixed`), so engineering values must stay within
+/// `i32::MAX / 2^16`.
+pub const EDGE_MAX_ABS: f64 = 32_767.0;
+
 /// One column's robust profile.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ColumnProfile {
@@ -37,6 +42,9 @@ pub struct ColumnProfile {
     pub repeated: Option<f64>,
     /// No spread: every value (nearly) the same.
     pub stuck: bool,
+    /// The largest-magnitude value that is not an outlier, when it is beyond
+    /// [`EDGE_MAX_ABS`]: the column's bulk is out of the edge engines' reach.
+    pub beyond_edge: Option<f64>,
 }
 
 impl ColumnProfile {
@@ -63,7 +71,13 @@ impl ColumnProfile {
             .max_by_key(|run| run.len())
             .filter(|run| run.len() >= 10 && 2 * run.len() >= outliers)
             .map(|run| run[0]);
+        let beyond_edge = values
+            .iter()
+            .copied()
+            .filter(|&v| !far(v) && v.abs() > EDGE_MAX_ABS)
+            .max_by(|a, b| a.abs().total_cmp(&b.abs()));
         ColumnProfile {
+            beyond_edge,
             name: name.into(),
             values: values.len(),
             median,
@@ -78,6 +92,12 @@ impl ColumnProfile {
 
     /// What is wrong with the column, for `check`'s warnings.
     pub fn warning(&self) -> Option<String> {
+        if let Some(v) = self.beyond_edge {
+            return Some(format!(
+                "column \"{}\" reaches {v:e}, beyond the ±{EDGE_MAX_ABS} the edge engines read (they take engineering values as Q16.16): a model of it trains on the host but cannot be exported; convert the column to a larger unit (kPa, not Pa) in the file",
+                self.name
+            ));
+        }
         if self.stuck {
             return Some(format!(
                 "column \"{}\" is stuck: every value is {} (a disconnected or frozen channel carries no information; fix it or leave it out of the schema)",
@@ -185,5 +205,15 @@ mod tests {
         assert!(w.contains("-200 appears 40 time(s)"), "{w}");
         let stuck = ColumnProfile::of("vib", &[0.7; 100]);
         assert!(stuck.stuck && stuck.warning().unwrap().contains("stuck"));
+        // A column in Pa (around 1e5) is beyond the edge engines' Q16.16 reach; one glitch of
+        // 1e6 among tens is an outlier (export bridges it), not a reason to rescale.
+        let pa: Vec<f64> = v[..500].iter().map(|x| 1e5 + 100.0 * x).collect();
+        let w = ColumnProfile::of("p", &pa).warning().unwrap();
+        assert!(w.contains("beyond the ±32767") && w.contains("kPa"), "{w}");
+        let mut glitch = v[..500].to_vec();
+        glitch[7] = 1e6;
+        let p = ColumnProfile::of("raw", &glitch);
+        assert_eq!(p.beyond_edge, None);
+        assert!(p.warning().unwrap().contains("1 value(s) beyond 20"));
     }
 }

@@ -152,6 +152,22 @@ pub(super) fn read_sources(first: &DataRef, more: &[DataRef]) -> Result<Series, 
     ))
 }
 
+/// Fewest rows a line may have: its chronological parts must each hold a few rows.
+pub const MIN_ROWS: usize = 30;
+
+/// Refuses a line too short to be split into its three parts.
+fn enough_rows(series: &Series) -> Result<(), PipelineError> {
+    if series.len() < MIN_ROWS {
+        return Err(data::DataError::TooFewRows {
+            path: series.source.clone(),
+            rows: series.len(),
+            needed: MIN_ROWS,
+        }
+        .into());
+    }
+    Ok(())
+}
+
 /// Reads the source units and the target, checks they fit together and lists their strata.
 pub(super) fn load_pair(
     source: &DataRef,
@@ -160,6 +176,8 @@ pub(super) fn load_pair(
 ) -> Result<(Series, Series, Vec<String>), PipelineError> {
     let s = read_sources(source, more_sources)?;
     let t = data::read_series(&target.path, &target.schema)?;
+    enough_rows(&s)?;
+    enough_rows(&t)?;
     fit_together(&s, &t)?;
     let mut strata = s.strata.names.clone();
     for name in &t.strata.names {

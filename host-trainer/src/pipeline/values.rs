@@ -70,7 +70,7 @@ pub fn network_values(
 /// normalised units (so that one monotonicity figure covers both).
 pub(super) fn linear_sensitivity(lin: &crate::classical::Linear, norm: &NormStats) -> f64 {
     let w = lin.weights[0] + lin.lags.iter().sum::<f64>();
-    w * f64::from(norm.std[0]) / f64::from(norm.reference_std)
+    w * f64::from(norm.scale[0]) / f64::from(norm.reference_scale)
 }
 
 /// Values and (with [`Sensitivity::Probe`]; empty otherwise) sensitivities of what

@@ -60,7 +60,7 @@ pub fn disturb(p: &Prepared, norm: &NormStats, d: Disturbance) -> Prepared {
     match d {
         Disturbance::Noise(sd, seed) => {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            if let Ok(n) = Normal::new(0.0, sd / f64::from(norm.std[0])) {
+            if let Ok(n) = Normal::new(0.0, sd / f64::from(norm.scale[0])) {
                 for row in out.inputs.chunks_mut(c) {
                     row[0] += n.sample(&mut rng) as f32;
                 }
@@ -77,7 +77,7 @@ pub fn disturb(p: &Prepared, norm: &NormStats, d: Disturbance) -> Prepared {
             }
         }
         Disturbance::Heat(dt) => {
-            let shift = (dt / f64::from(norm.std[1])) as f32;
+            let shift = (dt / f64::from(norm.scale[1])) as f32;
             for row in out.inputs.chunks_mut(c) {
                 row[1] += shift;
             }
@@ -189,10 +189,10 @@ mod tests {
     fn norm() -> NormStats {
         NormStats {
             channels: vec!["a".into(), "b".into(), "c".into()],
-            mean: vec![0.0; 3],
-            std: vec![2.0, 4.0, 1.0],
-            reference_mean: 0.0,
-            reference_std: 1.0,
+            center: vec![0.0; 3],
+            scale: vec![2.0, 4.0, 1.0],
+            reference_center: 0.0,
+            reference_scale: 1.0,
         }
     }
 
