@@ -170,14 +170,14 @@ pub fn quantize_run(
     };
     let mut qm = QModel::build(model, &ranges, &q);
     if let Some(sel) = &run.info.selection {
-        // An int16 input x stands for mean + x * input_scale * std (engineering units).
+        // An int16 input x stands for center + x * input_scale * scale (engineering units).
         let unit: Vec<f64> = qm
             .input_scale
             .iter()
-            .zip(&std)
+            .zip(&scale)
             .map(|(s, d)| s * d)
             .collect();
-        qm.correction = QCorrection::of(&sel.shipped, &mean, &unit);
+        qm.correction = QCorrection::of(&sel.shipped, &center, &unit);
     }
     qm
 }
@@ -667,6 +667,8 @@ pub struct Inspection {
     pub receptive_field: usize,
     /// Sampling interval, ms.
     pub dt_ms: u32,
+    /// The id of the run the blob was exported from (0: unknown).
+    pub run_id: u64,
     /// Alarm thresholds.
     pub alarms: AlarmJson,
     /// Multiply-accumulates of one evaluated position (`Model::macs_per_position`).
@@ -781,6 +783,7 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
         payload_crc32: format!("{crc:08x}"),
         receptive_field: model.receptive_field(),
         dt_ms: model.input.dt_ms,
+        run_id: model.run_id,
         alarms: AlarmJson {
             relax: f64::from(m.relax_q16) / 65536.0,
             sensitivity_min: f64::from(m.sensitivity_min_q16) / 65536.0,

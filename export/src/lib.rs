@@ -10,6 +10,7 @@
 
 pub mod accuracy;
 pub mod blob_file;
+pub mod c_array;
 pub mod calibrate;
 pub mod latency;
 pub mod loaded;

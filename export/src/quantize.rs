@@ -403,22 +403,22 @@ impl QCorrection {
     }
 
     /// The correction of what a run ships, for int16 inputs `x_c` standing for the
-    /// engineering value `mean_c + x_c * unit_c`.
-    pub fn of(shipped: &Shipped, mean: &[f64], unit: &[f64]) -> QCorrection {
+    /// engineering value `center_c + x_c * unit_c`.
+    pub fn of(shipped: &Shipped, center: &[f64], unit: &[f64]) -> QCorrection {
         let (lin, network) = match shipped {
             Shipped::Neural => return QCorrection::network(),
             Shipped::Classical { correction } => (correction, 0.0),
             Shipped::Residual { base, weight } => (base, *weight),
         };
-        // y = a + sum w_c (mean_c + x_c u_c) + sum l_k (mean_0 + x_0(t-k) u_0).
+        // y = a + sum w_c (center_c + x_c u_c) + sum l_k (center_0 + x_0(t-k) u_0).
         let offset = lin.intercept
             + lin
                 .weights
                 .iter()
-                .zip(mean)
+                .zip(center)
                 .map(|(w, m)| w * m)
                 .sum::<f64>()
-            + mean[0] * lin.lags.iter().sum::<f64>();
+            + center[0] * lin.lags.iter().sum::<f64>();
         let coef: Vec<f64> = lin
             .weights
             .iter()

@@ -156,6 +156,26 @@ pub enum BlobError {
     BufferTooSmall,
 }
 
+impl BlobError {
+    /// The error as a number (0 truncated, 1 trailing bytes, 2 bad magic, 3 unsupported
+    /// version, 4 header corrupted, 5 payload corrupted, 6 over capacity, 7 inconsistent,
+    /// 8 implausible, 9 buffer too small), for compact logs and the C interface.
+    pub const fn code(self) -> u8 {
+        match self {
+            BlobError::Truncated { .. } => 0,
+            BlobError::TrailingBytes { .. } => 1,
+            BlobError::BadMagic => 2,
+            BlobError::UnsupportedVersion { .. } => 3,
+            BlobError::HeaderCorrupted => 4,
+            BlobError::PayloadCorrupted => 5,
+            BlobError::OverCapacity { .. } => 6,
+            BlobError::Inconsistent => 7,
+            BlobError::Implausible { .. } => 8,
+            BlobError::BufferTooSmall => 9,
+        }
+    }
+}
+
 impl core::fmt::Display for BlobError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match *self {

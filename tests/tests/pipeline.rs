@@ -30,7 +30,7 @@ fn simulate_read_normalise_mask_and_chunk() {
     // The target is mapped with the source's statistics (its own gain and offset stay
     // visible to the model), not refitted.
     for i in [0, target.len() / 2, target.len() - 1] {
-        let want = (target.principal()[i] - stats.mean[0]) / stats.std[0];
+        let want = (target.principal()[i] - stats.center[0]) / stats.scale[0];
         assert_eq!(t_inputs[0][i], want);
     }
     assert_ne!(stats, NormStats::fit(&target, 0..target.len()));

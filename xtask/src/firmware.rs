@@ -28,6 +28,8 @@ pub const CLOCK_HZ: f64 = 168e6;
 pub struct Figures {
     /// Model preset.
     pub preset: String,
+    /// The program that ran the engine.
+    pub program: Program,
     /// Samples streamed.
     pub samples: usize,
     /// Every output equal to the host engine's.
@@ -38,6 +40,13 @@ pub struct Figures {
     pub instructions_per_step_max: u64,
     /// Mean.
     pub instructions_per_step_mean: f64,
+    /// Multiply-accumulates of one step, the probe's share included (`Model::macs_per_step`).
+    pub macs_per_step: u64,
+    /// Median instructions per step over multiply-accumulates per step.
+    pub instructions_per_mac: f64,
+    /// The floor of a dual 16-bit multiply-accumulate (SMLAD, two per instruction): every
+    /// other instruction of a step removed.
+    pub smlad_floor_instructions: u64,
     /// Estimated milliseconds per step at [`CLOCK_HZ`] with [`ASSUMED_CPI`].
     pub ms_per_step_estimate: f64,
     /// Flash: vector table, code, read-only data (blob and stream included), data image.
@@ -58,21 +67,26 @@ pub struct Figures {
 
 /// Installs QEMU's ARM system emulator with apt-get when it is missing.
 pub fn ensure_qemu() -> Result<(), String> {
-    let found = Command::new("qemu-system-arm")
+    ensure_apt("qemu-system-arm", "qemu-system-arm")
+}
+
+/// Installs Debian's `package` with apt-get when `binary --version` does not run.
+pub fn ensure_apt(binary: &str, package: &str) -> Result<(), String> {
+    let found = Command::new(binary)
         .arg("--version")
         .output()
         .is_ok_and(|o| o.status.success());
     if found {
         return Ok(());
     }
-    eprintln!("==> qemu-system-arm is missing: installing it with apt-get");
+    eprintln!("==> {binary} is missing: installing {package} with apt-get");
     run(
         "apt-get update",
         Command::new("apt-get").args(["update", "-qq"]),
     )?;
     run(
-        "apt-get install qemu-system-arm",
-        Command::new("apt-get").args(["install", "-y", "-qq", "qemu-system-arm"]),
+        &format!("apt-get install {package}"),
+        Command::new("apt-get").args(["install", "-y", "-qq", "--no-install-recommends", package]),
     )
 }
 
@@ -220,7 +234,15 @@ fn assets(preset: &str, work: &Path, rows: usize) -> Result<(), String> {
     step(
         "export the blob",
         &calib,
-        &["export", "--run", &w("run"), "--out", &w("model.blob")],
+        &[
+            "export",
+            "--run",
+            &w("run"),
+            "--out",
+            &w("model.blob"),
+            "--c-array",
+            &w("model.h"),
+        ],
     )?;
     let rows = rows.to_string();
     step(
@@ -275,26 +297,22 @@ pub fn golden() -> Result<(), String> {
 }
 
 /// Builds, runs and checks the firmware for `preset` (`edge` or `paper`).
-pub fn firmware(preset: &str) -> Result<Figures, String> {
-    if !matches!(preset, "edge" | "paper" | "tiny") {
-        return Err(format!("unknown preset {preset:?}: edge, paper or tiny"));
+/// Which program runs the engine on the emulated chip.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Program {
+    /// `targets/cortex-m4`: Rust, the `firmware-core` crate linked directly.
+    Rust,
+    /// `targets/c-example`: C, through the static library and header of `targets/c-abi`.
+    C,
+}
+
+/// Builds `program` for `preset` with the assets in `work` embedded; returns its ELF file.
+fn build_program(program: Program, preset: &str, work: &Path) -> Result<PathBuf, String> {
+    if program == Program::C {
+        return crate::c_abi::build_example(preset, work);
     }
-    crate::ensure_rustup("target", MCU_TARGET)?;
-    ensure_qemu()?;
-    run(
-        "build calib (release)",
-        cargo().args(["build", "--release", "-p", "calib"]),
-    )?;
-    let work = absolute(&target_dir()).join("firmware-work").join(preset);
-    let _ = std::fs::remove_dir_all(&work);
-    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
     let w = |p: &str| work.join(p).to_string_lossy().into_owned();
-    eprintln!(
-        "==> firmware assets for the {preset} preset in {}",
-        work.display()
-    );
-    let rows = if preset == "paper" { 320 } else { 400 };
-    assets(preset, &work, rows)?;
     let fw_dir = crate::workspace_root().join("targets/cortex-m4");
     let fw_target = absolute(&target_dir()).join("firmware-m4");
     // `cargo <args> [--features paper] [-- <tool args>]` in the firmware's folder.
@@ -321,7 +339,46 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
         "firmware for the Cortex-M4 (release; links only without panic paths)",
         &mut firmware_cargo(&["build", "--release"], &[]),
     )?;
-    let elf = fw_target.join(MCU_TARGET).join("release/firmware-m4");
+    Ok(fw_target.join(MCU_TARGET).join("release/firmware-m4"))
+}
+
+/// Multiply-accumulates per step of the blob in `work`, from `calib inspect --json`.
+fn macs_per_step(work: &Path) -> Result<u64, String> {
+    let o = Command::new(host_bin("calib"))
+        .args(["--json", "inspect"])
+        .arg(work.join("model.blob"))
+        .output()
+        .map_err(|e| format!("calib inspect: {e}"))?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&o.stdout).map_err(|e| format!("calib inspect --json: {e}"))?;
+    v["macs_per_step"]
+        .as_u64()
+        .ok_or_else(|| "calib inspect --json gave no macs_per_step".into())
+}
+
+pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
+    if !matches!(preset, "edge" | "paper" | "tiny") {
+        return Err(format!("unknown preset {preset:?}: edge, paper or tiny"));
+    }
+    crate::ensure_rustup("target", MCU_TARGET)?;
+    ensure_qemu()?;
+    run(
+        "build calib (release)",
+        cargo().args(["build", "--release", "-p", "calib"]),
+    )?;
+    let suffix = if program == Program::C { "-c" } else { "" };
+    let work = absolute(&target_dir())
+        .join("firmware-work")
+        .join(format!("{preset}{suffix}"));
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
+    eprintln!(
+        "==> firmware assets for the {preset} preset in {}",
+        work.display()
+    );
+    let rows = if preset == "paper" { 320 } else { 400 };
+    assets(preset, &work, rows)?;
+    let elf = build_program(program, preset, &work)?;
     eprintln!("==> QEMU mps2-an386 (cortex-m4, -icount shift=0)");
     let o = Command::new("timeout")
         .arg("900")
@@ -392,13 +449,18 @@ pub fn firmware(preset: &str) -> Result<Figures, String> {
             .sum()
     };
     let file_len = |p: &str| std::fs::metadata(work.join(p)).map_or(0, |m| m.len());
+    let macs = macs_per_step(&work)?;
     Ok(Figures {
         preset: preset.to_string(),
+        program,
         samples,
         bit_exact: true,
         instructions_per_step: median,
         instructions_per_step_max: instr.last().copied().unwrap_or(0),
         instructions_per_step_mean: instr.iter().sum::<u64>() as f64 / instr.len().max(1) as f64,
+        macs_per_step: macs,
+        instructions_per_mac: median as f64 / macs.max(1) as f64,
+        smlad_floor_instructions: macs.div_ceil(2),
         ms_per_step_estimate: median as f64 * ASSUMED_CPI / CLOCK_HZ * 1e3,
         flash_bytes: size(&[".vector_table", ".text", ".rodata", ".data"]),
         blob_bytes: file_len("model.blob"),
@@ -414,9 +476,14 @@ impl Figures {
     /// The human-readable summary.
     pub fn text(&self) -> String {
         format!(
-            "firmware ({} preset) in QEMU: {} outputs bit-exact; {} instructions per step median \
-             (max {}, mean {:.0}; about {:.1} ms at {:.0} MHz with CPI {ASSUMED_CPI}); flash {} B \
+            "{} firmware ({} preset) in QEMU: {} outputs bit-exact; {} instructions per step median \
+             (max {}, mean {:.0}; about {:.1} ms at {:.0} MHz with CPI {ASSUMED_CPI}); {} multiply-accumulates \
+             per step, {:.2} instructions each (SMLAD floor {} instructions); flash {} B \
              (blob {} B, recorded stream {} B); static RAM {} B; stack {} B while loading, {} B while streaming",
+            match self.program {
+                Program::Rust => "Rust",
+                Program::C => "C",
+            },
             self.preset,
             self.samples,
             self.instructions_per_step,
@@ -424,6 +491,9 @@ impl Figures {
             self.instructions_per_step_mean,
             self.ms_per_step_estimate,
             CLOCK_HZ / 1e6,
+            self.macs_per_step,
+            self.instructions_per_mac,
+            self.smlad_floor_instructions,
             self.flash_bytes,
             self.blob_bytes,
             self.stream_bytes,

@@ -11,6 +11,7 @@ use std::process::{Command, ExitCode};
 use std::time::Instant;
 
 mod bench_predict;
+mod c_abi;
 mod firmware;
 mod kills;
 
@@ -87,6 +88,16 @@ fn test() -> Result<(), String> {
         ]),
     )?;
     run(
+        "format check of the C interface (targets/c-abi)",
+        cargo().args([
+            "fmt",
+            "--manifest-path",
+            "targets/c-abi/Cargo.toml",
+            "--",
+            "--check",
+        ]),
+    )?;
+    run(
         "clippy (warnings are errors)",
         cargo().args([
             "clippy",
@@ -122,11 +133,15 @@ fn test() -> Result<(), String> {
             MCU_TARGET,
         ]),
     )?;
+    eprintln!("==> the C header is current");
+    c_abi::check_header()?;
     run(
         "workspace tests (release)",
         cargo().args(["test", "--workspace", "--release"]),
     )?;
-    let figures = firmware::firmware("edge")?;
+    let figures = firmware::firmware("edge", firmware::Program::Rust)?;
+    eprintln!("{}", figures.text());
+    let figures = firmware::firmware("edge", firmware::Program::C)?;
     eprintln!("{}", figures.text());
     eprintln!("all checks passed");
     Ok(())
@@ -202,19 +217,25 @@ tasks:
                    reader; any panic fails and its input is saved in the target folder
   golden           regenerate firmware-core/tests/golden (a tiny blob, a recording, the host
                    engine's outputs) for the core's own bit-exact test
-  firmware [--preset edge|paper|tiny] [--json]
-                   build targets/cortex-m4 with a freshly exported blob and a recorded
-                   stream, run it in QEMU (installed with apt-get when missing), check every
-                   output against the host engine bit for bit, and report instructions per
-                   step, flash, static RAM and stack";
+  firmware [--preset edge|paper|tiny] [--c] [--json]
+                   build targets/cortex-m4 (or, with --c, the C example targets/c-example
+                   through the C interface targets/c-abi, with arm-none-eabi-gcc) with a
+                   freshly exported blob and a recorded stream, run it in QEMU (QEMU and the
+                   compiler installed with apt-get when missing), check every output against
+                   the host engine bit for bit, and report instructions per step,
+                   multiply-accumulates, flash, static RAM and stack
+  c-header         regenerate targets/c-abi/include/calib.h from targets/c-abi/src/lib.rs
+                   (cbindgen); the test command fails when the checked-in copy differs";
 
-/// `firmware`'s options: `--preset P` (default edge) and `--json`; anything else is refused.
-fn firmware_args(args: &[String]) -> Result<(&str, bool), String> {
-    let (mut preset, mut json) = ("edge", false);
+/// `firmware`'s options: `--preset P` (default edge), `--c` and `--json`; anything else is
+/// refused.
+fn firmware_args(args: &[String]) -> Result<(&str, firmware::Program, bool), String> {
+    let (mut preset, mut program, mut json) = ("edge", firmware::Program::Rust, false);
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--json" => json = true,
+            "--c" => program = firmware::Program::C,
             "--preset" => {
                 preset = it
                     .next()
@@ -224,7 +245,7 @@ fn firmware_args(args: &[String]) -> Result<(&str, bool), String> {
             other => return Err(format!("firmware: unknown option {other:?}\n\n{HELP}")),
         }
     }
-    Ok((preset, json))
+    Ok((preset, program, json))
 }
 
 /// `fuzz`'s options: `--execs N` (default 1,000,000) and `--seed S` (default 1).
@@ -287,6 +308,7 @@ fn main() -> ExitCode {
             )),
         },
         Some("golden") => firmware::golden(),
+        Some("c-header") => c_abi::write_header(),
         Some("fuzz") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
             fuzz_args(&args).and_then(|(execs, seed)| {
@@ -320,9 +342,9 @@ fn main() -> ExitCode {
         }
         Some("firmware") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
-            match firmware_args(&args)
-                .and_then(|(preset, json)| firmware::firmware(preset).map(|f| (f, json)))
-            {
+            match firmware_args(&args).and_then(|(preset, program, json)| {
+                firmware::firmware(preset, program).map(|f| (f, json))
+            }) {
                 Ok((f, true)) => {
                     println!("{}", serde_json::to_string_pretty(&f).unwrap_or_default());
                     Ok(())

@@ -21,6 +21,8 @@ pub struct ExportArgs {
     pub build: BuildRequest,
     /// Blob file to write.
     pub out: PathBuf,
+    /// Also the blob as a C header (`--c-array`).
+    pub c_array: Option<PathBuf>,
 }
 
 impl ExportArgs {
@@ -29,6 +31,7 @@ impl ExportArgs {
         ExportArgs {
             build: BuildRequest::of(run),
             out: out.to_path_buf(),
+            c_array: None,
         }
     }
 }
@@ -38,6 +41,11 @@ impl ExportArgs {
 pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
     let bytes = blob_file::build(&args.build)?;
     write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
+    if let Some(header) = &args.c_array {
+        let text = export::c_array::for_run(&args.build.run, &bytes)?;
+        write_atomic(header, |w| std::io::Write::write_all(w, text.as_bytes()))
+            .map_err(io(header))?;
+    }
     blob_file::inspect_bytes(&bytes).map_err(|error| {
         CliError::Export(ExportError::Blob {
             path: args.out.clone(),
@@ -50,6 +58,8 @@ pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
 #[derive(Serialize)]
 struct Exported<'a> {
     blob: &'a Path,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    c_array: Option<&'a Path>,
     #[serde(flatten)]
     inspection: &'a Inspection,
 }
@@ -57,6 +67,9 @@ struct Exported<'a> {
 /// `export`.
 pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), CliError> {
     OutputFolder::claim_file(&args.out, "export", force)?;
+    if let Some(header) = &args.c_array {
+        OutputFolder::claim_file(header, "export", force)?;
+    }
     eprintln!(
         "export: building {} from {}",
         args.out.display(),
@@ -66,6 +79,7 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
     output.emit(
         &Exported {
             blob: &args.out,
+            c_array: args.c_array.as_deref(),
             inspection: &info,
         },
         || {
@@ -75,7 +89,10 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
                 info.blob_bytes,
                 info.f32_dense_bytes as f64 / info.blob_bytes as f64,
                 100.0 * info.sparsity
-            )
+            );
+            if let Some(h) = &args.c_array {
+                println!("wrote {} (the blob as a C array)", h.display());
+            }
         },
     );
     Ok(())

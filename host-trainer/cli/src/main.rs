@@ -272,6 +272,11 @@ enum Command {
         /// is not written and the exit code is 1).
         #[arg(long)]
         allow_inexact: bool,
+        /// Also write the blob as a C header: an aligned `calib_model_blob` array with its
+        /// size, channel order, sampling interval and run id as defines (for C firmware
+        /// linking `targets/c-abi`).
+        #[arg(long, value_name = "HEADER")]
+        c_array: Option<PathBuf>,
     },
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
@@ -415,6 +420,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             false_alarms_per_day,
             bridge_max,
             allow_inexact,
+            c_array,
         } => edge::export_cmd(
             &ExportArgs {
                 build: BuildRequest {
@@ -427,6 +433,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                     allow_inexact,
                 },
                 out,
+                c_array,
             },
             cli.force,
             output,

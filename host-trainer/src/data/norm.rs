@@ -109,3 +109,38 @@ impl NormStats {
         value * self.reference_scale + self.reference_center
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_wild_value_moves_neither_the_centre_nor_the_scale() {
+        let clean: Vec<f32> = (0..1000).map(|i| 3.0 + 0.01 * (i % 50) as f32).collect();
+        let (c0, s0) = center_scale(clean.iter().copied());
+        let mut spiky = clean.clone();
+        spiky[500] = 10_000.0;
+        let (c1, s1) = center_scale(spiky.iter().copied());
+        assert!(
+            (c1 - c0).abs() < 1e-3 && (s1 / s0 - 1.0).abs() < 0.01,
+            "{c0} {s0} / {c1} {s1}"
+        );
+        // A normal sample: the scale is its standard deviation.
+        let normal: Vec<f32> = (1..2000)
+            .map(|i| {
+                // Inverse-CDF points of N(5, 2^2) (Acklam-free: the logit approximation).
+                let p = i as f64 / 2000.0;
+                (5.0 + 2.0 * (p / (1.0 - p)).ln() / 1.702) as f32
+            })
+            .collect();
+        let (c, s) = center_scale(normal.iter().copied());
+        assert!((c - 5.0).abs() < 0.01 && (s - 2.0).abs() < 0.1, "{c} {s}");
+        // Mostly one value: the quartiles coincide, the standard deviation stands in; a
+        // constant column scales by 1.
+        let mut flat = vec![1.0f32; 100];
+        flat[3] = 2.0;
+        let (_, s) = center_scale(flat.iter().copied());
+        assert!((s - 0.0995).abs() < 1e-3, "{s}");
+        assert_eq!(center_scale([4.0f32; 10].into_iter()), (4.0, 1.0));
+    }
+}
