@@ -111,17 +111,17 @@ fn norm_stats_come_from_the_source_training_part_only() {
     let part = train_part(&s);
     let stats = NormStats::fit(&s, part.clone());
     let normed = stats.apply(&s);
+    // Robust statistics: the normalised training part has median 0 and the interquartile
+    // range of a unit normal (1.349).
     for (c, ch) in normed.iter().enumerate() {
-        let train = &ch[part.clone()];
-        let mean = train.iter().map(|&v| f64::from(v)).sum::<f64>() / train.len() as f64;
-        let var = train
-            .iter()
-            .map(|&v| (f64::from(v) - mean).powi(2))
-            .sum::<f64>()
-            / train.len() as f64;
+        let mut train: Vec<f64> = ch[part.clone()].iter().map(|&v| f64::from(v)).collect();
+        train.sort_by(f64::total_cmp);
+        let q = |p: f64| train[(p * (train.len() - 1) as f64).round() as usize];
         assert!(
-            mean.abs() < 1e-3 && (var.sqrt() - 1.0).abs() < 1e-3,
-            "channel {c}"
+            q(0.5).abs() < 1e-2 && (q(0.75) - q(0.25) - 1.349).abs() < 1e-2,
+            "channel {c}: median {}, iqr {}",
+            q(0.5),
+            q(0.75) - q(0.25)
         );
     }
     let y = 5.5;

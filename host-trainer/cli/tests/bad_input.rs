@@ -672,23 +672,33 @@ fn a_line_too_short_to_split_is_refused_saying_how_many_rows_it_needs() {
     let source = pressure_line(dir.path(), "source.csv", 300, 100.0);
     let target = pressure_line(dir.path(), "target.csv", 2, 100.0);
     let out = dir.path().join("run");
-    let (ok, _, err) = cli(&[
-        "train",
-        "--source",
-        source.to_str().unwrap(),
-        "--target",
-        target.to_str().unwrap(),
-        "--schema",
-        schema.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let train = |preset: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--source",
+            source.to_str().unwrap(),
+            "--target",
+            target.to_str().unwrap(),
+            "--schema",
+            schema.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(preset);
+        cli(&args)
+    };
+    // A fixed preset: the line is refused before any split, with the rows it needs.
+    let (ok, _, err) = train(&["--preset", "tiny"]);
     assert!(!ok, "{err}");
     assert!(
         err.contains("target.csv") && err.contains("2 rows") && err.contains("at least 30"),
         "{err}"
     );
     assert!(!err.contains("reference column is empty"), "{err}");
+    // The default (auto) preset says which window needs how many rows.
+    let (ok, _, err) = train(&[]);
+    assert!(!ok && err.contains("too short for any model"), "{err}");
+    assert!(!out.exists());
 }
 
 #[test]

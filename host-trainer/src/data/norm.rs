@@ -121,8 +121,9 @@ mod tests {
         let mut spiky = clean.clone();
         spiky[500] = 10_000.0;
         let (c1, s1) = center_scale(spiky.iter().copied());
+        // (A mean would move by 10, a standard deviation to 316.)
         assert!(
-            (c1 - c0).abs() < 1e-3 && (s1 / s0 - 1.0).abs() < 0.01,
+            (c1 - c0).abs() < 0.01 && (s1 / s0 - 1.0).abs() < 0.01,
             "{c0} {s0} / {c1} {s1}"
         );
         // A normal sample: the scale is its standard deviation.
