@@ -347,6 +347,15 @@ fn attend<H: History, const D: usize, const B: usize, const S: usize>(
     let dh = d / heads;
     let slots = block.slots();
     let mut o = [0i16; D];
+    // Every slot's key and value, looked up once for all heads.
+    let mut kvs: [Option<(&[i16], &[i16])>; S] = [None; S];
+    for (slot, kv) in kvs.iter_mut().enumerate().take(slots) {
+        *kv = if slot == 0 {
+            Some((k_now.as_slice(), v_now.as_slice()))
+        } else {
+            history.key_value(l, slot)
+        };
+    }
     // Slot 0 is the position itself; present slots are gathered first, so the softmax sees
     // only keys that exist.
     let mut scores = [0i32; S];
@@ -356,18 +365,9 @@ fn attend<H: History, const D: usize, const B: usize, const S: usize>(
         let span = head * dh..(head + 1) * dh;
         let qh = part(&q, span.clone());
         let mut m = 0usize;
-        for slot in 0..slots.min(S) {
-            let kv = if slot == 0 {
-                Some((k_now.as_slice(), v_now.as_slice()))
-            } else {
-                history.key_value(l, slot)
-            };
+        for (slot, kv) in kvs.iter().enumerate().take(slots) {
             let Some((k, _)) = kv else { continue };
-            let dot: i64 = qh
-                .iter()
-                .zip(k.get(span.clone()).unwrap_or(&[]))
-                .map(|(&a, &b)| i64::from(a) * i64::from(b))
-                .sum();
+            let dot = crate::dsp::dot_i16_i16(qh, k.get(span.clone()).unwrap_or(&[]));
             let (Some(sc), Some(wh)) = (scores.get_mut(m), which.get_mut(m)) else {
                 break;
             };
@@ -386,12 +386,9 @@ fn attend<H: History, const D: usize, const B: usize, const S: usize>(
         );
         let mut acc = [0i64; D];
         for (&p, &slot) in pre(&probs, m).iter().zip(pre(&which, m)) {
-            let kv = if slot == 0 {
-                Some((k_now.as_slice(), v_now.as_slice()))
-            } else {
-                history.key_value(l, slot)
+            let Some((_, v)) = kvs.get(slot).copied().flatten() else {
+                continue;
             };
-            let Some((_, v)) = kv else { continue };
             for (a, &vi) in pre_mut(&mut acc, dh)
                 .iter_mut()
                 .zip(v.get(span.clone()).unwrap_or(&[]))
@@ -618,26 +615,29 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
 
     fn key_value(&self, block: usize, slot: usize) -> Option<(&[i16], &[i16])> {
         let b = self.model.blocks.get(block)?;
-        let t = self.state.phase as i64;
-        let p = i64::from(self.period);
+        // 32-bit arithmetic throughout (the Cortex-M4 divides 32-bit numbers in hardware, 64-bit
+        // ones in a library call): the phase is below the period (at most u16::MAX), slots and
+        // dilations are u16, so every age is below 2^22.
+        let t = self.state.phase as i32;
+        let p = self.period as i32;
         // Find the branch and key index of `slot` (slots are numbered branch by branch).
         let mut base = 1usize;
         let mut offset = 0usize;
         for (bi, br) in b.branches.iter().enumerate() {
             let n = usize::from(br.keys);
             if slot < base + n {
-                let j = (slot - base) as i64;
-                let r = i64::from(br.dilation).max(1);
+                let j = (slot - base) as i32;
+                let r = i32::from(br.dilation).max(1);
                 // Age of the key: the newest multiple of r before t, then j further back.
                 let age = 1 + (t + p - 1).rem_euclid(r) + j * r;
-                if age > i64::from(self.state.count) {
+                if age as u32 > self.state.count {
                     return None;
                 }
                 // A key an earlier branch already holds is that branch's, not this one's.
                 let owned = b.branches.iter().take(bi).any(|e| {
-                    let re = i64::from(e.dilation).max(1);
+                    let re = i32::from(e.dilation).max(1);
                     let newest_age = 1 + (t + p - 1).rem_euclid(re);
-                    (t - age).rem_euclid(re) == 0 && (age - newest_age) / re < i64::from(e.keys)
+                    (t - age).rem_euclid(re) == 0 && (age - newest_age) / re < i32::from(e.keys)
                 });
                 if owned {
                     return None;

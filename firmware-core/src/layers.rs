@@ -14,6 +14,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::dsp;
 use crate::lut;
 use crate::quant::{Multiplier, saturate_i16};
 
@@ -260,47 +261,10 @@ impl Table<'_> {
 /// `sum w[i] x[i]` over the shorter of the two, int32 within each block of [`ACC_BLOCK`].
 #[inline]
 pub fn dot_i8_i16(w: &[u8], x: &[i16]) -> i64 {
-    let mut total = 0i64;
-    for (wb, xb) in w.chunks(ACC_BLOCK).zip(x.chunks(ACC_BLOCK)) {
-        let acc: i32 = wb
-            .iter()
-            .zip(xb)
-            .map(|(&a, &b)| i32::from(a as i8) * i32::from(b))
-            .sum();
-        total += i64::from(acc);
-    }
-    total
-}
-
-/// Four rows against one input at once (rows shorter than `x` count as zero-padded).
-#[inline]
-fn dot4(w: [&[u8]; 4], x: &[i16]) -> [i64; 4] {
-    let n = x.len();
-    if w.iter().any(|r| r.len() != n) {
-        return w.map(|r| dot_i8_i16(r, x));
-    }
-    let mut total = [0i64; 4];
-    let [r0, r1, r2, r3] = w;
-    for ((((xb, w0), w1), w2), w3) in x
-        .chunks(ACC_BLOCK)
-        .zip(r0.chunks(ACC_BLOCK))
-        .zip(r1.chunks(ACC_BLOCK))
-        .zip(r2.chunks(ACC_BLOCK))
-        .zip(r3.chunks(ACC_BLOCK))
-    {
-        let mut a = [0i32; 4];
-        for ((((&v, &a0), &a1), &a2), &a3) in xb.iter().zip(w0).zip(w1).zip(w2).zip(w3) {
-            let v = i32::from(v);
-            a[0] += i32::from(a0 as i8) * v;
-            a[1] += i32::from(a1 as i8) * v;
-            a[2] += i32::from(a2 as i8) * v;
-            a[3] += i32::from(a3 as i8) * v;
-        }
-        for (t, v) in total.iter_mut().zip(a) {
-            *t += i64::from(v);
-        }
-    }
-    total
+    w.chunks(ACC_BLOCK)
+        .zip(x.chunks(ACC_BLOCK))
+        .map(|(wb, xb)| i64::from(dsp::dot_i8_i16_i32(wb, xb)))
+        .sum()
 }
 
 /// A fully connected layer: matrix, int32 bias in accumulator units, one multiplier per row.
@@ -341,27 +305,28 @@ impl Linear<'_> {
     pub fn rows_into(&self, first: usize, parts: &[&[i16]], out: &mut [i16]) {
         let cols = self.cols();
         match parts {
-            // The common case, a dense matrix on one input: four rows per pass over `x`, so
-            // each input load feeds four multiply-accumulates.
-            [x] if !self.w.is_sparse() && x.len() == cols => {
-                let mut groups = out.chunks_exact_mut(4);
-                let mut r = first;
-                for group in &mut groups {
-                    let row = |k: usize| {
-                        self.w
-                            .values
-                            .get((r + k) * cols..(r + k + 1) * cols)
-                            .unwrap_or(&[])
-                    };
-                    let acc = dot4([row(0), row(1), row(2), row(3)], x);
-                    for (k, (o, a)) in group.iter_mut().zip(acc).enumerate() {
-                        let m = self.mult.get(r + k);
-                        *o = saturate_i16(m.apply(i64::from(self.bias.get(r + k)) + a));
-                    }
-                    r += 4;
-                }
-                for (i, o) in groups.into_remainder().iter_mut().enumerate() {
-                    *o = saturate_i16(self.row_i32(r + i, parts));
+            // The common case, a dense matrix on one input that fits one accumulator block:
+            // the input is prepared once (`dsp::pack`) for every row.
+            [x] if !self.w.is_sparse()
+                && x.len() == cols
+                && (1..=dsp::MAX_PACKED).contains(&cols) =>
+            {
+                let mut room = [0u32; dsp::PACKED_WORDS];
+                let Some(packed) = dsp::pack(x, &mut room) else {
+                    return;
+                };
+                let rows = self.w.values.get(first * cols..).unwrap_or(&[]);
+                for ((i, o), row) in out
+                    .iter_mut()
+                    .enumerate()
+                    .zip(rows.chunks_exact(cols.max(1)))
+                {
+                    let r = first + i;
+                    let acc = i64::from(dsp::dot_packed(row, &packed));
+                    *o = self
+                        .mult
+                        .get(r)
+                        .apply_i16(i64::from(self.bias.get(r)) + acc);
                 }
             }
             _ => {

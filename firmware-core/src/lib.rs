@@ -8,6 +8,8 @@ pub mod alarm;
 pub mod anchor;
 /// The weight blob container: header, CRCs, capacity checks, zero-copy payload.
 pub mod blob;
+/// Dot products, with the Cortex-M4's dual 16-bit multiply-accumulates where it has them.
+pub mod dsp;
 /// The streaming engine.
 pub mod engine;
 /// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.

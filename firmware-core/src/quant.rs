@@ -82,20 +82,13 @@ impl Multiplier {
 
     /// `round(acc * real)`, saturated to `i32`.
     pub fn apply(self, acc: i64) -> i32 {
-        // acc * multiplier fits i128 easily; do the whole thing in one rounding shift. The
-        // shift is clamped so that a multiplier decoded from a corrupt blob cannot make the
-        // shift amount leave 1..=62.
+        // The shift is clamped so that a multiplier decoded from a corrupt blob cannot make
+        // the shift amount leave 1..=62.
         let total_shift = 31 - i32::from(self.shift.clamp(-31, 30));
         if let Ok(small) = i32::try_from(acc) {
-            // The common case: |acc * multiplier| < 2^62, so the same rounding in i64 gives the
-            // same result at a fraction of the cost (one long multiply on the M4, no i128 call).
-            let prod = i64::from(small) * i64::from(self.multiplier);
-            let round = 1i64 << (total_shift - 1);
-            let v = if prod >= 0 {
-                (prod + round) >> total_shift
-            } else {
-                -((-prod + round) >> total_shift)
-            };
+            // The common case: |acc * multiplier| < 2^62, so the same rounding in 64 bits gives
+            // the same result at a fraction of the cost (no i128 call on the M4).
+            let v = round_shift(i64::from(small) * i64::from(self.multiplier), total_shift);
             return v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
         }
         let prod = i128::from(acc) * i128::from(self.multiplier);
@@ -108,6 +101,29 @@ impl Multiplier {
         };
         v.clamp(i128::from(i32::MIN), i128::from(i32::MAX)) as i32
     }
+
+    /// [`Multiplier::apply`] saturated to the int16 activation range.
+    #[inline]
+    pub fn apply_i16(self, acc: i64) -> i16 {
+        saturate_i16(self.apply(acc))
+    }
+}
+
+/// `prod / 2^shift` rounded half away from zero, for `|prod| < 2^62` and `shift` in
+/// `1..=62`. Shifts of 33 or more (a multiplier below 1/2, the usual case) work on the high
+/// word alone: the rounding bit and every bit kept lie there, so two 32-bit operations do
+/// what a 64-bit add and variable shift (a dozen instructions on a 32-bit core) would.
+#[inline]
+fn round_shift(prod: i64, shift: i32) -> i64 {
+    let magnitude = prod.unsigned_abs();
+    let q = if shift >= 33 {
+        let high = (magnitude >> 32) as u32;
+        let s = (shift - 32) as u32;
+        u64::from((high + (1u32 << (s - 1))) >> s)
+    } else {
+        (magnitude + (1u64 << (shift - 1))) >> shift
+    };
+    if prod >= 0 { q as i64 } else { -(q as i64) }
 }
 
 /// Saturates to the int16 activation range.
@@ -192,13 +208,16 @@ pub fn normalize(x: &[i16], eps: u64, out: &mut [i16]) {
     let sum: i64 = x.iter().map(|&v| i64::from(v)).sum();
     // Work in units of 1/n to keep the mean exact: d_i = n x_i - sum.
     let nn = n as i64;
+    // |d| < 2^26 for n <= 1024 (n x within 2^25, the sum too), so d^2 < 2^52 and the sum of
+    // squares of up to 1024 of them fits 64 bits: exact without saturating arithmetic (the
+    // engines normalise at most their hidden width; longer inputs wrap instead of panicking).
     let sq: u64 = x
         .iter()
         .map(|&v| {
             let d = nn * i64::from(v) - sum;
-            d.saturating_mul(d) as u64
+            d.wrapping_mul(d) as u64
         })
-        .fold(0u64, u64::saturating_add);
+        .fold(0u64, u64::wrapping_add);
     // var * n^2 = sq / n; sigma * n = sqrt(sq / n + eps n^2).
     let n2 = (nn * nn) as u64;
     let sigma_n = u64::from(isqrt(
@@ -207,9 +226,28 @@ pub fn normalize(x: &[i16], eps: u64, out: &mut [i16]) {
     .max(1);
     for (o, &v) in out.iter_mut().zip(x) {
         let d = nn * i64::from(v) - sum;
-        let q = (d << NORM_FRAC_BITS) / sigma_n as i64;
+        let q = shifted_div(d, sigma_n);
         *o = q.clamp(i64::from(i16::MIN), i64::from(i16::MAX)) as i16;
     }
+}
+
+/// `(d << NORM_FRAC_BITS) / s` for `s >= 1`, truncated toward zero exactly as the 64-bit
+/// division, but with two 32-bit divisions when the operands allow (the Cortex-M4 divides
+/// 32-bit numbers in hardware and 64-bit ones in a library call of a hundred instructions):
+/// with `|d| = a s + b`, `floor(|d| 2^F / s) = a 2^F + floor(b 2^F / s)`, and `b 2^F` fits 32
+/// bits when `s < 2^(32 - F)`.
+#[inline]
+pub fn shifted_div(d: i64, s: u64) -> i64 {
+    let magnitude = d.unsigned_abs();
+    if let (Ok(m), Ok(s32)) = (u32::try_from(magnitude), u32::try_from(s))
+        && s32 > 0
+        && s32 < 1 << (32 - NORM_FRAC_BITS)
+    {
+        let (a, b) = (m / s32, m % s32);
+        let q = (u64::from(a) << NORM_FRAC_BITS) + u64::from((b << NORM_FRAC_BITS) / s32);
+        return if d < 0 { -(q as i64) } else { q as i64 };
+    }
+    (d << NORM_FRAC_BITS) / (s.max(1) as i64)
 }
 
 #[cfg(test)]
@@ -306,6 +344,17 @@ mod tests {
         fn normalize_never_panics(x in proptest::collection::vec(any::<i16>(), 0..300), eps in any::<u64>()) {
             let mut out = [0i16; 300];
             normalize(&x, eps, &mut out);
+        }
+
+        #[test]
+        fn the_32_bit_division_equals_the_64_bit_one(d in -(1i64 << 40)..(1i64 << 40), s in 1u64..(1 << 24)) {
+            prop_assert_eq!(shifted_div(d, s), (d << NORM_FRAC_BITS) / s as i64);
+        }
+
+        #[test]
+        fn the_32_bit_division_at_its_edges(d in any::<i32>(), s in 1u64..(1 << 21)) {
+            let d = i64::from(d) * 2;
+            prop_assert_eq!(shifted_div(d, s), (d << NORM_FRAC_BITS) / s as i64);
         }
 
         #[test]

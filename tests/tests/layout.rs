@@ -10,12 +10,13 @@ fn root() -> PathBuf {
 }
 
 /// Our crates: manifest folder -> package name.
-const CRATES: [(&str, &str); 5] = [
+const CRATES: [(&str, &str); 6] = [
     ("host-trainer/cli", "calib"),
     ("export", "export"),
     ("host-trainer", "host-trainer"),
     ("firmware-core", "firmware-core"),
     ("targets/cortex-m4", "targets/cortex-m4"),
+    ("targets/c-abi", "targets/c-abi"),
 ];
 
 /// The crates of ours a manifest lists under `[dependencies]`.
@@ -179,6 +180,39 @@ fn cycle(graph: &BTreeMap<String, std::collections::BTreeSet<String>>) -> Option
     graph
         .keys()
         .find_map(|k| visit(graph, k, &mut Vec::new(), &mut done))
+}
+
+/// Every `.rs` file under `dir`.
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let p = entry.path();
+        if p.is_dir() {
+            rust_files(&p, out);
+        } else if p.extension().is_some_and(|e| e == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+#[test]
+fn unsafe_code_is_allowed_only_in_the_dsp_module() {
+    // The workspace denies unsafe code; one module may allow it (three inline DSP
+    // instructions). The programs under targets/ (a C interface, firmware) are not workspace
+    // members and hold their own, commented, unsafe blocks.
+    let mut files = Vec::new();
+    for krate in ["host-trainer", "export", "firmware-core", "tests", "xtask"] {
+        rust_files(&root().join(krate), &mut files);
+    }
+    assert!(files.len() > 50, "{} files", files.len());
+    let allowed: Vec<String> = files
+        .iter()
+        .filter(|p| {
+            let text = std::fs::read_to_string(p).unwrap_or_default();
+            text.contains(&["allow(", "unsafe_code)"].concat())
+        })
+        .map(|p| p.strip_prefix(root()).unwrap_or(p).display().to_string())
+        .collect();
+    assert_eq!(allowed, vec!["firmware-core/src/dsp.rs".to_string()]);
 }
 
 #[test]

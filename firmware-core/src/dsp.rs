@@ -1,0 +1,310 @@
+//! Dot products, the engine's inner loops: int8 weights with int16 activations (every matrix
+//! product) and int16 with int16 (attention's `q . k`).
+//!
+//! With the cargo feature `dsp` (Cortex-M4, M7, M33: `thumbv7em` and `thumbv8m.main` parts
+//! with the DSP extension; the firmware in `targets/` turns it on) they use the dual 16-bit
+//! multiply-accumulates:
+//! `SMLAD` adds two products to a 32-bit accumulator in one instruction, `SMLALD` to a 64-bit
+//! one, and `SXTB16` widens two of four packed int8 weights to int16 pairs, so the weights are
+//! read as stored in the blob (CMSIS-NN's s8 kernels work the same way). Elsewhere a portable
+//! loop computes the same sums. The two are bit-exact by construction: every sum is exact
+//! integer arithmetic in the same accumulator width (int32 within a block of
+//! [`ACC_BLOCK`](crate::layers::ACC_BLOCK) columns, where it cannot overflow, then int64), so
+//! the order of the additions does not matter; the QEMU run checks it output by output.
+//!
+//! The inline assembly is this crate's only `unsafe` code: three instructions, each a pure
+//! function of its registers (no memory, no stack, no flags read).
+
+/// `sum w[i] x[i]` over `min(w.len(), x.len())` elements, in int32 (the caller keeps the
+/// length within one accumulator block).
+#[inline]
+pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
+    imp::dot_i8_i16_i32(w, x)
+}
+
+/// Most activations [`pack`] takes: one accumulator block.
+pub const MAX_PACKED: usize = crate::layers::ACC_BLOCK;
+
+/// Words a [`Packing`] needs for [`MAX_PACKED`] activations.
+pub const PACKED_WORDS: usize = MAX_PACKED / 2;
+
+/// Room to prepare an input vector once for every row of a matrix product (on the Cortex-M4
+/// its activations regrouped into the pairs the widened weights meet; elsewhere unused).
+pub type Packing = [u32; PACKED_WORDS];
+
+/// An input vector prepared by [`pack`].
+pub use imp::Packed;
+
+/// `x` prepared for [`dot_packed`] in `room`, or `None` when it is longer than
+/// [`MAX_PACKED`].
+#[inline]
+pub fn pack<'p>(x: &'p [i16], room: &'p mut Packing) -> Option<Packed<'p>> {
+    imp::pack(x, room)
+}
+
+/// `sum w[i] x[i]` over `min(w.len(), x.len())` of a packed `x`, in int32.
+#[inline]
+pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
+    imp::dot_packed(w, x)
+}
+
+/// `sum a[i] b[i]` of two int16 vectors in int64.
+#[inline]
+pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
+    imp::dot_i16_i16(a, b)
+}
+
+#[cfg(all(feature = "dsp", not(target_arch = "arm")))]
+compile_error!(
+    "the `dsp` feature is for Arm targets with the DSP extension (thumbv7em, thumbv8m.main)"
+);
+
+/// The loops for any target: what the Cortex-M4 version must equal.
+#[cfg_attr(feature = "dsp", allow(dead_code))]
+mod portable {
+    pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
+        w.iter()
+            .zip(x)
+            .map(|(&a, &b)| i32::from(a as i8) * i32::from(b))
+            .fold(0i32, i32::wrapping_add)
+    }
+
+    /// The input as it is.
+    pub struct Packed<'x>(&'x [i16]);
+
+    pub fn pack<'p>(x: &'p [i16], _room: &'p mut super::Packing) -> Option<Packed<'p>> {
+        (x.len() <= super::MAX_PACKED).then_some(Packed(x))
+    }
+
+    pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
+        dot_i8_i16_i32(w, x.0)
+    }
+
+    pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
+        a.iter()
+            .zip(b)
+            .map(|(&p, &q)| i64::from(p) * i64::from(q))
+            .sum()
+    }
+}
+
+#[cfg(not(feature = "dsp"))]
+use portable as imp;
+
+#[cfg(feature = "dsp")]
+use m4 as imp;
+
+/// The Cortex-M4 loops: four columns per step, two dual multiply-accumulates per row.
+#[cfg(feature = "dsp")]
+#[allow(unsafe_code)]
+mod m4 {
+    use core::arch::asm;
+
+    /// `acc + lo(a) lo(b) + hi(a) hi(b)` over signed 16-bit halves (SMLAD).
+    #[inline(always)]
+    fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+        let out: i32;
+        // SAFETY: one register-to-register instruction; no memory, stack or flags involved.
+        unsafe {
+            asm!("smlad {0}, {1}, {2}, {3}", lateout(reg) out, in(reg) a, in(reg) b, in(reg) acc,
+                 options(pure, nomem, nostack, preserves_flags));
+        }
+        out
+    }
+
+    /// `acc + lo(a) lo(b) + hi(a) hi(b)` into 64 bits (SMLALD).
+    #[inline(always)]
+    fn smlald(a: u32, b: u32, acc: i64) -> i64 {
+        let (mut lo, mut hi) = (acc as u32, (acc >> 32) as u32);
+        // SAFETY: as for SMLAD; the accumulator is the register pair it reads and writes.
+        unsafe {
+            asm!("smlald {0}, {1}, {2}, {3}", inout(reg) lo, inout(reg) hi, in(reg) a, in(reg) b,
+                 options(pure, nomem, nostack, preserves_flags));
+        }
+        (i64::from(hi) << 32) | i64::from(lo)
+    }
+
+    /// Bytes 0 and 2 of `w`, sign-extended into the low and high halves (SXTB16).
+    #[inline(always)]
+    fn sxtb16(w: u32) -> u32 {
+        let out: u32;
+        // SAFETY: one register-to-register instruction.
+        unsafe {
+            asm!("sxtb16 {0}, {1}", lateout(reg) out, in(reg) w,
+                 options(pure, nomem, nostack, preserves_flags));
+        }
+        out
+    }
+
+    /// Bytes 1 and 3 of `w`, sign-extended into the low and high halves (SXTB16, ROR #8).
+    #[inline(always)]
+    fn sxtb16_ror8(w: u32) -> u32 {
+        let out: u32;
+        // SAFETY: one register-to-register instruction.
+        unsafe {
+            asm!("sxtb16 {0}, {1}, ror #8", lateout(reg) out, in(reg) w,
+                 options(pure, nomem, nostack, preserves_flags));
+        }
+        out
+    }
+
+    /// Four weight bytes as one word (zero if `b` is shorter: never, for the chunks below;
+    /// written without indexing so that no panic path is left to link).
+    #[inline(always)]
+    fn word(b: &[u8]) -> u32 {
+        <[u8; 4]>::try_from(b).map_or(0, u32::from_le_bytes)
+    }
+
+    /// Two activations as one word, the first in the low half.
+    #[inline(always)]
+    fn pair(x: &[i16]) -> u32 {
+        match x {
+            [a, b, ..] => u32::from(*a as u16) | (u32::from(*b as u16) << 16),
+            _ => 0,
+        }
+    }
+
+    /// Activations `x[0..4]` as the two pairs SXTB16's outputs meet: `(x0, x2)`, `(x1, x3)`.
+    #[inline(always)]
+    fn pairs_for_sxtb16(x: &[i16]) -> (u32, u32) {
+        let (x01, x23) = (pair(x), pair(x.get(2..).unwrap_or(&[])));
+        (
+            (x01 & 0xFFFF) | (x23 << 16),
+            (x01 >> 16) | (x23 & 0xFFFF_0000),
+        )
+    }
+
+    pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
+        let mut acc = 0i32;
+        let mut ws = w.chunks_exact(4);
+        let mut xs = x.chunks_exact(4);
+        for (wq, xq) in (&mut ws).zip(&mut xs) {
+            let (even, odd) = pairs_for_sxtb16(xq);
+            let q = word(wq);
+            acc = smlad(sxtb16(q), even, acc);
+            acc = smlad(sxtb16_ror8(q), odd, acc);
+        }
+        for (&a, &b) in ws.remainder().iter().zip(xs.remainder()) {
+            acc = acc.wrapping_add(i32::from(a as i8) * i32::from(b));
+        }
+        acc
+    }
+
+    /// The input's activations by fours as `(x0, x2), (x1, x3)` words (what `SXTB16` and
+    /// `SXTB16 ROR #8` of four weights meet), and the last `len % 4` as they are.
+    pub struct Packed<'x> {
+        pairs: &'x [u32],
+        tail: &'x [i16],
+    }
+
+    pub fn pack<'p>(x: &'p [i16], room: &'p mut super::Packing) -> Option<Packed<'p>> {
+        if x.len() > super::MAX_PACKED {
+            return None;
+        }
+        let quads = x.chunks_exact(4);
+        let tail = quads.remainder();
+        let words = 2 * (x.len() / 4);
+        for (p, xq) in room.chunks_exact_mut(2).zip(quads) {
+            let (even, odd) = pairs_for_sxtb16(xq);
+            if let [e, o] = p {
+                *e = even;
+                *o = odd;
+            }
+        }
+        let pairs = room.get(..words).unwrap_or(&[]);
+        Some(Packed { pairs, tail })
+    }
+
+    pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
+        let pairs = x.pairs;
+        let mut acc = 0i32;
+        let mut ws = w.chunks_exact(4);
+        for (wq, p) in (&mut ws).zip(pairs.chunks_exact(2)) {
+            let q = word(wq);
+            if let [even, odd] = p {
+                acc = smlad(sxtb16_ror8(q), *odd, smlad(sxtb16(q), *even, acc));
+            }
+        }
+        let rest = w.get(2 * pairs.len()..).unwrap_or(&[]);
+        for (&a, &b) in rest.iter().zip(x.tail) {
+            acc = acc.wrapping_add(i32::from(a as i8) * i32::from(b));
+        }
+        acc
+    }
+
+    pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
+        let mut acc = 0i64;
+        let mut pa = a.chunks_exact(2);
+        let mut pb = b.chunks_exact(2);
+        for (x, y) in (&mut pa).zip(&mut pb) {
+            acc = smlald(pair(x), pair(y), acc);
+        }
+        for (&x, &y) in pa.remainder().iter().zip(pb.remainder()) {
+            acc += i64::from(x) * i64::from(y);
+        }
+        acc
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+
+    /// The naive sums every version must give.
+    fn reference(w: &[u8], x: &[i16]) -> i32 {
+        let mut acc = 0i64;
+        for (&a, &b) in w.iter().zip(x) {
+            acc += i64::from(a as i8) * i64::from(b);
+        }
+        acc as i32
+    }
+
+    #[test]
+    fn every_length_and_extreme_value_gives_the_exact_sum() {
+        // Extremes of both types and every length up to a few quads, odd tails included.
+        let w: [u8; 19] = [
+            0x80, 0x7f, 0x01, 0xff, 0x00, 0x80, 0x80, 0x7f, 0x12, 0xee, 0x40, 0xc0, 0x7f, 0x7f,
+            0x81, 0x02, 0xfe, 0x33, 0xcc,
+        ];
+        let x: [i16; 19] = [
+            i16::MIN,
+            i16::MAX,
+            -1,
+            1,
+            12345,
+            -12345,
+            i16::MIN,
+            i16::MIN,
+            7,
+            -300,
+            32000,
+            -32000,
+            i16::MAX,
+            i16::MAX,
+            0,
+            5,
+            -5,
+            999,
+            -999,
+        ];
+        let mut room = [0u32; PACKED_WORDS];
+        assert!(pack(&[0; MAX_PACKED + 1], &mut room).is_none());
+        for n in 0..=19 {
+            assert_eq!(
+                dot_i8_i16_i32(&w[..n], &x[..n]),
+                reference(&w[..n], &x[..n])
+            );
+            let mut room = [0u32; PACKED_WORDS];
+            let packed = pack(&x[..n], &mut room).unwrap();
+            assert_eq!(dot_packed(&w[..n], &packed), reference(&w[..n], &x[..n]));
+            let a: std::vec::Vec<i16> = w[..n].iter().map(|&b| i16::from(b as i8) * 200).collect();
+            let want: i64 = a
+                .iter()
+                .zip(&x)
+                .map(|(&p, &q)| i64::from(p) * i64::from(q))
+                .sum();
+            assert_eq!(dot_i16_i16(&a, &x[..n]), want);
+        }
+    }
+}
