@@ -22,8 +22,9 @@ pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
     imp::dot_i8_i16_i32(w, x)
 }
 
-/// Most activations [`pack`] takes: one accumulator block.
-pub const MAX_PACKED: usize = crate::layers::ACC_BLOCK;
+/// Most activations [`pack`] takes (the widest input of the presets: the `paper` fusion
+/// gate's `2 d = 256`); longer inputs take the unpacked path.
+pub const MAX_PACKED: usize = 256;
 
 /// Words a [`Packing`] needs for [`MAX_PACKED`] activations.
 pub const PACKED_WORDS: usize = MAX_PACKED / 2;

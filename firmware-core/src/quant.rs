@@ -86,9 +86,21 @@ impl Multiplier {
         // the shift amount leave 1..=62.
         let total_shift = 31 - i32::from(self.shift.clamp(-31, 30));
         if let Ok(small) = i32::try_from(acc) {
-            // The common case: |acc * multiplier| < 2^62, so the same rounding in 64 bits gives
-            // the same result at a fraction of the cost (no i128 call on the M4).
-            let v = round_shift(i64::from(small) * i64::from(self.multiplier), total_shift);
+            // The common case: |acc * multiplier| < 2^62, an unsigned 32 x 32 -> 64-bit product
+            // of the magnitudes (one UMULL on the M4, no i128 call) rounded half away from
+            // zero, the sign put back after.
+            let negative = (small < 0) != (self.multiplier < 0);
+            let magnitude =
+                u64::from(small.unsigned_abs()) * u64::from(self.multiplier.unsigned_abs());
+            if total_shift >= 33 {
+                // A multiplier below 1/2 (the usual case): the rounding bit and every bit kept
+                // lie in the high word, and the quotient is below 2^31.
+                let s = (total_shift - 32) as u32;
+                let q = (((magnitude >> 32) as u32) + (1 << (s - 1))) >> s;
+                return if negative { -(q as i32) } else { q as i32 };
+            }
+            let q = (magnitude + (1u64 << (total_shift - 1))) >> total_shift;
+            let v = if negative { -(q as i64) } else { q as i64 };
             return v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
         }
         let prod = i128::from(acc) * i128::from(self.multiplier);
@@ -107,23 +119,6 @@ impl Multiplier {
     pub fn apply_i16(self, acc: i64) -> i16 {
         saturate_i16(self.apply(acc))
     }
-}
-
-/// `prod / 2^shift` rounded half away from zero, for `|prod| < 2^62` and `shift` in
-/// `1..=62`. Shifts of 33 or more (a multiplier below 1/2, the usual case) work on the high
-/// word alone: the rounding bit and every bit kept lie there, so two 32-bit operations do
-/// what a 64-bit add and variable shift (a dozen instructions on a 32-bit core) would.
-#[inline]
-fn round_shift(prod: i64, shift: i32) -> i64 {
-    let magnitude = prod.unsigned_abs();
-    let q = if shift >= 33 {
-        let high = (magnitude >> 32) as u32;
-        let s = (shift - 32) as u32;
-        u64::from((high + (1u32 << (s - 1))) >> s)
-    } else {
-        (magnitude + (1u64 << (shift - 1))) >> shift
-    };
-    if prod >= 0 { q as i64 } else { -(q as i64) }
 }
 
 /// Saturates to the int16 activation range.
