@@ -219,12 +219,23 @@ mod m4 {
     pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
         let pairs = x.pairs;
         let mut acc = 0i32;
-        let mut ws = w.chunks_exact(4);
-        for (wq, p) in (&mut ws).zip(pairs.chunks_exact(2)) {
-            let q = word(wq);
-            if let [even, odd] = p {
-                acc = smlad(sxtb16_ror8(q), *odd, smlad(sxtb16(q), *even, acc));
+        // Eight columns per iteration (four SMLADs), then one group of four, then the tail.
+        let mut w8 = w.chunks_exact(8);
+        let mut p4 = pairs.chunks_exact(4);
+        for (wq, p) in (&mut w8).zip(&mut p4) {
+            if let ([a, b, c, d, e, f, g, h], [even0, odd0, even1, odd1]) = (wq, p) {
+                let q0 = u32::from_le_bytes([*a, *b, *c, *d]);
+                let q1 = u32::from_le_bytes([*e, *f, *g, *h]);
+                acc = smlad(sxtb16(q0), *even0, acc);
+                acc = smlad(sxtb16_ror8(q0), *odd0, acc);
+                acc = smlad(sxtb16(q1), *even1, acc);
+                acc = smlad(sxtb16_ror8(q1), *odd1, acc);
             }
+        }
+        let done = 4 * (pairs.len() / 4);
+        if let (Some(wq), [even, odd]) = (w.get(2 * done..2 * done + 4), p4.remainder()) {
+            let q = word(wq);
+            acc = smlad(sxtb16_ror8(q), *odd, smlad(sxtb16(q), *even, acc));
         }
         let rest = w.get(2 * pairs.len()..).unwrap_or(&[]);
         for (&a, &b) in rest.iter().zip(x.tail) {

@@ -81,28 +81,58 @@ impl Multiplier {
     }
 
     /// `round(acc * real)`, saturated to `i32`.
+    #[inline]
     pub fn apply(self, acc: i64) -> i32 {
+        match i32::try_from(acc) {
+            Ok(small) => self.apply_i32(small),
+            Err(_) => self.apply_wide(acc),
+        }
+    }
+
+    /// [`Multiplier::apply`] of a 32-bit accumulator: `|acc * multiplier| < 2^62`, an
+    /// unsigned 32 x 32 -> 64-bit product of the magnitudes (one UMULL on the M4, no i128
+    /// call) rounded half away from zero, the sign put back after, in 32-bit operations.
+    #[inline]
+    pub fn apply_i32(self, acc: i32) -> i32 {
         // The shift is clamped so that a multiplier decoded from a corrupt blob cannot make
         // the shift amount leave 1..=62.
-        let total_shift = 31 - i32::from(self.shift.clamp(-31, 30));
-        if let Ok(small) = i32::try_from(acc) {
-            // The common case: |acc * multiplier| < 2^62, an unsigned 32 x 32 -> 64-bit product
-            // of the magnitudes (one UMULL on the M4, no i128 call) rounded half away from
-            // zero, the sign put back after.
-            let negative = (small < 0) != (self.multiplier < 0);
-            let magnitude =
-                u64::from(small.unsigned_abs()) * u64::from(self.multiplier.unsigned_abs());
-            if total_shift >= 33 {
-                // A multiplier below 1/2 (the usual case): the rounding bit and every bit kept
-                // lie in the high word, and the quotient is below 2^31.
-                let s = (total_shift - 32) as u32;
-                let q = (((magnitude >> 32) as u32) + (1 << (s - 1))) >> s;
-                return if negative { -(q as i32) } else { q as i32 };
+        let total_shift = (31 - i32::from(self.shift.clamp(-31, 30))) as u32;
+        let negative = (acc < 0) != (self.multiplier < 0);
+        let magnitude = u64::from(acc.unsigned_abs()) * u64::from(self.multiplier.unsigned_abs());
+        let (high, low) = ((magnitude >> 32) as u32, magnitude as u32);
+        let q: u32 = if total_shift >= 33 {
+            // A multiplier below 1/2 (the usual case): the rounding bit and every bit kept lie
+            // in the high word, and the quotient is below 2^31.
+            let s = total_shift - 32;
+            (high + (1 << (s - 1))) >> s
+        } else {
+            // 1..=32: add the rounding bit to the 64-bit magnitude (it cannot carry out: the
+            // magnitude is below 2^62), then keep bits s.. of it.
+            let (low, carry) = low.overflowing_add(1 << (total_shift - 1));
+            let high = high + u32::from(carry);
+            if total_shift == 32 {
+                high
+            } else if high >> total_shift != 0 {
+                u32::MAX
+            } else {
+                (low >> total_shift) | (high << (32 - total_shift))
             }
-            let q = (magnitude + (1u64 << (total_shift - 1))) >> total_shift;
-            let v = if negative { -(q as i64) } else { q as i64 };
-            return v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+        };
+        // Saturate: |result| <= i32::MAX (and i32::MIN for a negative one).
+        if negative {
+            if q > 1 << 31 {
+                i32::MIN
+            } else {
+                (q as i32).wrapping_neg()
+            }
+        } else {
+            q.min(i32::MAX as u32) as i32
         }
+    }
+
+    /// [`Multiplier::apply`] beyond 32 bits, in 128.
+    fn apply_wide(self, acc: i64) -> i32 {
+        let total_shift = 31 - i32::from(self.shift.clamp(-31, 30));
         let prod = i128::from(acc) * i128::from(self.multiplier);
         let round = 1i128 << (total_shift - 1);
         // Round half away from zero, as TFLite's reference does for the final shift.
@@ -357,6 +387,12 @@ mod tests {
             let r = u64::from(isqrt(n));
             prop_assert!(r * r <= n);
             prop_assert!((r + 1).checked_mul(r + 1).is_none_or(|s| s > n));
+        }
+
+        #[test]
+        fn the_32_bit_path_equals_the_128_bit_one(acc in any::<i32>(), m in any::<i32>(), shift in any::<i8>()) {
+            let mult = Multiplier { multiplier: m, shift };
+            prop_assert_eq!(mult.apply_i32(acc), mult.apply_wide(i64::from(acc)));
         }
 
         #[test]
