@@ -322,11 +322,15 @@ impl Linear<'_> {
                     .zip(rows.chunks_exact(cols.max(1)))
                 {
                     let r = first + i;
-                    let acc = i64::from(dsp::dot_packed(row, &packed));
-                    *o = self
-                        .mult
-                        .get(r)
-                        .apply_i16(i64::from(self.bias.get(r)) + acc);
+                    let (dot, bias, m) = (
+                        dsp::dot_packed(row, &packed),
+                        self.bias.get(r),
+                        self.mult.get(r),
+                    );
+                    *o = saturate_i16(match bias.checked_add(dot) {
+                        Some(acc) => m.apply_i32(acc),
+                        None => m.apply(i64::from(bias) + i64::from(dot)),
+                    });
                 }
             }
             _ => {

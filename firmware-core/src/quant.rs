@@ -130,7 +130,9 @@ impl Multiplier {
         }
     }
 
-    /// [`Multiplier::apply`] beyond 32 bits, in 128.
+    /// [`Multiplier::apply`] beyond 32 bits, in 128 (rare: kept out of the hot loops).
+    #[cold]
+    #[inline(never)]
     fn apply_wide(self, acc: i64) -> i32 {
         let total_shift = 31 - i32::from(self.shift.clamp(-31, 30));
         let prod = i128::from(acc) * i128::from(self.multiplier);
