@@ -384,7 +384,9 @@ fn attend<H: History, const D: usize, const B: usize, const S: usize>(
             |x| model.exp.at(x),
             pre_mut(&mut probs, m),
         );
-        let mut acc = [0i64; D];
+        // In 32 bits: the probabilities sum to at most 32768 + slots (`lut::softmax_q15_with`),
+        // so |sum p v| < (32768 + S) 32768 < 2^31, exact.
+        let mut acc = [0i32; D];
         for (&p, &slot) in pre(&probs, m).iter().zip(pre(&which, m)) {
             let Some((_, v)) = kvs.get(slot).copied().flatten() else {
                 continue;
@@ -393,11 +395,11 @@ fn attend<H: History, const D: usize, const B: usize, const S: usize>(
                 .iter_mut()
                 .zip(v.get(span.clone()).unwrap_or(&[]))
             {
-                *a += i64::from(p) * i64::from(vi);
+                *a += i32::from(p) * i32::from(vi);
             }
         }
         for (oi, &a) in part_mut(&mut o, span).iter_mut().zip(pre(&acc, dh)) {
-            *oi = saturate_i16(((a + (1 << 14)) >> 15) as i32);
+            *oi = saturate_i16((a + (1 << 14)) >> 15);
         }
     }
     let mut ao = [0i16; D];

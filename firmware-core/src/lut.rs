@@ -60,18 +60,21 @@ pub fn softmax_q15_with(
     let Some(&max) = scores[..n].iter().max() else {
         return;
     };
-    let mut sum: i64 = 0;
+    let mut sum: u32 = 0;
     for (o, &s) in out.iter_mut().zip(&scores[..n]) {
         let d = to_table.apply(i64::from(s) - i64::from(max));
         let e = exp(d.clamp(-32768, 0) as i16).max(0);
         *o = e;
-        sum += i64::from(e);
+        sum = sum.saturating_add(e as u32);
     }
-    if sum <= 0 {
+    if sum == 0 {
         return;
     }
+    // 32-bit arithmetic, exact: every e is in 0..=32767, so e 2^15 + sum / 2 < 2^31 for the
+    // at most 2^15 entries a softmax here has. Each probability is at most 32767 and they
+    // sum to at most 32768 + n (one rounding step each), which bounds p v sums by 2^31.
     for o in out.iter_mut().take(n) {
-        *o = ((i64::from(*o) * 32768 + sum / 2) / sum).min(i64::from(i16::MAX)) as i16;
+        *o = ((*o as u32 * 32768 + sum / 2) / sum).min(i16::MAX as u32) as i16;
     }
 }
 
