@@ -222,29 +222,31 @@ pub fn isqrt(n: u64) -> u32 {
 /// Fractional bits of [`normalize`]'s output (Q11: range +-16 standard deviations).
 pub const NORM_FRAC_BITS: u32 = 11;
 
+/// Most elements [`normalize`] standardises (the engines' widths are at most 256).
+pub const NORM_MAX: usize = 1024;
+
 /// The standardisation step of layer norm: `out[i] = (x[i] - mean) / sqrt(var + eps)` in
 /// Q11, with `eps` in squared input units. The input scale cancels, so no multiplier is
 /// needed; `eps` of at least 1 keeps the divisor positive. Extra elements of the longer
-/// slice are ignored; an empty input writes nothing.
+/// slice, and any beyond [`NORM_MAX`], are ignored; an empty input writes nothing.
 pub fn normalize(x: &[i16], eps: u64, out: &mut [i16]) {
-    let n = x.len().min(out.len());
+    let n = x.len().min(out.len()).min(NORM_MAX);
     if n == 0 {
         return;
     }
     let x = &x[..n];
-    let sum: i64 = x.iter().map(|&v| i64::from(v)).sum();
-    // Work in units of 1/n to keep the mean exact: d_i = n x_i - sum.
-    let nn = n as i64;
-    // |d| < 2^26 for n <= 1024 (n x within 2^25, the sum too), so d^2 < 2^52 and the sum of
-    // squares of up to 1024 of them fits 64 bits: exact without saturating arithmetic (the
-    // engines normalise at most their hidden width; longer inputs wrap instead of panicking).
+    // Work in units of 1/n to keep the mean exact: d_i = n x_i - sum. With n <= 2^10 both
+    // terms are within 2^25, so d fits 32 bits, d^2 < 2^52, and the sum of squares of up to
+    // 2^10 of them fits 64 bits: exact in 32-bit arithmetic with 64-bit products (SMLAL).
+    let sum: i32 = x.iter().map(|&v| i32::from(v)).sum();
+    let nn = n as i32;
     let sq: u64 = x
         .iter()
         .map(|&v| {
-            let d = nn * i64::from(v) - sum;
-            d.wrapping_mul(d) as u64
+            let d = nn * i32::from(v) - sum;
+            (i64::from(d) * i64::from(d)) as u64
         })
-        .fold(0u64, u64::wrapping_add);
+        .sum();
     // var * n^2 = sq / n; sigma * n = sqrt(sq / n + eps n^2).
     let n2 = (nn * nn) as u64;
     let sigma_n = u64::from(isqrt(
@@ -252,8 +254,8 @@ pub fn normalize(x: &[i16], eps: u64, out: &mut [i16]) {
     ))
     .max(1);
     for (o, &v) in out.iter_mut().zip(x) {
-        let d = nn * i64::from(v) - sum;
-        let q = shifted_div(d, sigma_n);
+        let d = nn * i32::from(v) - sum;
+        let q = shifted_div(i64::from(d), sigma_n);
         *o = q.clamp(i64::from(i16::MIN), i64::from(i16::MAX)) as i16;
     }
 }
