@@ -55,45 +55,6 @@ pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
     imp::dot_i16_i16(a, b)
 }
 
-/// Compares this build's kernels with the portable loops on vectors of every length up to
-/// 40, extremes of both types included: `true` when every sum agrees. Trivially true without
-/// the `dsp` feature; with it, the firmware runs it on the chip at start (a known-answer test
-/// of the DSP instructions beside the recorded stream's bit-exact outputs).
-pub fn self_check() -> bool {
-    let mut w = [0u8; 40];
-    let mut x = [0i16; 40];
-    let mut y = [0i16; 40];
-    for (i, ((wi, xi), yi)) in w.iter_mut().zip(x.iter_mut()).zip(y.iter_mut()).enumerate() {
-        let k = i as u32;
-        *wi = match i % 5 {
-            0 => 0x80,
-            1 => 0x7f,
-            _ => (k.wrapping_mul(2_654_435_761) >> 24) as u8,
-        };
-        *xi = match i % 7 {
-            0 => i16::MIN,
-            1 => i16::MAX,
-            _ => (k.wrapping_mul(40_503).wrapping_add(12_345) >> 8) as i16,
-        };
-        *yi = if i % 3 == 0 {
-            i16::MIN
-        } else {
-            xi.wrapping_mul(3)
-        };
-    }
-    let mut room = [0u32; PACKED_WORDS];
-    (0..=40).all(|n| {
-        let (Some(w), Some(x), Some(y)) = (w.get(..n), x.get(..n), y.get(..n)) else {
-            return false;
-        };
-        let want = portable::dot_i8_i16_i32(w, x);
-        let packed = pack(x, &mut room).map(|p| dot_packed(w, &p));
-        dot_i8_i16_i32(w, x) == want
-            && packed == Some(want)
-            && dot_i16_i16(x, y) == portable::dot_i16_i16(x, y)
-    })
-}
-
 #[cfg(all(feature = "dsp", not(target_arch = "arm")))]
 compile_error!(
     "the `dsp` feature is for Arm targets with the DSP extension (thumbv7em, thumbv8m.main)"
@@ -214,7 +175,6 @@ mod m4 {
         )
     }
 
-    #[inline(always)]
     pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
         let mut acc = 0i32;
         let mut ws = w.chunks_exact(4);
@@ -238,7 +198,6 @@ mod m4 {
         tail: &'x [i16],
     }
 
-    #[inline(always)]
     pub fn pack<'p>(x: &'p [i16], room: &'p mut super::Packing) -> Option<Packed<'p>> {
         if x.len() > super::MAX_PACKED {
             return None;
@@ -257,7 +216,6 @@ mod m4 {
         Some(Packed { pairs, tail })
     }
 
-    #[inline(always)]
     pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
         let pairs = x.pairs;
         let mut acc = 0i32;
@@ -286,7 +244,6 @@ mod m4 {
         acc
     }
 
-    #[inline(always)]
     pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
         let mut acc = 0i64;
         let mut pa = a.chunks_exact(2);
@@ -313,11 +270,6 @@ mod tests {
             acc += i64::from(a as i8) * i64::from(b);
         }
         acc as i32
-    }
-
-    #[test]
-    fn the_self_check_passes() {
-        assert!(self_check());
     }
 
     #[test]

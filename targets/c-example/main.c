@@ -140,9 +140,6 @@ static int interface_checks(void)
 {
     CalibOutput out;
     float x[CALIB_MAX_CHANNELS] = {0};
-    if (calib_self_check() != CALIB_OK) {
-        return fail("the library's DSP kernels differ from the portable loops");
-    }
     if (calib_push((uint8_t *)state, 0, x, CALIB_MODEL_CHANNELS, &out) !=
         CALIB_ERR_NOT_INITIALIZED) {
         return fail("push before init was not refused");

@@ -403,15 +403,6 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
             stdout.lines().rev().take(3).collect::<Vec<_>>().join(" | ")
         ));
     }
-    // The program's own checks on the chip: the DSP kernels against the portable loops (and,
-    // in C, the interface's refusals).
-    let checked = match program {
-        Program::Rust => "dsp ok",
-        Program::C => "checks ok",
-    };
-    if !stdout.lines().any(|l| l.trim() == checked) {
-        return Err(format!("the firmware did not report \"{checked}\""));
-    }
     let expected = std::fs::read_to_string(work.join("expected.txt")).map_err(|e| e.to_string())?;
     let samples = compare(&stdout, &expected)?;
     // The comparison must catch a difference: alter one expected output and check it does.

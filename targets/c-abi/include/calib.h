@@ -40,9 +40,6 @@
 // not finite).
 #define CALIB_ERR_REFERENCE -300
 
-// The build's dot-product kernels disagree with the portable loops (`calib_self_check`).
-#define CALIB_ERR_SELF_CHECK -6
-
 // The `edge` preset's engine (and `tiny`'s): 8 channels, d = 32.
 #define CALIB_PRESET_EDGE 1
 
@@ -117,10 +114,6 @@ extern "C" {
 // Bytes of state the preset's engine needs on this target (at most its
 // `CALIB_*_STATE_BYTES`), or 0 for an unknown preset or one this build does not carry.
 size_t calib_state_bytes(uint32_t preset);
-
-// Known-answer test of the library's dot-product kernels (the Cortex-M4's DSP instructions)
-// against portable loops, for a start-up self-test: `CALIB_OK` or `CALIB_ERR_SELF_CHECK`.
-int32_t calib_self_check(void);
 
 // Sets up an engine of `preset` in `state` (`state_len` bytes) and loads the blob
 // (`blob_len` bytes at `blob`) into it. The blob is read in place from then on: it must stay

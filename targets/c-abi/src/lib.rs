@@ -45,9 +45,6 @@ pub const CALIB_ERR_INPUT: i32 = -200;
 /// not finite).
 pub const CALIB_ERR_REFERENCE: i32 = -300;
 
-/// The build's dot-product kernels disagree with the portable loops (`calib_self_check`).
-pub const CALIB_ERR_SELF_CHECK: i32 = -6;
-
 /// The `edge` preset's engine (and `tiny`'s): 8 channels, d = 32.
 pub const CALIB_PRESET_EDGE: u32 = 1;
 /// The `paper` preset's engine: 8 channels, d = 128.
@@ -141,17 +138,6 @@ pub extern "C" fn calib_state_bytes(preset: u32) -> usize {
         #[cfg(feature = "paper")]
         CALIB_PRESET_PAPER => size_of::<Slot<PaperEngine<'static>>>(),
         _ => 0,
-    }
-}
-
-/// Known-answer test of the library's dot-product kernels (the Cortex-M4's DSP instructions)
-/// against portable loops, for a start-up self-test: `CALIB_OK` or `CALIB_ERR_SELF_CHECK`.
-#[unsafe(no_mangle)]
-pub extern "C" fn calib_self_check() -> i32 {
-    if firmware_core::dsp::self_check() {
-        CALIB_OK
-    } else {
-        CALIB_ERR_SELF_CHECK
     }
 }
 

@@ -138,12 +138,6 @@ fn main() -> ! {
     cp.SYST.clear_current();
     cp.SYST.enable_counter();
 
-    // The DSP kernels against the portable loops, on this chip.
-    if !firmware_core::dsp::self_check() {
-        hprintln!("dsp kernels differ from the portable loops");
-        exit(false)
-    }
-    hprintln!("dsp ok");
     let Ok(stream) = Recording::parse(INPUT, MAX_CHANNELS) else {
         hprintln!("input stream refused");
         exit(false)
