@@ -10,13 +10,14 @@ fn root() -> PathBuf {
 }
 
 /// Our crates: manifest folder -> package name.
-const CRATES: [(&str, &str); 6] = [
+const CRATES: [(&str, &str); 7] = [
     ("host-trainer/cli", "calib"),
     ("export", "export"),
     ("host-trainer", "host-trainer"),
     ("firmware-core", "firmware-core"),
     ("targets/cortex-m4", "targets/cortex-m4"),
     ("targets/c-abi", "targets/c-abi"),
+    ("targets/nucleo-f411re", "targets/nucleo-f411re"),
 ];
 
 /// The crates of ours a manifest lists under `[dependencies]`.

@@ -53,6 +53,8 @@ pub struct Figures {
     pub flash_bytes: u64,
     /// Of which the embedded blob.
     pub blob_bytes: u64,
+    /// The same layers as dense f32 (weights and biases), bytes.
+    pub f32_dense_bytes: u64,
     /// Of which the embedded input stream.
     pub stream_bytes: u64,
     /// Static RAM: .data, .bss, .uninit (the engine lives here).
@@ -342,8 +344,9 @@ fn build_program(program: Program, preset: &str, work: &Path) -> Result<PathBuf,
     Ok(fw_target.join(MCU_TARGET).join("release/firmware-m4"))
 }
 
-/// Multiply-accumulates per step of the blob in `work`, from `calib inspect --json`.
-fn macs_per_step(work: &Path) -> Result<u64, String> {
+/// Multiply-accumulates per step of the blob in `work` and the bytes of its layers as dense
+/// f32, from `calib inspect --json`.
+fn inspected(work: &Path) -> Result<(u64, u64), String> {
     let o = Command::new(host_bin("calib"))
         .args(["--json", "inspect"])
         .arg(work.join("model.blob"))
@@ -351,9 +354,11 @@ fn macs_per_step(work: &Path) -> Result<u64, String> {
         .map_err(|e| format!("calib inspect: {e}"))?;
     let v: serde_json::Value =
         serde_json::from_slice(&o.stdout).map_err(|e| format!("calib inspect --json: {e}"))?;
-    v["macs_per_step"]
-        .as_u64()
-        .ok_or_else(|| "calib inspect --json gave no macs_per_step".into())
+    let field = |k: &str| {
+        v[k].as_u64()
+            .ok_or_else(|| format!("calib inspect --json gave no {k}"))
+    };
+    Ok((field("macs_per_step")?, field("f32_dense_bytes")?))
 }
 
 pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
@@ -449,7 +454,7 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
             .sum()
     };
     let file_len = |p: &str| std::fs::metadata(work.join(p)).map_or(0, |m| m.len());
-    let macs = macs_per_step(&work)?;
+    let (macs, f32_dense_bytes) = inspected(&work)?;
     Ok(Figures {
         preset: preset.to_string(),
         program,
@@ -464,6 +469,7 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
         ms_per_step_estimate: median as f64 * ASSUMED_CPI / CLOCK_HZ * 1e3,
         flash_bytes: size(&[".vector_table", ".text", ".rodata", ".data"]),
         blob_bytes: file_len("model.blob"),
+        f32_dense_bytes,
         stream_bytes: file_len("input.bin"),
         static_ram_bytes: size(&[".data", ".bss", ".uninit"]),
         stack_bytes: stack_load.max(stack_run),

@@ -12,6 +12,7 @@ use std::time::Instant;
 
 mod bench_predict;
 mod c_abi;
+mod datasheet;
 mod firmware;
 mod kills;
 
@@ -88,6 +89,16 @@ fn test() -> Result<(), String> {
         ]),
     )?;
     run(
+        "format check of the board package (targets/nucleo-f411re)",
+        cargo().args([
+            "fmt",
+            "--manifest-path",
+            "targets/nucleo-f411re/Cargo.toml",
+            "--",
+            "--check",
+        ]),
+    )?;
+    run(
         "format check of the C interface (targets/c-abi)",
         cargo().args([
             "fmt",
@@ -133,6 +144,7 @@ fn test() -> Result<(), String> {
             MCU_TARGET,
         ]),
     )?;
+    board_package()?;
     eprintln!("==> the C header is current");
     c_abi::check_header()?;
     run(
@@ -144,6 +156,32 @@ fn test() -> Result<(), String> {
     let figures = firmware::firmware("edge", firmware::Program::C)?;
     eprintln!("{}", figures.text());
     eprintln!("all checks passed");
+    Ok(())
+}
+
+/// Builds the real-board package (`targets/nucleo-f411re`) with clippy: it must compile and
+/// link (no board here to run it on).
+fn board_package() -> Result<(), String> {
+    let dir = workspace_root().join("targets/nucleo-f411re");
+    let target = firmware::absolute(&firmware::target_dir()).join("nucleo-f411re");
+    for (step, args) in [
+        (
+            "clippy on the board package (warnings are errors)",
+            &["clippy", "--release", "--", "-D", "warnings"][..],
+        ),
+        (
+            "the board package for the NUCLEO-F411RE (release, links)",
+            &["build", "--release"][..],
+        ),
+    ] {
+        run(
+            step,
+            cargo()
+                .current_dir(&dir)
+                .env("CARGO_TARGET_DIR", &target)
+                .args(args),
+        )?;
+    }
     Ok(())
 }
 
@@ -224,6 +262,11 @@ tasks:
                    compiler installed with apt-get when missing), check every output against
                    the host engine bit for bit, and report instructions per step,
                    multiply-accumulates, flash, static RAM and stack
+  datasheet [--json] [--write]
+                   run the firmware of every preset (tiny, edge, paper) in QEMU, bit-exact,
+                   and print the datasheet table: flash, static RAM, stack peak,
+                   instructions per step, multiply-accumulates, instructions per MAC and
+                   the SMLAD floor, blob size, f32/blob; --write puts it into the README
   c-header         regenerate targets/c-abi/include/calib.h from targets/c-abi/src/lib.rs
                    (cbindgen); the test command fails when the checked-in copy differs";
 
@@ -309,6 +352,23 @@ fn main() -> ExitCode {
         },
         Some("golden") => firmware::golden(),
         Some("c-header") => c_abi::write_header(),
+        Some("datasheet") => {
+            let args: Vec<String> = std::env::args().skip(2).collect();
+            let mut json = false;
+            let mut write = false;
+            let mut bad = None;
+            for a in &args {
+                match a.as_str() {
+                    "--json" => json = true,
+                    "--write" => write = true,
+                    other => bad = Some(other.to_string()),
+                }
+            }
+            match bad {
+                Some(other) => Err(format!("datasheet: unknown option {other:?}\n\n{HELP}")),
+                None => datasheet::datasheet(json, write),
+            }
+        }
         Some("fuzz") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
             fuzz_args(&args).and_then(|(execs, seed)| {
