@@ -15,6 +15,7 @@ mod c_abi;
 mod datasheet;
 mod firmware;
 mod kills;
+mod profile;
 
 /// The MCU target the firmware core must build for.
 const MCU_TARGET: &str = "thumbv7em-none-eabihf";
@@ -267,6 +268,10 @@ tasks:
                    and print the datasheet table: flash, static RAM, stack peak,
                    instructions per step, multiply-accumulates, instructions per MAC and
                    the SMLAD floor, blob size, f32/blob; --write puts it into the README
+  profile [--preset edge|paper|tiny]
+                   build and run the preset's firmware (as `firmware`), then run it again
+                   under QEMU's block trace for about 30 steps and print the instructions per
+                   function, largest first
   c-header         regenerate targets/c-abi/include/calib.h from targets/c-abi/src/lib.rs
                    (cbindgen); the test command fails when the checked-in copy differs";
 
@@ -352,6 +357,19 @@ fn main() -> ExitCode {
         },
         Some("golden") => firmware::golden(),
         Some("c-header") => c_abi::write_header(),
+        Some("profile") => {
+            let args: Vec<String> = std::env::args().skip(2).collect();
+            match firmware_args(&args).and_then(|(preset, program, _)| {
+                if program == firmware::Program::C {
+                    return Err(format!("profile: --c is not supported\n\n{HELP}"));
+                }
+                firmware::firmware(preset, program)?;
+                profile::profile(preset, 30)
+            }) {
+                Ok(()) => Ok(()),
+                Err(e) => Err(e),
+            }
+        }
         Some("datasheet") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
             let mut json = false;
