@@ -49,6 +49,12 @@ pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
     imp::dot_packed(w, x)
 }
 
+/// [`dot_packed`] of two rows at once: every pass over the input feeds both.
+#[inline]
+pub fn dot2_packed(w0: &[u8], w1: &[u8], x: &Packed<'_>) -> (i32, i32) {
+    imp::dot2_packed(w0, w1, x)
+}
+
 /// `sum a[i] b[i]` of two int16 vectors in int64.
 #[inline]
 pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
@@ -79,6 +85,10 @@ mod portable {
 
     pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
         dot_i8_i16_i32(w, x.0)
+    }
+
+    pub fn dot2_packed(w0: &[u8], w1: &[u8], x: &Packed<'_>) -> (i32, i32) {
+        (dot_i8_i16_i32(w0, x.0), dot_i8_i16_i32(w1, x.0))
     }
 
     pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
@@ -244,6 +254,73 @@ mod m4 {
         acc
     }
 
+    /// Two rows against one packed input, eight columns per step in a hand-scheduled loop
+    /// (the compiler's own spills registers at two rows): per step two `LDRD`s of activation
+    /// pairs, four weight words, eight `SXTB16`s and eight `SMLAD`s for 16 multiply-accumulates.
+    pub fn dot2_packed(w0: &[u8], w1: &[u8], x: &Packed<'_>) -> (i32, i32) {
+        let pairs = x.pairs;
+        let groups = (pairs.len() / 4).min(w0.len() / 8).min(w1.len() / 8);
+        let (mut a0, mut a1) = (0i32, 0i32);
+        if groups > 0 {
+            // SAFETY: the loop runs `groups` times and reads 8 bytes of each row and 16 bytes
+            // of `pairs` per pass, so it reads `8 groups <= len` bytes of each row and
+            // `16 groups <= 4 len` bytes of `pairs`, all inside the slices; weight words may
+            // be unaligned (LDR allows that on the M4), the pairs are u32-aligned (LDRD needs
+            // word alignment). Only registers and the flags are written.
+            unsafe {
+                asm!(
+                    "2:",
+                    "ldrd {e}, {o}, [{p}], #8",
+                    "ldr {a}, [{w0}], #4",
+                    "ldr {b}, [{w1}], #4",
+                    "sxtb16 {t}, {a}",
+                    "smlad {acc0}, {t}, {e}, {acc0}",
+                    "sxtb16 {t}, {a}, ror #8",
+                    "smlad {acc0}, {t}, {o}, {acc0}",
+                    "sxtb16 {t}, {b}",
+                    "smlad {acc1}, {t}, {e}, {acc1}",
+                    "sxtb16 {t}, {b}, ror #8",
+                    "smlad {acc1}, {t}, {o}, {acc1}",
+                    "ldrd {e}, {o}, [{p}], #8",
+                    "ldr {a}, [{w0}], #4",
+                    "ldr {b}, [{w1}], #4",
+                    "sxtb16 {t}, {a}",
+                    "smlad {acc0}, {t}, {e}, {acc0}",
+                    "sxtb16 {t}, {a}, ror #8",
+                    "smlad {acc0}, {t}, {o}, {acc0}",
+                    "sxtb16 {t}, {b}",
+                    "smlad {acc1}, {t}, {e}, {acc1}",
+                    "sxtb16 {t}, {b}, ror #8",
+                    "smlad {acc1}, {t}, {o}, {acc1}",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    p = inout(reg) pairs.as_ptr() => _,
+                    w0 = inout(reg) w0.as_ptr() => _,
+                    w1 = inout(reg) w1.as_ptr() => _,
+                    n = inout(reg) groups => _,
+                    acc0 = inout(reg) a0,
+                    acc1 = inout(reg) a1,
+                    e = out(reg) _,
+                    o = out(reg) _,
+                    a = out(reg) _,
+                    b = out(reg) _,
+                    t = out(reg) _,
+                    options(nostack, readonly),
+                );
+            }
+        }
+        let rest = Packed {
+            pairs: pairs.get(4 * groups..).unwrap_or(&[]),
+            tail: x.tail,
+        };
+        if rest.pairs.is_empty() && rest.tail.is_empty() {
+            return (a0, a1);
+        }
+        let r0 = dot_packed(w0.get(8 * groups..).unwrap_or(&[]), &rest);
+        let r1 = dot_packed(w1.get(8 * groups..).unwrap_or(&[]), &rest);
+        (a0.wrapping_add(r0), a1.wrapping_add(r1))
+    }
+
     pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
         let mut acc = 0i64;
         let mut pa = a.chunks_exact(2);
@@ -310,6 +387,11 @@ mod tests {
             let mut room = [0u32; PACKED_WORDS];
             let packed = pack(&x[..n], &mut room).unwrap();
             assert_eq!(dot_packed(&w[..n], &packed), reference(&w[..n], &x[..n]));
+            let other: std::vec::Vec<u8> = w[..n].iter().map(|b| b.wrapping_mul(3)).collect();
+            assert_eq!(
+                dot2_packed(&w[..n], &other, &packed),
+                (reference(&w[..n], &x[..n]), reference(&other, &x[..n]))
+            );
             let a: std::vec::Vec<i16> = w[..n].iter().map(|&b| i16::from(b as i8) * 200).collect();
             let want: i64 = a
                 .iter()

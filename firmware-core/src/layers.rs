@@ -316,21 +316,30 @@ impl Linear<'_> {
                     return;
                 };
                 let rows = self.w.values.get(first * cols..).unwrap_or(&[]);
-                for ((i, o), row) in out
-                    .iter_mut()
-                    .enumerate()
-                    .zip(rows.chunks_exact(cols.max(1)))
-                {
-                    let r = first + i;
-                    let (dot, bias, m) = (
-                        dsp::dot_packed(row, &packed),
-                        self.bias.get(r),
-                        self.mult.get(r),
-                    );
-                    *o = saturate_i16(match bias.checked_add(dot) {
+                #[inline(always)]
+                fn requant(l: &Linear<'_>, r: usize, dot: i32) -> i16 {
+                    let (bias, m) = (l.bias.get(r), l.mult.get(r));
+                    saturate_i16(match bias.checked_add(dot) {
                         Some(acc) => m.apply_i32(acc),
                         None => m.apply(i64::from(bias) + i64::from(dot)),
-                    });
+                    })
+                }
+                // Two rows per pass over the input, then the odd one.
+                let mut outs = out.chunks_exact_mut(2);
+                let mut r = first;
+                for (o, w) in (&mut outs).zip(rows.chunks_exact(2 * cols)) {
+                    let (w0, w1) = w.split_at(cols.min(w.len()));
+                    let (d0, d1) = dsp::dot2_packed(w0, w1, &packed);
+                    if let [o0, o1] = o {
+                        *o0 = requant(self, r, d0);
+                        *o1 = requant(self, r + 1, d1);
+                    }
+                    r += 2;
+                }
+                if let ([o], Some(w)) = (outs.into_remainder(), rows.get((r - first) * cols..))
+                    && let Some(w) = w.get(..cols)
+                {
+                    *o = requant(self, r, dsp::dot_packed(w, &packed));
                 }
             }
             _ => {
