@@ -319,10 +319,10 @@ impl Linear<'_> {
                 #[inline(always)]
                 fn requant(l: &Linear<'_>, r: usize, dot: i32) -> i16 {
                     let (bias, m) = (l.bias.get(r), l.mult.get(r));
-                    saturate_i16(match bias.checked_add(dot) {
-                        Some(acc) => m.apply_i32(acc),
-                        None => m.apply(i64::from(bias) + i64::from(dot)),
-                    })
+                    match bias.checked_add(dot) {
+                        Some(acc) => m.apply_i32_to_i16(acc),
+                        None => saturate_i16(m.apply(i64::from(bias) + i64::from(dot))),
+                    }
                 }
                 // Two rows per pass over the input, then the odd one.
                 let mut outs = out.chunks_exact_mut(2);

@@ -130,6 +130,27 @@ impl Multiplier {
         }
     }
 
+    /// [`Multiplier::apply_i32`] saturated to int16, with a shortcut for the usual multiplier
+    /// (positive, below 1/2, shift in `-31..=-2`: the rounding bit and the result lie in the
+    /// product's high word, and saturation bounds the quotient); equal to
+    /// `saturate_i16(self.apply_i32(acc))` for every input (a proptest checks it).
+    #[inline]
+    pub fn apply_i32_to_i16(self, acc: i32) -> i16 {
+        if self.multiplier > 0 && (-31..=-2).contains(&self.shift) {
+            // total shift 31 - shift = 32 + s with s = -1 - shift in 1..=30.
+            let s = (-1 - i32::from(self.shift)) as u32;
+            let high =
+                ((u64::from(acc.unsigned_abs()) * u64::from(self.multiplier as u32)) >> 32) as u32;
+            let q = (high + (1 << (s - 1))) >> s;
+            return if acc < 0 {
+                (q.min(32768) as i32).wrapping_neg() as i16
+            } else {
+                q.min(32767) as i16
+            };
+        }
+        saturate_i16(self.apply_i32(acc))
+    }
+
     /// [`Multiplier::apply`] beyond 32 bits, in 128 (rare: kept out of the hot loops).
     #[cold]
     #[inline(never)]
@@ -391,6 +412,12 @@ mod tests {
             let r = u64::from(isqrt(n));
             prop_assert!(r * r <= n);
             prop_assert!((r + 1).checked_mul(r + 1).is_none_or(|s| s > n));
+        }
+
+        #[test]
+        fn the_int16_shortcut_equals_the_general_path(acc in any::<i32>(), m in any::<i32>(), shift in -40i8..40) {
+            let mult = Multiplier { multiplier: m, shift };
+            prop_assert_eq!(mult.apply_i32_to_i16(acc), saturate_i16(mult.apply_i32(acc)));
         }
 
         #[test]
