@@ -388,7 +388,12 @@ impl PerChannel<'_> {
             .enumerate()
             .map(|(j, &wj)| i64::from(wj as i8) * i64::from(x(j)))
             .sum();
-        saturate_i16(self.mult.get(c).apply(acc + i64::from(self.bias.get(c))))
+        let acc = acc + i64::from(self.bias.get(c));
+        let m = self.mult.get(c);
+        match i32::try_from(acc) {
+            Ok(a) => m.apply_i32_to_i16(a),
+            Err(_) => saturate_i16(m.apply(acc)),
+        }
     }
 
     /// The affine case (`taps == 1`): `out[c] = f(x[c])`.
@@ -431,8 +436,9 @@ impl Gate<'_> {
     /// `out[i] = a[i] * sigmoid(b[i])`.
     pub fn apply(&self, a: &[i16], b: &[i16], out: &mut [i16]) {
         for ((o, &x), &g) in out.iter_mut().zip(a).zip(b) {
-            let s = i64::from(self.sigmoid.at(g));
-            *o = saturate_i16(self.mult.apply(i64::from(x) * s));
+            // |x s| <= 2^30: the 32-bit requantization is exact.
+            let s = i32::from(self.sigmoid.at(g));
+            *o = self.mult.apply_i32_to_i16(i32::from(x) * s);
         }
     }
 }
