@@ -336,12 +336,17 @@ fn attend<H: History, const D: usize, const B: usize, const S: usize>(
     let mut n = [0i16; D];
     normalize(pre(h, d), block.norm_eps, pre_mut(&mut n, d));
     let mut q = [0i16; D];
-    block.qkv.rows_into(0, &[pre(&n, d)], pre_mut(&mut q, d));
     let (Some(k_now), Some(v_now)) = (out.keys.get_mut(l), out.values.get_mut(l)) else {
         return;
     };
-    block.qkv.rows_into(d, &[pre(&n, d)], pre_mut(k_now, d));
-    block.qkv.rows_into(2 * d, &[pre(&n, d)], pre_mut(v_now, d));
+    block.qkv.rows_split(
+        &[pre(&n, d)],
+        [
+            (0, pre_mut(&mut q, d)),
+            (d, pre_mut(k_now, d)),
+            (2 * d, pre_mut(v_now, d)),
+        ],
+    );
     let (k_now, v_now) = (&*k_now, &*v_now);
     let heads = usize::from(block.heads).max(1);
     let dh = d / heads;
@@ -419,8 +424,10 @@ fn feed_forward<const D: usize>(model: &Model<'_>, block: &Block<'_>, h: &mut [i
     normalize(pre(&x1, d), block.ff_eps, pre_mut(&mut n2, d));
     let mut a = [0i16; D];
     let mut b = [0i16; D];
-    block.ff_in.rows_into(0, &[pre(&n2, d)], pre_mut(&mut a, d));
-    block.ff_in.rows_into(d, &[pre(&n2, d)], pre_mut(&mut b, d));
+    block.ff_in.rows_split(
+        &[pre(&n2, d)],
+        [(0, pre_mut(&mut a, d)), (d, pre_mut(&mut b, d))],
+    );
     let mut g = [0i16; D];
     block
         .ff_gate

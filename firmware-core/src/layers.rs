@@ -303,6 +303,12 @@ impl Linear<'_> {
     }
     /// Rows `first..first + out.len()` as int16 activations.
     pub fn rows_into(&self, first: usize, parts: &[&[i16]], out: &mut [i16]) {
+        self.rows_split(parts, [(first, out)]);
+    }
+
+    /// Several row ranges of the same input at once (`(first, out)` each, e.g. the query, key
+    /// and value thirds of one projection): a dense matrix on one input packs it once for all.
+    pub fn rows_split<const N: usize>(&self, parts: &[&[i16]], ranges: [(usize, &mut [i16]); N]) {
         let cols = self.cols();
         match parts {
             // The common case, a dense matrix on one input that fits one accumulator block:
@@ -315,38 +321,47 @@ impl Linear<'_> {
                 let Some(packed) = dsp::pack(x, &mut room) else {
                     return;
                 };
-                let rows = self.w.values.get(first * cols..).unwrap_or(&[]);
-                #[inline(always)]
-                fn requant(l: &Linear<'_>, r: usize, dot: i32) -> i16 {
-                    let (bias, m) = (l.bias.get(r), l.mult.get(r));
-                    match bias.checked_add(dot) {
-                        Some(acc) => m.apply_i32_to_i16(acc),
-                        None => saturate_i16(m.apply(i64::from(bias) + i64::from(dot))),
-                    }
-                }
-                // Two rows per pass over the input, then the odd one.
-                let mut outs = out.chunks_exact_mut(2);
-                let mut r = first;
-                for (o, w) in (&mut outs).zip(rows.chunks_exact(2 * cols)) {
-                    let (w0, w1) = w.split_at(cols.min(w.len()));
-                    let (d0, d1) = dsp::dot2_packed(w0, w1, &packed);
-                    if let [o0, o1] = o {
-                        *o0 = requant(self, r, d0);
-                        *o1 = requant(self, r + 1, d1);
-                    }
-                    r += 2;
-                }
-                if let ([o], Some(w)) = (outs.into_remainder(), rows.get((r - first) * cols..))
-                    && let Some(w) = w.get(..cols)
-                {
-                    *o = requant(self, r, dsp::dot_packed(w, &packed));
+                for (first, out) in ranges {
+                    self.dense_packed(first, cols, &packed, out);
                 }
             }
             _ => {
-                for (i, o) in out.iter_mut().enumerate() {
-                    *o = saturate_i16(self.row_i32(first + i, parts));
+                for (first, out) in ranges {
+                    for (i, o) in out.iter_mut().enumerate() {
+                        *o = saturate_i16(self.row_i32(first + i, parts));
+                    }
                 }
             }
+        }
+    }
+
+    /// Rows `first..first + out.len()` of a dense matrix with `cols` columns on a packed input:
+    /// two rows per pass over the input, then the odd one.
+    #[inline(always)]
+    fn dense_packed(&self, first: usize, cols: usize, packed: &dsp::Packed<'_>, out: &mut [i16]) {
+        let rows = self.w.values.get(first * cols..).unwrap_or(&[]);
+        let requant = |r: usize, dot: i32| {
+            let (bias, m) = (self.bias.get(r), self.mult.get(r));
+            match bias.checked_add(dot) {
+                Some(acc) => m.apply_i32_to_i16(acc),
+                None => saturate_i16(m.apply(i64::from(bias) + i64::from(dot))),
+            }
+        };
+        let mut outs = out.chunks_exact_mut(2);
+        let mut r = first;
+        for (o, w) in (&mut outs).zip(rows.chunks_exact(2 * cols)) {
+            let (w0, w1) = w.split_at(cols.min(w.len()));
+            let (d0, d1) = dsp::dot2_packed(w0, w1, packed);
+            if let [o0, o1] = o {
+                *o0 = requant(r, d0);
+                *o1 = requant(r + 1, d1);
+            }
+            r += 2;
+        }
+        if let ([o], Some(w)) = (outs.into_remainder(), rows.get((r - first) * cols..))
+            && let Some(w) = w.get(..cols)
+        {
+            *o = requant(r, dsp::dot_packed(w, packed));
         }
     }
 }
