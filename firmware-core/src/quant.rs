@@ -224,10 +224,8 @@ pub fn isqrt(n: u64) -> u32 {
     // Bit-by-bit method: exact, no division, 32 iterations at most.
     let mut rem = n;
     let mut root: u64 = 0;
-    let mut bit: u64 = 1 << 62;
-    while bit > n {
-        bit >>= 2;
-    }
+    // The highest power of four not above n (what shifting down from 2^62 reaches).
+    let mut bit: u64 = 1 << ((63 - n.leading_zeros()) & !1);
     while bit != 0 {
         if rem >= root + bit {
             rem -= root + bit;
@@ -270,10 +268,13 @@ pub fn normalize(x: &[i16], eps: u64, out: &mut [i16]) {
         .sum();
     // var * n^2 = sq / n; sigma * n = sqrt(sq / n + eps n^2).
     let n2 = (nn * nn) as u64;
-    let sigma_n = u64::from(isqrt(
-        (sq / n as u64).saturating_add(eps.max(1).saturating_mul(n2)),
-    ))
-    .max(1);
+    // Widths are usually powers of two: a shift then does the 64-bit division exactly.
+    let var_n2 = if n.is_power_of_two() {
+        sq >> n.trailing_zeros()
+    } else {
+        sq / n as u64
+    };
+    let sigma_n = u64::from(isqrt(var_n2.saturating_add(eps.max(1).saturating_mul(n2)))).max(1);
     for (o, &v) in out.iter_mut().zip(x) {
         let d = nn * i32::from(v) - sum;
         let q = shifted_div(i64::from(d), sigma_n);
