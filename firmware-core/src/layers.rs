@@ -340,28 +340,29 @@ impl Linear<'_> {
     #[inline(always)]
     fn dense_packed(&self, first: usize, cols: usize, packed: &dsp::Packed<'_>, out: &mut [i16]) {
         let rows = self.w.values.get(first * cols..).unwrap_or(&[]);
-        let requant = |r: usize, dot: i32| {
-            let (bias, m) = (self.bias.get(r), self.mult.get(r));
+        #[inline(always)]
+        fn requant(l: &Linear<'_>, r: usize, dot: i32) -> i16 {
+            let (bias, m) = (l.bias.get(r), l.mult.get(r));
             match bias.checked_add(dot) {
                 Some(acc) => m.apply_i32_to_i16(acc),
                 None => saturate_i16(m.apply(i64::from(bias) + i64::from(dot))),
             }
-        };
+        }
         let mut outs = out.chunks_exact_mut(2);
         let mut r = first;
         for (o, w) in (&mut outs).zip(rows.chunks_exact(2 * cols)) {
             let (w0, w1) = w.split_at(cols.min(w.len()));
             let (d0, d1) = dsp::dot2_packed(w0, w1, packed);
             if let [o0, o1] = o {
-                *o0 = requant(r, d0);
-                *o1 = requant(r + 1, d1);
+                *o0 = requant(self, r, d0);
+                *o1 = requant(self, r + 1, d1);
             }
             r += 2;
         }
         if let ([o], Some(w)) = (outs.into_remainder(), rows.get((r - first) * cols..))
             && let Some(w) = w.get(..cols)
         {
-            *o = requant(r, dsp::dot_packed(w, packed));
+            *o = requant(self, r, dsp::dot_packed(w, packed));
         }
     }
 }
