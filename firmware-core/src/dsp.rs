@@ -27,7 +27,12 @@ pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
 pub const MAX_PACKED: usize = 256;
 
 /// Words a [`Packing`] needs for [`MAX_PACKED`] activations.
-pub const PACKED_WORDS: usize = MAX_PACKED / 2;
+pub const PACKED_WORDS: usize = packed_words(MAX_PACKED);
+
+/// Words of room [`pack_into`] needs for `n` activations.
+pub const fn packed_words(n: usize) -> usize {
+    n / 2
+}
 
 /// Room to prepare an input vector once for every row of a matrix product (on the Cortex-M4
 /// its activations regrouped into the pairs the widened weights meet; elsewhere unused).
@@ -41,6 +46,16 @@ pub use imp::Packed;
 #[inline]
 pub fn pack<'p>(x: &'p [i16], room: &'p mut Packing) -> Option<Packed<'p>> {
     imp::pack(x, room)
+}
+
+/// [`pack`] into room of any size: `None` when `x` is longer than [`MAX_PACKED`] or the room
+/// smaller than [`packed_words`] of its length.
+#[inline]
+pub fn pack_into<'p>(x: &'p [i16], room: &'p mut [u32]) -> Option<Packed<'p>> {
+    if x.len() > MAX_PACKED || room.len() < packed_words(x.len()) {
+        return None;
+    }
+    Some(imp::pack_into(x, room))
 }
 
 /// `sum w[i] x[i]` over `min(w.len(), x.len())` of a packed `x`, in int32.
@@ -81,6 +96,10 @@ mod portable {
 
     pub fn pack<'p>(x: &'p [i16], _room: &'p mut super::Packing) -> Option<Packed<'p>> {
         (x.len() <= super::MAX_PACKED).then_some(Packed(x))
+    }
+
+    pub fn pack_into<'p>(x: &'p [i16], _room: &'p mut [u32]) -> Packed<'p> {
+        Packed(x)
     }
 
     pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
@@ -212,6 +231,10 @@ mod m4 {
         if x.len() > super::MAX_PACKED {
             return None;
         }
+        Some(pack_into(x, room))
+    }
+
+    pub fn pack_into<'p>(x: &'p [i16], room: &'p mut [u32]) -> Packed<'p> {
         let quads = x.chunks_exact(4);
         let tail = quads.remainder();
         let words = 2 * (x.len() / 4);
@@ -223,7 +246,7 @@ mod m4 {
             }
         }
         let pairs = room.get(..words).unwrap_or(&[]);
-        Some(Packed { pairs, tail })
+        Packed { pairs, tail }
     }
 
     pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {

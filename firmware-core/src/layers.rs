@@ -21,6 +21,9 @@ use crate::quant::{Multiplier, saturate_i16};
 /// Columns accumulated in int32 before spilling to int64: `512 * 127 * 32768 < 2^31`.
 pub const ACC_BLOCK: usize = 512;
 
+/// Inputs up to this many activations are packed in a small room (see [`Linear::rows_split`]).
+const SMALL_INPUT: usize = 64;
+
 /// A borrowed array of little-endian `i16`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct I16s<'a>(#[serde(borrow)] pub &'a [u8]);
@@ -317,12 +320,22 @@ impl Linear<'_> {
                 && x.len() == cols
                 && (1..=dsp::MAX_PACKED).contains(&cols) =>
             {
-                let mut room = [0u32; dsp::PACKED_WORDS];
-                let Some(packed) = dsp::pack(x, &mut room) else {
-                    return;
-                };
-                for (first, out) in ranges {
-                    self.dense_packed(first, cols, &packed, out);
+                // Room zeroed on every call: sized to the input when it is small (the `edge`
+                // preset's widest input is 64).
+                if cols <= SMALL_INPUT {
+                    let mut room = [0u32; dsp::packed_words(SMALL_INPUT)];
+                    if let Some(packed) = dsp::pack_into(x, &mut room) {
+                        for (first, out) in ranges {
+                            self.dense_packed(first, cols, &packed, out);
+                        }
+                    }
+                } else {
+                    let mut room = [0u32; dsp::packed_words(dsp::MAX_PACKED)];
+                    if let Some(packed) = dsp::pack_into(x, &mut room) {
+                        for (first, out) in ranges {
+                            self.dense_packed(first, cols, &packed, out);
+                        }
+                    }
                 }
             }
             _ => {
