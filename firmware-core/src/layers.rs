@@ -321,8 +321,22 @@ impl Linear<'_> {
                 && (1..=dsp::MAX_PACKED).contains(&cols) =>
             {
                 // Room zeroed on every call: sized to the input when it is small (the `edge`
-                // preset's widest input is 64).
-                if cols <= SMALL_INPUT {
+                // preset's widest input is 64); inputs narrower than one SMLAD step (the
+                // pointwise layers on the raw channels) skip the packing.
+                if cols < 8 {
+                    for (first, out) in ranges {
+                        let rows = self.w.values.get(first * cols..).unwrap_or(&[]);
+                        for ((i, o), row) in out.iter_mut().enumerate().zip(rows.chunks_exact(cols))
+                        {
+                            let dot = row
+                                .iter()
+                                .zip(x.iter())
+                                .map(|(&w, &v)| i32::from(w as i8) * i32::from(v))
+                                .fold(0i32, i32::wrapping_add);
+                            *o = requantize_row(self, first + i, dot);
+                        }
+                    }
+                } else if cols <= SMALL_INPUT {
                     let mut room = [0u32; dsp::packed_words(SMALL_INPUT)];
                     if let Some(packed) = dsp::pack_into(x, &mut room) {
                         for (first, out) in ranges {
@@ -353,30 +367,32 @@ impl Linear<'_> {
     #[inline(always)]
     fn dense_packed(&self, first: usize, cols: usize, packed: &dsp::Packed<'_>, out: &mut [i16]) {
         let rows = self.w.values.get(first * cols..).unwrap_or(&[]);
-        #[inline(always)]
-        fn requant(l: &Linear<'_>, r: usize, dot: i32) -> i16 {
-            let (bias, m) = (l.bias.get(r), l.mult.get(r));
-            match bias.checked_add(dot) {
-                Some(acc) => m.apply_i32_to_i16(acc),
-                None => saturate_i16(m.apply(i64::from(bias) + i64::from(dot))),
-            }
-        }
         let mut outs = out.chunks_exact_mut(2);
         let mut r = first;
         for (o, w) in (&mut outs).zip(rows.chunks_exact(2 * cols)) {
             let (w0, w1) = w.split_at(cols.min(w.len()));
             let (d0, d1) = dsp::dot2_packed(w0, w1, packed);
             if let [o0, o1] = o {
-                *o0 = requant(self, r, d0);
-                *o1 = requant(self, r + 1, d1);
+                *o0 = requantize_row(self, r, d0);
+                *o1 = requantize_row(self, r + 1, d1);
             }
             r += 2;
         }
         if let ([o], Some(w)) = (outs.into_remainder(), rows.get((r - first) * cols..))
             && let Some(w) = w.get(..cols)
         {
-            *o = requant(self, r, dsp::dot_packed(w, packed));
+            *o = requantize_row(self, r, dsp::dot_packed(w, packed));
         }
+    }
+}
+
+/// Row `r`'s bias added to `dot` and requantized to int16 (32-bit unless the sum leaves it).
+#[inline(always)]
+fn requantize_row(l: &Linear<'_>, r: usize, dot: i32) -> i16 {
+    let (bias, m) = (l.bias.get(r), l.mult.get(r));
+    match bias.checked_add(dot) {
+        Some(acc) => m.apply_i32_to_i16(acc),
+        None => saturate_i16(m.apply(i64::from(bias) + i64::from(dot))),
     }
 }
 
