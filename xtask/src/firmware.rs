@@ -20,6 +20,21 @@ pub const INSTRUCTIONS_PER_TICK: u64 = 40;
 /// Cycles per instruction assumed for the cycle estimate (Cortex-M4, zero-wait-state memory:
 /// single-cycle ALU and MAC, two-cycle loads, taken branches two to four).
 pub const ASSUMED_CPI: f64 = 1.3;
+/// Most instructions an `edge` step may take (median, in QEMU): the budget, kept by
+/// the test command so that a slower engine does not land unnoticed.
+pub const EDGE_BUDGET: u64 = 250_000;
+
+/// Fails when the `edge` figures exceed [`EDGE_BUDGET`].
+pub fn within_budget(f: &Figures) -> Result<(), String> {
+    if f.preset == "edge" && f.instructions_per_step > EDGE_BUDGET {
+        return Err(format!(
+            "the edge step takes {} instructions (median), over the budget of {EDGE_BUDGET}",
+            f.instructions_per_step
+        ));
+    }
+    Ok(())
+}
+
 /// Core clock of the estimate, Hz (a typical Cortex-M4 part).
 pub const CLOCK_HZ: f64 = 168e6;
 

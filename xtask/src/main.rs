@@ -154,6 +154,7 @@ fn test() -> Result<(), String> {
     )?;
     let figures = firmware::firmware("edge", firmware::Program::Rust)?;
     eprintln!("{}", figures.text());
+    firmware::within_budget(&figures)?;
     let figures = firmware::firmware("edge", firmware::Program::C)?;
     eprintln!("{}", figures.text());
     eprintln!("all checks passed");
