@@ -22,34 +22,22 @@ pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
     imp::dot_i8_i16_i32(w, x)
 }
 
-/// Most activations [`pack`] takes (the widest input of the presets: the `paper` fusion
+/// Most activations [`pack_into`] takes (the widest input of the presets: the `paper` fusion
 /// gate's `2 d = 256`); longer inputs take the unpacked path.
 pub const MAX_PACKED: usize = 256;
-
-/// Words a [`Packing`] needs for [`MAX_PACKED`] activations.
-pub const PACKED_WORDS: usize = packed_words(MAX_PACKED);
 
 /// Words of room [`pack_into`] needs for `n` activations.
 pub const fn packed_words(n: usize) -> usize {
     n / 2
 }
 
-/// Room to prepare an input vector once for every row of a matrix product (on the Cortex-M4
-/// its activations regrouped into the pairs the widened weights meet; elsewhere unused).
-pub type Packing = [u32; PACKED_WORDS];
-
-/// An input vector prepared by [`pack`].
+/// An input vector prepared by [`pack_into`] (on the Cortex-M4 its activations regrouped
+/// into the pairs the widened weights meet; elsewhere the slice itself).
 pub use imp::Packed;
 
-/// `x` prepared for [`dot_packed`] in `room`, or `None` when it is longer than
-/// [`MAX_PACKED`].
-#[inline]
-pub fn pack<'p>(x: &'p [i16], room: &'p mut Packing) -> Option<Packed<'p>> {
-    imp::pack(x, room)
-}
-
-/// [`pack`] into room of any size: `None` when `x` is longer than [`MAX_PACKED`] or the room
-/// smaller than [`packed_words`] of its length.
+/// `x` prepared in `room` for [`dot_packed`] and [`dot2_packed`] against every row of a
+/// matrix: `None` when `x` is longer than [`MAX_PACKED`] or the room smaller than
+/// [`packed_words`] of its length.
 #[inline]
 pub fn pack_into<'p>(x: &'p [i16], room: &'p mut [u32]) -> Option<Packed<'p>> {
     if x.len() > MAX_PACKED || room.len() < packed_words(x.len()) {
@@ -93,10 +81,6 @@ mod portable {
 
     /// The input as it is.
     pub struct Packed<'x>(&'x [i16]);
-
-    pub fn pack<'p>(x: &'p [i16], _room: &'p mut super::Packing) -> Option<Packed<'p>> {
-        (x.len() <= super::MAX_PACKED).then_some(Packed(x))
-    }
 
     pub fn pack_into<'p>(x: &'p [i16], _room: &'p mut [u32]) -> Packed<'p> {
         Packed(x)
@@ -225,13 +209,6 @@ mod m4 {
     pub struct Packed<'x> {
         pairs: &'x [u32],
         tail: &'x [i16],
-    }
-
-    pub fn pack<'p>(x: &'p [i16], room: &'p mut super::Packing) -> Option<Packed<'p>> {
-        if x.len() > super::MAX_PACKED {
-            return None;
-        }
-        Some(pack_into(x, room))
     }
 
     pub fn pack_into<'p>(x: &'p [i16], room: &'p mut [u32]) -> Packed<'p> {
@@ -400,15 +377,16 @@ mod tests {
             999,
             -999,
         ];
-        let mut room = [0u32; PACKED_WORDS];
-        assert!(pack(&[0; MAX_PACKED + 1], &mut room).is_none());
+        let mut room = [0u32; packed_words(MAX_PACKED)];
+        assert!(pack_into(&[0; MAX_PACKED + 1], &mut room).is_none());
+        assert!(pack_into(&[0; 8], &mut room[..3]).is_none());
         for n in 0..=19 {
             assert_eq!(
                 dot_i8_i16_i32(&w[..n], &x[..n]),
                 reference(&w[..n], &x[..n])
             );
-            let mut room = [0u32; PACKED_WORDS];
-            let packed = pack(&x[..n], &mut room).unwrap();
+            let mut room = [0u32; packed_words(MAX_PACKED)];
+            let packed = pack_into(&x[..n], &mut room).unwrap();
             assert_eq!(dot_packed(&w[..n], &packed), reference(&w[..n], &x[..n]));
             let other: std::vec::Vec<u8> = w[..n].iter().map(|b| b.wrapping_mul(3)).collect();
             assert_eq!(

@@ -315,7 +315,7 @@ impl Linear<'_> {
         let cols = self.cols();
         match parts {
             // The common case, a dense matrix on one input that fits one accumulator block:
-            // the input is prepared once (`dsp::pack`) for every row.
+            // the input is prepared once (`dsp::pack_into`) for every row.
             [x] if !self.w.is_sparse()
                 && x.len() == cols
                 && (1..=dsp::MAX_PACKED).contains(&cols) =>
