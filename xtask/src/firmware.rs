@@ -314,6 +314,28 @@ pub fn golden() -> Result<(), String> {
 }
 
 /// Builds, runs and checks the firmware for `preset` (`edge` or `paper`).
+/// QEMU's options for the emulated Cortex-M4 (before `-kernel ELF`): the board, semihosting
+/// for the output, and one instruction per virtual nanosecond.
+pub const QEMU_ARGS: [&str; 9] = [
+    "-cpu",
+    "cortex-m4",
+    "-machine",
+    "mps2-an386",
+    "-nographic",
+    "-semihosting-config",
+    "enable=on,target=native",
+    "-icount",
+    "shift=0",
+];
+
+/// The Rust firmware's ELF file, as the last `firmware` build left it.
+pub fn rust_elf() -> PathBuf {
+    absolute(&target_dir())
+        .join("firmware-m4")
+        .join(MCU_TARGET)
+        .join("release/firmware-m4")
+}
+
 /// Which program runs the engine on the emulated chip.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -356,7 +378,7 @@ fn build_program(program: Program, preset: &str, work: &Path) -> Result<PathBuf,
         "firmware for the Cortex-M4 (release; links only without panic paths)",
         &mut firmware_cargo(&["build", "--release"], &[]),
     )?;
-    Ok(fw_target.join(MCU_TARGET).join("release/firmware-m4"))
+    Ok(rust_elf())
 }
 
 /// Multiply-accumulates per step of the blob in `work` and the bytes of its layers as dense
@@ -403,13 +425,7 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
     let o = Command::new("timeout")
         .arg("900")
         .arg("qemu-system-arm")
-        .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
-        .args([
-            "-semihosting-config",
-            "enable=on,target=native",
-            "-icount",
-            "shift=0",
-        ])
+        .args(QEMU_ARGS)
         .arg("-kernel")
         .arg(&elf)
         .output()

@@ -10,8 +10,7 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-use crate::MCU_TARGET;
-use crate::firmware::{absolute, target_dir};
+use crate::firmware::{QEMU_ARGS, rust_elf};
 
 /// Instructions per function from a QEMU `in_asm,exec,nochain` log read from `log`, stopping
 /// after `limit` executed blocks; largest first.
@@ -68,10 +67,7 @@ pub fn tally(log: impl BufRead, limit: u64) -> Vec<(String, u64)> {
 
 /// Runs the profile and prints the top functions with their shares.
 pub fn profile(preset: &str, steps: u64) -> Result<(), String> {
-    let elf = absolute(&target_dir())
-        .join("firmware-m4")
-        .join(MCU_TARGET)
-        .join("release/firmware-m4");
+    let elf = rust_elf();
     if !Path::new(&elf).exists() {
         return Err(format!(
             "{} is missing: run `cargo xtask firmware --preset {preset}` first",
@@ -79,13 +75,7 @@ pub fn profile(preset: &str, steps: u64) -> Result<(), String> {
         ));
     }
     let mut child = Command::new("qemu-system-arm")
-        .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
-        .args([
-            "-semihosting-config",
-            "enable=on,target=native",
-            "-icount",
-            "shift=0",
-        ])
+        .args(QEMU_ARGS)
         .args(["-d", "in_asm,exec,nochain", "-D", "/dev/stderr", "-kernel"])
         .arg(&elf)
         .stdout(Stdio::null())

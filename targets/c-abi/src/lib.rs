@@ -238,6 +238,18 @@ unsafe fn engine<'s>(state: *mut u8) -> Result<&'s mut dyn Api, i32> {
     }
 }
 
+/// `f` of the engine in `state`, or the status that says why there is none.
+///
+/// # Safety
+/// As for [`engine`].
+unsafe fn with_engine(state: *mut u8, f: impl FnOnce(&mut dyn Api) -> i32) -> i32 {
+    // SAFETY: the caller's promise.
+    match unsafe { engine(state) } {
+        Ok(e) => f(e),
+        Err(status) => status,
+    }
+}
+
 /// Writes an empty engine of type `E` (tag `tag`) into `state` and loads `blob` into it.
 ///
 /// # Safety
@@ -350,10 +362,7 @@ pub unsafe extern "C" fn calib_push(
     // SAFETY: the caller's promises above.
     unsafe {
         let values = core::slice::from_raw_parts(values, channels);
-        match engine(state) {
-            Ok(e) => e.push_reading(time_ms, values, &mut *out),
-            Err(status) => status,
-        }
+        with_engine(state, |e| e.push_reading(time_ms, values, &mut *out))
     }
 }
 
@@ -373,12 +382,7 @@ pub unsafe extern "C" fn calib_reference(
         return CALIB_ERR_ARGUMENT;
     }
     // SAFETY: the caller's promises above.
-    unsafe {
-        match engine(state) {
-            Ok(e) => e.reference_point(time_ms, value, &mut *out),
-            Err(status) => status,
-        }
-    }
+    unsafe { with_engine(state, |e| e.reference_point(time_ms, value, &mut *out)) }
 }
 
 /// Acknowledges a latched step alarm (after the line was checked).
@@ -388,12 +392,11 @@ pub unsafe extern "C" fn calib_reference(
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn calib_acknowledge(state: *mut u8) -> i32 {
     // SAFETY: the caller's promise above.
-    match unsafe { engine(state) } {
-        Ok(e) => {
+    unsafe {
+        with_engine(state, |e| {
             e.acknowledge_step();
             CALIB_OK
-        }
-        Err(status) => status,
+        })
     }
 }
 
@@ -408,13 +411,10 @@ pub unsafe extern "C" fn calib_get_correction(state: *mut u8, out: *mut CalibCor
     }
     // SAFETY: the caller's promises above.
     unsafe {
-        match engine(state) {
-            Ok(e) => {
-                *out = e.correction();
-                CALIB_OK
-            }
-            Err(status) => status,
-        }
+        with_engine(state, |e| {
+            *out = e.correction();
+            CALIB_OK
+        })
     }
 }
 
@@ -432,13 +432,10 @@ pub unsafe extern "C" fn calib_set_correction(
     }
     // SAFETY: the caller's promises above.
     unsafe {
-        match engine(state) {
-            Ok(e) => {
-                e.set_correction(*correction);
-                CALIB_OK
-            }
-            Err(status) => status,
-        }
+        with_engine(state, |e| {
+            e.set_correction(*correction);
+            CALIB_OK
+        })
     }
 }
 
