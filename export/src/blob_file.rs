@@ -585,9 +585,11 @@ fn budget_level(values: &[f64], p: f64) -> Option<f64> {
     Some(mid + THRESHOLD_MARGIN * (level - mid))
 }
 
-/// Thresholds for `budget` ([`budget_level`] of each residual: relaxation |r| and the
-/// distance on the validation part; the sensitivity's drop below its median, per probe, and
-/// the step detector's CUSUM on the longer stream; the step level at least
+/// Thresholds for `budget` ([`budget_level`] of each residual: relaxation |r| on the
+/// validation part; the distance to the strata, the sensitivity's drop below its median, per
+/// probe, and the step detector's CUSUM on the longer stream (training and validation: the
+/// distance fitted on the validation part alone, a few hours, raised 1.2 to 2.4 false alarms
+/// per day on held-out streams of T2 and T4 once inputs were normalised robustly); the step level at least
 /// [`STEP_MIN_H_Q8`]); every other field (scales, probe interval, the step predictor) is the
 /// provisional blob's.
 pub fn thresholds(
@@ -602,7 +604,7 @@ pub fn thresholds(
         .map(|s| f64::from(s.relax_q16).abs())
         .collect();
     let dist: Vec<f64> = fit
-        .validation
+        .longer
         .iter()
         .map(|s| (s.ood_sq as f64).sqrt())
         .collect();
