@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::Args;
 use host_trainer::backend::Backend;
 use host_trainer::data::{LabelBudget, LabelPolicy, Schema};
-use host_trainer::model::Preset;
+use host_trainer::model::{Preset, Sizing};
 use host_trainer::pipeline;
 use host_trainer::train::{Method, TrainSettings};
 
@@ -107,29 +107,40 @@ pub struct TrainArgs {
 }
 
 impl TrainArgs {
-    /// The preset: the named one, or `--preset auto`'s choice for the source and target
-    /// files (with its reason).
+    /// The preset: the named one (no reason), or `--preset auto`'s choice for the source and
+    /// target files (with its reason).
     pub fn preset(
         &self,
         sources: &[PathBuf],
         target: &std::path::Path,
         schema: &Schema,
-    ) -> Result<(Preset, Option<String>), CliError> {
+    ) -> Result<(Sizing, bool), CliError> {
         Ok(match self.preset.0 {
-            Some(p) => (p, None),
+            Some(preset) => (
+                Sizing {
+                    preset,
+                    window: None,
+                    outputs: None,
+                    reason: String::new(),
+                },
+                false,
+            ),
             None => {
                 let (size, channels) = pipeline::data_size(sources, target, schema)?;
-                let (p, why) = Preset::auto(&size, channels)?;
-                (p, Some(why))
+                (Preset::auto(&size, channels)?, true)
             }
         })
     }
 
-    /// The settings these arguments describe for `method` at `preset`.
-    pub fn settings(&self, method: Method, preset: Preset) -> Result<TrainSettings, CliError> {
-        let mut settings = TrainSettings::for_preset(preset, method);
-        if self.preset.0.is_none() && preset == Preset::Tiny {
+    /// The settings these arguments describe for `method` at `sizing`.
+    pub fn settings(&self, method: Method, sizing: &Sizing) -> Result<TrainSettings, CliError> {
+        let mut settings = TrainSettings::for_preset(sizing.preset, method);
+        if self.preset.0.is_none() && sizing.preset == Preset::Tiny {
             settings.steps = host_trainer::train::AUTO_TINY_STEPS;
+        }
+        settings.window = sizing.window;
+        if let Some(outputs) = sizing.outputs {
+            settings.outputs = outputs;
         }
         settings.labels = match (self.labels, self.label_fraction, self.max_labels) {
             (_, Some(f), _) => LabelBudget::Fraction(f),

@@ -72,7 +72,8 @@ fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainReques
         .map(|s| resolve(s))
         .collect::<Result<_, _>>()?;
     let target = resolve(&new.target)?;
-    let (preset, preset_reason) = train.preset(&sources, &target, &schema)?;
+    let (sizing, auto) = train.preset(&sources, &target, &schema)?;
+    let preset_reason = auto.then(|| sizing.reason.clone());
     if let Some(why) = &preset_reason {
         eprintln!("preset auto -> {why}");
     }
@@ -85,7 +86,7 @@ fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainReques
         force: new.force,
         target,
         schema,
-        settings: train.settings(method, preset)?,
+        settings: train.settings(method, &sizing)?,
         out: new.out,
         preset_reason,
     })
@@ -181,8 +182,8 @@ pub fn compare_cmd(
         .first()
         .ok_or_else(|| CliError::Usage("--targets names no line".into()))?;
     let resolve = |l: &str| pipeline::resolve_line(Some(data), l);
-    let (preset, _) = train.preset(&[resolve("S")?], &resolve(first)?, &Schema::simulator())?;
-    let mut base = train.settings(Method::PiLongnetCnn, preset)?;
+    let (sizing, _) = train.preset(&[resolve("S")?], &resolve(first)?, &Schema::simulator())?;
+    let mut base = train.settings(Method::PiLongnetCnn, &sizing)?;
     if train.labels.is_none() && train.label_fraction.is_none() && train.max_labels.is_none() {
         // The study's protocol: 8 % of the referenced training rows.
         base.labels = LabelBudget::Fraction(0.08);

@@ -196,14 +196,70 @@ pub fn human_duration(seconds: f64) -> String {
     }
 }
 
+/// Receptive fields of the `tiny` preset cut down for short records, largest first: the
+/// smallest is one causal kernel of 3 and one attention block over two past samples.
+pub const SHORT_WINDOWS: [usize; 4] = [31, 15, 7, 5];
+
+/// Most outputs per training chunk of a model sized for a short record.
+const SHORT_MAX_OUTPUTS: usize = 64;
+
+/// Fewest outputs per training chunk.
+const SHORT_MIN_OUTPUTS: usize = 4;
+
+/// What `--preset auto` chose for a record.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sizing {
+    /// The preset whose training settings apply.
+    pub preset: Preset,
+    /// For a record too short for the preset's window: the receptive field of the cut-down
+    /// model ([`SHORT_WINDOWS`]).
+    pub window: Option<usize>,
+    /// For such a record: outputs per training chunk, so that a chunk fits the training part.
+    pub outputs: Option<usize>,
+    /// Why, in words, with the numbers.
+    pub reason: String,
+}
+
 impl Preset {
+    /// `tiny`'s layout cut to the receptive field `window` (one of [`SHORT_WINDOWS`]; a
+    /// larger one is `tiny` itself, a smaller one the smallest cut).
+    pub fn short_config(channels: usize, dt_s: f64, window: usize) -> ModelConfig {
+        let (kernels, spec): (Vec<usize>, &[&[(usize, usize)]]) = match window {
+            63.. => return Preset::Tiny.config(channels, dt_s),
+            31..=62 => (vec![3, 7, 15], &[&[(4, 1), (16, 4)]]),
+            15..=30 => (vec![3, 7], &[&[(4, 1), (8, 2)]]),
+            7..=14 => (vec![3], &[&[(4, 1)]]),
+            _ => (vec![3], &[&[(2, 1)]]),
+        };
+        ModelConfig {
+            kernels,
+            ..ModelConfig::new(channels, 8, 16, 1, blocks(spec), 8, dt_s)
+        }
+    }
+
     /// `--preset auto`: the largest preset whose receptive field fits [`MIN_WINDOWS`] times in
     /// both training parts and whose capacity the referenced source rows can support (`edge`
     /// needs [`EDGE_MIN_REFERENCED`]; `paper` is never chosen, it is the paper's size for the
-    /// study). Err: the record is too short for any model, with the numbers.
-    pub fn auto(size: &DataSize, channels: usize) -> Result<(Preset, String), RecordTooShort> {
+    /// study); for a record too short for `tiny`, `tiny` cut to the largest of
+    /// [`SHORT_WINDOWS`] that fits. Err: the record is too short even for the smallest.
+    pub fn auto(size: &DataSize, channels: usize) -> Result<Sizing, RecordTooShort> {
         let shortest = size.source_train_rows.min(size.target_train_rows);
         let mut refused = Vec::new();
+        let describe = |name: &str, window: usize, refused: &[String]| {
+            let why = if refused.is_empty() {
+                String::new()
+            } else {
+                format!(" (not {})", refused.join("; "))
+            };
+            format!(
+                "{name}: window {window} samples = {} at dt {}; {} source / {} target training rows, {} referenced source rows{why}",
+                human_duration(window as f64 * size.dt_s),
+                human_duration(size.dt_s),
+                size.source_train_rows,
+                size.target_train_rows,
+                size.source_referenced
+            )
+        };
         for preset in [Preset::Edge, Preset::Tiny] {
             let window = preset.config(channels, size.dt_s).receptive_field();
             let span = human_duration(window as f64 * size.dt_s);
@@ -222,25 +278,47 @@ impl Preset {
                 ));
                 continue;
             }
-            let why = if refused.is_empty() {
-                String::new()
-            } else {
-                format!(" (not {})", refused.join("; "))
-            };
-            return Ok((
+            return Ok(Sizing {
                 preset,
-                format!(
-                    "{}: window {window} samples = {span} at dt {}; {} source / {} target training rows, {} referenced source rows{why}",
-                    preset.name(),
-                    human_duration(size.dt_s),
-                    size.source_train_rows,
-                    size.target_train_rows,
-                    size.source_referenced
-                ),
-            ));
+                window: None,
+                outputs: None,
+                reason: describe(preset.name(), window, &refused),
+            });
         }
-        Err(RecordTooShort {
-            refused: refused.join("; "),
+        let smallest = SHORT_WINDOWS[SHORT_WINDOWS.len() - 1];
+        let fitting = SHORT_WINDOWS
+            .into_iter()
+            .find(|w| w * MIN_WINDOWS <= shortest);
+        let window = match fitting {
+            Some(w) => w,
+            // Fewer rows than the smallest cut needs eight times over: it is still trained
+            // (the alarms need a network), and selection ships it only where it pays.
+            None if shortest >= smallest - 1 + SHORT_MIN_OUTPUTS => {
+                refused.push(format!(
+                    "a {smallest}-sample window is checked on {} training rows, the shorter has {shortest}: a classical correction ships unless the network pays",
+                    smallest * MIN_WINDOWS
+                ));
+                smallest
+            }
+            None => {
+                refused.push(format!(
+                    "the smallest cut of tiny: its {smallest}-sample window needs {} training rows, the shorter has {shortest}",
+                    smallest - 1 + SHORT_MIN_OUTPUTS
+                ));
+                return Err(RecordTooShort {
+                    refused: refused.join("; "),
+                });
+            }
+        };
+        // A chunk (window - 1 + outputs samples) fits twice into the shorter training part.
+        let outputs = (shortest / 2 + 1)
+            .saturating_sub(window)
+            .clamp(SHORT_MIN_OUTPUTS, SHORT_MAX_OUTPUTS);
+        Ok(Sizing {
+            preset: Preset::Tiny,
+            window: Some(window),
+            outputs: Some(outputs),
+            reason: describe(&format!("tiny cut for a short record ({outputs} outputs a chunk)"), window, &refused),
         })
     }
 }
@@ -316,7 +394,7 @@ mod tests {
             target_train_rows: 25_920,
             source_referenced: 77_760,
         };
-        assert_eq!(Preset::auto(&sim, 6).unwrap().0, Preset::Edge);
+        assert_eq!(Preset::auto(&sim, 6).unwrap().preset, Preset::Edge);
         // An hourly co-location record: a few thousand rows, a thousand references.
         let hourly = DataSize {
             dt_s: 3600.0,
@@ -324,19 +402,56 @@ mod tests {
             target_train_rows: 3_000,
             source_referenced: 950,
         };
-        let (p, why) = Preset::auto(&hourly, 5).unwrap();
-        assert_eq!(p, Preset::Tiny);
+        let Sizing {
+            preset: p,
+            reason: why,
+            window,
+            ..
+        } = Preset::auto(&hourly, 5).unwrap();
+        assert_eq!((p, window), (Preset::Tiny, None));
         assert!(
             why.contains("63 samples = 2.6 days") && why.contains("not edge"),
             "{why}"
         );
+        // Three weeks of hourly co-location: tiny cut to the record.
         let short = DataSize {
             source_train_rows: 400,
+            target_train_rows: 302,
             ..hourly
         };
-        let err = Preset::auto(&short, 5).unwrap_err().to_string();
+        let sized = Preset::auto(&short, 5).unwrap();
+        assert_eq!((sized.preset, sized.window), (Preset::Tiny, Some(31)));
+        let outputs = sized.outputs.unwrap();
+        assert!(31 - 1 + outputs <= 302 / 2, "{outputs}");
+        assert!(sized.reason.contains("short record") && sized.reason.contains("504"), "{}", sized.reason);
+        for (rows, window) in [(248, 31), (247, 15), (120, 15), (56, 7), (40, 5)] {
+            let size = DataSize {
+                target_train_rows: rows,
+                ..short
+            };
+            assert_eq!(Preset::auto(&size, 5).unwrap().window, Some(window), "{rows}");
+        }
+        // Every cut has the receptive field it is named by.
+        for w in SHORT_WINDOWS {
+            assert_eq!(Preset::short_config(5, 3600.0, w).receptive_field(), w);
+        }
+        // Below what the smallest cut needs eight times over, it is still trained (a
+        // classical correction ships unless it pays); below one chunk, nothing is.
+        let few = DataSize {
+            target_train_rows: 18,
+            ..short
+        };
+        let sized = Preset::auto(&few, 5).unwrap();
+        assert_eq!(sized.window, Some(5));
+        assert!(sized.reason.contains("unless the network pays"), "{}", sized.reason);
+        assert!(5 - 1 + sized.outputs.unwrap() <= 18);
+        let none = DataSize {
+            target_train_rows: 7,
+            ..short
+        };
+        let err = Preset::auto(&none, 5).unwrap_err().to_string();
         assert!(
-            err.contains("too short") && err.contains("504") && err.contains("400"),
+            err.contains("too short") && err.contains("needs 8") && err.contains("has 7"),
             "{err}"
         );
         assert_eq!(human_duration(0.1), "0.100 s");

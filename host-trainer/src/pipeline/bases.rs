@@ -7,21 +7,62 @@ use crate::classical::ResidualBases;
 use crate::data::{self, Series};
 use crate::run::RunInfo;
 use crate::select;
+use crate::select::folds::Folds;
 use crate::train::TrainSettings;
 
-/// Fits the classical corrections on the run's labels: the source's on its referenced
-/// training rows, the target's on the labelled target rows.
-pub(super) fn classical_fits(
+/// The source's referenced training rows (what the source fits learn from).
+fn source_rows(s: &Series) -> Vec<usize> {
+    let s_split = data::Split::chronological(s.len(), &data::SplitFractions::default());
+    s.referenced_in(s_split.train).collect()
+}
+
+/// Fits the classical corrections: the source's on its referenced training rows, the
+/// target's on the target `rows` (each with a reference).
+pub(super) fn classical_fits_on(
     s: &Series,
     t: &Series,
-    train_labels: &[bool],
+    rows: &[usize],
 ) -> Vec<crate::classical::Linear> {
-    let s_split = data::Split::chronological(s.len(), &data::SplitFractions::default());
-    let source_rows: Vec<usize> = s.referenced_in(s_split.train).collect();
-    let labels: Vec<usize> = (0..t.len())
+    crate::classical::fit_all(s, &source_rows(s), t, rows)
+}
+
+/// The referenced target rows a run may learn and choose from, in cross-validation folds:
+/// the labelled rows of the training part, then every reference of the validation part.
+pub(super) fn pre_test_folds(t: &Series, train_labels: &[bool]) -> Folds {
+    let split = data::Split::chronological(t.len(), &data::SplitFractions::default());
+    let train: Vec<usize> = split
+        .train
         .filter(|&r| train_labels[r] && t.reference[r].is_some())
         .collect();
-    crate::classical::fit_all(s, &source_rows, t, &labels)
+    let validation: Vec<usize> = t.referenced_in(split.validation).collect();
+    Folds::new(&train, &validation)
+}
+
+/// References at the given rows.
+pub(super) fn references_at(t: &Series, rows: &[usize]) -> Vec<f64> {
+    rows.iter()
+        .map(|&r| f64::from(t.reference[r].unwrap_or(0.0)))
+        .collect()
+}
+
+/// Every classical correction's out-of-fold values over the folds' rows: fold `k` predicted
+/// by the corrections fitted on the folds before it (NaN on the first fold). One entry per
+/// correction of `fits` (the same corrections fitted on other rows), in their order.
+pub(super) fn classical_out_of_fold(
+    s: &Series,
+    t: &Series,
+    folds: &Folds,
+    fits: &[crate::classical::Linear],
+) -> Vec<Vec<f64>> {
+    let mut oof = vec![vec![f64::NAN; folds.rows.len()]; fits.len()];
+    for k in folds.scored() {
+        let fits = classical_fits_on(s, t, folds.before(k));
+        for (values, fit) in oof.iter_mut().zip(&fits) {
+            let predicted = fit.predict_rows(t, folds.fold(k));
+            values[folds.span(k)].copy_from_slice(&predicted);
+        }
+    }
+    oof
 }
 
 pub(super) fn residual_bases(
@@ -29,15 +70,15 @@ pub(super) fn residual_bases(
     t: &Series,
     train_labels: &[bool],
 ) -> Option<ResidualBases> {
-    let fits = classical_fits(s, t, train_labels);
-    let split = data::Split::chronological(t.len(), &data::SplitFractions::default());
-    let rows: Vec<usize> = t.referenced_in(split.validation).collect();
-    let reference: Vec<f64> = rows
-        .iter()
-        .map(|&r| f64::from(t.reference[r].unwrap_or(0.0)))
+    let labels: Vec<usize> = (0..t.len())
+        .filter(|&r| train_labels[r] && t.reference[r].is_some())
         .collect();
-    let values: Vec<Vec<f64>> = fits.iter().map(|f| f.predict_rows(t, &rows)).collect();
-    let target = select::best_classical(&fits, &values, &reference)?.clone();
+    let fits = classical_fits_on(s, t, &labels);
+    let folds = pre_test_folds(t, train_labels);
+    let oof = classical_out_of_fold(s, t, &folds, &fits);
+    let named: Vec<(&str, Vec<f64>)> = fits.iter().map(|f| f.name.as_str()).zip(oof).collect();
+    let reference = references_at(t, &folds.rows);
+    let target = fits[select::classical_choice(&folds, &named, &reference)?].clone();
     let source = fits.into_iter().find(|f| f.name == "source_mlr")?;
     Some(ResidualBases { source, target })
 }

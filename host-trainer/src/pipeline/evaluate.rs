@@ -9,7 +9,7 @@ use super::PipelineError;
 use super::bases::masks;
 use super::lines::load_pair;
 use super::model::load_model;
-use super::values::{Sensitivity, candidate_values, shipped_values};
+use super::values::{CandidateInputs, Sensitivity, candidate_values, shipped_values};
 use crate::data::{self, NormStats, Series};
 use crate::metrics::TestPredictions;
 use crate::metrics::{self, Report};
@@ -113,7 +113,7 @@ pub fn test_report(dir: &RunDir) -> Result<(TestPredictions, Report), PipelineEr
 pub struct Scores {
     /// RMSE on the target's referenced test rows.
     pub rmse: f64,
-    /// RMSE on its referenced validation rows (what `auto` chose by).
+    /// Mean out-of-fold RMSE over its cross-validation folds (what `auto` chose by).
     pub validation_rmse: f64,
 }
 
@@ -151,6 +151,9 @@ pub struct EvalReport {
     pub chosen: String,
     /// Why it was chosen.
     pub reason: String,
+    /// Every candidate with its cross-validation folds and test RMSE.
+    #[serde(default)]
+    pub candidates: Vec<select::Candidate>,
     /// The classical corrections, by name (see [`crate::classical`]).
     pub baselines: BTreeMap<String, Scores>,
     /// The network's own figures (under `auto`: on top of its classical base, weight 1).
@@ -194,55 +197,39 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
     let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
     let (train_labels, _) = masks(&t, &info.settings)?;
     let prep = Prepared::new(&info.target.name, &t, &run.norm, &strata);
-    let c = candidate_values(
+    let c = candidate_values(&CandidateInputs {
         info,
-        &run.model,
-        &s,
-        &t,
-        &prep,
-        &run.norm,
-        &train_labels,
-        &run.device,
-    );
+        model: &run.model,
+        lines: (&s, &t),
+        prep: &prep,
+        norm: &run.norm,
+        train_labels: &train_labels,
+        device: &run.device,
+    });
     // The run, its data and its model are loaded once, above, for every figure.
     let p = test_predictions(&run, &t, &prep);
     let metrics = report_of(&p);
-    let rmse = |v: &[f64], r: &[f64]| crate::stats::rmse_of(v.iter().zip(r).map(|(a, b)| a - b));
-    let scores = |[v, te]: &[Vec<f64>; 2]| Scores {
-        rmse: rmse(te, &c.reference[1]),
-        validation_rmse: rmse(v, &c.reference[0]),
+    let sel = &run.selection;
+    let scores_of = |name: &str| {
+        sel.candidates
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| Scores {
+                rmse: c.test_rmse,
+                validation_rmse: c.validation_rmse,
+            })
     };
     let baselines: BTreeMap<String, Scores> = c
         .fits
         .iter()
-        .zip(&c.classical)
-        .map(|(f, v)| (f.name.clone(), scores(v)))
+        .filter_map(|f| Some((f.name.clone(), scores_of(&f.name)?)))
         .collect();
-    // The network's own figure: on top of its classical base under auto.
-    let base = info
-        .residual
-        .as_ref()
-        .and_then(|b| c.fits.iter().position(|f| f.name == b.target.name));
-    let network = match base {
-        Some(i) => [0, 1].map(|k| {
-            c.classical[i][k]
-                .iter()
-                .zip(&c.network[k])
-                .map(|(a, b)| a + b)
-                .collect::<Vec<f64>>()
-        }),
-        None => c.network.clone(),
+    let nan = Scores {
+        rmse: f64::NAN,
+        validation_rmse: f64::NAN,
     };
-    let neural = scores(&network);
-    let sel = &run.selection;
-    let neural_shrunk = sel
-        .candidates
-        .iter()
-        .find(|c| c.name == select::SHRUNK)
-        .map(|c| Scores {
-            rmse: c.test_rmse,
-            validation_rmse: c.validation_rmse,
-        });
+    let neural = scores_of(select::NEURAL).unwrap_or(nan);
+    let neural_shrunk = scores_of(select::SHRUNK);
     let mut warnings = crate::run::few_reference_warnings(info.referenced);
     let mut others: Vec<(&str, f64)> = baselines
         .iter()
@@ -264,6 +251,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         metrics,
         chosen: sel.chosen.clone(),
         reason: sel.reason.clone(),
+        candidates: sel.candidates.clone(),
         baselines,
         neural,
         neural_shrunk,
@@ -279,15 +267,13 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
     crate::files::create_dir_all(out).map_err(RunError::from)?;
     write_json(&out.join("report.json"), &report)?;
     // The best classical correction by validation, drawn beside the product unless shipped.
+    let cv = |name: &str| scores_of(name).map_or(f64::NAN, |s| s.validation_rmse);
     let best = c
         .fits
         .iter()
         .zip(&c.classical)
-        .filter(|(f, _)| f.name != report.chosen)
-        .min_by(|a, b| {
-            let v = |x: &[Vec<f64>; 2]| rmse(&x[0], &c.reference[0]);
-            v(a.1).total_cmp(&v(b.1))
-        });
+        .filter(|(f, _)| f.name != report.chosen && cv(&f.name).is_finite())
+        .min_by(|a, b| cv(&a.0.name).total_cmp(&cv(&b.0.name)));
     let cx = crate::plots::FigureContext {
         title: format!(
             "run {} · ships {} · target {}",

@@ -9,7 +9,7 @@ use super::lines::{TrainRequest, line_name, load_pair, referenced_rows};
 use super::model::eta_of;
 use super::model::prepare_pair;
 use super::residuals::residual_stats;
-use super::values::{candidate_values, linear_sensitivity, select_shipped};
+use super::values::{CandidateInputs, candidate_values, linear_sensitivity, select_shipped};
 use crate::data::{self, NormStats};
 use crate::outputs::OutputFolder;
 use crate::run::{DataRef, RUN_FORMAT_VERSION, RunDir, RunError, RunInfo, write_json};
@@ -106,8 +106,7 @@ pub fn run_training(
             }
             let model = req
                 .settings
-                .preset
-                .config(s.channels(), s.dt_s)
+                .model_config(s.channels(), s.dt_s)
                 .with_backbone(req.settings.method.recipe().backbone);
             folder.files(&RunDir::FILES).map_err(RunError::from)?;
             // A replaced run starts clean: its checkpoint and log are the old run's.
@@ -192,17 +191,16 @@ pub fn run_training(
     info.initial_scores = trained.initial_scores;
     info.stage_scores = trained.stage_scores;
     info.correction = trained.correction;
-    let candidates = candidate_values(
-        &info,
-        &trained.model,
-        &s,
-        &t,
-        &target,
-        &norm,
-        &train_labels,
-        &plain,
-    );
-    let selection = select_shipped(&info, &t, candidates);
+    let candidates = candidate_values(&CandidateInputs {
+        info: &info,
+        model: &trained.model,
+        lines: (&s, &t),
+        prep: &target,
+        norm: &norm,
+        train_labels: &train_labels,
+        device: &plain,
+    });
+    let selection = select_shipped(&info, &t, &candidates);
     info.selection = Some(selection);
     info.finished = true;
     write_json(&dir.info(), &info)?;

@@ -1,11 +1,12 @@
 //! What a run's model and its candidates give on a series: network values, the shipped
 //! correction's values, and the choice among the candidates.
 
-use super::bases::classical_fits;
+use super::bases::{classical_fits_on, classical_out_of_fold, pre_test_folds, references_at};
 use crate::data::{NormStats, Series};
 use crate::model::PiLongNet;
 use crate::run::RunInfo;
-use crate::select::{self, Interval, Scored, Selection, Shipped};
+use crate::select::folds::Folds;
+use crate::select::{self, ClassicalValues, Scored, Selection, Shipped};
 use crate::train::batch::Prepared;
 use crate::train::predict::{Predictions, predict};
 
@@ -114,93 +115,93 @@ pub fn shipped_values(
     (values, sens)
 }
 
-/// Every candidate of a finished model on the target's validation and test rows.
+/// Every candidate of a finished model on the target's cross-validation folds and test rows.
 pub(super) struct CandidateValues {
-    /// The classical corrections fitted on the run's labels.
-    pub(super) fits: Vec<crate::classical::Linear>,
-    /// Referenced validation and test rows.
-    pub(super) rows: [Vec<usize>; 2],
-    /// Their references.
+    /// The referenced rows before the test part, in folds.
+    pub(super) folds: Folds,
+    /// References of the folds' rows and of the test rows.
     pub(super) reference: [Vec<f64>; 2],
-    /// Each correction's values on those rows.
+    /// The classical corrections refitted on every row of the folds (what would ship).
+    pub(super) fits: Vec<crate::classical::Linear>,
+    /// Each correction's out-of-fold values over the folds' rows and its test values.
     pub(super) classical: Vec<[Vec<f64>; 2]>,
-    /// The network's values on those rows.
+    /// The network's values over the folds' rows (NaN in the training part, where it is
+    /// not out of sample) and on the test rows.
     pub(super) network: [Vec<f64>; 2],
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(super) fn candidate_values(
-    info: &RunInfo,
-    model: &PiLongNet,
-    s: &Series,
-    t: &Series,
-    prep: &Prepared,
-    norm: &NormStats,
-    train_labels: &[bool],
-    device: &burn::tensor::Device,
-) -> CandidateValues {
-    let fits = classical_fits(s, t, train_labels);
-    let parts = [prep.split.validation.clone(), prep.split.test.clone()];
-    let rows = parts
-        .clone()
-        .map(|p| t.referenced_in(p).collect::<Vec<_>>());
+/// The candidates' values of a run (see [`CandidateValues`]).
+pub(super) struct CandidateInputs<'a> {
+    /// The run.
+    pub(super) info: &'a RunInfo,
+    /// Its network.
+    pub(super) model: &'a PiLongNet,
+    /// Source and target series.
+    pub(super) lines: (&'a Series, &'a Series),
+    /// The target prepared for the network.
+    pub(super) prep: &'a Prepared,
+    /// Normalisation.
+    pub(super) norm: &'a NormStats,
+    /// Training-part label mask.
+    pub(super) train_labels: &'a [bool],
+    /// Compute device.
+    pub(super) device: &'a burn::tensor::Device,
+}
+
+pub(super) fn candidate_values(c: &CandidateInputs<'_>) -> CandidateValues {
+    let (s, t) = c.lines;
+    let folds = pre_test_folds(t, c.train_labels);
+    let fits = classical_fits_on(s, t, &folds.rows);
+    let test_part = c.prep.split.test.clone();
+    let test_rows: Vec<usize> = t.referenced_in(test_part.clone()).collect();
+    let oof = classical_out_of_fold(s, t, &folds, &fits);
     let classical = fits
         .iter()
-        .map(|f| [0, 1].map(|k| f.predict_rows(t, &rows[k])))
+        .zip(oof)
+        .map(|(f, o)| [o, f.predict_rows(t, &test_rows)])
         .collect();
-    let network = [0, 1].map(|k| {
+    let on = |part: std::ops::Range<usize>, rows: &[usize]| {
         let (v, _) = network_values(
-            info,
-            model,
-            prep,
-            norm,
-            parts[k].clone(),
+            c.info,
+            c.model,
+            c.prep,
+            c.norm,
+            part.clone(),
             Sensitivity::Skip,
-            device,
+            c.device,
         );
-        rows[k].iter().map(|&r| v[r - parts[k].start]).collect()
-    });
-    let reference = rows.clone().map(|r| {
-        r.iter()
-            .map(|&i| f64::from(t.reference[i].unwrap_or(0.0)))
-            .collect()
-    });
+        rows.iter()
+            .map(|&r| {
+                if part.contains(&r) {
+                    v[r - part.start]
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect::<Vec<f64>>()
+    };
+    let network = [
+        on(c.prep.split.validation.clone(), &folds.rows),
+        on(test_part, &test_rows),
+    ];
+    let reference = [references_at(t, &folds.rows), references_at(t, &test_rows)];
     CandidateValues {
-        fits,
-        rows,
+        folds,
         reference,
+        fits,
         classical,
         network,
     }
 }
 
 /// Chooses what a just-trained run ships from its candidates' values on the target `t` (see
-/// [`crate::select`]), with the interval fitted on the shipped model's validation residuals.
-pub(super) fn select_shipped(info: &RunInfo, t: &Series, c: CandidateValues) -> Selection {
-    let [validation, test] = c.reference;
-    let [net_val, net_test] = c.network;
-    let scored = Scored {
-        classical: c
-            .fits
-            .iter()
-            .zip(c.classical)
-            .map(|(f, [v, te])| (f, v, te))
-            .collect(),
-        network: (net_val, net_test),
-        base: info.residual.as_ref().map(|b| b.target.name.clone()),
-        validation,
-        test,
-    };
-    let auto = info.settings.method == crate::train::Method::Auto;
-    let (mut selection, val) = select::choose(&scored, auto, info.settings.method.name());
-    let residuals: Vec<f64> = val
-        .iter()
-        .zip(&scored.validation)
-        .map(|(p, r)| p - r)
-        .collect();
+/// [`crate::select`]), with the interval fitted on the shipped model's out-of-fold residuals.
+pub(super) fn select_shipped(info: &RunInfo, t: &Series, c: &CandidateValues) -> Selection {
     // Per-stratum intervals only for strata the file names: `predict` sees a file block by
     // block and cannot derive strata the way a whole-file pass does.
-    let strata: Vec<&str> = c.rows[0]
+    let strata: Vec<&str> = c
+        .folds
+        .rows
         .iter()
         .map(|&r| {
             if t.strata_derived {
@@ -210,6 +211,24 @@ pub(super) fn select_shipped(info: &RunInfo, t: &Series, c: CandidateValues) -> 
             }
         })
         .collect();
-    selection.interval = Interval::fit(&residuals, &strata);
-    selection
+    let scored = Scored {
+        folds: &c.folds,
+        reference: c.reference[0].clone(),
+        strata,
+        classical: c
+            .fits
+            .iter()
+            .zip(&c.classical)
+            .map(|(fit, [oof, test])| ClassicalValues {
+                fit,
+                oof: oof.clone(),
+                test: test.clone(),
+            })
+            .collect(),
+        network: (c.network[0].clone(), c.network[1].clone()),
+        base: info.residual.as_ref().map(|b| b.target.name.clone()),
+        test: c.reference[1].clone(),
+    };
+    let auto = info.settings.method == crate::train::Method::Auto;
+    select::choose(&scored, auto, info.settings.method.name())
 }

@@ -12,6 +12,10 @@ use crate::model::Preset;
 pub struct TrainSettings {
     /// Model size.
     pub preset: Preset,
+    /// For a record too short for the preset's window: the receptive field of the cut-down
+    /// model (see [`Preset::short_config`]); None: the preset's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<usize>,
     /// Procedure.
     pub method: Method,
     /// Seed of initialisation, label masks and chunk sampling.
@@ -56,6 +60,14 @@ pub struct TrainSettings {
 pub const AUTO_TINY_STEPS: [usize; 3] = [300, 150, 60];
 
 impl TrainSettings {
+    /// The model these settings train for `channels` inputs sampled every `dt_s` seconds.
+    pub fn model_config(&self, channels: usize, dt_s: f64) -> crate::model::ModelConfig {
+        match self.window {
+            Some(w) => Preset::short_config(channels, dt_s, w),
+            None => self.preset.config(channels, dt_s),
+        }
+    }
+
     /// Defaults for a preset.
     pub fn for_preset(preset: Preset, method: Method) -> TrainSettings {
         let (batch, outputs, steps, eval_every) = match preset {
@@ -65,6 +77,7 @@ impl TrainSettings {
         };
         TrainSettings {
             preset,
+            window: None,
             method,
             seed: 0,
             labels: crate::data::LabelBudget::Fraction(0.08),

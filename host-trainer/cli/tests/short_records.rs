@@ -1,0 +1,159 @@
+//! Few references and short records, as users bring them: cuts of the real UCI record (its
+//! daily means, three weeks of hourly co-location) through the CLI with the defaults. They
+//! must train (a model sized to the record), ship nothing worse on test than the best
+//! classical correction, and give intervals that cover near their nominal share.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn uci() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/air-quality-uci")
+}
+
+fn cli(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_calib"))
+        .args(args)
+        .output()
+        .expect("calib runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Fewest valid hours a day of the daily cut needs.
+const MIN_HOURS: usize = 18;
+
+/// The UCI file `name` as daily means: a day is kept where at least [`MIN_HOURS`] hours have
+/// every column valid (not the `-200` sentinel); its reference is the mean of those hours.
+fn daily(name: &str) -> String {
+    let text = std::fs::read_to_string(uci().join(name)).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().to_string();
+    let mut days: BTreeMap<(u32, u32, u32), Vec<Vec<f64>>> = BTreeMap::new();
+    for line in lines {
+        let cells: Vec<&str> = line.split(',').collect();
+        let date: Vec<u32> = cells[0].split('/').map(|v| v.parse().unwrap()).collect();
+        let values: Vec<f64> = cells[2..]
+            .iter()
+            .map(|c| c.parse().unwrap_or(-200.0))
+            .collect();
+        days.entry((date[2], date[1], date[0]))
+            .or_default()
+            .push(values);
+    }
+    let columns = header.split(',').count() - 2;
+    let mut out = header + "\n";
+    for ((y, m, d), hours) in days {
+        let mean = |j: usize| {
+            let v: Vec<f64> = hours.iter().map(|h| h[j]).filter(|&x| x != -200.0).collect();
+            (v.len() >= MIN_HOURS).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        let means: Vec<Option<f64>> = (0..columns).map(mean).collect();
+        // The inputs of co.toml and no2.toml: PT08_S1_CO, PT08_S4_NO2, T, RH, AH.
+        if [1, 8, 10, 11, 12].iter().any(|&j| means[j].is_none()) {
+            continue;
+        }
+        let cells: Vec<String> = means
+            .iter()
+            .map(|v| v.map_or("-200".to_string(), |x| format!("{x:.4}")))
+            .collect();
+        out += &format!("{d}/{m:02}/{y},0:00:00,{}\n", cells.join(","));
+    }
+    out
+}
+
+/// The first `rows` data rows of the UCI file `name`.
+fn head(name: &str, rows: usize) -> String {
+    let text = std::fs::read_to_string(uci().join(name)).unwrap();
+    text.lines()
+        .take(rows + 1)
+        .map(|l| format!("{l}\n"))
+        .collect()
+}
+
+/// Trains `source` -> `target` with the defaults, evaluates, and returns the report.
+fn train_and_evaluate(dir: &Path, source: &Path, target: &Path, gas: &str) -> serde_json::Value {
+    let run = dir.join(format!("run-{gas}"));
+    let schema = uci().join(format!("{gas}.toml"));
+    let (ok, stdout, stderr) = cli(&[
+        "train",
+        "--source",
+        source.to_str().unwrap(),
+        "--target",
+        target.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(ok, "{gas}: {stderr}");
+    assert!(
+        stderr.contains("short record"),
+        "{gas}: the model is sized to the record: {stderr}"
+    );
+    assert!(stdout.contains("ships: "), "{stdout}");
+    let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap(), "--json"]);
+    assert!(ok, "{gas}: {stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON document");
+    // The folds behind every candidate's score are in the report.
+    let folds = report["candidates"][0]["cv"]["folds"].as_array().unwrap();
+    assert!(folds.len() >= 2, "{gas}: {report}");
+    // Nothing shipped is worse on test than the best classical correction there.
+    let best = report["baselines"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|b| b["rmse"].as_f64().unwrap())
+        .fold(f64::INFINITY, f64::min);
+    let shipped = report["rmse"].as_f64().unwrap();
+    eprintln!(
+        "{gas}: ships {} test RMSE {shipped:.4}, best classical {best:.4}, coverage {:.3}; {}",
+        report["chosen"], report["interval"]["coverage"], report["reason"]
+    );
+    for c in report["candidates"].as_array().unwrap() {
+        eprintln!(
+            "  {:<24} cv {:>10.4} test {:>10.4}",
+            c["name"].as_str().unwrap(),
+            c["validation_rmse"].as_f64().unwrap(),
+            c["test_rmse"].as_f64().unwrap()
+        );
+    }
+    report
+}
+
+#[test]
+fn short_cuts_of_the_real_record_train_and_ship_no_worse_than_a_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let daily_source = dir.path().join("daily-source.csv");
+    let daily_target = dir.path().join("daily-target.csv");
+    std::fs::write(&daily_source, daily("source.csv")).unwrap();
+    std::fs::write(&daily_target, daily("target.csv")).unwrap();
+    let hourly_target = dir.path().join("three-weeks.csv");
+    std::fs::write(&hourly_target, head("target.csv", 504)).unwrap();
+    let cuts = [
+        ("daily", daily_source.clone(), daily_target.clone()),
+        ("hourly", uci().join("source.csv"), hourly_target.clone()),
+    ];
+    for (cut, source, target) in &cuts {
+        for gas in ["co", "no2"] {
+            let sub = dir.path().join(cut);
+            std::fs::create_dir_all(&sub).unwrap();
+            let r = train_and_evaluate(&sub, source, target, gas);
+            let best = r["baselines"]
+                .as_object()
+                .unwrap()
+                .values()
+                .map(|b| b["rmse"].as_f64().unwrap())
+                .fold(f64::INFINITY, f64::min);
+            let shipped = r["rmse"].as_f64().unwrap();
+            assert!(
+                shipped <= best + 1e-9,
+                "{cut} {gas}: ships {} at {shipped} against the best classical {best}",
+                r["chosen"]
+            );
+        }
+    }
+}

@@ -1,0 +1,672 @@
+//! What a run ships, why, and how far to trust each value.
+//!
+//! Every run measures the classical corrections ([`crate::classical`]) beside its network on
+//! the same rows. Under `--method auto` the network does not start from nothing: it is trained
+//! on what the classical correction chosen below leaves over, `y - c(x)`, and its value is
+//! `c(x) + w r(x)`; `w = 1` is the candidate `neural`, `neural_shrunk` the best `w < 1`.
+//!
+//! Selection survives few references by rolling-origin cross-validation ([`folds`]): each
+//! candidate is refitted on the folds before each fold and scored on it; the classical
+//! correction shipped is the simplest within one standard error of the best (the
+//! one-standard-error rule, in the order of [`SIMPLICITY`]), and the network on top of it is
+//! shipped only where its advantage on the validation folds (the only ones out of sample for
+//! it) exceeds the standard error of that advantage. The shipped model is refitted on every
+//! referenced row before the test part; test figures are recorded, never used to choose. Any
+//! method other than `auto` ships its network as trained.
+//!
+//! The interval around each value is conformal on the shipped candidate's out-of-fold
+//! residuals (never on the rows that fitted it), weighted toward the later folds so that a
+//! drifting record widens it, per stratum where the file names strata and a stratum has
+//! enough rows.
+
+pub mod folds;
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+use crate::classical::Linear;
+use crate::stats::rmse_of;
+use folds::{CvScore, Folds};
+
+/// Fewest out-of-fold rows a stratum needs for an interval of its own.
+pub const MIN_STRATUM_ROWS: usize = 30;
+
+/// The classical corrections from the simplest to the most fitted: the one-standard-error
+/// rule ships the first within one error of the best (names not listed come last).
+pub const SIMPLICITY: [&str; 6] = [
+    "uncorrected",
+    "slope_bias",
+    "source_mlr",
+    "source_mlr_slope_bias",
+    "mlr_labels",
+    "pds",
+];
+
+/// Name of the neural transfer's candidate.
+pub const NEURAL: &str = "neural";
+
+/// Name of the shrunk network's candidate.
+pub const SHRUNK: &str = "neural_shrunk";
+
+/// One candidate's scores (engineering units).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// Name: a classical correction, [`NEURAL`] or [`SHRUNK`].
+    pub name: String,
+    /// Mean out-of-fold RMSE over its cross-validation folds (what selection looks at).
+    pub validation_rmse: f64,
+    /// RMSE on the target's referenced test rows (reported, never used to choose).
+    pub test_rmse: f64,
+    /// The cross-validation folds behind `validation_rmse` (absent in runs of older versions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cv: Option<folds::CvScore>,
+}
+
+/// The model a run ships.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Shipped {
+    /// The trained network.
+    Neural,
+    /// A classical correction.
+    Classical {
+        /// The correction.
+        correction: Linear,
+    },
+    /// `base + weight * network`: a network trained on what `base` leaves over.
+    Residual {
+        /// The classical correction the network corrects.
+        base: Linear,
+        /// Weight of the network's correction.
+        weight: f64,
+    },
+}
+
+impl Shipped {
+    /// True when the network takes part in the value.
+    pub fn uses_network(&self) -> bool {
+        !matches!(self, Shipped::Classical { .. })
+    }
+
+    /// The shipped value from the network's value `network` (when it takes part) and the
+    /// value `classical` of the correction this holds.
+    pub fn combine(&self, network: f64, classical: f64) -> f64 {
+        match self {
+            Shipped::Neural => network,
+            Shipped::Classical { .. } => classical,
+            Shipped::Residual { weight, .. } => classical + weight * network,
+        }
+    }
+
+    /// The classical correction this holds, if any.
+    pub fn linear(&self) -> Option<&Linear> {
+        match self {
+            Shipped::Neural => None,
+            Shipped::Classical { correction } => Some(correction),
+            Shipped::Residual { base, .. } => Some(base),
+        }
+    }
+}
+
+/// Conformal prediction intervals: the sorted absolute out-of-fold residuals of the shipped
+/// model with their weights, overall and per stratum.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Interval {
+    /// Sorted |residual| of every out-of-fold row.
+    pub all: Vec<f64>,
+    /// Weight of each entry of `all` (empty: all equal, as runs of older versions were).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub all_weights: Vec<f64>,
+    /// Sorted |residual| per stratum with at least [`MIN_STRATUM_ROWS`] rows.
+    pub per_stratum: BTreeMap<String, Vec<f64>>,
+    /// Weights of `per_stratum`'s entries, as `all_weights`.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub per_stratum_weights: BTreeMap<String, Vec<f64>>,
+}
+
+/// The `ceil((n + 1) q)`-th smallest of `sorted` (infinite when `n` is too small for `q`).
+pub fn conformal_quantile(sorted: &[f64], q: f64) -> f64 {
+    weighted_conformal_quantile(sorted, &[], q)
+}
+
+/// The weighted conformal quantile of `sorted` with `weights` (empty: equal weights): the
+/// smallest value whose share of the weight, the new point's counted as the largest weight
+/// standing at infinity, reaches `q`; infinite when no value does (too few rows for `q`).
+pub fn weighted_conformal_quantile(sorted: &[f64], weights: &[f64], q: f64) -> f64 {
+    let w = |i: usize| weights.get(i).copied().unwrap_or(1.0);
+    let new_point = (0..sorted.len()).map(w).fold(1.0_f64, f64::max);
+    let total = (0..sorted.len()).map(w).sum::<f64>() + new_point;
+    let mut acc = 0.0;
+    for (i, &v) in sorted.iter().enumerate() {
+        acc += w(i);
+        // A small tolerance: the share of k equal weights must reach q at k = ceil((n+1) q).
+        if acc >= q * total - 1e-9 * total {
+            return v;
+        }
+    }
+    if q <= 0.0 { 0.0 } else { f64::INFINITY }
+}
+
+/// Sorts `(|residual|, weight)` pairs by residual; returns both columns.
+fn sorted_pairs(pairs: impl Iterator<Item = (f64, f64)>) -> (Vec<f64>, Vec<f64>) {
+    let mut v: Vec<(f64, f64)> = pairs.map(|(r, w)| (r.abs(), w)).collect();
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    v.into_iter().unzip()
+}
+
+impl Interval {
+    /// Fits the interval from out-of-fold residuals, their strata (an empty name: no stratum,
+    /// the row counts only overall) and their weights.
+    pub fn fit(residuals: &[f64], strata: &[&str], weights: &[f64]) -> Interval {
+        let mut groups: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+        for ((r, s), w) in residuals.iter().zip(strata).zip(weights) {
+            if !s.is_empty() {
+                groups.entry(s.to_string()).or_default().push((*r, *w));
+            }
+        }
+        let (all, all_weights) = sorted_pairs(residuals.iter().copied().zip(weights.iter().copied()));
+        let mut iv = Interval {
+            all,
+            all_weights,
+            ..Interval::default()
+        };
+        for (name, v) in groups.into_iter().filter(|(_, v)| v.len() >= MIN_STRATUM_ROWS) {
+            let (r, w) = sorted_pairs(v.into_iter());
+            iv.per_stratum.insert(name.clone(), r);
+            iv.per_stratum_weights.insert(name, w);
+        }
+        iv
+    }
+
+    /// Half-width of the interval at nominal `coverage` for a row of `stratum`.
+    pub fn half_width(&self, stratum: &str, coverage: f64) -> f64 {
+        match self.per_stratum.get(stratum) {
+            Some(v) => weighted_conformal_quantile(
+                v,
+                self.per_stratum_weights
+                    .get(stratum)
+                    .map_or(&[][..], Vec::as_slice),
+                coverage,
+            ),
+            None => weighted_conformal_quantile(&self.all, &self.all_weights, coverage),
+        }
+    }
+}
+
+/// `run.json`'s record of what the run ships and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Selection {
+    /// Every candidate with its validation and test RMSE.
+    pub candidates: Vec<Candidate>,
+    /// Name of the shipped candidate.
+    pub chosen: String,
+    /// Why it was chosen, in words.
+    pub reason: String,
+    /// The shipped model.
+    pub shipped: Shipped,
+    /// Its interval.
+    pub interval: Interval,
+}
+
+/// One classical correction's values for selection.
+pub struct ClassicalValues<'a> {
+    /// The correction refitted on every referenced row before the test part (what ships).
+    pub fit: &'a Linear,
+    /// Out-of-fold values at each position of the folds' rows: fold `k` predicted by the
+    /// correction fitted on the folds before it (NaN on the first fold).
+    pub oof: Vec<f64>,
+    /// Test values of `fit`.
+    pub test: Vec<f64>,
+}
+
+/// Every candidate's values on the cross-validation folds and the test rows.
+pub struct Scored<'a> {
+    /// The referenced rows before the test part, in folds.
+    pub folds: &'a Folds,
+    /// References at each position of the folds' rows.
+    pub reference: Vec<f64>,
+    /// Stratum of each position of the folds' rows (empty: none named by the file).
+    pub strata: Vec<&'a str>,
+    /// The classical corrections.
+    pub classical: Vec<ClassicalValues<'a>>,
+    /// The network's values at each position of the folds' rows (only its validation folds
+    /// are scored) and on the test rows.
+    pub network: (Vec<f64>, Vec<f64>),
+    /// The correction the network was trained on top of (`auto`), by name.
+    pub base: Option<String>,
+    /// References of the test rows.
+    pub test: Vec<f64>,
+}
+
+fn rmse(pred: &[f64], reference: &[f64]) -> f64 {
+    rmse_of(pred.iter().zip(reference).map(|(p, r)| p - r))
+}
+
+fn on_top(base: &[f64], network: &[f64], w: f64) -> Vec<f64> {
+    base.iter().zip(network).map(|(c, n)| c + w * n).collect()
+}
+
+fn rank(name: &str) -> usize {
+    SIMPLICITY
+        .iter()
+        .position(|s| *s == name)
+        .unwrap_or(SIMPLICITY.len())
+}
+
+/// The one-standard-error rule over cross-validated `scores` (all on the same folds): the
+/// index of the simplest (lowest [`rank`] of `names`) whose fold-by-fold excess over the best
+/// mean is within one standard error of that excess (paired, so that folds hard for every
+/// candidate do not widen the tolerance); None when no score is finite.
+pub fn one_se_choice(names: &[&str], scores: &[CvScore]) -> Option<usize> {
+    let best = (0..scores.len())
+        .filter(|&i| scores[i].mean.is_finite())
+        .min_by(|&i, &j| scores[i].mean.total_cmp(&scores[j].mean))?;
+    let within = |i: usize| {
+        let (mean, se) = scores[i].excess_over(&scores[best]);
+        i == best || mean <= se
+    };
+    (0..scores.len())
+        .filter(|&i| scores[i].mean.is_finite() && within(i))
+        .min_by_key(|&i| (rank(names[i]), i))
+}
+
+/// The classical correction `auto` ships (and trains its network on top of): the
+/// one-standard-error choice over every fold with one before it.
+pub fn classical_choice(folds: &Folds, classical: &[(&str, Vec<f64>)], reference: &[f64]) -> Option<usize> {
+    let names: Vec<&str> = classical.iter().map(|(n, _)| *n).collect();
+    let scores: Vec<CvScore> = classical
+        .iter()
+        .map(|(_, oof)| CvScore::of(folds, oof, reference, folds.scored()))
+        .collect();
+    one_se_choice(&names, &scores)
+}
+
+/// The network's advantage over the chosen classical correction on the validation folds:
+/// per fold `classical RMSE - network RMSE`, its mean and standard error.
+#[derive(Clone, Debug, PartialEq)]
+struct Advantage {
+    weight: f64,
+    score: CvScore,
+    mean: f64,
+    se: f64,
+}
+
+/// Weights tried for the network on top of its base (1 is `neural`, the best other one
+/// `neural_shrunk`).
+const WEIGHTS: [f64; 4] = [1.0, 0.75, 0.5, 0.25];
+
+/// Scores every candidate and chooses: by cross-validation when `auto`, else the network.
+/// The interval is fitted on the shipped candidate's out-of-fold residuals.
+pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
+    let folds = scored.folds;
+    let reference = &scored.reference;
+    let fold_of = folds.fold_of();
+    let mut candidates: Vec<Candidate> = Vec::new();
+    let mut shipped_by: Vec<(Shipped, Vec<f64>, std::ops::Range<usize>)> = Vec::new();
+    let mut push = |name: &str, shipped: Shipped, oof: Vec<f64>, which: std::ops::Range<usize>, test: &[f64]| {
+        let cv = CvScore::of(folds, &oof, reference, which.clone());
+        candidates.push(Candidate {
+            name: name.into(),
+            validation_rmse: cv.mean,
+            test_rmse: rmse(test, &scored.test),
+            cv: Some(cv),
+        });
+        shipped_by.push((shipped, oof, which));
+    };
+    for c in &scored.classical {
+        let shipped = Shipped::Classical {
+            correction: c.fit.clone(),
+        };
+        push(&c.fit.name, shipped, c.oof.clone(), folds.scored(), &c.test);
+    }
+    let n_classical = scored.classical.len();
+    let names: Vec<&str> = scored.classical.iter().map(|c| c.fit.name.as_str()).collect();
+    let named: Vec<(&str, Vec<f64>)> = scored
+        .classical
+        .iter()
+        .map(|c| (c.fit.name.as_str(), c.oof.clone()))
+        .collect();
+    let classical_pick = classical_choice(folds, &named, reference);
+    let classical_means: Vec<f64> = named
+        .iter()
+        .map(|(_, oof)| CvScore::of(folds, oof, reference, folds.scored()).mean)
+        .collect();
+    let best_classical = (0..n_classical)
+        .filter(|&i| classical_means[i].is_finite())
+        .min_by(|&i, &j| classical_means[i].total_cmp(&classical_means[j]));
+    let (nv, nt) = &scored.network;
+    let base = scored
+        .base
+        .as_ref()
+        .and_then(|name| scored.classical.iter().find(|c| &c.fit.name == name));
+    let mut advantage: Option<Advantage> = None;
+    match base {
+        None => push(NEURAL, Shipped::Neural, nv.clone(), folds.validation(), nt),
+        Some(b) => {
+            // The network must beat the best classical correction, not only the simpler
+            // one the one-standard-error rule ships.
+            let against = best_classical.map(|i| {
+                CvScore::of(folds, &scored.classical[i].oof, reference, folds.validation())
+            });
+            let tried: Vec<Advantage> = WEIGHTS
+                .iter()
+                .map(|&weight| {
+                    let score = CvScore::of(folds, &on_top(&b.oof, nv, weight), reference, folds.validation());
+                    let (mean, se) = match &against {
+                        Some(a) => a.excess_over(&score),
+                        None => (f64::NAN, f64::NAN),
+                    };
+                    Advantage { weight, score, mean, se }
+                })
+                .collect();
+            let residual = |weight: f64| Shipped::Residual {
+                base: b.fit.clone(),
+                weight,
+            };
+            let full = &tried[0];
+            push(NEURAL, residual(1.0), on_top(&b.oof, nv, 1.0), folds.validation(), &on_top(&b.test, nt, 1.0));
+            let shrunk = tried[1..]
+                .iter()
+                .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
+                .unwrap_or(full);
+            push(
+                SHRUNK,
+                residual(shrunk.weight),
+                on_top(&b.oof, nv, shrunk.weight),
+                folds.validation(),
+                &on_top(&b.test, nt, shrunk.weight),
+            );
+            advantage = tried
+                .iter()
+                .filter(|a| a.mean.is_finite())
+                .max_by(|x, y| x.mean.total_cmp(&y.mean))
+                .cloned();
+        }
+    }
+    let index_of = |name: &str| candidates.iter().position(|c| c.name == name);
+    let describe = |i: usize| {
+        let c = &candidates[i];
+        let se = c.cv.as_ref().map_or(0.0, |s| s.se);
+        format!("{} {:.4} ± {:.4}", c.name, c.validation_rmse, se)
+    };
+    let rows = folds.rows.len();
+    let (pick, reason) = if !auto {
+        let i = n_classical;
+        (
+            i,
+            format!(
+                "--method {method} ships its network; cross-validated RMSE {:.4}",
+                candidates[i].validation_rmse
+            ),
+        )
+    } else {
+        // No fold to score (a handful of references): the line through them, if two.
+        let fallback = if rows >= 2 { "slope_bias" } else { "uncorrected" };
+        let classical = classical_pick
+            .or_else(|| names.iter().position(|n| *n == fallback))
+            .unwrap_or(0);
+        let best = best_classical;
+        let why_classical = match (classical_pick, best) {
+            (None, _) | (_, None) => format!(
+                "no fold could be scored on {rows} referenced rows before the test part (every fold needs one before it): {} ships",
+                candidates[classical].name
+            ),
+            (Some(i), Some(b)) if i == b => format!(
+                "lowest cross-validated RMSE of the classical corrections ({} folds, {rows} referenced rows before the test part): {}",
+                folds.scored().len(),
+                describe(i)
+            ),
+            (Some(i), Some(b)) => format!(
+                "the simplest classical correction within one standard error of the best ({} folds, {rows} referenced rows before the test part): {}, best {}",
+                folds.scored().len(),
+                describe(i),
+                describe(b)
+            ),
+        };
+        match &advantage {
+            Some(a) if a.score.folds.len() >= 2 && a.mean > a.se && a.mean > 0.0 => {
+                let name = if a.weight == 1.0 { NEURAL } else { SHRUNK };
+                let i = index_of(name).unwrap_or(classical);
+                // The shrunk candidate holds the best w < 1; make sure it is this one.
+                if let Shipped::Residual { weight, .. } = &mut shipped_by[i].0 {
+                    *weight = a.weight;
+                }
+                (
+                    i,
+                    format!(
+                        "network ({} + {} x network) beats the best classical correction {} on {} validation folds by {:.4} ± {:.4} RMSE; {why_classical}",
+                        base.map_or("", |b| b.fit.name.as_str()),
+                        a.weight,
+                        candidates[best.unwrap_or(classical)].name,
+                        a.score.folds.len(),
+                        a.mean,
+                        a.se
+                    ),
+                )
+            }
+            Some(a) => (
+                classical,
+                format!(
+                    "{why_classical}; the network on top does not pay: its advantage over the best classical correction on {} validation folds is {:.4} ± {:.4} RMSE (shipped only above one standard error, with two folds at least)",
+                    a.score.folds.len(),
+                    a.mean,
+                    a.se
+                ),
+            ),
+            None => (classical, why_classical),
+        }
+    };
+    let chosen = candidates[pick].name.clone();
+    let (shipped, oof, which) = shipped_by.swap_remove(pick);
+    let (mut residuals, mut strata, mut weights) = (Vec::new(), Vec::new(), Vec::new());
+    for k in which.clone() {
+        for i in folds.span(k) {
+            if oof[i].is_finite() {
+                residuals.push(oof[i] - reference[i]);
+                strata.push(scored.strata.get(i).copied().unwrap_or(""));
+                // Later folds count more, as in the scores: their fits are closer to the
+                // shipped one, and a drifting record widens the interval.
+                weights.push(folds.before(fold_of[i]).len() as f64);
+            }
+        }
+    }
+    Selection {
+        chosen,
+        candidates,
+        reason,
+        shipped,
+        interval: Interval::fit(&residuals, &strata, &weights),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lin(name: &str) -> Linear {
+        Linear {
+            name: name.into(),
+            intercept: 0.0,
+            weights: vec![1.0],
+            lags: Vec::new(),
+        }
+    }
+
+    /// 20 training and 20 validation rows: four folds each, fold 0 never scored.
+    fn folds() -> Folds {
+        Folds::new(&(0..20).collect::<Vec<_>>(), &(20..40).collect::<Vec<_>>())
+    }
+
+    /// References 0, 1, 2, ... and values off by `error(fold)` (NaN on fold 0).
+    fn off(error: impl Fn(usize) -> f64) -> Vec<f64> {
+        (0..40)
+            .map(|i| if i < 5 { f64::NAN } else { i as f64 + error(i / 5) })
+            .collect()
+    }
+
+    fn scored<'a>(
+        f: &'a Folds,
+        classical: Vec<(&'a Linear, Vec<f64>, f64)>,
+        network: Vec<f64>,
+        base: Option<&str>,
+    ) -> Scored<'a> {
+        Scored {
+            folds: f,
+            reference: (0..40).map(f64::from).collect(),
+            strata: vec![""; 40],
+            classical: classical
+                .into_iter()
+                .map(|(fit, oof, test_error)| ClassicalValues {
+                    fit,
+                    oof,
+                    test: vec![test_error; 4],
+                })
+                .collect(),
+            network: (network, vec![0.0; 4]),
+            base: base.map(str::to_string),
+            test: vec![0.0; 4],
+        }
+    }
+
+    #[test]
+    fn auto_chooses_by_cross_validation_and_never_by_test() {
+        let (a, b) = (lin("slope_bias"), lin("mlr_labels"));
+        let f = folds();
+        // mlr_labels is better on every fold, slope_bias on test: the folds win.
+        let s = scored(
+            &f,
+            vec![(&a, off(|_| 0.5), 0.0), (&b, off(|_| 0.2), 0.9)],
+            vec![0.0; 40],
+            None,
+        );
+        let sel = choose(&s, true, "auto");
+        assert_eq!(sel.chosen, "mlr_labels", "{}", sel.reason);
+        assert_eq!(sel.candidates.len(), 3);
+        let cv = sel.candidates[1].cv.as_ref().unwrap();
+        assert_eq!((cv.first_fold, cv.folds.len()), (1, 7));
+        assert!((sel.candidates[1].validation_rmse - 0.2).abs() < 1e-12);
+        assert!((sel.candidates[0].test_rmse - 0.0).abs() < 1e-12);
+        // The interval is the shipped candidate's out-of-fold residuals: 35 rows of 0.2.
+        assert_eq!(sel.interval.all.len(), 35);
+        assert!((sel.interval.half_width("", 0.9) - 0.2).abs() < 1e-12);
+        // Without auto the network ships, whatever the scores.
+        let sel = choose(&s, false, "pi-longnet-cnn");
+        assert_eq!((sel.chosen.as_str(), &sel.shipped), (NEURAL, &Shipped::Neural));
+    }
+
+    #[test]
+    fn the_simplest_within_one_standard_error_of_the_best_ships() {
+        let (a, b) = (lin("slope_bias"), lin("pds"));
+        let f = folds();
+        // pds is best on average (0.4) but swings between folds; the line (0.45, steady) is
+        // within one standard error of it and simpler.
+        let swing = |k: usize| if k % 2 == 0 { 0.2 } else { 0.6 };
+        let s = scored(
+            &f,
+            vec![(&b, off(swing), 0.0), (&a, off(|_| 0.45), 0.0)],
+            vec![0.0; 40],
+            None,
+        );
+        let sel = choose(&s, true, "auto");
+        assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
+        assert!(sel.reason.contains("within one standard error"), "{}", sel.reason);
+        // A steady pds at 0.3 is out of the line's reach: it ships.
+        let s = scored(
+            &f,
+            vec![(&b, off(|_| 0.3), 0.0), (&a, off(|_| 0.45), 0.0)],
+            vec![0.0; 40],
+            None,
+        );
+        assert_eq!(choose(&s, true, "auto").chosen, "pds");
+    }
+
+    #[test]
+    fn the_network_ships_only_where_its_advantage_exceeds_its_error() {
+        let a = lin("slope_bias");
+        let f = folds();
+        // The base is 0.4 high on every fold; the network takes off 0.4 on the validation
+        // folds (20..40): it pays on all four of them.
+        let network: Vec<f64> = (0..40).map(|i| if i < 20 { f64::NAN } else { -0.4 }).collect();
+        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some("slope_bias"));
+        let sel = choose(&s, true, "auto");
+        assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
+        assert_eq!(
+            sel.shipped,
+            Shipped::Residual {
+                base: a.clone(),
+                weight: 1.0
+            }
+        );
+        // Its interval comes from the validation folds alone (20 rows, error 0).
+        assert_eq!(sel.interval.all.len(), 20);
+        // Twice too strong: the half weight is exact.
+        let network: Vec<f64> = (0..40).map(|i| if i < 20 { f64::NAN } else { -0.8 }).collect();
+        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some("slope_bias"));
+        let sel = choose(&s, true, "auto");
+        assert_eq!(sel.chosen, SHRUNK, "{}", sel.reason);
+        assert_eq!(
+            sel.shipped,
+            Shipped::Residual {
+                base: a.clone(),
+                weight: 0.5
+            }
+        );
+        assert!((sel.shipped.combine(-0.8, 1.4) - 1.0).abs() < 1e-12);
+        // Helping on one fold and hurting on the others: the line ships.
+        let network: Vec<f64> = (0..40)
+            .map(|i| match i / 5 {
+                0..=3 => f64::NAN,
+                5 => -0.4,
+                _ => 0.3,
+            })
+            .collect();
+        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some("slope_bias"));
+        let sel = choose(&s, true, "auto");
+        assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
+        assert!(sel.reason.contains("does not pay"), "{}", sel.reason);
+    }
+
+    #[test]
+    fn later_folds_weigh_more_in_the_interval() {
+        // Ten small residuals with weight 1, ten large with weight 3: the 90 % quantile is a
+        // large one; with equal weights too (half the rows), and the 40 % one a small one
+        // only with equal weights.
+        let r: Vec<f64> = (0..20).map(|i| if i < 10 { 0.1 } else { 1.0 }).collect();
+        let w: Vec<f64> = (0..20).map(|i| if i < 10 { 1.0 } else { 3.0 }).collect();
+        let weighted = Interval::fit(&r, &[""; 20], &w);
+        let equal = Interval::fit(&r, &[""; 20], &[1.0; 20]);
+        assert_eq!(equal.half_width("", 0.4), 0.1);
+        assert_eq!(weighted.half_width("", 0.4), 1.0);
+        assert_eq!(weighted.half_width("", 0.9), 1.0);
+        assert!(weighted.half_width("", 0.99).is_infinite());
+        assert_eq!(weighted_conformal_quantile(&[1.0, 2.0], &[], 0.0), 1.0);
+    }
+
+    #[test]
+    fn conformal_quantiles_and_strata() {
+        let v: Vec<f64> = (1..=9).map(f64::from).collect();
+        assert_eq!(conformal_quantile(&v, 0.9), 9.0);
+        assert_eq!(conformal_quantile(&v, 0.5), 5.0);
+        assert!(conformal_quantile(&v[..3], 0.9).is_infinite());
+        let residuals: Vec<f64> = (0..100).map(|i| if i < 60 { 0.1 } else { -1.0 }).collect();
+        let strata: Vec<&str> = (0..100)
+            .map(|i| {
+                if i < 60 {
+                    "calm"
+                } else if i < 80 {
+                    "few"
+                } else {
+                    "x"
+                }
+            })
+            .collect();
+        let iv = Interval::fit(&residuals, &strata, &[1.0; 100]);
+        assert_eq!(iv.per_stratum.keys().collect::<Vec<_>>(), ["calm"]);
+        assert_eq!(iv.half_width("calm", 0.9), 0.1);
+        assert_eq!(
+            iv.half_width("few", 0.9),
+            1.0,
+            "too few rows: the overall interval"
+        );
+    }
+}
