@@ -130,7 +130,10 @@ fn print_trained(run_dir: &Path, info: &RunInfo, started: Instant) {
     println!(
         "trained {} ({} preset, {}) {} -> {} in {:.1} s; target referenced rows: train {tr}, validation {va}, test {te}; labels used: {} ({}){}",
         run_dir.display(),
-        info.settings.preset.name(),
+        match info.settings.window {
+            Some(w) => format!("{} cut to a {w}-sample window", info.settings.preset.name()),
+            None => info.settings.preset.name().to_string(),
+        },
         info.settings.method.name(),
         info.source.name,
         info.target.name,
@@ -143,10 +146,30 @@ fn print_trained(run_dir: &Path, info: &RunInfo, started: Instant) {
     );
     if let Some(sel) = &info.selection {
         println!("ships: {} ({})", sel.chosen, sel.reason);
-        println!("  {:<24} {:>14}", "candidate", "validation RMSE");
-        for c in &sel.candidates {
-            println!("  {:<24} {:>14.4}", c.name, c.validation_rmse);
-        }
+        print_candidates(&sel.candidates, &sel.chosen, false);
+    }
+}
+
+/// The candidates' cross-validated scores (mean ± standard error over their folds) and, with
+/// `test`, their test RMSE; the shipped one marked.
+fn print_candidates(candidates: &[host_trainer::select::Candidate], chosen: &str, test: bool) {
+    println!(
+        "  {:<24} {:>24} {:>6}{}",
+        "candidate",
+        "cross-validated RMSE",
+        "folds",
+        if test { "  test RMSE" } else { "" }
+    );
+    for c in candidates {
+        let (se, folds) = c.cv.as_ref().map_or((f64::NAN, 0), |s| (s.se, s.folds.len()));
+        let score = format!("{:.4} ± {se:.4}", c.validation_rmse);
+        let test_rmse = if test {
+            format!(" {:>10.4}", c.test_rmse)
+        } else {
+            String::new()
+        };
+        let mark = if c.name == chosen { "  <- shipped" } else { "" };
+        println!("  {:<24} {score:>24} {folds:>6}{test_rmse}{mark}", c.name);
     }
 }
 
@@ -229,30 +252,7 @@ pub fn evaluate(
             r.train, r.labels, r.validation, r.test
         );
         println!("ships {}: {}", report.chosen, report.reason);
-        println!(
-            "  {:<24} {:>15} {:>10}",
-            "candidate", "validation RMSE", "test RMSE"
-        );
-        let mut rows: Vec<(&str, &pipeline::Scores)> = report
-            .baselines
-            .iter()
-            .map(|(k, v)| (k.as_str(), v))
-            .collect();
-        rows.push(("neural", &report.neural));
-        if let Some(b) = &report.neural_shrunk {
-            rows.push(("neural_shrunk", b));
-        }
-        for (name, s) in rows {
-            let mark = if name == report.chosen {
-                "  <- shipped"
-            } else {
-                ""
-            };
-            println!(
-                "  {name:<24} {:>15.4} {:>10.4}{mark}",
-                s.validation_rmse, s.rmse
-            );
-        }
+        print_candidates(&report.candidates, &report.chosen, true);
         println!(
             "interval: {:.0} % nominal, test coverage {:.1} %, mean width {:.4}",
             100.0 * report.interval.nominal,

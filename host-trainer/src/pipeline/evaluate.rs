@@ -188,6 +188,29 @@ pub fn interval_report(sel: &Selection, p: &TestPredictions, coverage: f64) -> I
     }
 }
 
+/// How far (a share: 0.05 is 5 points) the measured coverage may stray from nominal before
+/// `evaluate` warns.
+pub const COVERAGE_TOLERANCE: f64 = 0.05;
+
+/// A warning when the interval's measured coverage strays more than [`COVERAGE_TOLERANCE`]
+/// from nominal.
+pub fn coverage_warning(r: &IntervalReport) -> Option<String> {
+    let off = r.coverage - r.nominal;
+    (off.abs() > COVERAGE_TOLERANCE).then(|| {
+        format!(
+            "the {:.0} % interval covers {:.1} % of the test rows ({}): {}",
+            100.0 * r.nominal,
+            100.0 * r.coverage,
+            if off < 0.0 { "below nominal" } else { "above nominal" },
+            if off < 0.0 {
+                "the test part differs from the rows before it (drift, new operating points); take a reference point"
+            } else {
+                "the interval is wider than it needs to be on this part"
+            }
+        )
+    })
+}
+
 /// Scores a finished run on the target's test part, beside every classical correction on
 /// the same rows and labels, and writes `report.json` and the PNG figures (see
 /// [`crate::plots`]) into `out`.
@@ -247,6 +270,10 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
             sel.chosen, metrics.rmse
         ));
     }
+    let interval = interval_report(sel, &p, DEFAULT_COVERAGE);
+    if let Some(w) = coverage_warning(&interval) {
+        warnings.push(w);
+    }
     let report = EvalReport {
         metrics,
         chosen: sel.chosen.clone(),
@@ -255,7 +282,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         baselines,
         neural,
         neural_shrunk,
-        interval: interval_report(sel, &p, DEFAULT_COVERAGE),
+        interval,
         referenced: ReferencedRows {
             train: info.referenced[0],
             labels: info.labels[0],

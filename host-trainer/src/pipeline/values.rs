@@ -226,7 +226,17 @@ pub(super) fn select_shipped(info: &RunInfo, t: &Series, c: &CandidateValues) ->
             })
             .collect(),
         network: (c.network[0].clone(), c.network[1].clone()),
-        base: info.residual.as_ref().map(|b| b.target.name.clone()),
+        // The base refitted as every classical candidate is: out of fold on the folds, on
+        // every row before the test part for what ships (on a drifting record the later
+        // references move it toward the test part).
+        base: info.residual.as_ref().and_then(|b| {
+            let i = c.fits.iter().position(|f| f.name == b.target.name)?;
+            Some(ClassicalValues {
+                fit: &c.fits[i],
+                oof: c.classical[i][0].clone(),
+                test: c.classical[i][1].clone(),
+            })
+        }),
         test: c.reference[1].clone(),
     };
     let auto = info.settings.method == crate::train::Method::Auto;

@@ -7,10 +7,12 @@
 //!
 //! Selection survives few references by rolling-origin cross-validation ([`folds`]): each
 //! candidate is refitted on the folds before each fold and scored on it; the classical
-//! correction shipped is the simplest within one standard error of the best (the
-//! one-standard-error rule, in the order of [`SIMPLICITY`]), and the network on top of it is
-//! shipped only where its advantage on the validation folds (the only ones out of sample for
-//! it) exceeds the standard error of that advantage. The shipped model is refitted on every
+//! correction with the lowest cross-validated RMSE ships (ties to the simpler, in the order of
+//! [`SIMPLICITY`]), and the network on top of it only where its advantage over it on the
+//! validation folds (the only ones out of sample for the network) exceeds the standard error of
+//! that advantage. (The one-standard-error rule, the simplest correction within one error of
+//! the best, was tried for the classical choice and measured worse on the short real records
+//! and the simulator's sparse references: docs/real-data.md.) The shipped model is refitted on every
 //! referenced row before the test part; test figures are recorded, never used to choose. Any
 //! method other than `auto` ships its network as trained.
 //!
@@ -31,12 +33,14 @@ use folds::{CvScore, Folds};
 /// Fewest out-of-fold rows a stratum needs for an interval of its own.
 pub const MIN_STRATUM_ROWS: usize = 30;
 
-/// The classical corrections from the simplest to the most fitted: the one-standard-error
-/// rule ships the first within one error of the best (names not listed come last).
+/// The classical corrections from the simplest to the most fitted, by the parameters each
+/// fits on the target's references (0, 0, 2, 2, one per channel and the constant, one per PDS
+/// tap and the constant): of two with the same score the simpler ships (names not listed come
+/// last).
 pub const SIMPLICITY: [&str; 6] = [
     "uncorrected",
-    "slope_bias",
     "source_mlr",
+    "slope_bias",
     "source_mlr_slope_bias",
     "mlr_labels",
     "pds",
@@ -232,8 +236,10 @@ pub struct Scored<'a> {
     /// The network's values at each position of the folds' rows (only its validation folds
     /// are scored) and on the test rows.
     pub network: (Vec<f64>, Vec<f64>),
-    /// The correction the network was trained on top of (`auto`), by name.
-    pub base: Option<String>,
+    /// The correction the network was trained on top of (`auto`), refitted as the classical
+    /// candidates are (out of fold on the folds, on every row before the test part for what
+    /// ships).
+    pub base: Option<ClassicalValues<'a>>,
     /// References of the test rows.
     pub test: Vec<f64>,
 }
@@ -253,32 +259,28 @@ fn rank(name: &str) -> usize {
         .unwrap_or(SIMPLICITY.len())
 }
 
-/// The one-standard-error rule over cross-validated `scores` (all on the same folds): the
-/// index of the simplest (lowest [`rank`] of `names`) whose fold-by-fold excess over the best
-/// mean is within one standard error of that excess (paired, so that folds hard for every
-/// candidate do not widen the tolerance); None when no score is finite.
-pub fn one_se_choice(names: &[&str], scores: &[CvScore]) -> Option<usize> {
-    let best = (0..scores.len())
-        .filter(|&i| scores[i].mean.is_finite())
-        .min_by(|&i, &j| scores[i].mean.total_cmp(&scores[j].mean))?;
-    let within = |i: usize| {
-        let (mean, se) = scores[i].excess_over(&scores[best]);
-        i == best || mean <= se
-    };
+/// The index of the lowest cross-validated mean of `scores` (the simpler, by [`rank`] of
+/// `names`, on a tie); None when no score is finite.
+pub fn lowest_choice(names: &[&str], scores: &[CvScore]) -> Option<usize> {
     (0..scores.len())
-        .filter(|&i| scores[i].mean.is_finite() && within(i))
-        .min_by_key(|&i| (rank(names[i]), i))
+        .filter(|&i| scores[i].mean.is_finite())
+        .min_by(|&i, &j| {
+            scores[i]
+                .mean
+                .total_cmp(&scores[j].mean)
+                .then(rank(names[i]).cmp(&rank(names[j])))
+        })
 }
 
-/// The classical correction `auto` ships (and trains its network on top of): the
-/// one-standard-error choice over every fold with one before it.
+/// The classical correction `auto` ships (and trains its network on top of): the lowest
+/// cross-validated RMSE over every fold with one before it.
 pub fn classical_choice(folds: &Folds, classical: &[(&str, Vec<f64>)], reference: &[f64]) -> Option<usize> {
     let names: Vec<&str> = classical.iter().map(|(n, _)| *n).collect();
     let scores: Vec<CvScore> = classical
         .iter()
         .map(|(_, oof)| CvScore::of(folds, oof, reference, folds.scored()))
         .collect();
-    one_se_choice(&names, &scores)
+    lowest_choice(&names, &scores)
 }
 
 /// The network's advantage over the chosen classical correction on the validation folds:
@@ -327,25 +329,13 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
         .map(|c| (c.fit.name.as_str(), c.oof.clone()))
         .collect();
     let classical_pick = classical_choice(folds, &named, reference);
-    let classical_means: Vec<f64> = named
-        .iter()
-        .map(|(_, oof)| CvScore::of(folds, oof, reference, folds.scored()).mean)
-        .collect();
-    let best_classical = (0..n_classical)
-        .filter(|&i| classical_means[i].is_finite())
-        .min_by(|&i, &j| classical_means[i].total_cmp(&classical_means[j]));
     let (nv, nt) = &scored.network;
-    let base = scored
-        .base
-        .as_ref()
-        .and_then(|name| scored.classical.iter().find(|c| &c.fit.name == name));
+    let base = scored.base.as_ref();
     let mut advantage: Option<Advantage> = None;
     match base {
         None => push(NEURAL, Shipped::Neural, nv.clone(), folds.validation(), nt),
         Some(b) => {
-            // The network must beat the best classical correction, not only the simpler
-            // one the one-standard-error rule ships.
-            let against = best_classical.map(|i| {
+            let against = classical_pick.map(|i| {
                 CvScore::of(folds, &scored.classical[i].oof, reference, folds.validation())
             });
             let tried: Vec<Advantage> = WEIGHTS
@@ -405,22 +395,15 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
         let classical = classical_pick
             .or_else(|| names.iter().position(|n| *n == fallback))
             .unwrap_or(0);
-        let best = best_classical;
-        let why_classical = match (classical_pick, best) {
-            (None, _) | (_, None) => format!(
+        let why_classical = match classical_pick {
+            None => format!(
                 "no fold could be scored on {rows} referenced rows before the test part (every fold needs one before it): {} ships",
                 candidates[classical].name
             ),
-            (Some(i), Some(b)) if i == b => format!(
+            Some(i) => format!(
                 "lowest cross-validated RMSE of the classical corrections ({} folds, {rows} referenced rows before the test part): {}",
                 folds.scored().len(),
                 describe(i)
-            ),
-            (Some(i), Some(b)) => format!(
-                "the simplest classical correction within one standard error of the best ({} folds, {rows} referenced rows before the test part): {}, best {}",
-                folds.scored().len(),
-                describe(i),
-                describe(b)
             ),
         };
         match &advantage {
@@ -437,7 +420,7 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
                         "network ({} + {} x network) beats the best classical correction {} on {} validation folds by {:.4} ± {:.4} RMSE; {why_classical}",
                         base.map_or("", |b| b.fit.name.as_str()),
                         a.weight,
-                        candidates[best.unwrap_or(classical)].name,
+                        candidates[classical].name,
                         a.score.folds.len(),
                         a.mean,
                         a.se
@@ -508,7 +491,7 @@ mod tests {
         f: &'a Folds,
         classical: Vec<(&'a Linear, Vec<f64>, f64)>,
         network: Vec<f64>,
-        base: Option<&str>,
+        base: Option<&'a Linear>,
     ) -> Scored<'a> {
         Scored {
             folds: f,
@@ -523,7 +506,11 @@ mod tests {
                 })
                 .collect(),
             network: (network, vec![0.0; 4]),
-            base: base.map(str::to_string),
+            base: base.map(|fit| ClassicalValues {
+                fit,
+                oof: off(|_| 0.4),
+                test: vec![0.0; 4],
+            }),
             test: vec![0.0; 4],
         }
     }
@@ -555,29 +542,30 @@ mod tests {
     }
 
     #[test]
-    fn the_simplest_within_one_standard_error_of_the_best_ships() {
+    fn the_lowest_weighted_mean_ships_and_a_tie_goes_to_the_simpler() {
         let (a, b) = (lin("slope_bias"), lin("pds"));
         let f = folds();
-        // pds is best on average (0.4) but swings between folds; the line (0.45, steady) is
-        // within one standard error of it and simpler.
-        let swing = |k: usize| if k % 2 == 0 { 0.2 } else { 0.6 };
+        // pds is worse on the early folds (fits on few rows), better on the later ones (fits
+        // on many): weighted by the rows each fit learnt from, it wins.
+        let late = |k: usize| if k < 4 { 0.8 } else { 0.3 };
         let s = scored(
             &f,
-            vec![(&b, off(swing), 0.0), (&a, off(|_| 0.45), 0.0)],
+            vec![(&b, off(late), 0.0), (&a, off(|_| 0.45), 0.0)],
             vec![0.0; 40],
             None,
         );
         let sel = choose(&s, true, "auto");
-        assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
-        assert!(sel.reason.contains("within one standard error"), "{}", sel.reason);
-        // A steady pds at 0.3 is out of the line's reach: it ships.
+        assert_eq!(sel.chosen, "pds", "{}", sel.reason);
+        let cv = sel.candidates[0].cv.as_ref().unwrap();
+        assert!(cv.mean < 0.45 && cv.folds.iter().sum::<f64>() / 7.0 > 0.45, "{cv:?}");
+        // Equal scores: the line, which fits fewer parameters on the target's references.
         let s = scored(
             &f,
-            vec![(&b, off(|_| 0.3), 0.0), (&a, off(|_| 0.45), 0.0)],
+            vec![(&b, off(|_| 0.45), 0.0), (&a, off(|_| 0.45), 0.0)],
             vec![0.0; 40],
             None,
         );
-        assert_eq!(choose(&s, true, "auto").chosen, "pds");
+        assert_eq!(choose(&s, true, "auto").chosen, "slope_bias");
     }
 
     #[test]
@@ -587,7 +575,7 @@ mod tests {
         // The base is 0.4 high on every fold; the network takes off 0.4 on the validation
         // folds (20..40): it pays on all four of them.
         let network: Vec<f64> = (0..40).map(|i| if i < 20 { f64::NAN } else { -0.4 }).collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some("slope_bias"));
+        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
         assert_eq!(
@@ -601,7 +589,7 @@ mod tests {
         assert_eq!(sel.interval.all.len(), 20);
         // Twice too strong: the half weight is exact.
         let network: Vec<f64> = (0..40).map(|i| if i < 20 { f64::NAN } else { -0.8 }).collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some("slope_bias"));
+        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, SHRUNK, "{}", sel.reason);
         assert_eq!(
@@ -620,7 +608,7 @@ mod tests {
                 _ => 0.3,
             })
             .collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some("slope_bias"));
+        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
         assert!(sel.reason.contains("does not pay"), "{}", sel.reason);
