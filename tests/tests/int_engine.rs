@@ -516,13 +516,13 @@ fn one_reference_point_after_a_maintenance_jump_restores_the_accuracy() {
     let jump = 8 * 3600 / dt;
     let anchor_at = jump + 600 / dt;
     let after = anchor_at + 1..(anchor_at + 1 + 6 * 3600 / dt).min(series.len());
-    let run = |anchor: bool| -> Vec<Option<f64>> {
+    let run = |anchor: bool, jumps: bool| -> Vec<Option<f64>> {
         let mut e = EdgeEngine::load(bytes).unwrap();
         let mut out = vec![None; series.len()];
         for row in 0..series.len() {
             let t = replay::time_ms(&series, row);
             let mut x = replay::readings(&series, row);
-            if row >= jump {
+            if jumps && row >= jump {
                 x[0] += 0.6;
             }
             let o = match e.push(t, &x) {
@@ -539,19 +539,27 @@ fn one_reference_point_after_a_maintenance_jump_restores_the_accuracy() {
         }
         out
     };
-    let anchored = run(true);
-    let plain = run(false);
+    let anchored = run(true, true);
+    let plain = run(false, true);
+    let calm = run(false, false);
     let warm = 600;
     let before = rmse_over(&anchored, &series.reference, warm..jump);
     let fixed = rmse_over(&anchored, &series.reference, after.clone());
     let unfixed = rmse_over(&plain, &series.reference, after.clone());
+    let no_jump = rmse_over(&calm, &series.reference, after.clone());
     eprintln!(
-        "maintenance jump +0.6: RMSE before {before:.4}, over the 6 h after one reference point {fixed:.4}, without it {unfixed:.4}"
+        "maintenance jump +0.6: RMSE before {before:.4}, over the 6 h after one reference point {fixed:.4}, without it {unfixed:.4}, without the jump {no_jump:.4}"
     );
-    assert!(fixed <= 1.10 * before, "{fixed} vs {before}");
     assert!(
         unfixed > 1.25 * before,
         "the jump shows without the reference: {unfixed}"
+    );
+    // One point moves the offset: it removes at least three quarters of what the jump added
+    // over the same hours. (Not all of it: the network on top of the classical base answers a
+    // shifted reading a little differently at each operating point.)
+    assert!(
+        fixed - no_jump <= (unfixed - no_jump) / 4.0,
+        "{fixed} against {no_jump} without the jump and {unfixed} without the reference"
     );
     // Before the reference both runs are the same engine.
     assert_eq!(anchored[..=anchor_at], plain[..=anchor_at]);

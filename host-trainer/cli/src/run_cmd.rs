@@ -161,7 +161,9 @@ fn print_candidates(candidates: &[host_trainer::select::Candidate], chosen: &str
         if test { "  test RMSE" } else { "" }
     );
     for c in candidates {
-        let (se, folds) = c.cv.as_ref().map_or((f64::NAN, 0), |s| (s.se, s.folds.len()));
+        let (se, folds) =
+            c.cv.as_ref()
+                .map_or((f64::NAN, 0), |s| (s.se, s.folds.len()));
         let score = format!("{:.4} ± {se:.4}", c.validation_rmse);
         let test_rmse = if test {
             format!(" {:>10.4}", c.test_rmse)

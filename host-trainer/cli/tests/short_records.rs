@@ -56,7 +56,11 @@ fn daily(name: &str) -> String {
     let mut out = header + "\n";
     for ((y, m, d), hours) in days {
         let mean = |j: usize| {
-            let v: Vec<f64> = hours.iter().map(|h| h[j]).filter(|&x| x != -200.0).collect();
+            let v: Vec<f64> = hours
+                .iter()
+                .map(|h| h[j])
+                .filter(|&x| x != -200.0)
+                .collect();
             (v.len() >= MIN_HOURS).then(|| v.iter().sum::<f64>() / v.len() as f64)
         };
         let means: Vec<Option<f64>> = (0..columns).map(mean).collect();
@@ -183,7 +187,10 @@ fn short_cuts_of_the_real_record_train_and_ship_no_worse_than_a_line() {
                 r["chosen"]
             );
             let coverage = r["interval"]["coverage"].as_f64().unwrap();
-            assert!(coverage >= MIN_COVERAGE, "{cut} {gas}: 90 % interval covers {coverage}");
+            assert!(
+                coverage >= MIN_COVERAGE,
+                "{cut} {gas}: 90 % interval covers {coverage}"
+            );
         }
     }
 }

@@ -103,7 +103,10 @@ pub enum Preset {
     Tiny,
 }
 
-fn blocks(spec: &[&[(usize, usize)]]) -> Vec<BlockConfig> {
+/// Attention blocks as lists of `(span, dilation)` branches.
+type BlockSpec<'a> = &'a [&'a [(usize, usize)]];
+
+fn blocks(spec: BlockSpec<'_>) -> Vec<BlockConfig> {
     spec.iter()
         .map(|branches| {
             BlockConfig::new(
@@ -224,7 +227,7 @@ impl Preset {
     /// `tiny`'s layout cut to the receptive field `window` (one of [`SHORT_WINDOWS`]; a
     /// larger one is `tiny` itself, a smaller one the smallest cut).
     pub fn short_config(channels: usize, dt_s: f64, window: usize) -> ModelConfig {
-        let (kernels, spec): (Vec<usize>, &[&[(usize, usize)]]) = match window {
+        let (kernels, spec): (Vec<usize>, BlockSpec<'_>) = match window {
             63.. => return Preset::Tiny.config(channels, dt_s),
             31..=62 => (vec![3, 7, 15], &[&[(4, 1), (16, 4)]]),
             15..=30 => (vec![3, 7], &[&[(4, 1), (8, 2)]]),
@@ -318,7 +321,11 @@ impl Preset {
             preset: Preset::Tiny,
             window: Some(window),
             outputs: Some(outputs),
-            reason: describe(&format!("tiny cut for a short record ({outputs} outputs a chunk)"), window, &refused),
+            reason: describe(
+                &format!("tiny cut for a short record ({outputs} outputs a chunk)"),
+                window,
+                &refused,
+            ),
         })
     }
 }
@@ -423,13 +430,21 @@ mod tests {
         assert_eq!((sized.preset, sized.window), (Preset::Tiny, Some(31)));
         let outputs = sized.outputs.unwrap();
         assert!(31 - 1 + outputs <= 302 / 2, "{outputs}");
-        assert!(sized.reason.contains("short record") && sized.reason.contains("504"), "{}", sized.reason);
+        assert!(
+            sized.reason.contains("short record") && sized.reason.contains("504"),
+            "{}",
+            sized.reason
+        );
         for (rows, window) in [(248, 31), (247, 15), (120, 15), (56, 7), (40, 5)] {
             let size = DataSize {
                 target_train_rows: rows,
                 ..short
             };
-            assert_eq!(Preset::auto(&size, 5).unwrap().window, Some(window), "{rows}");
+            assert_eq!(
+                Preset::auto(&size, 5).unwrap().window,
+                Some(window),
+                "{rows}"
+            );
         }
         // Every cut has the receptive field it is named by.
         for w in SHORT_WINDOWS {
@@ -443,7 +458,11 @@ mod tests {
         };
         let sized = Preset::auto(&few, 5).unwrap();
         assert_eq!(sized.window, Some(5));
-        assert!(sized.reason.contains("unless the network pays"), "{}", sized.reason);
+        assert!(
+            sized.reason.contains("unless the network pays"),
+            "{}",
+            sized.reason
+        );
         assert!(5 - 1 + sized.outputs.unwrap() <= 18);
         let none = DataSize {
             target_train_rows: 7,

@@ -22,8 +22,8 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use attention::DilatedAttentionBlock;
 use cnn::MultiScaleCnn;
 pub use config::{
-    Backbone, BlockConfig, BranchConfig, DataSize, ModelConfig, Preset, RecordTooShort, SHORT_WINDOWS,
-    Sizing,
+    Backbone, BlockConfig, BranchConfig, DataSize, ModelConfig, Preset, RecordTooShort,
+    SHORT_WINDOWS, Sizing,
 };
 use fusion::GatedFusion;
 use head::{CalibrationHead, DeviceCorrection};

@@ -228,7 +228,7 @@ mod tests {
         assert!((se - (1.0f64 / 3.0).sqrt()).abs() < 1e-12);
         assert_eq!(mean_se(&[4.0], &[]), (4.0, 0.0));
         assert_eq!(mean_se(&[4.0, 5.0], &[1.0, 0.0]), (4.0, 0.0));
-        let other = CvScore::of(&f, &vec![0.5; 20], &reference, f.scored());
+        let other = CvScore::of(&f, &[0.5; 20], &reference, f.scored());
         let (d, _) = s.excess_over(&other);
         assert!((d - (s.mean - 0.5)).abs() < 1e-12);
     }

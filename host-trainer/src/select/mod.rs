@@ -168,13 +168,17 @@ impl Interval {
                 groups.entry(s.to_string()).or_default().push((*r, *w));
             }
         }
-        let (all, all_weights) = sorted_pairs(residuals.iter().copied().zip(weights.iter().copied()));
+        let (all, all_weights) =
+            sorted_pairs(residuals.iter().copied().zip(weights.iter().copied()));
         let mut iv = Interval {
             all,
             all_weights,
             ..Interval::default()
         };
-        for (name, v) in groups.into_iter().filter(|(_, v)| v.len() >= MIN_STRATUM_ROWS) {
+        for (name, v) in groups
+            .into_iter()
+            .filter(|(_, v)| v.len() >= MIN_STRATUM_ROWS)
+        {
             let (r, w) = sorted_pairs(v.into_iter());
             iv.per_stratum.insert(name.clone(), r);
             iv.per_stratum_weights.insert(name, w);
@@ -274,7 +278,11 @@ pub fn lowest_choice(names: &[&str], scores: &[CvScore]) -> Option<usize> {
 
 /// The classical correction `auto` ships (and trains its network on top of): the lowest
 /// cross-validated RMSE over every fold with one before it.
-pub fn classical_choice(folds: &Folds, classical: &[(&str, Vec<f64>)], reference: &[f64]) -> Option<usize> {
+pub fn classical_choice(
+    folds: &Folds,
+    classical: &[(&str, Vec<f64>)],
+    reference: &[f64],
+) -> Option<usize> {
     let names: Vec<&str> = classical.iter().map(|(n, _)| *n).collect();
     let scores: Vec<CvScore> = classical
         .iter()
@@ -305,7 +313,11 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
     let fold_of = folds.fold_of();
     let mut candidates: Vec<Candidate> = Vec::new();
     let mut shipped_by: Vec<(Shipped, Vec<f64>, std::ops::Range<usize>)> = Vec::new();
-    let mut push = |name: &str, shipped: Shipped, oof: Vec<f64>, which: std::ops::Range<usize>, test: &[f64]| {
+    let mut push = |name: &str,
+                    shipped: Shipped,
+                    oof: Vec<f64>,
+                    which: std::ops::Range<usize>,
+                    test: &[f64]| {
         let cv = CvScore::of(folds, &oof, reference, which.clone());
         candidates.push(Candidate {
             name: name.into(),
@@ -322,7 +334,11 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
         push(&c.fit.name, shipped, c.oof.clone(), folds.scored(), &c.test);
     }
     let n_classical = scored.classical.len();
-    let names: Vec<&str> = scored.classical.iter().map(|c| c.fit.name.as_str()).collect();
+    let names: Vec<&str> = scored
+        .classical
+        .iter()
+        .map(|c| c.fit.name.as_str())
+        .collect();
     let named: Vec<(&str, Vec<f64>)> = scored
         .classical
         .iter()
@@ -336,17 +352,32 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
         None => push(NEURAL, Shipped::Neural, nv.clone(), folds.validation(), nt),
         Some(b) => {
             let against = classical_pick.map(|i| {
-                CvScore::of(folds, &scored.classical[i].oof, reference, folds.validation())
+                CvScore::of(
+                    folds,
+                    &scored.classical[i].oof,
+                    reference,
+                    folds.validation(),
+                )
             });
             let tried: Vec<Advantage> = WEIGHTS
                 .iter()
                 .map(|&weight| {
-                    let score = CvScore::of(folds, &on_top(&b.oof, nv, weight), reference, folds.validation());
+                    let score = CvScore::of(
+                        folds,
+                        &on_top(&b.oof, nv, weight),
+                        reference,
+                        folds.validation(),
+                    );
                     let (mean, se) = match &against {
                         Some(a) => a.excess_over(&score),
                         None => (f64::NAN, f64::NAN),
                     };
-                    Advantage { weight, score, mean, se }
+                    Advantage {
+                        weight,
+                        score,
+                        mean,
+                        se,
+                    }
                 })
                 .collect();
             let residual = |weight: f64| Shipped::Residual {
@@ -354,7 +385,13 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
                 weight,
             };
             let full = &tried[0];
-            push(NEURAL, residual(1.0), on_top(&b.oof, nv, 1.0), folds.validation(), &on_top(&b.test, nt, 1.0));
+            push(
+                NEURAL,
+                residual(1.0),
+                on_top(&b.oof, nv, 1.0),
+                folds.validation(),
+                &on_top(&b.test, nt, 1.0),
+            );
             let shrunk = tried[1..]
                 .iter()
                 .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
@@ -391,7 +428,11 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
         )
     } else {
         // No fold to score (a handful of references): the line through them, if two.
-        let fallback = if rows >= 2 { "slope_bias" } else { "uncorrected" };
+        let fallback = if rows >= 2 {
+            "slope_bias"
+        } else {
+            "uncorrected"
+        };
         let classical = classical_pick
             .or_else(|| names.iter().position(|n| *n == fallback))
             .unwrap_or(0);
@@ -483,7 +524,13 @@ mod tests {
     /// References 0, 1, 2, ... and values off by `error(fold)` (NaN on fold 0).
     fn off(error: impl Fn(usize) -> f64) -> Vec<f64> {
         (0..40)
-            .map(|i| if i < 5 { f64::NAN } else { i as f64 + error(i / 5) })
+            .map(|i| {
+                if i < 5 {
+                    f64::NAN
+                } else {
+                    i as f64 + error(i / 5)
+                }
+            })
             .collect()
     }
 
@@ -538,7 +585,10 @@ mod tests {
         assert!((sel.interval.half_width("", 0.9) - 0.2).abs() < 1e-12);
         // Without auto the network ships, whatever the scores.
         let sel = choose(&s, false, "pi-longnet-cnn");
-        assert_eq!((sel.chosen.as_str(), &sel.shipped), (NEURAL, &Shipped::Neural));
+        assert_eq!(
+            (sel.chosen.as_str(), &sel.shipped),
+            (NEURAL, &Shipped::Neural)
+        );
     }
 
     #[test]
@@ -557,7 +607,10 @@ mod tests {
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, "pds", "{}", sel.reason);
         let cv = sel.candidates[0].cv.as_ref().unwrap();
-        assert!(cv.mean < 0.45 && cv.folds.iter().sum::<f64>() / 7.0 > 0.45, "{cv:?}");
+        assert!(
+            cv.mean < 0.45 && cv.folds.iter().sum::<f64>() / 7.0 > 0.45,
+            "{cv:?}"
+        );
         // Equal scores: the line, which fits fewer parameters on the target's references.
         let s = scored(
             &f,
@@ -574,7 +627,9 @@ mod tests {
         let f = folds();
         // The base is 0.4 high on every fold; the network takes off 0.4 on the validation
         // folds (20..40): it pays on all four of them.
-        let network: Vec<f64> = (0..40).map(|i| if i < 20 { f64::NAN } else { -0.4 }).collect();
+        let network: Vec<f64> = (0..40)
+            .map(|i| if i < 20 { f64::NAN } else { -0.4 })
+            .collect();
         let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
@@ -588,7 +643,9 @@ mod tests {
         // Its interval comes from the validation folds alone (20 rows, error 0).
         assert_eq!(sel.interval.all.len(), 20);
         // Twice too strong: the half weight is exact.
-        let network: Vec<f64> = (0..40).map(|i| if i < 20 { f64::NAN } else { -0.8 }).collect();
+        let network: Vec<f64> = (0..40)
+            .map(|i| if i < 20 { f64::NAN } else { -0.8 })
+            .collect();
         let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, SHRUNK, "{}", sel.reason);
