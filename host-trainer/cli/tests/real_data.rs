@@ -4,28 +4,13 @@
 //! the same rows, references come as they come (sentinels, gaps, sparse), and `predict` gives
 //! one row per input row whose values do not depend on how the file is cut into blocks.
 
+mod common;
+use common::{cli, uci};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use host_trainer::data::{self, LabelBudget, LabelPolicy, Schema, Split, SplitFractions};
 use host_trainer::predict::{PredictOptions, predict_file};
 use host_trainer::run::RunDir;
-
-fn uci() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/air-quality-uci")
-}
-
-fn cli(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_calib"))
-        .args(args)
-        .output()
-        .expect("calib runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 /// `calib train` from the `sources` to the UCI target with `schema` into `out`, plus
 /// `extra` options.

@@ -5,25 +5,10 @@
 //! choosing among near-equal corrections on a hundred references is noisy), and give intervals
 //! that cover near their nominal share.
 
+mod common;
+use common::{cli, uci};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn uci() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/air-quality-uci")
-}
-
-fn cli(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_calib"))
-        .args(args)
-        .output()
-        .expect("calib runs");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use std::path::Path;
 
 /// Most the shipped model's test RMSE may exceed the best classical correction's, as a ratio.
 const MAX_SHORTFALL: f64 = 1.05;
