@@ -730,7 +730,7 @@ pub fn markdown(r: &Results) -> String {
     if !r.auto_choices.is_empty() {
         let _ = writeln!(
             s,
-            "\n### What `auto` shipped\n\nChosen on each target's validation rows among the classical corrections and the network trained on top of the best of them, full or shrunk (one entry per seed).\n\n| target | shipped |\n|---|---|"
+            "\n### What `auto` shipped\n\nChosen by rolling-origin cross-validation over each target's references before its test part among the classical corrections and the network trained on top of the best of them, full or shrunk (one entry per seed).\n\n| target | shipped |\n|---|---|"
         );
         for (t, v) in &r.auto_choices {
             let _ = writeln!(s, "| {t} | {} |", v.join(", "));
