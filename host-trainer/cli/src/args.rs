@@ -89,7 +89,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Model size: auto (sizes it to the data: the largest preset whose window fits the record
-    /// and whose capacity its referenced rows support), paper, edge or tiny.
+    /// and whose capacity its referenced rows support; a record too short for tiny gets tiny
+    /// with its window cut to fit, down to 5 samples), paper, edge or tiny.
     #[arg(long, default_value = "auto", value_parser = parse_preset)]
     pub preset: PresetArg,
     /// Compute backend (default: the faster one measured, see README).

@@ -11,10 +11,11 @@ use crate::model::{Backbone, SensorId};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
-    /// The product's default: fits the classical corrections on the labels, trains the
-    /// PI-LongNet-CNN network on what the best of them leaves over, and ships the classical
-    /// correction, the network on top of it, or the network shrunk towards it, whichever scores
-    /// best on the target's validation rows (see `select`).
+    /// The product's default: scores the classical corrections by rolling-origin
+    /// cross-validation over the target's references before its test part, trains the
+    /// PI-LongNet-CNN network on what the best of them leaves over, and ships that correction,
+    /// or the network on top of it (full or shrunk) where it beats it by more than the noise of
+    /// the comparison (see `select`).
     Auto,
     /// All three phases with physics and alignment losses (the product).
     PiLongnetCnn,
