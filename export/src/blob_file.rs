@@ -378,10 +378,9 @@ fn validation_accuracy(
 /// CUSUM allowance: four sigma per sample (Q8 sigma units). The process drifts and ramps: a
 /// smaller allowance lets ordinary trends accumulate; a jump is one large innovation.
 pub const STEP_K_Q8: i32 = 4 * 256;
-/// Lowest CUSUM level that raises the step alarm, Q8 sigma units: 14 sigma beyond the
-/// allowance, whatever the validation part showed (it is short; held-out streams have rarer,
-/// larger excursions). Measured on the `edge` T4 run over 240 h of held-out streams: no step
-/// false alarm at 14 (six at 10), and +0.6 jumps still caught in the sample itself.
+/// Lowest CUSUM level that raises the step alarm, Q8 sigma units: 3 sigma beyond the
+/// allowance, whatever the fit on the clean parts asks for (the level itself is the larger of
+/// this and the clean parts' budget level, see [`thresholds`]).
 pub const STEP_MIN_H_Q8: i32 = 3 * 256;
 
 /// The fitted one-step predictor of the principal's difference.

@@ -21,8 +21,9 @@ use serde::{Deserialize, Serialize};
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"PICB";
-/// Version of the layout this crate reads and writes.
-/// (2: the payload ends with the shipped correction, `model::Correction`.)
+/// Version of the layout this crate reads and writes (the history is in docs/firmware.md:
+/// 2 added the shipped correction, 3 the step detector, 4 the staged probe, 5 the step noise
+/// model, 6 the gap limit and bridge length, 7 the run's identity).
 pub const FORMAT_VERSION: u16 = 7;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;

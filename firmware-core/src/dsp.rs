@@ -12,8 +12,19 @@
 //! [`ACC_BLOCK`](crate::layers::ACC_BLOCK) columns, where it cannot overflow, then int64), so
 //! the order of the additions does not matter; the QEMU run checks it output by output.
 //!
-//! The inline assembly is this crate's only `unsafe` code: three instructions, each a pure
-//! function of its registers (no memory, no stack, no flags read).
+//! The inline assembly is this crate's only `unsafe` code, in two kinds:
+//! - three one-instruction wrappers (`SMLAD`, `SMLALD`, `SXTB16`), each a pure function of its
+//!   registers: no memory, no stack. `SMLAD` would set the sticky Q flag if its accumulation
+//!   overflowed; the callers keep every int32 sum within one accumulator block, where it cannot,
+//!   which is what its `preserves_flags` relies on;
+//! - one hand-scheduled loop, `dot2_packed`, that reads memory: through the pointers of its two
+//!   weight rows (`LDR`, 4 bytes a load, any alignment, which the M4 allows for `LDR`) and of the
+//!   packed activations (`LDRD`, 8 bytes a load, which needs word alignment: they are a `[u32]`),
+//!   post-incremented. Its pass count is the smallest of the three slices' lengths over what one
+//!   pass reads (8 bytes of each row, 16 of the pairs), so every load is inside its slice; it
+//!   writes only registers and the flags (declared: `readonly`, `nostack`, no
+//!   `preserves_flags`). The host tests never compile this module: the Cortex-M4 runs in QEMU
+//!   check it output by output against the host's portable loops.
 
 /// `sum w[i] x[i]` over `min(w.len(), x.len())` elements, in int32 (the caller keeps the
 /// length within one accumulator block).
@@ -118,7 +129,8 @@ mod m4 {
     #[inline(always)]
     fn smlad(a: u32, b: u32, acc: i32) -> i32 {
         let out: i32;
-        // SAFETY: one register-to-register instruction; no memory, stack or flags involved.
+        // SAFETY: one register-to-register instruction; no memory or stack. It sets the Q flag
+        // only on an overflowing accumulation, which the callers' block size rules out.
         unsafe {
             asm!("smlad {0}, {1}, {2}, {3}", lateout(reg) out, in(reg) a, in(reg) b, in(reg) acc,
                  options(pure, nomem, nostack, preserves_flags));
@@ -260,6 +272,11 @@ mod m4 {
     pub fn dot2_packed(w0: &[u8], w1: &[u8], x: &Packed<'_>) -> (i32, i32) {
         let pairs = x.pairs;
         let groups = (pairs.len() / 4).min(w0.len() / 8).min(w1.len() / 8);
+        debug_assert!(4 * groups <= pairs.len() && 8 * groups <= w0.len().min(w1.len()));
+        debug_assert!(
+            pairs.as_ptr().align_offset(4) == 0,
+            "LDRD needs word alignment"
+        );
         let (mut a0, mut a1) = (0i32, 0i32);
         if groups > 0 {
             // SAFETY: the loop runs `groups` times and reads 8 bytes of each row and 16 bytes

@@ -197,8 +197,8 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
 
 #[test]
 fn unsafe_code_is_allowed_only_in_the_dsp_module() {
-    // The workspace denies unsafe code; one module may allow it (three inline DSP
-    // instructions). The programs under targets/ (a C interface, firmware) are not workspace
+    // The workspace denies unsafe code; one module may allow it (three one-instruction DSP
+    // wrappers and one loop that reads its slices through pointers). The programs under targets/ (a C interface, firmware) are not workspace
     // members and hold their own, commented, unsafe blocks.
     let mut files = Vec::new();
     for krate in ["host-trainer", "export", "firmware-core", "tests", "xtask"] {
