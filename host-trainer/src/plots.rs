@@ -416,6 +416,11 @@ pub fn write_all(
     r: &Report,
     cx: &FigureContext,
 ) -> Result<Vec<std::path::PathBuf>, FileError> {
+    // No referenced test row: nothing to draw (and no finite axis range: plotters would
+    // search for tick marks forever).
+    if p.pred.is_empty() {
+        return Ok(Vec::new());
+    }
     register();
     let cx = FigureContext {
         title: cx.title.clone(),

@@ -97,3 +97,46 @@ mod tail_tests {
         assert_eq!(tail_level(&[], 1e-5), None);
     }
 }
+
+/// Serde for figures that may be undefined: JSON has no NaN (serde_json writes it as `null`),
+/// so a part with no referenced rows would write a run or report it could not read back. These
+/// read `null` as NaN; use with `#[serde(deserialize_with = "...")]`.
+pub mod nan_as_null {
+    use serde::{Deserialize, Deserializer};
+
+    /// One figure: `null` is NaN.
+    pub fn one<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+
+    /// A list of figures: each `null` is NaN.
+    pub fn many<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        Ok(Vec::<Option<f64>>::deserialize(d)?
+            .into_iter()
+            .map(|v| v.unwrap_or(f64::NAN))
+            .collect())
+    }
+}
+
+#[cfg(test)]
+mod nan_tests {
+    #[derive(serde::Serialize, serde::Deserialize)]
+    struct Figures {
+        #[serde(deserialize_with = "super::nan_as_null::one")]
+        one: f64,
+        #[serde(deserialize_with = "super::nan_as_null::many")]
+        many: Vec<f64>,
+    }
+
+    #[test]
+    fn undefined_figures_survive_a_round_trip_through_json() {
+        let text = serde_json::to_string(&Figures {
+            one: f64::NAN,
+            many: vec![1.0, f64::NAN],
+        })
+        .unwrap();
+        assert_eq!(text, r#"{"one":null,"many":[1.0,null]}"#);
+        let back: Figures = serde_json::from_str(&text).unwrap();
+        assert!(back.one.is_nan() && back.many[0] == 1.0 && back.many[1].is_nan());
+    }
+}

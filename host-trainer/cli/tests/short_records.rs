@@ -179,3 +179,44 @@ fn short_cuts_of_the_real_record_train_and_ship_no_worse_than_a_line() {
         }
     }
 }
+
+#[test]
+fn a_fifty_row_target_trains_and_evaluates_without_test_references() {
+    // 50 hourly rows: 30 train, 5 validation, 15 test, none of the test rows referenced
+    // (CO_GT is missing there); evaluate used to hang drawing empty axes, then fail reading
+    // `null` back.
+    let dir = tempfile::tempdir().unwrap();
+    let target = dir.path().join("fifty.csv");
+    std::fs::write(&target, head("target.csv", 50)).unwrap();
+    let run = dir.path().join("run");
+    let schema = uci().join("co.toml");
+    let (ok, stdout, stderr) = cli(&[
+        "train",
+        "--source",
+        uci().join("source.csv").to_str().unwrap(),
+        "--target",
+        target.to_str().unwrap(),
+        "--schema",
+        schema.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(ok && stdout.contains("ships: "), "{stderr}");
+    assert!(stderr.contains("5-sample window"), "{stderr}");
+    let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap(), "--json"]);
+    assert!(ok, "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert!(report["rmse"].is_null() && report["interval"]["coverage"].is_null());
+    assert!(stderr.contains("no referenced rows"), "{stderr}");
+    // The run it read back is intact: evaluating again into another folder gives the same.
+    let again = dir.path().join("again");
+    let (ok, stdout2, _) = cli(&[
+        "evaluate",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok && stdout2 == stdout);
+}

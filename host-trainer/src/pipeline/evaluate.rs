@@ -112,8 +112,10 @@ pub fn test_report(dir: &RunDir) -> Result<(TestPredictions, Report), PipelineEr
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scores {
     /// RMSE on the target's referenced test rows.
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub rmse: f64,
     /// Mean out-of-fold RMSE over its cross-validation folds (what `auto` chose by).
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub validation_rmse: f64,
 }
 
@@ -122,9 +124,11 @@ pub struct Scores {
 pub struct IntervalReport {
     /// Nominal coverage.
     pub nominal: f64,
-    /// Share of referenced test rows inside their interval.
+    /// Share of referenced test rows inside their interval (NaN without any).
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub coverage: f64,
-    /// Mean full width of the interval on those rows.
+    /// Mean full width of the interval on those rows (NaN without any).
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub mean_width: f64,
 }
 
@@ -180,7 +184,7 @@ pub fn interval_report(sel: &Selection, p: &TestPredictions, coverage: f64) -> I
         inside += usize::from((p.pred[i] - p.reference[i]).abs() <= h);
         width += 2.0 * h;
     }
-    let n = p.pred.len().max(1) as f64;
+    let n = p.pred.len() as f64;
     IntervalReport {
         nominal: coverage,
         coverage: inside as f64 / n,
@@ -269,6 +273,11 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
             "the shipped model ({}) has test RMSE {:.4}, worse than {name} ({best:.4}) on the same rows",
             sel.chosen, metrics.rmse
         ));
+    }
+    if p.pred.is_empty() {
+        warnings.push(
+            "the test part has no referenced rows: no test figures (null in report.json) and no plots; give a record with references after the validation part".into(),
+        );
     }
     let interval = interval_report(sel, &p, DEFAULT_COVERAGE);
     if let Some(w) = coverage_warning(&interval) {

@@ -104,13 +104,16 @@ pub struct CvScore {
     /// Index of the first fold scored.
     pub first_fold: usize,
     /// RMSE on each scored fold, in time order.
+    #[serde(deserialize_with = "crate::stats::nan_as_null::many")]
     pub folds: Vec<f64>,
     /// Weight of each fold (the rows its fit learnt from).
     #[serde(default)]
     pub weights: Vec<f64>,
     /// Weighted mean of `folds`.
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub mean: f64,
     /// Standard error of `mean` (0 for one fold).
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub se: f64,
 }
 

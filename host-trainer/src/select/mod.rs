@@ -58,8 +58,11 @@ pub struct Candidate {
     /// Name: a classical correction, [`NEURAL`] or [`SHRUNK`].
     pub name: String,
     /// Mean out-of-fold RMSE over its cross-validation folds (what selection looks at).
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub validation_rmse: f64,
-    /// RMSE on the target's referenced test rows (reported, never used to choose).
+    /// RMSE on the target's referenced test rows (reported, never used to choose; NaN when the
+    /// test part has none).
+    #[serde(deserialize_with = "crate::stats::nan_as_null::one")]
     pub test_rmse: f64,
     /// The cross-validation folds behind `validation_rmse` (absent in runs of older versions).
     #[serde(default, skip_serializing_if = "Option::is_none")]
