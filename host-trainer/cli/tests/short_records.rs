@@ -81,11 +81,10 @@ fn best_classical(report: &serde_json::Value) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// Trains `source` -> `target` with the defaults, evaluates, and returns the report.
-fn train_and_evaluate(dir: &Path, source: &Path, target: &Path, gas: &str) -> serde_json::Value {
-    let run = dir.join(format!("run-{gas}"));
+/// `calib train` `source` -> `target` with the UCI schema of `gas` and the defaults into `run`.
+fn train(source: &Path, target: &Path, gas: &str, run: &Path) -> (bool, String, String) {
     let schema = uci().join(format!("{gas}.toml"));
-    let (ok, stdout, stderr) = cli(&[
+    cli(&[
         "train",
         "--source",
         source.to_str().unwrap(),
@@ -95,7 +94,13 @@ fn train_and_evaluate(dir: &Path, source: &Path, target: &Path, gas: &str) -> se
         schema.to_str().unwrap(),
         "--out",
         run.to_str().unwrap(),
-    ]);
+    ])
+}
+
+/// Trains `source` -> `target` with the defaults, evaluates, and returns the report.
+fn train_and_evaluate(dir: &Path, source: &Path, target: &Path, gas: &str) -> serde_json::Value {
+    let run = dir.join(format!("run-{gas}"));
+    let (ok, stdout, stderr) = train(source, target, gas, &run);
     assert!(ok, "{gas}: {stderr}");
     assert!(
         stderr.contains("short record"),
@@ -189,18 +194,7 @@ fn a_fifty_row_target_trains_and_evaluates_without_test_references() {
     let target = dir.path().join("fifty.csv");
     std::fs::write(&target, head("target.csv", 50)).unwrap();
     let run = dir.path().join("run");
-    let schema = uci().join("co.toml");
-    let (ok, stdout, stderr) = cli(&[
-        "train",
-        "--source",
-        uci().join("source.csv").to_str().unwrap(),
-        "--target",
-        target.to_str().unwrap(),
-        "--schema",
-        schema.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-    ]);
+    let (ok, stdout, stderr) = train(&uci().join("source.csv"), &target, "co", &run);
     assert!(ok && stdout.contains("ships: "), "{stderr}");
     assert!(stderr.contains("5-sample window"), "{stderr}");
     let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap(), "--json"]);
