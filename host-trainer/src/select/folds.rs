@@ -86,13 +86,6 @@ impl Folds {
     pub fn validation(&self) -> std::ops::Range<usize> {
         self.first_validation.max(1).min(self.count())..self.count()
     }
-
-    /// Fold index of each position of [`Folds::rows`].
-    pub fn fold_of(&self) -> Vec<usize> {
-        (0..self.count())
-            .flat_map(|k| std::iter::repeat_n(k, self.span(k).len()))
-            .collect()
-    }
 }
 
 /// A candidate's cross-validated score: its RMSE on each scored fold, their weighted mean and
@@ -198,7 +191,7 @@ mod tests {
             );
             assert!(f.before(k).iter().all(|&r| r < rows[0]));
         }
-        assert_eq!(f.fold_of().len(), 168);
+        assert_eq!(f.rows.len(), 168);
         // Few rows: one fold per part; no validation: nothing out of sample for the network.
         let f = Folds::new(&[1, 2, 3], &[9]);
         assert_eq!((f.count(), f.validation(), f.scored()), (2, 1..2, 1..2));

@@ -313,15 +313,14 @@ const WEIGHTS: [f64; 4] = [1.0, 0.75, 0.5, 0.25];
 pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
     let folds = scored.folds;
     let reference = &scored.reference;
-    let fold_of = folds.fold_of();
     let mut candidates: Vec<Candidate> = Vec::new();
     let mut shipped_by: Vec<(Shipped, Vec<f64>, std::ops::Range<usize>)> = Vec::new();
     let mut push = |name: &str,
                     shipped: Shipped,
                     oof: Vec<f64>,
                     which: std::ops::Range<usize>,
+                    cv: CvScore,
                     test: &[f64]| {
-        let cv = CvScore::of(folds, &oof, reference, which.clone());
         candidates.push(Candidate {
             name: name.into(),
             validation_rmse: cv.mean,
@@ -330,29 +329,46 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
         });
         shipped_by.push((shipped, oof, which));
     };
-    for c in &scored.classical {
-        let shipped = Shipped::Classical {
-            correction: c.fit.clone(),
-        };
-        push(&c.fit.name, shipped, c.oof.clone(), folds.scored(), &c.test);
-    }
-    let n_classical = scored.classical.len();
     let names: Vec<&str> = scored
         .classical
         .iter()
         .map(|c| c.fit.name.as_str())
         .collect();
-    let named: Vec<(&str, Vec<f64>)> = scored
+    let classical_scores: Vec<CvScore> = scored
         .classical
         .iter()
-        .map(|c| (c.fit.name.as_str(), c.oof.clone()))
+        .map(|c| CvScore::of(folds, &c.oof, reference, folds.scored()))
         .collect();
-    let classical_pick = classical_choice(folds, &named, reference);
+    let classical_pick = lowest_choice(&names, &classical_scores);
+    for (c, cv) in scored.classical.iter().zip(classical_scores) {
+        let shipped = Shipped::Classical {
+            correction: c.fit.clone(),
+        };
+        push(
+            &c.fit.name,
+            shipped,
+            c.oof.clone(),
+            folds.scored(),
+            cv,
+            &c.test,
+        );
+    }
+    let n_classical = scored.classical.len();
     let (nv, nt) = &scored.network;
     let base = scored.base.as_ref();
     let mut advantage: Option<Advantage> = None;
     match base {
-        None => push(NEURAL, Shipped::Neural, nv.clone(), folds.validation(), nt),
+        None => {
+            let cv = CvScore::of(folds, nv, reference, folds.validation());
+            push(
+                NEURAL,
+                Shipped::Neural,
+                nv.clone(),
+                folds.validation(),
+                cv,
+                nt,
+            );
+        }
         Some(b) => {
             let against = classical_pick.map(|i| {
                 CvScore::of(
@@ -388,28 +404,26 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
                 weight,
             };
             let full = &tried[0];
-            push(
-                NEURAL,
-                residual(1.0),
-                on_top(&b.oof, nv, 1.0),
-                folds.validation(),
-                &on_top(&b.test, nt, 1.0),
-            );
             let shrunk = tried[1..]
                 .iter()
                 .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
                 .unwrap_or(full);
-            push(
-                SHRUNK,
-                residual(shrunk.weight),
-                on_top(&b.oof, nv, shrunk.weight),
-                folds.validation(),
-                &on_top(&b.test, nt, shrunk.weight),
-            );
-            advantage = tried
-                .iter()
+            for (name, a) in [(NEURAL, full), (SHRUNK, shrunk)] {
+                push(
+                    name,
+                    residual(a.weight),
+                    on_top(&b.oof, nv, a.weight),
+                    folds.validation(),
+                    a.score.clone(),
+                    &on_top(&b.test, nt, a.weight),
+                );
+            }
+            // The better of the two (the full network on a tie): against one classical
+            // score, the largest advantage is the lowest network score.
+            advantage = [full, shrunk]
+                .into_iter()
                 .filter(|a| a.mean.is_finite())
-                .max_by(|x, y| x.mean.total_cmp(&y.mean))
+                .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
                 .cloned();
         }
     }
@@ -454,10 +468,6 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
             Some(a) if a.score.folds.len() >= 2 && a.mean > a.se && a.mean > 0.0 => {
                 let name = if a.weight == 1.0 { NEURAL } else { SHRUNK };
                 let i = index_of(name).unwrap_or(classical);
-                // The shrunk candidate holds the best w < 1; make sure it is this one.
-                if let Shipped::Residual { weight, .. } = &mut shipped_by[i].0 {
-                    *weight = a.weight;
-                }
                 (
                     i,
                     format!(
@@ -486,14 +496,14 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
     let chosen = candidates[pick].name.clone();
     let (shipped, oof, which) = shipped_by.swap_remove(pick);
     let (mut residuals, mut strata, mut weights) = (Vec::new(), Vec::new(), Vec::new());
-    for k in which.clone() {
+    for k in which {
         for i in folds.span(k) {
             if oof[i].is_finite() {
                 residuals.push(oof[i] - reference[i]);
                 strata.push(scored.strata.get(i).copied().unwrap_or(""));
                 // Later folds count more, as in the scores: their fits are closer to the
                 // shipped one, and a drifting record widens the interval.
-                weights.push(folds.before(fold_of[i]).len() as f64);
+                weights.push(folds.before(k).len() as f64);
             }
         }
     }
