@@ -59,7 +59,7 @@ impl<'a> AnyEngine<'a> {
         &mut self,
         time_ms: u64,
         value: f32,
-    ) -> Result<firmware_core::anchor::Recalibration, firmware_core::anchor::ReferenceError> {
+    ) -> Result<firmware_core::Recalibration, firmware_core::ReferenceError> {
         match self {
             AnyEngine::Edge(e) => e.reference(time_ms, value),
             AnyEngine::Paper(e) => e.reference(time_ms, value),
@@ -173,7 +173,7 @@ pub fn replay(
             }
             r => r.ok(),
         };
-        if out.is_some_and(|o| o.alarms.contains(firmware_core::alarm::Alarms::STEP)) {
+        if out.is_some_and(|o| o.alarms.contains(firmware_core::Alarms::STEP)) {
             engine.acknowledge();
         }
         each(row, out);

@@ -402,7 +402,7 @@ fn inject(
                         *kind += 1;
                     }
                 }
-                if alarms.contains(firmware_core::alarm::Alarms::STEP) {
+                if alarms.contains(firmware_core::Alarms::STEP) {
                     kinds[4] += 1;
                 }
             }

@@ -7,8 +7,14 @@
 //! distance of the fused feature to the nearest training stratum. A score over its threshold
 //! for `raise_after` consecutive samples raises that alarm; `clear_after` consecutive samples
 //! under it clear it (hysteresis, so a marginal score does not make the alarm flicker).
+//!
+//! The step detector is separate: the principal reading's one-step innovation (against its
+//! prediction from its own recent differences and the other channels' changes), in units of
+//! a noise scale the other channels give, into a two-sided CUSUM; its alarm latches until the
+//! operator acknowledges it, a reference point arrives or maintenance is announced.
 
-use crate::model::Monitors;
+use crate::forward::History;
+use crate::model::{Model, Monitors};
 
 /// The residual alarm kinds, as a bit set.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -119,6 +125,7 @@ impl AlarmState {
     }
 
     /// Alarms currently raised.
+    #[cfg(test)]
     pub fn raised(&self) -> Alarms {
         self.raised
     }
@@ -143,6 +150,146 @@ impl AlarmState {
         }
         self.raised
     }
+
+    /// One sample's verdict from its `scores`: the persistent alarms (scored only once `warm`,
+    /// past the receptive field), the latched step alarm on top, and the confidence (at most
+    /// `Degraded` for a `bridged` reading).
+    pub(crate) fn judge(
+        &mut self,
+        scores: &Scores,
+        m: &Monitors<'_>,
+        warm: bool,
+        (step_latched, bridged): (bool, bool),
+    ) -> (Alarms, Confidence) {
+        let over = if warm { scores.over(m) } else { Alarms::none() };
+        let mut alarms = self.update(over, m.raise_after, m.clear_after);
+        if step_latched {
+            alarms = Alarms(alarms.0 | Alarms::STEP.0);
+        }
+        let confidence = if !warm {
+            Confidence::WarmingUp
+        } else if !alarms.is_empty() {
+            Confidence::Untrusted
+        } else if !over.is_empty() || bridged {
+            Confidence::Degraded
+        } else {
+            Confidence::Ok
+        };
+        (alarms, confidence)
+    }
+}
+
+/// The residual scores of a position whose fused feature is `z` and drift state `delta_q16`
+/// (input `x`): the relaxation residual against the `previous` sample's drift state and
+/// temperature, the latest finished probe's `sensitivity`, the distance to the nearest
+/// stratum. The step score is left at 0 ([`step_innovation`] gives it).
+pub(crate) fn residual_scores(
+    model: &Model<'_>,
+    previous: Option<(i32, i16)>,
+    sensitivity: i32,
+    x: &[i16],
+    (z, delta_q16): (&[i16], i32),
+) -> Scores {
+    let input = &model.input;
+    let physics = &model.physics;
+    let temp = x.get(usize::from(input.temperature)).copied().unwrap_or(0);
+    let relax_q16 = match previous {
+        Some((prev_delta, prev_temp)) => {
+            let decayed = (i64::from(physics.decay_q31) * i64::from(prev_delta)) >> 31;
+            let coupling =
+                ((i64::from(temp) - i64::from(prev_temp)) * i64::from(physics.kappa_q24)) >> 24;
+            let r = i64::from(delta_q16) - decayed - coupling;
+            r.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+        }
+        None => 0,
+    };
+    let m = &model.monitors;
+    let d = model.d_model();
+    let (ood_sq, nearest) = (0..model.centroids())
+        .map(|c| {
+            let dist = z
+                .iter()
+                .take(d)
+                .enumerate()
+                .map(|(i, &z)| {
+                    let e = i64::from(z) - i64::from(m.centroids.get(c * d + i));
+                    (e * e) as u64
+                })
+                .fold(0u64, u64::saturating_add);
+            (dist, c)
+        })
+        .min()
+        .unwrap_or((0, 0));
+    Scores {
+        relax_q16,
+        sensitivity_q16: sensitivity,
+        ood_sq,
+        step_q8: 0,
+        stratum: u16::try_from(nearest).unwrap_or(u16::MAX),
+    }
+}
+
+/// The step detector on reading `x` after the past `history`: the principal's difference
+/// against its prediction from its three previous differences and the other channels'
+/// changes, in units of the noise scale the other channels' current values give, into the
+/// two-sided CUSUM `cusum`. Returns the larger side (Q8 sigma units) and the new CUSUM. Needs
+/// four earlier samples since the last restart (0 and `cusum` unchanged before).
+pub(crate) fn step_innovation(
+    model: &Model<'_>,
+    history: &impl History,
+    cusum: (i32, i32),
+    x: &[i16],
+) -> (i32, (i32, i32)) {
+    let m = &model.monitors;
+    let noise = &m.step_noise;
+    if noise.is_empty() {
+        return (0, cusum);
+    }
+    let weighted: i64 = (1..model.channels())
+        .map(|ch| i64::from(noise.get(1 + ch)) * i64::from(x.get(ch).copied().unwrap_or(0)))
+        .sum();
+    let sigma_q8 = (i64::from(noise.get(1)) + (weighted >> 8))
+        .max(i64::from(noise.get(0)))
+        .max(1);
+    let (p1, p2, p3, p4) = (
+        history.input(1),
+        history.input(2),
+        history.input(3),
+        history.input(4),
+    );
+    if p4.is_empty() {
+        return (0, cusum);
+    }
+    let at = |v: &[i16], ch: usize| i32::from(v.get(ch).copied().unwrap_or(0));
+    let now = at(x, 0);
+    let d = [
+        now - at(p1, 0),
+        at(p1, 0) - at(p2, 0),
+        at(p2, 0) - at(p3, 0),
+        at(p3, 0) - at(p4, 0),
+    ];
+    let w = &m.step_predictor_q12;
+    let mut acc: i64 = (0..3)
+        .map(|j| i64::from(w.get(j)) * i64::from(d[j + 1]))
+        .sum();
+    for ch in 1..model.channels() {
+        let now_d = at(x, ch) - at(p1, ch);
+        let before_d = at(p1, ch) - at(p2, ch);
+        let k = 3 + 2 * (ch - 1);
+        acc += i64::from(w.get(k)) * i64::from(now_d)
+            + i64::from(w.get(k + 1)) * i64::from(before_d);
+    }
+    let predicted = acc >> 12;
+    let e = i64::from(d[0]) - predicted;
+    let z = (e << 16)
+        .checked_div(sigma_q8)
+        .unwrap_or(0)
+        .clamp(-(1 << 24), 1 << 24) as i32;
+    let (up, down) = cusum;
+    let k = m.step_k_q8;
+    let up = up.saturating_add(z).saturating_sub(k).clamp(0, 1 << 28);
+    let down = down.saturating_sub(z).saturating_sub(k).clamp(0, 1 << 28);
+    (up.max(down), (up, down))
 }
 
 #[cfg(test)]

@@ -2,16 +2,22 @@
 #![no_std]
 #![deny(unsafe_code)]
 
-/// Residual alarms and the confidence flag.
-pub mod alarm;
+/// Residual alarms, the step detector and the confidence flag.
+mod alarm;
 /// Re-anchoring the output from reference points taken on the device.
-pub mod anchor;
+mod anchor;
 /// The weight blob container: header, CRCs, capacity checks, zero-copy payload.
 pub mod blob;
 /// Dot products, with the Cortex-M4's dual 16-bit multiply-accumulates where it has them.
-pub mod dsp;
-/// The streaming engine.
-pub mod engine;
+mod dsp;
+/// The streaming engine: the facade over the forward pass, the rings and the alarms.
+mod engine;
+/// The forward pass of one position.
+mod forward;
+/// Why a reading is refused.
+mod input;
+/// The streaming state between samples and the monotonicity probe.
+mod rings;
 /// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
 pub mod fixed;
 /// The network's integer layers as stored in a blob.
@@ -26,7 +32,18 @@ pub mod quant;
 pub mod recording;
 
 pub use alarm::{Alarms, Confidence, Scores};
-pub use engine::{Engine, InputError, Output};
+pub use anchor::{Anchor, Recalibration, ReferenceError};
+pub use blob::BlobError;
+pub use engine::{Engine, Output};
+pub use input::InputError;
+
+/// What the workspace's integration tests reach beyond the public API (the forward pass of
+/// one position and the trait through which it reads the past, to check the engine's rings
+/// against a full-history recomputation). Behind the `testing` feature: not for firmware.
+#[cfg(feature = "testing")]
+pub mod testing {
+    pub use crate::forward::{History, Position, evaluate};
+}
 
 /// The capacities the engine types are built with, named where they are chosen. A blob whose
 /// model needs more than an engine type holds is refused by that type at load.

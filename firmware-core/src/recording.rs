@@ -11,7 +11,8 @@
 //! allocation).
 
 use crate::anchor::{Recalibration, ReferenceError};
-use crate::engine::{InputError, Output};
+use crate::engine::Output;
+use crate::input::InputError;
 
 /// One result of [`crate::Engine::push`] as a line of the comparison format the host writes
 /// (`calib record`'s `expected.txt`) and the firmware prints: `o <i> <value_q16> <delta_q16>

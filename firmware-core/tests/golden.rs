@@ -254,7 +254,7 @@ fn with_step(e: &mut EdgeEngine<'_>, from: usize, offset: f32) -> Vec<Output> {
 
 #[test]
 fn a_step_on_the_reading_raises_the_latched_step_alarm_at_once() {
-    use firmware_core::alarm::Alarms;
+    use firmware_core::Alarms;
     let step = |o: &Output| o.alarms.contains(Alarms::STEP);
     // Clean: no step alarm.
     let mut e = EdgeEngine::load(BLOB).unwrap();

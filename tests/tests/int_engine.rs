@@ -11,7 +11,7 @@ use export::blob_file::{self, BuildRequest};
 use export::replay::{self, AnyEngine};
 use export::verify;
 use firmware_core::blob::{self, BlobError, HEADER_LEN};
-use firmware_core::engine::{History, Position, evaluate};
+use firmware_core::testing::{History, Position, evaluate};
 use firmware_core::{EdgeEngine, InputError};
 use host_trainer::data::{Schema, read_series};
 use host_trainer::model::mask;

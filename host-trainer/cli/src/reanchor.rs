@@ -1,8 +1,8 @@
 //! `predict --references` re-anchors with the device's own correction: the host's values go
-//! through `firmware_core::anchor::Anchor` in Q16.16, so a reference point moves the host's
+//! through `firmware_core::Anchor` in Q16.16, so a reference point moves the host's
 //! output exactly as `Engine::reference` moves the device's.
 
-use firmware_core::anchor::Anchor;
+use firmware_core::Anchor;
 use firmware_core::fixed;
 use host_trainer::predict::Reanchor;
 

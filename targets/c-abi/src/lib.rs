@@ -16,7 +16,7 @@
 use core::mem::{align_of, size_of};
 use core::ptr;
 
-use firmware_core::anchor::Recalibration;
+use firmware_core::Recalibration;
 use firmware_core::{EdgeEngine, Output, PaperEngine};
 
 /// Success.
