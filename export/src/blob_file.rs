@@ -769,7 +769,7 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
     }
     let (dense, nonzero) = model.weight_counts();
     let m = &model.monitors;
-    let crc = u32::from_le_bytes([bytes[26], bytes[27], bytes[28], bytes[29]]);
+    let crc = blob::payload_crc(bytes).unwrap_or(0);
     let d = b.dims;
     Ok(Inspection {
         format_version: blob::FORMAT_VERSION,

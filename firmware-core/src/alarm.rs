@@ -276,8 +276,8 @@ pub(crate) fn step_innovation(
         let now_d = at(x, ch) - at(p1, ch);
         let before_d = at(p1, ch) - at(p2, ch);
         let k = 3 + 2 * (ch - 1);
-        acc += i64::from(w.get(k)) * i64::from(now_d)
-            + i64::from(w.get(k + 1)) * i64::from(before_d);
+        acc +=
+            i64::from(w.get(k)) * i64::from(now_d) + i64::from(w.get(k + 1)) * i64::from(before_d);
     }
     let predicted = acc >> 12;
     let e = i64::from(d[0]) - predicted;

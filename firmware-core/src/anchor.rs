@@ -63,6 +63,7 @@ impl Recalibration {
 /// Why a reference point was not used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum ReferenceError {
     /// The engine has no output at that time (push the reading taken with the reference
     /// first, then give the reference with the same time).
@@ -83,6 +84,22 @@ impl ReferenceError {
         }
     }
 }
+
+impl core::fmt::Display for ReferenceError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            ReferenceError::NoOutputAt { time_ms } => write!(
+                f,
+                "no output at {time_ms} ms: push the reading taken with the reference first"
+            ),
+            ReferenceError::NotFinite => {
+                write!(f, "the reference value is not finite or outside Q16.16")
+            }
+        }
+    }
+}
+
+impl core::error::Error for ReferenceError {}
 
 /// The recent reference points and the correction fitted on them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

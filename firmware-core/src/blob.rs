@@ -28,6 +28,24 @@ pub const FORMAT_VERSION: u16 = 7;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;
 
+/// Where each header field lies (the table above), for the loader, the writer and the tools
+/// that read a header's bytes (`calib inspect`).
+pub mod field {
+    use core::ops::Range;
+    /// [`super::MAGIC`].
+    pub const MAGIC: Range<usize> = 0..4;
+    /// [`super::FORMAT_VERSION`], u16.
+    pub const VERSION: Range<usize> = 4..6;
+    /// [`super::Dims`], 8 x u16.
+    pub const DIMS: Range<usize> = 6..22;
+    /// Payload length, u32.
+    pub const PAYLOAD_LEN: Range<usize> = 22..26;
+    /// CRC-32 of the payload, u32.
+    pub const PAYLOAD_CRC: Range<usize> = 26..30;
+    /// CRC-32 of the header before it, u32.
+    pub const HEADER_CRC: Range<usize> = 30..34;
+}
+
 const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// Model dimensions, checked against the engine's capacities at load time.
@@ -107,6 +125,7 @@ impl Dims {
 /// Why a blob was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum BlobError {
     /// Fewer bytes than the header, or than the header says the payload has.
     Truncated {
@@ -144,8 +163,12 @@ pub enum BlobError {
         /// The engine's capacity.
         capacity: u16,
     },
-    /// The payload does not decode, or its shapes disagree with the header.
-    Inconsistent,
+    /// The payload decodes, but a shape or count in it disagrees with the header or with
+    /// another part of the payload.
+    Inconsistent {
+        /// Which part of the payload (`blocks.qkv`, `monitors.step_noise`, ...).
+        field: &'static str,
+    },
     /// The payload decodes and its shapes agree, but a number lies outside what an export
     /// writes (a requantization multiplier not normalised or its shift out of range, a
     /// threshold at or below zero): the blob was edited or made by another tool.
@@ -155,12 +178,16 @@ pub enum BlobError {
     },
     /// The output buffer is too small to write the blob into.
     BufferTooSmall,
+    /// The payload's CRC matches but it does not decode as this format version's model (made
+    /// by another tool, or a bug in the exporter).
+    Undecodable,
 }
 
 impl BlobError {
     /// The error as a number (0 truncated, 1 trailing bytes, 2 bad magic, 3 unsupported
     /// version, 4 header corrupted, 5 payload corrupted, 6 over capacity, 7 inconsistent,
-    /// 8 implausible, 9 buffer too small), for compact logs and the C interface.
+    /// 8 implausible, 9 buffer too small, 10 undecodable), for compact logs and the C
+    /// interface. The codes are stable: a new variant takes the next number.
     pub const fn code(self) -> u8 {
         match self {
             BlobError::Truncated { .. } => 0,
@@ -170,9 +197,10 @@ impl BlobError {
             BlobError::HeaderCorrupted => 4,
             BlobError::PayloadCorrupted => 5,
             BlobError::OverCapacity { .. } => 6,
-            BlobError::Inconsistent => 7,
+            BlobError::Inconsistent { .. } => 7,
             BlobError::Implausible { .. } => 8,
             BlobError::BufferTooSmall => 9,
+            BlobError::Undecodable => 10,
         }
     }
 }
@@ -205,18 +233,24 @@ impl core::fmt::Display for BlobError {
                 f,
                 "model dimension {dimension} is {found}, above this engine's capacity {capacity}: use a larger engine type"
             ),
-            BlobError::Inconsistent => write!(
+            BlobError::Inconsistent { field } => write!(
                 f,
-                "payload does not decode or its shapes disagree with the header"
+                "payload field {field} disagrees with the header or the rest of the payload: re-export the blob"
             ),
             BlobError::Implausible { field } => write!(
                 f,
                 "payload field {field} holds a value no export writes (edited, or made by another tool): re-export the blob"
             ),
             BlobError::BufferTooSmall => write!(f, "output buffer too small for the blob"),
+            BlobError::Undecodable => write!(
+                f,
+                "payload does not decode as a format-version-{FORMAT_VERSION} model (made by another tool?): re-export the blob"
+            ),
         }
     }
 }
+
+impl core::error::Error for BlobError {}
 
 /// A checked blob: its header fields and the payload bytes (borrowed).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -241,14 +275,17 @@ pub fn open<'a>(bytes: &'a [u8], capacity: &Dims) -> Result<Blob<'a>, BlobError>
         needed: HEADER_LEN,
         found: bytes.len(),
     })?;
-    if header[..4] != MAGIC {
+    if header[field::MAGIC] != MAGIC {
         return Err(BlobError::BadMagic);
     }
     // The CRC first: a flipped bit in the version field is corruption, not an old blob.
-    if CRC.checksum(&header[..30]) != u32_at(header, 30) {
+    if CRC.checksum(&header[..field::HEADER_CRC.start]) != u32_at(header, field::HEADER_CRC.start) {
         return Err(BlobError::HeaderCorrupted);
     }
-    let version = u16::from_le_bytes([header[4], header[5]]);
+    let version = u16::from_le_bytes([
+        header[field::VERSION.start],
+        header[field::VERSION.start + 1],
+    ]);
     if version != FORMAT_VERSION {
         return Err(BlobError::UnsupportedVersion {
             found: version,
@@ -256,9 +293,9 @@ pub fn open<'a>(bytes: &'a [u8], capacity: &Dims) -> Result<Blob<'a>, BlobError>
         });
     }
     let mut dims_bytes = [0u8; 16];
-    dims_bytes.copy_from_slice(&header[6..22]);
+    dims_bytes.copy_from_slice(&header[field::DIMS]);
     let dims = Dims::from_bytes(&dims_bytes);
-    let payload_len = u32_at(header, 22) as usize;
+    let payload_len = u32_at(header, field::PAYLOAD_LEN.start) as usize;
     let total = HEADER_LEN.saturating_add(payload_len);
     if bytes.len() < total {
         return Err(BlobError::Truncated {
@@ -273,7 +310,7 @@ pub fn open<'a>(bytes: &'a [u8], capacity: &Dims) -> Result<Blob<'a>, BlobError>
         });
     }
     let payload = &bytes[HEADER_LEN..];
-    if CRC.checksum(payload) != u32_at(header, 26) {
+    if CRC.checksum(payload) != u32_at(header, field::PAYLOAD_CRC.start) {
         return Err(BlobError::PayloadCorrupted);
     }
     if let Some((dimension, found, cap)) = dims.exceeding(capacity) {
@@ -286,10 +323,17 @@ pub fn open<'a>(bytes: &'a [u8], capacity: &Dims) -> Result<Blob<'a>, BlobError>
     Ok(Blob { dims, payload })
 }
 
+/// The payload CRC a blob's header records (what `calib inspect` prints to identify it), or
+/// `None` for fewer bytes than the header.
+pub fn payload_crc(bytes: &[u8]) -> Option<u32> {
+    let b = bytes.get(field::PAYLOAD_CRC)?;
+    Some(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+}
+
 impl<'a> Blob<'a> {
     /// Decodes the payload, borrowing byte slices from the blob (no copy of the weights).
     pub fn decode<T: Deserialize<'a>>(&self) -> Result<T, BlobError> {
-        postcard::from_bytes(self.payload).map_err(|_| BlobError::Inconsistent)
+        postcard::from_bytes(self.payload).map_err(|_| BlobError::Undecodable)
     }
 }
 
@@ -323,13 +367,13 @@ fn finish(dims: &Dims, payload_len: usize, buf: &mut [u8]) -> Result<usize, Blob
         return Err(BlobError::BufferTooSmall);
     };
     let payload_crc = CRC.checksum(&body[..payload_len]);
-    head[..4].copy_from_slice(&MAGIC);
-    head[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
-    head[6..22].copy_from_slice(&dims.to_bytes());
-    head[22..26].copy_from_slice(&(payload_len as u32).to_le_bytes());
-    head[26..30].copy_from_slice(&payload_crc.to_le_bytes());
-    let header_crc = CRC.checksum(&head[..30]);
-    head[30..34].copy_from_slice(&header_crc.to_le_bytes());
+    head[field::MAGIC].copy_from_slice(&MAGIC);
+    head[field::VERSION].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    head[field::DIMS].copy_from_slice(&dims.to_bytes());
+    head[field::PAYLOAD_LEN].copy_from_slice(&(payload_len as u32).to_le_bytes());
+    head[field::PAYLOAD_CRC].copy_from_slice(&payload_crc.to_le_bytes());
+    let header_crc = CRC.checksum(&head[..field::HEADER_CRC.start]);
+    head[field::HEADER_CRC].copy_from_slice(&header_crc.to_le_bytes());
     Ok(HEADER_LEN + payload_len)
 }
 

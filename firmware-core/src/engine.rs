@@ -135,7 +135,9 @@ impl<
             let r = u64::from(br.dilation);
             period = period.checked_div(gcd(period, r)).unwrap_or(1) * r;
             if period > u64::from(u16::MAX) {
-                return Err(BlobError::Inconsistent);
+                return Err(BlobError::Inconsistent {
+                    field: "blocks.branches.dilation (key period above 65535)",
+                });
             }
         }
         self.receptive_field = model.receptive_field() as u32;

@@ -5,6 +5,7 @@
 /// after a [`InputError::Gap`], where it has restarted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum InputError {
     /// The sample has another number of channels than the model.
     WrongChannelCount {
@@ -96,3 +97,5 @@ impl core::fmt::Display for InputError {
         }
     }
 }
+
+impl core::error::Error for InputError {}

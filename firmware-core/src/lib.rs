@@ -12,14 +12,12 @@ pub mod blob;
 mod dsp;
 /// The streaming engine: the facade over the forward pass, the rings and the alarms.
 mod engine;
+/// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
+pub mod fixed;
 /// The forward pass of one position.
 mod forward;
 /// Why a reading is refused.
 mod input;
-/// The streaming state between samples and the monotonicity probe.
-mod rings;
-/// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
-pub mod fixed;
 /// The network's integer layers as stored in a blob.
 pub mod layers;
 /// Sigmoid and exponential by interpolated lookup table; integer softmax.
@@ -30,6 +28,8 @@ pub mod model;
 pub mod quant;
 /// The recorded input stream the host writes and the firmware replays.
 pub mod recording;
+/// The streaming state between samples and the monotonicity probe.
+mod rings;
 
 pub use alarm::{Alarms, Confidence, Scores};
 pub use anchor::{Anchor, Recalibration, ReferenceError};

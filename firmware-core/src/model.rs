@@ -435,11 +435,12 @@ fn each(ms: Mults<'_>) -> impl Iterator<Item = Multiplier> + '_ {
     (0..ms.len()).map(move |i| ms.get(i))
 }
 
-fn ensure(ok: bool) -> Result<(), BlobError> {
+/// Refuses the payload, naming `field`, unless `ok`.
+fn ensure(field: &'static str, ok: bool) -> Result<(), BlobError> {
     if ok {
         Ok(())
     } else {
-        Err(BlobError::Inconsistent)
+        Err(BlobError::Inconsistent { field })
     }
 }
 
@@ -503,7 +504,7 @@ impl Model<'_> {
 
     /// Checks every shape against the header and the engine's capacities.
     pub fn check(&self, header: &Dims, cap: &Capacity) -> Result<(), BlobError> {
-        ensure(self.dims() == *header)?;
+        ensure("header dimensions", self.dims() == *header)?;
         if let Some((dimension, found, capacity)) = header.exceeding(&cap.dims) {
             return Err(BlobError::OverCapacity {
                 dimension,
@@ -521,56 +522,134 @@ impl Model<'_> {
         )?;
         over("centroids", self.centroids(), MAX_CENTROIDS as u16)?;
         let i = &self.input;
-        ensure(c > 0 && d > 0 && !self.streams.is_empty() && !self.blocks.is_empty())?;
-        ensure(i.scale.len() == c && usize::from(i.temperature) < c && i.dt_ms > 0)?;
-        ensure(i.gap_ms >= i.dt_ms)?;
+        ensure(
+            "model size",
+            c > 0 && d > 0 && !self.streams.is_empty() && !self.blocks.is_empty(),
+        )?;
+        ensure(
+            "input",
+            i.scale.len() == c && usize::from(i.temperature) < c && i.dt_ms > 0,
+        )?;
+        ensure("input.gap_ms", i.gap_ms >= i.dt_ms)?;
         for s in &self.streams {
             let two_w = s.pointwise.rows();
-            ensure(s.depthwise.is_consistent() && usize::from(s.depthwise.channels) == c)?;
-            ensure(s.depthwise.taps > 0)?;
-            ensure(s.pointwise.is_consistent() && s.pointwise.cols() == c && two_w % 2 == 0)?;
-            ensure(two_w <= usize::from(cap.concat))?;
-            ensure(s.affine.is_consistent() && s.affine.taps == 1)?;
-            ensure(usize::from(s.affine.channels) == two_w && s.gate.sigmoid.is_consistent())?;
+            ensure(
+                "streams.depthwise",
+                s.depthwise.is_consistent() && usize::from(s.depthwise.channels) == c,
+            )?;
+            ensure("streams.depthwise.taps", s.depthwise.taps > 0)?;
+            ensure(
+                "streams.pointwise",
+                s.pointwise.is_consistent() && s.pointwise.cols() == c && two_w % 2 == 0,
+            )?;
+            ensure("streams.pointwise.rows", two_w <= usize::from(cap.concat))?;
+            ensure(
+                "streams.affine",
+                s.affine.is_consistent() && s.affine.taps == 1,
+            )?;
+            ensure(
+                "streams.gate",
+                usize::from(s.affine.channels) == two_w && s.gate.sigmoid.is_consistent(),
+            )?;
         }
         let p = &self.project;
-        ensure(p.is_consistent() && p.cols() == self.concat_width())?;
+        ensure(
+            "project",
+            p.is_consistent() && p.cols() == self.concat_width(),
+        )?;
         for b in &self.blocks {
             let h = usize::from(b.heads);
-            ensure(h > 0 && d.is_multiple_of(h) && !b.branches.is_empty())?;
-            ensure(b.branches.iter().all(|br| br.keys > 0 && br.dilation > 0))?;
-            ensure(b.qkv.is_consistent() && b.qkv.rows() == 3 * d && b.qkv.cols() == d)?;
-            ensure(b.slot_bias.len() == h * b.slots())?;
-            ensure(b.out.is_consistent() && b.out.rows() == d && b.out.cols() == d)?;
-            ensure(b.ff_in.is_consistent() && b.ff_in.rows() == 2 * d && b.ff_in.cols() == d)?;
-            ensure(b.ff_out.is_consistent() && b.ff_out.rows() == d && b.ff_out.cols() == d)?;
-            ensure(b.ff_gate.sigmoid.is_consistent())?;
+            ensure(
+                "blocks.heads",
+                h > 0 && d.is_multiple_of(h) && !b.branches.is_empty(),
+            )?;
+            ensure(
+                "blocks.branches",
+                b.branches.iter().all(|br| br.keys > 0 && br.dilation > 0),
+            )?;
+            ensure(
+                "blocks.qkv",
+                b.qkv.is_consistent() && b.qkv.rows() == 3 * d && b.qkv.cols() == d,
+            )?;
+            ensure("blocks.slot_bias", b.slot_bias.len() == h * b.slots())?;
+            ensure(
+                "blocks.out",
+                b.out.is_consistent() && b.out.rows() == d && b.out.cols() == d,
+            )?;
+            ensure(
+                "blocks.ff_in",
+                b.ff_in.is_consistent() && b.ff_in.rows() == 2 * d && b.ff_in.cols() == d,
+            )?;
+            ensure(
+                "blocks.ff_out",
+                b.ff_out.is_consistent() && b.ff_out.rows() == d && b.ff_out.cols() == d,
+            )?;
+            ensure("blocks.ff_gate", b.ff_gate.sigmoid.is_consistent())?;
         }
         let f = &self.fusion;
-        ensure(f.gate.is_consistent() && f.gate.rows() == d && f.gate.cols() == 2 * d)?;
-        ensure(f.sigmoid.is_consistent())?;
+        ensure(
+            "fusion.gate",
+            f.gate.is_consistent() && f.gate.rows() == d && f.gate.cols() == 2 * d,
+        )?;
+        ensure("fusion.sigmoid", f.sigmoid.is_consistent())?;
         let hd = &self.head;
         let hidden = hd.residual_in.rows();
-        ensure(hd.value.is_consistent() && hd.value.rows() == 1 && hd.value.cols() == d)?;
-        ensure(hd.residual_in.is_consistent() && hd.residual_in.cols() == d)?;
-        ensure(hd.residual_out.is_consistent() && hd.residual_out.rows() == 1)?;
-        ensure(hd.residual_out.cols() == hidden && hd.tanh.is_consistent())?;
-        ensure(hd.drift.is_consistent() && hd.drift.rows() == 1 && hd.drift.cols() == d)?;
-        ensure(self.exp.is_consistent())?;
+        ensure(
+            "head.value",
+            hd.value.is_consistent() && hd.value.rows() == 1 && hd.value.cols() == d,
+        )?;
+        ensure(
+            "head.residual_in",
+            hd.residual_in.is_consistent() && hd.residual_in.cols() == d,
+        )?;
+        ensure(
+            "head.residual_out",
+            hd.residual_out.is_consistent() && hd.residual_out.rows() == 1,
+        )?;
+        ensure(
+            "head.tanh",
+            hd.residual_out.cols() == hidden && hd.tanh.is_consistent(),
+        )?;
+        ensure(
+            "head.drift",
+            hd.drift.is_consistent() && hd.drift.rows() == 1 && hd.drift.cols() == d,
+        )?;
+        ensure("exp", self.exp.is_consistent())?;
         let m = &self.monitors;
-        ensure(m.centroids.len() == self.centroids() * d && m.raise_after > 0)?;
-        ensure(usize::from(m.probe_every) >= self.probe_stages())?;
+        ensure(
+            "monitors.centroids",
+            m.centroids.len() == self.centroids() * d && m.raise_after > 0,
+        )?;
+        ensure(
+            "monitors.probe_every",
+            usize::from(m.probe_every) >= self.probe_stages(),
+        )?;
         let w = &m.step_predictor_q12;
-        ensure(w.0.len().is_multiple_of(2))?;
-        ensure(w.is_empty() || w.len() == 3 + 2 * c.saturating_sub(1))?;
+        ensure("monitors.step_predictor_q12", w.0.len().is_multiple_of(2))?;
+        ensure(
+            "monitors.step_predictor_q12",
+            w.is_empty() || w.len() == 3 + 2 * c.saturating_sub(1),
+        )?;
         let noise = &m.step_noise;
-        ensure(noise.0.len().is_multiple_of(4))?;
-        ensure(noise.is_empty() || (noise.len() == 1 + c && noise.get(0) > 0))?;
+        ensure("monitors.step_noise", noise.0.len().is_multiple_of(4))?;
+        ensure(
+            "monitors.step_noise",
+            noise.is_empty() || (noise.len() == 1 + c && noise.get(0) > 0),
+        )?;
         let k = &self.correction;
-        ensure(k.weights.is_empty() || k.weights.len() == c)?;
-        ensure(k.lags.len() < self.receptive_field() && k.shift < 63)?;
-        ensure((0..=1 << 15).contains(&k.network_q15) && (0..=1 << 15).contains(&k.linear_q15))?;
-        ensure(m.clear_after > 0)?;
+        ensure(
+            "correction.weights",
+            k.weights.is_empty() || k.weights.len() == c,
+        )?;
+        ensure(
+            "correction.lags",
+            k.lags.len() < self.receptive_field() && k.shift < 63,
+        )?;
+        ensure(
+            "correction.q15",
+            (0..=1 << 15).contains(&k.network_q15) && (0..=1 << 15).contains(&k.linear_q15),
+        )?;
+        ensure("monitors.clear_after", m.clear_after > 0)?;
         self.check_plausible()
     }
 

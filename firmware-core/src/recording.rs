@@ -79,6 +79,7 @@ pub const HEADER_BYTES: usize = 10;
 /// Why bytes are not a recording.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
 pub enum RecordingError {
     /// Shorter than the header, or does not start with [`MAGIC`].
     NotARecording,
@@ -97,6 +98,29 @@ pub enum RecordingError {
         found: usize,
     },
 }
+
+impl core::fmt::Display for RecordingError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            RecordingError::NotARecording => {
+                write!(
+                    f,
+                    "not a recording: it does not start with \"PIIN\" and a header"
+                )
+            }
+            RecordingError::TooManyChannels { channels, capacity } => write!(
+                f,
+                "{channels} channels, above the reader's capacity {capacity}"
+            ),
+            RecordingError::WrongLength { expected, found } => write!(
+                f,
+                "{found} bytes where the header's sample count needs {expected}"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for RecordingError {}
 
 /// A checked recording over borrowed bytes.
 #[derive(Clone, Copy, Debug)]

@@ -13,7 +13,13 @@ use crate::model::{MAX_BRANCHES, Model};
 
 /// Everything the engine keeps between samples.
 #[derive(Clone)]
-pub(crate) struct State<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize> {
+pub(crate) struct State<
+    const C: usize,
+    const D: usize,
+    const K: usize,
+    const B: usize,
+    const S: usize,
+> {
     pub(crate) inputs: [[i16; C]; K],
     pub(crate) input_head: usize,
     pub(crate) keys: [[[i16; D]; S]; B],
@@ -141,7 +147,13 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
 /// evaluation. The rings move on meanwhile, so the probe works on a copy of them as the
 /// probed sample found them.
 #[derive(Clone)]
-pub(crate) struct Probe<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize> {
+pub(crate) struct Probe<
+    const C: usize,
+    const D: usize,
+    const K: usize,
+    const B: usize,
+    const S: usize,
+> {
     /// Stages done; 0 when no probe is in flight.
     pub(crate) done: u16,
     /// The nudged input.
@@ -225,8 +237,15 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
 }
 
 /// The engine's rings seen as the past of the next position.
-pub(crate) struct Rings<'s, 'm, const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
-{
+pub(crate) struct Rings<
+    's,
+    'm,
+    const C: usize,
+    const D: usize,
+    const K: usize,
+    const B: usize,
+    const S: usize,
+> {
     pub(crate) state: &'s State<C, D, K, B, S>,
     pub(crate) model: &'s Model<'m>,
     pub(crate) period: u32,

@@ -385,3 +385,177 @@ fn multiply_accumulates_are_counted_from_the_shapes() {
     assert!(every >= 3);
     assert_eq!(m.macs_per_step(), want + (want + every / 2) / every);
 }
+
+/// The golden blob with its header edited by `edit` and the header CRC made valid again.
+fn resealed(edit: impl FnOnce(&mut [u8])) -> Vec<u8> {
+    use firmware_core::blob::field;
+    let mut b = BLOB.to_vec();
+    edit(&mut b);
+    let crc = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(&b[..field::HEADER_CRC.start]);
+    b[field::HEADER_CRC].copy_from_slice(&crc.to_le_bytes());
+    b
+}
+
+#[test]
+fn every_blob_refusal_names_what_was_wrong_under_a_stable_code() {
+    use firmware_core::BlobError;
+    use firmware_core::blob::{self, HEADER_LEN, field};
+    use firmware_core::model::Model;
+    // An engine type too small for the golden model (hidden width 4).
+    type Small<'a> = firmware_core::Engine<'a, 8, 4, 64, 16, 4, 24>;
+    let flipped = |at: usize| {
+        let mut b = BLOB.to_vec();
+        b[at] ^= 0x10;
+        b
+    };
+    let mut trailing = BLOB.to_vec();
+    trailing.push(0);
+    let mut magic = BLOB.to_vec();
+    magic[0] = b'X';
+    let dims = EdgeEngine::load(BLOB).unwrap().model().dims();
+    let mut undecodable = vec![0u8; 64];
+    let garbage = [0xffu8; 16];
+    let n = blob::wrap(&dims, &garbage, &mut undecodable).unwrap();
+    undecodable.truncate(n);
+    let mut tiny_buf = [0u8; 40];
+    let model: Model<'_> = EdgeEngine::load(BLOB).unwrap().model().clone();
+    let cases: Vec<(Option<BlobError>, u8, &str)> = vec![
+        (
+            EdgeEngine::load(&BLOB[..BLOB.len() - 1]).err(),
+            0,
+            "truncated",
+        ),
+        (EdgeEngine::load(&trailing).err(), 1, "extra bytes"),
+        (EdgeEngine::load(&magic).err(), 2, "PICB"),
+        (
+            EdgeEngine::load(&resealed(|b| {
+                b[field::VERSION].copy_from_slice(&6u16.to_le_bytes())
+            }))
+            .err(),
+            3,
+            "version 6",
+        ),
+        (
+            EdgeEngine::load(&flipped(field::DIMS.start)).err(),
+            4,
+            "header corrupted",
+        ),
+        (
+            EdgeEngine::load(&flipped(HEADER_LEN + 3)).err(),
+            5,
+            "payload corrupted",
+        ),
+        (Small::load(BLOB).err(), 6, "d_model is"),
+        (
+            EdgeEngine::load(&edited(|m| m.monitors.clear_after = 0)).err(),
+            7,
+            "monitors.clear_after",
+        ),
+        (
+            EdgeEngine::load(&edited(|m| m.blocks[0].slot_bias.0 = &[])).err(),
+            7,
+            "blocks.slot_bias",
+        ),
+        (
+            EdgeEngine::load(&edited(|m| m.input.gap_ms = 0)).err(),
+            7,
+            "input.gap_ms",
+        ),
+        (
+            EdgeEngine::load(&edited(|m| m.physics.decay_q31 = -5)).err(),
+            8,
+            "decay",
+        ),
+        (
+            blob::write(&dims, &model, &mut tiny_buf).err(),
+            9,
+            "too small",
+        ),
+        (EdgeEngine::load(&undecodable).err(), 10, "does not decode"),
+    ];
+    for (got, code, says) in cases {
+        let e = got.unwrap_or_else(|| panic!("case {says:?} was not refused"));
+        assert_eq!(e.code(), code, "{e:?}");
+        let message = e.to_string();
+        assert!(
+            message.contains(says),
+            "{e:?}: {message:?} should say {says:?}"
+        );
+        // Every error is a core::error::Error (what `?` into a firmware's own error needs).
+        let _: &dyn core::error::Error = &e;
+    }
+}
+
+/// The recording's readings `from..from + n` pushed into `e`, with their outputs.
+fn stream(e: &mut EdgeEngine<'_>, from: usize, n: usize) -> Vec<Output> {
+    samples()
+        .iter()
+        .skip(from)
+        .take(n)
+        .map(|(t, x)| e.push(*t, &x[..CHANNELS]).unwrap())
+        .collect()
+}
+
+#[test]
+fn the_output_warms_up_for_the_receptive_field_and_again_after_maintenance() {
+    use firmware_core::Confidence;
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    let rf = e.receptive_field();
+    assert!(rf > 4);
+    let warming = |outs: &[Output]| {
+        outs.iter()
+            .take_while(|o| o.confidence == Confidence::WarmingUp)
+            .count()
+    };
+    let first = stream(&mut e, 0, rf + 5);
+    // The output after `rf` samples is the first whose whole receptive field was seen.
+    assert_eq!(warming(&first), rf - 1);
+    assert!(
+        first[rf - 1..]
+            .iter()
+            .all(|o| o.confidence != Confidence::WarmingUp)
+    );
+    e.maintenance();
+    let again = stream(&mut e, rf + 5, rf + 5);
+    assert_eq!(warming(&again), rf - 1, "maintenance restarts the warm-up");
+}
+
+#[test]
+fn a_reference_point_re_anchors_later_outputs_and_survives_maintenance() {
+    let mut plain = EdgeEngine::load(BLOB).unwrap();
+    let mut anchored = EdgeEngine::load(BLOB).unwrap();
+    let n = 60;
+    let before = stream(&mut plain, 0, n);
+    let same = stream(&mut anchored, 0, n);
+    assert_eq!(before, same);
+    let (t_last, _) = samples()[n - 1];
+    // A reference for a time with no output is refused and changes nothing.
+    assert!(matches!(
+        anchored.reference(t_last + 1, 1.0),
+        Err(firmware_core::ReferenceError::NoOutputAt { .. })
+    ));
+    assert!(anchored.reference(t_last, f32::NAN).is_err());
+    // One point, 1.5 above the latest output: later outputs move by that offset, exactly.
+    let target = before[n - 1].value() + 1.5;
+    let fitted = anchored.reference(t_last, target).unwrap();
+    assert_eq!(fitted, anchored.recalibration());
+    let later_plain = stream(&mut plain, n, 40);
+    let later = stream(&mut anchored, n, 40);
+    let shift = later[0].value_q16 - later_plain[0].value_q16;
+    assert!(
+        (f64::from(shift) / 65536.0 - 1.5).abs() < 1e-3,
+        "shift {shift}"
+    );
+    for (a, p) in later.iter().zip(&later_plain) {
+        assert_eq!(a.value_q16 - p.value_q16, shift);
+        assert_eq!(a.delta_q16, p.delta_q16, "the network itself is untouched");
+    }
+    // Maintenance restarts the context, not the sensor's recalibration; a persisted one
+    // carries over to a freshly loaded engine.
+    anchored.maintenance();
+    assert_eq!(anchored.recalibration(), fitted);
+    let mut restored = EdgeEngine::load(BLOB).unwrap();
+    restored.set_recalibration(fitted);
+    anchored.reset();
+    assert_eq!(stream(&mut restored, 0, 30), stream(&mut anchored, 0, 30));
+}

@@ -28,7 +28,8 @@
 
 // The blob was refused: `CALIB_ERR_BLOB - k` for `BlobError` code `k` (0 truncated, 1
 // trailing bytes, 2 bad magic, 3 unsupported version, 4 header corrupted, 5 payload
-// corrupted, 6 over capacity, 7 inconsistent, 8 implausible). The state is left empty.
+// corrupted, 6 over capacity, 7 inconsistent, 8 implausible, 10 undecodable). The state is
+// left empty.
 #define CALIB_ERR_BLOB -100
 
 // The reading was refused: `CALIB_ERR_INPUT - k` for `InputError` code `k` (0 wrong channel

@@ -35,7 +35,8 @@ pub const CALIB_ERR_NOT_INITIALIZED: i32 = -4;
 pub const CALIB_ERR_PRESET_NOT_BUILT: i32 = -5;
 /// The blob was refused: `CALIB_ERR_BLOB - k` for `BlobError` code `k` (0 truncated, 1
 /// trailing bytes, 2 bad magic, 3 unsupported version, 4 header corrupted, 5 payload
-/// corrupted, 6 over capacity, 7 inconsistent, 8 implausible). The state is left empty.
+/// corrupted, 6 over capacity, 7 inconsistent, 8 implausible, 10 undecodable). The state is
+/// left empty.
 pub const CALIB_ERR_BLOB: i32 = -100;
 /// The reading was refused: `CALIB_ERR_INPUT - k` for `InputError` code `k` (0 wrong channel
 /// count, 1 not finite, 2 out of range, 3 time not increasing, 4 gap: the engine restarted,
