@@ -23,8 +23,10 @@
 //!   post-incremented. Its pass count is the smallest of the three slices' lengths over what one
 //!   pass reads (8 bytes of each row, 16 of the pairs), so every load is inside its slice; it
 //!   writes only registers and the flags (declared: `readonly`, `nostack`, no
-//!   `preserves_flags`). The host tests never compile this module: the Cortex-M4 runs in QEMU
-//!   check it output by output against the host's portable loops.
+//!   `preserves_flags`). The host tests never compile this module; the test command runs it on
+//!   the Cortex-M4 in QEMU twice: the kernel test (`targets/cortex-m4/src/bin/kernels.rs`)
+//!   against the portable loops over random shapes, lengths, alignments and extreme values,
+//!   and the firmware's whole-engine run output by output against the host.
 
 /// `sum w[i] x[i]` over `min(w.len(), x.len())` elements, in int32 (the caller keeps the
 /// length within one accumulator block).
@@ -57,13 +59,16 @@ pub fn pack_into<'p>(x: &'p [i16], room: &'p mut [u32]) -> Option<Packed<'p>> {
     Some(imp::pack_into(x, room))
 }
 
-/// `sum w[i] x[i]` over `min(w.len(), x.len())` of a packed `x`, in int32.
+/// `sum w[i] x[i]` of a packed `x` and a row `w` at least as long as it (a matrix row against
+/// its input: the engine's only use), in int32. A shorter `w` reads nothing out of bounds
+/// and never panics, but its sum is unspecified.
 #[inline]
 pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
     imp::dot_packed(w, x)
 }
 
-/// [`dot_packed`] of two rows at once: every pass over the input feeds both.
+/// [`dot_packed`] of two rows at once (each at least as long as `x`): every pass over the
+/// input feeds both.
 #[inline]
 pub fn dot2_packed(w0: &[u8], w1: &[u8], x: &Packed<'_>) -> (i32, i32) {
     imp::dot2_packed(w0, w1, x)
@@ -80,9 +85,11 @@ compile_error!(
     "the `dsp` feature is for Arm targets with the DSP extension (thumbv7em, thumbv8m.main)"
 );
 
-/// The loops for any target: what the Cortex-M4 version must equal.
+/// The loops for any target: what the Cortex-M4 version must equal (the on-chip kernel test,
+/// `targets/cortex-m4/src/bin/kernels.rs`, compares the two through the `testing` feature).
 #[cfg_attr(feature = "dsp", allow(dead_code))]
-mod portable {
+pub mod portable {
+    /// `sum w[i] x[i]` over the shorter length, int32 wrapping.
     pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
         w.iter()
             .zip(x)
@@ -93,18 +100,22 @@ mod portable {
     /// The input as it is.
     pub struct Packed<'x>(&'x [i16]);
 
+    /// Nothing to prepare.
     pub fn pack_into<'p>(x: &'p [i16], _room: &'p mut [u32]) -> Packed<'p> {
         Packed(x)
     }
 
+    /// [`dot_i8_i16_i32`] of the input.
     pub fn dot_packed(w: &[u8], x: &Packed<'_>) -> i32 {
         dot_i8_i16_i32(w, x.0)
     }
 
+    /// [`dot_packed`] of two rows.
     pub fn dot2_packed(w0: &[u8], w1: &[u8], x: &Packed<'_>) -> (i32, i32) {
         (dot_i8_i16_i32(w0, x.0), dot_i8_i16_i32(w1, x.0))
     }
 
+    /// `sum a[i] b[i]` over the shorter length, int64.
     pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
         a.iter()
             .zip(b)
@@ -201,6 +212,9 @@ mod m4 {
     }
 
     pub fn dot_i8_i16_i32(w: &[u8], x: &[i16]) -> i32 {
+        // Both cut to the shorter first: the chunk remainders below must meet.
+        let n = w.len().min(x.len());
+        let (w, x) = (w.get(..n).unwrap_or(&[]), x.get(..n).unwrap_or(&[]));
         let mut acc = 0i32;
         let mut ws = w.chunks_exact(4);
         let mut xs = x.chunks_exact(4);
@@ -339,6 +353,8 @@ mod m4 {
     }
 
     pub fn dot_i16_i16(a: &[i16], b: &[i16]) -> i64 {
+        let n = a.len().min(b.len());
+        let (a, b) = (a.get(..n).unwrap_or(&[]), b.get(..n).unwrap_or(&[]));
         let mut acc = 0i64;
         let mut pa = a.chunks_exact(2);
         let mut pb = b.chunks_exact(2);

@@ -43,6 +43,16 @@ pub use input::InputError;
 #[cfg(feature = "testing")]
 pub mod testing {
     pub use crate::forward::{History, Position, evaluate};
+
+    /// The dot-product kernels as the engine calls them (the Cortex-M4 ones with the `dsp`
+    /// feature) and the portable loops they must equal, for the on-chip kernel test.
+    pub mod kernels {
+        pub use crate::dsp::portable;
+        pub use crate::dsp::{
+            MAX_PACKED, Packed, dot_i8_i16_i32, dot_i16_i16, dot_packed, dot2_packed, pack_into,
+            packed_words,
+        };
+    }
 }
 
 /// The capacities the engine types are built with, named where they are chosen. A blob whose

@@ -336,6 +336,56 @@ pub fn rust_elf() -> PathBuf {
         .join("release/firmware-m4")
 }
 
+/// The on-chip kernel test (`targets/cortex-m4/src/bin/kernels.rs`): the core's Cortex-M4
+/// dot-product kernels against its portable loops on random cases, in QEMU; fails when a
+/// kernel differs or when the test's deliberately broken kernel goes uncaught.
+pub fn kernel_test() -> Result<(), String> {
+    crate::ensure_rustup("target", MCU_TARGET)?;
+    ensure_qemu()?;
+    let fw_dir = crate::workspace_root().join("targets/cortex-m4");
+    let fw_target = absolute(&target_dir()).join("firmware-m4");
+    let bin = ["--release", "--bin", "kernels", "--features", "kernel-test"];
+    for (step, cmd, tool) in [
+        (
+            "clippy on the kernel test (warnings are errors)",
+            "clippy",
+            &["--", "-D", "warnings"][..],
+        ),
+        (
+            "the on-chip kernel test for the Cortex-M4 (release)",
+            "build",
+            &[][..],
+        ),
+    ] {
+        run(
+            step,
+            cargo()
+                .current_dir(&fw_dir)
+                .env("CARGO_TARGET_DIR", &fw_target)
+                .arg(cmd)
+                .args(bin)
+                .args(tool),
+        )?;
+    }
+    let elf = fw_target.join(MCU_TARGET).join("release/kernels");
+    let o = Command::new("timeout")
+        .arg("300")
+        .arg("qemu-system-arm")
+        .args(QEMU_ARGS)
+        .arg("-kernel")
+        .arg(&elf)
+        .output()
+        .map_err(|e| format!("could not start qemu-system-arm: {e}"))?;
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    for line in stdout.lines() {
+        eprintln!("    {line}");
+    }
+    if !o.status.success() {
+        return Err(format!("the kernel test failed in QEMU ({})", o.status));
+    }
+    Ok(())
+}
+
 /// Which program runs the engine on the emulated chip.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]

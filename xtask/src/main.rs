@@ -146,6 +146,8 @@ fn test() -> Result<(), String> {
         ]),
     )?;
     board_package()?;
+    eprintln!("==> the dot-product kernels on the Cortex-M4 (QEMU)");
+    firmware::kernel_test()?;
     eprintln!("==> the C header is current");
     c_abi::check_header()?;
     run(
@@ -242,8 +244,9 @@ const HELP: &str = "usage: cargo xtask <task>
 
 tasks:
   test             every check: fmt, clippy -D warnings, the firmware core for
-                   thumbv7em-none-eabihf, all workspace tests in release; installs missing
-                   rustup components and targets
+                   thumbv7em-none-eabihf, the dot-product kernels tested on the Cortex-M4 in
+                   QEMU, all workspace tests in release, the firmware (Rust and C) bit-exact in
+                   QEMU; installs missing rustup components, targets and QEMU
   bench-sim [N]    time simulating the full default plant N times (default 5)
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   kills [N] [--seed S]
