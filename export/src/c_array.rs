@@ -95,7 +95,7 @@ pub fn for_run(run: &Path, blob: &[u8]) -> Result<String, ExportError> {
     let norm = RunDir(run.to_path_buf())
         .load_norm()
         .map_err(PipelineError::from)?;
-    let info = crate::blob_file::inspect_bytes(blob).map_err(|error| ExportError::Blob {
+    let info = crate::inspect::inspect_bytes(blob).map_err(|error| ExportError::Blob {
         path: run.to_path_buf(),
         error,
     })?;

@@ -148,15 +148,16 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
         }
         let model = host_trainer::pipeline::load_model(&dir, &info, &run.device)?;
         let rf = model.receptive_field();
-        let qm = crate::blob_file::quantize_run(
+        let qm = crate::build::quantize_run(
             &run,
             &model,
             &residuals,
             (&run.prep, run.prep.split.train.clone()),
             0.0,
             4096,
-        );
-        let bytes = crate::blob_file::serialize(&qm.view());
+        )
+        .model;
+        let bytes = crate::build::serialize(&qm.view());
         let mut engine = AnyEngine::open(&bytes, &run_dir.join("<window study>"))?;
         let test = run.prep.split.test.clone();
         engine.warm_up(&run.target, &test);

@@ -3,21 +3,25 @@
 //!
 //! [`calibrate`] records activation ranges, [`prune`] makes pruning masks and fine-tunes under
 //! them, [`quantize`] prunes, folds and quantizes,
-//! [`loaded`] opens a finished run, [`blob_file`] builds and inspects blob files, [`replay`] drives the engine over a line on the
+//! [`loaded`] opens a finished run, [`build`] makes a blob of it (the step detector fitted by
+//! [`step_fit`], the alarms set by [`thresholds`]), [`inspect`] reads one back, [`replay`] drives the engine over a line on the
 //! host, [`accuracy`] compares engine and float model on some rows, [`verify`] reports that on the
 //! test part and measures the alarms, [`latency`]
 //! times both, [`record`] writes an input stream and the host's outputs for the firmware.
 
 pub mod accuracy;
-pub mod blob_file;
+pub mod build;
 pub mod c_array;
 pub mod calibrate;
+pub mod inspect;
 pub mod latency;
 pub mod loaded;
 pub mod prune;
 pub mod quantize;
 pub mod record;
 pub mod replay;
+pub mod step_fit;
+pub mod thresholds;
 pub mod verify;
 
 use std::path::{Path, PathBuf};

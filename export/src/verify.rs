@@ -465,7 +465,7 @@ pub fn verify_with(
         refused_rows: a.refused_rows,
         p99_bound: a.p99_bound,
         passed: a.passed(true),
-        sparsity: crate::blob_file::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
+        sparsity: crate::inspect::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,

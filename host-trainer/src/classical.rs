@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
 use crate::data::Series;
+use crate::linalg::NormalEquations;
 
 /// Readings (the current one included) the PDS map combines.
 pub const PDS_TAPS: usize = 8;
@@ -75,32 +76,6 @@ impl Linear {
     }
 }
 
-/// Gaussian elimination with partial pivoting; None for a singular system.
-pub fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
-    let n = b.len();
-    for col in 0..n {
-        let pivot = (col..n).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[pivot][col].abs() < 1e-12 {
-            return None;
-        }
-        a.swap(col, pivot);
-        b.swap(col, pivot);
-        for row in col + 1..n {
-            let f = a[row][col] / a[col][col];
-            for k in col..n {
-                a[row][k] -= f * a[col][k];
-            }
-            b[row] -= f * b[col];
-        }
-    }
-    let mut x = vec![0.0; n];
-    for row in (0..n).rev() {
-        let s: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
-        x[row] = (b[row] - s) / a[row][row];
-    }
-    Some(x)
-}
-
 /// Ridge regression of `y` on the rows of `x` with an unpenalised intercept; features are
 /// standardised for the penalty and the result given back in the original units as
 /// `(intercept, weights)`. A feature without spread gets weight 0.
@@ -121,21 +96,14 @@ pub fn ridge(x: &[Vec<f64>], y: &[f64], ridge: f64) -> (f64, Vec<f64>) {
             0.0
         }
     };
-    let mut a = vec![vec![0.0; d]; d];
-    let mut b = vec![0.0; d];
+    let mut ne = NormalEquations::new(d);
     for (r, &yv) in x.iter().zip(y) {
-        for i in 0..d {
-            let zi = z(r, i);
-            b[i] += zi * (yv - ym);
-            for j in 0..d {
-                a[i][j] += zi * z(r, j);
-            }
-        }
+        let zr: Vec<f64> = (0..d).map(|j| z(r, j)).collect();
+        ne.add(&zr, yv - ym);
     }
-    for (i, row) in a.iter_mut().enumerate() {
-        row[i] += ridge * n + if sd[i] > 0.0 { 0.0 } else { 1.0 };
-    }
-    let w_std = solve(a, b).unwrap_or_else(|| vec![0.0; d]);
+    let w_std = ne
+        .solve(|i| ridge * n + if sd[i] > 0.0 { 0.0 } else { 1.0 })
+        .unwrap_or_else(|| vec![0.0; d]);
     let weights: Vec<f64> = (0..d)
         .map(|j| if sd[j] > 0.0 { w_std[j] / sd[j] } else { 0.0 })
         .collect();
@@ -377,8 +345,5 @@ mod tests {
         assert!((c - 1.0).abs() < 1e-9 && (w[0] - 2.0).abs() < 1e-9 && (w[1] + 0.5).abs() < 1e-9);
         assert_eq!(w[2], 0.0, "a constant feature gets no weight");
         assert_eq!(line_fit(&[2.0, 2.0], &[1.0, 3.0]), (0.0, 1.0));
-        let s = solve(vec![vec![2.0, 1.0], vec![1.0, 3.0]], vec![5.0, 10.0]).unwrap();
-        assert!((s[0] - 1.0).abs() < 1e-12 && (s[1] - 3.0).abs() < 1e-12);
-        assert!(solve(vec![vec![1.0, 2.0], vec![2.0, 4.0]], vec![1.0, 2.0]).is_none());
     }
 }

@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use export::blob_file::{self, BuildRequest};
+use export::build::{self, BuildRequest};
 use host_trainer::data::Schema;
 use host_trainer::model::Preset;
 use host_trainer::pipeline::{self, PipelineError, TrainRequest};
@@ -51,7 +51,7 @@ fn a_kill_at_every_checkpoint_operation_resumes_to_the_same_blob() {
     )
     .unwrap();
     let operations = failpoint::count();
-    let blob = blob_file::build(&BuildRequest::of(&straight)).unwrap();
+    let blob = build::build(&BuildRequest::of(&straight)).unwrap();
     // Phase 1 and one grid cell's phases 2 and 3, a commit at every validation and at every
     // stage's end: dozens of operations, each of which a kill may precede.
     assert!(operations >= 60, "{operations} checkpoint operations");
@@ -70,7 +70,7 @@ fn a_kill_at_every_checkpoint_operation_resumes_to_the_same_blob() {
         pipeline::run_training(None, Some(&run), None, &NoProgress)
             .unwrap_or_else(|e| panic!("resume after a kill at operation {n}: {e}"));
         assert!(
-            blob_file::build(&BuildRequest::of(&run)).unwrap() == blob,
+            build::build(&BuildRequest::of(&run)).unwrap() == blob,
             "the blob after a kill at operation {n} differs"
         );
         assert!(!run.join("checkpoint").exists(), "operation {n}");

@@ -7,7 +7,8 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::Instant;
 
-use export::blob_file::{self, BuildRequest};
+use export::build::{self, BuildRequest};
+use export::inspect;
 use export::replay::{self, AnyEngine};
 use export::verify;
 use firmware_core::blob::{self, BlobError, HEADER_LEN};
@@ -70,7 +71,7 @@ fn train_tiny(data: &Path, method: Method, steps: [usize; 3], run: &Path) -> Vec
         &Quiet,
     )
     .unwrap();
-    blob_file::build(&BuildRequest::of(run)).unwrap()
+    build::build(&BuildRequest::of(run)).unwrap()
 }
 
 fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
@@ -82,20 +83,20 @@ fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
 #[test]
 fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     let (_, run, bytes) = fixture();
-    let again = blob_file::build(&BuildRequest::of(run)).unwrap();
+    let again = build::build(&BuildRequest::of(run)).unwrap();
     assert!(again == *bytes, "two builds of one run differ");
-    let pruned = blob_file::build(&BuildRequest {
+    let pruned = build::build(&BuildRequest {
         run: run.clone(),
         prune: 0.6,
         calib: None,
         fine_tune: 0,
-        false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+        false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
         bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         allow_inexact: false,
     })
     .unwrap();
-    let a = blob_file::inspect_bytes(bytes).unwrap();
-    let b = blob_file::inspect_bytes(&pruned).unwrap();
+    let a = inspect::inspect_bytes(bytes).unwrap();
+    let b = inspect::inspect_bytes(&pruned).unwrap();
     assert!(a.sparsity < 0.05, "unpruned sparsity {}", a.sparsity);
     assert!(b.sparsity > 0.5, "pruned sparsity {}", b.sparsity);
     assert!(
@@ -110,24 +111,24 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     assert!(AnyEngine::load(&pruned).is_ok());
     // Bad requests are typed errors.
     assert!(matches!(
-        blob_file::build(&BuildRequest {
+        build::build(&BuildRequest {
             run: run.clone(),
             prune: 1.5,
             calib: None,
             fine_tune: 0,
-            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
         }),
         Err(export::ExportError::BadArgument(_))
     ));
     assert!(
-        blob_file::build(&BuildRequest {
+        build::build(&BuildRequest {
             run: run.join("missing"),
             prune: 0.0,
             calib: None,
             fine_tune: 0,
-            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
         })
@@ -139,12 +140,12 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
 fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothing() {
     let (dir, run, bytes) = fixture();
     let calib = |path: PathBuf| {
-        blob_file::build(&BuildRequest {
+        build::build(&BuildRequest {
             run: run.clone(),
             prune: 0.0,
             calib: Some(path),
             fine_tune: 0,
-            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
         })
@@ -174,12 +175,12 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
 fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
     let (dir, run, _) = fixture();
     let build = |fine_tune| {
-        blob_file::build(&BuildRequest {
+        build::build(&BuildRequest {
             run: run.clone(),
             prune: 0.6,
             calib: None,
             fine_tune,
-            false_alarms_per_day: blob_file::DEFAULT_FALSE_ALARMS_PER_DAY,
+            false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
         })
@@ -188,7 +189,7 @@ fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
     let (plain, tuned) = (build(0), build(30));
     assert!(plain != tuned, "fine-tuning changed nothing");
     // The masked weights stay zero through training and quantization.
-    let s = blob_file::inspect_bytes(&tuned).unwrap().sparsity;
+    let s = inspect::inspect_bytes(&tuned).unwrap().sparsity;
     assert!(s > 0.5, "sparsity after fine-tuning {s}");
     let rmse = |bytes: &[u8], name| {
         let p = write_blob(dir.path(), name, bytes);
@@ -642,7 +643,7 @@ fn verify_counts_false_alarms_on_held_out_streams() {
 fn a_smaller_false_alarm_budget_sets_every_threshold_further_out() {
     let (_, run, _) = fixture();
     let monitors = |per_day: f64| {
-        let bytes = blob_file::build(&BuildRequest {
+        let bytes = build::build(&BuildRequest {
             false_alarms_per_day: per_day,
             ..BuildRequest::of(run)
         })
@@ -662,7 +663,7 @@ fn a_smaller_false_alarm_budget_sets_every_threshold_further_out() {
     }
     assert_ne!(strict, loose);
     // A budget that is not a positive number is refused, saying what to give.
-    let err = blob_file::build(&BuildRequest {
+    let err = build::build(&BuildRequest {
         false_alarms_per_day: 0.0,
         ..BuildRequest::of(run)
     })
@@ -681,7 +682,7 @@ fn the_bridge_length_and_the_gap_limit_come_from_the_blob() {
     let series = read_series(&info.target.path, &info.target.schema).unwrap();
     // Consecutive NaN readings after a warm start, with blobs bridging 0, 1 and 5.
     let refused_after = |bridge_max: u8| {
-        let bytes = blob_file::build(&BuildRequest {
+        let bytes = build::build(&BuildRequest {
             bridge_max,
             ..BuildRequest::of(run)
         })
@@ -752,7 +753,7 @@ fn a_sampling_interval_the_millisecond_clock_cannot_hold_is_refused_at_export() 
         serde_json::from_str(&std::fs::read_to_string(&info_path).unwrap()).unwrap();
     info["model"]["dt_s"] = serde_json::json!(0.0005);
     std::fs::write(&info_path, serde_json::to_string(&info).unwrap()).unwrap();
-    let err = blob_file::build(&BuildRequest::of(&copy))
+    let err = build::build(&BuildRequest::of(&copy))
         .unwrap_err()
         .to_string();
     assert!(

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use export::blob_file::{self, BuildRequest};
+use export::build::{self, BuildRequest};
 use export::verify;
 use firmware_core::EdgeEngine;
 use host_trainer::classical::Linear;
@@ -73,7 +73,7 @@ fn blobs_of_runs_shipping_a_correction_compute_what_the_run_ships() {
         sel.shipped = shipped.clone();
         sel.chosen = name.into();
         write_json(&dir_.info(), &info).unwrap();
-        let bytes = blob_file::build(&BuildRequest::of(&run)).unwrap();
+        let bytes = build::build(&BuildRequest::of(&run)).unwrap();
         let engine = EdgeEngine::load(&bytes).unwrap();
         let c = engine.model().correction;
         assert_eq!(c.weights.len(), 4, "{name}");

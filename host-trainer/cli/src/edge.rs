@@ -4,7 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
-use export::blob_file::{self, BuildRequest, Inspection};
+use export::build::{self, BuildRequest};
+use export::inspect::{self, Inspection};
 use export::verify::{self, VerifyReport};
 use export::{ExportError, latency};
 use host_trainer::files::write_atomic;
@@ -39,14 +40,20 @@ impl ExportArgs {
 /// Builds the blob of `args.build` and writes it atomically to `args.out`; returns its
 /// inspection.
 pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
-    let bytes = blob_file::build(&args.build)?;
+    if let Some(line) = args.build.announce() {
+        eprintln!("{line}");
+    }
+    let (bytes, report) = build::build_reported(&args.build)?;
+    for line in report.lines() {
+        eprintln!("{line}");
+    }
     write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
     if let Some(header) = &args.c_array {
         let text = export::c_array::for_run(&args.build.run, &bytes)?;
         write_atomic(header, |w| std::io::Write::write_all(w, text.as_bytes()))
             .map_err(io(header))?;
     }
-    blob_file::inspect_bytes(&bytes).map_err(|error| {
+    inspect::inspect_bytes(&bytes).map_err(|error| {
         CliError::Export(ExportError::Blob {
             path: args.out.clone(),
             error,
@@ -100,7 +107,7 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
 
 /// `inspect`.
 pub fn inspect(blob: &Path, output: Output) -> Result<(), CliError> {
-    let info = blob_file::inspect(blob)?;
+    let info = inspect::inspect(blob)?;
     output.emit(&info, || print!("{}", info.table()));
     Ok(())
 }

@@ -18,7 +18,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use export::blob_file::BuildRequest;
+use export::build::BuildRequest;
 use host_trainer::model::Preset;
 use host_trainer::sim::Plant;
 use host_trainer::train::Method;
@@ -260,7 +260,7 @@ enum Command {
         /// residuals together (each gets a quarter). Fitted on the target's clean parts and
         /// extrapolated beyond them (an exponential tail), with a margin for what they cannot
         /// show; a clean value the fitting parts reached never alarms.
-        #[arg(long, default_value_t = export::blob_file::DEFAULT_FALSE_ALARMS_PER_DAY)]
+        #[arg(long, default_value_t = export::build::DEFAULT_FALSE_ALARMS_PER_DAY)]
         false_alarms_per_day: f64,
         /// Consecutive refused readings (NaN, out of range) the engine bridges by holding the
         /// last good one, flagged `Degraded`; one more and it refuses, and the hole restarts it

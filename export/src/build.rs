@@ -1,0 +1,470 @@
+//! `calib export`: a finished run to a checked blob.
+//!
+//! Build = load the run → calibrate activation ranges on target rows → prune and quantize →
+//! fit the step detector on the training part (`step_fit.rs`) → run the engine over the
+//! target's clean parts to set the alarm thresholds from its own residuals (`thresholds.rs`) →
+//! serialize → check the blob against the float model on the validation part. Every step is
+//! deterministic, so the same run and options give the same bytes. What was done is returned
+//! as a [`BuildReport`] for the caller to show, never printed here.
+
+use std::path::{Path, PathBuf};
+
+use firmware_core::blob::{self, Dims};
+use firmware_core::model::Model;
+use host_trainer::data;
+use host_trainer::model::PiLongNet;
+use host_trainer::model::SensorId;
+use host_trainer::pipeline::{self, ResidualStats, eta_of};
+use host_trainer::run::{RunDir, read_json};
+use host_trainer::train::batch::Prepared;
+
+use crate::ExportError;
+use crate::accuracy::{Accuracy, float_values};
+use crate::calibrate;
+use crate::loaded::LoadedRun;
+use crate::quantize::{QCorrection, QModel, QuantizeInputs};
+use crate::step_fit::{STEP_K_Q8, StepPredictor, fit_step_predictor};
+use crate::thresholds::{Budget, FitScores, part_outputs, part_scores, thresholds};
+
+/// Rows of calibration data used at most (spread over the part).
+pub const MAX_CALIBRATION_ROWS: usize = 20_000;
+
+/// What `calib export` is asked.
+#[derive(Clone, Debug)]
+pub struct BuildRequest {
+    /// The run folder.
+    pub run: PathBuf,
+    /// Share of weights pruned per matrix (0 = none).
+    pub prune: f64,
+    /// A CSV (same schema as the target) to calibrate activation ranges on, instead of the
+    /// target's training part.
+    pub calib: Option<PathBuf>,
+    /// Fine-tuning steps under the pruning masks (when `prune > 0`; 0 = prune only).
+    pub fine_tune: usize,
+    /// Alarm raise events per day on clean data the thresholds are set for
+    /// ([`DEFAULT_FALSE_ALARMS_PER_DAY`] by default).
+    pub false_alarms_per_day: f64,
+    /// Consecutive refused readings the engine bridges
+    /// ([`crate::quantize::DEFAULT_BRIDGE_MAX`] by default).
+    pub bridge_max: u8,
+    /// Write the blob even when the integer engine misses the accuracy bounds on the
+    /// validation part (`--allow-inexact`).
+    pub allow_inexact: bool,
+}
+
+/// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
+pub const DEFAULT_FALSE_ALARMS_PER_DAY: f64 = 1.0;
+
+impl BuildRequest {
+    /// The blob of `run` as it is: no pruning, calibrated on the target's training part, the
+    /// default false-alarm budget.
+    pub fn of(run: &Path) -> Self {
+        BuildRequest {
+            run: run.to_path_buf(),
+            prune: 0.0,
+            calib: None,
+            fine_tune: 0,
+            false_alarms_per_day: DEFAULT_FALSE_ALARMS_PER_DAY,
+            bridge_max: crate::quantize::DEFAULT_BRIDGE_MAX,
+            allow_inexact: false,
+        }
+    }
+}
+
+/// Serializes a payload into a blob (header + postcard), growing the buffer as needed.
+pub fn serialize(model: &Model<'_>) -> Vec<u8> {
+    let dims: Dims = model.dims();
+    let mut size = 64 * 1024;
+    loop {
+        let mut buf = vec![0u8; size];
+        match blob::write(&dims, model, &mut buf) {
+            Ok(n) => {
+                buf.truncate(n);
+                return buf;
+            }
+            Err(_) => size *= 2,
+        }
+    }
+}
+
+/// Rows spread evenly over `range`, at most `max` of them, as contiguous runs of 256.
+fn calibration_rows(range: std::ops::Range<usize>, max: usize) -> Vec<std::ops::Range<usize>> {
+    const RUN: usize = 256;
+    let n = range.len();
+    if n <= max {
+        return vec![range];
+    }
+    let runs = max / RUN;
+    (0..runs)
+        .map(|i| {
+            let s = range.start + i * (n - RUN) / runs.max(1);
+            s..s + RUN
+        })
+        .collect()
+}
+
+/// A quantized model and what its calibration left out.
+pub struct Quantized {
+    /// The model.
+    pub model: QModel,
+    /// Isolated outlier readings left out of the ranges: calibration rows, training part.
+    pub outliers_left_out: (usize, usize),
+}
+
+/// Calibrates `model` (the run's, or one with the run's weights in another shape) on
+/// `calib` rows (at most `max_rows`) and quantizes it with the run's normalisation, device
+/// correction and strata centroids.
+pub fn quantize_run(
+    run: &LoadedRun,
+    model: &PiLongNet,
+    residuals: &ResidualStats,
+    calib: (&Prepared, std::ops::Range<usize>),
+    prune: f64,
+    max_rows: usize,
+) -> Quantized {
+    let (calib_prep, calib_range) = calib;
+    // Ranges from the readings the engine will take: isolated glitches bridged, as it does.
+    let mut calib_prep = calib_prep.clone();
+    let in_calib = calibrate::bridge_outliers(&mut calib_prep, calib_range.clone());
+    let mut train_prep = run.prep.clone();
+    let in_train = calibrate::bridge_outliers(&mut train_prep, run.prep.split.train.clone());
+    let calib_prep = &calib_prep;
+    let mut ranges = calibrate::Ranges::default();
+    for rows in calibration_rows(calib_range.clone(), max_rows) {
+        let r = calibrate::ranges(model, calib_prep, rows, run.sensor, &run.device);
+        for (tap, m) in r.0 {
+            let e = ranges.0.entry(tap).or_insert(0.0);
+            *e = e.max(m);
+        }
+    }
+    let limits = calibrate::input_limits(&[
+        (calib_prep, calib_range),
+        (&train_prep, run.prep.split.train.clone()),
+    ]);
+    let eta = eta_of(model);
+    let e = &eta[if run.sensor == SensorId::TARGET {
+        "target"
+    } else {
+        "source"
+    }];
+    let center: Vec<f64> = run.norm.center.iter().map(|&v| f64::from(v)).collect();
+    let scale: Vec<f64> = run.norm.scale.iter().map(|&v| f64::from(v)).collect();
+    let q = QuantizeInputs {
+        center: &center,
+        scale: &scale,
+        reference: (
+            f64::from(run.norm.reference_center),
+            f64::from(run.norm.reference_scale),
+        ),
+        input_limit: &limits,
+        eta: [e.alpha, e.beta, e.tau_s, e.kappa],
+        dt_s: run.info.model.dt_s,
+        nudge: f64::from(run.info.settings.mono_eps),
+        centroids: &residuals.centroids,
+        sparsity: prune,
+    };
+    let mut qm = QModel::build(model, &ranges, &q);
+    if let Some(sel) = &run.info.selection {
+        // An int16 input x stands for center + x * input_scale * scale (engineering units).
+        let unit: Vec<f64> = qm
+            .input_scale
+            .iter()
+            .zip(&scale)
+            .map(|(s, d)| s * d)
+            .collect();
+        qm.correction = QCorrection::of(&sel.shipped, &center, &unit);
+    }
+    Quantized {
+        model: qm,
+        outliers_left_out: (in_calib, in_train),
+    }
+}
+
+/// Largest engineering magnitude the engine's Q16.16 interface holds.
+const Q16_MAX_ABS: f64 = i32::MAX as f64 / 65_536.0;
+
+/// Refuses a run whose training readings or references (isolated glitches bridged, as the
+/// engine does) the engine's Q16.16 interface cannot hold: every such reading would saturate.
+fn within_edge_reach(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
+    let mut prep = run.prep.clone();
+    let train = run.prep.split.train.clone();
+    calibrate::bridge_outliers(&mut prep, train.clone());
+    let c = prep.channels;
+    let norm = &run.norm;
+    let mut worst: Option<(String, f64)> = None;
+    let mut consider = |name: &str, v: f64| {
+        if v.abs() > Q16_MAX_ABS && worst.as_ref().is_none_or(|(_, w)| v.abs() > w.abs()) {
+            worst = Some((name.to_string(), v));
+        }
+    };
+    for row in train.clone() {
+        for ch in 0..c {
+            let x = f64::from(prep.inputs[row * c + ch]);
+            consider(
+                &norm.channels[ch],
+                f64::from(norm.center[ch]) + x * f64::from(norm.scale[ch]),
+            );
+        }
+        if prep.has_ref[row] {
+            let r = f64::from(prep.reference[row]);
+            consider(
+                "reference",
+                f64::from(norm.reference_center) + r * f64::from(norm.reference_scale),
+            );
+        }
+    }
+    match worst {
+        Some((column, value)) => Err(ExportError::BeyondEdgeReach {
+            run: dir.to_path_buf(),
+            column,
+            value,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// What [`build`] did, for the caller to show: the library prints nothing.
+#[derive(Clone, Debug, Default)]
+pub struct BuildReport {
+    /// Isolated outlier readings left out of the activation ranges (the engine refuses and
+    /// bridges such a reading): in the calibration rows, in the training part.
+    pub outliers_left_out: (usize, usize),
+    /// The validation score after fine-tuning under the pruning masks, when fine-tuned.
+    pub fine_tuned_score: Option<f64>,
+    /// The step detector as fitted and set.
+    pub step_detector: String,
+    /// The blob against the float model on the validation part.
+    pub accuracy: Option<(Accuracy, bool)>,
+    /// Validation rows the accuracy is measured on.
+    pub validation_rows: usize,
+}
+
+impl BuildReport {
+    /// The report as `export: ...` lines.
+    pub fn lines(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(score) = self.fine_tuned_score {
+            out.push(format!("export: fine-tuned, validation score {score:.4}"));
+        }
+        let (in_calib, in_train) = self.outliers_left_out;
+        if in_calib + in_train > 0 {
+            out.push(format!(
+                "export: isolated outlier readings left out of the ranges (the engine refuses and bridges such a reading): {in_calib} in the calibration rows, {in_train} in the training part"
+            ));
+        }
+        if !self.step_detector.is_empty() {
+            out.push(format!("export: step detector: {}", self.step_detector));
+        }
+        if let Some((check, exact)) = &self.accuracy {
+            out.push(format!(
+                "export: float vs int on {} validation rows: RMSE {:.4} vs {:.4}, |float - int| p99 {:.4} (bound {:.4}{}), {} refused: {}",
+                self.validation_rows,
+                check.rmse_float,
+                check.rmse_int,
+                check.p99_abs_diff,
+                check.p99_bound,
+                if *exact {
+                    ""
+                } else {
+                    ", not applied to a pruned blob"
+                },
+                check.refused_rows,
+                if check.passed(*exact) {
+                    "within bounds"
+                } else {
+                    "OUTSIDE the bounds"
+                }
+            ));
+        }
+        out
+    }
+}
+
+impl BuildRequest {
+    /// What the build will spend long on, to say before it starts (fine-tuning).
+    pub fn announce(&self) -> Option<String> {
+        (self.prune > 0.0 && self.fine_tune > 0).then(|| {
+            format!(
+                "export: fine-tuning {} steps with {:.0} % of the weights pruned",
+                self.fine_tune,
+                100.0 * self.prune
+            )
+        })
+    }
+
+    /// Refuses options no blob can be built with.
+    fn check(&self) -> Result<(), ExportError> {
+        if !(self.false_alarms_per_day > 0.0 && self.false_alarms_per_day.is_finite()) {
+            return Err(ExportError::BadArgument(format!(
+                "--false-alarms-per-day {} is not a positive number (e.g. 1, or 0.1 for one in ten days)",
+                self.false_alarms_per_day
+            )));
+        }
+        if !(0.0..1.0).contains(&self.prune) {
+            return Err(ExportError::BadArgument(format!(
+                "--prune {} is not a share in [0, 1)",
+                self.prune
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Refuses a run whose sampling interval the engine's millisecond clock cannot hold: it
+/// would make every time check wrong on the device.
+fn within_the_clock(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
+    let dt_ms = run.info.model.dt_s * 1000.0;
+    if dt_ms >= 1.0
+        && (dt_ms - dt_ms.round()).abs() <= 1e-6 * dt_ms
+        && dt_ms <= f64::from(u32::MAX) / 2.0
+    {
+        return Ok(());
+    }
+    Err(ExportError::BadArgument(format!(
+        "{}: the run samples every {} s, which the engine's millisecond clock cannot hold (it needs a whole number of milliseconds, at least 1): resample the data to whole milliseconds and retrain",
+        dir.display(),
+        run.info.model.dt_s
+    )))
+}
+
+/// The rows activation ranges are calibrated on: `--calib`'s file, or the target's training
+/// part.
+fn calibration_part(
+    req: &BuildRequest,
+    run: &LoadedRun,
+) -> Result<(Prepared, std::ops::Range<usize>), ExportError> {
+    Ok(match &req.calib {
+        Some(path) => {
+            let s = data::read_series(path, &run.info.target.schema)
+                .map_err(pipeline::PipelineError::from)?;
+            let prep = Prepared::new("calibration", &s, &run.norm, &run.info.strata);
+            let rows = 0..prep.len();
+            (prep, rows)
+        }
+        None => (run.prep.clone(), run.prep.split.train.clone()),
+    })
+}
+
+/// The network fine-tuned under the pruning masks, when asked (`--prune` and `--fine-tune`).
+fn fine_tuned(
+    req: &BuildRequest,
+    run: &LoadedRun,
+    report: &mut BuildReport,
+) -> Result<Option<PiLongNet>, ExportError> {
+    if req.announce().is_none() {
+        return Ok(None);
+    }
+    let masks = crate::prune::masks(&run.model, req.prune);
+    let (model, score) = pipeline::fine_tune_run(&RunDir(req.run.clone()), req.fine_tune, &|m| {
+        crate::prune::apply(m, &masks)
+    })?;
+    report.fine_tuned_score = Some(score);
+    Ok(Some(model))
+}
+
+/// The step detector's predictor from the training part (no reference needed), then every
+/// alarm threshold from the engine's own residuals on the clean parts, set into `qm`.
+fn fit_monitors(
+    qm: &mut QModel,
+    run: &LoadedRun,
+    req: &BuildRequest,
+    report: &mut BuildReport,
+) -> Result<(), ExportError> {
+    let step = fit_step_predictor(&serialize(&qm.view()), run)?;
+    qm.step_predictor = step
+        .weights_q12
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    qm.step_noise = step.noise.iter().flat_map(|v| v.to_le_bytes()).collect();
+    qm.monitors.step_k_q8 = STEP_K_Q8;
+    let provisional = serialize(&qm.view());
+    let validation = part_scores(&provisional, run, run.prep.split.validation.clone())?;
+    let mut longer = part_scores(&provisional, run, run.prep.split.train.clone())?;
+    longer.extend_from_slice(&validation);
+    let budget = Budget {
+        per_day: req.false_alarms_per_day,
+        samples_per_day: 86_400.0 / run.info.model.dt_s.max(1e-6),
+    };
+    let fit = FitScores {
+        validation: &validation,
+        longer: &longer,
+    };
+    let monitors = thresholds(&fit, &qm.monitors, &budget);
+    report.step_detector = describe_step(&step, monitors.step_h_q8);
+    qm.monitors = monitors;
+    Ok(())
+}
+
+/// The step detector in words: predictor, noise model, CUSUM level.
+fn describe_step(step: &StepPredictor, level_q8: i32) -> String {
+    format!(
+        "predictor {:?} (Q12), noise sigma = max({:.1}, {:.1} + {:?} . x) int16 units, CUSUM level {:.1} sigma",
+        step.weights_q12,
+        f64::from(step.noise[0]) / 256.0,
+        f64::from(step.noise[1]) / 256.0,
+        step.noise[2..]
+            .iter()
+            .map(|&v| (f64::from(v) / 65536.0 * 1e4).round() / 1e4)
+            .collect::<Vec<_>>(),
+        f64::from(level_q8) / 256.0
+    )
+}
+
+/// Builds the blob of a finished run.
+pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
+    build_reported(req).map(|(bytes, _)| bytes)
+}
+
+/// [`build`], with what it did.
+pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), ExportError> {
+    req.check()?;
+    let run = LoadedRun::open(&req.run)?;
+    within_the_clock(&req.run, &run)?;
+    within_edge_reach(&req.run, &run)?;
+    let residuals: ResidualStats = read_json(&RunDir(req.run.clone()).residuals())?;
+    let (calib_prep, calib_range) = calibration_part(req, &run)?;
+    let mut report = BuildReport::default();
+    let tuned = fine_tuned(req, &run, &mut report)?;
+    let model = tuned.as_ref().unwrap_or(&run.model);
+    let quantized = quantize_run(
+        &run,
+        model,
+        &residuals,
+        (&calib_prep, calib_range),
+        req.prune,
+        MAX_CALIBRATION_ROWS,
+    );
+    report.outliers_left_out = quantized.outliers_left_out;
+    let mut qm = quantized.model;
+    qm.bridge_max = req.bridge_max;
+    qm.run_id = run.info.inputs.as_ref().map_or(0, |i| i.id());
+    fit_monitors(&mut qm, &run, req, &mut report)?;
+    let bytes = serialize(&qm.view());
+    // The blob against the float model it was quantized from, on the validation part, before
+    // anyone gets it.
+    let check = validation_accuracy(&run, model, &bytes)?;
+    let exact = req.prune == 0.0;
+    report.validation_rows = run.prep.split.validation.len();
+    report.accuracy = Some((check.clone(), exact));
+    if !check.passed(exact) && !req.allow_inexact {
+        return Err(ExportError::Inexact {
+            run: req.run.clone(),
+            accuracy: Box::new(check),
+        });
+    }
+    Ok((bytes, report))
+}
+
+/// The blob `bytes` against `model` (the float network it was quantized from) on the target's
+/// validation part.
+fn validation_accuracy(
+    run: &LoadedRun,
+    model: &PiLongNet,
+    bytes: &[u8],
+) -> Result<Accuracy, ExportError> {
+    let rows = run.prep.split.validation.clone();
+    let ints = part_outputs(bytes, run, rows.clone())?;
+    let float = float_values(run, model, rows.clone());
+    Ok(Accuracy::of(run, &float, &ints, rows))
+}
