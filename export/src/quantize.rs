@@ -488,30 +488,39 @@ pub struct QuantizeInputs<'a> {
     pub sparsity: f64,
 }
 
-impl QModel {
-    /// Quantizes `model` with activation `ranges`.
-    pub fn build(model: &PiLongNet, ranges: &Ranges, q: &QuantizeInputs<'_>) -> QModel {
-        let s = |tap: Tap| ranges.scale(tap, HEADROOM);
-        let cfg = &model.config;
-        let d = cfg.d_model;
-        let c = cfg.channels;
-        // Narrow layers (the CNN's pointwise mixing of a handful of channels) lose whole
-        // inputs when pruned: they stay dense.
-        let prune = |mut l: RealLinear| {
-            if l.cols >= MIN_PRUNED_COLS {
-                l.prune(q.sparsity);
-            }
-            l
-        };
-        let input_scale: Vec<f64> = q
-            .input_limit
-            .iter()
-            .map(|lim| lim / f64::from(INPUT_LIMIT))
-            .collect();
-        let norm_in = vec![1.0 / f64::from(1u32 << NORM_FRAC_BITS); 3 * d.max(cfg.cnn_width)];
-        let eps = |scale: f64| ((LN_EPS / (scale * scale)).round() as u64).max(1);
+/// What every layer's quantization needs: the activation scales, the inputs' scales, the
+/// pruning share.
+struct Quantizer<'q> {
+    ranges: &'q Ranges,
+    q: &'q QuantizeInputs<'q>,
+    input_scale: Vec<f64>,
+    /// The layer norm's output scale, for every width a layer takes it at.
+    norm_in: Vec<f64>,
+}
 
-        // CNN streams.
+impl Quantizer<'_> {
+    /// The scale of activation `tap`.
+    fn s(&self, tap: Tap) -> f64 {
+        self.ranges.scale(tap, HEADROOM)
+    }
+
+    /// `l` pruned to the share asked for. Narrow layers (the CNN's pointwise mixing of a
+    /// handful of channels) lose whole inputs when pruned: they stay dense.
+    fn prune(&self, mut l: RealLinear) -> RealLinear {
+        if l.cols >= MIN_PRUNED_COLS {
+            l.prune(self.q.sparsity);
+        }
+        l
+    }
+
+    /// A layer norm's epsilon in the squared units of an input at `scale`.
+    fn eps(scale: f64) -> u64 {
+        ((LN_EPS / (scale * scale)).round() as u64).max(1)
+    }
+
+    /// The CNN streams, and the scale of every column of their concatenation.
+    fn streams(&self, model: &PiLongNet) -> (Vec<QStream>, Vec<f64>) {
+        let c = model.config.channels;
         let mut streams = Vec::new();
         let mut project_col_scale = Vec::new();
         for (i, st) in model.cnn.streams.iter().enumerate() {
@@ -522,11 +531,11 @@ impl QModel {
                 w: values(st.depthwise.val()),
                 b: values(st.depthwise_bias.val()),
             };
-            let s_dw = s(Tap::Depthwise(i));
-            let pw = prune(RealLinear::of(&st.pointwise));
+            let s_dw = self.s(Tap::Depthwise(i));
+            let pw = self.prune(RealLinear::of(&st.pointwise));
             let two_w = pw.rows;
             let w = two_w / 2;
-            let s_pw = s(Tap::Pointwise(i));
+            let s_pw = self.s(Tap::Pointwise(i));
             let gamma = values(st.norm.gamma.val());
             let beta = st
                 .norm
@@ -539,92 +548,142 @@ impl QModel {
                 w: gamma,
                 b: beta,
             };
-            let (s_a, s_b) = (s(Tap::StreamA(i)), s(Tap::StreamB(i)));
+            let (s_a, s_b) = (self.s(Tap::StreamA(i)), self.s(Tap::StreamB(i)));
             let ab_scale: Vec<f64> = (0..two_w).map(|r| if r < w { s_a } else { s_b }).collect();
-            let s_g = s(Tap::StreamGate(i));
+            let s_g = self.s(Tap::StreamGate(i));
             project_col_scale.extend(std::iter::repeat_n(s_g, w));
             streams.push(QStream {
-                depthwise: QPerChannel::new(&dw, &input_scale, &vec![s_dw; c]),
+                depthwise: QPerChannel::new(&dw, &self.input_scale, &vec![s_dw; c]),
                 pointwise: QLinear::new(&pw, &vec![s_dw; c], &vec![s_pw; two_w]),
-                norm_eps: eps(s_pw),
-                affine: QPerChannel::new(&affine, &norm_in, &ab_scale),
+                norm_eps: Self::eps(s_pw),
+                affine: QPerChannel::new(&affine, &self.norm_in, &ab_scale),
                 sigmoid: QTable::new(sigmoid, s_b),
                 gate_mult: Multiplier::from_real(s_a / ONE_Q15 / s_g),
             });
         }
+        (streams, project_col_scale)
+    }
+
+    /// Attention block `i` of `model`, whose input has scale `s_h`; returns it and its output's
+    /// scale.
+    fn block(&self, model: &PiLongNet, i: usize, s_h: f64) -> (QBlock, f64) {
+        let (b, bc) = (&model.blocks[i], &model.config.blocks[i]);
+        let d = model.config.d_model;
+        let s = |tap| self.s(tap);
+        let heads = b.heads();
+        let dh = d / heads;
+        let qkv = self.prune(RealLinear::of(&b.qkv).after_norm(&b.norm_attn));
+        let (s_q, s_k, s_v) = (s(Tap::Query(i)), s(Tap::Key(i)), s(Tap::Value(i)));
+        let qkv_out: Vec<f64> = (0..3 * d).map(|r| [s_q, s_k, s_v][r / d]).collect();
+        let bias = values(b.slot_bias.val());
+        let slot_bias: Vec<i32> = bias
+            .iter()
+            .map(|v| round_i32(v * f64::from(1u32 << SCORE_FRAC_BITS)))
+            .collect();
+        let s_ao = s(Tap::AttnOut(i));
+        let s_x1 = s(Tap::AfterAttn(i));
+        let ff_in = self.prune(RealLinear::of(&b.ff_in.proj).after_norm(&b.norm_ff));
+        let (s_fa, s_fb) = (s(Tap::FfA(i)), s(Tap::FfB(i)));
+        let ff_out_scale: Vec<f64> = (0..2 * d)
+            .map(|r| if r < d { s_fa } else { s_fb })
+            .collect();
+        let s_fg = s(Tap::FfGate(i));
+        let s_fo = s(Tap::FfOut(i));
+        let s_x2 = s(Tap::Block(i));
+        let norm_in = &self.norm_in[..d];
+        let block = QBlock {
+            branches: bc
+                .branches
+                .iter()
+                .map(|br| Branch {
+                    keys: br.keys() as u16,
+                    dilation: br.dilation as u16,
+                })
+                .collect(),
+            heads: heads as u16,
+            norm_eps: Self::eps(s_h),
+            qkv: QLinear::new(&qkv, norm_in, &qkv_out),
+            score: Multiplier::from_real(
+                s_q * s_k / (dh as f64).sqrt() * f64::from(1u32 << SCORE_FRAC_BITS),
+            ),
+            slot_bias: le32(&slot_bias),
+            out: QLinear::new(
+                &self.prune(RealLinear::of(&b.out)),
+                &vec![s_v; d],
+                &vec![s_ao; d],
+            ),
+            add_attn: Add {
+                ma: Multiplier::from_real(s_h / s_x1),
+                mb: Multiplier::from_real(s_ao / s_x1),
+            },
+            ff_eps: Self::eps(s_x1),
+            ff_in: QLinear::new(&ff_in, norm_in, &ff_out_scale),
+            ff_sigmoid: QTable::new(sigmoid, s_fb),
+            ff_gate_mult: Multiplier::from_real(s_fa / ONE_Q15 / s_fg),
+            ff_out: QLinear::new(
+                &self.prune(RealLinear::of(&b.ff_out)),
+                &vec![s_fg; d],
+                &vec![s_fo; d],
+            ),
+            add_ff: Add {
+                ma: Multiplier::from_real(s_x1 / s_x2),
+                mb: Multiplier::from_real(s_fo / s_x2),
+            },
+        };
+        (block, s_x2)
+    }
+}
+
+/// The monitors before `calib export` fits them: nothing raises an alarm.
+fn unfitted_monitors(sensitivity_scale: Multiplier, probe_every: u16) -> Monitors<'static> {
+    Monitors {
+        relax_q16: i32::MAX,
+        sensitivity_min_q16: i32::MIN,
+        sensitivity_scale,
+        ood_sq: u64::MAX,
+        raise_after: 3,
+        clear_after: 10,
+        probe_every,
+        step_predictor_q12: I16s(&[]),
+        step_noise: I32s(&[]),
+        step_k_q8: 0,
+        step_h_q8: i32::MAX,
+        centroids: I16s(&[]),
+    }
+}
+
+impl QModel {
+    /// Quantizes `model` with activation `ranges`.
+    pub fn build(model: &PiLongNet, ranges: &Ranges, q: &QuantizeInputs<'_>) -> QModel {
+        let cfg = &model.config;
+        let d = cfg.d_model;
+        let input_scale: Vec<f64> = q
+            .input_limit
+            .iter()
+            .map(|lim| lim / f64::from(INPUT_LIMIT))
+            .collect();
+        let norm_in = vec![1.0 / f64::from(1u32 << NORM_FRAC_BITS); 3 * d.max(cfg.cnn_width)];
+        let qz = Quantizer {
+            ranges,
+            q,
+            input_scale,
+            norm_in,
+        };
+        let s = |tap| qz.s(tap);
+        let (streams, project_col_scale) = qz.streams(model);
         let s_local = s(Tap::Local);
         let project = QLinear::new(
-            &prune(RealLinear::of(&model.cnn.project)),
+            &qz.prune(RealLinear::of(&model.cnn.project)),
             &project_col_scale,
             &vec![s_local; d],
         );
-
-        // Attention blocks.
         let mut blocks = Vec::new();
         let mut s_h = s_local;
-        for (i, (b, bc)) in model.blocks.iter().zip(&cfg.blocks).enumerate() {
-            let heads = b.heads();
-            let dh = d / heads;
-            let qkv = prune(RealLinear::of(&b.qkv).after_norm(&b.norm_attn));
-            let (s_q, s_k, s_v) = (s(Tap::Query(i)), s(Tap::Key(i)), s(Tap::Value(i)));
-            let qkv_out: Vec<f64> = (0..3 * d).map(|r| [s_q, s_k, s_v][r / d]).collect();
-            let bias = values(b.slot_bias.val());
-            let slot_bias: Vec<i32> = bias
-                .iter()
-                .map(|v| round_i32(v * f64::from(1u32 << SCORE_FRAC_BITS)))
-                .collect();
-            let s_ao = s(Tap::AttnOut(i));
-            let s_x1 = s(Tap::AfterAttn(i));
-            let ff_in = prune(RealLinear::of(&b.ff_in.proj).after_norm(&b.norm_ff));
-            let (s_fa, s_fb) = (s(Tap::FfA(i)), s(Tap::FfB(i)));
-            let ff_out_scale: Vec<f64> = (0..2 * d)
-                .map(|r| if r < d { s_fa } else { s_fb })
-                .collect();
-            let s_fg = s(Tap::FfGate(i));
-            let s_fo = s(Tap::FfOut(i));
-            let s_x2 = s(Tap::Block(i));
-            blocks.push(QBlock {
-                branches: bc
-                    .branches
-                    .iter()
-                    .map(|br| Branch {
-                        keys: br.keys() as u16,
-                        dilation: br.dilation as u16,
-                    })
-                    .collect(),
-                heads: heads as u16,
-                norm_eps: eps(s_h),
-                qkv: QLinear::new(&qkv, &norm_in[..d], &qkv_out),
-                score: Multiplier::from_real(
-                    s_q * s_k / (dh as f64).sqrt() * f64::from(1u32 << SCORE_FRAC_BITS),
-                ),
-                slot_bias: le32(&slot_bias),
-                out: QLinear::new(
-                    &prune(RealLinear::of(&b.out)),
-                    &vec![s_v; d],
-                    &vec![s_ao; d],
-                ),
-                add_attn: Add {
-                    ma: Multiplier::from_real(s_h / s_x1),
-                    mb: Multiplier::from_real(s_ao / s_x1),
-                },
-                ff_eps: eps(s_x1),
-                ff_in: QLinear::new(&ff_in, &norm_in[..d], &ff_out_scale),
-                ff_sigmoid: QTable::new(sigmoid, s_fb),
-                ff_gate_mult: Multiplier::from_real(s_fa / ONE_Q15 / s_fg),
-                ff_out: QLinear::new(
-                    &prune(RealLinear::of(&b.ff_out)),
-                    &vec![s_fg; d],
-                    &vec![s_fo; d],
-                ),
-                add_ff: Add {
-                    ma: Multiplier::from_real(s_x1 / s_x2),
-                    mb: Multiplier::from_real(s_fo / s_x2),
-                },
-            });
-            s_h = s_x2;
+        for i in 0..model.blocks.len().min(cfg.blocks.len()) {
+            let (block, s_out) = qz.block(model, i, s_h);
+            blocks.push(block);
+            s_h = s_out;
         }
-
         // Fusion.
         let s_long = s_h;
         let s_logits = s(Tap::FusionLogits);
@@ -633,11 +692,10 @@ impl QModel {
             .map(|j| if j < d { s_long } else { s_local })
             .collect();
         let fusion_gate = QLinear::new(
-            &prune(RealLinear::of(&model.fusion.gate)),
+            &qz.prune(RealLinear::of(&model.fusion.gate)),
             &fusion_cols,
             &vec![s_logits; d],
         );
-
         // Heads, with the device correction and the reference scale folded in.
         let [alpha, beta, tau_s, kappa] = q.eta;
         let (ref_mean, ref_std) = q.reference;
@@ -648,9 +706,10 @@ impl QModel {
             *w *= alpha;
         }
         value.b[0] = alpha * value.b[0] + beta;
-        let residual_in = prune(RealLinear::of(&model.head.residual_in));
+        let residual_in = qz.prune(RealLinear::of(&model.head.residual_in));
         let hidden = residual_in.rows;
         let s_hid = s(Tap::ResidualHidden);
+        let input_scale = qz.input_scale;
         let s_temp = input_scale.get(1).copied().unwrap_or(1.0);
         let decay = (-q.dt_s / tau_s).exp();
         let centroids: Vec<i16> = q
@@ -709,20 +768,10 @@ impl QModel {
                 decay_q31: round_i32(decay * 2f64.powi(31)),
                 kappa_q24: round_i32(kappa * s_temp * q16 * 2f64.powi(24)),
             },
-            monitors: Monitors {
-                relax_q16: i32::MAX,
-                sensitivity_min_q16: i32::MIN,
-                sensitivity_scale: Multiplier::from_real(1.0 / (ref_std * q.nudge)),
-                ood_sq: u64::MAX,
-                raise_after: 3,
-                clear_after: 10,
+            monitors: unfitted_monitors(
+                Multiplier::from_real(1.0 / (ref_std * q.nudge)),
                 probe_every,
-                step_predictor_q12: I16s(&[]),
-                step_noise: I32s(&[]),
-                step_k_q8: 0,
-                step_h_q8: i32::MAX,
-                centroids: I16s(&[]),
-            },
+            ),
             centroids: le16(&centroids),
             step_noise: Vec::new(),
             step_predictor: Vec::new(),
