@@ -90,6 +90,18 @@ impl RealLinear {
         self
     }
 
+    /// A one-output layer with the device's `gain` and `offset` folded in: `gain (w x + b) +
+    /// offset`.
+    pub fn with_gain(mut self, gain: f64, offset: f64) -> RealLinear {
+        for w in self.w.iter_mut() {
+            *w *= gain;
+        }
+        if let Some(b) = self.b.first_mut() {
+            *b = gain * *b + offset;
+        }
+        self
+    }
+
     /// Rows `range` only.
     pub fn rows(&self, range: std::ops::Range<usize>) -> RealLinear {
         RealLinear {

@@ -284,6 +284,17 @@ impl Quantizer<'_> {
     }
 }
 
+/// The strata centroids in the fused feature's int16 units (scale `s_z`).
+fn int16_centroids(centroids: &[Vec<f32>], s_z: f64) -> Vec<i16> {
+    centroids
+        .iter()
+        .flat_map(|c| {
+            c.iter()
+                .map(|&v| (f64::from(v) / s_z).round().clamp(-32767.0, 32767.0) as i16)
+        })
+        .collect()
+}
+
 /// The monitors before `calib export` fits them: nothing raises an alarm.
 fn unfitted_monitors(sensitivity_scale: Multiplier, probe_every: u16) -> Monitors<'static> {
     Monitors {
@@ -351,25 +362,14 @@ impl QModel {
         let (ref_mean, ref_std) = q.reference;
         let q16 = 65536.0;
         let eng = 1.0 / (q16 * ref_std);
-        let mut value = RealLinear::of(&model.head.value);
-        for w in value.w.iter_mut() {
-            *w *= alpha;
-        }
-        value.b[0] = alpha * value.b[0] + beta;
+        let value = RealLinear::of(&model.head.value).with_gain(alpha, beta);
         let residual_in = qz.prune(RealLinear::of(&model.head.residual_in));
         let hidden = residual_in.rows;
         let s_hid = s(Tap::ResidualHidden);
         let input_scale = qz.input_scale;
         let s_temp = input_scale.get(1).copied().unwrap_or(1.0);
         let decay = (-q.dt_s / tau_s).exp();
-        let centroids: Vec<i16> = q
-            .centroids
-            .iter()
-            .flat_map(|c| {
-                c.iter()
-                    .map(|&v| (f64::from(v) / s_z).round().clamp(-32767.0, 32767.0) as i16)
-            })
-            .collect();
+        let centroids = int16_centroids(q.centroids, s_z);
         // One probe after another.
         let probe_every =
             u16::try_from(firmware_core::model::probe_stages(blocks.len())).unwrap_or(u16::MAX);
