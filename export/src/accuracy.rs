@@ -29,15 +29,16 @@ pub fn float_values(
     match &run.info.selection {
         Some(sel) => {
             pipeline::shipped_values(
-                &run.info,
+                pipeline::Trained {
+                    info: &run.info,
+                    model,
+                    norm: &run.norm,
+                    device: &run.device,
+                },
                 &sel.shipped,
-                model,
-                &run.target,
-                &run.prep,
-                &run.norm,
+                (&run.target, &run.prep),
                 rows,
                 pipeline::Sensitivity::Skip,
-                &run.device,
             )
             .0
         }

@@ -351,15 +351,11 @@ fn write_block(
     let first_new = valid.partition_point(|&i| i < block.carried);
     let prep = Prepared::new(&info.target.name, &series, &run.norm, &info.strata);
     let (values, _) = shipped_values(
-        info,
+        run.trained(),
         &run.selection.shipped,
-        &run.model,
-        &series,
-        &prep,
-        &run.norm,
+        (&series, &prep),
         first_new..series.len(),
         crate::pipeline::Sensitivity::Skip,
-        &run.device,
     );
     let rf = info.model.receptive_field();
     let seg_of = series.segment_starts();

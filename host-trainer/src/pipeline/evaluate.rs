@@ -32,6 +32,18 @@ pub struct Loaded {
     pub device: burn::tensor::Device,
 }
 
+impl Loaded {
+    /// The network as [`shipped_values`] runs it.
+    pub fn trained(&self) -> super::Trained<'_> {
+        super::Trained {
+            info: &self.info,
+            model: &self.model,
+            norm: &self.norm,
+            device: &self.device,
+        }
+    }
+}
+
 /// Loads a finished run.
 pub fn load_run(dir: &RunDir) -> Result<Loaded, PipelineError> {
     let info = dir.load_finished()?;
@@ -63,18 +75,13 @@ pub fn predict_test(dir: &RunDir) -> Result<(RunInfo, TestPredictions), Pipeline
 
 /// What a loaded run ships on the referenced rows of its target `t`'s test part.
 pub(super) fn test_predictions(run: &Loaded, t: &Series, prep: &Prepared) -> TestPredictions {
-    let info = &run.info;
     let test = prep.split.test.clone();
     let (values, sens) = shipped_values(
-        info,
+        run.trained(),
         &run.selection.shipped,
-        &run.model,
-        t,
-        prep,
-        &run.norm,
+        (t, prep),
         test.clone(),
         Sensitivity::Probe,
-        &run.device,
     );
     let mut out = TestPredictions {
         pred: Vec::new(),

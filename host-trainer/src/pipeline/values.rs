@@ -74,20 +74,36 @@ pub(super) fn linear_sensitivity(lin: &crate::classical::Linear, norm: &NormStat
     w * f64::from(norm.scale[0]) / f64::from(norm.reference_scale)
 }
 
+/// A trained network as the values need it: the run's description, the model, the
+/// normalisation it reads and writes through, the device it runs on.
+#[derive(Clone, Copy)]
+pub struct Trained<'a> {
+    /// The run's description (settings, model configuration).
+    pub info: &'a RunInfo,
+    /// The network.
+    pub model: &'a PiLongNet,
+    /// The run's normalisation.
+    pub norm: &'a NormStats,
+    /// Where the network runs.
+    pub device: &'a burn::tensor::Device,
+}
+
 /// Values and (with [`Sensitivity::Probe`]; empty otherwise) sensitivities of what
-/// `shipped` ships on `range` of the target (the network is run only when it takes part).
-#[allow(clippy::too_many_arguments)]
+/// `shipped` ships on `range` of the target `series` (prepared as `prep`; the network is run
+/// only when it takes part).
 pub fn shipped_values(
-    info: &RunInfo,
+    net: Trained<'_>,
     shipped: &Shipped,
-    model: &PiLongNet,
-    series: &Series,
-    prep: &Prepared,
-    norm: &NormStats,
+    (series, prep): (&Series, &Prepared),
     range: std::ops::Range<usize>,
     sensitivity: Sensitivity,
-    device: &burn::tensor::Device,
 ) -> (Vec<f64>, Vec<f64>) {
+    let Trained {
+        info,
+        model,
+        norm,
+        device,
+    } = net;
     let (net, net_sens) = if shipped.uses_network() {
         network_values(info, model, prep, norm, range.clone(), sensitivity, device)
     } else {

@@ -192,14 +192,16 @@ pub fn train(
                 (score, copy, true)
             }
             None => {
+                let models = StageModels {
+                    start: &start,
+                    load: &load,
+                };
                 let (score, best) = trainer.run_stage(
-                    k,
-                    *stage,
-                    &start,
+                    (k, *stage),
+                    &models,
                     (&ck, &mut generation),
                     &mut state,
                     progress,
-                    &load,
                 )?;
                 (score, best, false)
             }
@@ -301,6 +303,13 @@ pub(super) struct Trainer<'a> {
     period: usize,
 }
 
+/// Where a stage's model comes from: `start` makes it (fresh, or from the committed
+/// generation), `load` reads a checkpointed one back.
+struct StageModels<'f> {
+    start: &'f dyn Fn(Option<&Generation>) -> Result<PiLongNet, TrainError>,
+    load: &'f dyn Fn(&Path) -> Result<PiLongNet, TrainError>,
+}
+
 impl<'a> Trainer<'a> {
     fn new(
         settings: &'a TrainSettings,
@@ -320,17 +329,15 @@ impl<'a> Trainer<'a> {
     /// Runs stage `k` from `state` (fresh or resumed from the committed generation),
     /// committing a generation at every validation and on a stop request; returns the best
     /// score and what the stage's best model is for the commit that ends it.
-    #[allow(clippy::too_many_arguments)]
     fn run_stage(
         &self,
-        k: usize,
-        stage: Stage,
-        start: &dyn Fn(Option<&Generation>) -> Result<PiLongNet, TrainError>,
+        (k, stage): (usize, Stage),
+        models: &StageModels<'_>,
         (ck, generation): (&Checkpoint, &mut Option<Generation>),
         state: &mut State,
         progress: &dyn Progress,
-        load: &dyn Fn(&Path) -> Result<PiLongNet, TrainError>,
     ) -> Result<(f64, Content<'static>), TrainError> {
+        let (start, load) = (models.start, models.load);
         let s = self.settings;
         let steps = s.stage_steps(stage);
         // Phase 3 moves only the device-specific part: gain, offset, residual head, tau, kappa.
