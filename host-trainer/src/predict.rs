@@ -298,18 +298,10 @@ impl From<std::io::Error> for BlockError {
     }
 }
 
-/// Predicts and writes the new rows of `block` (with the options, whether the file has
-/// strata, whether its time is a datetime); returns the next block with its context.
-fn write_block(
-    run: &Loaded,
-    block: Block,
-    w: &mut impl Write,
-    (options, per_stratum, datetime): (&PredictOptions, bool, bool),
-    mut reanchor: Option<&mut Reanchoring<'_>>,
-    summary: &mut PredictSummary,
-) -> Result<Block, BlockError> {
-    let info = &run.info;
-    let dt = info.model.dt_s;
+/// The valid rows (inputs present) of `block` and the series they form (with strata when
+/// the file has them).
+fn block_series(run: &Loaded, block: &Block, per_stratum: bool) -> (Vec<usize>, Series) {
+    let dt = run.info.model.dt_s;
     // The valid rows (inputs present) form the block's series.
     let valid: Vec<usize> = (0..block.rows.len())
         .filter(|&i| block.rows[i].inputs.is_some())
@@ -342,11 +334,28 @@ fn write_block(
         strata: Categorical { names, codes },
         strata_derived: !per_stratum,
         device: None,
-        segments: segments.clone(),
+        segments,
         rows_without_inputs: 0,
         inputs,
         time_s,
     };
+    (valid, series)
+}
+
+/// Predicts and writes the new rows of `block` (with the options, whether the file has
+/// strata, whether its time is a datetime); returns the next block with its context.
+fn write_block(
+    run: &Loaded,
+    block: Block,
+    w: &mut impl Write,
+    (options, per_stratum, datetime): (&PredictOptions, bool, bool),
+    mut reanchor: Option<&mut Reanchoring<'_>>,
+    summary: &mut PredictSummary,
+) -> Result<Block, BlockError> {
+    let info = &run.info;
+    let dt = info.model.dt_s;
+    let (valid, series) = block_series(run, &block, per_stratum);
+    let segments = series.segments.clone();
     // Valid rows that are carried context are not predicted again.
     let first_new = valid.partition_point(|&i| i < block.carried);
     let prep = Prepared::new(&info.target.name, &series, &run.norm, &info.strata);

@@ -13,16 +13,11 @@ const FILE_LINES: usize = 600;
 const FN_LINES: usize = 120;
 
 /// Functions above [`FN_LINES`] not yet split: (file, function, its length today).
-const DEBT: [(&str, &str, usize); 10] = [
+const DEBT: [(&str, &str, usize); 5] = [
     ("host-trainer/src/study/results.rs", "markdown", 238),
-    ("host-trainer/src/select/mod.rs", "choose", 205),
-    ("host-trainer/src/pipeline/train.rs", "run_training", 176),
     ("host-trainer/src/study/results.rs", "aggregate", 162),
-    ("host-trainer/src/predict.rs", "write_block", 150),
     ("host-trainer/src/sim/line.rs", "simulate_line", 147),
     ("host-trainer/cli/src/main.rs", "run", 138),
-    ("host-trainer/src/train/mod.rs", "train", 136),
-    ("host-trainer/src/data/read.rs", "next_row", 132),
     ("host-trainer/src/study/figures.rs", "write_all", 128),
 ];
 

@@ -172,6 +172,64 @@ impl CsvRows {
         self.time_format.is_some() || self.form == Some(TimeForm::Iso8601)
     }
 
+    /// Cell `v` (of column `col`, on file line `line`) as a finite number, with the schema's
+    /// decimal separator.
+    fn number(&self, v: &str, line: u64, col: usize) -> Result<f32, DataError> {
+        let column = || self.header.get(col).unwrap_or("").to_string();
+        let text = if self.format.decimal == "," {
+            std::borrow::Cow::Owned(v.replace(',', "."))
+        } else {
+            std::borrow::Cow::Borrowed(v)
+        };
+        let Ok(x) = text.parse::<f64>() else {
+            return Err(DataError::NotNumeric {
+                path: self.path.to_path_buf(),
+                row: line,
+                column: column(),
+                value: shown(v),
+            });
+        };
+        let x32 = x as f32;
+        if x32.is_finite() {
+            Ok(x32)
+        } else {
+            Err(DataError::NotFinite {
+                path: self.path.to_path_buf(),
+                row: line,
+                column: column(),
+                value: shown(v),
+            })
+        }
+    }
+
+    /// The time `time_text` (of the columns `time_name`, on file line `line`) in seconds,
+    /// and the form it was written in.
+    fn time_of(
+        &self,
+        time_text: &str,
+        time_name: &str,
+        line: u64,
+    ) -> Result<(f64, TimeForm), DataError> {
+        let parsed = match &self.time_format {
+            Some(f) => parse_formatted(time_text, f).map(|t| (t, TimeForm::Iso8601)),
+            None => parse_time(time_text, self.form),
+        };
+        parsed.ok_or_else(|| DataError::BadTime {
+            path: self.path.to_path_buf(),
+            row: line,
+            column: time_name.to_string(),
+            value: shown(time_text),
+            expected: match (&self.time_format, self.form) {
+                (Some(f), _) => format!("the schema's time_format \"{f}\""),
+                (None, Some(form)) => form.expected().to_string(),
+                (None, None) => {
+                    "seconds or an ISO 8601 date / datetime (or set time_format in the schema)"
+                        .to_string()
+                }
+            },
+        })
+    }
+
     /// The next row, or None at the end of the file.
     pub fn next_row(&mut self) -> Result<Option<Row>, DataError> {
         if !self
@@ -198,30 +256,7 @@ impl CsvRows {
                 value: shown(cell(col)),
             })
         };
-        let number = |col: usize, v: &str| -> Result<f32, DataError> {
-            let text = if self.format.decimal == "," {
-                std::borrow::Cow::Owned(v.replace(',', "."))
-            } else {
-                std::borrow::Cow::Borrowed(v)
-            };
-            let x: f64 = text.parse().map_err(|_| DataError::NotNumeric {
-                path: path.to_path_buf(),
-                row: line,
-                column: name_of(col),
-                value: shown(v),
-            })?;
-            let x32 = x as f32;
-            if x32.is_finite() {
-                Ok(x32)
-            } else {
-                Err(DataError::NotFinite {
-                    path: path.to_path_buf(),
-                    row: line,
-                    column: name_of(col),
-                    value: shown(v),
-                })
-            }
-        };
+        let number = |col: usize, v: &str| self.number(v, line, col);
 
         let parts: Vec<&str> = self
             .time_cols
@@ -235,24 +270,7 @@ impl CsvRows {
             .map(|&c| name_of(c))
             .collect::<Vec<_>>()
             .join(" + ");
-        let parsed = match &self.time_format {
-            Some(f) => parse_formatted(&time_text, f).map(|t| (t, TimeForm::Iso8601)),
-            None => parse_time(&time_text, self.form),
-        };
-        let (time_s, form) = parsed.ok_or_else(|| DataError::BadTime {
-            path: path.to_path_buf(),
-            row: line,
-            column: time_name.clone(),
-            value: shown(&time_text),
-            expected: match (&self.time_format, self.form) {
-                (Some(f), _) => format!("the schema's time_format \"{f}\""),
-                (None, Some(form)) => form.expected().to_string(),
-                (None, None) => {
-                    "seconds or an ISO 8601 date / datetime (or set time_format in the schema)"
-                        .to_string()
-                }
-            },
-        })?;
+        let (time_s, form) = self.time_of(&time_text, &time_name, line)?;
         if let Some(prev) = self.previous
             && time_s <= prev
         {

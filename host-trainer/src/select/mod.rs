@@ -308,198 +308,219 @@ struct Advantage {
 /// `neural_shrunk`).
 const WEIGHTS: [f64; 4] = [1.0, 0.75, 0.5, 0.25];
 
-/// Scores every candidate and chooses: by cross-validation when `auto`, else the network.
-/// The interval is fitted on the shipped candidate's out-of-fold residuals.
-pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
-    let folds = scored.folds;
-    let reference = &scored.reference;
-    let mut candidates: Vec<Candidate> = Vec::new();
-    let mut shipped_by: Vec<(Shipped, Vec<f64>, std::ops::Range<usize>)> = Vec::new();
-    let mut push = |name: &str,
-                    shipped: Shipped,
-                    oof: Vec<f64>,
-                    which: std::ops::Range<usize>,
-                    cv: CvScore,
-                    test: &[f64]| {
-        candidates.push(Candidate {
+/// The candidates scored so far, each with what it ships and its out-of-fold values.
+#[derive(Default)]
+struct Board {
+    candidates: Vec<Candidate>,
+    /// Per candidate: what it ships, its out-of-fold values, the folds they are scored on.
+    shipped_by: Vec<(Shipped, Vec<f64>, std::ops::Range<usize>)>,
+}
+
+impl Board {
+    /// Records a candidate scored `cv` on `which` folds, with `test` values on the test part.
+    fn push(
+        &mut self,
+        (name, shipped): (&str, Shipped),
+        (oof, which, cv): (Vec<f64>, std::ops::Range<usize>, CvScore),
+        (test, reference): (&[f64], &[f64]),
+    ) {
+        self.candidates.push(Candidate {
             name: name.into(),
             validation_rmse: cv.mean,
-            test_rmse: rmse(test, &scored.test),
+            test_rmse: rmse(test, reference),
             cv: Some(cv),
         });
-        shipped_by.push((shipped, oof, which));
-    };
+        self.shipped_by.push((shipped, oof, which));
+    }
+
+    fn index_of(&self, name: &str) -> Option<usize> {
+        self.candidates.iter().position(|c| c.name == name)
+    }
+
+    /// "name mean ± se".
+    fn describe(&self, i: usize) -> String {
+        let c = &self.candidates[i];
+        let se = c.cv.as_ref().map_or(0.0, |s| s.se);
+        format!("{} {:.4} ± {:.4}", c.name, c.validation_rmse, se)
+    }
+}
+
+/// Every classical correction onto the board, scored on every fold; returns the index of the
+/// lowest score (none when no fold could be scored).
+fn classical_candidates(scored: &Scored<'_>, board: &mut Board) -> Option<usize> {
+    let folds = scored.folds;
     let names: Vec<&str> = scored
         .classical
         .iter()
         .map(|c| c.fit.name.as_str())
         .collect();
-    let classical_scores: Vec<CvScore> = scored
+    let scores: Vec<CvScore> = scored
         .classical
         .iter()
-        .map(|c| CvScore::of(folds, &c.oof, reference, folds.scored()))
+        .map(|c| CvScore::of(folds, &c.oof, &scored.reference, folds.scored()))
         .collect();
-    let classical_pick = lowest_choice(&names, &classical_scores);
-    for (c, cv) in scored.classical.iter().zip(classical_scores) {
+    let pick = lowest_choice(&names, &scores);
+    for (c, cv) in scored.classical.iter().zip(scores) {
         let shipped = Shipped::Classical {
             correction: c.fit.clone(),
         };
-        push(
-            &c.fit.name,
-            shipped,
-            c.oof.clone(),
-            folds.scored(),
-            cv,
-            &c.test,
+        board.push(
+            (&c.fit.name, shipped),
+            (c.oof.clone(), folds.scored(), cv),
+            (&c.test, &scored.test),
         );
     }
-    let n_classical = scored.classical.len();
+    pick
+}
+
+/// The network onto the board (alone, or on its base at full weight and at the best
+/// shrunk weight, scored on the validation folds); returns its advantage over the classical
+/// `pick` on those folds, when it has a base and there is a pick.
+fn network_candidates(
+    scored: &Scored<'_>,
+    pick: Option<usize>,
+    board: &mut Board,
+) -> Option<Advantage> {
+    let folds = scored.folds;
+    let reference = &scored.reference;
     let (nv, nt) = &scored.network;
-    let base = scored.base.as_ref();
-    let mut advantage: Option<Advantage> = None;
-    match base {
-        None => {
-            let cv = CvScore::of(folds, nv, reference, folds.validation());
-            push(
-                NEURAL,
-                Shipped::Neural,
-                nv.clone(),
-                folds.validation(),
-                cv,
-                nt,
-            );
-        }
-        Some(b) => {
-            let against = classical_pick.map(|i| {
-                CvScore::of(
-                    folds,
-                    &scored.classical[i].oof,
-                    reference,
-                    folds.validation(),
-                )
-            });
-            let tried: Vec<Advantage> = WEIGHTS
-                .iter()
-                .map(|&weight| {
-                    let score = CvScore::of(
-                        folds,
-                        &on_top(&b.oof, nv, weight),
-                        reference,
-                        folds.validation(),
-                    );
-                    let (mean, se) = match &against {
-                        Some(a) => a.excess_over(&score),
-                        None => (f64::NAN, f64::NAN),
-                    };
-                    Advantage {
-                        weight,
-                        score,
-                        mean,
-                        se,
-                    }
-                })
-                .collect();
-            let residual = |weight: f64| Shipped::Residual {
-                base: b.fit.clone(),
-                weight,
-            };
-            let full = &tried[0];
-            let shrunk = tried[1..]
-                .iter()
-                .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
-                .unwrap_or(full);
-            for (name, a) in [(NEURAL, full), (SHRUNK, shrunk)] {
-                push(
-                    name,
-                    residual(a.weight),
-                    on_top(&b.oof, nv, a.weight),
-                    folds.validation(),
-                    a.score.clone(),
-                    &on_top(&b.test, nt, a.weight),
-                );
-            }
-            // The better of the two (the full network on a tie): against one classical
-            // score, the largest advantage is the lowest network score.
-            advantage = [full, shrunk]
-                .into_iter()
-                .filter(|a| a.mean.is_finite())
-                .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
-                .cloned();
-        }
-    }
-    let index_of = |name: &str| candidates.iter().position(|c| c.name == name);
-    let describe = |i: usize| {
-        let c = &candidates[i];
-        let se = c.cv.as_ref().map_or(0.0, |s| s.se);
-        format!("{} {:.4} ± {:.4}", c.name, c.validation_rmse, se)
+    let Some(b) = scored.base.as_ref() else {
+        let cv = CvScore::of(folds, nv, reference, folds.validation());
+        board.push(
+            (NEURAL, Shipped::Neural),
+            (nv.clone(), folds.validation(), cv),
+            (nt, &scored.test),
+        );
+        return None;
     };
-    let rows = folds.rows.len();
-    let (pick, reason) = if !auto {
-        let i = n_classical;
-        (
-            i,
-            format!(
-                "--method {method} ships its network; cross-validated RMSE {:.4}",
-                candidates[i].validation_rmse
-            ),
+    let against = pick.map(|i| {
+        CvScore::of(
+            folds,
+            &scored.classical[i].oof,
+            reference,
+            folds.validation(),
         )
-    } else {
-        // No fold to score (a handful of references): the line through them, if two.
-        let fallback = if rows >= 2 {
-            "slope_bias"
-        } else {
-            "uncorrected"
-        };
-        let classical = classical_pick
-            .or_else(|| names.iter().position(|n| *n == fallback))
-            .unwrap_or(0);
-        let why_classical = match classical_pick {
-            None => format!(
-                "no fold could be scored on {rows} referenced rows before the test part (every fold needs one before it): {} ships",
-                candidates[classical].name
-            ),
-            Some(i) => format!(
-                "lowest cross-validated RMSE of the classical corrections ({} folds, {rows} referenced rows before the test part): {}",
-                folds.scored().len(),
-                describe(i)
-            ),
-        };
-        match &advantage {
-            Some(a) if a.score.folds.len() >= 2 && a.mean > a.se && a.mean > 0.0 => {
-                let name = if a.weight == 1.0 { NEURAL } else { SHRUNK };
-                let i = index_of(name).unwrap_or(classical);
-                (
-                    i,
-                    format!(
-                        "network ({} + {} x network) beats the best classical correction {} on {} validation folds by {:.4} ± {:.4} RMSE; {why_classical}",
-                        base.map_or("", |b| b.fit.name.as_str()),
-                        a.weight,
-                        candidates[classical].name,
-                        a.score.folds.len(),
-                        a.mean,
-                        a.se
-                    ),
-                )
+    });
+    let tried: Vec<Advantage> = WEIGHTS
+        .iter()
+        .map(|&weight| {
+            let on = on_top(&b.oof, nv, weight);
+            let score = CvScore::of(folds, &on, reference, folds.validation());
+            let (mean, se) = match &against {
+                Some(a) => a.excess_over(&score),
+                None => (f64::NAN, f64::NAN),
+            };
+            Advantage {
+                weight,
+                score,
+                mean,
+                se,
             }
-            Some(a) => (
-                classical,
+        })
+        .collect();
+    let full = &tried[0];
+    let shrunk = tried[1..]
+        .iter()
+        .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
+        .unwrap_or(full);
+    for (name, a) in [(NEURAL, full), (SHRUNK, shrunk)] {
+        let shipped = Shipped::Residual {
+            base: b.fit.clone(),
+            weight: a.weight,
+        };
+        board.push(
+            (name, shipped),
+            (
+                on_top(&b.oof, nv, a.weight),
+                folds.validation(),
+                a.score.clone(),
+            ),
+            (&on_top(&b.test, nt, a.weight), &scored.test),
+        );
+    }
+    // The better of the two (the full network on a tie): against one classical score, the
+    // largest advantage is the lowest network score.
+    [full, shrunk]
+        .into_iter()
+        .filter(|a| a.mean.is_finite())
+        .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
+        .cloned()
+}
+
+/// What `auto` ships, and why: the lowest cross-validated classical correction (the line
+/// through the references when no fold could be scored), or the network on top where its
+/// advantage over it exceeds its standard error on two folds at least.
+fn decide(
+    scored: &Scored<'_>,
+    board: &Board,
+    pick: Option<usize>,
+    advantage: Option<&Advantage>,
+) -> (usize, String) {
+    let folds = scored.folds;
+    let rows = folds.rows.len();
+    let names: Vec<&str> = scored
+        .classical
+        .iter()
+        .map(|c| c.fit.name.as_str())
+        .collect();
+    // No fold to score (a handful of references): the line through them, if two.
+    let fallback = if rows >= 2 {
+        "slope_bias"
+    } else {
+        "uncorrected"
+    };
+    let classical = pick
+        .or_else(|| names.iter().position(|n| *n == fallback))
+        .unwrap_or(0);
+    let why_classical = match pick {
+        None => format!(
+            "no fold could be scored on {rows} referenced rows before the test part (every fold needs one before it): {} ships",
+            board.candidates[classical].name
+        ),
+        Some(i) => format!(
+            "lowest cross-validated RMSE of the classical corrections ({} folds, {rows} referenced rows before the test part): {}",
+            folds.scored().len(),
+            board.describe(i)
+        ),
+    };
+    match advantage {
+        Some(a) if a.score.folds.len() >= 2 && a.mean > a.se && a.mean > 0.0 => {
+            let name = if a.weight == 1.0 { NEURAL } else { SHRUNK };
+            let i = board.index_of(name).unwrap_or(classical);
+            (
+                i,
                 format!(
-                    "{why_classical}; the network on top does not pay: its advantage over the best classical correction on {} validation folds is {:.4} ± {:.4} RMSE (shipped only above one standard error, with two folds at least)",
+                    "network ({} + {} x network) beats the best classical correction {} on {} validation folds by {:.4} ± {:.4} RMSE; {why_classical}",
+                    scored.base.as_ref().map_or("", |b| b.fit.name.as_str()),
+                    a.weight,
+                    board.candidates[classical].name,
                     a.score.folds.len(),
                     a.mean,
                     a.se
                 ),
-            ),
-            None => (classical, why_classical),
+            )
         }
-    };
-    let chosen = candidates[pick].name.clone();
-    let (shipped, oof, which) = shipped_by.swap_remove(pick);
+        Some(a) => (
+            classical,
+            format!(
+                "{why_classical}; the network on top does not pay: its advantage over the best classical correction on {} validation folds is {:.4} ± {:.4} RMSE (shipped only above one standard error, with two folds at least)",
+                a.score.folds.len(),
+                a.mean,
+                a.se
+            ),
+        ),
+        None => (classical, why_classical),
+    }
+}
+
+/// The interval fitted on a candidate's out-of-fold residuals `oof` on folds `which`.
+fn fitted_interval(scored: &Scored<'_>, oof: &[f64], which: std::ops::Range<usize>) -> Interval {
+    let folds = scored.folds;
     let (mut residuals, mut strata, mut weights) = (Vec::new(), Vec::new(), Vec::new());
     for k in which {
         for i in folds.span(k) {
             if oof[i].is_finite() {
-                residuals.push(oof[i] - reference[i]);
+                residuals.push(oof[i] - scored.reference[i]);
                 strata.push(scored.strata.get(i).copied().unwrap_or(""));
                 // Later folds count more, as in the scores: their fits are closer to the
                 // shipped one, and a drifting record widens the interval.
@@ -507,12 +528,35 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
             }
         }
     }
+    Interval::fit(&residuals, &strata, &weights)
+}
+
+/// Scores every candidate and chooses: by cross-validation when `auto`, else the network.
+/// The interval is fitted on the shipped candidate's out-of-fold residuals.
+pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
+    let mut board = Board::default();
+    let pick = classical_candidates(scored, &mut board);
+    let n_classical = scored.classical.len();
+    let advantage = network_candidates(scored, pick, &mut board);
+    let (pick, reason) = if auto {
+        decide(scored, &board, pick, advantage.as_ref())
+    } else {
+        (
+            n_classical,
+            format!(
+                "--method {method} ships its network; cross-validated RMSE {:.4}",
+                board.candidates[n_classical].validation_rmse
+            ),
+        )
+    };
+    let chosen = board.candidates[pick].name.clone();
+    let (shipped, oof, which) = board.shipped_by.swap_remove(pick);
     Selection {
         chosen,
-        candidates,
+        interval: fitted_interval(scored, &oof, which),
+        candidates: board.candidates,
         reason,
         shipped,
-        interval: Interval::fit(&residuals, &strata, &weights),
     }
 }
 

@@ -128,6 +128,47 @@ fn step_rng(seed: u64, stage: usize, step: usize) -> ChaCha8Rng {
     rng
 }
 
+/// A cached phase-1 model's file (`cached` with the `.bpk` extension) copied into the run's
+/// commit.
+fn copied_from_cache(cached: Option<&Path>) -> Content<'static> {
+    let model = cached.map(|c| c.with_extension("bpk"));
+    Content::Write(Box::new(move |dest: &Path| {
+        let src = model.unwrap_or_default();
+        std::fs::copy(&src, dest)
+            .map(|_| ())
+            .map_err(FileError::io(src))
+    }))
+}
+
+/// The classical correction the method fits on the final model's output, if it has one.
+fn fitted_correction(
+    settings: &TrainSettings,
+    data: &TrainData<'_>,
+    model: &PiLongNet,
+) -> Option<Correction> {
+    settings.method.recipe().correction.map(|kind| match kind {
+        CorrectionKind::Pds => correction::fit_pds(data),
+        CorrectionKind::BiasSlope => {
+            let t = data.target;
+            let part = t.split.train.clone();
+            let p = predict(
+                model,
+                t,
+                part.clone(),
+                settings.method.sensor(),
+                None,
+                false,
+                &settings.backend.device(),
+            );
+            let rows: Vec<usize> = part
+                .clone()
+                .filter(|&r| data.train_labels[r] && t.has_ref[r])
+                .collect();
+            correction::fit_bias_slope(&p.y, part.start, t, &rows)
+        }
+    })
+}
+
 /// Runs (or resumes) every stage and returns the final model.
 pub fn train(
     settings: &TrainSettings,
@@ -182,14 +223,7 @@ pub fn train(
             Some((initial, score)) => {
                 state.initial.truncate(k);
                 state.initial.push(initial);
-                let model = cached.as_deref().map(|c| c.with_extension("bpk"));
-                let copy = Content::Write(Box::new(move |dest: &Path| {
-                    let src = model.unwrap_or_default();
-                    std::fs::copy(&src, dest)
-                        .map(|_| ())
-                        .map_err(FileError::io(src))
-                }));
-                (score, copy, true)
+                (score, copied_from_cache(cached.as_deref()), true)
             }
             None => {
                 let models = StageModels {
@@ -238,27 +272,7 @@ pub fn train(
     )?)?
     .valid();
     let lambdas = final_stage.1.cell.map(|c| settings.lambdas(c));
-    let correction = settings.method.recipe().correction.map(|kind| match kind {
-        CorrectionKind::Pds => correction::fit_pds(data),
-        CorrectionKind::BiasSlope => {
-            let t = data.target;
-            let part = t.split.train.clone();
-            let p = predict(
-                &model,
-                t,
-                part.clone(),
-                settings.method.sensor(),
-                None,
-                false,
-                &settings.backend.device(),
-            );
-            let rows: Vec<usize> = part
-                .clone()
-                .filter(|&r| data.train_labels[r] && t.has_ref[r])
-                .collect();
-            correction::fit_bias_slope(&p.y, part.start, t, &rows)
-        }
-    });
+    let correction = fitted_correction(settings, data, &model);
     Ok(Trained {
         model,
         lambdas,
