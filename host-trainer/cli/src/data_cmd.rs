@@ -13,6 +13,47 @@ use crate::args::schema_or_simulator;
 use crate::error::CliError;
 use crate::output::Output;
 
+/// `simulate`'s options.
+#[derive(clap::Args)]
+pub struct SimulateArgs {
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Seed of every random draw (overrides the seed in --lines).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Length of source lines, hours (default 72, or the value in --lines).
+    #[arg(long)]
+    pub source_hours: Option<f64>,
+    /// Length of target lines, hours (default 24, or the value in --lines).
+    #[arg(long)]
+    pub target_hours: Option<f64>,
+    /// Plant description (TOML); default: the built-in S, T1..T5.
+    #[arg(long)]
+    pub lines: Option<PathBuf>,
+}
+
+impl SimulateArgs {
+    /// The plant these options describe: `--lines` or the built-in one, with the seed and the
+    /// hours given.
+    pub fn plant(&self) -> Result<Plant, CliError> {
+        let mut plant = match &self.lines {
+            Some(path) => Plant::from_file(path)?,
+            None => Plant::builtin(),
+        };
+        if let Some(s) = self.seed {
+            plant.seed = s;
+        }
+        if let Some(h) = self.source_hours {
+            plant.source_hours = h;
+        }
+        if let Some(h) = self.target_hours {
+            plant.target_hours = h;
+        }
+        Ok(plant)
+    }
+}
+
 /// What `simulate` wrote.
 #[derive(Serialize)]
 struct Simulated {

@@ -20,7 +20,6 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use export::build::BuildRequest;
 use host_trainer::model::Preset;
-use host_trainer::sim::Plant;
 use host_trainer::train::Method;
 
 use crate::args::TrainArgs;
@@ -66,23 +65,7 @@ enum Command {
     ///
     /// Writes DIR/<line>.csv for every line and DIR/lines.toml with the exact parameters
     /// used, so the run can be reproduced with `--lines DIR/lines.toml`.
-    Simulate {
-        /// Output folder (created if missing).
-        #[arg(long)]
-        out: PathBuf,
-        /// Seed of every random draw (overrides the seed in --lines).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Length of source lines, hours (default 72, or the value in --lines).
-        #[arg(long)]
-        source_hours: Option<f64>,
-        /// Length of target lines, hours (default 24, or the value in --lines).
-        #[arg(long)]
-        target_hours: Option<f64>,
-        /// Plant description (TOML); default: the built-in S, T1..T5.
-        #[arg(long)]
-        lines: Option<PathBuf>,
-    },
+    Simulate(data_cmd::SimulateArgs),
     /// Read a CSV file the way training will, and report what is in it (or what is wrong).
     Check {
         /// The CSV file.
@@ -162,31 +145,8 @@ enum Command {
         /// Output folder (created; an existing study there is resumed).
         #[arg(long)]
         out: PathBuf,
-        /// One seed and short training (the same studies).
-        #[arg(long)]
-        quick: bool,
-        /// Seeds (default 3, or 1 with --quick).
-        #[arg(long)]
-        seeds: Option<u64>,
-        /// Target lines (default T1..T5).
-        #[arg(long, value_delimiter = ',')]
-        targets: Option<Vec<String>>,
-        /// Steps of phases 1, 2, 3 (default 240,120,40, or 100,50,20 with --quick).
-        #[arg(long, value_delimiter = ',')]
-        steps: Option<Vec<usize>>,
-        /// Model size of the trained cells (default tiny: the 60-minute budget).
-        #[arg(long, value_enum)]
-        preset: Option<Preset>,
-        /// Leave out the transfer matrix (every line as donor).
-        #[arg(long)]
-        no_matrix: bool,
-        /// Only the main table (with its robustness and int-engine figures): no label-efficiency,
-        /// label-policy or transfer-matrix cells. For larger presets, whose full study takes hours.
-        #[arg(long)]
-        main_only: bool,
-        /// Parallel training threads.
-        #[arg(long, default_value_t = 2)]
-        workers: usize,
+        #[command(flatten)]
+        args: study::StudyArgs,
     },
     /// Score a finished run on its target's test part; writes report.json.
     Evaluate {
@@ -343,28 +303,7 @@ enum Command {
 fn run(cli: Cli) -> Result<(), CliError> {
     let output = Output { json: cli.json };
     match cli.command {
-        Command::Simulate {
-            out,
-            seed,
-            source_hours,
-            target_hours,
-            lines,
-        } => {
-            let mut plant = match lines {
-                Some(path) => Plant::from_file(&path)?,
-                None => Plant::builtin(),
-            };
-            if let Some(s) = seed {
-                plant.seed = s;
-            }
-            if let Some(h) = source_hours {
-                plant.source_hours = h;
-            }
-            if let Some(h) = target_hours {
-                plant.target_hours = h;
-            }
-            data_cmd::simulate(&plant, &out, cli.force, output)
-        }
+        Command::Simulate(args) => data_cmd::simulate(&args.plant()?, &args.out, cli.force, output),
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
         Command::Train {
             data,
@@ -451,29 +390,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
             data,
             redraw,
             out,
-            quick,
-            seeds,
-            targets,
-            steps,
-            preset,
-            no_matrix,
-            main_only,
-            workers,
-        } => study::study(
-            data.as_deref().filter(|_| !redraw),
-            &out,
-            study::StudyArgs {
-                quick,
-                seeds,
-                targets,
-                steps,
-                preset,
-                no_matrix,
-                main_only,
-                workers,
-            },
-            output,
-        ),
+            args,
+        } => study::study(data.as_deref().filter(|_| !redraw), &out, args, output),
         Command::Backends { preset, steps } => backends::backends(preset, steps, output),
         Command::Demo { out, seed } => demo::demo(out, seed, cli.force),
     }

@@ -15,22 +15,32 @@ use crate::error::CliError;
 use crate::output::Output;
 
 /// The study's options beyond its configuration's defaults.
+#[derive(clap::Args)]
 pub struct StudyArgs {
-    /// One seed and short training.
+    /// One seed and short training (the same studies).
+    #[arg(long)]
     pub quick: bool,
-    /// Seeds.
+    /// Seeds (default 3, or 1 with --quick).
+    #[arg(long)]
     pub seeds: Option<u64>,
-    /// Target lines.
+    /// Target lines (default T1..T5).
+    #[arg(long, value_delimiter = ',')]
     pub targets: Option<Vec<String>>,
-    /// Steps of phases 1, 2, 3.
+    /// Steps of phases 1, 2, 3 (default 240,120,40, or 100,50,20 with --quick).
+    #[arg(long, value_delimiter = ',')]
     pub steps: Option<Vec<usize>>,
-    /// Model size of the trained cells.
+    /// Model size of the trained cells (default tiny: the 60-minute budget).
+    #[arg(long, value_enum)]
     pub preset: Option<Preset>,
-    /// Leave out the transfer matrix.
+    /// Leave out the transfer matrix (every line as donor).
+    #[arg(long)]
     pub no_matrix: bool,
-    /// Only the main table.
+    /// Only the main table (with its robustness and int-engine figures): no label-efficiency,
+    /// label-policy or transfer-matrix cells. For larger presets, whose full study takes hours.
+    #[arg(long)]
     pub main_only: bool,
     /// Parallel training threads.
+    #[arg(long, default_value_t = 2)]
     pub workers: usize,
 }
 

@@ -9,7 +9,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use super::params::{LineParams, Plant};
+use super::params::{LineParams, Plant, ProcessParams};
 use crate::regime::Regime;
 
 /// The columns of one simulated line, one entry per sample.
@@ -36,6 +36,22 @@ pub struct LineRecord {
 }
 
 impl LineRecord {
+    /// An empty record with room for `n` samples.
+    pub fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        LineRecord {
+            time_s: v(),
+            raw: v(),
+            temp_body: v(),
+            load_cmd: v(),
+            line_speed: v(),
+            vibration: v(),
+            temp_ambient: v(),
+            reference: v(),
+            regime: Vec::with_capacity(n),
+        }
+    }
+
     /// Number of samples.
     pub fn len(&self) -> usize {
         self.time_s.len()
@@ -118,6 +134,57 @@ fn decay(dt: f64, tau: f64) -> f64 {
     if tau > 0.0 { (-dt / tau).exp() } else { 0.0 }
 }
 
+/// The line speed's wobble in the cyclic regime at time `t`, m/min (0 elsewhere).
+fn cyclic_wobble(regime: Regime, t: f64) -> f64 {
+    if regime == Regime::Cyclic {
+        4.0 * (2.0 * std::f64::consts::PI * t / 90.0).sin()
+    } else {
+        0.0
+    }
+}
+
+/// The heater's share of the body temperature's equilibrium in the warm-up regime, C (0
+/// elsewhere).
+fn warm_up_heating(regime: Regime, p: &ProcessParams) -> f64 {
+    if regime == Regime::WarmUp {
+        p.warmup_heating_c
+    } else {
+        0.0
+    }
+}
+
+/// Vibration bursts under high vibration: one starts at random (a normal draw above 2.1),
+/// lasts 5 to about 50 samples, and adds 2 to about 4 mm/s.
+#[derive(Default)]
+struct Bursts {
+    left: usize,
+    amp: f64,
+}
+
+impl Bursts {
+    /// The vibration indicator of a sample at `line_speed` (`vibrating`: in the high-vibration
+    /// regime), drawing from `normal` in a fixed order.
+    fn vibration(
+        &mut self,
+        vibrating: bool,
+        line_speed: f64,
+        normal: &mut impl FnMut() -> f64,
+    ) -> f64 {
+        if self.left == 0 && vibrating && normal() > 2.1 {
+            self.left = (5.0 + 15.0 * normal().abs()) as usize;
+            self.amp = 2.0 + normal().abs();
+        }
+        let burst = if self.left > 0 {
+            self.left -= 1;
+            self.amp
+        } else {
+            0.0
+        };
+        let vib_base = 0.3 + 0.008 * line_speed + if vibrating { 3.0 } else { 0.0 };
+        (vib_base + burst + 0.05 * normal().abs() * (1.0 + vib_base)).max(0.0)
+    }
+}
+
 /// Simulates `line` over the given regime schedule.
 pub fn simulate_line(
     bench: &Plant,
@@ -133,17 +200,7 @@ pub fn simulate_line(
     // schedule does not depend on how many noise draws the physics consumes.
     let mut profile_rng = ChaCha8Rng::seed_from_u64(rng.random());
     let mut normal = || -> f64 { rng.sample(StandardNormal) };
-    let mut rec = LineRecord {
-        time_s: Vec::with_capacity(n),
-        raw: Vec::with_capacity(n),
-        temp_body: Vec::with_capacity(n),
-        load_cmd: Vec::with_capacity(n),
-        line_speed: Vec::with_capacity(n),
-        vibration: Vec::with_capacity(n),
-        temp_ambient: Vec::with_capacity(n),
-        reference: Vec::with_capacity(n),
-        regime: Vec::with_capacity(n),
-    };
+    let mut rec = LineRecord::with_capacity(n);
     let mut profile = LoadProfile {
         level: 0.2,
         step: 0.0,
@@ -180,8 +237,7 @@ pub fn simulate_line(
     let mut played = actuator;
     let mut delta = 0.0;
     let mut noise = 0.0;
-    let mut burst_left = 0usize;
-    let mut burst_amp = 0.0;
+    let mut bursts = Bursts::default();
     let mut since_reset = 0usize;
 
     let mut previous_regime = None;
@@ -193,34 +249,14 @@ pub fn simulate_line(
 
         // Operating variables.
         speed_filtered = a_speed * speed_filtered + (1.0 - a_speed) * (30.0 + 90.0 * load);
-        let cyclic_wobble = if regime == Regime::Cyclic {
-            4.0 * (2.0 * std::f64::consts::PI * t / 90.0).sin()
-        } else {
-            0.0
-        };
-        let line_speed = speed_filtered + cyclic_wobble + 0.5 * normal();
+        let line_speed = speed_filtered + cyclic_wobble(regime, t) + 0.5 * normal();
         let vibrating = regime == Regime::HighVibration;
-        if burst_left == 0 && vibrating && normal() > 2.1 {
-            burst_left = (5.0 + 15.0 * normal().abs()) as usize;
-            burst_amp = 2.0 + normal().abs();
-        }
-        let burst = if burst_left > 0 {
-            burst_left -= 1;
-            burst_amp
-        } else {
-            0.0
-        };
-        let vib_base = 0.3 + 0.008 * line_speed + if vibrating { 3.0 } else { 0.0 };
-        let vibration = (vib_base + burst + 0.05 * normal().abs() * (1.0 + vib_base)).max(0.0);
+        let vibration = bursts.vibration(vibrating, line_speed, &mut normal);
         ambient_walk = a_amb * ambient_walk + 0.5 * (1.0 - a_amb * a_amb).sqrt() * normal();
         let temp_ambient = p.ambient_mean_c
             + p.ambient_swing_c * (2.0 * std::f64::consts::PI * t / 86_400.0 + ambient_phase).sin()
             + ambient_walk;
-        let heater = if regime == Regime::WarmUp {
-            p.warmup_heating_c
-        } else {
-            0.0
-        };
+        let heater = warm_up_heating(regime, p);
         let temp_prev = temp_body;
         let temp_eq = temp_ambient + p.load_heating_c * load + heater;
         temp_body = a_therm * temp_body + (1.0 - a_therm) * temp_eq + 0.01 * normal();
