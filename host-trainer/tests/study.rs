@@ -107,7 +107,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
     for m in Method::ALL {
         assert!(md.contains(m.name()), "results.md lacks {}", m.name());
     }
-    for (file, _) in study::results::FIGURES {
+    for file in study::results::Figure::ALL.map(study::results::Figure::file) {
         let bytes = std::fs::read(out.join("figures").join(file)).unwrap();
         assert!(bytes.starts_with(b"\x89PNG"), "{file}");
         assert!(md.contains(file), "results.md does not show {file}");
@@ -124,7 +124,7 @@ fn a_tiny_bench_runs_everything_resumes_and_recomputes_nothing() {
         std::fs::read(out.join("results.json")).unwrap(),
         json_before
     );
-    for (file, _) in study::results::FIGURES {
+    for file in study::results::Figure::ALL.map(study::results::Figure::file) {
         assert!(out.join("figures").join(file).is_file(), "{file} redrawn");
     }
     // Phase 1 once per (donor, backbone, source data): LongNet, CNN, dense attention and LSTM

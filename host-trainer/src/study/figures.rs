@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::results::{CurvePoint, FIGURES, Results};
+use super::results::{CurvePoint, Figure, Results};
 use crate::files::FileError;
 use crate::plots::{
     BASELINE, Chart, Err, NETWORK, OKABE_ITO, PRODUCT, bounds, category_label, register,
@@ -599,14 +599,12 @@ fn alarm_delay(path: &Path, r: &Results) -> Result<(), Err> {
     Ok(())
 }
 
-/// Writes every figure of [`FIGURES`] into `dir`.
-pub fn write_all(dir: &Path, r: &Results) -> Result<(), FileError> {
-    register();
-    crate::files::create_dir_all(dir)?;
-    let f = |name: &str| dir.join(name);
-    let targets = r.config.targets.clone();
-    let per_target: Vec<(String, Vec<(f64, f64)>)> = r
-        .methods
+/// Per method, a (mean, spread) bar per category.
+type Bars = Vec<(String, Vec<(f64, f64)>)>;
+
+/// Per method, the mean and spread of its RMSE on each of `targets`.
+fn per_target(r: &Results, targets: &[String]) -> Bars {
+    r.methods
         .iter()
         .map(|(n, m)| {
             (
@@ -617,14 +615,18 @@ pub fn write_all(dir: &Path, r: &Results) -> Result<(), FileError> {
                     .collect(),
             )
         })
-        .collect();
+        .collect()
+}
+
+/// The label policies, and per method the mean and spread of its RMSE under each.
+fn by_policy(r: &Results) -> (Vec<String>, Bars) {
     let policies: Vec<String> = r
         .label_policies
         .values()
         .next()
         .map(|m| m.keys().cloned().collect())
         .unwrap_or_default();
-    let by_policy: Vec<(String, Vec<(f64, f64)>)> = r
+    let by: Bars = r
         .label_policies
         .iter()
         .map(|(n, by)| {
@@ -634,8 +636,12 @@ pub fn write_all(dir: &Path, r: &Results) -> Result<(), FileError> {
             )
         })
         .collect();
-    let efficiency: BTreeMap<String, Vec<CurvePoint>> = r
-        .label_efficiency
+    (policies, by)
+}
+
+/// The label-efficiency curves with the share in percent.
+fn efficiency_percent(r: &Results) -> BTreeMap<String, Vec<CurvePoint>> {
+    r.label_efficiency
         .iter()
         .map(|(k, v)| {
             (
@@ -648,81 +654,71 @@ pub fn write_all(dir: &Path, r: &Results) -> Result<(), FileError> {
                     .collect(),
             )
         })
-        .collect();
-    let results: Vec<(&str, Result<(), Err>)> = vec![
-        (
-            FIGURES[0].0,
-            bars(
-                &f(FIGURES[0].0),
-                &title(r, "test RMSE per target, mean ± sd over seeds"),
-                "RMSE (units)",
-                &targets,
-                &per_target,
-            ),
+        .collect()
+}
+
+/// Draws `fig` of `r` into `path`.
+fn draw(fig: Figure, path: &Path, r: &Results) -> Result<(), Err> {
+    let rmse = "RMSE (units)";
+    match fig {
+        Figure::RmsePerTarget => {
+            let targets = r.config.targets.clone();
+            let t = title(r, "test RMSE per target, mean ± sd over seeds");
+            bars(path, &t, rmse, &targets, &per_target(r, &targets))
+        }
+        Figure::MaeVsSlope => mae_vs_slope(path, r),
+        Figure::ErrorDistribution => error_distribution(path, r),
+        Figure::LabelEfficiency => curves(
+            path,
+            &title(r, "test RMSE against the share of target labels"),
+            "target labels (% of training rows)",
+            rmse,
+            &efficiency_percent(r),
+            1.0,
         ),
-        (FIGURES[1].0, mae_vs_slope(&f(FIGURES[1].0), r)),
-        (FIGURES[2].0, error_distribution(&f(FIGURES[2].0), r)),
-        (
-            FIGURES[3].0,
-            curves(
-                &f(FIGURES[3].0),
-                &title(r, "test RMSE against the share of target labels"),
-                "target labels (% of training rows)",
-                "RMSE (units)",
-                &efficiency,
-                1.0,
-            ),
+        Figure::LabelPolicies => {
+            let (policies, by) = by_policy(r);
+            let t = title(r, "test RMSE per label policy, mean ± sd over seeds");
+            bars(path, &t, rmse, &policies, &by)
+        }
+        Figure::Noise => curves(
+            path,
+            &title(r, "test RMSE under injected noise"),
+            "injected noise sd (units)",
+            rmse,
+            &r.noise,
+            1.0,
         ),
-        (
-            FIGURES[4].0,
-            bars(
-                &f(FIGURES[4].0),
-                &title(r, "test RMSE per label policy, mean ± sd over seeds"),
-                "RMSE (units)",
-                &policies,
-                &by_policy,
-            ),
+        Figure::Sync => curves(
+            path,
+            &title(r, "test RMSE under auxiliary delay"),
+            "auxiliary delay (samples)",
+            rmse,
+            &r.sync,
+            1.0,
         ),
-        (
-            FIGURES[5].0,
-            curves(
-                &f(FIGURES[5].0),
-                &title(r, "test RMSE under injected noise"),
-                "injected noise sd (units)",
-                "RMSE (units)",
-                &r.noise,
-                1.0,
-            ),
+        Figure::Thermal => curves(
+            path,
+            &title(r, "test RMSE under a body temperature shift"),
+            "body temperature shift (C)",
+            rmse,
+            &r.thermal_rmse,
+            1.0,
         ),
-        (
-            FIGURES[6].0,
-            curves(
-                &f(FIGURES[6].0),
-                &title(r, "test RMSE under auxiliary delay"),
-                "auxiliary delay (samples)",
-                "RMSE (units)",
-                &r.sync,
-                1.0,
-            ),
-        ),
-        (
-            FIGURES[7].0,
-            curves(
-                &f(FIGURES[7].0),
-                &title(r, "test RMSE under a body temperature shift"),
-                "body temperature shift (C)",
-                "RMSE (units)",
-                &r.thermal_rmse,
-                1.0,
-            ),
-        ),
-        (FIGURES[8].0, transfer_matrix(&f(FIGURES[8].0), r)),
-        (FIGURES[9].0, latency(&f(FIGURES[9].0), r)),
-        (FIGURES[10].0, alarm_delay(&f(FIGURES[10].0), r)),
-    ];
-    for (name, res) in results {
-        res.map_err(|e| FileError::Figure {
-            path: f(name),
+        Figure::TransferMatrix => transfer_matrix(path, r),
+        Figure::Latency => latency(path, r),
+        Figure::AlarmDelay => alarm_delay(path, r),
+    }
+}
+
+/// Writes every [`Figure`] into `dir`.
+pub fn write_all(dir: &Path, r: &Results) -> Result<(), FileError> {
+    register();
+    crate::files::create_dir_all(dir)?;
+    for fig in Figure::ALL {
+        let path = dir.join(fig.file());
+        draw(fig, &path, r).map_err(|e| FileError::Figure {
+            path: path.clone(),
             message: e.to_string(),
         })?;
     }

@@ -15,20 +15,83 @@ use super::{StudyConfig, StudyDir};
 use crate::run::{RunError, write_json};
 use crate::train::Method;
 
-/// Every figure file with its caption.
-pub const FIGURES: [(&str, &str); 11] = [
-    ("rmse_per_target.png", "RMSE per target and method"),
-    ("mae_vs_slope.png", "MAE against slope error"),
-    ("error_distribution.png", "Absolute error distribution"),
-    ("label_efficiency.png", "Label efficiency"),
-    ("label_policies.png", "Label policies"),
-    ("noise.png", "Noise sensitivity"),
-    ("sync.png", "Synchronisation error"),
-    ("thermal.png", "RMSE under thermal shift"),
-    ("transfer_matrix.png", "Transfer matrix"),
-    ("latency.png", "Latency against window"),
-    ("alarm_delay.png", "Alarm detection after an offset jump"),
-];
+/// The study's figures, in the order `results.md` shows them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Figure {
+    /// Test RMSE per target and method.
+    RmsePerTarget,
+    /// MAE against slope error.
+    MaeVsSlope,
+    /// Absolute error distribution.
+    ErrorDistribution,
+    /// RMSE against the share of labels.
+    LabelEfficiency,
+    /// RMSE per label policy.
+    LabelPolicies,
+    /// RMSE under injected noise.
+    Noise,
+    /// RMSE under auxiliary delay.
+    Sync,
+    /// RMSE under a body-temperature shift.
+    Thermal,
+    /// Donor x target RMSE.
+    TransferMatrix,
+    /// Latency against window.
+    Latency,
+    /// Step alarm detection after an offset jump.
+    AlarmDelay,
+}
+
+impl Figure {
+    /// Every figure, in order.
+    pub const ALL: [Figure; 11] = [
+        Figure::RmsePerTarget,
+        Figure::MaeVsSlope,
+        Figure::ErrorDistribution,
+        Figure::LabelEfficiency,
+        Figure::LabelPolicies,
+        Figure::Noise,
+        Figure::Sync,
+        Figure::Thermal,
+        Figure::TransferMatrix,
+        Figure::Latency,
+        Figure::AlarmDelay,
+    ];
+
+    /// Its file name in `figures/`.
+    pub const fn file(self) -> &'static str {
+        match self {
+            Figure::RmsePerTarget => "rmse_per_target.png",
+            Figure::MaeVsSlope => "mae_vs_slope.png",
+            Figure::ErrorDistribution => "error_distribution.png",
+            Figure::LabelEfficiency => "label_efficiency.png",
+            Figure::LabelPolicies => "label_policies.png",
+            Figure::Noise => "noise.png",
+            Figure::Sync => "sync.png",
+            Figure::Thermal => "thermal.png",
+            Figure::TransferMatrix => "transfer_matrix.png",
+            Figure::Latency => "latency.png",
+            Figure::AlarmDelay => "alarm_delay.png",
+        }
+    }
+
+    /// Its caption in `results.md`.
+    pub const fn caption(self) -> &'static str {
+        match self {
+            Figure::RmsePerTarget => "RMSE per target and method",
+            Figure::MaeVsSlope => "MAE against slope error",
+            Figure::ErrorDistribution => "Absolute error distribution",
+            Figure::LabelEfficiency => "Label efficiency",
+            Figure::LabelPolicies => "Label policies",
+            Figure::Noise => "Noise sensitivity",
+            Figure::Sync => "Synchronisation error",
+            Figure::Thermal => "RMSE under thermal shift",
+            Figure::TransferMatrix => "Transfer matrix",
+            Figure::Latency => "Latency against window",
+            Figure::AlarmDelay => "Alarm detection after an offset jump",
+        }
+    }
+}
 
 /// Mean and spread over seeds.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -226,22 +289,19 @@ fn curve(
         .collect()
 }
 
-/// Aggregates every cell of the study.
-pub fn aggregate(
-    config: &StudyConfig,
-    cells: &[CellResult],
-    latency: Option<Vec<LatencyPoint>>,
-) -> Results {
-    let main: Vec<&CellResult> = cells.iter().filter(|c| c.spec.is_main(config)).collect();
-    let of = |m: Method| -> Vec<&CellResult> {
-        main.iter()
-            .copied()
-            .filter(|c| c.spec.method == m)
-            .collect()
-    };
+/// The main cells of method `m`.
+fn of_method<'c>(main: &[&'c CellResult], m: Method) -> Vec<&'c CellResult> {
+    main.iter()
+        .copied()
+        .filter(|c| c.spec.method == m)
+        .collect()
+}
+
+/// Every method's summary over its main cells, overall and per target.
+fn method_results(config: &StudyConfig, main: &[&CellResult]) -> BTreeMap<String, MethodResult> {
     let mut methods = BTreeMap::new();
     for m in Method::ALL {
-        let mc = of(m);
+        let mc = of_method(main, m);
         if mc.is_empty() {
             continue;
         }
@@ -263,6 +323,15 @@ pub fn aggregate(
             },
         );
     }
+    methods
+}
+
+/// RMSE against the label fraction, per efficiency method (the protocol's donor, random
+/// stratified labels).
+fn label_efficiency(
+    config: &StudyConfig,
+    cells: &[CellResult],
+) -> BTreeMap<String, Vec<CurvePoint>> {
     let protocol = |c: &&CellResult| c.spec.donor == config.source;
     let mut label_efficiency = BTreeMap::new();
     for &m in &config.efficiency_methods {
@@ -289,6 +358,15 @@ pub fn aggregate(
             .collect();
         label_efficiency.insert(m.name().to_string(), points);
     }
+    label_efficiency
+}
+
+/// RMSE per label policy, per policy method (the protocol's donor, the main fraction).
+fn label_policies(
+    config: &StudyConfig,
+    cells: &[CellResult],
+) -> BTreeMap<String, BTreeMap<String, Stat>> {
+    let protocol = |c: &&CellResult| c.spec.donor == config.source;
     let mut label_policies = BTreeMap::new();
     for &m in &config.policy_methods {
         let mut by = BTreeMap::new();
@@ -311,21 +389,11 @@ pub fn aggregate(
         }
         label_policies.insert(m.name().to_string(), by);
     }
-    let mut noise = BTreeMap::new();
-    let mut sync = BTreeMap::new();
-    let mut thermal_violations = BTreeMap::new();
-    let mut thermal_rmse = BTreeMap::new();
-    for &m in &config.robustness_methods {
-        let mc = of(m);
-        let name = m.name().to_string();
-        noise.insert(name.clone(), curve(&mc, |r| &r.noise, |p| p.rmse));
-        sync.insert(name.clone(), curve(&mc, |r| &r.sync, |p| p.rmse));
-        thermal_violations.insert(
-            name.clone(),
-            curve(&mc, |r| &r.thermal, |p| p.violation_rate),
-        );
-        thermal_rmse.insert(name, curve(&mc, |r| &r.thermal, |p| p.rmse));
-    }
+    label_policies
+}
+
+/// The network's RMSE per (donor, target) pair, main fraction and policy.
+fn transfer_matrix(cells: &[CellResult]) -> BTreeMap<String, BTreeMap<String, Stat>> {
     let mut pairs: BTreeMap<(&str, &str), Vec<&CellResult>> = BTreeMap::new();
     for c in cells.iter().filter(|c| {
         c.spec.method == Method::PiLongnetCnn
@@ -344,13 +412,18 @@ pub fn aggregate(
             .or_default()
             .insert(target.to_string(), over_seeds(&pc, |c| c.report.rmse));
     }
-    let int_engine = int_summary(&of(Method::PiLongnetCnn));
-    let goals = goals(&methods);
+    transfer_matrix
+}
+
+/// The intervals' mean test coverage per method and target.
+fn interval_coverage(
+    config: &StudyConfig,
+    main: &[&CellResult],
+) -> BTreeMap<String, BTreeMap<String, f64>> {
     let mut interval_coverage: BTreeMap<String, BTreeMap<String, f64>> = BTreeMap::new();
-    let mut auto_choices: BTreeMap<String, Vec<String>> = BTreeMap::new();
     for m in Method::ALL {
         for t in &config.targets {
-            let cov: Vec<f64> = of(m)
+            let cov: Vec<f64> = of_method(main, m)
                 .iter()
                 .filter(|c| &c.spec.target == t)
                 .filter_map(|c| c.interval_coverage)
@@ -363,6 +436,34 @@ pub fn aggregate(
             }
         }
     }
+    interval_coverage
+}
+
+/// Aggregates every cell of the study.
+pub fn aggregate(
+    config: &StudyConfig,
+    cells: &[CellResult],
+    latency: Option<Vec<LatencyPoint>>,
+) -> Results {
+    let main: Vec<&CellResult> = cells.iter().filter(|c| c.spec.is_main(config)).collect();
+    let of = |m: Method| of_method(&main, m);
+    let methods = method_results(config, &main);
+    let mut noise = BTreeMap::new();
+    let mut sync = BTreeMap::new();
+    let mut thermal_violations = BTreeMap::new();
+    let mut thermal_rmse = BTreeMap::new();
+    for &m in &config.robustness_methods {
+        let mc = of(m);
+        let name = m.name().to_string();
+        noise.insert(name.clone(), curve(&mc, |r| &r.noise, |p| p.rmse));
+        sync.insert(name.clone(), curve(&mc, |r| &r.sync, |p| p.rmse));
+        thermal_violations.insert(
+            name.clone(),
+            curve(&mc, |r| &r.thermal, |p| p.violation_rate),
+        );
+        thermal_rmse.insert(name, curve(&mc, |r| &r.thermal, |p| p.rmse));
+    }
+    let mut auto_choices: BTreeMap<String, Vec<String>> = BTreeMap::new();
     for c in of(Method::Auto) {
         if let Some(chosen) = &c.chosen {
             auto_choices
@@ -373,19 +474,19 @@ pub fn aggregate(
     }
     Results {
         config: config.clone(),
+        goals: goals(&methods),
         methods,
-        goals,
-        label_efficiency,
-        label_policies,
+        label_efficiency: label_efficiency(config, cells),
+        label_policies: label_policies(config, cells),
         noise,
         sync,
         thermal_violations,
         thermal_rmse,
-        transfer_matrix,
-        int_engine,
+        transfer_matrix: transfer_matrix(cells),
+        int_engine: int_summary(&of(Method::PiLongnetCnn)),
         latency,
         cell_seconds: cells.iter().map(|c| c.seconds).sum(),
-        interval_coverage,
+        interval_coverage: interval_coverage(config, &main),
         auto_choices,
     }
 }
@@ -531,29 +632,21 @@ fn curve_table(
     }
 }
 
-/// `results.md`: the tables, the goals and the figures.
-pub fn markdown(r: &Results) -> String {
+/// The methods, lowest mean RMSE first.
+fn by_rmse(r: &Results) -> Vec<(&String, &MethodResult)> {
+    let mut order: Vec<(&String, &MethodResult)> = r.methods.iter().collect();
+    order.sort_by(|a, b| a.1.all.rmse_mean.total_cmp(&b.1.all.rmse_mean));
+    order
+}
+
+/// The main table and RMSE per target, methods by mean RMSE.
+fn main_tables(s: &mut String, r: &Results) {
     let c = &r.config;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "Preset `{}`, steps {:?}, {} seed(s); donor {} to targets {}; 8 % random-stratified labels unless a sweep says otherwise; every figure on the targets' test parts. Mean ± spread over seeds (each seed averaged over targets).\n",
-        c.preset.name(),
-        c.steps,
-        c.seeds,
-        c.source,
-        c.targets.join(", ")
-    );
-    let _ = writeln!(
-        s,
-        "### Main table\n\n| method | RMSE | MAE | slope error | violation rate | RMSE vs PI |\n|---|---|---|---|---|---|"
-    );
     let pi = r
         .methods
         .get(Method::PiLongnetCnn.name())
         .map(|m| m.all.rmse_mean);
-    let mut order: Vec<(&String, &MethodResult)> = r.methods.iter().collect();
-    order.sort_by(|a, b| a.1.all.rmse_mean.total_cmp(&b.1.all.rmse_mean));
+    let order = by_rmse(r);
     for (name, m) in &order {
         let _ = writeln!(
             s,
@@ -583,6 +676,11 @@ pub fn markdown(r: &Results) -> String {
         }
         let _ = writeln!(s);
     }
+}
+
+/// The goals and the pooled absolute-error distribution.
+fn goals_and_errors(s: &mut String, r: &Results) {
+    let order = by_rmse(r);
     let _ = writeln!(s, "\n### Goals\n");
     for g in &r.goals {
         let _ = writeln!(
@@ -605,13 +703,10 @@ pub fn markdown(r: &Results) -> String {
             b[0], b[1], b[2], b[3], b[4]
         );
     }
-    curve_table(
-        &mut s,
-        "Label efficiency (RMSE)",
-        "labels",
-        &r.label_efficiency,
-        1.0,
-    );
+}
+
+/// Label policies (RMSE), when the study ran them.
+fn label_policy_table(s: &mut String, r: &Results) {
     if !r.label_policies.is_empty() {
         let _ = writeln!(s, "\n### Label policies (RMSE)\n");
         let policies: Vec<&String> = r
@@ -633,34 +728,11 @@ pub fn markdown(r: &Results) -> String {
             let _ = writeln!(s);
         }
     }
-    curve_table(
-        &mut s,
-        "Noise sensitivity (RMSE against injected noise, units)",
-        "σ",
-        &r.noise,
-        1.0,
-    );
-    curve_table(
-        &mut s,
-        "Synchronisation error (RMSE against auxiliary delay, samples)",
-        "k",
-        &r.sync,
-        1.0,
-    );
-    curve_table(
-        &mut s,
-        "Thermal shift: violation rate (%) against body-temperature offset (°C)",
-        "+",
-        &r.thermal_violations,
-        100.0,
-    );
-    curve_table(
-        &mut s,
-        "Thermal shift: RMSE against body-temperature offset (°C)",
-        "+",
-        &r.thermal_rmse,
-        1.0,
-    );
+}
+
+/// The transfer matrix, when the study ran it.
+fn transfer_matrix_table(s: &mut String, r: &Results) {
+    let c = &r.config;
     if !r.transfer_matrix.is_empty() {
         let lines = c.lines();
         let _ = writeln!(
@@ -687,6 +759,10 @@ pub fn markdown(r: &Results) -> String {
             let _ = writeln!(s);
         }
     }
+}
+
+/// The integer engine and latency tables.
+fn edge_tables(s: &mut String, r: &Results) {
     match &r.int_engine {
         Some(i) => {
             let _ = writeln!(
@@ -727,6 +803,11 @@ pub fn markdown(r: &Results) -> String {
             );
         }
     }
+}
+
+/// What `auto` shipped and the intervals' coverage.
+fn selection_tables(s: &mut String, r: &Results) {
+    let c = &r.config;
     if !r.auto_choices.is_empty() {
         let _ = writeln!(
             s,
@@ -759,14 +840,74 @@ pub fn markdown(r: &Results) -> String {
             let _ = writeln!(s);
         }
     }
+}
+
+/// `results.md`: the tables, the goals and the figures.
+pub fn markdown(r: &Results) -> String {
+    let c = &r.config;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "Preset `{}`, steps {:?}, {} seed(s); donor {} to targets {}; 8 % random-stratified labels unless a sweep says otherwise; every figure on the targets' test parts. Mean ± spread over seeds (each seed averaged over targets).\n",
+        c.preset.name(),
+        c.steps,
+        c.seeds,
+        c.source,
+        c.targets.join(", ")
+    );
+    let _ = writeln!(
+        s,
+        "### Main table\n\n| method | RMSE | MAE | slope error | violation rate | RMSE vs PI |\n|---|---|---|---|---|---|"
+    );
+    main_tables(&mut s, r);
+    goals_and_errors(&mut s, r);
+    curve_table(
+        &mut s,
+        "Label efficiency (RMSE)",
+        "labels",
+        &r.label_efficiency,
+        1.0,
+    );
+    label_policy_table(&mut s, r);
+    curve_table(
+        &mut s,
+        "Noise sensitivity (RMSE against injected noise, units)",
+        "σ",
+        &r.noise,
+        1.0,
+    );
+    curve_table(
+        &mut s,
+        "Synchronisation error (RMSE against auxiliary delay, samples)",
+        "k",
+        &r.sync,
+        1.0,
+    );
+    curve_table(
+        &mut s,
+        "Thermal shift: violation rate (%) against body-temperature offset (°C)",
+        "+",
+        &r.thermal_violations,
+        100.0,
+    );
+    curve_table(
+        &mut s,
+        "Thermal shift: RMSE against body-temperature offset (°C)",
+        "+",
+        &r.thermal_rmse,
+        1.0,
+    );
+    transfer_matrix_table(&mut s, r);
+    edge_tables(&mut s, r);
+    selection_tables(&mut s, r);
     let _ = writeln!(
         s,
         "\nCells took {:.0} s of wall time in total (summed over threads).",
         r.cell_seconds
     );
     let _ = writeln!(s, "\n### Figures\n");
-    for (file, caption) in FIGURES {
-        let _ = writeln!(s, "![{caption}](figures/{file})");
+    for fig in Figure::ALL {
+        let _ = writeln!(s, "![{}](figures/{})", fig.caption(), fig.file());
     }
     s
 }
