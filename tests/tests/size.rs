@@ -1,9 +1,8 @@
 //! Size limits a reviewer can hold the code to: no file of the engine or the export tool above
 //! 600 lines, no function anywhere in the workspace above 120 lines (test code aside).
 //!
-//! The functions still above the limit are listed in [`DEBT`] with their length today: the
-//! list may only shrink (a listed function that grows fails, one that got short enough must
-//! leave the list), and nothing new joins it.
+//! A function that has to stay longer would be listed in [`DEBT`] with its length: a listed
+//! function that grows fails, one that got short enough must leave the list.
 
 use std::path::{Path, PathBuf};
 
@@ -12,14 +11,10 @@ const FILE_LINES: usize = 600;
 /// Most lines of a function, signature to closing brace.
 const FN_LINES: usize = 120;
 
-/// Functions above [`FN_LINES`] not yet split: (file, function, its length today).
-const DEBT: [(&str, &str, usize); 5] = [
-    ("host-trainer/src/study/results.rs", "markdown", 238),
-    ("host-trainer/src/study/results.rs", "aggregate", 162),
-    ("host-trainer/src/sim/line.rs", "simulate_line", 147),
-    ("host-trainer/cli/src/main.rs", "run", 138),
-    ("host-trainer/src/study/figures.rs", "write_all", 128),
-];
+/// Functions above [`FN_LINES`] not yet split: (file, function, its length today). Empty
+/// since the last ten were split; a function that must stay long would be listed here, with
+/// the reason, and may then only shrink.
+const DEBT: [(&str, &str, usize); 0] = [];
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -222,7 +217,7 @@ fn no_engine_or_export_file_is_above_600_lines() {
 }
 
 #[test]
-fn no_function_is_above_120_lines_and_the_debt_only_shrinks() {
+fn no_function_is_above_120_lines() {
     let files = workspace_files();
     assert!(files.len() > 80, "{} files", files.len());
     let mut found: Vec<(String, String, usize)> = Vec::new();
