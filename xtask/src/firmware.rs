@@ -148,40 +148,21 @@ pub fn compare(firmware: &str, expected: &str) -> Result<usize, String> {
 
 /// Sizes of the named sections of a 32-bit little-endian ELF file.
 pub fn section_sizes(elf: &[u8]) -> Result<Vec<(String, u64)>, String> {
-    let u16_at = |o: usize| -> Option<u64> {
-        Some(u64::from(u16::from_le_bytes(
-            elf.get(o..o + 2)?.try_into().ok()?,
-        )))
-    };
-    let u32_at = |o: usize| -> Option<u64> {
-        Some(u64::from(u32::from_le_bytes(
-            elf.get(o..o + 4)?.try_into().ok()?,
-        )))
-    };
-    let bad = || "not a 32-bit little-endian ELF file".to_string();
-    if elf.get(..6) != Some(&[0x7f, b'E', b'L', b'F', 1, 1][..]) {
-        return Err(bad());
-    }
-    let shoff = u32_at(0x20).ok_or_else(bad)? as usize;
-    let shentsize = u16_at(0x2e).ok_or_else(bad)? as usize;
-    let shnum = u16_at(0x30).ok_or_else(bad)? as usize;
-    let shstrndx = u16_at(0x32).ok_or_else(bad)? as usize;
-    let header = |i: usize| shoff + i * shentsize;
-    let strtab = u32_at(header(shstrndx) + 16).ok_or_else(bad)? as usize;
-    let mut out = Vec::new();
-    for i in 0..shnum {
-        let h = header(i);
-        let name_at = strtab + u32_at(h).ok_or_else(bad)? as usize;
-        let name: String = elf
-            .get(name_at..)
-            .ok_or_else(bad)?
-            .iter()
-            .take_while(|&&b| b != 0)
-            .map(|&b| b as char)
-            .collect();
-        out.push((name, u32_at(h + 20).ok_or_else(bad)?));
-    }
-    Ok(out)
+    use object::read::elf::{ElfFile32, FileHeader, SectionHeader};
+    let bad = |e: object::Error| format!("not a 32-bit little-endian ELF file: {e}");
+    let file = ElfFile32::<object::Endianness>::parse(elf).map_err(bad)?;
+    let endian = file.endian();
+    let sections = file.elf_header().sections(endian, elf).map_err(bad)?;
+    sections
+        .iter()
+        .map(|h| {
+            let name = sections.section_name(endian, h).map_err(bad)?;
+            Ok((
+                String::from_utf8_lossy(name).into_owned(),
+                u64::from(h.sh_size(endian)),
+            ))
+        })
+        .collect()
 }
 
 pub fn host_bin(name: &str) -> PathBuf {

@@ -68,9 +68,7 @@ pub enum SimError {
 
 /// Stable 64-bit FNV-1a hash of a line name, used as its random stream id.
 fn stream_of(name: &str) -> u64 {
-    name.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
+    crate::files::fnv1a(crate::files::FNV_START, name.as_bytes())
 }
 
 /// Simulates one line of `bench`.

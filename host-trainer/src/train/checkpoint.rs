@@ -18,7 +18,6 @@
 //! [`open`]: Checkpoint::open
 
 use serde::{Deserialize, Serialize};
-use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
 use crate::files::FileError;
@@ -265,9 +264,13 @@ pub fn save_record(record: burn::store::ModuleRecord, path: &Path) -> Result<(),
 
 /// Failure injection for the crash-consistency test: every file operation of a commit is
 /// counted on this thread, and the armed one fails as if the process had been killed just
-/// before it (nothing after it runs: the caller returns the error).
+/// before it (nothing after it runs: the caller returns the error). Only in test builds and
+/// behind the `failpoints` feature (the workspace's tests turn it on); elsewhere the
+/// operations run straight.
+#[cfg(any(test, feature = "failpoints"))]
 pub mod failpoint {
     use super::*;
+    use std::cell::Cell;
 
     thread_local! {
         static COUNT: Cell<usize> = const { Cell::new(0) };
@@ -313,6 +316,25 @@ pub mod failpoint {
         op: impl FnOnce() -> std::io::Result<()>,
     ) -> Result<(), FileError> {
         check(path)?;
+        op().map_err(FileError::io(path))
+    }
+}
+
+/// Without failure injection: every operation runs.
+#[cfg(not(any(test, feature = "failpoints")))]
+mod failpoint {
+    use super::*;
+
+    /// Nothing to check.
+    pub(super) fn check(_: &Path) -> Result<(), FileError> {
+        Ok(())
+    }
+
+    /// `op`.
+    pub(super) fn io(
+        path: &Path,
+        op: impl FnOnce() -> std::io::Result<()>,
+    ) -> Result<(), FileError> {
         op().map_err(FileError::io(path))
     }
 }
