@@ -13,7 +13,6 @@ use firmware_core::blob::{self, Dims};
 use firmware_core::model::Model;
 use host_trainer::data;
 use host_trainer::model::PiLongNet;
-use host_trainer::model::SensorId;
 use host_trainer::pipeline::{self, ResidualStats, eta_of};
 use host_trainer::run::{RunDir, read_json};
 use host_trainer::train::batch::Prepared;
@@ -142,11 +141,7 @@ pub fn quantize_run(
         (&train_prep, run.prep.split.train.clone()),
     ]);
     let eta = eta_of(model);
-    let e = &eta[if run.sensor == SensorId::TARGET {
-        "target"
-    } else {
-        "source"
-    }];
+    let e = eta.of(run.sensor);
     let center: Vec<f64> = run.norm.center.iter().map(|&v| f64::from(v)).collect();
     let scale: Vec<f64> = run.norm.scale.iter().map(|&v| f64::from(v)).collect();
     let q = QuantizeInputs {

@@ -87,6 +87,26 @@ pub struct Eta {
     pub kappa: f64,
 }
 
+/// Both sensors' correction vectors (`eta.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Etas {
+    /// The source sensor's.
+    pub source: Eta,
+    /// The target sensor's.
+    pub target: Eta,
+}
+
+impl Etas {
+    /// The vector of `sensor`.
+    pub fn of(&self, sensor: crate::model::SensorId) -> &Eta {
+        if sensor == crate::model::SensorId::TARGET {
+            &self.target
+        } else {
+            &self.source
+        }
+    }
+}
+
 /// `run.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunInfo {

@@ -9,7 +9,7 @@ use crate::data::{NormStats, Series};
 use crate::files::FileError;
 use crate::model::PiLongNet;
 use crate::model::SensorId;
-use crate::run::Eta;
+use crate::run::{Eta, Etas};
 use crate::run::{RunDir, RunError, RunInfo};
 use crate::train::TrainData;
 use crate::train::batch::Prepared;
@@ -79,26 +79,22 @@ pub fn load_model(
     Ok(model)
 }
 
-/// Device correction vectors of a model, `{"source": .., "target": ..}`.
-pub fn eta_of(model: &PiLongNet) -> std::collections::BTreeMap<String, Eta> {
+/// Device correction vectors of a model, source and target.
+pub fn eta_of(model: &PiLongNet) -> Etas {
     let cfg = &model.config;
     let v = |t: burn::tensor::Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
     let alpha = v(model.eta.alpha.val());
     let beta = v(model.eta.beta.val());
     let tau = v(model.eta.tau(cfg.tau_min_s, cfg.tau_max_s));
     let kappa = v(model.eta.kappa.val());
-    [("source", SensorId::SOURCE), ("target", SensorId::TARGET)]
-        .into_iter()
-        .map(|(name, SensorId(d))| {
-            (
-                name.to_string(),
-                Eta {
-                    alpha: f64::from(alpha[d]),
-                    beta: f64::from(beta[d]),
-                    tau_s: f64::from(tau[d]),
-                    kappa: f64::from(kappa[d]),
-                },
-            )
-        })
-        .collect()
+    let of = |SensorId(d): SensorId| Eta {
+        alpha: f64::from(alpha[d]),
+        beta: f64::from(beta[d]),
+        tau_s: f64::from(tau[d]),
+        kappa: f64::from(kappa[d]),
+    };
+    Etas {
+        source: of(SensorId::SOURCE),
+        target: of(SensorId::TARGET),
+    }
 }

@@ -95,7 +95,7 @@ pub fn residual_stats(
         device,
     );
     let eta = eta_of(model);
-    let e = &eta["target"];
+    let e = &eta.target;
     let a = (-cfg.dt_s / e.tau_s).exp();
     let start = target.split.validation.start;
     let temp = |i: usize| f64::from(target.inputs[(start + i) * target.channels + 1]);
