@@ -26,14 +26,14 @@ pub fn float_values(
     model: &host_trainer::model::PiLongNet,
     rows: std::ops::Range<usize>,
 ) -> Vec<f64> {
-    match &run.info.selection {
+    match &run.info().selection {
         Some(sel) => {
             pipeline::shipped_values(
                 pipeline::Trained {
-                    info: &run.info,
+                    info: run.info(),
                     model,
-                    norm: &run.norm,
-                    device: &run.device,
+                    norm: run.norm(),
+                    device: run.device(),
                 },
                 &sel.shipped,
                 (&run.target, &run.prep),
@@ -42,11 +42,19 @@ pub fn float_values(
             )
             .0
         }
-        None => predict(model, &run.prep, rows, run.sensor, None, false, &run.device)
-            .y
-            .iter()
-            .map(|&y| f64::from(run.norm.denormalize_reference(y)))
-            .collect(),
+        None => predict(
+            model,
+            &run.prep,
+            rows,
+            run.sensor,
+            None,
+            false,
+            run.device(),
+        )
+        .y
+        .iter()
+        .map(|&y| f64::from(run.norm().denormalize_reference(y)))
+        .collect(),
     }
 }
 

@@ -14,7 +14,7 @@ use firmware_core::model::Model;
 use host_trainer::data;
 use host_trainer::model::PiLongNet;
 use host_trainer::pipeline::{self, ResidualStats, eta_of};
-use host_trainer::run::{RunDir, read_json};
+use host_trainer::run::read_json;
 use host_trainer::train::batch::Prepared;
 
 use crate::ExportError;
@@ -130,7 +130,7 @@ pub fn quantize_run(
     let calib_prep = &calib_prep;
     let mut ranges = calibrate::Ranges::default();
     for rows in calibration_rows(calib_range.clone(), max_rows) {
-        let r = calibrate::ranges(model, calib_prep, rows, run.sensor, &run.device);
+        let r = calibrate::ranges(model, calib_prep, rows, run.sensor, run.device());
         for (tap, m) in r.0 {
             let e = ranges.0.entry(tap).or_insert(0.0);
             *e = e.max(m);
@@ -142,24 +142,24 @@ pub fn quantize_run(
     ]);
     let eta = eta_of(model);
     let e = eta.of(run.sensor);
-    let center: Vec<f64> = run.norm.center.iter().map(|&v| f64::from(v)).collect();
-    let scale: Vec<f64> = run.norm.scale.iter().map(|&v| f64::from(v)).collect();
+    let center: Vec<f64> = run.norm().center.iter().map(|&v| f64::from(v)).collect();
+    let scale: Vec<f64> = run.norm().scale.iter().map(|&v| f64::from(v)).collect();
     let q = QuantizeInputs {
         center: &center,
         scale: &scale,
         reference: (
-            f64::from(run.norm.reference_center),
-            f64::from(run.norm.reference_scale),
+            f64::from(run.norm().reference_center),
+            f64::from(run.norm().reference_scale),
         ),
         input_limit: &limits,
         eta: [e.alpha, e.beta, e.tau_s, e.kappa],
-        dt_s: run.info.model.dt_s,
-        nudge: f64::from(run.info.settings.mono_eps),
+        dt_s: run.info().model.dt_s,
+        nudge: f64::from(run.info().settings.mono_eps),
         centroids: &residuals.centroids,
         sparsity: prune,
     };
     let mut qm = QModel::build(model, &ranges, &q);
-    if let Some(sel) = &run.info.selection {
+    if let Some(sel) = &run.info().selection {
         // An int16 input x stands for center + x * input_scale * scale (engineering units).
         let unit: Vec<f64> = qm
             .input_scale
@@ -185,7 +185,7 @@ fn within_edge_reach(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
     let train = run.prep.split.train.clone();
     calibrate::bridge_outliers(&mut prep, train.clone());
     let c = prep.channels;
-    let norm = &run.norm;
+    let norm = run.norm();
     let mut worst: Option<(String, f64)> = None;
     let mut consider = |name: &str, v: f64| {
         if v.abs() > Q16_MAX_ABS && worst.as_ref().is_none_or(|(_, w)| v.abs() > w.abs()) {
@@ -308,7 +308,7 @@ impl BuildRequest {
 /// Refuses a run whose sampling interval the engine's millisecond clock cannot hold: it
 /// would make every time check wrong on the device.
 fn within_the_clock(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
-    let dt_ms = run.info.model.dt_s * 1000.0;
+    let dt_ms = run.info().model.dt_s * 1000.0;
     if dt_ms >= 1.0
         && (dt_ms - dt_ms.round()).abs() <= 1e-6 * dt_ms
         && dt_ms <= f64::from(u32::MAX) / 2.0
@@ -318,7 +318,7 @@ fn within_the_clock(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
     Err(ExportError::BadArgument(format!(
         "{}: the run samples every {} s, which the engine's millisecond clock cannot hold (it needs a whole number of milliseconds, at least 1): resample the data to whole milliseconds and retrain",
         dir.display(),
-        run.info.model.dt_s
+        run.info().model.dt_s
     )))
 }
 
@@ -330,9 +330,9 @@ fn calibration_part(
 ) -> Result<(Prepared, std::ops::Range<usize>), ExportError> {
     Ok(match &req.calib {
         Some(path) => {
-            let s = data::read_series(path, &run.info.target.schema)
+            let s = data::read_series(path, &run.info().target.schema)
                 .map_err(pipeline::PipelineError::from)?;
-            let prep = Prepared::new("calibration", &s, &run.norm, &run.info.strata);
+            let prep = Prepared::new("calibration", &s, run.norm(), &run.info().strata);
             let rows = 0..prep.len();
             (prep, rows)
         }
@@ -349,10 +349,9 @@ fn fine_tuned(
     if req.announce().is_none() {
         return Ok(None);
     }
-    let masks = crate::prune::masks(&run.model, req.prune);
-    let (model, score) = pipeline::fine_tune_run(&RunDir(req.run.clone()), req.fine_tune, &|m| {
-        crate::prune::apply(m, &masks)
-    })?;
+    let masks = crate::prune::masks(run.model(), req.prune);
+    let (model, score) =
+        pipeline::fine_tune_run(&run.run, req.fine_tune, &|m| crate::prune::apply(m, &masks))?;
     report.fine_tuned_score = Some(score);
     Ok(Some(model))
 }
@@ -379,7 +378,7 @@ fn fit_monitors(
     longer.extend_from_slice(&validation);
     let budget = Budget {
         per_day: req.false_alarms_per_day,
-        samples_per_day: 86_400.0 / run.info.model.dt_s.max(1e-6),
+        samples_per_day: 86_400.0 / run.info().model.dt_s.max(1e-6),
     };
     let fit = FitScores {
         validation: &validation,
@@ -417,11 +416,11 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
     let run = LoadedRun::open(&req.run)?;
     within_the_clock(&req.run, &run)?;
     within_edge_reach(&req.run, &run)?;
-    let residuals: ResidualStats = read_json(&RunDir(req.run.clone()).residuals())?;
+    let residuals: ResidualStats = read_json(&run.run.dir.residuals())?;
     let (calib_prep, calib_range) = calibration_part(req, &run)?;
     let mut report = BuildReport::default();
     let tuned = fine_tuned(req, &run, &mut report)?;
-    let model = tuned.as_ref().unwrap_or(&run.model);
+    let model = tuned.as_ref().unwrap_or(run.model());
     let quantized = quantize_run(
         &run,
         model,
@@ -433,7 +432,7 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
     report.outliers_left_out = quantized.outliers_left_out;
     let mut qm = quantized.model;
     qm.bridge_max = req.bridge_max;
-    qm.run_id = run.info.inputs.as_ref().map_or(0, |i| i.id());
+    qm.run_id = run.info().inputs.as_ref().map_or(0, |i| i.id());
     fit_monitors(&mut qm, &run, req, &mut report)?;
     let bytes = serialize(&qm.view());
     // The blob against the float model it was quantized from, on the validation part, before

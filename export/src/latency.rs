@@ -66,9 +66,9 @@ pub fn bench(run_dir: &Path, blob: &Path) -> Result<LatencyReport, ExportError> 
     let window = run.prep.window(start_row as i64, rf);
     let mut float_times = Vec::new();
     for rep in 0..FLOAT_REPS + 3 {
-        let x = Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
+        let x = Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), run.device());
         let start = Instant::now();
-        let out = run.model.forward(x, 0, run.sensor);
+        let out = run.model().forward(x, 0, run.sensor);
         let y = out.y.into_data();
         let ns = start.elapsed().as_nanos() as f64;
         std::hint::black_box(&y);
@@ -88,7 +88,7 @@ pub fn bench(run_dir: &Path, blob: &Path) -> Result<LatencyReport, ExportError> 
         engine: kind,
         engine_bytes: size,
         blob_bytes: bytes.len(),
-        float_backend: format!("{:?}", run.info.settings.backend),
+        float_backend: format!("{:?}", run.info().settings.backend),
     })
 }
 
@@ -138,7 +138,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
         host_trainer::run::read_json(&dir.residuals())?;
     let mut rows = Vec::new();
     for &f in &WINDOW_FACTORS {
-        let mut info = run.info.clone();
+        let mut info = run.info().clone();
         for block in info.model.blocks.iter_mut() {
             for br in block.branches.iter_mut().skip(1) {
                 let keys = br.keys();
@@ -146,7 +146,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
                 br.span = keys * br.dilation;
             }
         }
-        let model = host_trainer::pipeline::load_model(&dir, &info, &run.device)?;
+        let model = host_trainer::pipeline::load_model(&dir, &info, run.device())?;
         let rf = model.receptive_field();
         let qm = crate::build::quantize_run(
             &run,
@@ -177,7 +177,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
         let mut float_times = Vec::new();
         for rep in 0..13 {
             let x =
-                Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), &run.device);
+                Tensor::<3>::from_data(TensorData::new(window.clone(), [1, rf, c]), run.device());
             let start = Instant::now();
             let y = model.forward(x, 0, run.sensor).y.into_data();
             let ns = start.elapsed().as_nanos() as f64;

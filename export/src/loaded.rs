@@ -2,7 +2,7 @@
 //! target line, and the one way to open a blob against it ([`LoadedRun::engine`], which
 //! refuses a blob of another run).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use host_trainer::data::{self, NormStats};
 use host_trainer::model::{PiLongNet, SensorId};
@@ -13,38 +13,56 @@ use host_trainer::train::batch::Prepared;
 use crate::ExportError;
 use crate::replay::AnyEngine;
 
-/// A loaded finished run with its data.
+/// A finished run as the export tools work on it: the run every command loads
+/// ([`pipeline::Loaded`]) and its target line, read and normalised.
 pub struct LoadedRun {
-    /// `run.json`.
-    pub info: RunInfo,
-    /// Normalisation.
-    pub norm: NormStats,
-    /// The float model.
-    pub model: PiLongNet,
+    /// The run: folder, description, what it ships, normalisation, network, device.
+    pub run: pipeline::Loaded,
     /// The target line.
     pub target: data::Series,
     /// The target, normalised.
     pub prep: Prepared,
     /// Device whose correction the run applies to the target.
     pub sensor: SensorId,
-    /// The run folder.
-    pub dir: PathBuf,
-    /// burn device.
-    pub device: burn::tensor::Device,
 }
 
 impl LoadedRun {
+    /// `run.json`.
+    pub fn info(&self) -> &RunInfo {
+        &self.run.info
+    }
+
+    /// The run's normalisation.
+    pub fn norm(&self) -> &NormStats {
+        &self.run.norm
+    }
+
+    /// The float model.
+    pub fn model(&self) -> &PiLongNet {
+        &self.run.model
+    }
+
+    /// burn's compute device.
+    pub fn device(&self) -> &burn::tensor::Device {
+        &self.run.device
+    }
+
+    /// The run folder.
+    pub fn dir(&self) -> &Path {
+        &self.run.dir.0
+    }
+
     /// Opens `bytes` (the blob file `blob`) as an engine, refusing a blob exported from another
     /// run (when both know their run: blobs and runs of earlier versions carry no id).
     pub fn engine<'b>(&self, bytes: &'b [u8], blob: &Path) -> Result<AnyEngine<'b>, ExportError> {
         let engine = AnyEngine::open(bytes, blob)?;
-        let run_id = self.info.inputs.as_ref().map_or(0, |i| i.id());
+        let run_id = self.info().inputs.as_ref().map_or(0, |i| i.id());
         let blob_run = engine.run_id();
         if run_id != 0 && blob_run != 0 && run_id != blob_run {
             return Err(ExportError::OtherRun {
                 blob: blob.to_path_buf(),
                 blob_run,
-                run: self.dir.clone(),
+                run: self.dir().to_path_buf(),
                 run_id,
             });
         }
@@ -62,22 +80,17 @@ impl LoadedRun {
                 method: info.settings.method.name(),
             });
         }
-        let norm = dir.load_norm()?;
-        let device = info.settings.backend.device();
-        let model = pipeline::load_model(&dir, &info, &device)?;
+        let run = pipeline::load_run(&dir)?;
+        let info = &run.info;
         let target = data::read_series(&info.target.path, &info.target.schema)
             .map_err(pipeline::PipelineError::from)?;
-        let prep = Prepared::new(&info.target.name, &target, &norm, &info.strata);
+        let prep = Prepared::new(&info.target.name, &target, &run.norm, &info.strata);
         let sensor = info.settings.method.sensor();
         Ok(LoadedRun {
-            info,
-            norm,
-            model,
+            run,
             target,
             prep,
             sensor,
-            device,
-            dir: dir.0,
         })
     }
 }

@@ -178,7 +178,7 @@ pub fn held_out(
     blob: &Path,
     streams: &[PathBuf],
 ) -> Result<HeldOut, ExportError> {
-    let schema = &run.info.target.schema;
+    let schema = &run.info().target.schema;
     let mut out = HeldOut {
         streams: streams.len(),
         hours: 0.0,
@@ -439,7 +439,7 @@ pub fn verify_with(
     let bytes = crate::read_blob(blob)?;
     let mut engine = run.engine(&bytes, blob)?;
     let test = run.prep.split.test.clone();
-    let float_eng = float_values(&run, &run.model, test.clone());
+    let float_eng = float_values(&run, run.model(), test.clone());
     let from = replay::aligned_start(
         &run.target,
         &test,
@@ -451,7 +451,7 @@ pub fn verify_with(
     let a = Accuracy::of(&run, &float_eng, &ints, test.clone());
     // False alarms on the clean stream: raise events (none -> some).
     let false_alarms = raises(ints.iter(), u8::MAX);
-    let dt_s = run.info.model.dt_s;
+    let dt_s = run.info().model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
     Ok(VerifyReport {
         rows: test.len(),

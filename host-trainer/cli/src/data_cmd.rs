@@ -56,7 +56,7 @@ impl SimulateArgs {
 
 /// What `simulate` wrote.
 #[derive(Serialize)]
-struct Simulated {
+pub struct Simulated {
     folder: PathBuf,
     seed: u64,
     lines: Vec<PathBuf>,
@@ -65,6 +65,30 @@ struct Simulated {
 
 /// Simulates `plant` into `out`, printing progress and the lines' summary.
 pub fn simulate(plant: &Plant, out: &Path, force: bool, output: Output) -> Result<(), CliError> {
+    let (report, written) = simulate_files(plant, out, force)?;
+    output.emit(&report, || {
+        let lines: Vec<(String, &sim::LineRecord)> = written
+            .iter()
+            .map(|w| (w.name.clone(), &w.record))
+            .collect();
+        println!("{}", host_trainer::sim::summary::table(plant, &lines));
+        println!(
+            "wrote {} CSV files and lines.toml to {} in {:.2} s",
+            written.len(),
+            out.display(),
+            report.seconds
+        );
+    });
+    Ok(())
+}
+
+/// Writes the plant's lines into `out` (progress on stderr, nothing on stdout); returns what
+/// was written.
+pub fn simulate_files(
+    plant: &Plant,
+    out: &Path,
+    force: bool,
+) -> Result<(Simulated, Vec<sim::WrittenLine>), CliError> {
     plant.validate()?;
     let mut folder = host_trainer::outputs::OutputFolder::claim(out, "simulate", force)?;
     folder.file(host_trainer::sim::LINES_FILE)?;
@@ -89,20 +113,7 @@ pub fn simulate(plant: &Plant, out: &Path, force: bool, output: Output) -> Resul
         lines: written.iter().map(|w| w.path.clone()).collect(),
         seconds: started.elapsed().as_secs_f64(),
     };
-    output.emit(&report, || {
-        let lines: Vec<(String, &sim::LineRecord)> = written
-            .iter()
-            .map(|w| (w.name.clone(), &w.record))
-            .collect();
-        println!("{}", host_trainer::sim::summary::table(plant, &lines));
-        println!(
-            "wrote {} CSV files and lines.toml to {} in {:.2} s",
-            written.len(),
-            out.display(),
-            report.seconds
-        );
-    });
-    Ok(())
+    Ok((report, written))
 }
 
 /// What `check` found in a file.

@@ -5,13 +5,18 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use export::inspect::Inspection;
+use export::latency::LatencyReport;
+use export::verify::VerifyReport;
 use export::{latency, verify};
+use host_trainer::compare::Cell;
 use host_trainer::model::Preset;
 use host_trainer::run::RunDir;
 use host_trainer::sim::Plant;
 use host_trainer::train::{Method, TrainSettings};
+use serde::Serialize;
 
-use crate::data_cmd::simulate;
+use crate::data_cmd::{simulate, simulate_files};
 use crate::edge::{ExportArgs, passed, write_blob};
 use crate::error::{CliError, io};
 use crate::output::Output;
@@ -21,8 +26,29 @@ use crate::run_cmd::{compare, print_report};
 /// a 2-core machine; `train` and `compare` search the full grid.
 pub const DEMO_GRID_ALIGN: [f64; 1] = [0.1];
 
+/// What the demo measured (`--json`).
+#[derive(Serialize)]
+struct DemoReport {
+    /// Source-only and auto on T4's test part.
+    cells: Vec<Cell>,
+    /// What auto ships, and why.
+    shipped: Option<String>,
+    /// The blob of the auto run.
+    blob: PathBuf,
+    /// Its inspection.
+    inspection: Inspection,
+    /// The integer engine against the float model.
+    verify: VerifyReport,
+    /// Float and integer timing.
+    latency: LatencyReport,
+    /// Wall time, seconds.
+    seconds: f64,
+    /// The folder with the runs, reports and figures, when kept (`--out`).
+    kept: Option<PathBuf>,
+}
+
 /// The demo into `out` (default: a temporary folder, removed at the end) with `seed`.
-pub fn demo(out: Option<PathBuf>, seed: u64, force: bool) -> Result<(), CliError> {
+pub fn demo(out: Option<PathBuf>, seed: u64, force: bool, output: Output) -> Result<(), CliError> {
     let started = Instant::now();
     let (dir, tmp) = match out {
         Some(d) => (d, None),
@@ -32,41 +58,65 @@ pub fn demo(out: Option<PathBuf>, seed: u64, force: bool) -> Result<(), CliError
         }
     };
     let kept = tmp.is_none();
-    let run = float_part(&dir, seed, force)?;
+    let (run, cells, shipped) = float_part(&dir, seed, force, output)?;
     let blob = dir.join("T4.blob");
     host_trainer::outputs::OutputFolder::claim_file(&blob, "demo", force)?;
     eprintln!("exporting {} to {}", run.display(), blob.display());
-    let info = write_blob(&ExportArgs::plain(&run, &blob))?;
-    println!(
-        "\nblob {}: {} bytes ({:.1}x smaller than the f32 layers), receptive field {} samples",
-        blob.display(),
-        info.blob_bytes,
-        info.f32_dense_bytes as f64 / info.blob_bytes as f64,
-        info.receptive_field
-    );
-    let v = verify::verify(&run, &blob)?;
-    print!("{}", v.text());
-    print!("{}", latency::bench(&run, &blob)?.text());
-    let whereabouts = if kept {
-        format!("runs, reports and figures are in {}", dir.display())
-    } else {
-        "its temporary folder is removed now; pass --out DIR to keep runs, reports and figures"
-            .to_string()
+    let inspection = write_blob(&ExportArgs::plain(&run, &blob))?;
+    let verify = verify::verify(&run, &blob)?;
+    let latency = latency::bench(&run, &blob)?;
+    let report = DemoReport {
+        cells,
+        shipped,
+        blob,
+        inspection,
+        verify,
+        latency,
+        seconds: started.elapsed().as_secs_f64(),
+        kept: kept.then(|| dir.clone()),
     };
-    println!(
-        "demo finished in {:.0} s ({whereabouts})",
-        started.elapsed().as_secs_f64()
-    );
-    passed(&v)
+    output.emit(&report, || {
+        let info = &report.inspection;
+        println!(
+            "\nblob {}: {} bytes ({:.1}x smaller than the f32 layers), receptive field {} samples",
+            report.blob.display(),
+            info.blob_bytes,
+            info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+            info.receptive_field
+        );
+        print!("{}", report.verify.text());
+        print!("{}", report.latency.text());
+        let whereabouts = if kept {
+            format!("runs, reports and figures are in {}", dir.display())
+        } else {
+            "its temporary folder is removed now; pass --out DIR to keep runs, reports and figures"
+                .to_string()
+        };
+        println!(
+            "demo finished in {:.0} s ({whereabouts})",
+            started.elapsed().as_secs_f64()
+        );
+    });
+    passed(&report.verify)
 }
 
 /// Simulates the default plant into `dir/data`, trains and compares source-only and auto on
-/// T4 and prints the comparison and what auto ships. Returns the auto run folder.
-fn float_part(dir: &Path, seed: u64, force: bool) -> Result<PathBuf, CliError> {
+/// T4 and prints the comparison and what auto ships (not with `--json`). Returns the auto run
+/// folder, the two cells and what auto ships.
+fn float_part(
+    dir: &Path,
+    seed: u64,
+    force: bool,
+    output: Output,
+) -> Result<(PathBuf, Vec<Cell>, Option<String>), CliError> {
     let mut plant = Plant::builtin();
     plant.seed = seed;
     let data = dir.join("data");
-    simulate(&plant, &data, force, Output { json: false })?;
+    if output.json {
+        simulate_files(&plant, &data, force)?;
+    } else {
+        simulate(&plant, &data, force, output)?;
+    }
     let mut base = TrainSettings::for_preset(Preset::Edge, Method::PiLongnetCnn);
     base.seed = seed;
     base.grid_align = DEMO_GRID_ALIGN.to_vec();
@@ -81,23 +131,26 @@ fn float_part(dir: &Path, seed: u64, force: bool) -> Result<PathBuf, CliError> {
         &base,
         dir,
     )?;
-    println!();
-    for c in &cells {
-        print_report(&c.method, &c.report);
-    }
     let run = dir.join("runs").join(format!("T4-{}", Method::Auto.name()));
     let shipped = RunDir(run.clone())
         .load_finished()
         .map_err(host_trainer::pipeline::PipelineError::from)?
         .selection
         .map(|s| format!("{} ({})", s.chosen, s.reason));
+    if output.json {
+        return Ok((run, cells, shipped));
+    }
+    println!();
+    for c in &cells {
+        print_report(&c.method, &c.report);
+    }
     if let [so, auto] = cells.as_slice() {
         println!(
             "auto / source-only on T4: RMSE x{:.3}, slope error x{:.3}; auto ships {}",
             auto.report.rmse / so.report.rmse,
             auto.report.slope_error / so.report.slope_error.max(1e-12),
-            shipped.unwrap_or_default()
+            shipped.clone().unwrap_or_default()
         );
     }
-    Ok(run)
+    Ok((run, cells, shipped))
 }

@@ -393,7 +393,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             args,
         } => study::study(data.as_deref().filter(|_| !redraw), &out, args, output),
         Command::Backends { preset, steps } => backends::backends(preset, steps, output),
-        Command::Demo { out, seed } => demo::demo(out, seed, cli.force),
+        Command::Demo { out, seed } => demo::demo(out, seed, cli.force, output),
     }
 }
 

@@ -18,8 +18,12 @@ use crate::run::{RunDir, RunError, RunInfo, read_json, write_json};
 use crate::select::{self, Selection};
 use crate::train::batch::Prepared;
 
-/// A finished run with its normalisation and model, ready to predict.
+/// A finished run loaded once, the context every command that uses one works from (evaluate,
+/// predict, and the export tools' `LoadedRun` around it): its folder, description, what it
+/// ships, normalisation, network and compute device.
 pub struct Loaded {
+    /// The run folder.
+    pub dir: RunDir,
     /// `run.json`.
     pub info: RunInfo,
     /// What it ships.
@@ -55,6 +59,7 @@ pub fn load_run(dir: &RunDir) -> Result<Loaded, PipelineError> {
         .clone()
         .ok_or_else(|| RunError::NoSelection(dir.info()))?;
     Ok(Loaded {
+        dir: dir.clone(),
         info,
         selection,
         norm,

@@ -17,15 +17,14 @@ use crate::train::batch::Prepared;
 /// [`crate::train::fine_tune`] of a finished run's model on the run's own data, labels and
 /// chosen weights: `constrain` is applied to the model after every step (pruning masks).
 pub fn fine_tune_run(
-    dir: &RunDir,
+    run: &super::Loaded,
     steps: usize,
     constrain: &dyn Fn(PiLongNet) -> PiLongNet,
 ) -> Result<(PiLongNet, f64), PipelineError> {
-    let info = dir.load_finished()?;
+    let (info, norm) = (&run.info, &run.norm);
     let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
     let (train_labels, val_labels) = masks(&t, &info.settings)?;
-    let norm = dir.load_norm()?;
-    let (source, target) = prepare_pair(&info, &s, &t, &norm, &strata);
+    let (source, target) = prepare_pair(info, &s, &t, norm, &strata);
     let data = TrainData {
         source: &source,
         target: &target,
@@ -33,7 +32,7 @@ pub fn fine_tune_run(
         val_labels: &val_labels,
         pretrain_cache: None,
     };
-    let model = load_model(dir, &info, &info.settings.backend.device())?;
+    let model = run.model.clone();
     let lambdas = info
         .lambdas
         .unwrap_or((info.settings.grid_align[0], info.settings.grid_physics[0]));
