@@ -247,7 +247,11 @@ pub fn predict_file(
                     run,
                     block,
                     w,
-                    (options, per_stratum, datetime),
+                    &Shape {
+                        options,
+                        per_stratum,
+                        datetime,
+                    },
                     reanchor.as_mut(),
                     &mut summary,
                 );
@@ -342,18 +346,33 @@ fn block_series(run: &Loaded, block: &Block, per_stratum: bool) -> (Vec<usize>, 
     (valid, series)
 }
 
-/// Predicts and writes the new rows of `block` (with the options, whether the file has
-/// strata, whether its time is a datetime); returns the next block with its context.
+/// What the rows of one input file are written with.
+#[derive(Clone, Copy)]
+struct Shape<'o> {
+    options: &'o PredictOptions,
+    /// The file names strata (a regime column): intervals per stratum.
+    per_stratum: bool,
+    /// The file's time is a datetime: the `time` column in ISO 8601.
+    datetime: bool,
+}
+
+/// Predicts and writes the new rows of `block` as `shape` says; returns the next block with
+/// its context.
 fn write_block(
     run: &Loaded,
     block: Block,
     w: &mut impl Write,
-    (options, per_stratum, datetime): (&PredictOptions, bool, bool),
+    shape: &Shape<'_>,
     mut reanchor: Option<&mut Reanchoring<'_>>,
     summary: &mut PredictSummary,
 ) -> Result<Block, BlockError> {
     let info = &run.info;
     let dt = info.model.dt_s;
+    let Shape {
+        options,
+        per_stratum,
+        datetime,
+    } = *shape;
     let (valid, series) = block_series(run, &block, per_stratum);
     let segments = series.segments.clone();
     // Valid rows that are carried context are not predicted again.

@@ -164,29 +164,7 @@ enum Command {
     /// lower, upper, confidence (ok, warming_up, missing_input), alarms (gap, out_of_range).
     /// Streams the file in blocks (bounded memory, any length); the output is written whole
     /// or not at all.
-    Predict {
-        /// The run folder.
-        #[arg(long)]
-        run: PathBuf,
-        /// The CSV to correct (same columns as the run's target).
-        #[arg(long)]
-        csv: PathBuf,
-        /// Column-role schema (default: the run's target schema).
-        #[arg(long)]
-        schema: Option<PathBuf>,
-        /// Output CSV.
-        #[arg(long)]
-        out: PathBuf,
-        /// Nominal coverage of the prediction interval.
-        #[arg(long, default_value_t = 0.9)]
-        coverage: f64,
-        /// Reference points taken in the field (CSV `time,reference`, time in the input's
-        /// form): each refits the output correction after the row it was taken with, as the
-        /// device's `Engine::reference` does (one point moves the offset, points spread over
-        /// the range the gain too).
-        #[arg(long)]
-        references: Option<PathBuf>,
-    },
+    Predict(run_cmd::PredictArgs),
     /// Measure training throughput of each compute backend on a preset's default batch.
     Backends {
         /// Model size.
@@ -335,21 +313,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             out,
         } => run_cmd::compare_cmd(&data, &targets, &train, &out, output),
         Command::Evaluate { run, out } => run_cmd::evaluate(&run, out, cli.force, output),
-        Command::Predict {
-            run,
-            csv,
-            schema,
-            out,
-            coverage,
-            references,
-        } => run_cmd::predict(
-            &run,
-            &csv,
-            schema.as_deref(),
-            &out,
-            (coverage, references.as_deref(), cli.force),
-            output,
-        ),
+        Command::Predict(args) => run_cmd::predict(&args, cli.force, output),
         Command::Export {
             run,
             out,

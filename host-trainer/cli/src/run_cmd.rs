@@ -275,16 +275,38 @@ struct Predicted {
     peak_memory_bytes: Option<u64>,
 }
 
+/// `predict`'s options.
+#[derive(clap::Args)]
+pub struct PredictArgs {
+    /// The run folder.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// The CSV to correct (same columns as the run's target).
+    #[arg(long)]
+    pub csv: PathBuf,
+    /// Column-role schema (default: the run's target schema).
+    #[arg(long)]
+    pub schema: Option<PathBuf>,
+    /// Output CSV.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Nominal coverage of the prediction interval.
+    #[arg(long, default_value_t = 0.9)]
+    pub coverage: f64,
+    /// Reference points taken in the field (CSV `time,reference`, time in the input's
+    /// form): each refits the output correction after the row it was taken with, as the
+    /// device's `Engine::reference` does (one point moves the offset, points spread over
+    /// the range the gain too).
+    #[arg(long)]
+    pub references: Option<PathBuf>,
+}
+
 /// `predict`: applies the run to `csv`, one output row per input row, into `out` (with the
 /// interval's coverage, re-anchored from a references file when one is given).
-pub fn predict(
-    run: &Path,
-    csv: &Path,
-    schema: Option<&Path>,
-    out: &Path,
-    (coverage, references, force): (f64, Option<&Path>, bool),
-    output: Output,
-) -> Result<(), CliError> {
+pub fn predict(args: &PredictArgs, force: bool, output: Output) -> Result<(), CliError> {
+    let (run, csv, out) = (&args.run, &args.csv, &args.out);
+    let schema = args.schema.as_deref();
+    let (coverage, references) = (args.coverage, args.references.as_deref());
     let schema = schema.map(Schema::from_file).transpose()?;
     if std::fs::canonicalize(out).ok() != std::fs::canonicalize(csv).ok() {
         OutputFolder::claim_file(out, "predict", force)?;

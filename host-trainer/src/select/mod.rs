@@ -308,29 +308,31 @@ struct Advantage {
 /// `neural_shrunk`).
 const WEIGHTS: [f64; 4] = [1.0, 0.75, 0.5, 0.25];
 
+/// A candidate's out-of-fold values, the folds they are scored on, and its score there.
+struct OutOfFold {
+    values: Vec<f64>,
+    folds: std::ops::Range<usize>,
+    score: CvScore,
+}
+
 /// The candidates scored so far, each with what it ships and its out-of-fold values.
 #[derive(Default)]
 struct Board {
     candidates: Vec<Candidate>,
-    /// Per candidate: what it ships, its out-of-fold values, the folds they are scored on.
-    shipped_by: Vec<(Shipped, Vec<f64>, std::ops::Range<usize>)>,
+    shipped_by: Vec<(Shipped, OutOfFold)>,
 }
 
 impl Board {
-    /// Records a candidate scored `cv` on `which` folds, with `test` values on the test part.
-    fn push(
-        &mut self,
-        (name, shipped): (&str, Shipped),
-        (oof, which, cv): (Vec<f64>, std::ops::Range<usize>, CvScore),
-        (test, reference): (&[f64], &[f64]),
-    ) {
+    /// Records candidate `name`, shipping `shipped`, scored `oof`, with `test_rmse` on the
+    /// test part (reported, never used to choose).
+    fn push(&mut self, name: &str, shipped: Shipped, oof: OutOfFold, test_rmse: f64) {
         self.candidates.push(Candidate {
             name: name.into(),
-            validation_rmse: cv.mean,
-            test_rmse: rmse(test, reference),
-            cv: Some(cv),
+            validation_rmse: oof.score.mean,
+            test_rmse,
+            cv: Some(oof.score.clone()),
         });
-        self.shipped_by.push((shipped, oof, which));
+        self.shipped_by.push((shipped, oof));
     }
 
     fn index_of(&self, name: &str) -> Option<usize> {
@@ -364,11 +366,12 @@ fn classical_candidates(scored: &Scored<'_>, board: &mut Board) -> Option<usize>
         let shipped = Shipped::Classical {
             correction: c.fit.clone(),
         };
-        board.push(
-            (&c.fit.name, shipped),
-            (c.oof.clone(), folds.scored(), cv),
-            (&c.test, &scored.test),
-        );
+        let oof = OutOfFold {
+            values: c.oof.clone(),
+            folds: folds.scored(),
+            score: cv,
+        };
+        board.push(&c.fit.name, shipped, oof, rmse(&c.test, &scored.test));
     }
     pick
 }
@@ -386,11 +389,12 @@ fn network_candidates(
     let (nv, nt) = &scored.network;
     let Some(b) = scored.base.as_ref() else {
         let cv = CvScore::of(folds, nv, reference, folds.validation());
-        board.push(
-            (NEURAL, Shipped::Neural),
-            (nv.clone(), folds.validation(), cv),
-            (nt, &scored.test),
-        );
+        let oof = OutOfFold {
+            values: nv.clone(),
+            folds: folds.validation(),
+            score: cv,
+        };
+        board.push(NEURAL, Shipped::Neural, oof, rmse(nt, &scored.test));
         return None;
     };
     let against = pick.map(|i| {
@@ -428,15 +432,13 @@ fn network_candidates(
             base: b.fit.clone(),
             weight: a.weight,
         };
-        board.push(
-            (name, shipped),
-            (
-                on_top(&b.oof, nv, a.weight),
-                folds.validation(),
-                a.score.clone(),
-            ),
-            (&on_top(&b.test, nt, a.weight), &scored.test),
-        );
+        let oof = OutOfFold {
+            values: on_top(&b.oof, nv, a.weight),
+            folds: folds.validation(),
+            score: a.score.clone(),
+        };
+        let test = rmse(&on_top(&b.test, nt, a.weight), &scored.test);
+        board.push(name, shipped, oof, test);
     }
     // The better of the two (the full network on a tie): against one classical score, the
     // largest advantage is the lowest network score.
@@ -550,10 +552,10 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
         )
     };
     let chosen = board.candidates[pick].name.clone();
-    let (shipped, oof, which) = board.shipped_by.swap_remove(pick);
+    let (shipped, oof) = board.shipped_by.swap_remove(pick);
     Selection {
         chosen,
-        interval: fitted_interval(scored, &oof, which),
+        interval: fitted_interval(scored, &oof.values, oof.folds),
         candidates: board.candidates,
         reason,
         shipped,
