@@ -16,21 +16,24 @@ use crate::files::FileError;
 use crate::plots::{
     BASELINE, Chart, Err, NETWORK, OKABE_ITO, PRODUCT, bounds, category_label, register,
 };
+use crate::train::Method;
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 /// Width of the legend column beside each chart, pixels.
 const LEGEND_W: u32 = 250;
 
-/// A method's colour and whether it is highlighted (drawn thicker, on top).
+/// A method's colour and whether it is highlighted (drawn thicker, on top), by the method
+/// the results' key names.
 fn style(name: &str) -> (RGBColor, bool) {
-    match name {
-        "auto" => (PRODUCT, true),
-        "pi-longnet-cnn" => (NETWORK, true),
-        "bias-slope" => (OKABE_ITO[1], false),
-        "pds" => (OKABE_ITO[7], false),
-        "source-only" => (OKABE_ITO[0], false),
-        "target-only" => (OKABE_ITO[3], false),
+    let method = Method::ALL.into_iter().find(|m| m.name() == name);
+    match method {
+        Some(Method::Auto) => (PRODUCT, true),
+        Some(Method::PiLongnetCnn) => (NETWORK, true),
+        Some(Method::BiasSlope) => (OKABE_ITO[1], false),
+        Some(Method::Pds) => (OKABE_ITO[7], false),
+        Some(Method::SourceOnly) => (OKABE_ITO[0], false),
+        Some(Method::TargetOnly) => (OKABE_ITO[3], false),
         _ => {
             // A shade of grey fixed by the name, so a method looks the same in every figure.
             let k = name.bytes().fold(0usize, |a, b| a + usize::from(b)) % 5;
@@ -49,14 +52,20 @@ fn ordered<'a>(names: impl Iterator<Item = &'a String>) -> Vec<(&'a String, RGBC
             (n, c, h)
         })
         .collect();
-    v.sort_by_key(|(n, _, h)| (*h, n.as_str() == "auto"));
+    v.sort_by_key(|(n, _, h)| (*h, n.as_str() == Method::Auto.name()));
     v
 }
 
 /// Methods in legend order: the highlighted ones first, then by name.
 fn legend_order<'a>(names: impl Iterator<Item = &'a String>) -> Vec<&'a String> {
     let mut v: Vec<&String> = names.collect();
-    v.sort_by_key(|n| (!style(n).1, n.as_str() != "auto", n.to_string()));
+    v.sort_by_key(|n| {
+        (
+            !style(n).1,
+            n.as_str() != Method::Auto.name(),
+            n.to_string(),
+        )
+    });
     v
 }
 
