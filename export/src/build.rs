@@ -110,35 +110,57 @@ pub struct Quantized {
     pub outliers_left_out: (usize, usize),
 }
 
-/// Calibrates `model` (the run's, or one with the run's weights in another shape) on
-/// `calib` rows (at most `max_rows`) and quantizes it with the run's normalisation, device
-/// correction and strata centroids.
+/// Rows of a prepared series as the engine will read them: isolated outlier readings on
+/// `rows` bridged by the channel's previous reading, as the engine bridges a refused one.
+pub struct Bridged {
+    /// The series, bridged on `rows`.
+    pub prep: Prepared,
+    /// The rows that count.
+    pub rows: std::ops::Range<usize>,
+    /// Readings bridged.
+    pub outliers: usize,
+}
+
+impl Bridged {
+    /// `prep` bridged on `rows`, in place.
+    pub fn new(mut prep: Prepared, rows: std::ops::Range<usize>) -> Self {
+        let outliers = calibrate::bridge_outliers(&mut prep, rows.clone());
+        Bridged {
+            prep,
+            rows,
+            outliers,
+        }
+    }
+
+    /// The run's target, bridged on its training part (one copy of the series).
+    pub fn training_part(run: &LoadedRun) -> Self {
+        Bridged::new(run.prep.clone(), run.prep.split.train.clone())
+    }
+}
+
+/// Calibrates `model` (the run's, or one with the run's weights in another shape) on the
+/// `calib` rows (the `train`ing part when none; at most `max_rows`) and quantizes it with the
+/// run's normalisation, device correction and strata centroids; the input limits cover both.
 pub fn quantize_run(
     run: &LoadedRun,
     model: &PiLongNet,
     residuals: &ResidualStats,
-    calib: (&Prepared, std::ops::Range<usize>),
+    (train, calib): (&Bridged, Option<&Bridged>),
     prune: f64,
     max_rows: usize,
 ) -> Quantized {
-    let (calib_prep, calib_range) = calib;
-    // Ranges from the readings the engine will take: isolated glitches bridged, as it does.
-    let mut calib_prep = calib_prep.clone();
-    let in_calib = calibrate::bridge_outliers(&mut calib_prep, calib_range.clone());
-    let mut train_prep = run.prep.clone();
-    let in_train = calibrate::bridge_outliers(&mut train_prep, run.prep.split.train.clone());
-    let calib_prep = &calib_prep;
+    let cal = calib.unwrap_or(train);
     let mut ranges = calibrate::Ranges::default();
-    for rows in calibration_rows(calib_range.clone(), max_rows) {
-        let r = calibrate::ranges(model, calib_prep, rows, run.sensor, run.device());
+    for rows in calibration_rows(cal.rows.clone(), max_rows) {
+        let r = calibrate::ranges(model, &cal.prep, rows, run.sensor, run.device());
         for (tap, m) in r.0 {
             let e = ranges.0.entry(tap).or_insert(0.0);
             *e = e.max(m);
         }
     }
     let limits = calibrate::input_limits(&[
-        (calib_prep, calib_range),
-        (&train_prep, run.prep.split.train.clone()),
+        (&cal.prep, cal.rows.clone()),
+        (&train.prep, train.rows.clone()),
     ]);
     let eta = eta_of(model);
     let e = eta.of(run.sensor);
@@ -171,7 +193,7 @@ pub fn quantize_run(
     }
     Quantized {
         model: qm,
-        outliers_left_out: (in_calib, in_train),
+        outliers_left_out: (cal.outliers, train.outliers),
     }
 }
 
@@ -180,10 +202,8 @@ const Q16_MAX_ABS: f64 = i32::MAX as f64 / 65_536.0;
 
 /// Refuses a run whose training readings or references (isolated glitches bridged, as the
 /// engine does) the engine's Q16.16 interface cannot hold: every such reading would saturate.
-fn within_edge_reach(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
-    let mut prep = run.prep.clone();
-    let train = run.prep.split.train.clone();
-    calibrate::bridge_outliers(&mut prep, train.clone());
+fn within_edge_reach(dir: &Path, run: &LoadedRun, bridged: &Bridged) -> Result<(), ExportError> {
+    let (prep, train) = (&bridged.prep, bridged.rows.clone());
     let c = prep.channels;
     let norm = run.norm();
     let mut worst: Option<(String, f64)> = None;
@@ -322,22 +342,17 @@ fn within_the_clock(dir: &Path, run: &LoadedRun) -> Result<(), ExportError> {
     )))
 }
 
-/// The rows activation ranges are calibrated on: `--calib`'s file, or the target's training
-/// part.
-fn calibration_part(
-    req: &BuildRequest,
-    run: &LoadedRun,
-) -> Result<(Prepared, std::ops::Range<usize>), ExportError> {
-    Ok(match &req.calib {
-        Some(path) => {
-            let s = data::read_series(path, &run.info().target.schema)
-                .map_err(pipeline::PipelineError::from)?;
-            let prep = Prepared::new("calibration", &s, run.norm(), &run.info().strata);
-            let rows = 0..prep.len();
-            (prep, rows)
-        }
-        None => (run.prep.clone(), run.prep.split.train.clone()),
-    })
+/// The rows `--calib` gives to calibrate activation ranges on (bridged), or none: the
+/// target's training part.
+fn calibration_part(req: &BuildRequest, run: &LoadedRun) -> Result<Option<Bridged>, ExportError> {
+    let Some(path) = &req.calib else {
+        return Ok(None);
+    };
+    let info = run.info();
+    let s = data::read_series(path, &info.target.schema).map_err(pipeline::PipelineError::from)?;
+    let prep = Prepared::new("calibration", &s, run.norm(), &info.strata);
+    let rows = 0..prep.len();
+    Ok(Some(Bridged::new(prep, rows)))
 }
 
 /// The network fine-tuned under the pruning masks, when asked (`--prune` and `--fine-tune`).
@@ -415,9 +430,10 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
     req.check()?;
     let run = LoadedRun::open(&req.run)?;
     within_the_clock(&req.run, &run)?;
-    within_edge_reach(&req.run, &run)?;
+    let train = Bridged::training_part(&run);
+    within_edge_reach(&req.run, &run, &train)?;
     let residuals: ResidualStats = read_json(&run.run.dir.residuals())?;
-    let (calib_prep, calib_range) = calibration_part(req, &run)?;
+    let calib = calibration_part(req, &run)?;
     let mut report = BuildReport::default();
     let tuned = fine_tuned(req, &run, &mut report)?;
     let model = tuned.as_ref().unwrap_or(run.model());
@@ -425,7 +441,7 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
         &run,
         model,
         &residuals,
-        (&calib_prep, calib_range),
+        (&train, calib.as_ref()),
         req.prune,
         MAX_CALIBRATION_ROWS,
     );

@@ -152,7 +152,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
             &run,
             &model,
             &residuals,
-            (&run.prep, run.prep.split.train.clone()),
+            (&crate::build::Bridged::training_part(&run), None),
             0.0,
             4096,
         )

@@ -317,6 +317,21 @@ pub fn rust_elf() -> PathBuf {
         .join("release/firmware-m4")
 }
 
+/// Runs `elf` on the emulated Cortex-M4 for at most `seconds`; returns how it ended and its
+/// semihosting output.
+fn run_in_qemu(elf: &Path, seconds: u32) -> Result<(std::process::Output, String), String> {
+    let o = Command::new("timeout")
+        .arg(seconds.to_string())
+        .arg("qemu-system-arm")
+        .args(QEMU_ARGS)
+        .arg("-kernel")
+        .arg(elf)
+        .output()
+        .map_err(|e| format!("could not start qemu-system-arm: {e}"))?;
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    Ok((o, stdout))
+}
+
 /// The on-chip kernel test (`targets/cortex-m4/src/bin/kernels.rs`): the core's Cortex-M4
 /// dot-product kernels against its portable loops on random cases, in QEMU; fails when a
 /// kernel differs or when the test's deliberately broken kernel goes uncaught.
@@ -349,15 +364,7 @@ pub fn kernel_test() -> Result<(), String> {
         )?;
     }
     let elf = fw_target.join(MCU_TARGET).join("release/kernels");
-    let o = Command::new("timeout")
-        .arg("300")
-        .arg("qemu-system-arm")
-        .args(QEMU_ARGS)
-        .arg("-kernel")
-        .arg(&elf)
-        .output()
-        .map_err(|e| format!("could not start qemu-system-arm: {e}"))?;
-    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    let (o, stdout) = run_in_qemu(&elf, 300)?;
     for line in stdout.lines() {
         eprintln!("    {line}");
     }
@@ -453,15 +460,7 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
     assets(preset, &work, rows)?;
     let elf = build_program(program, preset, &work)?;
     eprintln!("==> QEMU mps2-an386 (cortex-m4, -icount shift=0)");
-    let o = Command::new("timeout")
-        .arg("900")
-        .arg("qemu-system-arm")
-        .args(QEMU_ARGS)
-        .arg("-kernel")
-        .arg(&elf)
-        .output()
-        .map_err(|e| format!("could not start qemu-system-arm: {e}"))?;
-    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    let (o, stdout) = run_in_qemu(&elf, 900)?;
     std::fs::write(work.join("firmware.txt"), &stdout).map_err(|e| e.to_string())?;
     if !o.status.success() {
         return Err(format!(

@@ -666,6 +666,18 @@ fn efficiency_percent(r: &Results) -> BTreeMap<String, Vec<CurvePoint>> {
         .collect()
 }
 
+/// A robustness figure: test RMSE under a perturbation (`what`: its name in the title, the
+/// x axis's label), one curve per method.
+fn rmse_under(
+    path: &Path,
+    r: &Results,
+    (what, axis): (&str, &str),
+    data: &BTreeMap<String, Vec<CurvePoint>>,
+) -> Result<(), Err> {
+    let t = title(r, &format!("test RMSE under {what}"));
+    curves(path, &t, axis, "RMSE (units)", data, 1.0)
+}
+
 /// Draws `fig` of `r` into `path`.
 fn draw(fig: Figure, path: &Path, r: &Results) -> Result<(), Err> {
     let rmse = "RMSE (units)";
@@ -690,30 +702,18 @@ fn draw(fig: Figure, path: &Path, r: &Results) -> Result<(), Err> {
             let t = title(r, "test RMSE per label policy, mean ± sd over seeds");
             bars(path, &t, rmse, &policies, &by)
         }
-        Figure::Noise => curves(
-            path,
-            &title(r, "test RMSE under injected noise"),
-            "injected noise sd (units)",
-            rmse,
-            &r.noise,
-            1.0,
-        ),
-        Figure::Sync => curves(
-            path,
-            &title(r, "test RMSE under auxiliary delay"),
-            "auxiliary delay (samples)",
-            rmse,
-            &r.sync,
-            1.0,
-        ),
-        Figure::Thermal => curves(
-            path,
-            &title(r, "test RMSE under a body temperature shift"),
-            "body temperature shift (C)",
-            rmse,
-            &r.thermal_rmse,
-            1.0,
-        ),
+        Figure::Noise => {
+            let what = ("injected noise", "injected noise sd (units)");
+            rmse_under(path, r, what, &r.noise)
+        }
+        Figure::Sync => {
+            let what = ("auxiliary delay", "auxiliary delay (samples)");
+            rmse_under(path, r, what, &r.sync)
+        }
+        Figure::Thermal => {
+            let what = ("a body temperature shift", "body temperature shift (C)");
+            rmse_under(path, r, what, &r.thermal_rmse)
+        }
         Figure::TransferMatrix => transfer_matrix(path, r),
         Figure::Latency => latency(path, r),
         Figure::AlarmDelay => alarm_delay(path, r),

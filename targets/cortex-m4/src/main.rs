@@ -19,9 +19,13 @@ use core::ptr;
 use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
 use firmware_core::recording::{Entry, OutputLine, Recording, ReferenceLine};
 use firmware_core::{InputError, Output};
+use semihost::exit;
+
+/// Exiting QEMU with a status.
+mod semihost;
 
 /// Capacities sized for the `edge` preset (and smaller models).
 #[cfg(not(feature = "paper"))]
@@ -42,17 +46,6 @@ unsafe extern "C" {
     static __sheap: u32;
     /// Top of the stack, from cortex-m-rt.
     static _stack_start: u32;
-}
-
-fn exit(ok: bool) -> ! {
-    debug::exit(if ok {
-        debug::EXIT_SUCCESS
-    } else {
-        debug::EXIT_FAILURE
-    });
-    loop {
-        cortex_m::asm::bkpt();
-    }
 }
 
 /// Fills the unused RAM between static data and the current stack with [`PAINT`].

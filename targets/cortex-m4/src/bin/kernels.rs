@@ -15,7 +15,12 @@
 #![no_main]
 
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
+/// Exiting QEMU with a status (the firmware's own).
+#[path = "../semihost.rs"]
+mod semihost;
+use semihost::exit;
+
 use firmware_core::testing::kernels::{
     self, MAX_PACKED, Packed, pack_into, packed_words, portable,
 };
@@ -166,17 +171,6 @@ fn check(k: &Kernels, seed: u32) -> Result<u64, Mismatch> {
         macs += 5 * n as u64;
     }
     Ok(macs)
-}
-
-fn exit(ok: bool) -> ! {
-    debug::exit(if ok {
-        debug::EXIT_SUCCESS
-    } else {
-        debug::EXIT_FAILURE
-    });
-    loop {
-        cortex_m::asm::bkpt();
-    }
 }
 
 #[entry]
