@@ -47,7 +47,7 @@ impl Recalibration {
     }
 
     /// A correction from [`Recalibration::to_bytes`]; None when the gain is outside
-    /// [`GAIN_BOUNDS_Q16`] (not bytes this engine wrote).
+    /// `GAIN_BOUNDS_Q16` (not bytes this engine wrote).
     pub fn from_bytes(b: [u8; 8]) -> Option<Recalibration> {
         let gain_q16 = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
         let offset_q16 = i32::from_le_bytes([b[4], b[5], b[6], b[7]]);

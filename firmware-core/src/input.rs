@@ -40,7 +40,7 @@ pub enum InputError {
         /// Time given, ms.
         found_ms: u64,
     },
-    /// No blob is loaded (an [`Engine::EMPTY`] that was never reloaded): nothing to run.
+    /// No blob is loaded (an [`crate::Engine::EMPTY`] that was never reloaded): nothing to run.
     NoModel,
     /// The clock went backwards (a reset clock, or an earlier reading after a wrong future
     /// one). The engine has restarted (warm-up again) so that stale context is never used; the

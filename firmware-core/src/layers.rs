@@ -7,8 +7,8 @@
 //!
 //! Conventions: activations are int16 with a real scale per tensor fixed at export; weights are
 //! int8 with one scale per output row; a row's accumulator (int32 per block of
-//! [`ACC_BLOCK`] columns, summed in int64) plus its int32 bias is requantized by that row's
-//! [`Multiplier`] into the output's scale, so one multiplier carries `s_in * s_w / s_out`.
+//! [`ACC_BLOCK`](crate::layers::ACC_BLOCK) columns, summed in int64) plus its int32 bias is requantized by that row's
+//! [`Multiplier`](crate::quant::Multiplier) into the output's scale, so one multiplier carries `s_in * s_w / s_out`.
 //! Layers whose inputs have different scales (a concatenation) have the ratio folded into
 //! the weight columns at export, so the kernels never see more than one input scale.
 

@@ -5,7 +5,7 @@
 //!
 //! Layout, little endian: `"PIIN"`, the sample count (`u32`), the channel count (`u16`), then
 //! per sample the time in milliseconds (`u64`) and one `f32` per channel. A time with
-//! [`REFERENCE_FLAG`] set is not a reading but a reference point for the reading at that
+//! [`REFERENCE_FLAG`](crate::recording::REFERENCE_FLAG) set is not a reading but a reference point for the reading at that
 //! time (its value in the first channel, the others zero), given to `Engine::reference`.
 //! Reading is zero-copy and bounds-checked; writing fills caller-provided buffers (no
 //! allocation).

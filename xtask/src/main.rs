@@ -145,6 +145,12 @@ fn test() -> Result<(), String> {
             MCU_TARGET,
         ]),
     )?;
+    run(
+        "firmware-core's documentation (rustdoc warnings, broken links, are errors)",
+        cargo()
+            .args(["doc", "--no-deps", "-p", "firmware-core"])
+            .env("RUSTDOCFLAGS", "-D warnings"),
+    )?;
     board_package()?;
     eprintln!("==> the dot-product kernels on the Cortex-M4 (QEMU)");
     firmware::kernel_test()?;

@@ -5,7 +5,7 @@
 //! CNN streams, projection, dilated attention blocks, gated fusion, calibration and drift
 //! heads; then the device's physics constants and the alarm statistics. Layer norms are
 //! split into an integer standardisation (in Q11, see [`crate::quant::normalize`]) and, where
-//! a linear layer follows, `gamma` and `beta` folded into that layer at export. [`Model::check`]
+//! a linear layer follows, `gamma` and `beta` folded into that layer at export. [`Model::check`](crate::model::Model::check)
 //! verifies every shape once at load time, so inference never meets an inconsistent array.
 
 use serde::{Deserialize, Serialize};
