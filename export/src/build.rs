@@ -28,26 +28,39 @@ use crate::thresholds::{Budget, FitScores, part_outputs, part_scores, thresholds
 /// Rows of calibration data used at most (spread over the part).
 pub const MAX_CALIBRATION_ROWS: usize = 20_000;
 
-/// What `calib export` is asked.
-#[derive(Clone, Debug)]
+/// What `calib export` is asked (its command-line options too: `calib export` flattens it).
+#[derive(Clone, Debug, clap::Args)]
 pub struct BuildRequest {
-    /// The run folder.
+    /// Finished run folder.
+    #[arg(long, display_order = 0)]
     pub run: PathBuf,
-    /// Share of weights pruned per matrix (0 = none).
+    /// Share of each matrix's smallest weights set to zero, in [0, 1). Pruned matrices
+    /// are stored as a bitmap plus the non-zero weights when that is smaller.
+    #[arg(long, default_value_t = 0.0, display_order = 2)]
     pub prune: f64,
-    /// A CSV (same schema as the target) to calibrate activation ranges on, instead of the
-    /// target's training part.
+    /// CSV with the target's columns to calibrate activation ranges on (default: the
+    /// target's training part).
+    #[arg(long, display_order = 3)]
     pub calib: Option<PathBuf>,
-    /// Fine-tuning steps under the pruning masks (when `prune > 0`; 0 = prune only).
+    /// With --prune: training steps of the float model under the pruning masks before
+    /// quantizing (the run's loss, labels and chosen weights; 0 prunes without them).
+    #[arg(long, default_value_t = 100, display_order = 4)]
     pub fine_tune: usize,
-    /// Alarm raise events per day on clean data the thresholds are set for
-    /// ([`DEFAULT_FALSE_ALARMS_PER_DAY`] by default).
+    /// Alarm raise events per day on clean data the alarm thresholds are set for, all
+    /// residuals together (each gets a quarter). Fitted on the target's clean parts and
+    /// extrapolated beyond them (an exponential tail), with a margin for what they cannot
+    /// show; a clean value the fitting parts reached never alarms.
+    #[arg(long, default_value_t = DEFAULT_FALSE_ALARMS_PER_DAY, display_order = 5)]
     pub false_alarms_per_day: f64,
-    /// Consecutive refused readings the engine bridges
-    /// ([`crate::quantize::DEFAULT_BRIDGE_MAX`] by default).
+    /// Consecutive refused readings (NaN, out of range) the engine bridges by holding the
+    /// last good one, flagged `Degraded`; one more and it refuses, and the hole restarts it
+    /// (0: every refused reading restarts).
+    #[arg(long, default_value_t = crate::quantize::DEFAULT_BRIDGE_MAX, display_order = 6)]
     pub bridge_max: u8,
     /// Write the blob even when the integer engine misses the accuracy bounds on the
-    /// validation part (`--allow-inexact`).
+    /// validation part (export checks it before writing; without this a blob outside them
+    /// is not written and the exit code is 1).
+    #[arg(long, display_order = 7)]
     pub allow_inexact: bool,
 }
 

@@ -17,12 +17,17 @@ use crate::error::{CliError, io};
 use crate::output::Output;
 
 /// `export`'s options: what to build, and where to write it.
+#[derive(clap::Args)]
 pub struct ExportArgs {
-    /// The blob to build.
+    #[command(flatten)]
     pub build: BuildRequest,
-    /// Blob file to write.
+    /// Blob file to write (written atomically).
+    #[arg(long, display_order = 1)]
     pub out: PathBuf,
-    /// Also the blob as a C header (`--c-array`).
+    /// Also write the blob as a C header: an aligned `calib_model_blob` array with its
+    /// size, channel order, sampling interval and run id as defines (for C firmware
+    /// linking `targets/c-abi`).
+    #[arg(long, value_name = "HEADER", display_order = 8)]
     pub c_array: Option<PathBuf>,
 }
 

@@ -18,15 +18,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use export::build::BuildRequest;
 use host_trainer::model::Preset;
-use host_trainer::train::Method;
 
 use crate::args::TrainArgs;
-use crate::edge::ExportArgs;
 use crate::error::CliError;
 use crate::output::Output;
-use crate::run_cmd::NewRun;
 
 /// Physics-informed calibration transfer for industrial sensors: check data, train a
 /// correction from a well-calibrated source to a target sensor, evaluate it against the
@@ -78,35 +74,7 @@ enum Command {
     ///
     /// Writes RUN/ (model, normalisation, device correction vector, residual statistics, log).
     /// Ctrl-C saves a checkpoint; `train --resume RUN` continues from it.
-    Train {
-        /// Folder of a simulated plant; --source/--target may then name its lines.
-        #[arg(long)]
-        data: Option<PathBuf>,
-        /// Source line: a name inside --data, or a CSV path. Give it more than once to merge
-        /// several well-calibrated units into one source domain (each split on its own).
-        #[arg(long, required_unless_present = "resume")]
-        source: Vec<String>,
-        /// Target line: a name inside --data, or a CSV path.
-        #[arg(long, required_unless_present = "resume")]
-        target: Option<String>,
-        /// Column-role schema (TOML) for files not in the simulator's format.
-        #[arg(long)]
-        schema: Option<PathBuf>,
-        /// Training procedure: auto (the default) fits the classical corrections, trains the
-        /// PI-LongNet-CNN network on what the best of them leaves over, and ships whichever
-        /// candidate scores best on the target's validation rows; any other method ships its
-        /// network (evaluate reports the classical corrections beside it).
-        #[arg(long, value_enum, default_value = "auto")]
-        method: Method,
-        #[command(flatten)]
-        train: TrainArgs,
-        /// Run folder to create.
-        #[arg(long, required_unless_present = "resume")]
-        out: Option<PathBuf>,
-        /// Continue an interrupted run (all settings come from RUN/run.json).
-        #[arg(long, conflicts_with_all = ["data", "source", "target", "schema", "out"])]
-        resume: Option<PathBuf>,
-    },
+    Train(run_cmd::TrainCmd),
     /// Source-only against PI-LongNet-CNN on several targets of a simulated plant.
     ///
     /// Trains both methods per target (runs in OUT/runs/, resumable: a finished run is not
@@ -175,47 +143,7 @@ enum Command {
         steps: usize,
     },
     /// Prune, calibrate, quantize and write a run's integer blob (same inputs, same bytes).
-    Export {
-        /// Finished run folder.
-        #[arg(long)]
-        run: PathBuf,
-        /// Blob file to write (written atomically).
-        #[arg(long)]
-        out: PathBuf,
-        /// Share of each matrix's smallest weights set to zero, in [0, 1). Pruned matrices
-        /// are stored as a bitmap plus the non-zero weights when that is smaller.
-        #[arg(long, default_value_t = 0.0)]
-        prune: f64,
-        /// CSV with the target's columns to calibrate activation ranges on (default: the
-        /// target's training part).
-        #[arg(long)]
-        calib: Option<PathBuf>,
-        /// With --prune: training steps of the float model under the pruning masks before
-        /// quantizing (the run's loss, labels and chosen weights; 0 prunes without them).
-        #[arg(long, default_value_t = 100)]
-        fine_tune: usize,
-        /// Alarm raise events per day on clean data the alarm thresholds are set for, all
-        /// residuals together (each gets a quarter). Fitted on the target's clean parts and
-        /// extrapolated beyond them (an exponential tail), with a margin for what they cannot
-        /// show; a clean value the fitting parts reached never alarms.
-        #[arg(long, default_value_t = export::build::DEFAULT_FALSE_ALARMS_PER_DAY)]
-        false_alarms_per_day: f64,
-        /// Consecutive refused readings (NaN, out of range) the engine bridges by holding the
-        /// last good one, flagged `Degraded`; one more and it refuses, and the hole restarts it
-        /// (0: every refused reading restarts).
-        #[arg(long, default_value_t = export::quantize::DEFAULT_BRIDGE_MAX)]
-        bridge_max: u8,
-        /// Write the blob even when the integer engine misses the accuracy bounds on the
-        /// validation part (export checks it before writing; without this a blob outside them
-        /// is not written and the exit code is 1).
-        #[arg(long)]
-        allow_inexact: bool,
-        /// Also write the blob as a C header: an aligned `calib_model_blob` array with its
-        /// size, channel order, sampling interval and run id as defines (for C firmware
-        /// linking `targets/c-abi`).
-        #[arg(long, value_name = "HEADER")]
-        c_array: Option<PathBuf>,
-    },
+    Export(edge::ExportArgs),
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
         /// The blob.
@@ -283,29 +211,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Simulate(args) => data_cmd::simulate(&args.plant()?, &args.out, cli.force, output),
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
-        Command::Train {
-            data,
-            source,
-            target,
-            schema,
-            method,
-            train,
-            out,
-            resume,
-        } => {
-            let new = match (source.is_empty(), target, out) {
-                (false, Some(target), Some(out)) => Some(NewRun {
-                    data,
-                    sources: source,
-                    target,
-                    schema,
-                    out,
-                    force: cli.force,
-                }),
-                _ => None,
-            };
-            run_cmd::train(new, method, &train, resume, output).map(|_| ())
-        }
+        Command::Train(cmd) => run_cmd::train(&cmd, cli.force, output).map(|_| ()),
         Command::Compare {
             data,
             targets,
@@ -314,33 +220,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         } => run_cmd::compare_cmd(&data, &targets, &train, &out, output),
         Command::Evaluate { run, out } => run_cmd::evaluate(&run, out, cli.force, output),
         Command::Predict(args) => run_cmd::predict(&args, cli.force, output),
-        Command::Export {
-            run,
-            out,
-            prune,
-            calib,
-            fine_tune,
-            false_alarms_per_day,
-            bridge_max,
-            allow_inexact,
-            c_array,
-        } => edge::export_cmd(
-            &ExportArgs {
-                build: BuildRequest {
-                    run,
-                    prune,
-                    calib,
-                    fine_tune,
-                    false_alarms_per_day,
-                    bridge_max,
-                    allow_inexact,
-                },
-                out,
-                c_array,
-            },
-            cli.force,
-            output,
-        ),
+        Command::Export(args) => edge::export_cmd(&args, cli.force, output),
         Command::Inspect { blob } => edge::inspect(&blob, output),
         Command::Verify { run, blob, streams } => edge::verify_cmd(&run, &blob, &streams, output),
         Command::Record {

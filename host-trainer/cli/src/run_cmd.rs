@@ -92,14 +92,60 @@ fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainReques
     })
 }
 
-/// Trains a new run (`new`) or resumes one; returns the run folder.
-pub fn train(
-    new: Option<NewRun>,
-    method: Method,
-    train: &TrainArgs,
-    resume: Option<PathBuf>,
-    output: Output,
-) -> Result<PathBuf, CliError> {
+/// `train`'s options.
+#[derive(clap::Args)]
+pub struct TrainCmd {
+    /// Folder of a simulated plant; --source/--target may then name its lines.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Source line: a name inside --data, or a CSV path. Give it more than once to merge
+    /// several well-calibrated units into one source domain (each split on its own).
+    #[arg(long, required_unless_present = "resume")]
+    pub source: Vec<String>,
+    /// Target line: a name inside --data, or a CSV path.
+    #[arg(long, required_unless_present = "resume")]
+    pub target: Option<String>,
+    /// Column-role schema (TOML) for files not in the simulator's format.
+    #[arg(long)]
+    pub schema: Option<PathBuf>,
+    /// Training procedure: auto (the default) fits the classical corrections, trains the
+    /// PI-LongNet-CNN network on what the best of them leaves over, and ships whichever
+    /// candidate scores best on the target's validation rows; any other method ships its
+    /// network (evaluate reports the classical corrections beside it).
+    #[arg(long, value_enum, default_value = "auto")]
+    pub method: Method,
+    #[command(flatten)]
+    pub train: TrainArgs,
+    /// Run folder to create.
+    #[arg(long, required_unless_present = "resume")]
+    pub out: Option<PathBuf>,
+    /// Continue an interrupted run (all settings come from RUN/run.json).
+    #[arg(long, conflicts_with_all = ["data", "source", "target", "schema", "out"])]
+    pub resume: Option<PathBuf>,
+}
+
+impl TrainCmd {
+    /// The new run these options ask for (none when resuming).
+    fn new_run(&self, force: bool) -> Option<NewRun> {
+        match (self.source.is_empty(), &self.target, &self.out) {
+            (false, Some(target), Some(out)) => Some(NewRun {
+                data: self.data.clone(),
+                sources: self.source.clone(),
+                target: target.clone(),
+                schema: self.schema.clone(),
+                out: out.clone(),
+                force,
+            }),
+            _ => None,
+        }
+    }
+}
+
+/// `train`: a new run (`--force`: over an earlier train's folder) or a resumed one; returns
+/// its folder.
+pub fn train(cmd: &TrainCmd, force: bool, output: Output) -> Result<PathBuf, CliError> {
+    let (new, method, train) = (cmd.new_run(force), cmd.method, &cmd.train);
+    let resume = cmd.resume.clone();
     install_ctrl_c();
     let run_dir = resume
         .clone()
