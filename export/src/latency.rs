@@ -130,12 +130,12 @@ pub struct WindowRow {
 
 /// The run's trained weights with every far branch's dilation scaled by each of
 /// [`WINDOW_FACTORS`] (windows of about 128 to 1024 samples), each calibrated, quantized and
-/// timed as [`bench`] does: how step cost grows with the receptive field.
-pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
+/// timed as [`bench`] does: how step cost grows with the receptive field. `timed` is told each
+/// window's length as it is done (the caller shows progress).
+pub fn windows(run_dir: &Path, timed: &dyn Fn(usize)) -> Result<Vec<WindowRow>, ExportError> {
     let run = LoadedRun::open(run_dir)?;
-    let dir = host_trainer::run::RunDir(run_dir.to_path_buf());
     let residuals: host_trainer::pipeline::ResidualStats =
-        host_trainer::run::read_json(&dir.residuals())?;
+        host_trainer::run::read_json(&run.run.dir.residuals())?;
     let mut rows = Vec::new();
     for &f in &WINDOW_FACTORS {
         let mut info = run.info().clone();
@@ -146,7 +146,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
                 br.span = keys * br.dilation;
             }
         }
-        let model = host_trainer::pipeline::load_model(&dir, &info, run.device())?;
+        let model = host_trainer::pipeline::load_model(&run.run.dir, &info, run.device())?;
         let rf = model.receptive_field();
         let qm = crate::build::quantize_run(
             &run,
@@ -186,7 +186,7 @@ pub fn windows(run_dir: &Path) -> Result<Vec<WindowRow>, ExportError> {
                 float_times.push(ns);
             }
         }
-        eprintln!("  window {rf}: timed");
+        timed(rf);
         rows.push(WindowRow {
             window: rf,
             int_step_ns_median: quantile(&times, 0.5),

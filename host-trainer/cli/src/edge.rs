@@ -184,7 +184,7 @@ pub fn latency_cmd(run: &Path, blob: &Path, windows: bool, output: Output) -> Re
     let l = Latency {
         step: latency::bench(run, blob)?,
         windows: if windows {
-            latency::windows(run)?
+            latency::windows(run, &|rf| eprintln!("  window {rf}: timed"))?
         } else {
             Vec::new()
         },
@@ -230,13 +230,15 @@ impl EdgeMeasure for Edge {
     }
 
     fn latency(&self, run: &Path) -> Result<Vec<LatencyPoint>, EdgeError> {
-        Ok(latency::windows(run)?
-            .iter()
-            .map(|w| LatencyPoint {
-                window: w.window as u64,
-                float_ms: w.float_window_ns_median / 1e6,
-                int_us: w.int_step_ns_median / 1e3,
-            })
-            .collect())
+        Ok(
+            latency::windows(run, &|rf| eprintln!("  window {rf}: timed"))?
+                .iter()
+                .map(|w| LatencyPoint {
+                    window: w.window as u64,
+                    float_ms: w.float_window_ns_median / 1e6,
+                    int_us: w.int_step_ns_median / 1e3,
+                })
+                .collect(),
+        )
     }
 }
