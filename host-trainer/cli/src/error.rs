@@ -69,7 +69,12 @@ impl CliError {
 
     /// The process exit code.
     pub fn exit_code(&self) -> ExitCode {
-        ExitCode::from(if self.interrupted() {
+        ExitCode::from(self.code())
+    }
+
+    /// [`CliError::exit_code`] as a number.
+    pub fn code(&self) -> u8 {
+        if self.interrupted() {
             130
         } else if matches!(
             self,
@@ -78,6 +83,39 @@ impl CliError {
             1
         } else {
             2
+        }
+    }
+
+    /// What kind of failure, one word: `usage`, `data`, `too_short`, `simulator`, `pipeline`,
+    /// `predict`, `study`, `export`, `file`, `output`, `check_failed`, or `interrupted`.
+    pub fn kind(&self) -> &'static str {
+        if self.interrupted() {
+            return "interrupted";
+        }
+        match self {
+            CliError::Usage(_) => "usage",
+            CliError::Data(_) => "data",
+            CliError::TooShort(_) => "too_short",
+            CliError::Sim(_) => "simulator",
+            CliError::Pipeline(_) => "pipeline",
+            CliError::Predict(_) => "predict",
+            CliError::Study(_) => "study",
+            CliError::Export(_) => "export",
+            CliError::File(_) => "file",
+            CliError::Output(_) => "output",
+            CliError::CheckFailed(_) => "check_failed",
+        }
+    }
+
+    /// The error as `--json` prints it on stdout:
+    /// `{"error": {"kind": .., "message": .., "exit_code": ..}}`.
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "error": {
+                "kind": self.kind(),
+                "message": self.to_string(),
+                "exit_code": self.code(),
+            }
         })
     }
 }

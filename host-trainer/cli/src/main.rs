@@ -242,10 +242,17 @@ fn run(cli: Cli) -> Result<(), CliError> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    let json = cli.json;
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
+            // With --json the failure is also one JSON document on stdout, for the script
+            // that reads it.
+            if json {
+                println!("{}", e.json());
+            }
             e.exit_code()
         }
     }

@@ -281,7 +281,13 @@ pub fn evaluate(
     force: bool,
     output: Output,
 ) -> Result<(), CliError> {
-    let out = out.unwrap_or_else(|| run.join("eval"));
+    // The run's own `eval` folder is evaluate's: running it again replaces what it wrote there
+    // (and nothing else: a file it did not write is still refused). A folder named with --out
+    // follows the usual rule.
+    let (out, force) = match out {
+        Some(out) => (out, force),
+        None => (run.join("eval"), true),
+    };
     let mut folder = OutputFolder::claim(&out, "evaluate", force)?;
     folder.file("report.json")?;
     folder.files(&host_trainer::plots::FIGURES)?;

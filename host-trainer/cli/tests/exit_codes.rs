@@ -94,6 +94,28 @@ fn json_reports_are_one_document_on_stdout() {
     let v: serde_json::Value = serde_json::from_str(&out).expect("check --json");
     assert_eq!(v["rows"], 3600);
     assert_eq!(v["channels"].as_array().unwrap().len(), 6);
+    // A failure is one JSON document too (the text stays on stderr), with its kind and code.
+    let missing = dir.path().join("none.csv");
+    let (code, out, err) = calib(&["--json", "check", missing.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(err.contains("none.csv"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("an error as JSON");
+    assert_eq!(v["error"]["exit_code"], 2);
+    assert_eq!(v["error"]["kind"], "data");
+    assert!(v["error"]["message"].as_str().unwrap().contains("none.csv"));
+    let (code, out, _) = calib(&[
+        "--json",
+        "study",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        dir.path().join("s").to_str().unwrap(),
+        "--seeds",
+        "0",
+    ]);
+    assert_eq!(code, 2);
+    let v: serde_json::Value = serde_json::from_str(&out).expect("a usage error as JSON");
+    assert_eq!(v["error"]["kind"], "usage");
 }
 
 #[test]

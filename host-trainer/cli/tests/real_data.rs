@@ -187,6 +187,12 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
         assert!(ok, "{stderr}");
         assert!(stdout.contains("<- shipped"), "{stdout}");
         let r = report_of(&eval);
+        // Evaluating again replaces evaluate's own outputs in the run's eval folder, and the
+        // same report comes out.
+        let (ok, stdout2, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap()]);
+        assert!(ok, "a second evaluate: {stderr}");
+        assert_eq!(stdout2, stdout);
+        assert_eq!(report_of(&eval), r);
         // --json prints the same report on stdout.
         let json_out = dir.path().join(format!("eval-json-{gas}"));
         let (ok, stdout, stderr) = cli(&[
