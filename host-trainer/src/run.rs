@@ -172,6 +172,22 @@ pub fn few_reference_warnings(referenced: [usize; 3]) -> Vec<String> {
         .collect()
 }
 
+/// The warning for a label budget that sets references aside: `kept` of the `referenced` rows
+/// of the target's training part are used (none when it keeps them all).
+pub fn label_budget_warning(
+    budget: crate::data::LabelBudget,
+    kept: usize,
+    referenced: usize,
+) -> Option<String> {
+    (kept < referenced).then(|| {
+        format!(
+            "the label budget ({}) keeps {kept} of the {referenced} referenced rows of the target's training part and sets {} aside: that is the simulator's protocol for comparing methods; to calibrate a real sensor keep them all (the default, --labels all)",
+            budget.describe(),
+            referenced - kept
+        )
+    })
+}
+
 /// The fingerprint of a run's inputs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Inputs {

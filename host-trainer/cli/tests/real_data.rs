@@ -182,6 +182,12 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
         );
         assert!(ok, "{stderr}");
         assert!(stdout.contains("ships: "), "{stdout}");
+        // The simulator's 8 % protocol on a real record says how many references it sets aside.
+        assert!(
+            stderr.contains("warning: the label budget (8 % of the referenced rows) keeps")
+                && stderr.contains("--labels all"),
+            "{stderr}"
+        );
         let eval = run.join("eval");
         let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap()]);
         assert!(ok, "{stderr}");

@@ -186,6 +186,11 @@ fn started(req: &TrainRequest) -> Result<(RunDir, RunInfo, RunData), PipelineErr
         selection: None,
         warnings: crate::run::few_reference_warnings(referenced)
             .into_iter()
+            .chain(crate::run::label_budget_warning(
+                req.settings.labels,
+                labels.0.iter().filter(|&&l| l).count(),
+                referenced[0],
+            ))
             .chain(data_warnings("source", &s))
             .chain(data_warnings("target", &t))
             .collect(),
