@@ -11,8 +11,9 @@
 //! - `value` what the run ships (see `select`), `lower`/`upper` its split-conformal interval;
 //! - `confidence`: `ok`; `warming_up` (less history since the file start or a gap than the
 //!   model's window: a value, computed from the history there is); `missing_input` (no value);
-//! - `alarms` (`|`-separated): `gap` (first row after a gap), `out_of_range` (an input more
-//!   than [`OUT_OF_RANGE_Z`] robust scales of the source's training part from its median).
+//! - `alarms` (`|`-separated): `gap` (first row after a gap), `out_of_range:<channel>` (that
+//!   input more than [`OUT_OF_RANGE_Z`] robust scales of the source's training part from its
+//!   median; one entry per such channel).
 //!
 //! With reference points ([`Reanchoring`]: `predict --references`), each point is matched to
 //! the valued row nearest its time (within half a sampling interval) and refits the output
@@ -23,13 +24,23 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::data::series::segments_at;
-use crate::data::{Categorical, CsvRows, Row, Schema, Series};
+use crate::data::{Categorical, CsvRows, NormStats, Row, Schema, Series};
 use crate::pipeline::{Loaded, PipelineError, shipped_values};
 use crate::train::batch::Prepared;
 
 /// Inputs further than this many source scales from the source centre (`NormStats`) raise
 /// `out_of_range`.
 pub const OUT_OF_RANGE_Z: f32 = 6.0;
+
+/// `out_of_range:<channel>` for every input of `x` further than [`OUT_OF_RANGE_Z`] source
+/// scales from the source centre.
+fn out_of_range<'n>(x: &'n [f32], norm: &'n NormStats) -> impl Iterator<Item = String> + 'n {
+    x.iter()
+        .zip(norm.center.iter().zip(&norm.scale))
+        .zip(&norm.channels)
+        .filter(|((v, (m, s)), _)| ((*v - *m) / *s).abs() > OUT_OF_RANGE_Z)
+        .map(|(_, name)| format!("out_of_range:{name}"))
+}
 
 /// A correction of the shipped value that reference points refit (`calib` gives the
 /// device's own integer one, so that host and device re-anchor alike).
@@ -410,16 +421,11 @@ fn write_block(
                     ""
                 };
                 let h = run.selection.interval.half_width(stratum, options.coverage);
-                let mut alarms = Vec::new();
+                let mut alarms: Vec<String> = Vec::new();
                 if seg_of[k] == k && k > 0 {
-                    alarms.push("gap");
+                    alarms.push("gap".into());
                 }
-                if x.iter()
-                    .zip(run.norm.center.iter().zip(&run.norm.scale))
-                    .any(|(v, (m, s))| ((v - m) / s).abs() > OUT_OF_RANGE_Z)
-                {
-                    alarms.push("out_of_range");
-                }
+                alarms.extend(out_of_range(x, &run.norm));
                 let warming = history < rf;
                 // Corrected by the reference points before this row; a point taken with
                 // this row's reading refits the correction for the rows after it.

@@ -292,6 +292,31 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
             (rmse - shipped).abs() < 1e-4 * shipped,
             "{gas}: predict {rmse} vs evaluate {shipped}"
         );
+        // An input far outside what the source saw is flagged with its channel's name.
+        if gas == "co" {
+            let text = std::fs::read_to_string(d.join("target.csv")).unwrap();
+            let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+            let t_col = lines[0].split(',').position(|h| h == "T").unwrap();
+            let mut cells: Vec<String> = lines[100].split(',').map(str::to_string).collect();
+            cells[t_col] = "900".into();
+            lines[100] = cells.join(",");
+            let hot = dir.path().join("hot.csv");
+            std::fs::write(&hot, lines.join("\n") + "\n").unwrap();
+            let out = dir.path().join("hot-pred.csv");
+            let (ok, _, stderr) = predict_cli(&run, &hot, None, &out);
+            assert!(ok, "{stderr}");
+            let rows: Vec<csv::StringRecord> = csv::Reader::from_path(&out)
+                .unwrap()
+                .records()
+                .map(Result::unwrap)
+                .collect();
+            assert!(
+                rows[99][6].split('|').any(|a| a == "out_of_range:T"),
+                "{:?}",
+                &rows[99]
+            );
+            assert!(!rows[98][6].contains("out_of_range"), "{:?}", &rows[98]);
+        }
     }
 }
 
