@@ -48,7 +48,8 @@ struct Cli {
     json: bool,
     /// Let a command write into an output that exists: only the files calib's same command
     /// wrote there (listed in the folder's `.calib-manifest.json`) are replaced, never any
-    /// other file. Without it an existing output file or non-empty folder is refused.
+    /// other file. Without it an existing output file or non-empty folder is refused. Refused
+    /// on the commands that write nothing (check, inspect, verify, latency, backends).
     #[arg(long, global = true)]
     force: bool,
     #[command(subcommand)]
@@ -206,8 +207,25 @@ enum Command {
     },
 }
 
+/// The commands that write nothing, where `--force` has nothing to allow.
+fn read_only(c: &Command) -> Option<&'static str> {
+    match c {
+        Command::Check { .. } => Some("check"),
+        Command::Inspect { .. } => Some("inspect"),
+        Command::Verify { .. } => Some("verify"),
+        Command::Latency { .. } => Some("latency"),
+        Command::Backends { .. } => Some("backends"),
+        _ => None,
+    }
+}
+
 fn run(cli: Cli) -> Result<(), CliError> {
     let output = Output { json: cli.json };
+    if let (true, Some(name)) = (cli.force, read_only(&cli.command)) {
+        return Err(CliError::Usage(format!(
+            "--force lets a command replace its own earlier outputs; {name} writes nothing: leave it out"
+        )));
+    }
     match cli.command {
         Command::Simulate(args) => data_cmd::simulate(&args.plant()?, &args.out, cli.force, output),
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),

@@ -48,6 +48,10 @@ fn usage_and_input_errors_exit_2() {
     ]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--seeds"), "{err}");
+    // --force on a command that writes nothing.
+    let (code, _, err) = calib(&["--force", "check", "x.csv"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("check writes nothing"), "{err}");
     // A missing file.
     let (code, _, err) = calib(&["check", dir.path().join("none.csv").to_str().unwrap()]);
     assert_eq!(code, 2);
