@@ -6,7 +6,10 @@
 //! each against the references, and the distribution of |float - int| over all test rows.
 //! Alarms: raise events on the clean test stream give the false-alarm rate; an unmodelled
 //! offset added to the principal reading from a row on gives the detection delay, repeated
-//! from [`INJECTIONS`] rows spread over the test part.
+//! from [`INJECTIONS`] rows spread over the test part. Offsets are sized in the principal
+//! reading's robust spread ([`principal_spread`]: 1.4826 median absolute deviations over the
+//! target's training part), so that a step means the same on a sensor reading 1 or 1,000
+//! units; every figure gives both sizes.
 
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -21,18 +24,20 @@ use crate::loaded::LoadedRun;
 use crate::replay::{self, AnyEngine};
 
 pub use crate::accuracy::{MAX_P99_SHARE, MAX_RMSE_RATIO};
-/// Injected offset, engineering units of the principal reading.
+/// Injected offset, in spreads of the principal reading ([`principal_spread`]; the
+/// simulator's lines have a spread near 1 unit, so this is about +0.6 there).
 pub const OFFSET: f32 = 0.6;
 /// Injection points over the test part.
 pub const INJECTIONS: usize = 12;
-/// Larger offsets tried to find where detection starts.
+/// Larger offsets tried to find where detection starts, in spreads.
 pub const SWEEP: [f32; 4] = [1.2, 2.4, 4.8, 9.6];
 /// Samples after an injection within which a detection counts.
 pub const HORIZON: usize = 300;
 /// Samples after an injection within which a detection is prompt (the goal for a step).
 pub const PROMPT: usize = 10;
-/// Smaller, negative and slow offsets reported beside [`OFFSET`]: steps of these sizes and a
-/// ramp of [`OFFSET`] over [`RAMP_MINUTES`] (expected to pass unseen: it looks like drift).
+/// Smaller, negative and slow offsets reported beside [`OFFSET`], in spreads: steps of these
+/// sizes and a ramp of [`OFFSET`] over [`RAMP_MINUTES`] (expected to pass unseen: it looks
+/// like drift).
 pub const OTHER_STEPS: [f32; 3] = [0.15, 0.3, -0.6];
 /// Duration of the reported ramp, minutes.
 pub const RAMP_MINUTES: f64 = 30.0;
@@ -78,13 +83,62 @@ impl Offset {
             Offset::Step(o) | Offset::Ramp { total: o, .. } => o,
         }
     }
+
+    /// The same shape `k` times as large.
+    fn scaled(self, k: f32) -> Offset {
+        match self {
+            Offset::Step(o) => Offset::Step(o * k),
+            Offset::Ramp { total, samples } => Offset::Ramp {
+                total: total * k,
+                samples,
+            },
+        }
+    }
+}
+
+/// The principal reading's robust spread over the target's training part: 1.4826 times its
+/// median absolute deviation, engineering units (1 when the reading does not move).
+pub fn principal_spread(run: &LoadedRun) -> f32 {
+    let x: Vec<f64> = run
+        .target
+        .inputs
+        .first()
+        .map(|ch| {
+            ch.get(run.prep.split.train.clone())
+                .unwrap_or(&[])
+                .iter()
+                .filter(|v| v.is_finite())
+                .map(|&v| f64::from(v))
+                .collect()
+        })
+        .unwrap_or_default();
+    let median = quantile(&x, 0.5);
+    let deviations: Vec<f64> = x.iter().map(|v| (v - median).abs()).collect();
+    let spread = 1.4826 * quantile(&deviations, 0.5);
+    if spread.is_finite() && spread > 0.0 {
+        spread as f32
+    } else {
+        1.0
+    }
+}
+
+/// `v` with three significant digits and its sign (`+0.586`, `+140`, `-0.00123`).
+fn signed3(v: f32) -> String {
+    let digits = if v == 0.0 {
+        2
+    } else {
+        (2 - v.abs().log10().floor() as i32).clamp(0, 9) as usize
+    };
+    format!("{v:+.digits$}")
 }
 
 impl std::fmt::Display for Offset {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match *self {
-            Offset::Step(o) => write!(f, "step {o:+.2}"),
-            Offset::Ramp { total, samples } => write!(f, "ramp {total:+.2} over {samples} samples"),
+            Offset::Step(o) => write!(f, "step {}", signed3(o)),
+            Offset::Ramp { total, samples } => {
+                write!(f, "ramp {} over {samples} samples", signed3(total))
+            }
         }
     }
 }
@@ -96,6 +150,9 @@ pub struct VerifyReport {
     pub rows: usize,
     /// Test rows with a reference value.
     pub labelled_rows: usize,
+    /// The principal reading's robust spread ([`principal_spread`]), engineering units: the
+    /// unit the injected offsets are sized in.
+    pub spread: f32,
     /// RMSE of the float model against the references.
     pub rmse_float: f64,
     /// RMSE of the integer engine.
@@ -178,6 +235,7 @@ pub fn held_out(
     blob: &Path,
     streams: &[PathBuf],
 ) -> Result<HeldOut, ExportError> {
+    let spread = principal_spread(run);
     let schema = &run.info().target.schema;
     let mut out = HeldOut {
         streams: streams.len(),
@@ -187,7 +245,7 @@ pub fn held_out(
         refused_rows: 0,
         bridged_rows: 0,
         by_kind: [0; 4],
-        injected: Injection::none(Offset::Step(OFFSET)),
+        injected: Injection::none(Offset::Step(OFFSET), spread),
     };
     for path in streams {
         let series = host_trainer::data::read_series(path, schema)
@@ -207,9 +265,9 @@ pub fn held_out(
         out.injected.add(&inject(
             &series,
             &snapshots,
-            &outputs,
-            &all,
+            (&outputs, &all),
             Offset::Step(OFFSET),
+            spread,
         ));
         for (k, n) in out.by_kind.iter_mut().enumerate() {
             *n += raises(outputs.iter(), 1 << k);
@@ -232,6 +290,8 @@ pub fn held_out(
 pub struct Injection {
     /// Offset added to the principal reading (the final one of a ramp), engineering units.
     pub offset: f32,
+    /// The same in spreads of the principal reading.
+    pub offset_spreads: f32,
     /// Its shape.
     pub shape: Offset,
     /// Injections tried (points with no alarm raised just before).
@@ -256,11 +316,13 @@ pub struct Injection {
 }
 
 impl Injection {
-    /// No injection yet.
-    fn none(shape: Offset) -> Self {
+    /// No injection yet of `shape` (in spreads) on a reading of `spread`.
+    fn none(shape: Offset, spread: f32) -> Self {
+        let shape_units = shape.scaled(spread);
         Injection {
-            offset: shape.total(),
-            shape,
+            offset: shape_units.total(),
+            offset_spreads: shape.total(),
+            shape: shape_units,
             injections: 0,
             detected: 0,
             detected_promptly: 0,
@@ -344,10 +406,11 @@ fn stream_with_snapshots<'b>(
 fn inject(
     series: &host_trainer::data::Series,
     snapshots: &[(usize, AnyEngine<'_>)],
-    clean: &[Option<Output>],
-    test: &std::ops::Range<usize>,
-    offset: Offset,
+    (clean, test): (&[Option<Output>], &std::ops::Range<usize>),
+    shape: Offset,
+    spread: f32,
 ) -> Injection {
+    let offset = shape.scaled(spread);
     let mut delays = Vec::new();
     let mut kinds = [0usize; 5];
     let mut tried = 0;
@@ -418,7 +481,7 @@ fn inject(
         kinds,
         delays,
         by_regime,
-        ..Injection::none(offset)
+        ..Injection::none(shape, spread)
     };
     out.summarise();
     out
@@ -453,7 +516,10 @@ pub fn verify_with(
     let false_alarms = raises(ints.iter(), u8::MAX);
     let dt_s = run.info().model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
+    let spread = principal_spread(&run);
+    let inject = |shape: Offset| inject(&run.target, &snapshots, (&ints, &test), shape, spread);
     Ok(VerifyReport {
+        spread,
         rows: test.len(),
         labelled_rows: a.labelled_rows,
         rmse_float: a.rmse_float,
@@ -469,11 +535,8 @@ pub fn verify_with(
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,
-        injected: inject(&run.target, &snapshots, &ints, &test, Offset::Step(OFFSET)),
-        sweep: SWEEP
-            .iter()
-            .map(|&o| inject(&run.target, &snapshots, &ints, &test, Offset::Step(o)))
-            .collect(),
+        injected: inject(Offset::Step(OFFSET)),
+        sweep: SWEEP.iter().map(|&o| inject(Offset::Step(o))).collect(),
         others: OTHER_STEPS
             .iter()
             .map(|&o| Offset::Step(o))
@@ -481,7 +544,7 @@ pub fn verify_with(
                 total: OFFSET,
                 samples: (RAMP_MINUTES * 60.0 / dt_s).round().max(1.0) as usize,
             }))
-            .map(|o| inject(&run.target, &snapshots, &ints, &test, o))
+            .map(inject)
             .collect(),
         held_out: if streams.is_empty() {
             None
@@ -512,6 +575,10 @@ impl VerifyReport {
             self.clean_hours,
             self.false_alarms_per_24h,
         );
+        s.push_str(&format!(
+            "injected offsets in spreads of the principal reading (1.4826 MAD on the training part): 1 spread = {} units\n",
+            signed3(self.spread).trim_start_matches('+')
+        ));
         if let Some(h) = &self.held_out {
             s.push_str(&format!(
                 "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step {:?}), {} readings bridged, {} refused\n",
@@ -539,7 +606,8 @@ impl Injection {
     /// One line of the summary.
     fn line(&self) -> String {
         format!(
-            "{} at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step {:?})",
+            "{:+.2} spread ({}) at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step {:?})",
+            self.offset_spreads,
             self.shape,
             self.injections,
             self.detected_promptly,

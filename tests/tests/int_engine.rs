@@ -599,13 +599,16 @@ fn verify_counts_false_alarms_on_held_out_streams() {
     let inj = &h.injected;
     assert!(inj.injections > 12 && inj.injections <= 24, "{inj:?}");
     assert!(inj.detected_promptly <= inj.detected && inj.detected <= inj.injections);
-    assert_eq!(inj.shape, verify::Offset::Step(verify::OFFSET));
+    assert_eq!(inj.offset_spreads, verify::OFFSET);
+    assert_eq!(inj.shape, verify::Offset::Step(verify::OFFSET * r.spread));
+    // The simulator's readings spread by about one unit: a spread-sized step is about +0.6.
+    assert!((0.5..2.0).contains(&r.spread), "spread {}", r.spread);
     // Beside the test part's +0.6: smaller and negative steps and the slow ramp.
     let shapes: Vec<verify::Offset> = r.others.iter().map(|i| i.shape).collect();
     assert_eq!(shapes.len(), verify::OTHER_STEPS.len() + 1);
     assert!(matches!(
         shapes.last(),
-        Some(verify::Offset::Ramp { total, samples }) if *total == verify::OFFSET && *samples == 900
+        Some(verify::Offset::Ramp { total, samples }) if *total == verify::OFFSET * r.spread && *samples == 900
     ));
     // A ramp this slow never shows in the reading's one-step innovation: the step detector
     // does not catch it (another residual may, late, as drift).
@@ -616,7 +619,7 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         r.others.last()
     );
     assert!(
-        r.text().contains("ramp +0.60 over 900 samples at"),
+        r.text().contains("+0.60 spread (ramp ") && r.text().contains(" over 900 samples) at"),
         "{}",
         r.text()
     );

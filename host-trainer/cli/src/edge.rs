@@ -211,7 +211,7 @@ impl EdgeMeasure for Edge {
         write_blob(&ExportArgs::plain(run, blob))?;
         let r = verify::verify(run, blob)?;
         let point = |i: &verify::Injection| AlarmPoint {
-            offset: f64::from(i.offset),
+            offset: f64::from(i.offset_spreads),
             injections: i.injections as u64,
             detected: i.detected as u64,
             delay_median: i.delay_median,

@@ -317,6 +317,40 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
             );
             assert!(!rows[98][6].contains("out_of_range"), "{:?}", &rows[98]);
         }
+        // verify sizes its injected steps in the sensor's own spread (about 230 units for the
+        // CO sensor, where the simulator's absolute +0.6 went unseen), and the step detector
+        // catches at least one size.
+        let blob = dir.path().join(format!("{gas}.blob"));
+        let (ok, _, stderr) = cli(&[
+            "export",
+            "--run",
+            run.to_str().unwrap(),
+            "--out",
+            blob.to_str().unwrap(),
+        ]);
+        assert!(ok, "{stderr}");
+        let (_, stdout, stderr) = cli(&[
+            "--json",
+            "verify",
+            "--run",
+            run.to_str().unwrap(),
+            "--blob",
+            blob.to_str().unwrap(),
+        ]);
+        let v: serde_json::Value = serde_json::from_str(&stdout).expect(&stderr);
+        let spread = v["spread"].as_f64().unwrap();
+        assert!(spread > 10.0, "{gas}: spread {spread}");
+        let sizes: Vec<&serde_json::Value> = std::iter::once(&v["injected"])
+            .chain(v["sweep"].as_array().unwrap())
+            .collect();
+        for i in &sizes {
+            let ratio = i["offset"].as_f64().unwrap() / i["offset_spreads"].as_f64().unwrap();
+            assert!((ratio / spread - 1.0).abs() < 1e-5, "{gas}: {i}");
+        }
+        assert!(
+            sizes.iter().any(|i| i["kinds"][4].as_u64().unwrap() > 0),
+            "{gas}: no size caught by the step detector: {stdout}"
+        );
     }
 }
 

@@ -563,7 +563,7 @@ fn alarm_delay(path: &Path, r: &Results) -> Result<(), Err> {
         .build_cartesian_2d(xlo..xhi, 0.0..105.0)?;
     detected
         .configure_mesh()
-        .x_desc("offset jump (units)")
+        .x_desc("offset jump (principal spreads)")
         .y_desc("% of injections detected")
         .draw()?;
     let pts: Vec<(f64, f64)> = i
@@ -594,7 +594,7 @@ fn alarm_delay(path: &Path, r: &Results) -> Result<(), Err> {
             .build_cartesian_2d(xlo..xhi, 0.0..dhi)?;
         delay
             .configure_mesh()
-            .x_desc("offset jump (units)")
+            .x_desc("offset jump (principal spreads)")
             .y_desc("median samples to alarm")
             .draw()?;
         delay.draw_series(LineSeries::new(delays.clone(), BASELINE.stroke_width(3)))?;

@@ -16,7 +16,7 @@ use crate::train::{Method, TrainSettings};
 /// Detections of one injected offset size.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AlarmPoint {
-    /// Offset added to the principal reading, units.
+    /// Offset added to the principal reading, in spreads of it (`export::verify::principal_spread`).
     pub offset: f64,
     /// Injections.
     pub injections: u64,

@@ -767,7 +767,7 @@ fn edge_tables(s: &mut String, r: &Results) {
         Some(i) => {
             let _ = writeln!(
                 s,
-                "\n### Int engine (pi-longnet-cnn blobs, main cells)\n\nRMSE int / float {:.4} (mean), largest p99 |float − int| {:.4} units, {:.2} false alarms per 24 h of clean test data.\n\n| offset jump (units) | detected | median delay (samples) |\n|---|---|---|",
+                "\n### Int engine (pi-longnet-cnn blobs, main cells)\n\nRMSE int / float {:.4} (mean), largest p99 |float − int| {:.4} units, {:.2} false alarms per 24 h of clean test data.\n\n| offset jump (principal spreads) | detected | median delay (samples) |\n|---|---|---|",
                 i.rmse_ratio_mean, i.p99_abs_diff_max, i.false_alarms_per_24h_mean
             );
             for a in &i.alarm {
