@@ -6,13 +6,14 @@
 //! [`loaded`] opens a finished run, [`build`] makes a blob of it (the step detector fitted by
 //! [`step_fit`], the alarms set by [`thresholds`]), [`inspect`] reads one back, [`replay`] drives the engine over a line on the
 //! host, [`accuracy`] compares engine and float model on some rows, [`verify`] reports that on the
-//! test part and measures the alarms, [`latency`]
+//! test part and measures the alarms (with the offsets [`inject`] adds), [`latency`]
 //! times both, [`record`] writes an input stream and the host's outputs for the firmware.
 
 pub mod accuracy;
 pub mod build;
 pub mod c_array;
 pub mod calibrate;
+pub mod inject;
 pub mod inspect;
 pub mod latency;
 pub mod loaded;
