@@ -109,9 +109,13 @@ pub struct TrainCmd {
     #[arg(long)]
     pub schema: Option<PathBuf>,
     /// Training procedure: auto (the default) fits the classical corrections, trains the
-    /// PI-LongNet-CNN network on what the best of them leaves over, and ships whichever
-    /// candidate scores best on the target's validation rows; any other method ships its
-    /// network (evaluate reports the classical corrections beside it).
+    /// PI-LongNet-CNN network on what the best of them leaves over, and ships the correction
+    /// with the lowest cross-validated RMSE over the references before the test part, or the
+    /// network on top of it where it beats it by more than the noise of the comparison; any
+    /// other method ships its network (evaluate reports the classical corrections beside it). The study's baselines
+    /// and ablations are accepted too: source-only, target-only, fine-tuned-cnn,
+    /// lstm-transfer, transfer-transformer, cnn-mmd, bias-slope, pds (baselines), no-physics,
+    /// no-alignment, no-longnet (ablations); `calib study` compares them all.
     #[arg(long, value_enum, default_value = "auto")]
     pub method: Method,
     #[command(flatten)]

@@ -48,6 +48,24 @@ fn usage_and_input_errors_exit_2() {
     ]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--seeds"), "{err}");
+    // --method lists the product's two choices; the study's baselines and ablations are named
+    // in its text and still accepted.
+    let (code, help, _) = calib(&["train", "--help"]);
+    assert_eq!(code, 0);
+    let values: Vec<&str> = help
+        .lines()
+        .skip_while(|l| !l.contains("--method <METHOD>"))
+        .take_while(|l| !l.contains("[default: auto]"))
+        .filter_map(|l| l.trim().strip_prefix("- "))
+        .filter_map(|l| l.split(':').next())
+        .collect();
+    assert_eq!(values, ["auto", "pi-longnet-cnn"], "{help}");
+    assert!(
+        help.contains("no-physics") && help.contains("calib study"),
+        "{help}"
+    );
+    let (_, _, err) = calib(&["train", "--method", "no-physics", "--steps", "0,0,0"]);
+    assert!(!err.contains("invalid value"), "{err}");
     // --force on a command that writes nothing.
     let (code, _, err) = calib(&["--force", "check", "x.csv"]);
     assert_eq!(code, 2);

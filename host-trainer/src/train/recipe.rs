@@ -8,6 +8,8 @@ use serde::{Deserialize, Serialize};
 use crate::model::{Backbone, SensorId};
 
 /// Which training procedure to run: the product's method, its baselines and its ablations.
+/// `--help` lists the product's two (`auto`, `pi-longnet-cnn`); the study's baselines and
+/// ablations are accepted too and listed in the option's text.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
@@ -20,28 +22,39 @@ pub enum Method {
     /// All three phases with physics and alignment losses (the product).
     PiLongnetCnn,
     /// CNN trained on the source only, applied to the target with the source's correction.
+    #[value(hide = true)]
     SourceOnly,
     /// CNN trained from scratch on the labelled target rows only.
+    #[value(hide = true)]
     TargetOnly,
     /// Source CNN fine-tuned on the labelled target rows.
+    #[value(hide = true)]
     FineTunedCnn,
     /// Source LSTM fine-tuned on source and labelled target rows.
+    #[value(hide = true)]
     LstmTransfer,
     /// Dense causal attention pre-trained on the source, fine-tuned on source and labelled
     /// target rows; no physics, no alignment.
+    #[value(hide = true)]
     TransferTransformer,
     /// Source CNN adapted with source, labelled target and the stratified MMD alignment.
+    #[value(hide = true)]
     CnnMmd,
     /// Source CNN followed by a slope/bias line fitted on the labelled target rows.
+    #[value(hide = true)]
     BiasSlope,
     /// Piecewise direct standardisation of the target's raw reading into the source's
     /// scale, then the source CNN.
+    #[value(hide = true)]
     Pds,
     /// The product without the physics losses.
+    #[value(hide = true)]
     NoPhysics,
     /// The product without the alignment loss.
+    #[value(hide = true)]
     NoAlignment,
     /// The product with the CNN alone in place of the dilated attention.
+    #[value(hide = true)]
     NoLongnet,
 }
 
