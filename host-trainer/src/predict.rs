@@ -221,7 +221,9 @@ pub fn predict_file(
     let mut summary = PredictSummary::default();
     let mut failure: Option<PredictError> = None;
     let written = crate::files::write_atomic(out, |w| {
-        let mut header = csv::Writer::from_writer(Vec::new());
+        let mut header = csv::WriterBuilder::new()
+            .delimiter(schema.format.delimiter_byte())
+            .from_writer(Vec::new());
         header
             .write_record([
                 time_header.as_str(),
@@ -262,6 +264,7 @@ pub fn predict_file(
                         options,
                         per_stratum,
                         datetime,
+                        format: &schema.format,
                     },
                     reanchor.as_mut(),
                     &mut summary,
@@ -365,6 +368,21 @@ struct Shape<'o> {
     per_stratum: bool,
     /// The file's time is a datetime: the `time` column in ISO 8601.
     datetime: bool,
+    /// The input's separator and decimal mark, which the output keeps (numbers, and a
+    /// `time` in seconds, with its mark).
+    format: &'o crate::data::schema::Format,
+}
+
+impl Shape<'_> {
+    /// `v` with six decimals and the input's decimal mark.
+    fn number(&self, v: f64) -> String {
+        let text = format!("{v:.6}");
+        if self.format.decimal == "," {
+            text.replace('.', ",")
+        } else {
+            text
+        }
+    }
 }
 
 /// Predicts and writes the new rows of `block` as `shape` says; returns the next block with
@@ -383,6 +401,7 @@ fn write_block(
         options,
         per_stratum,
         datetime,
+        ..
     } = *shape;
     let (valid, series) = block_series(run, &block, per_stratum);
     let segments = series.segments.clone();
@@ -398,10 +417,16 @@ fn write_block(
     );
     let rf = info.model.receptive_field();
     let seg_of = series.segment_starts();
-    let mut writer = csv::Writer::from_writer(Vec::new());
+    let mut writer = csv::WriterBuilder::new()
+        .delimiter(shape.format.delimiter_byte())
+        .from_writer(Vec::new());
     let mut k = first_new;
     for row in &block.rows[block.carried..] {
-        let time = time_cell(row.time_s, datetime);
+        let time = match datetime {
+            // Seconds are a number: with the input's decimal mark.
+            false if shape.format.decimal == "," => time_cell(row.time_s, false).replace('.', ","),
+            _ => time_cell(row.time_s, datetime),
+        };
         let record: [String; 7] = match &row.inputs {
             None => [
                 row.time_text.clone(),
@@ -449,9 +474,9 @@ fn write_block(
                 [
                     row.time_text.clone(),
                     time,
-                    format!("{value:.6}"),
-                    format!("{:.6}", lower.min(upper)),
-                    format!("{:.6}", upper.max(lower)),
+                    shape.number(value),
+                    shape.number(lower.min(upper)),
+                    shape.number(upper.max(lower)),
                     if warming { "warming_up" } else { "ok" }.into(),
                     alarms.join("|"),
                 ]

@@ -302,20 +302,57 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
             lines[100] = cells.join(",");
             let hot = dir.path().join("hot.csv");
             std::fs::write(&hot, lines.join("\n") + "\n").unwrap();
-            let out = dir.path().join("hot-pred.csv");
-            let (ok, _, stderr) = predict_cli(&run, &hot, None, &out);
+            let hot_out = dir.path().join("hot-pred.csv");
+            let (ok, _, stderr) = predict_cli(&run, &hot, None, &hot_out);
             assert!(ok, "{stderr}");
-            let rows: Vec<csv::StringRecord> = csv::Reader::from_path(&out)
+            let hot_rows: Vec<csv::StringRecord> = csv::Reader::from_path(&hot_out)
                 .unwrap()
                 .records()
                 .map(Result::unwrap)
                 .collect();
             assert!(
-                rows[99][6].split('|').any(|a| a == "out_of_range:T"),
+                hot_rows[99][6].split('|').any(|a| a == "out_of_range:T"),
                 "{:?}",
-                &rows[99]
+                &hot_rows[99]
             );
-            assert!(!rows[98][6].contains("out_of_range"), "{:?}", &rows[98]);
+            assert!(
+                !hot_rows[98][6].contains("out_of_range"),
+                "{:?}",
+                &hot_rows[98]
+            );
+            // A European file (";" and decimal commas) comes out in its own format, with the
+            // same values.
+            let european: String = text
+                .lines()
+                .map(|l| l.replace(',', ";").replace('.', ",") + "\n")
+                .collect();
+            let eu = dir.path().join("eu.csv");
+            std::fs::write(&eu, european).unwrap();
+            let eu_schema = dir.path().join("eu.toml");
+            let toml = std::fs::read_to_string(&schema_path).unwrap();
+            std::fs::write(&eu_schema, toml + "delimiter = \";\"\ndecimal = \",\"\n").unwrap();
+            let eu_out = dir.path().join("eu-pred.csv");
+            let (ok, _, stderr) = predict_cli(&run, &eu, Some(&eu_schema), &eu_out);
+            assert!(ok, "{stderr}");
+            let eu_rows: Vec<csv::StringRecord> = csv::ReaderBuilder::new()
+                .delimiter(b';')
+                .from_path(&eu_out)
+                .unwrap()
+                .records()
+                .map(Result::unwrap)
+                .collect();
+            assert_eq!(eu_rows.len(), rows.len());
+            let first_valued = valued[0];
+            assert!(
+                eu_rows[first_valued][2].contains(','),
+                "{:?}",
+                &eu_rows[first_valued]
+            );
+            for (e, p) in eu_rows.iter().zip(&rows) {
+                for col in 2..5 {
+                    assert_eq!(e[col].replace(',', "."), p[col]);
+                }
+            }
         }
         // verify sizes its injected steps in the sensor's own spread (about 230 units for the
         // CO sensor, where the simulator's absolute +0.6 went unseen), and the step detector
