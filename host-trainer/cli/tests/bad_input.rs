@@ -134,8 +134,11 @@ fn time_that_does_not_increase_names_the_row() {
                 value,
                 ..
             }) => {
-                assert_eq!((row, column.as_str(), previous), (4, "time_s", 2.0));
-                assert_eq!(value, t.parse::<f64>().unwrap());
+                assert_eq!(
+                    (row, column.as_str(), previous.as_str()),
+                    (4, "time_s", "2")
+                );
+                assert_eq!(value, t);
             }
             other => panic!("expected TimeNotIncreasing, got {other:?}"),
         }

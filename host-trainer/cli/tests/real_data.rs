@@ -630,3 +630,23 @@ fn predict_re_anchors_from_reference_points_like_the_device() {
     let (ok, _, stderr, _) = with_refs("bad", "when,value\n1,2\n");
     assert!(!ok && stderr.contains("time,reference"), "{stderr}");
 }
+
+#[test]
+fn a_time_going_backwards_is_named_in_the_files_own_words() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(d.join("target.csv")).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines.swap(1, 2);
+    let path = dir.path().join("swapped.csv");
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let err = data::read_series(&path, &schema("co"))
+        .unwrap_err()
+        .to_string();
+    // The times as the file writes them (date and clock), not epoch seconds.
+    assert!(
+        err.contains("time \"1/09/2004 0:00:00\" does not come after the previous row's \"1/09/2004 1:00:00\""),
+        "{err}"
+    );
+    assert!(err.contains("row 3"), "{err}");
+}

@@ -159,7 +159,7 @@ pub enum DataError {
     },
     /// Time does not strictly increase.
     #[error(
-        "{path}, row {row}, column \"{column}\": time {value} s does not increase (previous row: {previous} s)"
+        "{path}, row {row}, column \"{column}\": time \"{value}\" does not come after the previous row's \"{previous}\" (times must increase: a repeated or earlier time is a clock fault; fix or drop the row)"
     )]
     TimeNotIncreasing {
         /// The file.
@@ -168,10 +168,10 @@ pub enum DataError {
         row: u64,
         /// Column name.
         column: String,
-        /// Previous row's time, seconds.
-        previous: f64,
-        /// This row's time, seconds.
-        value: f64,
+        /// Previous row's time, as the file writes it.
+        previous: String,
+        /// This row's time, as the file writes it.
+        value: String,
     },
     /// The schema file is not valid.
     #[error("{path}: invalid schema: {message}")]

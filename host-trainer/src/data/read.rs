@@ -46,7 +46,10 @@ pub struct CsvRows {
     regime_col: Option<usize>,
     device_col: Option<usize>,
     form: Option<TimeForm>,
+    /// The previous row's time, seconds.
     previous: Option<f64>,
+    /// The previous row's time as written (a buffer reused row by row), for messages.
+    previous_text: String,
     record: csv::StringRecord,
 }
 
@@ -156,6 +159,7 @@ impl CsvRows {
             format: schema.format.clone(),
             form: None,
             previous: None,
+            previous_text: String::new(),
             header,
             reader,
             record: csv::StringRecord::new(),
@@ -278,8 +282,8 @@ impl CsvRows {
                 path: path.to_path_buf(),
                 row: line,
                 column: time_name,
-                previous: prev,
-                value: time_s,
+                previous: shown(&self.previous_text),
+                value: shown(&time_text),
             });
         }
         let mut inputs = Some(Vec::with_capacity(self.input_cols.len()));
@@ -313,6 +317,8 @@ impl CsvRows {
             .map(str::to_string);
         self.form = Some(form);
         self.previous = Some(time_s);
+        self.previous_text.clear();
+        self.previous_text.push_str(&time_text);
         Ok(Some(Row {
             line,
             time_text,

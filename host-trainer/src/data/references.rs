@@ -42,6 +42,7 @@ pub fn read_references(path: &Path) -> Result<Vec<ReferencePoint>, DataError> {
     }
     let mut points: Vec<ReferencePoint> = Vec::new();
     let mut form: Option<TimeForm> = None;
+    let mut previous_text = String::new();
     for (i, record) in reader.records().enumerate() {
         let row = i as u64 + 2;
         let record = record.map_err(|e| csv_error(p(), row, e))?;
@@ -80,10 +81,11 @@ pub fn read_references(path: &Path) -> Result<Vec<ReferencePoint>, DataError> {
                 path: p(),
                 row,
                 column: COLUMNS[0].into(),
-                previous: last.time_s,
-                value: time_s,
+                previous: previous_text.clone(),
+                value: cell(0),
             });
         }
+        previous_text = cell(0);
         points.push(ReferencePoint { time_s, value });
     }
     if points.is_empty() {
