@@ -158,7 +158,7 @@ mod tests {
         assert!(e.contains("not a finite number"), "{e}");
         let e = read("time,reference\n5,1\n5,2\n").unwrap_err().to_string();
         assert!(
-            e.contains("row 3") && e.contains("does not increase"),
+            e.contains("row 3") && e.contains("does not come after"),
             "{e}"
         );
         let e = read("time,reference\nnoon,1\n").unwrap_err().to_string();
