@@ -650,3 +650,43 @@ fn a_time_going_backwards_is_named_in_the_files_own_words() {
     );
     assert!(err.contains("row 3"), "{err}");
 }
+
+#[test]
+fn bad_cells_say_what_to_write_in_the_schema() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(d.join("target.csv")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let t_col = header.iter().position(|h| *h == "T").unwrap();
+    let with = |k: usize, line: String| {
+        let mut v: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+        v[k] = line;
+        let path = dir.path().join(format!("bad-{k}.csv"));
+        std::fs::write(&path, v.join("\n") + "\n").unwrap();
+        data::read_series(&path, &schema("co"))
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_else(|| "read without error".into())
+    };
+    // A decimal comma in a file read with the decimal point.
+    let mut cells: Vec<String> = lines[5].split(',').map(str::to_string).collect();
+    cells[t_col] = "\"20,8\"".into();
+    let err = with(5, cells.join(","));
+    assert!(
+        err.contains("\"20,8\" is not a number") && err.contains("decimal = \",\""),
+        "{err}"
+    );
+    // An empty time ("" is a missing-value sentinel here, but a time is never optional).
+    let err = with(7, lines[7].replacen("1/09/2004", "", 1));
+    assert!(
+        err.contains("the time is empty") && err.contains("row 8"),
+        "{err}"
+    );
+    // A whitespace-only line.
+    let err = with(9, "   ".into());
+    assert!(
+        err.contains("fields where the header has 15") && err.contains("blank"),
+        "{err}"
+    );
+}

@@ -29,6 +29,15 @@ pub use schema::Schema;
 pub use series::{Categorical, Series};
 pub use split::{Split, SplitFractions};
 
+/// The hint for a cell that would be a number with a decimal point for its comma.
+fn decimal_comma_hint(value: &str) -> &'static str {
+    if value.contains(',') && value.replace(',', ".").trim().parse::<f64>().is_ok() {
+        " (a decimal comma: set [format] decimal = \",\" in the schema)"
+    } else {
+        ""
+    }
+}
+
 /// Everything that can be wrong with input data or with a data request.
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
@@ -104,6 +113,18 @@ pub enum DataError {
         /// The role the schema gives it.
         role: String,
     },
+    /// A time cell is empty: every row needs its time.
+    #[error(
+        "{path}, row {row}, column \"{column}\": the time is empty (every row needs one: fix or drop the row)"
+    )]
+    EmptyTime {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        row: u64,
+        /// Column name.
+        column: String,
+    },
     /// A required cell is empty.
     #[error(
         "{path}, row {row}, column \"{column}\": {} (only the reference may be empty; list missing-value sentinels in the schema's [format] missing = [...])",
@@ -120,7 +141,10 @@ pub enum DataError {
         value: String,
     },
     /// A numeric cell does not parse as a number.
-    #[error("{path}, row {row}, column \"{column}\": \"{value}\" is not a number")]
+    #[error(
+        "{path}, row {row}, column \"{column}\": \"{value}\" is not a number{}",
+        decimal_comma_hint(value)
+    )]
     NotNumeric {
         /// The file.
         path: PathBuf,

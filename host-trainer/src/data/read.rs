@@ -265,7 +265,17 @@ impl CsvRows {
         let parts: Vec<&str> = self
             .time_cols
             .iter()
-            .map(|&c| required(c))
+            .map(|&c| {
+                let v = cell(c);
+                if v.trim().is_empty() {
+                    return Err(DataError::EmptyTime {
+                        path: path.to_path_buf(),
+                        row: line,
+                        column: name_of(c),
+                    });
+                }
+                required(c)
+            })
             .collect::<Result<_, _>>()?;
         let time_text = parts.join(" ");
         let time_name = self
@@ -413,6 +423,15 @@ fn csv_error(path: &Path, e: csv::Error) -> DataError {
                 path: path.to_path_buf(),
                 source,
             },
+        },
+        csv::ErrorKind::UnequalLengths {
+            expected_len, len, ..
+        } => DataError::Csv {
+            path: path.to_path_buf(),
+            row,
+            message: format!(
+                "{len} fields where the header has {expected_len} (a blank, whitespace-only or cut line? every row needs the header's columns)"
+            ),
         },
         _ => DataError::Csv {
             path: path.to_path_buf(),
