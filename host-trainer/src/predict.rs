@@ -11,6 +11,8 @@
 //! - `value` what the run ships (see `select`), `lower`/`upper` its split-conformal interval;
 //! - `confidence`: `ok`; `warming_up` (less history since the file start or a gap than the
 //!   model's window: a value, computed from the history there is); `missing_input` (no value);
+//!   `bad_input` (no value: an input cell is not a usable number, as the engine refuses such
+//!   a reading; counted and the first few named in the summary, the file goes on);
 //! - `alarms` (`|`-separated): `gap` (first row after a gap), `out_of_range:<channel>` (that
 //!   input more than [`OUT_OF_RANGE_Z`] robust scales of the source's training part from its
 //!   median; one entry per such channel).
@@ -136,7 +138,14 @@ pub struct PredictSummary {
     pub references_used: usize,
     /// The output correction after the last of them: (gain, offset); None without references.
     pub recalibration: Option<(f64, f64)>,
+    /// Rows whose input cell is not a usable number (no value, `bad_input`).
+    pub bad_inputs: usize,
+    /// The first [`FIRST_BAD_INPUTS`] of them, each naming its row, column and cell.
+    pub first_bad_inputs: Vec<String>,
 }
+
+/// Bad input cells `predict` names one by one; the rest are counted.
+pub const FIRST_BAD_INPUTS: usize = 5;
 
 /// Errors of `predict` beyond those of the data and the run.
 #[derive(Debug, thiserror::Error)]
@@ -215,7 +224,9 @@ pub fn predict_file(
             expected: run.norm.channels.join(", "),
         });
     }
-    let mut rows = CsvRows::open_unreferenced(csv, schema).map_err(PipelineError::from)?;
+    let mut rows = CsvRows::open_unreferenced(csv, schema)
+        .map_err(PipelineError::from)?
+        .skip_bad_inputs();
     let time_header: String = schema.columns.time.names().join(" ");
     let per_stratum = schema.columns.regime.is_some();
     let mut summary = PredictSummary::default();
@@ -428,15 +439,28 @@ fn write_block(
             _ => time_cell(row.time_s, datetime),
         };
         let record: [String; 7] = match &row.inputs {
-            None => [
-                row.time_text.clone(),
-                time,
-                String::new(),
-                String::new(),
-                String::new(),
-                "missing_input".into(),
-                String::new(),
-            ],
+            None => {
+                if let Some(why) = &row.bad_input {
+                    summary.bad_inputs += 1;
+                    if summary.first_bad_inputs.len() < FIRST_BAD_INPUTS {
+                        summary.first_bad_inputs.push(why.clone());
+                    }
+                }
+                [
+                    row.time_text.clone(),
+                    time,
+                    String::new(),
+                    String::new(),
+                    String::new(),
+                    if row.bad_input.is_some() {
+                        "bad_input"
+                    } else {
+                        "missing_input"
+                    }
+                    .into(),
+                    String::new(),
+                ]
+            }
             Some(x) => {
                 let v = values[k - first_new];
                 let history = k - seg_of[k] + 1;

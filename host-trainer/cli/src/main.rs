@@ -130,7 +130,7 @@ enum Command {
     /// value, its prediction interval, a confidence and alarms.
     ///
     /// Columns: the input's time column(s) as given, time (ISO 8601 UTC or seconds), value,
-    /// lower, upper, confidence (ok, warming_up, missing_input), alarms (gap, out_of_range:<channel>).
+    /// lower, upper, confidence (ok, warming_up, missing_input, bad_input), alarms (gap, out_of_range:<channel>).
     /// Streams the file in blocks (bounded memory, any length); the output is written whole
     /// or not at all.
     Predict(run_cmd::PredictArgs),

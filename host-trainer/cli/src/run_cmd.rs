@@ -410,5 +410,12 @@ pub fn predict(args: &PredictArgs, force: bool, output: Output) -> Result<(), Cl
             ))
         );
     });
+    if p.summary.bad_inputs > 0 {
+        eprintln!(
+            "warning: {} row(s) with an input cell that is not a usable number have no value (confidence bad_input); the first: {}",
+            p.summary.bad_inputs,
+            p.summary.first_bad_inputs.join("; ")
+        );
+    }
     Ok(())
 }

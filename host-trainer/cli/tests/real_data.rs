@@ -353,6 +353,45 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
                     assert_eq!(e[col].replace(',', "."), p[col]);
                 }
             }
+            // Four unusable input cells do not stop predict: those rows have no value
+            // (bad_input), every one is counted and named, the rest are corrected as before.
+            let mut bad: Vec<String> = text.lines().map(str::to_string).collect();
+            for (k, cell) in [(20, "abc"), (40, "n/a?"), (60, "inf"), (80, "12..5")] {
+                let mut cells: Vec<String> = bad[k].split(',').map(str::to_string).collect();
+                cells[t_col] = cell.into();
+                bad[k] = cells.join(",");
+            }
+            let bad_csv = dir.path().join("bad.csv");
+            std::fs::write(&bad_csv, bad.join("\n") + "\n").unwrap();
+            let bad_out = dir.path().join("bad-pred.csv");
+            let (ok, stdout, stderr) = cli(&[
+                "--json",
+                "predict",
+                "--run",
+                run.to_str().unwrap(),
+                "--csv",
+                bad_csv.to_str().unwrap(),
+                "--out",
+                bad_out.to_str().unwrap(),
+            ]);
+            assert!(ok, "{stderr}");
+            let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+            assert_eq!(v["bad_inputs"], 4, "{v}");
+            let named = v["first_bad_inputs"].as_array().unwrap();
+            assert_eq!(named.len(), 4);
+            assert!(named[0].as_str().unwrap().contains("row 21"), "{named:?}");
+            assert!(stderr.contains("4 row(s) with an input cell"), "{stderr}");
+            let bad_rows: Vec<csv::StringRecord> = csv::Reader::from_path(&bad_out)
+                .unwrap()
+                .records()
+                .map(Result::unwrap)
+                .collect();
+            assert_eq!(bad_rows.len(), rows.len());
+            for k in [19, 39, 59, 79] {
+                assert_eq!(&bad_rows[k][5], "bad_input", "{:?}", &bad_rows[k]);
+                assert!(bad_rows[k][2].is_empty());
+            }
+            assert_eq!(bad_rows.last().unwrap()[2], rows.last().unwrap()[2]);
         }
         // verify sizes its injected steps in the sensor's own spread (about 230 units for the
         // CO sensor, where the simulator's absolute +0.6 went unseen), and the step detector

@@ -29,6 +29,9 @@ pub struct Row {
     pub regime: Option<String>,
     /// Device cell, when the schema names a device column.
     pub device: Option<String>,
+    /// Why the inputs are None though present, when [`CsvRows::skip_bad_inputs`] let a
+    /// non-numeric or non-finite input cell through (the message names row, column, cell).
+    pub bad_input: Option<String>,
 }
 
 /// A CSV file read row by row through a schema, in bounded memory (used whole by
@@ -51,6 +54,9 @@ pub struct CsvRows {
     /// The previous row's time as written (a buffer reused row by row), for messages.
     previous_text: String,
     record: csv::StringRecord,
+    /// A non-numeric or non-finite input cell makes the row's inputs None (reported in
+    /// [`Row::bad_input`]) instead of an error: `predict`'s reading, as the engine's.
+    skip_bad_inputs: bool,
 }
 
 /// What a header that holds one field with another separator in it says about the file.
@@ -163,7 +169,16 @@ impl CsvRows {
             header,
             reader,
             record: csv::StringRecord::new(),
+            skip_bad_inputs: false,
         })
+    }
+
+    /// From now on a non-numeric or non-finite input cell does not stop the file: the row
+    /// reads with no inputs and says why in [`Row::bad_input`] (what `predict` does: the
+    /// engine refuses such a reading too, and bridges it).
+    pub fn skip_bad_inputs(mut self) -> Self {
+        self.skip_bad_inputs = true;
+        self
     }
 
     /// The file's header.
@@ -297,14 +312,23 @@ impl CsvRows {
             });
         }
         let mut inputs = Some(Vec::with_capacity(self.input_cols.len()));
+        let mut bad_input = None;
         for &col in &self.input_cols {
             match present(col) {
-                Some(v) => {
-                    let x = number(col, v)?;
-                    if let Some(values) = inputs.as_mut() {
-                        values.push(x);
+                Some(v) => match number(col, v) {
+                    Ok(x) => {
+                        if let Some(values) = inputs.as_mut() {
+                            values.push(x);
+                        }
                     }
-                }
+                    // Corrected data has no value where a reading is unusable, as the
+                    // engine refuses (and bridges) one: the row is reported, not fatal.
+                    Err(e) if self.skip_bad_inputs => {
+                        inputs = None;
+                        bad_input.get_or_insert_with(|| e.to_string());
+                    }
+                    Err(e) => return Err(e),
+                },
                 None if self.format.is_missing(cell(col)) => inputs = None,
                 None => {
                     required(col)?;
@@ -337,6 +361,7 @@ impl CsvRows {
             reference,
             regime,
             device,
+            bad_input,
         }))
     }
 }
