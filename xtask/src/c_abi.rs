@@ -1,7 +1,8 @@
 //! The C interface: its header generated from `targets/c-abi/src/lib.rs` (cbindgen; `cargo
 //! xtask c-header` writes it, the test command fails when the checked-in copy differs), and
-//! the C example (`targets/c-example`) built with Debian's `arm-none-eabi-gcc` against the
-//! static library, for `cargo xtask firmware --c` to run in QEMU like the Rust firmware.
+//! the static library for a user's own MCU (`cargo xtask c-lib`), and the C example
+//! (`targets/c-example`) built with Debian's `arm-none-eabi-gcc` against exactly that library,
+//! for `cargo xtask firmware --c` to run in QEMU like the Rust firmware.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -58,17 +59,53 @@ pub fn check_header() -> Result<(), String> {
     }
 }
 
-/// Builds the static library for the Cortex-M4 with the engine of `preset` only (its cargo
-/// feature); returns `libcalib.a`.
-fn build_library(preset: &str) -> Result<PathBuf, String> {
-    let feature = if preset == "paper" { "paper" } else { "edge" };
-    let target = absolute(&target_dir()).join(format!("c-abi-{feature}"));
+/// Targets whose cores have the DSP extension (the library's `dsp` feature).
+const DSP_TARGETS: [&str; 4] = [
+    "thumbv7em-none-eabihf",
+    "thumbv7em-none-eabi",
+    "thumbv8m.main-none-eabihf",
+    "thumbv8m.main-none-eabi",
+];
+
+/// Targets `cargo xtask c-lib` builds for: the DSP ones and the Cortex-M0+/M3 ones without.
+pub const C_LIB_TARGETS: [&str; 6] = [
+    "thumbv7em-none-eabihf",
+    "thumbv7em-none-eabi",
+    "thumbv8m.main-none-eabihf",
+    "thumbv8m.main-none-eabi",
+    "thumbv7m-none-eabi",
+    "thumbv6m-none-eabi",
+];
+
+/// Builds the static library for `target` with the engines of `presets` (cargo features
+/// `edge`, `paper`; `dsp` where the core has it) and copies `libcalib.a` and `calib.h` into
+/// `out`; returns the library's path there.
+pub fn c_lib(target: &str, presets: &[&str], out: &Path) -> Result<PathBuf, String> {
+    if !C_LIB_TARGETS.contains(&target) {
+        return Err(format!(
+            "c-lib: target {target:?} is not one the core is built for: {}",
+            C_LIB_TARGETS.join(", ")
+        ));
+    }
+    if presets.is_empty() || presets.iter().any(|p| !matches!(*p, "edge" | "paper")) {
+        return Err(format!(
+            "c-lib: --preset {presets:?}: edge, paper or both (edge,paper)"
+        ));
+    }
+    crate::ensure_rustup("target", target)?;
+    let mut features: Vec<&str> = presets.to_vec();
+    if DSP_TARGETS.contains(&target) {
+        features.push("dsp");
+    }
+    let features = features.join(",");
+    let build_dir = absolute(&target_dir()).join(format!("c-abi-{}", features.replace(',', "-")));
     let lib_cargo = |args: &[&str], tool_args: &[&str]| {
         let mut c = cargo();
         c.current_dir(crate_dir())
-            .env("CARGO_TARGET_DIR", &target)
+            .env("CARGO_TARGET_DIR", &build_dir)
             .args(args)
-            .args(["--release", "--no-default-features", "--features", feature]);
+            .args(["--release", "--target", target, "--no-default-features"])
+            .args(["--features", &features]);
         if !tool_args.is_empty() {
             c.arg("--").args(tool_args);
         }
@@ -79,10 +116,22 @@ fn build_library(preset: &str) -> Result<PathBuf, String> {
         &mut lib_cargo(&["clippy"], &["-D", "warnings"]),
     )?;
     run(
-        &format!("the C interface's static library for the Cortex-M4 ({feature} engine)"),
+        &format!("the C interface's static library for {target} ({features})"),
         &mut lib_cargo(&["build"], &[]),
     )?;
-    Ok(target.join(MCU_TARGET).join("release/libcalib.a"))
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let built = build_dir.join(target).join("release/libcalib.a");
+    let lib = out.join("libcalib.a");
+    for (from, to) in [(built, lib.clone()), (header_path(), out.join("calib.h"))] {
+        std::fs::copy(&from, &to)
+            .map_err(|e| format!("copying {} to {}: {e}", from.display(), to.display()))?;
+    }
+    let bytes = std::fs::metadata(&lib).map(|m| m.len()).unwrap_or(0);
+    eprintln!(
+        "    wrote {} ({bytes} bytes) and calib.h for {target} ({features})",
+        lib.display()
+    );
+    Ok(lib)
 }
 
 /// Builds the C example for `preset` with `work`'s `model.h` (from `calib export
@@ -90,7 +139,9 @@ fn build_library(preset: &str) -> Result<PathBuf, String> {
 pub fn build_example(preset: &str, work: &Path) -> Result<PathBuf, String> {
     check_header()?;
     ensure_apt("arm-none-eabi-gcc", "gcc-arm-none-eabi")?;
-    let lib = build_library(preset)?;
+    // The library exactly as `cargo xtask c-lib` builds it for a user's own firmware.
+    let preset_feature = if preset == "paper" { "paper" } else { "edge" };
+    let lib = c_lib(MCU_TARGET, &[preset_feature], &work.join("c-lib"))?;
     let example = crate::workspace_root().join("targets/c-example");
     let elf = work.join("firmware-c.elf");
     let (state, preset_id, other) = if preset == "paper" {
@@ -125,7 +176,7 @@ pub fn build_example(preset: &str, work: &Path) -> Result<PathBuf, String> {
         "-Wl,--gc-sections",
         "-Wl,-z,noexecstack",
     ])
-    .arg(format!("-I{}", crate_dir().join("include").display()))
+    .arg(format!("-I{}", work.join("c-lib").display()))
     .arg(format!("-I{}", work.display()))
     .arg(format!(
         "-DINPUT_PATH=\"{}\"",

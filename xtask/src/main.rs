@@ -246,6 +246,29 @@ pub fn workspace_root() -> std::path::PathBuf {
     xtask.join("..")
 }
 
+/// `c-lib`'s options: target, presets, output folder.
+fn c_lib_args(args: &[String]) -> Result<(String, String, std::path::PathBuf), String> {
+    let mut target = MCU_TARGET.to_string();
+    let mut presets = "edge".to_string();
+    let mut out = None;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        let mut value = || {
+            it.next()
+                .cloned()
+                .ok_or_else(|| format!("c-lib: {a} needs a value\n\n{HELP}"))
+        };
+        match a.as_str() {
+            "--target" => target = value()?,
+            "--preset" => presets = value()?,
+            "--out" => out = Some(std::path::PathBuf::from(value()?)),
+            other => return Err(format!("c-lib: unknown option {other:?}\n\n{HELP}")),
+        }
+    }
+    let out = out.ok_or_else(|| format!("c-lib: --out DIR is required\n\n{HELP}"))?;
+    Ok((target, presets, out))
+}
+
 const HELP: &str = "usage: cargo xtask <task>
 
 tasks:
@@ -264,6 +287,11 @@ tasks:
                    1,000,000 executions, seed 1): mutated blobs (raw, payload with valid
                    CRCs, header dimensions) through load and push, mutated CSVs through the
                    reader; any panic fails and its input is saved in the target folder
+  c-lib --out DIR [--target T] [--preset edge|paper|edge,paper]
+                   the C interface for your own firmware: libcalib.a and calib.h into DIR,
+                   for T (default thumbv7em-none-eabihf; also thumbv7em-none-eabi,
+                   thumbv8m.main-none-eabi[hf] with the DSP kernels, thumbv7m-none-eabi and
+                   thumbv6m-none-eabi without), with the engines of the presets (default edge)
   golden           regenerate firmware-core/tests/golden (a tiny blob, a recording, the host
                    engine's outputs) for the core's own bit-exact test
   firmware [--preset edge|paper|tiny] [--c] [--json]
@@ -367,6 +395,13 @@ fn main() -> ExitCode {
         },
         Some("golden") => firmware::golden(),
         Some("c-header") => c_abi::write_header(),
+        Some("c-lib") => {
+            let args: Vec<String> = std::env::args().skip(2).collect();
+            c_lib_args(&args).and_then(|(target, presets, out)| {
+                let presets: Vec<&str> = presets.split(',').collect();
+                c_abi::c_lib(&target, &presets, &out).map(|_| ())
+            })
+        }
         Some("profile") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
             match firmware_args(&args).and_then(|(preset, program, _)| {
