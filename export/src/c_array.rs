@@ -5,7 +5,8 @@
 use std::fmt::Write;
 use std::path::Path;
 
-use firmware_core::blob::FORMAT_VERSION;
+use firmware_core::blob::{self, FORMAT_VERSION};
+use firmware_core::model::Model;
 use host_trainer::pipeline::PipelineError;
 use host_trainer::run::RunDir;
 
@@ -20,6 +21,11 @@ pub struct CArrayInfo<'a> {
     pub dt_ms: u32,
     /// The run id in the blob.
     pub run_id: u64,
+    /// The engine type the blob needs: `EDGE` (also `tiny` blobs) or `PAPER`.
+    pub preset: &'static str,
+    /// Per channel, the lowest and highest reading the engine accepts (engineering units):
+    /// outside them a reading is refused as out of range (and bridged).
+    pub input_ranges: Vec<(f64, f64)>,
 }
 
 /// A C identifier fragment of a column name: letters and digits kept (upper case), anything
@@ -66,7 +72,21 @@ pub fn c_array(blob: &[u8], info: &CArrayInfo<'_>) -> String {
     let _ = writeln!(s, "#define CALIB_MODEL_FORMAT_VERSION {FORMAT_VERSION}");
     let _ = writeln!(s, "#define CALIB_MODEL_BLOB_BYTES {}", blob.len());
     let _ = writeln!(s, "#define CALIB_MODEL_RUN_ID 0x{:016x}ULL", info.run_id);
+    let _ = writeln!(
+        s,
+        "/* Push one reading every CALIB_MODEL_DT_MS: each the same kind of value (an instantaneous\n   reading or an average over the interval) as the training file's rows; a step of more\n   than 1.5 intervals restarts the engine. */"
+    );
     let _ = writeln!(s, "#define CALIB_MODEL_DT_MS {}", info.dt_ms);
+    let _ = writeln!(
+        s,
+        "/* The engine this blob needs, and its state buffer's size (from calib.h: include it first). */"
+    );
+    let _ = writeln!(s, "#define CALIB_MODEL_PRESET CALIB_PRESET_{}", info.preset);
+    let _ = writeln!(
+        s,
+        "#define CALIB_MODEL_STATE_BYTES CALIB_{}_STATE_BYTES",
+        info.preset
+    );
     let _ = writeln!(
         s,
         "/* Input channels in calib_push order, in the engineering units of the training file's\n   columns (the principal first, then the temperature, then the auxiliaries). */"
@@ -75,6 +95,10 @@ pub fn c_array(blob: &[u8], info: &CArrayInfo<'_>) -> String {
     for (i, name) in info.channels.iter().enumerate() {
         let _ = writeln!(s, "#define CALIB_MODEL_CHANNEL_{} {i}", ident(name));
         let _ = writeln!(s, "#define CALIB_MODEL_CHANNEL_{i}_NAME {}", c_string(name));
+        if let Some((lo, hi)) = info.input_ranges.get(i) {
+            let _ = writeln!(s, "#define CALIB_MODEL_CHANNEL_{i}_MIN {lo:.6e}f");
+            let _ = writeln!(s, "#define CALIB_MODEL_CHANNEL_{i}_MAX {hi:.6e}f");
+        }
     }
     s.push_str(
         "\nstatic const uint8_t calib_model_blob[CALIB_MODEL_BLOB_BYTES] __attribute__((aligned(8))) = {\n",
@@ -90,21 +114,47 @@ pub fn c_array(blob: &[u8], info: &CArrayInfo<'_>) -> String {
     s
 }
 
+/// The readings the engine accepts per channel: `mean ± limit / scale` of the blob's input
+/// normalisation (a reading whose scaled deviation passes the int16 limit is refused).
+fn input_ranges(model: &Model<'_>) -> Vec<(f64, f64)> {
+    let input = &model.input;
+    (0..input.mean_q16.len())
+        .map(|ch| {
+            let mean = f64::from(input.mean_q16.get(ch)) / 65_536.0;
+            let per_unit = input.scale.get(ch).to_real() * 65_536.0;
+            let half = f64::from(input.limit) / per_unit.max(f64::MIN_POSITIVE);
+            (mean - half, mean + half)
+        })
+        .collect()
+}
+
 /// The header of `blob`, exported from the run in `run` (its channel names).
 pub fn for_run(run: &Path, blob: &[u8]) -> Result<String, ExportError> {
     let norm = RunDir(run.to_path_buf())
         .load_norm()
         .map_err(PipelineError::from)?;
-    let info = crate::inspect::inspect_bytes(blob).map_err(|error| ExportError::Blob {
+    let err = |error| ExportError::Blob {
         path: run.to_path_buf(),
         error,
-    })?;
+    };
+    let info = crate::inspect::inspect_bytes(blob).map_err(err)?;
+    let model: Model<'_> = blob::open(blob, &crate::inspect::UNLIMITED)
+        .and_then(|b| b.decode())
+        .map_err(err)?;
+    let edge = firmware_core::EdgeEngine::CAPACITY.dims;
+    let preset = if info.dims.exceeding(&edge).is_none() {
+        "EDGE"
+    } else {
+        "PAPER"
+    };
     Ok(c_array(
         blob,
         &CArrayInfo {
             channels: &norm.channels,
             dt_ms: info.dt_ms,
             run_id: info.run_id,
+            preset,
+            input_ranges: input_ranges(&model),
         },
     ))
 }
@@ -127,8 +177,17 @@ mod tests {
                 channels: &channels,
                 dt_ms: 2000,
                 run_id: 0xabc,
+                preset: "EDGE",
+                input_ranges: vec![(-1.5, 2.5); 3],
             },
         );
+        assert!(h.contains("#define CALIB_MODEL_PRESET CALIB_PRESET_EDGE"));
+        assert!(h.contains("#define CALIB_MODEL_STATE_BYTES CALIB_EDGE_STATE_BYTES"));
+        assert!(
+            h.contains("#define CALIB_MODEL_CHANNEL_1_MIN -1.500000e0f"),
+            "{h}"
+        );
+        assert!(h.contains("#define CALIB_MODEL_CHANNEL_2_MAX 2.500000e0f"));
         assert!(h.contains("#define CALIB_MODEL_BLOB_BYTES 40"));
         assert!(h.contains("#define CALIB_MODEL_CHANNEL_TEMP_BODY 1"));
         assert!(h.contains("#define CALIB_MODEL_CHANNEL_2_NAME \"a\\\"b\""));

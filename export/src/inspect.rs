@@ -26,6 +26,18 @@ pub struct LayerRow {
     pub bytes: usize,
 }
 
+/// No capacity limit: a blob is read whatever engine it needs.
+pub const UNLIMITED: Dims = Dims {
+    channels: u16::MAX,
+    cnn_width: u16::MAX,
+    kernel_max: u16::MAX,
+    d_model: u16::MAX,
+    heads: u16::MAX,
+    blocks: u16::MAX,
+    max_slots: u16::MAX,
+    window: u16::MAX,
+};
+
 /// `calib inspect`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Inspection {
@@ -105,22 +117,12 @@ pub fn inspect(path: &Path) -> Result<Inspection, ExportError> {
 
 /// [`inspect`] on bytes in memory.
 pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
-    let unlimited = Dims {
-        channels: u16::MAX,
-        cnn_width: u16::MAX,
-        kernel_max: u16::MAX,
-        d_model: u16::MAX,
-        heads: u16::MAX,
-        blocks: u16::MAX,
-        max_slots: u16::MAX,
-        window: u16::MAX,
-    };
-    let b = blob::open(bytes, &unlimited)?;
+    let b = blob::open(bytes, &UNLIMITED)?;
     let model: Model<'_> = b.decode()?;
     model.check(
         &b.dims,
         &firmware_core::model::Capacity {
-            dims: unlimited,
+            dims: UNLIMITED,
             concat: u16::MAX,
         },
     )?;

@@ -10,13 +10,17 @@
      f <i> <reference error code> <ticks>                          a refused reference point
    then `checks ok` (the interface's own refusals), `stack <loading> <streaming>` (peak bytes)
    and `done <n>`. ticks: SysTick ticks of the core clock in the call (40 instructions each
-   under QEMU's -icount shift=0). Built by xtask with -DINPUT_PATH, -DSTATE_BYTES,
-   -DPRESET and -DOTHER_PRESET (the engine the library was built without). */
+   under QEMU's -icount shift=0). Built by xtask with -DINPUT_PATH and -DOTHER_PRESET (the
+   engine the library was built without); the preset and the state size come from model.h
+   (CALIB_MODEL_PRESET, CALIB_MODEL_STATE_BYTES), as in a user's own firmware. */
 #include <stddef.h>
 #include <stdint.h>
 
 #include "calib.h"
 #include "model.h"
+
+#define STATE_BYTES CALIB_MODEL_STATE_BYTES
+#define PRESET CALIB_MODEL_PRESET
 
 void semihost_write(const char *text);
 

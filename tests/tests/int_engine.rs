@@ -396,6 +396,51 @@ fn corrupted_payloads_with_valid_crcs_never_panic() {
 }
 
 #[test]
+fn the_c_headers_input_ranges_are_what_the_engine_accepts() {
+    let (_, run, bytes) = fixture();
+    let header = export::c_array::for_run(run, bytes).unwrap();
+    assert!(header.contains("#define CALIB_MODEL_PRESET CALIB_PRESET_EDGE"));
+    let define = |name: &str| -> f32 {
+        let line = header
+            .lines()
+            .find(|l| l.starts_with(&format!("#define {name} ")))
+            .unwrap_or_else(|| panic!("no {name}"));
+        line.rsplit(' ')
+            .next()
+            .unwrap()
+            .trim_end_matches('f')
+            .parse()
+            .unwrap()
+    };
+    let engine = EdgeEngine::load(bytes).unwrap();
+    let channels = engine.model().channels();
+    let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();
+    let series = read_series(&info.target.path, &info.target.schema).unwrap();
+    let base = replay::readings(&series, 10);
+    for ch in 0..channels {
+        let (lo, hi) = (
+            define(&format!("CALIB_MODEL_CHANNEL_{ch}_MIN")),
+            define(&format!("CALIB_MODEL_CHANNEL_{ch}_MAX")),
+        );
+        let margin = 1e-3 * (hi - lo);
+        for (v, accepted) in [
+            (lo + margin, true),
+            (hi - margin, true),
+            (lo - margin, false),
+            (hi + margin, false),
+        ] {
+            let mut x = base.clone();
+            x[ch] = v;
+            assert_eq!(
+                engine.quantize(&x).is_ok(),
+                accepted,
+                "channel {ch} at {v} (range {lo} .. {hi})"
+            );
+        }
+    }
+}
+
+#[test]
 fn bad_readings_are_bridged_or_refused_as_typed_faults() {
     let (_, run, bytes) = fixture();
     let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();

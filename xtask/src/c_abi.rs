@@ -144,18 +144,11 @@ pub fn build_example(preset: &str, work: &Path) -> Result<PathBuf, String> {
     let lib = c_lib(MCU_TARGET, &[preset_feature], &work.join("c-lib"))?;
     let example = crate::workspace_root().join("targets/c-example");
     let elf = work.join("firmware-c.elf");
-    let (state, preset_id, other) = if preset == "paper" {
-        (
-            "CALIB_PAPER_STATE_BYTES",
-            "CALIB_PRESET_PAPER",
-            "CALIB_PRESET_EDGE",
-        )
+    // The engine this library was built without (model.h names the one the blob needs).
+    let other = if preset == "paper" {
+        "CALIB_PRESET_EDGE"
     } else {
-        (
-            "CALIB_EDGE_STATE_BYTES",
-            "CALIB_PRESET_EDGE",
-            "CALIB_PRESET_PAPER",
-        )
+        "CALIB_PRESET_PAPER"
     };
     let mut gcc = Command::new("arm-none-eabi-gcc");
     gcc.args([
@@ -182,8 +175,6 @@ pub fn build_example(preset: &str, work: &Path) -> Result<PathBuf, String> {
         "-DINPUT_PATH=\"{}\"",
         work.join("input.bin").display()
     ))
-    .arg(format!("-DSTATE_BYTES={state}"))
-    .arg(format!("-DPRESET={preset_id}"))
     .arg(format!("-DOTHER_PRESET={other}"))
     .arg("-T")
     .arg(example.join("mps2-an386.ld"))
