@@ -396,6 +396,31 @@ impl Shape<'_> {
     }
 }
 
+/// The output record of a row without a value (a missing or unusable input), counted in
+/// `summary`.
+fn unvalued(row: &Row, time: String, summary: &mut PredictSummary) -> [String; 7] {
+    if let Some(why) = &row.bad_input {
+        summary.bad_inputs += 1;
+        if summary.first_bad_inputs.len() < FIRST_BAD_INPUTS {
+            summary.first_bad_inputs.push(why.clone());
+        }
+    }
+    let confidence = if row.bad_input.is_some() {
+        "bad_input"
+    } else {
+        "missing_input"
+    };
+    [
+        row.time_text.clone(),
+        time,
+        String::new(),
+        String::new(),
+        String::new(),
+        confidence.into(),
+        String::new(),
+    ]
+}
+
 /// Predicts and writes the new rows of `block` as `shape` says; returns the next block with
 /// its context.
 fn write_block(
@@ -439,28 +464,7 @@ fn write_block(
             _ => time_cell(row.time_s, datetime),
         };
         let record: [String; 7] = match &row.inputs {
-            None => {
-                if let Some(why) = &row.bad_input {
-                    summary.bad_inputs += 1;
-                    if summary.first_bad_inputs.len() < FIRST_BAD_INPUTS {
-                        summary.first_bad_inputs.push(why.clone());
-                    }
-                }
-                [
-                    row.time_text.clone(),
-                    time,
-                    String::new(),
-                    String::new(),
-                    String::new(),
-                    if row.bad_input.is_some() {
-                        "bad_input"
-                    } else {
-                        "missing_input"
-                    }
-                    .into(),
-                    String::new(),
-                ]
-            }
+            None => unvalued(row, time, summary),
             Some(x) => {
                 let v = values[k - first_new];
                 let history = k - seg_of[k] + 1;

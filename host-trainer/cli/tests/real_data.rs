@@ -80,6 +80,15 @@ fn predict_cli(
     cli(&args.iter().map(String::as_str).collect::<Vec<_>>())
 }
 
+/// Every record of a CSV written with commas.
+fn records(path: &Path) -> Vec<csv::StringRecord> {
+    csv::Reader::from_path(path)
+        .unwrap()
+        .records()
+        .map(Result::unwrap)
+        .collect()
+}
+
 fn schema(gas: &str) -> Schema {
     Schema::from_file(&uci().join(format!("{gas}.toml"))).unwrap()
 }
@@ -305,11 +314,7 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
             let hot_out = dir.path().join("hot-pred.csv");
             let (ok, _, stderr) = predict_cli(&run, &hot, None, &hot_out);
             assert!(ok, "{stderr}");
-            let hot_rows: Vec<csv::StringRecord> = csv::Reader::from_path(&hot_out)
-                .unwrap()
-                .records()
-                .map(Result::unwrap)
-                .collect();
+            let hot_rows: Vec<csv::StringRecord> = records(&hot_out);
             assert!(
                 hot_rows[99][6].split('|').any(|a| a == "out_of_range:T"),
                 "{:?}",
@@ -381,11 +386,7 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
             assert_eq!(named.len(), 4);
             assert!(named[0].as_str().unwrap().contains("row 21"), "{named:?}");
             assert!(stderr.contains("4 row(s) with an input cell"), "{stderr}");
-            let bad_rows: Vec<csv::StringRecord> = csv::Reader::from_path(&bad_out)
-                .unwrap()
-                .records()
-                .map(Result::unwrap)
-                .collect();
+            let bad_rows: Vec<csv::StringRecord> = records(&bad_out);
             assert_eq!(bad_rows.len(), rows.len());
             for k in [19, 39, 59, 79] {
                 assert_eq!(&bad_rows[k][5], "bad_input", "{:?}", &bad_rows[k]);
