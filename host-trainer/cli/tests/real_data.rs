@@ -398,14 +398,7 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
         // CO sensor, where the simulator's absolute +0.6 went unseen), and the step detector
         // catches at least one size.
         let blob = dir.path().join(format!("{gas}.blob"));
-        let (ok, _, stderr) = cli(&[
-            "export",
-            "--run",
-            run.to_str().unwrap(),
-            "--out",
-            blob.to_str().unwrap(),
-        ]);
-        assert!(ok, "{stderr}");
+        common::export(&run, &blob);
         let (_, stdout, stderr) = cli(&[
             "--json",
             "verify",

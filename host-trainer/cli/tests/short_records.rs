@@ -110,14 +110,7 @@ fn train_and_evaluate(dir: &Path, source: &Path, target: &Path, gas: &str) -> se
     // The blob of a model cut to the record exports, and the integer engine computes what the
     // run ships (a classical correction or the network on top of one) within its bounds.
     let blob = dir.join(format!("{gas}.blob"));
-    let (ok, _, stderr) = cli(&[
-        "export",
-        "--run",
-        run.to_str().unwrap(),
-        "--out",
-        blob.to_str().unwrap(),
-    ]);
-    assert!(ok, "{gas}: {stderr}");
+    common::export(&run, &blob);
     let (ok, stdout, stderr) = cli(&[
         "verify",
         "--run",

@@ -20,3 +20,15 @@ pub fn cli(args: &[&str]) -> (bool, String, String) {
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
 }
+
+/// `calib export --run run --out blob`; panics with its stderr when it fails.
+pub fn export(run: &Path, blob: &Path) {
+    let (ok, _, stderr) = cli(&[
+        "export",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        blob.to_str().unwrap(),
+    ]);
+    assert!(ok, "export {}: {stderr}", run.display());
+}
