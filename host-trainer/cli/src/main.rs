@@ -207,6 +207,32 @@ enum Command {
     },
 }
 
+/// clap's own refusal (an unknown option, a missing value), or `--help` / `--version`: printed
+/// as clap prints it, and with `--json` also as one JSON document on stdout like every other
+/// failure (exit 2).
+fn usage_error(e: &clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    let informational = matches!(
+        e.kind(),
+        ErrorKind::DisplayHelp
+            | ErrorKind::DisplayVersion
+            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    );
+    let json = std::env::args().any(|a| a == "--json");
+    if json && !informational {
+        let _ = e.print();
+        let message = e.render().to_string();
+        println!(
+            "{}",
+            serde_json::json!({
+                "error": {"kind": "usage", "message": message.trim(), "exit_code": 2}
+            })
+        );
+        return ExitCode::from(2);
+    }
+    e.exit()
+}
+
 /// The commands that write nothing, where `--force` has nothing to allow.
 fn read_only(c: &Command) -> Option<&'static str> {
     match c {
@@ -260,7 +286,10 @@ fn run(cli: Cli) -> Result<(), CliError> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return usage_error(&e),
+    };
     let json = cli.json;
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

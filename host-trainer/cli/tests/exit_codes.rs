@@ -138,6 +138,21 @@ fn json_reports_are_one_document_on_stdout() {
     assert_eq!(code, 2);
     let v: serde_json::Value = serde_json::from_str(&out).expect("a usage error as JSON");
     assert_eq!(v["error"]["kind"], "usage");
+    // clap's own refusal too; --help stays text.
+    let (code, out, err) = calib(&["--json", "train", "--no-such-flag"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--no-such-flag"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("clap's refusal as JSON");
+    assert_eq!(v["error"]["kind"], "usage");
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("--no-such-flag")
+    );
+    let (code, out, _) = calib(&["--json", "check", "--help"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("Usage:"), "{out}");
 }
 
 #[test]
