@@ -309,9 +309,14 @@ impl BuildReport {
 }
 
 impl BuildRequest {
+    /// Whether the build fine-tunes under the pruning masks (`--prune` and `--fine-tune`).
+    pub fn fine_tunes(&self) -> bool {
+        self.prune > 0.0 && self.fine_tune > 0
+    }
+
     /// What the build will spend long on, to say before it starts (fine-tuning).
     pub fn announce(&self) -> Option<String> {
-        (self.prune > 0.0 && self.fine_tune > 0).then(|| {
+        self.fine_tunes().then(|| {
             format!(
                 "export: fine-tuning {} steps with {:.0} % of the weights pruned",
                 self.fine_tune,
@@ -374,7 +379,7 @@ fn fine_tuned(
     run: &LoadedRun,
     report: &mut BuildReport,
 ) -> Result<Option<PiLongNet>, ExportError> {
-    if req.announce().is_none() {
+    if !req.fine_tunes() {
         return Ok(None);
     }
     let masks = crate::prune::masks(run.model(), req.prune);

@@ -6,7 +6,7 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 
 use firmware_core::Output;
-use host_trainer::stats::quantile;
+use host_trainer::stats::{median_and_robust_sd, quantile};
 
 use crate::loaded::LoadedRun;
 use crate::replay::{self, AnyEngine};
@@ -99,9 +99,7 @@ pub fn principal_spread(run: &LoadedRun) -> f32 {
                 .collect()
         })
         .unwrap_or_default();
-    let median = quantile(&x, 0.5);
-    let deviations: Vec<f64> = x.iter().map(|v| (v - median).abs()).collect();
-    let spread = 1.4826 * quantile(&deviations, 0.5);
+    let (_, spread) = median_and_robust_sd(&x);
     if spread.is_finite() && spread > 0.0 {
         spread as f32
     } else {

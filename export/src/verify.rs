@@ -112,14 +112,15 @@ fn raises<'o>(outputs: impl Iterator<Item = &'o Option<Output>>, mask: u8) -> us
 }
 
 /// Replays `blob` over each of `streams` (CSVs of the run's target line, read with its
-/// schema) and counts false alarms.
+/// schema) and counts false alarms; the injected step is sized in `spread`, the run's
+/// [`principal_spread`].
 pub fn held_out(
     run: &LoadedRun,
     bytes: &[u8],
     blob: &Path,
     streams: &[PathBuf],
+    spread: f32,
 ) -> Result<HeldOut, ExportError> {
-    let spread = principal_spread(run);
     let schema = &run.info().target.schema;
     let mut out = HeldOut {
         streams: streams.len(),
@@ -231,7 +232,7 @@ pub fn verify_with(
         held_out: if streams.is_empty() {
             None
         } else {
-            Some(held_out(&run, &bytes, blob, streams)?)
+            Some(held_out(&run, &bytes, blob, streams, spread)?)
         },
     })
 }

@@ -385,13 +385,26 @@ struct Shape<'o> {
 }
 
 impl Shape<'_> {
-    /// `v` with six decimals and the input's decimal mark.
-    fn number(&self, v: f64) -> String {
-        let text = format!("{v:.6}");
+    /// A number written with a point, in the input's decimal mark.
+    fn decimal_mark(&self, text: String) -> String {
         if self.format.decimal == "," {
             text.replace('.', ",")
         } else {
             text
+        }
+    }
+
+    /// `v` with six decimals and the input's decimal mark.
+    fn number(&self, v: f64) -> String {
+        self.decimal_mark(format!("{v:.6}"))
+    }
+
+    /// The `time` column: ISO 8601 for a datetime, else seconds in the input's decimal mark.
+    fn time(&self, t: f64) -> String {
+        if self.datetime {
+            time_cell(t, true)
+        } else {
+            self.decimal_mark(time_cell(t, false))
         }
     }
 }
@@ -436,7 +449,6 @@ fn write_block(
     let Shape {
         options,
         per_stratum,
-        datetime,
         ..
     } = *shape;
     let (valid, series) = block_series(run, &block, per_stratum);
@@ -458,11 +470,7 @@ fn write_block(
         .from_writer(Vec::new());
     let mut k = first_new;
     for row in &block.rows[block.carried..] {
-        let time = match datetime {
-            // Seconds are a number: with the input's decimal mark.
-            false if shape.format.decimal == "," => time_cell(row.time_s, false).replace('.', ","),
-            _ => time_cell(row.time_s, datetime),
-        };
+        let time = shape.time(row.time_s);
         let record: [String; 7] = match &row.inputs {
             None => unvalued(row, time, summary),
             Some(x) => {

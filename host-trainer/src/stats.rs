@@ -14,6 +14,14 @@ pub fn quantile(values: &[f64], q: f64) -> f64 {
     v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
 }
 
+/// The median of `values` and their robust standard deviation, 1.4826 times the median
+/// absolute deviation (the standard deviation of normal data); NaN for an empty slice.
+pub fn median_and_robust_sd(values: &[f64]) -> (f64, f64) {
+    let median = quantile(values, 0.5);
+    let deviations: Vec<f64> = values.iter().map(|v| (v - median).abs()).collect();
+    (median, 1.4826 * quantile(&deviations, 0.5))
+}
+
 /// Root mean square of `errors`; NaN when there are none.
 pub fn rmse_of(errors: impl Iterator<Item = f64>) -> f64 {
     let (n, s) = errors.fold((0usize, 0.0), |(n, s), e| (n + 1, s + e * e));

@@ -7,7 +7,7 @@
 use serde::Serialize;
 
 use super::Series;
-use crate::stats::quantile;
+use crate::stats::median_and_robust_sd;
 
 /// Readings further than this many robust standard deviations (1.4826 x MAD) from the median
 /// are outliers.
@@ -49,9 +49,7 @@ pub struct ColumnProfile {
 
 impl ColumnProfile {
     fn of(name: &str, values: &[f64]) -> ColumnProfile {
-        let median = quantile(values, 0.5);
-        let dev: Vec<f64> = values.iter().map(|v| (v - median).abs()).collect();
-        let robust_sd = 1.4826 * quantile(&dev, 0.5);
+        let (median, robust_sd) = median_and_robust_sd(values);
         let min = values.iter().copied().fold(f64::INFINITY, f64::min);
         let max = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let spread = max - min;
