@@ -12,6 +12,7 @@
 //! | `uncorrected` | the principal reading as the value |
 //! | `slope_bias` | `a + b x` on the target labels |
 //! | `mlr_labels` | multi-linear in every input channel on the target labels (ridge) |
+//! | `mlr_selected` | multi-linear in the channels that forward-chaining cross-validation over the target labels keeps ([`selected_channels`]) |
 //! | `source_mlr` | the source's multi-linear fit, unchanged |
 //! | `source_mlr_slope_bias` | the source's fit followed by a target `a + b y` |
 //! | `pds` | piecewise direct standardisation: the target reading's last [`PDS_TAPS`] samples mapped onto the source reading's scale, then the source's fit |
@@ -21,6 +22,7 @@ use std::ops::Range;
 
 use crate::data::Series;
 use crate::linalg::NormalEquations;
+use crate::select::folds::{mean_se, Folds};
 
 /// Readings (the current one included) the PDS map combines.
 pub const PDS_TAPS: usize = 8;
@@ -122,10 +124,6 @@ pub fn line_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
     (mean(y) - mean(x), 1.0)
 }
 
-fn row_inputs(s: &Series, r: usize) -> Vec<f64> {
-    s.inputs.iter().map(|ch| f64::from(ch[r])).collect()
-}
-
 fn references(s: &Series, rows: &[usize]) -> Vec<f64> {
     rows.iter()
         .map(|&r| f64::from(s.reference[r].unwrap_or(0.0)))
@@ -152,17 +150,8 @@ pub fn fit_all(
         .map(|&r| f64::from(target.principal()[r]))
         .collect();
     let (a, b) = line_fit(&x0, &y);
-    let fit_mlr = |name: &str, s: &Series, rows: &[usize]| {
-        let x: Vec<Vec<f64>> = rows.iter().map(|&r| row_inputs(s, r)).collect();
-        let (intercept, weights) = ridge(&x, &references(s, rows), RIDGE);
-        Linear {
-            name: name.into(),
-            intercept,
-            weights,
-            lags: Vec::new(),
-        }
-    };
-    let source_mlr = fit_mlr("source_mlr", source, source_rows);
+    let all: Vec<usize> = (0..channels).collect();
+    let source_mlr = mlr_on("source_mlr", source, source_rows, &all);
     let on_labels = source_mlr.predict_rows(target, labels);
     let (sa, sb) = line_fit(&on_labels, &y);
     vec![
@@ -178,11 +167,91 @@ pub fn fit_all(
             weights: one_hot(0, b),
             lags: Vec::new(),
         },
-        fit_mlr("mlr_labels", target, labels),
+        mlr_on("mlr_labels", target, labels, &all),
+        mlr_on(
+            "mlr_selected",
+            target,
+            labels,
+            &selected_channels(target, labels),
+        ),
         source_mlr.then_line("source_mlr_slope_bias", sa, sb),
         fit_pds(source, source_rows, target, labels, &source_mlr),
         source_mlr,
     ]
+}
+
+/// The ridge multi-linear fit of the references at `rows` on the input `channels` of `s`
+/// (every other channel weighs 0).
+fn mlr_on(name: &str, s: &Series, rows: &[usize], channels: &[usize]) -> Linear {
+    let x: Vec<Vec<f64>> = rows
+        .iter()
+        .map(|&r| channels.iter().map(|&c| f64::from(s.inputs[c][r])).collect())
+        .collect();
+    let (intercept, kept) = ridge(&x, &references(s, rows), RIDGE);
+    let mut weights = vec![0.0; s.channels()];
+    for (&c, w) in channels.iter().zip(kept) {
+        weights[c] = w;
+    }
+    Linear {
+        name: name.into(),
+        intercept,
+        weights,
+        lags: Vec::new(),
+    }
+}
+
+/// Forward-chaining cross-validated RMSE of the multi-linear fit on `channels` over `rows`
+/// (ascending in time): each fold predicted by the fit on the folds before it, the folds
+/// weighted as [`CvScore`](crate::select::folds::CvScore) weighs them. None when `rows` make
+/// fewer than two folds.
+fn chained_score(s: &Series, rows: &[usize], channels: &[usize]) -> Option<f64> {
+    let folds = Folds::new(rows, &[]);
+    let scored = folds.scored();
+    if scored.is_empty() {
+        return None;
+    }
+    let (per_fold, weights): (Vec<f64>, Vec<f64>) = scored
+        .map(|k| {
+            let fit = mlr_on("", s, folds.before(k), channels);
+            let predicted = fit.predict_rows(s, folds.fold(k));
+            let truth = references(s, folds.fold(k));
+            let error = predicted.iter().zip(&truth).map(|(p, y)| p - y);
+            (crate::stats::rmse_of(error), folds.before(k).len() as f64)
+        })
+        .unzip();
+    Some(mean_se(&per_fold, &weights).0)
+}
+
+/// The channels `mlr_selected` fits on: the principal reading, then, one at a time, the
+/// channel whose addition lowers [`chained_score`] the most, until no addition lowers it.
+/// A channel that drifts with time (an ambient temperature over one season) fits the labels'
+/// drift and extrapolates it beyond them; scoring each fit on references later than its own
+/// keeps such a channel out unless it predicts forward. The principal alone when the rows
+/// are too few to score (fewer than two folds). Run inside each fold of the run's own
+/// cross-validation, so the choice is never scored on the rows that made it.
+pub fn selected_channels(s: &Series, rows: &[usize]) -> Vec<usize> {
+    let mut kept = vec![0];
+    let Some(mut best) = chained_score(s, rows, &kept) else {
+        return kept;
+    };
+    loop {
+        let trial = (1..s.channels())
+            .filter(|c| !kept.contains(c))
+            .filter_map(|c| {
+                let mut with = kept.clone();
+                with.push(c);
+                chained_score(s, rows, &with).map(|score| (score, c))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        match trial {
+            // Lower by more than rounding: an exact fit stays as it is.
+            Some((score, c)) if score < best * (1.0 - 1e-9) => {
+                best = score;
+                kept.push(c);
+            }
+            _ => return kept,
+        }
+    }
 }
 
 impl Linear {
@@ -302,6 +371,7 @@ mod tests {
                 "uncorrected",
                 "slope_bias",
                 "mlr_labels",
+                "mlr_selected",
                 "source_mlr_slope_bias",
                 "pds",
                 "source_mlr"
@@ -321,6 +391,13 @@ mod tests {
         assert!(rmse(by_name(&fits, "source_mlr"), &target) > 0.5);
         // Multi-linear on the target labels is exact; the source fit re-lined is close.
         assert!(rmse(by_name(&fits, "mlr_labels"), &target) < 0.02);
+        // Forward-chained selection keeps the channel the reference depends on and leaves
+        // out the nuisance, with the same exact fit.
+        assert_eq!(selected_channels(&target, &labels), [0, 1]);
+        let selected = by_name(&fits, "mlr_selected");
+        assert!(rmse(selected, &target) < 0.02 && selected.weights[2] == 0.0);
+        // Too few rows to score a fold: the principal alone.
+        assert_eq!(selected_channels(&target, &labels[..6]), [0]);
         assert!(rmse(by_name(&fits, "source_mlr_slope_bias"), &target) < 0.5);
         // PDS maps the target reading onto the source's scale through the source's own
         // reading-on-reference line, which x1 confounds here: better than the source fit

@@ -34,14 +34,15 @@ use folds::{CvScore, Folds};
 pub const MIN_STRATUM_ROWS: usize = 30;
 
 /// The classical corrections from the simplest to the most fitted, by the parameters each
-/// fits on the target's references (0, 0, 2, 2, one per channel and the constant, one per PDS
-/// tap and the constant): of two with the same score the simpler ships (names not listed come
-/// last).
-pub const SIMPLICITY: [&str; 6] = [
+/// fits on the target's references (0, 0, 2, 2, one per kept channel and the constant, one per channel
+/// and the constant, one per PDS tap and the constant): of two with the same score the simpler ships
+/// (names not listed come last).
+pub const SIMPLICITY: [&str; 7] = [
     "uncorrected",
     "source_mlr",
     "slope_bias",
     "source_mlr_slope_bias",
+    "mlr_selected",
     "mlr_labels",
     "pds",
 ];
@@ -266,17 +267,64 @@ fn rank(name: &str) -> usize {
         .unwrap_or(SIMPLICITY.len())
 }
 
-/// The index of the lowest cross-validated mean of `scores` (the simpler, by [`rank`] of
-/// `names`, on a tie); None when no score is finite.
+/// The classical corrections as nested families, each from the fewest parameters fitted on
+/// the target's references to the most, each adding to the one before: the target's own
+/// fits (the reading unchanged, a line in it, multi-linear in the kept channels, in all of
+/// them) and the source's fit adapted to the target (unchanged, re-lined, its reading mapped
+/// by PDS). Names in no family make one of their own.
+pub const FAMILIES: [&[&str]; 2] = [
+    &["uncorrected", "slope_bias", "mlr_selected", "mlr_labels"],
+    &["source_mlr", "source_mlr_slope_bias", "pds"],
+];
+
+fn family(name: &str) -> usize {
+    FAMILIES
+        .iter()
+        .position(|f| f.contains(&name))
+        .unwrap_or(FAMILIES.len())
+}
+
+/// The classical correction to ship: in each family ([`FAMILIES`]) the one-standard-error
+/// rule on paired folds (of the members whose excess over the family's lowest score, fold by
+/// fold, is within that excess's own standard error, the one with fewest parameters), then
+/// the lowest score of those (the simpler, by [`rank`], on a tie); None when no score is
+/// finite. Within a family the rule trades a little fit for fewer parameters, which is what
+/// few references ask for; across families it would prefer an unadapted source fit to a
+/// target fit merely for fitting less, so there the score decides. All `scores` are on the
+/// same folds: two corrections that fail together on one hard fold differ by much less than
+/// either's spread over the folds, which is why the error is the paired one.
 pub fn lowest_choice(names: &[&str], scores: &[CvScore]) -> Option<usize> {
-    (0..scores.len())
+    let by_score = |&i: &usize, &j: &usize| {
+        scores[i]
+            .mean
+            .total_cmp(&scores[j].mean)
+            .then(rank(names[i]).cmp(&rank(names[j])))
+    };
+    let finite: Vec<usize> = (0..scores.len())
         .filter(|&i| scores[i].mean.is_finite())
-        .min_by(|&i, &j| {
-            scores[i]
-                .mean
-                .total_cmp(&scores[j].mean)
-                .then(rank(names[i]).cmp(&rank(names[j])))
+        .collect();
+    let representatives: Vec<usize> = (0..=FAMILIES.len())
+        .filter_map(|f| {
+            let members: Vec<usize> = finite
+                .iter()
+                .copied()
+                .filter(|&i| family(names[i]) == f)
+                .collect();
+            let best = *members.iter().min_by(|a, b| by_score(a, b))?;
+            members
+                .into_iter()
+                .filter(|&i| {
+                    let (excess, se) = scores[i].excess_over(&scores[best]);
+                    i == best || excess <= se
+                })
+                .min_by(|&i, &j| {
+                    rank(names[i])
+                        .cmp(&rank(names[j]))
+                        .then(by_score(&i, &j))
+                })
         })
+        .collect();
+    representatives.into_iter().min_by(|a, b| by_score(a, b))
 }
 
 /// The classical correction `auto` ships (and trains its network on top of): the lowest
@@ -678,6 +726,58 @@ mod tests {
             None,
         );
         assert_eq!(choose(&s, true, "auto").chosen, "slope_bias");
+    }
+
+    #[test]
+    fn within_a_family_fewer_parameters_ship_within_one_paired_error() {
+        let (labels, selected, source) = (
+            lin("mlr_labels"),
+            lin("mlr_selected"),
+            lin("source_mlr"),
+        );
+        let f = folds();
+        fn base(k: usize) -> f64 {
+            0.2 + 0.1 * (k % 2) as f64
+        }
+        // mlr_selected trails mlr_labels by a little that changes sign fold to fold; the
+        // source's fit trails by more, also within its paired error.
+        fn near(k: usize) -> f64 {
+            base(k) + if k % 2 == 0 { 0.10 } else { -0.06 }
+        }
+        fn further(k: usize) -> f64 {
+            base(k) + if k % 2 == 0 { 0.16 } else { -0.08 }
+        }
+        let s = scored(
+            &f,
+            vec![
+                (&labels, off(base), 0.0),
+                (&selected, off(near), 0.0),
+                (&source, off(further), 0.0),
+            ],
+            vec![0.0; 40],
+            None,
+        );
+        let cv = |oof: Vec<f64>| CvScore::of(&f, &oof, &s.reference, f.scored());
+        let best = cv(off(base));
+        for other in [near as fn(usize) -> f64, further] {
+            let (excess, se) = cv(off(other)).excess_over(&best);
+            assert!(excess > 0.0 && excess <= se, "{excess} ± {se}");
+        }
+        // The simpler of the target's own fits ships; the source's fit, simpler still but of
+        // another family, is compared by score and loses.
+        let sel = choose(&s, true, "auto");
+        assert_eq!(sel.chosen, "mlr_selected", "{}", sel.reason);
+        // A clear lead (the same excess on every fold) keeps the better-fitting one.
+        let s = scored(
+            &f,
+            vec![
+                (&labels, off(base), 0.0),
+                (&selected, off(|k| base(k) + 0.02), 0.0),
+            ],
+            vec![0.0; 40],
+            None,
+        );
+        assert_eq!(choose(&s, true, "auto").chosen, "mlr_labels");
     }
 
     #[test]
