@@ -21,8 +21,8 @@ use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
 use crate::data::Series;
+use crate::folds::{Folds, mean_se};
 use crate::linalg::NormalEquations;
-use crate::select::folds::{mean_se, Folds};
 
 /// Readings (the current one included) the PDS map combines.
 pub const PDS_TAPS: usize = 8;
@@ -185,7 +185,12 @@ pub fn fit_all(
 fn mlr_on(name: &str, s: &Series, rows: &[usize], channels: &[usize]) -> Linear {
     let x: Vec<Vec<f64>> = rows
         .iter()
-        .map(|&r| channels.iter().map(|&c| f64::from(s.inputs[c][r])).collect())
+        .map(|&r| {
+            channels
+                .iter()
+                .map(|&c| f64::from(s.inputs[c][r]))
+                .collect()
+        })
         .collect();
     let (intercept, kept) = ridge(&x, &references(s, rows), RIDGE);
     let mut weights = vec![0.0; s.channels()];
@@ -202,7 +207,7 @@ fn mlr_on(name: &str, s: &Series, rows: &[usize], channels: &[usize]) -> Linear 
 
 /// Forward-chaining cross-validated RMSE of the multi-linear fit on `channels` over `rows`
 /// (ascending in time): each fold predicted by the fit on the folds before it, the folds
-/// weighted as [`CvScore`](crate::select::folds::CvScore) weighs them. None when `rows` make
+/// weighted as [`CvScore`](crate::folds::CvScore) weighs them. None when `rows` make
 /// fewer than two folds.
 fn chained_score(s: &Series, rows: &[usize], channels: &[usize]) -> Option<f64> {
     let folds = Folds::new(rows, &[]);

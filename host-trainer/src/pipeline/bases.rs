@@ -5,9 +5,9 @@
 use super::PipelineError;
 use crate::classical::ResidualBases;
 use crate::data::{self, Series};
+use crate::folds::Folds;
 use crate::run::RunInfo;
 use crate::select;
-use crate::select::folds::Folds;
 use crate::train::TrainSettings;
 
 /// The source's referenced training rows (what the source fits learn from).

@@ -3,9 +3,9 @@
 
 use super::bases::{classical_fits_on, classical_out_of_fold, pre_test_folds, references_at};
 use crate::data::{NormStats, Series};
+use crate::folds::Folds;
 use crate::model::PiLongNet;
 use crate::run::RunInfo;
-use crate::select::folds::Folds;
 use crate::select::{self, ClassicalValues, Scored, Selection, Shipped};
 use crate::train::batch::Prepared;
 use crate::train::predict::{Predictions, predict};

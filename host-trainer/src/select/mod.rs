@@ -5,30 +5,30 @@
 //! on what the classical correction chosen below leaves over, `y - c(x)`, and its value is
 //! `c(x) + w r(x)`; `w = 1` is the candidate `neural`, `neural_shrunk` the best `w < 1`.
 //!
-//! Selection survives few references by rolling-origin cross-validation ([`folds`]): each
-//! candidate is refitted on the folds before each fold and scored on it; the classical
-//! correction with the lowest cross-validated RMSE ships (ties to the simpler, in the order of
-//! [`SIMPLICITY`]), and the network on top of it only where its advantage over it on the
-//! validation folds (the only ones out of sample for the network) exceeds the standard error of
-//! that advantage. (The one-standard-error rule, the simplest correction within one error of
-//! the best, was tried for the classical choice and measured worse on the short real records
-//! and the simulator's sparse references: docs/real-data.md.) The shipped model is refitted on every
-//! referenced row before the test part; test figures are recorded, never used to choose. Any
-//! method other than `auto` ships its network as trained.
+//! Selection survives few references by rolling-origin cross-validation ([`crate::folds`]): each
+//! candidate is refitted on the folds before each fold and scored on it. The classical
+//! corrections form two nested families ([`FAMILIES`]: the target's own fits, the source's fit
+//! adapted); in each the one-standard-error rule on paired folds keeps the member with fewest
+//! parameters within one error of the family's lowest score, and of those the lower score
+//! ships ([`lowest_choice`]). The network on top of it ships only where its advantage over it
+//! on the validation folds (the only ones out of sample for the network) exceeds the standard
+//! error of that advantage. (The rule over all corrections at once, unpaired, was measured
+//! worse: it preferred the source's unadapted fit for fitting nothing; the lowest score alone
+//! shipped a fit in every channel that extrapolated: docs/real-data.md.) The shipped model is
+//! refitted on every referenced row before the test part; test figures are recorded, never
+//! used to choose. Any method other than `auto` ships its network as trained.
 //!
 //! The interval around each value is conformal on the shipped candidate's out-of-fold
 //! residuals (never on the rows that fitted it), weighted toward the later folds so that a
 //! drifting record widens it, per stratum where the file names strata and a stratum has
 //! enough rows.
 
-pub mod folds;
-
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 use crate::classical::Linear;
+use crate::folds::{self, CvScore, Folds};
 use crate::stats::rmse_of;
-use folds::{CvScore, Folds};
 
 /// Fewest out-of-fold rows a stratum needs for an interval of its own.
 pub const MIN_STRATUM_ROWS: usize = 30;
@@ -317,11 +317,7 @@ pub fn lowest_choice(names: &[&str], scores: &[CvScore]) -> Option<usize> {
                     let (excess, se) = scores[i].excess_over(&scores[best]);
                     i == best || excess <= se
                 })
-                .min_by(|&i, &j| {
-                    rank(names[i])
-                        .cmp(&rank(names[j]))
-                        .then(by_score(&i, &j))
-                })
+                .min_by(|&i, &j| rank(names[i]).cmp(&rank(names[j])).then(by_score(&i, &j)))
         })
         .collect();
     representatives.into_iter().min_by(|a, b| by_score(a, b))
@@ -527,11 +523,26 @@ fn decide(
             "no fold could be scored on {rows} referenced rows before the test part (every fold needs one before it): {} ships",
             board.candidates[classical].name
         ),
-        Some(i) => format!(
-            "lowest cross-validated RMSE of the classical corrections ({} folds, {rows} referenced rows before the test part): {}",
-            folds.scored().len(),
-            board.describe(i)
-        ),
+        Some(i) => {
+            let family_lowest = (0..names.len())
+                .filter(|&j| family(names[j]) == family(names[i]))
+                .filter(|&j| board.candidates[j].validation_rmse.is_finite())
+                .min_by(|&a, &b| {
+                    let score = |k: usize| board.candidates[k].validation_rmse;
+                    score(a).total_cmp(&score(b))
+                })
+                .unwrap_or(i);
+            let simpler = if family_lowest == i {
+                String::new()
+            } else {
+                format!(" (its family's lowest: {})", board.describe(family_lowest))
+            };
+            format!(
+                "lowest cross-validated RMSE of the classical corrections each family keeps (its fewest parameters within one paired standard error of its lowest; {} folds, {rows} referenced rows before the test part): {}{simpler}",
+                folds.scored().len(),
+                board.describe(i)
+            )
+        }
     };
     match advantage {
         Some(a) if a.score.folds.len() >= 2 && a.mean > a.se && a.mean > 0.0 => {
@@ -730,11 +741,8 @@ mod tests {
 
     #[test]
     fn within_a_family_fewer_parameters_ship_within_one_paired_error() {
-        let (labels, selected, source) = (
-            lin("mlr_labels"),
-            lin("mlr_selected"),
-            lin("source_mlr"),
-        );
+        let (labels, selected, source) =
+            (lin("mlr_labels"), lin("mlr_selected"), lin("source_mlr"));
         let f = folds();
         fn base(k: usize) -> f64 {
             0.2 + 0.1 * (k % 2) as f64
@@ -742,10 +750,10 @@ mod tests {
         // mlr_selected trails mlr_labels by a little that changes sign fold to fold; the
         // source's fit trails by more, also within its paired error.
         fn near(k: usize) -> f64 {
-            base(k) + if k % 2 == 0 { 0.10 } else { -0.06 }
+            base(k) + if k.is_multiple_of(2) { 0.10 } else { -0.06 }
         }
         fn further(k: usize) -> f64 {
-            base(k) + if k % 2 == 0 { 0.16 } else { -0.08 }
+            base(k) + if k.is_multiple_of(2) { 0.16 } else { -0.08 }
         }
         let s = scored(
             &f,

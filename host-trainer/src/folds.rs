@@ -5,7 +5,7 @@
 //! (the training labels, then every validation reference) is cut into folds in time order; a
 //! candidate is fitted on the folds before fold `k` and scored on fold `k`, for every `k` but
 //! the first. A candidate's score is the weighted mean of its fold RMSEs with its standard
-//! error, which [`super::choose`] reads. No fold straddles the border between
+//! error, which [`crate::select::choose`] and [`crate::classical::selected_channels`] read. No fold straddles the border between
 //! the training and the validation part: the network has learnt from the training labels, so
 //! only the folds of the validation part are out of sample for it.
 
