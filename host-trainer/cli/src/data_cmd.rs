@@ -6,6 +6,7 @@ use std::time::Instant;
 use host_trainer::data::profile::{ColumnProfile, profile, references_in_one_stratum};
 use host_trainer::data::{Split, SplitFractions, read_series};
 use host_trainer::pipeline;
+use host_trainer::sim::fleet::DrawnUnit;
 use host_trainer::sim::{self, Plant};
 use serde::Serialize;
 
@@ -31,6 +32,12 @@ pub struct SimulateArgs {
     /// Plant description (TOML); default: the built-in S, T1..T5.
     #[arg(long)]
     pub lines: Option<PathBuf>,
+    /// A fleet of N target units instead of the plant's targets: each unit's sensor drawn,
+    /// seeded, around one of them (gain, offset, lags, hysteresis, noise, thermal and drift
+    /// coefficients, maintenance interval), written as DIR/U000.csv ... with DIR/units.json
+    /// holding every unit's drawn parameters; the source line is the plant's.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub fleet: Option<u32>,
 }
 
 impl SimulateArgs {
@@ -52,7 +59,24 @@ impl SimulateArgs {
         }
         Ok(plant)
     }
+
+    /// The plant, or with `--fleet` the plant with its targets replaced by the drawn units,
+    /// and the draws.
+    pub fn plant_and_units(&self) -> Result<(Plant, Option<Vec<DrawnUnit>>), CliError> {
+        let plant = self.plant()?;
+        let Some(n) = self.fleet else {
+            return Ok((plant, None));
+        };
+        let (fleet, units) = host_trainer::sim::fleet::fleet_plant(&plant, n as usize, plant.seed)
+            .ok_or_else(|| {
+                CliError::Usage("--fleet draws units around the plant's target lines; --lines has none".into())
+            })?;
+        Ok((fleet, Some(units)))
+    }
 }
+
+/// Where `simulate --fleet` writes the drawn units.
+pub const UNITS_FILE: &str = "units.json";
 
 /// What `simulate` wrote.
 #[derive(Serialize)]
@@ -64,8 +88,14 @@ pub struct Simulated {
 }
 
 /// Simulates `plant` into `out`, printing progress and the lines' summary.
-pub fn simulate(plant: &Plant, out: &Path, force: bool, output: Output) -> Result<(), CliError> {
-    let (report, written) = simulate_files(plant, out, force)?;
+pub fn simulate(
+    plant: &Plant,
+    out: &Path,
+    force: bool,
+    units: Option<&[DrawnUnit]>,
+    output: Output,
+) -> Result<(), CliError> {
+    let (report, written) = simulate_files(plant, out, force, units)?;
     output.emit(&report, || {
         let lines: Vec<(String, &sim::LineRecord)> = written
             .iter()
@@ -73,8 +103,9 @@ pub fn simulate(plant: &Plant, out: &Path, force: bool, output: Output) -> Resul
             .collect();
         println!("{}", host_trainer::sim::summary::table(plant, &lines));
         println!(
-            "wrote {} CSV files and lines.toml to {} in {:.2} s",
+            "wrote {} CSV files and lines.toml{} to {} in {:.2} s",
             written.len(),
+            if units.is_some() { " and units.json" } else { "" },
             out.display(),
             report.seconds
         );
@@ -82,16 +113,21 @@ pub fn simulate(plant: &Plant, out: &Path, force: bool, output: Output) -> Resul
     Ok(())
 }
 
-/// Writes the plant's lines into `out` (progress on stderr, nothing on stdout); returns what
-/// was written.
+/// Writes the plant's lines into `out` (progress on stderr, nothing on stdout), and a fleet's
+/// drawn `units` as `units.json`; returns what was written.
 pub fn simulate_files(
     plant: &Plant,
     out: &Path,
     force: bool,
+    units: Option<&[DrawnUnit]>,
 ) -> Result<(Simulated, Vec<sim::WrittenLine>), CliError> {
     plant.validate()?;
     let mut folder = host_trainer::outputs::OutputFolder::claim(out, "simulate", force)?;
     folder.file(host_trainer::sim::LINES_FILE)?;
+    if let Some(units) = units {
+        let path = folder.file(UNITS_FILE)?;
+        host_trainer::run::write_json(&path, &units).map_err(pipeline::PipelineError::from)?;
+    }
     for line in &plant.lines {
         folder.file(&format!("{}.csv", line.name))?;
     }

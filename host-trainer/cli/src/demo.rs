@@ -113,9 +113,9 @@ fn float_part(
     plant.seed = seed;
     let data = dir.join("data");
     if output.json {
-        simulate_files(&plant, &data, force)?;
+        simulate_files(&plant, &data, force, None)?;
     } else {
-        simulate(&plant, &data, force, output)?;
+        simulate(&plant, &data, force, None, output)?;
     }
     let mut base = TrainSettings::for_preset(Preset::Edge, Method::PiLongnetCnn);
     base.seed = seed;

@@ -253,7 +253,10 @@ fn run(cli: Cli) -> Result<(), CliError> {
         )));
     }
     match cli.command {
-        Command::Simulate(args) => data_cmd::simulate(&args.plant()?, &args.out, cli.force, output),
+        Command::Simulate(args) => {
+            let (plant, units) = args.plant_and_units()?;
+            data_cmd::simulate(&plant, &args.out, cli.force, units.as_deref(), output)
+        }
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
         Command::Train(cmd) => run_cmd::train(&cmd, cli.force, output).map(|_| ()),
         Command::Compare {

@@ -5,6 +5,7 @@
 //! from its own random stream (keyed by its name), so adding or editing one line does not
 //! change the others.
 
+pub mod fleet;
 pub mod line;
 pub mod params;
 pub mod schedule;
