@@ -12,6 +12,7 @@ pub mod classical;
 pub mod compare;
 pub mod data;
 pub mod files;
+pub mod fleet;
 pub mod folds;
 pub mod linalg;
 pub mod losses;

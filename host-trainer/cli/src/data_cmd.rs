@@ -69,7 +69,9 @@ impl SimulateArgs {
         };
         let (fleet, units) = host_trainer::sim::fleet::fleet_plant(&plant, n as usize, plant.seed)
             .ok_or_else(|| {
-                CliError::Usage("--fleet draws units around the plant's target lines; --lines has none".into())
+                CliError::Usage(
+                    "--fleet draws units around the plant's target lines; --lines has none".into(),
+                )
             })?;
         Ok((fleet, Some(units)))
     }
@@ -105,7 +107,11 @@ pub fn simulate(
         println!(
             "wrote {} CSV files and lines.toml{} to {} in {:.2} s",
             written.len(),
-            if units.is_some() { " and units.json" } else { "" },
+            if units.is_some() {
+                " and units.json"
+            } else {
+                ""
+            },
             out.display(),
             report.seconds
         );

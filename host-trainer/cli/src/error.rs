@@ -47,6 +47,9 @@ pub enum CliError {
     /// The output is in the way (exists, or is not the command's to replace).
     #[error(transparent)]
     Output(#[from] host_trainer::outputs::OutputError),
+    /// A fleet folder.
+    #[error(transparent)]
+    Fleet(#[from] host_trainer::fleet::FleetError),
     /// A check ran and did not pass (its report is printed).
     #[error("{0}")]
     CheckFailed(String),
@@ -87,7 +90,7 @@ impl CliError {
     }
 
     /// What kind of failure, one word: `usage`, `data`, `too_short`, `simulator`, `pipeline`,
-    /// `predict`, `study`, `export`, `file`, `output`, `check_failed`, or `interrupted`.
+    /// `predict`, `study`, `export`, `file`, `output`, `fleet`, `check_failed`, or `interrupted`.
     pub fn kind(&self) -> &'static str {
         if self.interrupted() {
             return "interrupted";
@@ -103,6 +106,7 @@ impl CliError {
             CliError::Export(_) => "export",
             CliError::File(_) => "file",
             CliError::Output(_) => "output",
+            CliError::Fleet(_) => "fleet",
             CliError::CheckFailed(_) => "check_failed",
         }
     }

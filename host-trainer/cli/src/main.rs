@@ -9,6 +9,9 @@ mod data_cmd;
 mod demo;
 mod edge;
 mod error;
+mod fleet_cmd;
+mod fleet_report;
+mod fleet_slurm;
 mod output;
 mod reanchor;
 mod run_cmd;
@@ -145,6 +148,14 @@ enum Command {
     },
     /// Prune, calibrate, quantize and write a run's integer blob (same inputs, same bytes).
     Export(edge::ExportArgs),
+    /// Calibrate a fleet of target units against one source: plan, source phase, units (a
+    /// local pool, a Slurm array), report.
+    ///
+    /// Typical use: calib fleet plan --source S.csv --targets 'units/*.csv' --out FLEET;
+    /// calib fleet run --fleet FLEET --jobs 2 (or calib fleet slurm --fleet FLEET --submit);
+    /// calib fleet report --fleet FLEET.
+    #[command(subcommand)]
+    Fleet(fleet_cmd::FleetCmd),
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
         /// The blob.
@@ -259,6 +270,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         }
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
         Command::Train(cmd) => run_cmd::train(&cmd, cli.force, output).map(|_| ()),
+        Command::Fleet(cmd) => fleet_cmd::fleet(&cmd, cli.force, output),
         Command::Compare {
             data,
             targets,

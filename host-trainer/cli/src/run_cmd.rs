@@ -126,6 +126,12 @@ pub struct TrainCmd {
     /// Continue an interrupted run (all settings come from RUN/run.json).
     #[arg(long, conflicts_with_all = ["data", "source", "target", "schema", "out"])]
     pub resume: Option<PathBuf>,
+    /// Folder of source-phase models shared between runs: a run whose source, model and
+    /// source-phase settings match one there copies it instead of training it again (the
+    /// same bytes as training it); one it trains is stored there. `calib fleet` gives every
+    /// unit the fleet's.
+    #[arg(long, value_name = "DIR")]
+    pub pretrain_cache: Option<PathBuf>,
 }
 
 impl TrainCmd {
@@ -158,7 +164,12 @@ pub fn train(cmd: &TrainCmd, force: bool, output: Output) -> Result<PathBuf, Cli
     let request = new.map(|n| request(n, method, train)).transpose()?;
     let progress = TerminalProgress::new(RunDir(run_dir.clone()).log(), "");
     let started = Instant::now();
-    let info = pipeline::run_training(request.as_ref(), resume.as_deref(), None, &progress);
+    let info = pipeline::run_training(
+        request.as_ref(),
+        resume.as_deref(),
+        cmd.pretrain_cache.as_deref(),
+        &progress,
+    );
     drop(progress);
     let info = info.inspect_err(|e| {
         if matches!(

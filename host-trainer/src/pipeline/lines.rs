@@ -168,6 +168,25 @@ fn enough_rows(series: &Series) -> Result<(), PipelineError> {
     Ok(())
 }
 
+/// Reads a source and a target as training will and refuses what training would (too few
+/// rows, lines that do not fit together, no reference in the target's training part);
+/// returns the target's rows and its referenced rows per part (training, validation, test).
+pub fn checked_pair(
+    source: &DataRef,
+    target: &DataRef,
+) -> Result<(usize, [usize; 3]), PipelineError> {
+    let (_, t, _) = load_pair(source, &[], target)?;
+    let (_, referenced) = referenced_rows(&t);
+    if referenced[0] == 0 {
+        return Err(data::DataError::NoLabels {
+            path: t.source.clone(),
+            part: "training".into(),
+        }
+        .into());
+    }
+    Ok((t.len(), referenced))
+}
+
 /// Reads the source units and the target, checks they fit together and lists their strata.
 pub(super) fn load_pair(
     source: &DataRef,

@@ -54,7 +54,9 @@ pub(super) fn store_stage(
     if let Some(dir) = cache.parent() {
         crate::files::create_dir_all(dir)?;
     }
-    let tmp = cache.with_extension("bpk.tmp");
+    // One temporary name per process: runs of a fleet may store the same entry at once, and
+    // each rename then puts the same bytes in place.
+    let tmp = cache.with_extension(format!("bpk.tmp-{}", std::process::id()));
     std::fs::copy(stage, &tmp).map_err(FileError::io(&tmp))?;
     std::fs::rename(&tmp, cache.with_extension("bpk")).map_err(FileError::io(cache))?;
     let scores = cache.with_extension("json");

@@ -1,0 +1,325 @@
+//! A fleet on shared storage: many target units calibrated against one source, each unit an
+//! independent task that any scheduler (a local pool, a Slurm array, a Kubernetes Indexed
+//! Job) can run, rerun or resume without locks.
+//!
+//! The folder is the whole protocol. `fleet.json` (the [`Plan`]) names the source, the schema,
+//! the training options and every accepted unit with its content hash; `source/` holds the
+//! source phase, trained once and read by every unit; `units/<id>/` belongs to one task alone
+//! and ends with `status.json` ([`UnitStatus`]), written last and atomically, so that a unit
+//! is done exactly when its status says so for the same inputs ([`Plan::inputs_key`]). A
+//! killed task leaves at most its own `units/<id>/work/`, which the next attempt removes.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::files::{FileError, hash_file};
+
+/// Version of `fleet.json` and `status.json`; other versions are refused.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The plan's file in the fleet folder.
+pub const PLAN_FILE: &str = "fleet.json";
+
+/// A unit's status file in its folder.
+pub const STATUS_FILE: &str = "status.json";
+
+/// What failed reading or writing a fleet folder.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FleetError {
+    /// A file of the fleet.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// `fleet.json` written by another version.
+    #[error(
+        "{path}: fleet format {found}, this calib reads {FORMAT_VERSION}: plan the fleet again with this version"
+    )]
+    Version {
+        /// The plan.
+        path: PathBuf,
+        /// Its version.
+        found: u32,
+    },
+    /// No unit with that index or id.
+    #[error("the fleet has {units} units (indices 0 to {last}); there is no unit {asked}", last = units.saturating_sub(1))]
+    NoSuchUnit {
+        /// Units in the plan.
+        units: usize,
+        /// What was asked for.
+        asked: String,
+    },
+    /// A unit task started before the fleet's source phase finished.
+    #[error(
+        "{fleet}: the fleet's source phase has not finished (no source/status.json): run `calib fleet source --fleet {fleet}` first (on Slurm the array job depends on it)"
+    )]
+    NoSource {
+        /// The fleet folder.
+        fleet: PathBuf,
+    },
+}
+
+/// A file the fleet depends on, with the FNV-1a hash of its bytes.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HashedFile {
+    /// Absolute path.
+    pub path: PathBuf,
+    /// FNV-1a 64 of the content, hex.
+    pub hash: String,
+}
+
+impl HashedFile {
+    /// Hashes `path` (made absolute).
+    pub fn of(path: &Path) -> Result<HashedFile, FileError> {
+        let path = std::fs::canonicalize(path).map_err(FileError::io(path))?;
+        let hash = format!("{:016x}", hash_file(&path)?);
+        Ok(HashedFile { path, hash })
+    }
+}
+
+/// One accepted unit of the plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Unit {
+    /// Unit id (the file stem; unique in the plan).
+    pub id: String,
+    /// Its CSV and content hash.
+    pub file: HashedFile,
+    /// Rows with inputs.
+    pub rows: usize,
+    /// Referenced rows per part (training, validation, test).
+    pub referenced: [usize; 3],
+}
+
+/// A unit left out of the plan, with the typed reason.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Refused {
+    /// The path as given.
+    pub path: PathBuf,
+    /// The error's kind (as `--json` errors name it).
+    pub kind: String,
+    /// The message.
+    pub message: String,
+}
+
+/// `fleet.json`: what every unit task of the fleet runs with.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The version of calib that planned it.
+    pub calib_version: String,
+    /// The source line.
+    pub source: HashedFile,
+    /// The schema every line is read with (None: the simulator's columns).
+    pub schema: Option<HashedFile>,
+    /// The `calib train` options every unit is trained with (besides source, target, out).
+    pub train_args: Vec<String>,
+    /// The accepted units, in the order of their indices.
+    pub units: Vec<Unit>,
+    /// The units left out, with their reasons.
+    pub refused: Vec<Refused>,
+}
+
+impl Plan {
+    /// Reads `FLEET/fleet.json`, refusing another format version.
+    pub fn load(fleet: &Path) -> Result<Plan, FleetError> {
+        let path = fleet.join(PLAN_FILE);
+        let bytes = std::fs::read(&path).map_err(FileError::io(&path))?;
+        let plan: Plan = serde_json::from_slice(&bytes).map_err(FileError::json(&path))?;
+        if plan.format_version != FORMAT_VERSION {
+            return Err(FleetError::Version {
+                path,
+                found: plan.format_version,
+            });
+        }
+        Ok(plan)
+    }
+
+    /// The unit at `index`, or with the id `id` (one of them given).
+    pub fn unit(&self, index: Option<usize>, id: Option<&str>) -> Result<usize, FleetError> {
+        let found = match (index, id) {
+            (Some(i), _) => (i < self.units.len()).then_some(i),
+            (None, Some(id)) => self.units.iter().position(|u| u.id == id),
+            (None, None) => None,
+        };
+        found.ok_or_else(|| FleetError::NoSuchUnit {
+            units: self.units.len(),
+            asked: index.map_or_else(|| id.unwrap_or("").to_string(), |i| i.to_string()),
+        })
+    }
+
+    /// Everything unit `i`'s result depends on, as one key: calib's version, the source, the
+    /// schema, the training options and the unit's file. A finished unit whose status holds
+    /// the same key is not run again.
+    pub fn inputs_key(&self, i: usize) -> String {
+        let described = serde_json::json!({
+            "calib": self.calib_version,
+            "source": self.source.hash,
+            "schema": self.schema.as_ref().map(|s| &s.hash),
+            "train": self.train_args,
+            "unit": self.units[i].file.hash,
+        });
+        let h = crate::files::fnv1a(crate::files::FNV_START, described.to_string().as_bytes());
+        format!("{h:016x}")
+    }
+}
+
+/// Unit `id`'s folder in `fleet`.
+pub fn unit_dir(fleet: &Path, id: &str) -> PathBuf {
+    fleet.join("units").join(id)
+}
+
+/// The fleet's source-phase folder (the shared phase-1 models and its status).
+pub fn source_dir(fleet: &Path) -> PathBuf {
+    fleet.join("source")
+}
+
+/// How a unit's task ended.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// Trained, exported and verified.
+    Ok,
+    /// A stage failed; the others did not run.
+    Failed {
+        /// The stage: train, export, evaluate or verify.
+        stage: String,
+        /// The error's kind (as `--json` errors name it).
+        kind: String,
+        /// The message.
+        message: String,
+        /// The exit code the stage's command gave.
+        exit_code: i32,
+    },
+}
+
+/// A finished unit's figures (all on its own test part).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UnitFigures {
+    /// What the unit ships.
+    pub ships: String,
+    /// Its test RMSE.
+    pub test_rmse: f64,
+    /// The lowest test RMSE of the classical corrections.
+    pub best_classical_rmse: f64,
+    /// The uncorrected reading's test RMSE.
+    pub uncorrected_rmse: f64,
+    /// Measured coverage of the nominal 90 % interval.
+    pub coverage: f64,
+    /// The blob's size, bytes.
+    pub blob_bytes: u64,
+    /// Its CRC-32 as `inspect` prints it.
+    pub blob_crc: String,
+    /// Integer engine's test RMSE over the float model's.
+    pub int_float_ratio: f64,
+    /// Alarms the integer engine raised on the test part.
+    pub test_alarms: u64,
+    /// Warnings of the run and its evaluation.
+    pub warnings: Vec<String>,
+}
+
+/// `units/<id>/status.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UnitStatus {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The unit id.
+    pub unit: String,
+    /// [`Plan::inputs_key`] it ran with.
+    pub inputs: String,
+    /// How it ended.
+    pub outcome: Outcome,
+    /// Its figures (when it ended well).
+    pub figures: Option<UnitFigures>,
+    /// Wall-clock seconds of the task.
+    pub seconds: f64,
+}
+
+impl UnitStatus {
+    /// Reads a unit's status; None when there is none or it does not parse (a unit never
+    /// finished, or finished by another version).
+    pub fn load(dir: &Path) -> Option<UnitStatus> {
+        let bytes = std::fs::read(dir.join(STATUS_FILE)).ok()?;
+        serde_json::from_slice::<UnitStatus>(&bytes)
+            .ok()
+            .filter(|s| s.format_version == FORMAT_VERSION)
+    }
+
+    /// Writes it atomically as the unit's last file.
+    pub fn store(&self, dir: &Path) -> Result<(), FileError> {
+        let path = dir.join(STATUS_FILE);
+        let text = serde_json::to_vec_pretty(self).map_err(FileError::json(&path))?;
+        crate::files::write_atomic(&path, |w| std::io::Write::write_all(w, &text))
+            .map_err(FileError::io(&path))
+    }
+
+    /// Finished well with `inputs`.
+    pub fn done_with(&self, inputs: &str) -> bool {
+        self.inputs == inputs && self.outcome == Outcome::Ok
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(dir: &Path) -> Plan {
+        let f = dir.join("u.csv");
+        std::fs::write(&f, "a\n1\n").unwrap();
+        let file = HashedFile::of(&f).unwrap();
+        Plan {
+            format_version: FORMAT_VERSION,
+            calib_version: "0".into(),
+            source: file.clone(),
+            schema: None,
+            train_args: vec!["--seed".into(), "1".into()],
+            units: vec![Unit {
+                id: "U000".into(),
+                file,
+                rows: 1,
+                referenced: [1, 0, 0],
+            }],
+            refused: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn the_inputs_key_follows_every_input_and_a_status_says_done_only_for_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = plan(dir.path());
+        let key = p.inputs_key(0);
+        let mut other = p.clone();
+        other.train_args.push("--preset".into());
+        assert_ne!(other.inputs_key(0), key);
+        let mut other = p.clone();
+        other.units[0].file.hash = "changed".into();
+        assert_ne!(other.inputs_key(0), key);
+        let status = UnitStatus {
+            format_version: FORMAT_VERSION,
+            unit: "U000".into(),
+            inputs: key.clone(),
+            outcome: Outcome::Ok,
+            figures: None,
+            seconds: 1.0,
+        };
+        status.store(dir.path()).unwrap();
+        let back = UnitStatus::load(dir.path()).unwrap();
+        assert!(back.done_with(&key) && !back.done_with("other"));
+        assert_eq!(p.unit(None, Some("U000")).unwrap(), 0);
+        assert!(matches!(
+            p.unit(Some(3), None),
+            Err(FleetError::NoSuchUnit { units: 1, .. })
+        ));
+        // Another version's plan is refused by name.
+        let mut old = p.clone();
+        old.format_version = 0;
+        std::fs::write(
+            dir.path().join(PLAN_FILE),
+            serde_json::to_vec(&old).unwrap(),
+        )
+        .unwrap();
+        assert!(matches!(
+            Plan::load(dir.path()),
+            Err(FleetError::Version { found: 0, .. })
+        ));
+    }
+}
