@@ -89,8 +89,13 @@ pub fn ensure_qemu() -> Result<(), String> {
 
 /// Installs Debian's `package` with apt-get when `binary --version` does not run.
 pub fn ensure_apt(binary: &str, package: &str) -> Result<(), String> {
+    ensure_apt_probed(binary, "--version", package)
+}
+
+/// Installs Debian's `package` with apt-get when `binary probe` does not run.
+pub fn ensure_apt_probed(binary: &str, probe: &str, package: &str) -> Result<(), String> {
     let found = Command::new(binary)
-        .arg("--version")
+        .arg(probe)
         .output()
         .is_ok_and(|o| o.status.success());
     if found {

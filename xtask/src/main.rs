@@ -160,6 +160,23 @@ fn test() -> Result<(), String> {
         "workspace tests (release)",
         cargo().args(["test", "--workspace", "--release"]),
     )?;
+    // The fleet on a real scheduler: the test starts and stops its own one-node cluster.
+    firmware::ensure_apt("munged", "munge")?;
+    // (sbatch --version needs a cluster's configuration; the daemons print theirs without.)
+    firmware::ensure_apt_probed("slurmctld", "-V", "slurm-wlm")?;
+    run(
+        "a fleet on a real one-node Slurm cluster (munged, slurmctld, slurmd)",
+        cargo().args([
+            "test",
+            "--release",
+            "-p",
+            "calib",
+            "--test",
+            "fleet",
+            "--",
+            "--ignored",
+        ]),
+    )?;
     let figures = firmware::firmware("edge", firmware::Program::Rust)?;
     eprintln!("{}", figures.text());
     firmware::within_budget(&figures)?;
@@ -274,8 +291,9 @@ const HELP: &str = "usage: cargo xtask <task>
 tasks:
   test             every check: fmt, clippy -D warnings, the firmware core for
                    thumbv7em-none-eabihf, the dot-product kernels tested on the Cortex-M4 in
-                   QEMU, all workspace tests in release, the firmware (Rust and C) bit-exact in
-                   QEMU; installs missing rustup components, targets and QEMU
+                   QEMU, all workspace tests in release, a fleet on a real one-node Slurm
+                   cluster, the firmware (Rust and C) bit-exact in QEMU; installs missing rustup
+                   components, targets, QEMU, munge and slurm-wlm
   bench-sim [N]    time simulating the full default plant N times (default 5)
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   kills [N] [--seed S]

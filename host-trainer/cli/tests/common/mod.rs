@@ -1,5 +1,8 @@
 //! What the CLI tests share: the real-data example's folder and running the `calib` binary.
 
+// Each test file uses part of these helpers.
+#![allow(dead_code)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
