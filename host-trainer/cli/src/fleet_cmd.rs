@@ -58,6 +58,10 @@ pub enum FleetCmd {
     /// run --index $SLURM_ARRAY_TASK_ID`, one log per task), after the source job succeeded;
     /// a report job after the array ended, whatever its tasks' outcome.
     Slurm(SlurmArgs),
+    /// Write the fleet's Kubernetes Jobs into FLEET/k8s/: a source Job and an Indexed Job of
+    /// one completion per unit (`calib fleet run --index` with the pod's completion index), the
+    /// claim mounted at the fleet's own path.
+    K8s(crate::fleet_k8s::K8sArgs),
 }
 
 /// `fleet plan`'s options.
@@ -142,6 +146,7 @@ pub fn fleet(cmd: &FleetCmd, force: bool, output: Output) -> Result<(), CliError
         FleetCmd::Run(a) => run(a, output),
         FleetCmd::Report { fleet } => crate::fleet_report::report(fleet, output),
         FleetCmd::Slurm(a) => crate::fleet_slurm::slurm(a, output),
+        FleetCmd::K8s(a) => crate::fleet_k8s::k8s(a, output),
     }
 }
 

@@ -463,3 +463,76 @@ fn a_slurm_array_ships_the_local_pools_blobs_and_a_cancelled_task_resubmits() {
     let log = std::fs::read_to_string(fleet.join("slurm/logs/unit-3.log")).unwrap();
     assert!(log.contains("U003 ok"), "{log}");
 }
+
+#[test]
+fn the_kubernetes_manifests_are_jobs_the_api_types_read_back_unchanged() {
+    use k8s_openapi::api::batch::v1::Job;
+    let dir = tempfile::tempdir().unwrap();
+    let data = simulated(dir.path(), 3);
+    let fleet = dir.path().join("My_Fleet");
+    plan(&data, &fleet, &[]);
+    ok(&[
+        "fleet",
+        "k8s",
+        "--fleet",
+        s(&fleet),
+        "--image",
+        "registry.example/calib:1",
+        "--volume-claim",
+        "calib-data",
+        "--parallelism",
+        "2",
+    ]);
+    let mount = std::fs::canonicalize(&fleet).unwrap().display().to_string();
+    let mut jobs = Vec::new();
+    for name in ["source-job.json", "units-job.json"] {
+        let text = std::fs::read_to_string(fleet.join("k8s").join(name)).unwrap();
+        let written: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let job: Job = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+        // Every field is one the API knows: the typed Job serialises back to the same document.
+        assert_eq!(serde_json::to_value(&job).unwrap(), written, "{name}");
+        jobs.push(job);
+    }
+    let units = jobs[1].spec.as_ref().unwrap();
+    assert_eq!(jobs[1].metadata.name.as_deref(), Some("my-fleet-units"));
+    assert_eq!(units.completion_mode.as_deref(), Some("Indexed"));
+    assert_eq!(
+        (
+            units.completions,
+            units.parallelism,
+            units.backoff_limit_per_index
+        ),
+        (Some(3), Some(2), Some(1))
+    );
+    let pod = units.template.spec.as_ref().unwrap();
+    let container = &pod.containers[0];
+    let args = container.args.as_ref().unwrap();
+    assert_eq!(args[..4], ["fleet", "run", "--fleet", mount.as_str()]);
+    assert_eq!(args[5], "$(CALIB_UNIT_INDEX)");
+    let env = container.env.as_ref().unwrap();
+    assert!(
+        env.iter()
+            .any(|e| e.name == "CALIB_UNIT_INDEX" && e.value_from.is_some())
+    );
+    assert_eq!(
+        container.volume_mounts.as_ref().unwrap()[0].mount_path,
+        mount
+    );
+    let claim = pod.volumes.as_ref().unwrap()[0]
+        .persistent_volume_claim
+        .as_ref()
+        .unwrap();
+    assert_eq!(claim.claim_name, "calib-data");
+    let source = jobs[0]
+        .spec
+        .as_ref()
+        .unwrap()
+        .template
+        .spec
+        .as_ref()
+        .unwrap();
+    assert_eq!(
+        source.containers[0].args.as_ref().unwrap()[..2],
+        ["fleet", "source"]
+    );
+}
