@@ -232,6 +232,9 @@ pub struct UnitStatus {
     pub figures: Option<UnitFigures>,
     /// Wall-clock seconds of the task.
     pub seconds: f64,
+    /// Wall-clock seconds of each stage that ran (train, export, evaluate, verify).
+    #[serde(default)]
+    pub stage_seconds: Vec<(String, f64)>,
 }
 
 impl UnitStatus {
@@ -300,6 +303,7 @@ mod tests {
             outcome: Outcome::Ok,
             figures: None,
             seconds: 1.0,
+            stage_seconds: Vec::new(),
         };
         status.store(dir.path()).unwrap();
         let back = UnitStatus::load(dir.path()).unwrap();

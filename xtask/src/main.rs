@@ -164,8 +164,9 @@ fn test() -> Result<(), String> {
     firmware::ensure_apt("munged", "munge")?;
     // (sbatch --version needs a cluster's configuration; the daemons print theirs without.)
     firmware::ensure_apt_probed("slurmctld", "-V", "slurm-wlm")?;
+    firmware::ensure_apt("chromium", "chromium")?;
     run(
-        "a fleet on a real one-node Slurm cluster (munged, slurmctld, slurmd)",
+        "a fleet on a real one-node Slurm cluster (munged, slurmctld, slurmd), its report in headless Chromium",
         cargo().args([
             "test",
             "--release",
@@ -293,7 +294,7 @@ tasks:
                    thumbv7em-none-eabihf, the dot-product kernels tested on the Cortex-M4 in
                    QEMU, all workspace tests in release, a fleet on a real one-node Slurm
                    cluster, the firmware (Rust and C) bit-exact in QEMU; installs missing rustup
-                   components, targets, QEMU, munge and slurm-wlm
+                   components, targets, QEMU, munge, slurm-wlm and chromium
   bench-sim [N]    time simulating the full default plant N times (default 5)
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   kills [N] [--seed S]

@@ -521,8 +521,12 @@ fn run_unit(fleet: &Path, plan: &Plan, i: usize) -> Result<(UnitStatus, bool), C
     ];
     let mut reports = Vec::new();
     let mut outcome = Outcome::Ok;
+    let mut stage_seconds = Vec::new();
     for (name, args) in &commands {
-        match stage(name, args, &log)? {
+        let timer = Instant::now();
+        let ran = stage(name, args, &log)?;
+        stage_seconds.push((name.to_string(), timer.elapsed().as_secs_f64()));
+        match ran {
             Ok(report) => reports.push(report),
             Err(o) => {
                 outcome = o;
@@ -556,6 +560,7 @@ fn run_unit(fleet: &Path, plan: &Plan, i: usize) -> Result<(UnitStatus, bool), C
         outcome,
         figures,
         seconds: started.elapsed().as_secs_f64(),
+        stage_seconds,
     };
     status.store(&dir)?;
     Ok((status, false))
@@ -585,8 +590,8 @@ fn source(fleet: &Path, output: Output) -> Result<(), CliError> {
         output.emit(&serde_json::json!({"source": dir, "skipped": true}), || {});
         return Ok(());
     }
-    // The first unit's training stores the source phase in the cache; its own result is
-    // not kept (its task trains it again, from the cache).
+    // The source phase of the first unit's training, stored in the cache; the probe run
+    // itself (phases 2 and 3 without steps) is not kept.
     let probe = dir.join("probe");
     if probe.exists() {
         std::fs::remove_dir_all(&probe).map_err(io(&probe))?;
@@ -598,9 +603,9 @@ fn source(fleet: &Path, output: Output) -> Result<(), CliError> {
     );
     let started = Instant::now();
     let log = dir.join("source.log");
-    if let Err(Outcome::Failed { message, .. }) =
-        stage("train", &train_command(fleet, &plan, 0, &probe), &log)?
-    {
+    let mut args = train_command(fleet, &plan, 0, &probe);
+    args.push("--source-phase-only".into());
+    if let Err(Outcome::Failed { message, .. }) = stage("train", &args, &log)? {
         return Err(CliError::Usage(format!(
             "the source phase failed: {message} (see {})",
             log.display()

@@ -1,5 +1,6 @@
 //! `calib fleet report`: one row per unit (what it ships, how it does against the best
-//! classical correction, its blob), and the blobs gathered for provisioning the devices.
+//! classical correction, its blob) as CSV, JSON and a page, and the blobs gathered for
+//! provisioning the devices.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -12,22 +13,22 @@ use crate::output::Output;
 
 /// One unit's row of `fleet.csv` and `report.json`.
 #[derive(Serialize)]
-struct Row {
-    unit: String,
-    status: String,
-    stage: String,
-    message: String,
-    ships: String,
-    test_rmse: f64,
-    best_classical_rmse: f64,
-    uncorrected_rmse: f64,
-    ratio_to_best_classical: f64,
-    coverage: f64,
-    blob_bytes: u64,
-    int_float_ratio: f64,
-    test_alarms: u64,
-    seconds: f64,
-    folder: PathBuf,
+pub struct Row {
+    pub unit: String,
+    pub status: String,
+    pub stage: String,
+    pub message: String,
+    pub ships: String,
+    pub test_rmse: f64,
+    pub best_classical_rmse: f64,
+    pub uncorrected_rmse: f64,
+    pub ratio_to_best_classical: f64,
+    pub coverage: f64,
+    pub blob_bytes: u64,
+    pub int_float_ratio: f64,
+    pub test_alarms: u64,
+    pub seconds: f64,
+    pub folder: PathBuf,
 }
 
 /// One blob of the provisioning manifest.
@@ -215,6 +216,24 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
     };
     write("fleet.csv", csv(&report.rows).as_bytes())?;
     write("report.json", pretty(&report).as_bytes())?;
+    let name = std::fs::canonicalize(fleet)
+        .ok()
+        .and_then(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()))
+        .unwrap_or_else(|| "fleet".into());
+    let summary = format!(
+        "{} units: {} ok, {} failed, {} not run, {} refused at plan. Median shipped / best classical test RMSE {:.3}; {} units more than 2 % worse than their best classical correction.",
+        report.units,
+        report.ok,
+        report.failed,
+        report.not_run,
+        report.refused_at_plan,
+        report.median_ratio,
+        report.worse_than_classical.len()
+    );
+    write(
+        "report.html",
+        crate::fleet_html::page(&name, &report.rows, &summary).as_bytes(),
+    )?;
     let path = blobs.join("manifest.json");
     host_trainer::files::write_atomic(&path, |w| {
         std::io::Write::write_all(w, pretty(&manifest).as_bytes())
@@ -235,7 +254,7 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
             println!("  {} {}: {} {}", r.unit, r.status, r.stage, r.message);
         }
         println!(
-            "wrote {0}/fleet.csv, {0}/report.json and {0}/blobs/ ({1} blobs, manifest.json)",
+            "wrote {0}/fleet.csv, {0}/report.json, {0}/report.html and {0}/blobs/ ({1} blobs, manifest.json)",
             fleet.display(),
             manifest.len()
         );

@@ -10,6 +10,7 @@ mod demo;
 mod edge;
 mod error;
 mod fleet_cmd;
+mod fleet_html;
 mod fleet_k8s;
 mod fleet_report;
 mod fleet_slurm;

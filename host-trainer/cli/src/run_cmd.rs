@@ -132,6 +132,10 @@ pub struct TrainCmd {
     /// unit the fleet's.
     #[arg(long, value_name = "DIR")]
     pub pretrain_cache: Option<PathBuf>,
+    /// Train the source phase only (phases 2 and 3 take no steps), to store it in
+    /// --pretrain-cache for the runs that follow: what `calib fleet source` runs.
+    #[arg(long, requires = "pretrain_cache")]
+    pub source_phase_only: bool,
 }
 
 impl TrainCmd {
@@ -161,7 +165,11 @@ pub fn train(cmd: &TrainCmd, force: bool, output: Output) -> Result<PathBuf, Cli
         .clone()
         .or(new.as_ref().map(|n| n.out.clone()))
         .ok_or_else(|| CliError::Usage("--out or --resume is required".into()))?;
-    let request = new.map(|n| request(n, method, train)).transpose()?;
+    let mut request = new.map(|n| request(n, method, train)).transpose()?;
+    if let (Some(r), true) = (request.as_mut(), cmd.source_phase_only) {
+        r.settings.steps[1] = 0;
+        r.settings.steps[2] = 0;
+    }
     let progress = TerminalProgress::new(RunDir(run_dir.clone()).log(), "");
     let started = Instant::now();
     let info = pipeline::run_training(

@@ -536,3 +536,93 @@ fn the_kubernetes_manifests_are_jobs_the_api_types_read_back_unchanged() {
         ["fleet", "source"]
     );
 }
+
+#[test]
+#[ignore = "needs Chromium: run by `cargo xtask test`"]
+fn the_report_page_renders_in_headless_chromium_with_every_figure_and_fetches_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = simulated(dir.path(), 2);
+    let fleet = dir.path().join("fleet");
+    plan(&data, &fleet, &[]);
+    ok(&["fleet", "run", "--fleet", s(&fleet), "--jobs", "2"]);
+    ok(&["fleet", "report", "--fleet", s(&fleet)]);
+    let page = fleet.join("report.html");
+    let html = std::fs::read_to_string(&page).unwrap();
+    // Self-contained: no script, stylesheet, image or frame from anywhere; the only URL is
+    // SVG's namespace.
+    for tag in ["<script", "<link", "<img", "<iframe", "src=", "url("] {
+        assert!(!html.contains(tag), "report.html has {tag}");
+    }
+    let urls = html.matches("http").count();
+    assert_eq!(
+        urls,
+        html.matches("http://www.w3.org/2000/svg").count(),
+        "an external URL"
+    );
+    // Rendered: the DOM Chromium builds holds every figure and both units' rows.
+    let net_log = dir.path().join("net.json");
+    let out = Command::new("chromium")
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--dump-dom"])
+        .arg(format!("--log-net-log={}", net_log.display()))
+        .arg(format!("file://{}", page.display()))
+        .output()
+        .expect("chromium runs (cargo xtask test installs it)");
+    let dom = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for figure in ["id=\"ratio\"", "id=\"ships\"", "id=\"coverage\""] {
+        assert!(
+            dom.contains(figure),
+            "{figure} missing from the rendered page"
+        );
+    }
+    assert_eq!(dom.matches("<svg").count(), 3);
+    assert!(dom.contains("U000") && dom.contains("U001"));
+    assert_eq!(
+        dom.matches("<circle").count(),
+        4,
+        "one dot per unit in each dot plot"
+    );
+    // Nothing requested by the page while rendering: in Chromium's network log, a request
+    // the page makes has the page's origin as its initiator ("null" for a file), the
+    // browser's own (updates, time) "not an origin". Checked to catch an <img> from http.
+    assert!(
+        page_requests(&net_log).is_empty(),
+        "{:?}",
+        page_requests(&net_log)
+    );
+    let probe = dir.path().join("probe.html");
+    std::fs::write(&probe, "<img src=\"http://example.invalid/x.png\">").unwrap();
+    let out = Command::new("chromium")
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--dump-dom"])
+        .arg(format!("--log-net-log={}", net_log.display()))
+        .arg(format!("file://{}", probe.display()))
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(page_requests(&net_log), ["http://example.invalid/x.png"]);
+}
+
+/// The http(s) URLs a page requested, from a Chromium network log (one written by a
+/// browser that was stopped may lack its closing brackets).
+fn page_requests(net_log: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(net_log).unwrap();
+    let log: serde_json::Value = serde_json::from_str(&text)
+        .or_else(|_| serde_json::from_str(&format!("{}]}}", text.trim_end().trim_end_matches(','))))
+        .expect("a network log");
+    let mut urls: Vec<String> = log["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| &e["params"])
+        .filter(|p| p["initiator"].is_string() && p["initiator"] != "not an origin")
+        .filter_map(|p| p["url"].as_str())
+        .filter(|u| u.starts_with("http://") || u.starts_with("https://"))
+        .map(str::to_string)
+        .collect();
+    urls.dedup();
+    urls
+}
