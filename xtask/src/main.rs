@@ -10,6 +10,7 @@
 use std::process::{Command, ExitCode};
 use std::time::Instant;
 
+mod bench_fleet;
 mod bench_predict;
 mod c_abi;
 mod datasheet;
@@ -296,6 +297,9 @@ tasks:
                    cluster, the firmware (Rust and C) bit-exact in QEMU; installs missing rustup
                    components, targets, QEMU, munge, slurm-wlm and chromium
   bench-sim [N]    time simulating the full default plant N times (default 5)
+  bench-fleet [N] [--target-hours H] [--jobs J]
+                   a simulated fleet of N units (default 100, 24 h, 2 workers) through plan,
+                   source, a local pool and report: units per hour, median seconds per stage
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   kills [N] [--seed S]
                    train a small run straight, then N times (default 100) SIGKILL the same
@@ -394,6 +398,27 @@ fn kills_args(args: &[String]) -> Result<(usize, u64), String> {
     Ok((n, seed))
 }
 
+/// `bench-fleet N [--target-hours H] [--jobs J]`: (units, hours, jobs).
+fn bench_fleet_args(args: &[String]) -> Result<(usize, f64, usize), String> {
+    let bad = || format!("bench-fleet N [--target-hours H] [--jobs J]\n\n{HELP}");
+    let mut it = args.iter();
+    let n = match it.next().map(|n| n.parse::<usize>()) {
+        None => 100,
+        Some(Ok(n)) if n > 0 => n,
+        Some(_) => return Err(bad()),
+    };
+    let (mut hours, mut jobs) = (24.0, 2);
+    while let Some(flag) = it.next() {
+        let value = it.next().ok_or_else(bad)?;
+        match flag.as_str() {
+            "--target-hours" => hours = value.parse().map_err(|_| bad())?,
+            "--jobs" => jobs = value.parse().map_err(|_| bad())?,
+            _ => return Err(bad()),
+        }
+    }
+    Ok((n, hours, jobs))
+}
+
 fn main() -> ExitCode {
     let task = std::env::args().nth(1);
     let result = match task.as_deref() {
@@ -412,6 +437,11 @@ fn main() -> ExitCode {
                 "bench-predict takes a positive size in gigabytes\n\n{HELP}"
             )),
         },
+        Some("bench-fleet") => {
+            let args: Vec<String> = std::env::args().skip(2).collect();
+            bench_fleet_args(&args)
+                .and_then(|(n, hours, jobs)| bench_fleet::bench_fleet(n, hours, jobs))
+        }
         Some("golden") => firmware::golden(),
         Some("c-header") => c_abi::write_header(),
         Some("c-lib") => {
