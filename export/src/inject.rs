@@ -29,7 +29,8 @@ pub const OTHER_STEPS: [f32; 3] = [0.15, 0.3, -0.6];
 /// Duration of the reported ramp, minutes.
 pub const RAMP_MINUTES: f64 = 30.0;
 
-/// An unmodelled offset added to the principal reading from an injection row on.
+/// What is done to the principal reading from an injection row on: an unmodelled offset
+/// added to it, or a broken sensing path that replaces it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Offset {
@@ -42,36 +43,82 @@ pub enum Offset {
         /// Samples to reach it.
         samples: usize,
     },
+    /// The reading frozen at its last value before the injection (a stuck transmitter).
+    Stuck,
+    /// The reading pinned at `level` (a saturated element or a railed input).
+    Saturated {
+        /// Engineering units: the training part's highest reading.
+        level: f32,
+    },
+    /// The reading stops following the process: its last value before the injection plus
+    /// white noise of `sigma` (a sensing element come loose, still alive).
+    Decoupled {
+        /// Engineering units: the reading's own sample-to-sample spread.
+        sigma: f32,
+    },
+}
+
+/// Seeded noise of unit variance for sample `k` after injection row `p` (uniform, so that a
+/// decoupled reading never jumps far on its own).
+fn noise(p: usize, k: usize) -> f32 {
+    let mut z = (p as u64) << 32 ^ k as u64 ^ 0x9e37_79b9_7f4a_7c15;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^= z >> 31;
+    let u = (z >> 40) as f32 / (1u64 << 24) as f32;
+    (2.0 * u - 1.0) * 3f32.sqrt()
 }
 
 impl Offset {
-    /// The offset `k` samples after the injection (`k = 0` is the injection row).
+    /// The offset `k` samples after the injection (`k = 0` is the injection row); none for a
+    /// broken path, which replaces the reading ([`Offset::apply`]).
     fn at(self, k: usize) -> f32 {
         match self {
             Offset::Step(o) => o,
             Offset::Ramp { total, samples } => {
                 total * ((k + 1) as f32 / samples.max(1) as f32).min(1.0)
             }
+            Offset::Stuck | Offset::Saturated { .. } | Offset::Decoupled { .. } => 0.0,
         }
+    }
+
+    /// The reading `k` samples after injection row `p`, whose clean value is `clean`; `held`
+    /// is the last clean reading before the injection.
+    fn apply(self, p: usize, k: usize, clean: f32, held: f32) -> f32 {
+        match self {
+            Offset::Step(_) | Offset::Ramp { .. } => clean + self.at(k),
+            Offset::Stuck => held,
+            Offset::Saturated { level } => level,
+            Offset::Decoupled { sigma } => held + sigma * noise(p, k),
+        }
+    }
+
+    /// A broken sensing path rather than an offset.
+    pub fn is_fault(self) -> bool {
+        matches!(
+            self,
+            Offset::Stuck | Offset::Saturated { .. } | Offset::Decoupled { .. }
+        )
     }
 
     /// Samples after the injection within which a detection counts: [`HORIZON`] after the
     /// offset is complete.
     pub(crate) fn horizon(self) -> usize {
         match self {
-            Offset::Step(_) => HORIZON,
             Offset::Ramp { samples, .. } => samples + HORIZON,
+            _ => HORIZON,
         }
     }
 
-    /// The final offset.
+    /// The final offset (none for a broken path).
     fn total(self) -> f32 {
         match self {
             Offset::Step(o) | Offset::Ramp { total: o, .. } => o,
+            _ => 0.0,
         }
     }
 
-    /// The same shape `k` times as large.
+    /// The same shape `k` times as large (a broken path is given in units already).
     fn scaled(self, k: f32) -> Offset {
         match self {
             Offset::Step(o) => Offset::Step(o * k),
@@ -79,6 +126,7 @@ impl Offset {
                 total: total * k,
                 samples,
             },
+            fault => fault,
         }
     }
 }
@@ -124,6 +172,13 @@ impl std::fmt::Display for Offset {
             Offset::Ramp { total, samples } => {
                 write!(f, "ramp {} over {samples} samples", signed3(total))
             }
+            Offset::Stuck => write!(f, "stuck at its last reading"),
+            Offset::Saturated { level } => write!(f, "saturated at {}", signed3(level)),
+            Offset::Decoupled { sigma } => write!(
+                f,
+                "decoupled: its last reading plus noise of {}",
+                signed3(sigma).trim_start_matches('+')
+            ),
         }
     }
 }
@@ -281,6 +336,12 @@ pub(crate) fn inject(
             .unwrap_or_default();
         let counts = by_regime.entry(regime).or_default();
         counts[0] += 1;
+        let held = series.principal()[..p]
+            .iter()
+            .rev()
+            .copied()
+            .find(|v| v.is_finite())
+            .unwrap_or(0.0);
         let mut e = snap.clone();
         let mut hit = None;
         replay::replay(
@@ -298,7 +359,7 @@ pub(crate) fn inject(
                     }
                 }
             },
-            |row, x| x[0] += offset.at(row - p),
+            |row, x| x[0] = offset.apply(p, row - p, x[0], held),
         );
         if hit.is_some_and(|(delay, _)| delay < PROMPT) {
             counts[1] += 1;
@@ -337,9 +398,12 @@ impl Injection {
     /// One line of the summary.
     pub(crate) fn line(&self) -> String {
         format!(
-            "{:+.2} spread ({}) at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step {:?})",
-            self.offset_spreads,
-            self.shape,
+            "{} at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step {:?})",
+            if self.shape.is_fault() {
+                self.shape.to_string()
+            } else {
+                format!("{:+.2} spread ({})", self.offset_spreads, self.shape)
+            },
             self.injections,
             self.detected_promptly,
             self.detected,

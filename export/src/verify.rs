@@ -70,6 +70,8 @@ pub struct VerifyReport {
     pub sweep: Vec<Injection>,
     /// Smaller and negative steps ([`OTHER_STEPS`]) and a slow ramp of [`OFFSET`].
     pub others: Vec<Injection>,
+    /// Broken sensing paths ([`broken_paths`]): the reading stuck, saturated, decoupled.
+    pub broken_paths: Vec<Injection>,
     /// False alarms on other recordings of the line (`--stream`), which the thresholds were
     /// not fitted on; None when none was given.
     pub held_out: Option<HeldOut>,
@@ -229,12 +231,44 @@ pub fn verify_with(
             }))
             .map(inject)
             .collect(),
+        broken_paths: broken_paths(&run).into_iter().map(inject).collect(),
         held_out: if streams.is_empty() {
             None
         } else {
             Some(held_out(&run, &bytes, blob, streams, spread)?)
         },
     })
+}
+
+/// The broken sensing paths `verify` injects, sized on the target's training part: the
+/// reading stuck at its last value, saturated at the highest reading there, and decoupled
+/// from the process (its last value plus noise of its own sample-to-sample spread, 1.4826
+/// MAD of its first differences).
+pub fn broken_paths(run: &LoadedRun) -> [Offset; 3] {
+    let x: Vec<f32> = run
+        .target
+        .principal()
+        .get(run.prep.split.train.clone())
+        .unwrap_or(&[])
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
+    let level = x.iter().copied().fold(f32::MIN, f32::max);
+    let steps: Vec<f64> = x.windows(2).map(|w| f64::from(w[1] - w[0])).collect();
+    let (_, sigma) = host_trainer::stats::median_and_robust_sd(&steps);
+    let sigma = if sigma.is_finite() && sigma > 0.0 {
+        sigma as f32
+    } else {
+        0.01
+    };
+    [
+        Offset::Stuck,
+        Offset::Saturated {
+            level: if level.is_finite() { level } else { 0.0 },
+        },
+        Offset::Decoupled { sigma },
+    ]
 }
 
 impl VerifyReport {
@@ -279,6 +313,10 @@ impl VerifyReport {
             .chain(&self.sweep)
             .chain(&self.others)
         {
+            s.push_str(&format!("  {}\n", i.line()));
+        }
+        s.push_str("broken sensing paths (the reading replaced from the injection on):\n");
+        for i in &self.broken_paths {
             s.push_str(&format!("  {}\n", i.line()));
         }
         s

@@ -673,6 +673,31 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         "{}",
         r.text()
     );
+    // Broken sensing paths beside the offsets: stuck, saturated at the training part's highest
+    // reading, decoupled with the reading's own sample-to-sample noise. A saturated reading
+    // jumps to the rail and the step alarm catches it in its own sample at every point; a
+    // stuck or decoupled one is measured and reported (no residual of today's engine is built
+    // to see a reading that merely stops moving with the process: docs/firmware.md).
+    let paths: Vec<verify::Offset> = r.broken_paths.iter().map(|i| i.shape).collect();
+    assert!(
+        matches!(
+            paths[..],
+            [verify::Offset::Stuck, verify::Offset::Saturated { level }, verify::Offset::Decoupled { sigma }]
+                if level > 1.0 && sigma > 0.0 && sigma < 0.5 * r.spread
+        ),
+        "{paths:?}"
+    );
+    let saturated = &r.broken_paths[1];
+    assert!(saturated.injections > 0);
+    assert_eq!(
+        saturated.detected_promptly, saturated.injections,
+        "{saturated:?}"
+    );
+    assert_eq!(saturated.kinds[4], saturated.injections, "{saturated:?}");
+    assert!(
+        r.text().contains("broken sensing paths")
+            && r.text().contains("stuck at its last reading at")
+    );
     assert!(verify::verify(run, &path).unwrap().held_out.is_none());
     // A recording of another shape is refused, naming it.
     let other = dir.path().join("other.csv");
