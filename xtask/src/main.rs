@@ -419,6 +419,26 @@ fn bench_fleet_args(args: &[String]) -> Result<(usize, f64, usize), String> {
     Ok((n, hours, jobs))
 }
 
+/// The fuzz campaign: `execs` seeded executions of the fuzz test.
+fn fuzz(execs: u64, seed: u64) -> Result<(), String> {
+    run(
+        &format!("fuzz campaign: {execs} executions, seed {seed}"),
+        cargo()
+            .args([
+                "test",
+                "--release",
+                "-p",
+                "tests",
+                "--test",
+                "fuzz",
+                "--",
+                "--nocapture",
+            ])
+            .env("FUZZ_EXECS", execs.to_string())
+            .env("FUZZ_SEED", seed.to_string()),
+    )
+}
+
 fn main() -> ExitCode {
     let task = std::env::args().nth(1);
     let result = match task.as_deref() {
@@ -483,24 +503,7 @@ fn main() -> ExitCode {
         }
         Some("fuzz") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
-            fuzz_args(&args).and_then(|(execs, seed)| {
-                run(
-                    &format!("fuzz campaign: {execs} executions, seed {seed}"),
-                    cargo()
-                        .args([
-                            "test",
-                            "--release",
-                            "-p",
-                            "tests",
-                            "--test",
-                            "fuzz",
-                            "--",
-                            "--nocapture",
-                        ])
-                        .env("FUZZ_EXECS", execs.to_string())
-                        .env("FUZZ_SEED", seed.to_string()),
-                )
-            })
+            fuzz_args(&args).and_then(|(execs, seed)| fuzz(execs, seed))
         }
         Some("kills") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
