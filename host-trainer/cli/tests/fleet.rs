@@ -249,6 +249,59 @@ fn a_fleet_is_planned_trained_once_at_the_source_run_on_a_pool_and_reported() {
     assert!(!ran && stderr.contains("there is no unit 7"), "{stderr}");
 }
 
+#[test]
+fn a_pool_killed_mid_unit_continues_on_a_rerun_to_the_same_blobs() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let data = simulated(dir.path(), 2);
+    let fleet = dir.path().join("fleet");
+    plan(&data, &fleet, &[]);
+    ok(&["fleet", "source", "--fleet", s(&fleet)]);
+    // The pool and its unit tasks in a process group of their own, killed (SIGKILL, no
+    // chance to clean up) once a unit is at work.
+    let mut pool = Command::new(env!("CARGO_BIN_EXE_calib"))
+        .args(["fleet", "run", "--fleet", s(&fleet), "--jobs", "2"])
+        .process_group(0)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let work = fleet.join("units/U000/work");
+    let started = Instant::now();
+    while !work.join("run").exists() && started.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let group = format!("-{}", pool.id());
+    Command::new("kill")
+        .args(["-KILL", "--", &group])
+        .status()
+        .unwrap();
+    let _ = pool.wait();
+    assert!(work.exists(), "killed while U000 was at work");
+    assert!(!fleet.join("units/U000/status.json").exists());
+    // The rerun removes what the kill left and finishes both units, as an uninterrupted
+    // fleet would.
+    let done: serde_json::Value = serde_json::from_str(&ok(&[
+        "fleet",
+        "run",
+        "--json",
+        "--fleet",
+        s(&fleet),
+        "--jobs",
+        "2",
+    ]))
+    .unwrap();
+    assert_eq!(done["ok"].as_u64(), Some(2), "{done}");
+    assert!(!work.exists());
+    let clean = dir.path().join("clean");
+    plan(&data, &clean, &[]);
+    ok(&["fleet", "run", "--fleet", s(&clean), "--jobs", "2"]);
+    for id in ["U000", "U001"] {
+        let a = std::fs::read(fleet.join("units").join(id).join("model.blob")).unwrap();
+        let b = std::fs::read(clean.join("units").join(id).join("model.blob")).unwrap();
+        assert_eq!(a, b, "{id}");
+    }
+}
+
 /// A one-node Slurm cluster in a temporary folder, stopped (by pid) when dropped.
 struct Cluster {
     dir: tempfile::TempDir,
