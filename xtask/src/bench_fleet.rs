@@ -47,10 +47,14 @@ pub fn bench_fleet(units: usize, hours: f64, jobs: usize) -> Result<(), String> 
             .args(["build", "--release", "-p", "calib"])
             .current_dir(&root),
     )?;
-    let bin = crate::firmware::absolute(&crate::firmware::target_dir())
+    let built = crate::firmware::absolute(&crate::firmware::target_dir())
         .join("release")
         .join("calib");
     let work: PathBuf = std::env::temp_dir().join(format!("bench-fleet-{}", std::process::id()));
+    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
+    // A copy of the binary: a rebuild during a long benchmark changes nothing in it.
+    let bin = work.join("calib");
+    std::fs::copy(&built, &bin).map_err(|e| format!("{}: {e}", built.display()))?;
     let (data, fleet) = (work.join("data"), work.join("fleet"));
     let s = |p: &Path| p.display().to_string();
     eprintln!(

@@ -336,7 +336,14 @@ fn plan(a: &PlanArgs, force: bool, output: Output) -> Result<(), CliError> {
 
 /// The `calib` binary the tasks run.
 fn calib() -> Result<PathBuf, CliError> {
-    std::env::current_exe().map_err(io("the calib binary"))
+    let exe = std::env::current_exe().map_err(io("the calib binary"))?;
+    // Linux names a binary replaced while it runs (an upgrade, a rebuild) "<path> (deleted)";
+    // the path holds the new one.
+    let text = exe.to_string_lossy();
+    Ok(match text.strip_suffix(" (deleted)") {
+        Some(path) => PathBuf::from(path),
+        None => exe,
+    })
 }
 
 /// `calib train` arguments for unit `i` into `out` (the source phase shared through the
@@ -482,6 +489,51 @@ fn run_unit(fleet: &Path, plan: &Plan, i: usize) -> Result<(UnitStatus, bool), C
         .into());
     }
     let started = Instant::now();
+    match attempt(fleet, plan, i, &dir) {
+        Ok((outcome, figures, stage_seconds)) => {
+            let status = UnitStatus {
+                format_version: FORMAT_VERSION,
+                unit: unit.id.clone(),
+                inputs,
+                outcome,
+                figures,
+                seconds: started.elapsed().as_secs_f64(),
+                stage_seconds,
+            };
+            status.store(&dir)?;
+            Ok((status, false))
+        }
+        // The task itself failed (its folder, the binary): said in its status too, so that
+        // the report shows why, and a rerun tries again.
+        Err(e) => {
+            let status = UnitStatus {
+                format_version: FORMAT_VERSION,
+                unit: unit.id.clone(),
+                inputs,
+                outcome: Outcome::Failed {
+                    stage: "task".into(),
+                    kind: e.kind().into(),
+                    message: e.to_string(),
+                    exit_code: i32::from(e.code()),
+                },
+                figures: None,
+                seconds: started.elapsed().as_secs_f64(),
+                stage_seconds: Vec::new(),
+            };
+            std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+            status.store(&dir)?;
+            Err(e)
+        }
+    }
+}
+
+/// What one attempt at a unit ended with: the outcome, the figures when it ended well, each
+/// stage's seconds.
+type Attempt = (Outcome, Option<UnitFigures>, Vec<(String, f64)>);
+
+/// Trains, exports, evaluates and verifies unit `i` in `dir/work/`, then moves the results
+/// into `dir`.
+fn attempt(fleet: &Path, plan: &Plan, i: usize, dir: &Path) -> Result<Attempt, CliError> {
     let work = dir.join("work");
     if work.exists() {
         std::fs::remove_dir_all(&work).map_err(io(&work))?;
@@ -553,17 +605,7 @@ fn run_unit(fleet: &Path, plan: &Plan, i: usize) -> Result<(UnitStatus, bool), C
         }
     }
     std::fs::remove_dir_all(&work).map_err(io(&work))?;
-    let status = UnitStatus {
-        format_version: FORMAT_VERSION,
-        unit: unit.id.clone(),
-        inputs,
-        outcome,
-        figures,
-        seconds: started.elapsed().as_secs_f64(),
-        stage_seconds,
-    };
-    status.store(&dir)?;
-    Ok((status, false))
+    Ok((outcome, figures, stage_seconds))
 }
 
 /// One line about a unit's end.
