@@ -173,6 +173,15 @@ pub fn source_dir(fleet: &Path) -> PathBuf {
     fleet.join("source")
 }
 
+/// Whether the fleet's source phase finished for the plan's source (the same content hash:
+/// a source edited after it ran needs it again).
+pub fn source_done(fleet: &Path, plan: &Plan) -> bool {
+    std::fs::read(source_dir(fleet).join(STATUS_FILE))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .is_some_and(|v| v["source"]["hash"] == plan.source.hash.as_str())
+}
+
 /// How a unit's task ended.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -313,6 +322,15 @@ mod tests {
             p.unit(Some(3), None),
             Err(FleetError::NoSuchUnit { units: 1, .. })
         ));
+        // The source phase counts as done only for the plan's source content.
+        assert!(!source_done(dir.path(), &p));
+        std::fs::create_dir_all(source_dir(dir.path())).unwrap();
+        let done = serde_json::json!({"source": {"hash": p.source.hash}});
+        std::fs::write(source_dir(dir.path()).join(STATUS_FILE), done.to_string()).unwrap();
+        assert!(source_done(dir.path(), &p));
+        let mut edited = p.clone();
+        edited.source.hash = "edited".into();
+        assert!(!source_done(dir.path(), &edited));
         // Another version's plan is refused by name.
         let mut old = p.clone();
         old.format_version = 0;

@@ -482,7 +482,7 @@ fn run_unit(fleet: &Path, plan: &Plan, i: usize) -> Result<(UnitStatus, bool), C
     if let Some(s) = UnitStatus::load(&dir).filter(|s| s.done_with(&inputs)) {
         return Ok((s, true));
     }
-    if !source_dir(fleet).join(fleet::STATUS_FILE).exists() {
+    if !fleet::source_done(fleet, plan) {
         return Err(FleetError::NoSource {
             fleet: fleet.to_path_buf(),
         }
@@ -627,7 +627,7 @@ fn source(fleet: &Path, output: Output) -> Result<(), CliError> {
     let plan = Plan::load(fleet)?;
     let dir = source_dir(fleet);
     let status = dir.join(fleet::STATUS_FILE);
-    if status.exists() {
+    if fleet::source_done(fleet, &plan) {
         eprintln!("the source phase is done ({})", status.display());
         output.emit(&serde_json::json!({"source": dir, "skipped": true}), || {});
         return Ok(());
@@ -712,7 +712,7 @@ struct Pooled {
 /// cores split between them; one line per finished unit with the count, failures and an ETA.
 fn pool(fleet: &Path, plan: &Plan, jobs: usize, output: Output) -> Result<(), CliError> {
     host_trainer::progress::install_ctrl_c();
-    if !source_dir(fleet).join(fleet::STATUS_FILE).exists() {
+    if !fleet::source_done(fleet, plan) {
         source(fleet, Output { json: false })?;
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -10,7 +10,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use host_trainer::fleet::{Plan, UnitStatus, source_dir, unit_dir};
+use host_trainer::fleet::{Plan, UnitStatus, unit_dir};
 use serde::Serialize;
 
 use crate::error::{CliError, io};
@@ -169,9 +169,7 @@ pub fn slurm(a: &SlurmArgs, output: Output) -> Result<(), CliError> {
         report_job: None,
     };
     if submit {
-        let source_done = source_dir(&fleet)
-            .join(host_trainer::fleet::STATUS_FILE)
-            .exists();
+        let source_done = host_trainer::fleet::source_done(&fleet, &plan);
         let source_job = if source_done {
             None
         } else {
