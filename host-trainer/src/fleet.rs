@@ -163,6 +163,57 @@ impl Plan {
     }
 }
 
+/// CRC-32 (IEEE) of a file's bytes, for the provisioning manifest.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = 0xffff_ffffu32;
+    for &b in bytes {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xedb8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+/// One unit's row of the fleet report (`fleet.csv`, `report.json`, `report.html`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ReportRow {
+    /// Unit id.
+    pub unit: String,
+    /// `ok`, `failed`, `not_run`, or `stale` (done with other inputs).
+    pub status: String,
+    /// The failing stage (train, export, evaluate, verify, task).
+    pub stage: String,
+    /// The failure's message, or the unit's warnings.
+    pub message: String,
+    /// What the unit ships.
+    pub ships: String,
+    /// Its test RMSE.
+    pub test_rmse: f64,
+    /// The lowest test RMSE of its classical corrections.
+    pub best_classical_rmse: f64,
+    /// The uncorrected reading's test RMSE.
+    pub uncorrected_rmse: f64,
+    /// `test_rmse / best_classical_rmse`.
+    pub ratio_to_best_classical: f64,
+    /// Measured coverage of the nominal 90 % interval.
+    pub coverage: f64,
+    /// The blob's size, bytes.
+    pub blob_bytes: u64,
+    /// Integer engine's test RMSE over the float model's.
+    pub int_float_ratio: f64,
+    /// Alarms on the test part.
+    pub test_alarms: u64,
+    /// Seconds the unit's task took.
+    pub seconds: f64,
+    /// The unit's folder.
+    pub folder: PathBuf,
+}
+
 /// Unit `id`'s folder in `fleet`.
 pub fn unit_dir(fleet: &Path, id: &str) -> PathBuf {
     fleet.join("units").join(id)

@@ -57,7 +57,7 @@ pub enum FleetCmd {
     /// A source job; an array job, one task per unit (`--array=0-(N-1)%K`, each `calib fleet
     /// run --index $SLURM_ARRAY_TASK_ID`, one log per task), after the source job succeeded;
     /// a report job after the array ended, whatever its tasks' outcome.
-    Slurm(SlurmArgs),
+    Slurm(crate::fleet_slurm::SlurmArgs),
     /// Write the fleet's Kubernetes Jobs into FLEET/k8s/: a source Job and an Indexed Job of
     /// one completion per unit (`calib fleet run --index` with the pod's completion index), the
     /// claim mounted at the fleet's own path.
@@ -105,32 +105,6 @@ pub struct RunArgs {
     jobs: Option<u32>,
 }
 
-/// `fleet slurm`'s options.
-#[derive(clap::Args)]
-pub struct SlurmArgs {
-    /// The fleet folder.
-    #[arg(long)]
-    fleet: PathBuf,
-    /// Most array tasks running at once.
-    #[arg(long, default_value_t = 16)]
-    max_running: usize,
-    /// Partition (default: the cluster's default).
-    #[arg(long)]
-    partition: Option<String>,
-    /// Time limit of each task (Slurm's format, e.g. 30:00).
-    #[arg(long, default_value = "1:00:00")]
-    time: String,
-    /// CPUs per task.
-    #[arg(long, default_value_t = 1)]
-    cpus_per_task: usize,
-    /// Submit the jobs with sbatch and print their ids.
-    #[arg(long)]
-    submit: bool,
-    /// Only the units not finished with the plan's inputs (failed, cancelled, never run).
-    #[arg(long)]
-    only_failed: bool,
-}
-
 /// `calib train` options parsed as `train` parses them (to refuse bad ones at plan time).
 #[derive(Parser)]
 struct TrainOnly {
@@ -147,22 +121,6 @@ pub fn fleet(cmd: &FleetCmd, force: bool, output: Output) -> Result<(), CliError
         FleetCmd::Report { fleet } => crate::fleet_report::report(fleet, output),
         FleetCmd::Slurm(a) => crate::fleet_slurm::slurm(a, output),
         FleetCmd::K8s(a) => crate::fleet_k8s::k8s(a, output),
-    }
-}
-
-impl SlurmArgs {
-    /// The fleet folder, the most tasks at once, the partition, the time limit, CPUs per task,
-    /// whether to submit, whether only unfinished units.
-    pub fn parts(&self) -> (&Path, usize, Option<&str>, &str, usize, bool, bool) {
-        (
-            &self.fleet,
-            self.max_running.max(1),
-            self.partition.as_deref(),
-            &self.time,
-            self.cpus_per_task.max(1),
-            self.submit,
-            self.only_failed,
-        )
     }
 }
 
@@ -440,27 +398,11 @@ fn figures(evaluate: &serde_json::Value, verify: &serde_json::Value, blob: &Path
         uncorrected_rmse: f(&evaluate["baselines"]["uncorrected"]["rmse"]),
         coverage: f(&evaluate["interval"]["coverage"]),
         blob_bytes: bytes.len() as u64,
-        blob_crc: format!("{:08x}", crc32(&bytes)),
+        blob_crc: format!("{:08x}", fleet::crc32(&bytes)),
         int_float_ratio: f(&verify["rmse_ratio"]),
         test_alarms: verify["false_alarms"].as_u64().unwrap_or(0),
         warnings,
     }
-}
-
-/// CRC-32 (IEEE) of a file's bytes, for the provisioning manifest.
-pub fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = 0xffff_ffffu32;
-    for &b in bytes {
-        crc ^= u32::from(b);
-        for _ in 0..8 {
-            crc = if crc & 1 != 0 {
-                (crc >> 1) ^ 0xedb8_8320
-            } else {
-                crc >> 1
-            };
-        }
-    }
-    !crc
 }
 
 /// The files a finished unit keeps (moved from its work folder in this order; the status
@@ -813,6 +755,6 @@ mod tests {
         assert!(wildcard("U00?.csv", "U001.csv"));
         assert!(!wildcard("*.csv", "U001.txt"));
         assert!(wildcard("*", ""));
-        assert_eq!(crc32(b"123456789"), 0xcbf4_3926);
+        assert_eq!(fleet::crc32(b"123456789"), 0xcbf4_3926);
     }
 }

@@ -3,7 +3,7 @@
 
 use std::fmt::Write as _;
 
-use crate::fleet_report::Row;
+use host_trainer::fleet::ReportRow as Row;
 
 /// HTML-escaped text.
 fn esc(s: &str) -> String {

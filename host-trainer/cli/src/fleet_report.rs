@@ -3,33 +3,13 @@
 //! provisioning the devices.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use host_trainer::fleet::{Outcome, Plan, UnitStatus, unit_dir};
+use host_trainer::fleet::{Outcome, Plan, ReportRow as Row, UnitStatus, unit_dir};
 use serde::Serialize;
 
 use crate::error::{CliError, io};
 use crate::output::Output;
-
-/// One unit's row of `fleet.csv` and `report.json`.
-#[derive(Serialize)]
-pub struct Row {
-    pub unit: String,
-    pub status: String,
-    pub stage: String,
-    pub message: String,
-    pub ships: String,
-    pub test_rmse: f64,
-    pub best_classical_rmse: f64,
-    pub uncorrected_rmse: f64,
-    pub ratio_to_best_classical: f64,
-    pub coverage: f64,
-    pub blob_bytes: u64,
-    pub int_float_ratio: f64,
-    pub test_alarms: u64,
-    pub seconds: f64,
-    pub folder: PathBuf,
-}
 
 /// One blob of the provisioning manifest.
 #[derive(Serialize)]
@@ -188,7 +168,7 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
         manifest.push(Provisioned {
             unit: r.unit.clone(),
             file,
-            crc32: format!("{:08x}", crate::fleet_cmd::crc32(&bytes)),
+            crc32: format!("{:08x}", host_trainer::fleet::crc32(&bytes)),
             bytes: bytes.len() as u64,
             run: plan.inputs_key(i),
             format: format!("calib blob v{}", firmware_core::blob::FORMAT_VERSION),

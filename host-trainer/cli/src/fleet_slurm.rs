@@ -7,15 +7,40 @@
 //! (`afterany`). The fleet folder must be on storage every node sees; the tasks write
 //! disjoint files, so no lock is needed.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use host_trainer::fleet::{Plan, UnitStatus, unit_dir};
 use serde::Serialize;
 
 use crate::error::{CliError, io};
-use crate::fleet_cmd::SlurmArgs;
 use crate::output::Output;
+
+/// `fleet slurm`'s options.
+#[derive(clap::Args)]
+pub struct SlurmArgs {
+    /// The fleet folder.
+    #[arg(long)]
+    fleet: PathBuf,
+    /// Most array tasks running at once.
+    #[arg(long, default_value_t = 16)]
+    max_running: usize,
+    /// Partition (default: the cluster's default).
+    #[arg(long)]
+    partition: Option<String>,
+    /// Time limit of each task (Slurm's format, e.g. 30:00).
+    #[arg(long, default_value = "1:00:00")]
+    time: String,
+    /// CPUs per task.
+    #[arg(long, default_value_t = 1)]
+    cpus_per_task: usize,
+    /// Submit the jobs with sbatch and print their ids.
+    #[arg(long)]
+    submit: bool,
+    /// Only the units not finished with the plan's inputs (failed, cancelled, never run).
+    #[arg(long)]
+    only_failed: bool,
+}
 
 /// The `#SBATCH` header and body of one script.
 fn script(name: &str, options: &[String], body: &str) -> String {
@@ -58,7 +83,7 @@ fn quoted(s: &str) -> String {
 /// What `fleet slurm` wrote and submitted.
 #[derive(Serialize)]
 struct Written {
-    folder: std::path::PathBuf,
+    folder: PathBuf,
     array: String,
     source_job: Option<String>,
     array_job: Option<String>,
@@ -90,7 +115,9 @@ fn sbatch(extra: &[String], script: &Path) -> Result<String, CliError> {
 
 /// Writes (and with `--submit` submits) the fleet's Slurm jobs.
 pub fn slurm(a: &SlurmArgs, output: Output) -> Result<(), CliError> {
-    let (fleet, max_running, partition, time, cpus, submit, only_failed) = a.parts();
+    let (fleet, max_running, partition) = (&a.fleet, a.max_running.max(1), a.partition.as_deref());
+    let (time, cpus, submit, only_failed) =
+        (&a.time, a.cpus_per_task.max(1), a.submit, a.only_failed);
     let plan = Plan::load(fleet)?;
     let fleet = std::fs::canonicalize(fleet).map_err(io(fleet))?;
     let indices: Vec<usize> = (0..plan.units.len())
