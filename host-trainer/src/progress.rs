@@ -53,14 +53,50 @@ impl Default for StudyBar {
     }
 }
 
+/// A line above `bar`, or on stderr when there is no terminal to draw the bar on.
+fn say_above(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
 impl StudyBar {
-    /// A line above the bar, or on stderr when there is no terminal to draw the bar on.
     fn say(&self, line: String) {
-        if self.0.is_hidden() {
-            eprintln!("{line}");
-        } else {
-            self.0.println(line);
-        }
+        say_above(&self.0, line);
+    }
+}
+
+/// A fleet's bar: units finished of the fleet, failures counted, with the elapsed time and an
+/// estimate of the rest, and one line per finished unit.
+pub struct FleetBar(ProgressBar);
+
+impl FleetBar {
+    /// A bar over `units` units.
+    pub fn new(units: usize) -> FleetBar {
+        let bar = ProgressBar::new(units as u64);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "fleet [{bar:30}] {pos}/{len} units ({elapsed}, eta {eta}) {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_message("0 failed");
+        FleetBar(bar)
+    }
+
+    /// One more unit finished, described by `line`, with `failures` so far.
+    pub fn finished(&self, line: String, failures: usize) {
+        self.0.inc(1);
+        let (done, total) = (self.0.position(), self.0.length().unwrap_or(0));
+        self.0.set_message(format!("{failures} failed"));
+        say_above(&self.0, format!("[{done}/{total}] {line}"));
+    }
+
+    /// Removes the bar.
+    pub fn done(&self) {
+        self.0.finish_and_clear();
     }
 }
 

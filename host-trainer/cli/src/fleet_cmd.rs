@@ -651,7 +651,8 @@ struct Pooled {
 }
 
 /// Every unit not done, on `jobs` child processes (`calib fleet run --index I`) with the
-/// cores split between them; one line per finished unit with the count, failures and an ETA.
+/// cores split between them; a bar over the units (failures counted, an ETA) and one line per
+/// finished unit.
 fn pool(fleet: &Path, plan: &Plan, jobs: usize, output: Output) -> Result<(), CliError> {
     host_trainer::progress::install_ctrl_c();
     if !fleet::source_done(fleet, plan) {
@@ -665,6 +666,7 @@ fn pool(fleet: &Path, plan: &Plan, jobs: usize, output: Output) -> Result<(), Cl
     let mut running: Vec<(usize, std::process::Child)> = Vec::new();
     let (mut done, mut ok, mut skipped, mut failed) = (0, 0, 0, Vec::new());
     let exe = calib()?;
+    let bar = host_trainer::progress::FleetBar::new(n);
     while done < n {
         while running.len() < jobs && next < n && !host_trainer::progress::stop_requested() {
             let child = Command::new(&exe)
@@ -710,14 +712,10 @@ fn pool(fleet: &Path, plan: &Plan, jobs: usize, output: Output) -> Result<(), Cl
                     )
                 }
             };
-            let elapsed = started.elapsed().as_secs_f64();
-            let eta = elapsed / done as f64 * (n - done) as f64;
-            eprintln!(
-                "[{done}/{n}] {line}; {} failed; eta {eta:.0} s",
-                failed.len()
-            );
+            bar.finished(line, failed.len());
         }
     }
+    bar.done();
     let report = Pooled {
         units: n,
         ok,

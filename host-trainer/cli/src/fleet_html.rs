@@ -3,7 +3,7 @@
 
 use std::fmt::Write as _;
 
-use host_trainer::fleet::ReportRow as Row;
+use host_trainer::fleet::{Refused, ReportRow as Row};
 
 /// HTML-escaped text.
 fn esc(s: &str) -> String {
@@ -119,7 +119,7 @@ fn bars(id: &str, title: &str, counts: &[(String, usize)]) -> String {
 }
 
 /// The page: the summary, the figures, the units that need a look, then every unit.
-pub fn page(fleet_name: &str, rows: &[Row], summary: &str) -> String {
+pub fn page(fleet_name: &str, rows: &[Row], refused: &[Refused], summary: &str) -> String {
     let ok: Vec<&Row> = rows.iter().filter(|r| r.status == "ok").collect();
     let ratios: Vec<(String, f64)> = ok
         .iter()
@@ -173,9 +173,17 @@ pub fn page(fleet_name: &str, rows: &[Row], summary: &str) -> String {
     let _ = writeln!(
         s,
         "<h2 id=\"attention\">Units to look at ({})</h2>",
-        attention.len()
+        attention.len() + refused.len()
     );
     s += "<table><tr><th>unit</th><th>status</th><th>stage</th><th style=\"text-align:left\">why</th></tr>\n";
+    for r in refused {
+        let _ = writeln!(
+            s,
+            "<tr class=\"bad\"><td>{}</td><td>refused</td><td>plan</td><td style=\"text-align:left\">{}</td></tr>",
+            esc(&r.path.display().to_string()),
+            esc(&r.message)
+        );
+    }
     for r in &attention {
         let _ = writeln!(
             s,

@@ -212,7 +212,7 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
     );
     write(
         "report.html",
-        crate::fleet_html::page(&name, &report.rows, &summary).as_bytes(),
+        crate::fleet_html::page(&name, &report.rows, &plan.refused, &summary).as_bytes(),
     )?;
     let path = blobs.join("manifest.json");
     host_trainer::files::write_atomic(&path, |w| {

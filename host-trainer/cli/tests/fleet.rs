@@ -226,6 +226,10 @@ fn a_fleet_is_planned_trained_once_at_the_source_run_on_a_pool_and_reported() {
     );
     let csv = std::fs::read_to_string(fleet.join("fleet.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
+    // The page lists the units refused at plan among those to look at, with their reasons.
+    let html = std::fs::read_to_string(fleet.join("report.html")).unwrap();
+    assert!(html.contains("Units to look at ("), "{html}");
+    assert!(html.contains("garbage.csv") && html.contains("&quot;oops&quot; is not a number"));
     let manifest = json(&fleet.join("blobs/manifest.json"));
     assert_eq!(manifest.as_array().unwrap().len(), 3);
     // What the fleet ships for a unit is what a plain train + export gives, byte for byte.
