@@ -134,25 +134,27 @@ impl Offset {
 /// The principal reading's robust spread over the target's training part: 1.4826 times its
 /// median absolute deviation, engineering units (1 when the reading does not move).
 pub fn principal_spread(run: &LoadedRun) -> f32 {
-    let x: Vec<f64> = run
-        .target
-        .inputs
-        .first()
-        .map(|ch| {
-            ch.get(run.prep.split.train.clone())
-                .unwrap_or(&[])
-                .iter()
-                .filter(|v| v.is_finite())
-                .map(|&v| f64::from(v))
-                .collect()
-        })
-        .unwrap_or_default();
+    let x: Vec<f64> = training_principal(run).into_iter().map(f64::from).collect();
     let (_, spread) = median_and_robust_sd(&x);
     if spread.is_finite() && spread > 0.0 {
         spread as f32
     } else {
         1.0
     }
+}
+
+/// The principal reading's finite values over the target's training part, in order: what
+/// the injected offsets and broken paths are sized on.
+pub(crate) fn training_principal(run: &LoadedRun) -> Vec<f32> {
+    run.target
+        .inputs
+        .first()
+        .and_then(|ch| ch.get(run.prep.split.train.clone()))
+        .unwrap_or(&[])
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect()
 }
 
 /// `v` with three significant digits and its sign (`+0.586`, `+140`, `-0.00123`).

@@ -245,15 +245,7 @@ pub fn verify_with(
 /// from the process (its last value plus noise of its own sample-to-sample spread, 1.4826
 /// MAD of its first differences).
 pub fn broken_paths(run: &LoadedRun) -> [Offset; 3] {
-    let x: Vec<f32> = run
-        .target
-        .principal()
-        .get(run.prep.split.train.clone())
-        .unwrap_or(&[])
-        .iter()
-        .copied()
-        .filter(|v| v.is_finite())
-        .collect();
+    let x = crate::inject::training_principal(run);
     let level = x.iter().copied().fold(f32::MIN, f32::max);
     let steps: Vec<f64> = x.windows(2).map(|w| f64::from(w[1] - w[0])).collect();
     let (_, sigma) = host_trainer::stats::median_and_robust_sd(&steps);

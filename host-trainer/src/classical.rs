@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
 use crate::data::Series;
-use crate::folds::{Folds, mean_se};
+use crate::folds::{CvScore, Folds};
 use crate::linalg::NormalEquations;
 
 /// Readings (the current one included) the PDS map combines.
@@ -205,26 +205,19 @@ fn mlr_on(name: &str, s: &Series, rows: &[usize], channels: &[usize]) -> Linear 
     }
 }
 
-/// Forward-chaining cross-validated RMSE of the multi-linear fit on `channels` over `rows`
-/// (ascending in time): each fold predicted by the fit on the folds before it, the folds
-/// weighted as [`CvScore`](crate::folds::CvScore) weighs them. None when `rows` make
-/// fewer than two folds.
-fn chained_score(s: &Series, rows: &[usize], channels: &[usize]) -> Option<f64> {
-    let folds = Folds::new(rows, &[]);
-    let scored = folds.scored();
-    if scored.is_empty() {
+/// Forward-chaining cross-validated RMSE ([`CvScore`]) of the multi-linear fit on `channels`
+/// over `folds` (references `truth` at its rows): each fold predicted by the fit on the folds
+/// before it. None when the folds are fewer than two.
+fn chained_score(s: &Series, folds: &Folds, truth: &[f64], channels: &[usize]) -> Option<f64> {
+    if folds.scored().is_empty() {
         return None;
     }
-    let (per_fold, weights): (Vec<f64>, Vec<f64>) = scored
-        .map(|k| {
-            let fit = mlr_on("", s, folds.before(k), channels);
-            let predicted = fit.predict_rows(s, folds.fold(k));
-            let truth = references(s, folds.fold(k));
-            let error = predicted.iter().zip(&truth).map(|(p, y)| p - y);
-            (crate::stats::rmse_of(error), folds.before(k).len() as f64)
-        })
-        .unzip();
-    Some(mean_se(&per_fold, &weights).0)
+    let mut oof = vec![f64::NAN; folds.rows.len()];
+    for k in folds.scored() {
+        let fit = mlr_on("", s, folds.before(k), channels);
+        oof[folds.span(k)].copy_from_slice(&fit.predict_rows(s, folds.fold(k)));
+    }
+    Some(CvScore::of(folds, &oof, truth, folds.scored()).mean)
 }
 
 /// The channels `mlr_selected` fits on: the principal reading, then, one at a time, the
@@ -235,8 +228,11 @@ fn chained_score(s: &Series, rows: &[usize], channels: &[usize]) -> Option<f64> 
 /// are too few to score (fewer than two folds). Run inside each fold of the run's own
 /// cross-validation, so the choice is never scored on the rows that made it.
 pub fn selected_channels(s: &Series, rows: &[usize]) -> Vec<usize> {
+    let folds = Folds::new(rows, &[]);
+    let truth = references(s, &folds.rows);
+    let score = |channels: &[usize]| chained_score(s, &folds, &truth, channels);
     let mut kept = vec![0];
-    let Some(mut best) = chained_score(s, rows, &kept) else {
+    let Some(mut best) = score(&kept) else {
         return kept;
     };
     loop {
@@ -245,7 +241,7 @@ pub fn selected_channels(s: &Series, rows: &[usize]) -> Vec<usize> {
             .filter_map(|c| {
                 let mut with = kept.clone();
                 with.push(c);
-                chained_score(s, rows, &with).map(|score| (score, c))
+                score(&with).map(|v| (v, c))
             })
             .min_by(|a, b| a.0.total_cmp(&b.0));
         match trial {

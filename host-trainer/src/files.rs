@@ -99,6 +99,11 @@ pub fn create_dir_all(dir: &Path) -> Result<(), FileError> {
     std::fs::create_dir_all(dir).map_err(FileError::io(dir))
 }
 
+/// Writes `bytes` to `path` atomically ([`write_atomic`]).
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
+    write_atomic(path, |w| w.write_all(bytes)).map_err(FileError::io(path))
+}
+
 /// The name prefix of the temporary files [`write_atomic`] writes (what a kill can leave).
 pub const PARTIAL_PREFIX: &str = ".partial-";
 

@@ -311,8 +311,7 @@ impl UnitStatus {
     pub fn store(&self, dir: &Path) -> Result<(), FileError> {
         let path = dir.join(STATUS_FILE);
         let text = serde_json::to_vec_pretty(self).map_err(FileError::json(&path))?;
-        crate::files::write_atomic(&path, |w| std::io::Write::write_all(w, &text))
-            .map_err(FileError::io(&path))
+        crate::files::write_bytes(&path, &text)
     }
 
     /// Finished well with `inputs`.

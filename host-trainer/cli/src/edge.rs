@@ -8,12 +8,12 @@ use export::build::{self, BuildRequest};
 use export::inspect::{self, Inspection};
 use export::verify::{self, VerifyReport};
 use export::{ExportError, latency};
-use host_trainer::files::write_atomic;
+use host_trainer::files::write_bytes;
 use host_trainer::outputs::OutputFolder;
 use host_trainer::study::int_engine::{AlarmPoint, EdgeError, EdgeMeasure, LatencyPoint, Verified};
 use serde::Serialize;
 
-use crate::error::{CliError, io};
+use crate::error::CliError;
 use crate::output::Output;
 
 /// `export`'s options: what to build, and where to write it.
@@ -52,11 +52,10 @@ pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
     for line in report.lines() {
         eprintln!("{line}");
     }
-    write_atomic(&args.out, |w| std::io::Write::write_all(w, &bytes)).map_err(io(&args.out))?;
+    write_bytes(&args.out, &bytes)?;
     if let Some(header) = &args.c_array {
         let text = export::c_array::for_run(&args.build.run, &bytes)?;
-        write_atomic(header, |w| std::io::Write::write_all(w, text.as_bytes()))
-            .map_err(io(header))?;
+        write_bytes(header, text.as_bytes())?;
     }
     inspect::inspect_bytes(&bytes).map_err(|error| {
         CliError::Export(ExportError::Blob {

@@ -139,8 +139,7 @@ pub fn k8s(a: &K8sArgs, output: Output) -> Result<(), CliError> {
     for (name, value) in [("source-job.json", source), ("units-job.json", units)] {
         let path = dir.join(name);
         let text = serde_json::to_string_pretty(&value).unwrap_or_default();
-        host_trainer::files::write_atomic(&path, |w| std::io::Write::write_all(w, text.as_bytes()))
-            .map_err(io(&path))?;
+        host_trainer::files::write_bytes(&path, text.as_bytes())?;
         paths.push(path);
     }
     let written = Written {

@@ -5,7 +5,9 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use host_trainer::files::write_bytes;
 use host_trainer::fleet::{Outcome, Plan, ReportRow as Row, UnitStatus, unit_dir};
+use host_trainer::stats::quantile;
 use serde::Serialize;
 
 use crate::error::{CliError, io};
@@ -128,20 +130,6 @@ fn csv(rows: &[Row]) -> String {
     out
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| x.is_finite());
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    }
-}
-
 /// Writes `FLEET/fleet.csv`, `FLEET/report.json` and `FLEET/blobs/` (one blob per unit that
 /// ended well, and `manifest.json`).
 pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
@@ -162,9 +150,7 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
         let from = r.folder.join("model.blob");
         let file = format!("{}.blob", r.unit);
         let bytes = std::fs::read(&from).map_err(io(&from))?;
-        let to = blobs.join(&file);
-        host_trainer::files::write_atomic(&to, |w| std::io::Write::write_all(w, &bytes))
-            .map_err(io(&to))?;
+        write_bytes(&blobs.join(&file), &bytes)?;
         manifest.push(Provisioned {
             unit: r.unit.clone(),
             file,
@@ -181,7 +167,14 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
         failed: count("failed"),
         not_run: rows.len() - count("ok") - count("failed"),
         refused_at_plan: plan.refused.len(),
-        median_ratio: median(rows.iter().map(|r| r.ratio_to_best_classical).collect()),
+        median_ratio: quantile(
+            &rows
+                .iter()
+                .map(|r| r.ratio_to_best_classical)
+                .filter(|v| v.is_finite())
+                .collect::<Vec<_>>(),
+            0.5,
+        ),
         worse_than_classical: rows
             .iter()
             .filter(|r| r.ratio_to_best_classical > 1.02)
@@ -189,11 +182,7 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
             .collect(),
         rows,
     };
-    let write = |name: &str, text: &[u8]| {
-        let path = fleet.join(name);
-        host_trainer::files::write_atomic(&path, |w| std::io::Write::write_all(w, text))
-            .map_err(io(&path))
-    };
+    let write = |name: &str, text: &[u8]| write_bytes(&fleet.join(name), text);
     write("fleet.csv", csv(&report.rows).as_bytes())?;
     write("report.json", pretty(&report).as_bytes())?;
     let name = std::fs::canonicalize(fleet)
@@ -201,7 +190,7 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
         .and_then(|p| p.file_name().map(|f| f.to_string_lossy().into_owned()))
         .unwrap_or_else(|| "fleet".into());
     let summary = format!(
-        "{} units: {} ok, {} failed, {} not run, {} refused at plan. Median shipped / best classical test RMSE {:.3}; {} units more than 2 % worse than their best classical correction.",
+        "{} units: {} ok, {} failed, {} not run ({} refused at plan); median shipped / best classical test RMSE {:.3}; {} more than 2 % worse than their best classical correction",
         report.units,
         report.ok,
         report.failed,
@@ -214,22 +203,9 @@ pub fn report(fleet: &Path, output: Output) -> Result<(), CliError> {
         "report.html",
         crate::fleet_html::page(&name, &report.rows, &plan.refused, &summary).as_bytes(),
     )?;
-    let path = blobs.join("manifest.json");
-    host_trainer::files::write_atomic(&path, |w| {
-        std::io::Write::write_all(w, pretty(&manifest).as_bytes())
-    })
-    .map_err(io(&path))?;
+    write("blobs/manifest.json", pretty(&manifest).as_bytes())?;
     output.emit(&report, || {
-        println!(
-            "{} units: {} ok, {} failed, {} not run ({} refused at plan); median shipped / best classical test RMSE {:.3}; {} more than 2 % worse than their best classical",
-            report.units,
-            report.ok,
-            report.failed,
-            report.not_run,
-            report.refused_at_plan,
-            report.median_ratio,
-            report.worse_than_classical.len()
-        );
+        println!("{summary}");
         for r in report.rows.iter().filter(|r| r.status != "ok") {
             println!("  {} {}: {} {}", r.unit, r.status, r.stage, r.message);
         }

@@ -185,8 +185,7 @@ pub fn slurm(a: &SlurmArgs, output: Output) -> Result<(), CliError> {
     ];
     for (name, text) in &files {
         let path = dir.join(name);
-        host_trainer::files::write_atomic(&path, |w| std::io::Write::write_all(w, text.as_bytes()))
-            .map_err(io(&path))?;
+        host_trainer::files::write_bytes(&path, text.as_bytes())?;
     }
     let mut written = Written {
         folder: dir.clone(),

@@ -74,6 +74,36 @@ fn blob(fleet: &Path, unit: &str) -> Vec<u8> {
     std::fs::read(fleet.join("blobs").join(format!("{unit}.blob"))).unwrap()
 }
 
+/// `fleet run --json --jobs 2` over `fleet`: the pool's report.
+fn pool(fleet: &Path) -> serde_json::Value {
+    serde_json::from_str(&ok(&[
+        "fleet",
+        "run",
+        "--json",
+        "--fleet",
+        s(fleet),
+        "--jobs",
+        "2",
+    ]))
+    .unwrap()
+}
+
+/// Chromium renders `page` headless, logging its network to `net_log`: the DOM it built.
+fn rendered(page: &Path, net_log: &Path) -> String {
+    let out = Command::new("chromium")
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--dump-dom"])
+        .arg(format!("--log-net-log={}", net_log.display()))
+        .arg(format!("file://{}", page.display()))
+        .output()
+        .expect("chromium runs (cargo xtask test installs it)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
@@ -170,16 +200,7 @@ fn a_fleet_is_planned_trained_once_at_the_source_run_on_a_pool_and_reported() {
     assert_eq!(code, 2, "{stdout}");
     assert!(stdout.contains("calib fleet source"), "{stdout}");
     ok(&["fleet", "source", "--fleet", s(&fleet)]);
-    let pooled: serde_json::Value = serde_json::from_str(&ok(&[
-        "fleet",
-        "run",
-        "--json",
-        "--fleet",
-        s(&fleet),
-        "--jobs",
-        "2",
-    ]))
-    .unwrap();
+    let pooled = pool(&fleet);
     assert_eq!(
         (pooled["ok"].as_u64(), pooled["skipped"].as_u64()),
         (Some(3), Some(0)),
@@ -207,16 +228,7 @@ fn a_fleet_is_planned_trained_once_at_the_source_run_on_a_pool_and_reported() {
         assert!(log.contains("\"phase\":2"), "{id}: {log}");
     }
     // A rerun with the same inputs does nothing.
-    let again: serde_json::Value = serde_json::from_str(&ok(&[
-        "fleet",
-        "run",
-        "--json",
-        "--fleet",
-        s(&fleet),
-        "--jobs",
-        "2",
-    ]))
-    .unwrap();
+    let again = pool(&fleet);
     assert_eq!(again["skipped"].as_u64(), Some(3), "{again}");
     let report: serde_json::Value =
         serde_json::from_str(&ok(&["fleet", "report", "--json", "--fleet", s(&fleet)])).unwrap();
@@ -263,7 +275,7 @@ fn a_pool_killed_mid_unit_continues_on_a_rerun_to_the_same_blobs() {
     ok(&["fleet", "source", "--fleet", s(&fleet)]);
     // The pool and its unit tasks in a process group of their own, killed (SIGKILL, no
     // chance to clean up) once a unit is at work.
-    let mut pool = Command::new(env!("CARGO_BIN_EXE_calib"))
+    let mut running = Command::new(env!("CARGO_BIN_EXE_calib"))
         .args(["fleet", "run", "--fleet", s(&fleet), "--jobs", "2"])
         .process_group(0)
         .stderr(std::process::Stdio::null())
@@ -274,26 +286,17 @@ fn a_pool_killed_mid_unit_continues_on_a_rerun_to_the_same_blobs() {
     while !work.join("run").exists() && started.elapsed() < Duration::from_secs(60) {
         std::thread::sleep(Duration::from_millis(20));
     }
-    let group = format!("-{}", pool.id());
+    let group = format!("-{}", running.id());
     Command::new("kill")
         .args(["-KILL", "--", &group])
         .status()
         .unwrap();
-    let _ = pool.wait();
+    let _ = running.wait();
     assert!(work.exists(), "killed while U000 was at work");
     assert!(!fleet.join("units/U000/status.json").exists());
     // The rerun removes what the kill left and finishes both units, as an uninterrupted
     // fleet would.
-    let done: serde_json::Value = serde_json::from_str(&ok(&[
-        "fleet",
-        "run",
-        "--json",
-        "--fleet",
-        s(&fleet),
-        "--jobs",
-        "2",
-    ]))
-    .unwrap();
+    let done = pool(&fleet);
     assert_eq!(done["ok"].as_u64(), Some(2), "{done}");
     assert!(!work.exists());
     let clean = dir.path().join("clean");
@@ -618,18 +621,7 @@ fn the_report_page_renders_in_headless_chromium_with_every_figure_and_fetches_no
     );
     // Rendered: the DOM Chromium builds holds every figure and both units' rows.
     let net_log = dir.path().join("net.json");
-    let out = Command::new("chromium")
-        .args(["--headless", "--no-sandbox", "--disable-gpu", "--dump-dom"])
-        .arg(format!("--log-net-log={}", net_log.display()))
-        .arg(format!("file://{}", page.display()))
-        .output()
-        .expect("chromium runs (cargo xtask test installs it)");
-    let dom = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let dom = rendered(&page, &net_log);
     for figure in ["id=\"ratio\"", "id=\"ships\"", "id=\"coverage\""] {
         assert!(
             dom.contains(figure),
@@ -653,13 +645,7 @@ fn the_report_page_renders_in_headless_chromium_with_every_figure_and_fetches_no
     );
     let probe = dir.path().join("probe.html");
     std::fs::write(&probe, "<img src=\"http://example.invalid/x.png\">").unwrap();
-    let out = Command::new("chromium")
-        .args(["--headless", "--no-sandbox", "--disable-gpu", "--dump-dom"])
-        .arg(format!("--log-net-log={}", net_log.display()))
-        .arg(format!("file://{}", probe.display()))
-        .output()
-        .unwrap();
-    assert!(out.status.success());
+    rendered(&probe, &net_log);
     assert_eq!(page_requests(&net_log), ["http://example.invalid/x.png"]);
 }
 
