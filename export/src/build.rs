@@ -20,10 +20,11 @@ use host_trainer::train::batch::Prepared;
 use crate::ExportError;
 use crate::accuracy::{Accuracy, float_values};
 use crate::calibrate;
+use crate::history::CleanStreams;
 use crate::loaded::LoadedRun;
 use crate::quantize::{QCorrection, QModel, QuantizeInputs};
 use crate::step_fit::{STEP_K_Q8, StepPredictor, fit_step_predictor};
-use crate::thresholds::{Budget, FitScores, part_outputs, part_scores, thresholds};
+use crate::thresholds::{Budget, Expected, FitScores, part_outputs, thresholds};
 
 /// Rows of calibration data used at most (spread over the part).
 pub const MAX_CALIBRATION_ROWS: usize = 20_000;
@@ -62,6 +63,13 @@ pub struct BuildRequest {
     /// is not written and the exit code is 1).
     #[arg(long, display_order = 7)]
     pub allow_inexact: bool,
+    /// An unlabelled recording of the same line (the run's schema and sampling interval, no
+    /// reference needed, any length; read one at a time) to fit the step detector and every
+    /// alarm threshold on beside the target's training and validation parts: the more clean
+    /// hours, the less the thresholds extrapolate and the smaller their margin. Give it more
+    /// than once. It must be clean (no fault, no maintenance): what it shows never alarms.
+    #[arg(long = "history", value_name = "CSV", display_order = 8)]
+    pub history: Vec<PathBuf>,
 }
 
 /// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
@@ -79,6 +87,7 @@ impl BuildRequest {
             false_alarms_per_day: DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: crate::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
+            history: Vec::new(),
         }
     }
 }
@@ -265,6 +274,42 @@ pub struct BuildReport {
     pub accuracy: Option<(Accuracy, bool)>,
     /// Validation rows the accuracy is measured on.
     pub validation_rows: usize,
+    /// What the monitors were fitted on and what they expect.
+    pub monitors: Option<MonitorsFit>,
+}
+
+/// What the step detector and the alarm thresholds were fitted on, and the false alarms a day
+/// their fitted tails expect on clean streams like those.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct MonitorsFit {
+    /// Hours of the target's training and validation parts.
+    pub target_hours: f64,
+    /// Hours of `--history` recordings.
+    pub history_hours: f64,
+    /// `--history` recordings.
+    pub history_files: usize,
+    /// The thresholds' expectation.
+    pub expected: Expected,
+}
+
+impl MonitorsFit {
+    /// The fit in one line.
+    pub fn line(&self) -> String {
+        let e = &self.expected;
+        format!(
+            "alarms fitted on {:.1} clean hours ({:.1} of the target's parts, {:.1} of {} --history recording(s)), margin {:.2}: expected at most {:.2} false alarms per day on such streams (relax/mono/ood/step {:.2}/{:.2}/{:.2}/{:.2})",
+            self.target_hours + self.history_hours,
+            self.target_hours,
+            self.history_hours,
+            self.history_files,
+            e.margin,
+            e.total(),
+            e.per_day[0],
+            e.per_day[1],
+            e.per_day[2],
+            e.per_day[3]
+        )
+    }
 }
 
 impl BuildReport {
@@ -282,6 +327,9 @@ impl BuildReport {
         }
         if !self.step_detector.is_empty() {
             out.push(format!("export: step detector: {}", self.step_detector));
+        }
+        if let Some(m) = &self.monitors {
+            out.push(format!("export: {}", m.line()));
         }
         if let Some((check, exact)) = &self.accuracy {
             out.push(format!(
@@ -389,15 +437,18 @@ fn fine_tuned(
     Ok(Some(model))
 }
 
-/// The step detector's predictor from the training part (no reference needed), then every
-/// alarm threshold from the engine's own residuals on the clean parts, set into `qm`.
+/// The step detector's predictor from the clean streams (the training part and `--history`;
+/// no reference needed), then every alarm threshold from the engine's own residuals on them,
+/// set into `qm`.
 fn fit_monitors(
     qm: &mut QModel,
     run: &LoadedRun,
     req: &BuildRequest,
     report: &mut BuildReport,
 ) -> Result<(), ExportError> {
-    let step = fit_step_predictor(&serialize(&qm.view()), run)?;
+    let streams = CleanStreams::new(run, &req.history);
+    let (target_hours, history_hours) = streams.hours()?;
+    let step = fit_step_predictor(&serialize(&qm.view()), &streams)?;
     qm.step_predictor = step
         .weights_q12
         .iter()
@@ -405,20 +456,19 @@ fn fit_monitors(
         .collect();
     qm.step_noise = step.noise.iter().flat_map(|v| v.to_le_bytes()).collect();
     qm.monitors.step_k_q8 = STEP_K_Q8;
-    let provisional = serialize(&qm.view());
-    let validation = part_scores(&provisional, run, run.prep.split.validation.clone())?;
-    let mut longer = part_scores(&provisional, run, run.prep.split.train.clone())?;
-    longer.extend_from_slice(&validation);
+    let fit = FitScores::of(&serialize(&qm.view()), &streams)?;
     let budget = Budget {
         per_day: req.false_alarms_per_day,
         samples_per_day: 86_400.0 / run.info().model.dt_s.max(1e-6),
     };
-    let fit = FitScores {
-        validation: &validation,
-        longer: &longer,
-    };
-    let monitors = thresholds(&fit, &qm.monitors, &budget);
+    let (monitors, expected) = thresholds(&fit, &qm.monitors, &budget);
     report.step_detector = describe_step(&step, monitors.step_h_q8);
+    report.monitors = Some(MonitorsFit {
+        target_hours,
+        history_hours,
+        history_files: req.history.len(),
+        expected,
+    });
     qm.monitors = monitors;
     Ok(())
 }
@@ -492,7 +542,7 @@ fn validation_accuracy(
     bytes: &[u8],
 ) -> Result<Accuracy, ExportError> {
     let rows = run.prep.split.validation.clone();
-    let ints = part_outputs(bytes, run, rows.clone())?;
+    let ints = part_outputs(bytes, &run.target, rows.clone())?;
     let float = float_values(run, model, rows.clone());
     Ok(Accuracy::of(run, &float, &ints, rows))
 }

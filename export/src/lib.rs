@@ -4,7 +4,7 @@
 //! [`calibrate`] records activation ranges, [`prune`] makes pruning masks and fine-tunes under
 //! them, [`quantize`] prunes, folds and quantizes,
 //! [`loaded`] opens a finished run, [`build`] makes a blob of it (the step detector fitted by
-//! [`step_fit`], the alarms set by [`thresholds`]), [`inspect`] reads one back, [`replay`] drives the engine over a line on the
+//! [`step_fit`], the alarms set by [`thresholds`], both on the clean streams of [`history`]), [`inspect`] reads one back, [`replay`] drives the engine over a line on the
 //! host, [`accuracy`] compares engine and float model on some rows, [`verify`] reports that on the
 //! test part and measures the alarms (with the offsets [`inject`] adds), [`latency`]
 //! times both, [`record`] writes an input stream and the host's outputs for the firmware.
@@ -13,6 +13,7 @@ pub mod accuracy;
 pub mod build;
 pub mod c_array;
 pub mod calibrate;
+pub mod history;
 pub mod inject;
 pub mod inspect;
 pub mod latency;
@@ -52,6 +53,14 @@ pub enum ExportError {
     /// An option out of its range.
     #[error("{0}")]
     BadArgument(String),
+    /// A recording given beside the run (`--history`, `--stream`) that is not of its line.
+    #[error("{path}: refused as a recording of the run's line: {reason}")]
+    Recording {
+        /// The file.
+        path: PathBuf,
+        /// What does not fit.
+        reason: history::Mismatch,
+    },
     /// A run of a method the integer engine does not implement.
     #[error(
         "{path}: method {method} cannot be exported: the integer engine runs models with dilated-attention blocks and no LSTM or classical correction (pi-longnet-cnn, no-physics, no-alignment)"

@@ -64,7 +64,7 @@ pub struct VerifyReport {
     pub clean_hours: f64,
     /// False alarms per 24 h of data.
     pub false_alarms_per_24h: f64,
-    /// Detection of the injected offset [`OFFSET`].
+    /// Detection of the injected offset: [`OFFSET`] spreads, or `verify --step` units.
     pub injected: Injection,
     /// The same for larger offsets ([`SWEEP`]): where detection starts.
     pub sweep: Vec<Injection>,
@@ -94,8 +94,12 @@ pub struct HeldOut {
     pub bridged_rows: usize,
     /// Raise events per alarm kind: relaxation, monotonicity, out of distribution, step.
     pub by_kind: [usize; 4],
-    /// A step of [`OFFSET`] injected at [`INJECTIONS`] points of each stream.
+    /// A step of [`OFFSET`] (or `verify --step`) injected at [`INJECTIONS`] points of each
+    /// stream.
     pub injected: Injection,
+    /// Steps of the smaller and negative sizes ([`OTHER_STEPS`]) at the same points (on a
+    /// line whose spread is above one unit, the smaller ones are the simulator's +0.6).
+    pub others: Vec<Injection>,
 }
 
 /// Raise events (none -> some) of the alarm bits in `mask` over the accepted outputs of a
@@ -114,16 +118,15 @@ fn raises<'o>(outputs: impl Iterator<Item = &'o Option<Output>>, mask: u8) -> us
 }
 
 /// Replays `blob` over each of `streams` (CSVs of the run's target line, read with its
-/// schema) and counts false alarms; the injected step is sized in `spread`, the run's
-/// [`principal_spread`].
+/// schema) and counts false alarms; the injected step is `offset` spreads (the others
+/// [`OTHER_STEPS`]), sized in `spread`, the run's [`principal_spread`].
 pub fn held_out(
     run: &LoadedRun,
     bytes: &[u8],
     blob: &Path,
     streams: &[PathBuf],
-    spread: f32,
+    (offset, spread): (f32, f32),
 ) -> Result<HeldOut, ExportError> {
-    let schema = &run.info().target.schema;
     let mut out = HeldOut {
         streams: streams.len(),
         hours: 0.0,
@@ -132,30 +135,31 @@ pub fn held_out(
         refused_rows: 0,
         bridged_rows: 0,
         by_kind: [0; 4],
-        injected: Injection::none(Offset::Step(OFFSET), spread),
+        injected: Injection::none(Offset::Step(offset), spread),
+        others: OTHER_STEPS
+            .iter()
+            .map(|&o| Injection::none(Offset::Step(o), spread))
+            .collect(),
     };
     for path in streams {
-        let series = host_trainer::data::read_series(path, schema)
-            .map_err(host_trainer::pipeline::PipelineError::from)?;
-        if series.channel_names != run.target.channel_names {
-            return Err(ExportError::BadArgument(format!(
-                "{}: input channels [{}] but the run was trained on [{}]",
-                path.display(),
-                series.channel_names.join(", "),
-                run.target.channel_names.join(", ")
-            )));
-        }
+        let series = crate::history::read_recording(path, run)?;
         let mut engine = AnyEngine::open(bytes, blob)?;
         let all = 0..series.len();
         let points = injection_points(&all, engine.receptive_field());
         let (outputs, snapshots) = stream_with_snapshots(&mut engine, &series, 0, &all, &points);
-        out.injected.add(&inject(
-            &series,
-            &snapshots,
-            (&outputs, &all),
-            Offset::Step(OFFSET),
-            spread,
-        ));
+        let inject = |size: f32| {
+            inject(
+                &series,
+                &snapshots,
+                (&outputs, &all),
+                Offset::Step(size),
+                spread,
+            )
+        };
+        out.injected.add(&inject(offset));
+        for (total, &size) in out.others.iter_mut().zip(&OTHER_STEPS) {
+            total.add(&inject(size));
+        }
         for (k, n) in out.by_kind.iter_mut().enumerate() {
             *n += raises(outputs.iter(), 1 << k);
         }
@@ -174,14 +178,16 @@ pub fn held_out(
 
 /// Verifies `blob` against the run in `run_dir`.
 pub fn verify(run_dir: &Path, blob: &Path) -> Result<VerifyReport, ExportError> {
-    verify_with(run_dir, blob, &[])
+    verify_with(run_dir, blob, &[], None)
 }
 
-/// [`verify`], with the false alarms on held-out `streams` too.
+/// [`verify`], with the false alarms on held-out `streams` too, and the main injected step
+/// `step` engineering units instead of [`OFFSET`] spreads when given.
 pub fn verify_with(
     run_dir: &Path,
     blob: &Path,
     streams: &[PathBuf],
+    step: Option<f32>,
 ) -> Result<VerifyReport, ExportError> {
     let run = LoadedRun::open(run_dir)?;
     let bytes = crate::read_blob(blob)?;
@@ -202,6 +208,15 @@ pub fn verify_with(
     let dt_s = run.info().model.dt_s;
     let clean_hours = test.len() as f64 * dt_s / 3600.0;
     let spread = principal_spread(&run);
+    let offset = match step {
+        Some(units) if units.is_finite() && units != 0.0 => units / spread,
+        Some(units) => {
+            return Err(ExportError::BadArgument(format!(
+                "--step {units}: the injected step must be a finite, non-zero size in the reading's units"
+            )));
+        }
+        None => OFFSET,
+    };
     let inject = |shape: Offset| inject(&run.target, &snapshots, (&ints, &test), shape, spread);
     Ok(VerifyReport {
         spread,
@@ -220,7 +235,7 @@ pub fn verify_with(
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,
-        injected: inject(Offset::Step(OFFSET)),
+        injected: inject(Offset::Step(offset)),
         sweep: SWEEP.iter().map(|&o| inject(Offset::Step(o))).collect(),
         others: OTHER_STEPS
             .iter()
@@ -235,7 +250,7 @@ pub fn verify_with(
         held_out: if streams.is_empty() {
             None
         } else {
-            Some(held_out(&run, &bytes, blob, streams, spread)?)
+            Some(held_out(&run, &bytes, blob, streams, (offset, spread))?)
         },
     })
 }
@@ -293,7 +308,9 @@ impl VerifyReport {
                 "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step {:?}), {} readings bridged, {} refused\n",
                 h.streams, h.hours, h.false_alarms, h.false_alarms_per_24h, h.by_kind, h.bridged_rows, h.refused_rows
             ));
-            s.push_str(&format!("held out, {}\n", h.injected.line()));
+            for i in std::iter::once(&h.injected).chain(&h.others) {
+                s.push_str(&format!("held out, {}\n", i.line()));
+            }
         }
         if self.sparsity > 0.05 {
             s.push_str(&format!(

@@ -27,6 +27,7 @@ pub mod regime;
 pub mod run;
 pub mod select;
 pub mod sim;
+pub mod sketch;
 pub mod stats;
 pub mod study;
 pub mod train;

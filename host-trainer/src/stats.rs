@@ -69,7 +69,7 @@ mod tests {
 /// (one a day is one in 43,200 samples at 2 s). None when no value exceeds the 99th
 /// percentile (too few or constant values).
 pub fn tail_level(values: &[f64], p: f64) -> Option<f64> {
-    if values.is_empty() || p.is_nan() || p <= 0.0 {
+    if values.is_empty() {
         return None;
     }
     let anchor = quantile(values, 0.99);
@@ -81,9 +81,43 @@ pub fn tail_level(values: &[f64], p: f64) -> Option<f64> {
     if excess.is_empty() {
         return None;
     }
-    let share = excess.len() as f64 / values.len() as f64;
-    let scale = excess.iter().sum::<f64>() / excess.len() as f64;
-    Some(anchor + scale * (share / p).ln().max(0.0))
+    Tail {
+        anchor,
+        share: excess.len() as f64 / values.len() as f64,
+        scale: excess.iter().sum::<f64>() / excess.len() as f64,
+    }
+    .level(p)
+}
+
+/// An exponential tail: a share `share` of the values exceeds `anchor`, by `scale` on average.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tail {
+    /// The level the tail starts at (the 99th percentile).
+    pub anchor: f64,
+    /// The share of values above it.
+    pub share: f64,
+    /// Their mean excess over it.
+    pub scale: f64,
+}
+
+impl Tail {
+    /// The level exceeded at a rate `p` (never below the anchor); None for a rate that is not
+    /// positive.
+    pub fn level(&self, p: f64) -> Option<f64> {
+        if p.is_nan() || p <= 0.0 {
+            return None;
+        }
+        Some(self.anchor + self.scale * (self.share / p).ln().max(0.0))
+    }
+
+    /// The rate at which the tail exceeds `level` (the inverse of [`Tail::level`] above the
+    /// anchor; the share itself below it).
+    pub fn rate(&self, level: f64) -> f64 {
+        if self.scale <= 0.0 {
+            return if level < self.anchor { self.share } else { 0.0 };
+        }
+        self.share * (-(level - self.anchor).max(0.0) / self.scale).exp()
+    }
 }
 
 #[cfg(test)]
@@ -103,6 +137,15 @@ mod tail_tests {
         }
         assert_eq!(tail_level(&[1.0; 50], 1e-5), None);
         assert_eq!(tail_level(&[], 1e-5), None);
+        let t = super::Tail {
+            anchor: 2.0,
+            share: 0.01,
+            scale: 0.5,
+        };
+        for p in [1e-3, 1e-6] {
+            assert!((t.rate(t.level(p).unwrap()) - p).abs() < 1e-12 * p.max(1e-9) + 1e-15);
+        }
+        assert_eq!(t.rate(1.0), 0.01);
     }
 }
 

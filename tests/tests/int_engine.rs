@@ -93,6 +93,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
         bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         allow_inexact: false,
+        history: Vec::new(),
     })
     .unwrap();
     let a = inspect::inspect_bytes(bytes).unwrap();
@@ -119,6 +120,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
+            history: Vec::new(),
         }),
         Err(export::ExportError::BadArgument(_))
     ));
@@ -131,6 +133,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
+            history: Vec::new(),
         })
         .is_err()
     );
@@ -148,6 +151,7 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
             false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
+            history: Vec::new(),
         })
     };
     // The source line has the target's columns: its ranges give another, valid blob.
@@ -183,6 +187,7 @@ fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
             false_alarms_per_day: build::DEFAULT_FALSE_ALARMS_PER_DAY,
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
+            history: Vec::new(),
         })
         .unwrap()
     };
@@ -626,7 +631,7 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         simulate_into(&plant, &data, &|_| {}).unwrap();
         streams.push(data.join("T4.csv"));
     }
-    let r = verify::verify_with(run, &path, &streams).unwrap();
+    let r = verify::verify_with(run, &path, &streams, None).unwrap();
     let h = r.held_out.clone().expect("held-out figures");
     assert_eq!(h.streams, 2);
     assert!((h.hours - 12.0).abs() < 0.01, "{}", h.hours);
@@ -673,6 +678,22 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         "{}",
         r.text()
     );
+    // The held-out streams get the smaller and negative steps too, at the same points.
+    let held_sizes: Vec<f32> = h.others.iter().map(|i| i.offset_spreads).collect();
+    assert_eq!(held_sizes, verify::OTHER_STEPS);
+    assert!(h.others.iter().all(|i| i.injections == inj.injections));
+    // `verify --step`: the main step in the reading's own units, on both parts.
+    let asked = verify::verify_with(run, &path, &streams, Some(0.45)).unwrap();
+    assert!(
+        (asked.injected.offset - 0.45).abs() < 1e-5,
+        "{:?}",
+        asked.injected
+    );
+    let held = asked.held_out.unwrap().injected;
+    assert!((held.offset - 0.45).abs() < 1e-5, "{held:?}");
+    assert!((held.offset_spreads - 0.45 / r.spread).abs() < 1e-6);
+    let err = verify::verify_with(run, &path, &[], Some(0.0)).unwrap_err();
+    assert!(err.to_string().contains("--step 0"), "{err}");
     // Broken sensing paths beside the offsets: stuck, saturated at the training part's highest
     // reading, decoupled with the reading's own sample-to-sample noise. A saturated reading
     // jumps to the rail and the step alarm catches it in its own sample at every point; a
@@ -706,7 +727,7 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         "time_s,raw,temp_body,reference\n0,1,20,1\n2,1,20,1\n4,1,20,1\n",
     )
     .unwrap();
-    let err = verify::verify_with(run, &path, &[other])
+    let err = verify::verify_with(run, &path, &[other], None)
         .unwrap_err()
         .to_string();
     assert!(err.contains("other.csv"), "{err}");
@@ -833,4 +854,73 @@ fn a_sampling_interval_the_millisecond_clock_cannot_hold_is_refused_at_export() 
         err.contains("0.0005 s") && err.contains("millisecond clock cannot hold"),
         "{err}"
     );
+}
+
+#[test]
+fn history_recordings_fit_the_monitors_and_recordings_of_another_line_are_refused() {
+    let (dir, run, bytes) = fixture();
+    // Two more clean hours of the same line, another seed: what a user has without references.
+    let hist = dir.path().join("history");
+    let mut b = Plant::builtin();
+    b.seed = 77;
+    b.source_hours = 0.5;
+    b.target_hours = 2.0;
+    simulate_into(&b, &hist, &|_| {}).unwrap();
+    let with = BuildRequest {
+        history: vec![hist.join("T4.csv")],
+        ..BuildRequest::of(run)
+    };
+    let (fitted, report) = build::build_reported(&with).unwrap();
+    let m = report.monitors.expect("the monitors' fit is reported");
+    assert_eq!(m.history_files, 1);
+    assert!((m.history_hours - 2.0).abs() < 0.01, "{m:?}");
+    assert!(m.target_hours > 0.5, "{m:?}");
+    // The thresholds are fitted on more: a different blob, the same one every time, and the
+    // false alarms its tails expect stay within the budget they were set for.
+    assert!(fitted != *bytes, "the history changed nothing");
+    assert!(build::build(&with).unwrap() == fitted, "two builds differ");
+    let budget = build::DEFAULT_FALSE_ALARMS_PER_DAY;
+    assert!(m.expected.total() <= budget + 1e-9, "{m:?}");
+    // The thresholds count every clean hour they saw (the margin shrinks past a day of them:
+    // the unit test of `thresholds::margin`).
+    let hours = m.target_hours + m.history_hours;
+    assert!((m.expected.hours - hours).abs() < 0.1, "{m:?}");
+    let (_, plain) = build::build_reported(&BuildRequest::of(run)).unwrap();
+    assert_eq!(plain.monitors.unwrap().history_hours, 0.0);
+    // A recording sampled at another interval is refused by name, one of another shape too.
+    let refused = |path: PathBuf| {
+        build::build(&BuildRequest {
+            history: vec![path],
+            ..BuildRequest::of(run)
+        })
+        .map(|b| b.len())
+        .unwrap_err()
+    };
+    let other = dir.path().join("other-shape.csv");
+    std::fs::write(
+        &other,
+        "time_s,raw,temp_body,reference\n0,1,20,1\n2,1,20,1\n4,1,20,1\n",
+    )
+    .unwrap();
+    let err = refused(other).to_string();
+    assert!(err.contains("other-shape.csv"), "{err}");
+    let text = std::fs::read_to_string(hist.join("T4.csv")).unwrap();
+    let every_other: String = text
+        .lines()
+        .enumerate()
+        .filter(|(i, _)| *i == 0 || i % 2 == 1)
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    let slow = dir.path().join("slow.csv");
+    std::fs::write(&slow, every_other).unwrap();
+    match refused(slow.clone()) {
+        export::ExportError::Recording { path, reason } => {
+            assert_eq!(path, slow);
+            assert!(
+                matches!(reason, export::history::Mismatch::Interval { .. }),
+                "{reason}"
+            );
+        }
+        other => panic!("not refused as a recording: {other}"),
+    }
 }

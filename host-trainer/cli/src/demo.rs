@@ -62,7 +62,7 @@ pub fn demo(out: Option<PathBuf>, seed: u64, force: bool, output: Output) -> Res
     let blob = dir.join("T4.blob");
     host_trainer::outputs::OutputFolder::claim_file(&blob, "demo", force)?;
     eprintln!("exporting {} to {}", run.display(), blob.display());
-    let inspection = write_blob(&ExportArgs::plain(&run, &blob))?;
+    let (inspection, _) = write_blob(&ExportArgs::plain(&run, &blob))?;
     let verify = verify::verify(&run, &blob)?;
     let latency = latency::bench(&run, &blob)?;
     let report = DemoReport {

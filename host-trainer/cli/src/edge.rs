@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use export::build::{self, BuildRequest};
+use export::build::{self, BuildReport, BuildRequest, MonitorsFit};
 use export::inspect::{self, Inspection};
 use export::verify::{self, VerifyReport};
 use export::{ExportError, latency};
@@ -43,8 +43,8 @@ impl ExportArgs {
 }
 
 /// Builds the blob of `args.build` and writes it atomically to `args.out`; returns its
-/// inspection.
-pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
+/// inspection and what the build did.
+pub fn write_blob(args: &ExportArgs) -> Result<(Inspection, BuildReport), CliError> {
     if let Some(line) = args.build.announce() {
         eprintln!("{line}");
     }
@@ -57,12 +57,13 @@ pub fn write_blob(args: &ExportArgs) -> Result<Inspection, CliError> {
         let text = export::c_array::for_run(&args.build.run, &bytes)?;
         write_bytes(header, text.as_bytes())?;
     }
-    inspect::inspect_bytes(&bytes).map_err(|error| {
+    let inspection = inspect::inspect_bytes(&bytes).map_err(|error| {
         CliError::Export(ExportError::Blob {
             path: args.out.clone(),
             error,
         })
-    })
+    })?;
+    Ok((inspection, report))
 }
 
 /// What `export` wrote.
@@ -73,6 +74,9 @@ struct Exported<'a> {
     c_array: Option<&'a Path>,
     #[serde(flatten)]
     inspection: &'a Inspection,
+    /// What the alarms were fitted on and expect.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    monitors: Option<MonitorsFit>,
 }
 
 /// `export`.
@@ -86,12 +90,13 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
         args.out.display(),
         args.build.run.display()
     );
-    let info = write_blob(args)?;
+    let (info, report) = write_blob(args)?;
     output.emit(
         &Exported {
             blob: &args.out,
             c_array: args.c_array.as_deref(),
             inspection: &info,
+            monitors: report.monitors,
         },
         || {
             println!(
@@ -116,15 +121,15 @@ pub fn inspect(blob: &Path, output: Output) -> Result<(), CliError> {
     Ok(())
 }
 
-/// `verify`: the report (with the false alarms on held-out `streams`), and a failed check
-/// (exit 1) when a bound is missed.
+/// `verify`: the report (with the false alarms on held-out `streams`, the injected step
+/// `step` units when given), and a failed check (exit 1) when a bound is missed.
 pub fn verify_cmd(
     run: &Path,
     blob: &Path,
-    streams: &[PathBuf],
+    (streams, step): (&[PathBuf], Option<f32>),
     output: Output,
 ) -> Result<(), CliError> {
-    let r = verify::verify_with(run, blob, streams)?;
+    let r = verify::verify_with(run, blob, streams, step)?;
     output.emit(&r, || print!("{}", r.text()));
     passed(&r)
 }

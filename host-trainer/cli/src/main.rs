@@ -176,6 +176,10 @@ enum Command {
         /// alarms on, which the thresholds were not fitted on; give it more than once.
         #[arg(long = "stream")]
         streams: Vec<PathBuf>,
+        /// Size of the injected step whose detection is reported (`injected`), in the
+        /// reading's own units (default: 0.6 spreads of the reading, printed beside it).
+        #[arg(long, allow_negative_numbers = true)]
+        step: Option<f32>,
     },
     /// Record an input stream of the run's target for the firmware (`input.bin`) and the host
     /// engine's output on it (`expected.txt`), for the bit-exactness check on the MCU.
@@ -283,7 +287,12 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Predict(args) => run_cmd::predict(&args, cli.force, output),
         Command::Export(args) => edge::export_cmd(&args, cli.force, output),
         Command::Inspect { blob } => edge::inspect(&blob, output),
-        Command::Verify { run, blob, streams } => edge::verify_cmd(&run, &blob, &streams, output),
+        Command::Verify {
+            run,
+            blob,
+            streams,
+            step,
+        } => edge::verify_cmd(&run, &blob, (&streams, step), output),
         Command::Record {
             run,
             blob,
