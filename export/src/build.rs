@@ -473,6 +473,30 @@ fn fit_monitors(
     Ok(())
 }
 
+/// Nominal coverage of the interval a blob ships (`predict`'s default too).
+pub const INTERVAL_COVERAGE: f64 = 0.9;
+
+/// The shipped model's conformal half-width at [`INTERVAL_COVERAGE`] per strata centroid (the
+/// run's per-stratum interval where it has one for the centroid's stratum, the pooled one
+/// otherwise; one pooled value when no stratum has its own), Q16.16 little endian, and the
+/// nominal miss rate, Q16.16.
+fn interval(run: &LoadedRun, residuals: &ResidualStats) -> (Vec<u8>, i32) {
+    let iv = &run.run.selection.interval;
+    let names: Vec<&str> = if iv.per_stratum.is_empty() {
+        vec![""]
+    } else {
+        residuals.strata.iter().map(String::as_str).collect()
+    };
+    let q16 = |h: f64| (h * 65_536.0).round().clamp(0.0, f64::from(i32::MAX)) as i32;
+    let half: Vec<u8> = names
+        .iter()
+        .map(|n| q16(iv.half_width(n, INTERVAL_COVERAGE)))
+        .flat_map(i32::to_le_bytes)
+        .collect();
+    let miss = ((1.0 - INTERVAL_COVERAGE) * 65_536.0).round() as i32;
+    (half, miss)
+}
+
 /// The step detector in words: predictor, noise model, CUSUM level.
 fn describe_step(step: &StepPredictor, level_q8: i32) -> String {
     format!(
@@ -517,6 +541,7 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
     let mut qm = quantized.model;
     qm.bridge_max = req.bridge_max;
     qm.run_id = run.info().inputs.as_ref().map_or(0, |i| i.id());
+    (qm.interval_half, qm.interval_miss_q16) = interval(&run, &residuals);
     fit_monitors(&mut qm, &run, req, &mut report)?;
     let bytes = serialize(&qm.view());
     // The blob against the float model it was quantized from, on the validation part, before

@@ -2,9 +2,15 @@
 //! can no longer be trusted (or after maintenance), a technician measures the true value once;
 //! the engine turns that point into a correction of its own output, so the reading is right
 //! again without a new blob. One point moves the offset; points spread over the range move the
-//! gain too. Integer only, bounded, and a few bytes the caller can persist.
+//! gain too. Each point also scores the output's prediction interval (the blob's conformal
+//! half-width) and widens it after a miss, narrows it after a hit (adaptive conformal
+//! inference), so that its coverage stays near nominal as the line drifts. Integer only,
+//! bounded, and a few bytes the caller can persist.
+
+use serde::{Deserialize, Serialize};
 
 use crate::fixed;
+use crate::layers::I32s;
 
 /// Points a correction is fitted on (the most recent ones).
 pub const POINTS: usize = 8;
@@ -14,7 +20,45 @@ pub const MIN_SPREAD_Q16: i64 = 1 << 14;
 /// Bounds of a fitted gain (Q16.16): a sensor drifting further needs a new calibration.
 pub const GAIN_BOUNDS_Q16: (i32, i32) = (1 << 15, 1 << 17);
 
-/// The output correction `value = gain * raw + offset`, in Q16.16 (`gain` 1.0 = 65536).
+/// Bounds of the interval's width factor (Q16.16): a quarter to eight times the blob's.
+pub const WIDTH_BOUNDS_Q16: (i32, i32) = (1 << 14, 8 << 16);
+/// The adaptive step (Q16.16, 1/8): after a miss the width grows by this share times the
+/// nominal coverage, after a hit it shrinks by this share times the nominal miss rate, so
+/// that it settles where references miss at the nominal rate.
+pub const WIDTH_STEP_Q16: i64 = 1 << 13;
+
+/// The prediction interval a blob ships (format version 8): the shipped model's conformal
+/// half-width at the nominal coverage, per strata centroid (the nearest centroid's applies)
+/// or one for all.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Interval<'a> {
+    /// Half-widths, Q16.16 engineering units: one per centroid, or one; empty: no interval
+    /// (the bounds equal the value).
+    #[serde(borrow)]
+    pub half_q16: I32s<'a>,
+    /// The share of references the interval is meant to miss (1 - coverage), Q16.16.
+    pub miss_q16: i32,
+}
+
+impl Interval<'_> {
+    /// No interval.
+    pub const NONE: Interval<'static> = Interval {
+        half_q16: I32s(&[]),
+        miss_q16: 0,
+    };
+
+    /// The blob's half-width next to centroid `stratum` (Q16.16; 0 without an interval).
+    pub fn half(&self, stratum: u16) -> i32 {
+        match self.half_q16.len() {
+            0 => 0,
+            1 => self.half_q16.get(0),
+            _ => self.half_q16.get(usize::from(stratum)),
+        }
+    }
+}
+
+/// The output correction `value = gain * raw + offset`, in Q16.16 (`gain` 1.0 = 65536), and
+/// the factor on the blob's interval half-width.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Recalibration {
@@ -22,6 +66,8 @@ pub struct Recalibration {
     pub gain_q16: i32,
     /// Offset, Q16.16 engineering units.
     pub offset_q16: i32,
+    /// Factor on the interval's half-width, Q16.16, within [`WIDTH_BOUNDS_Q16`].
+    pub width_q16: i32,
 }
 
 impl Recalibration {
@@ -29,7 +75,18 @@ impl Recalibration {
     pub const IDENTITY: Recalibration = Recalibration {
         gain_q16: 1 << 16,
         offset_q16: 0,
+        width_q16: 1 << 16,
     };
+
+    /// The interval around corrected value `value_q16` for blob half-width `half_q16` (in the
+    /// uncorrected output's units: the gain scales it, as it scales the output, and the width
+    /// factor on top): (lower, upper), saturating.
+    pub fn bounds(&self, value_q16: i32, half_q16: i32) -> (i32, i32) {
+        let scaled = (i64::from(half_q16) * i64::from(self.gain_q16)) >> 16;
+        let h = (scaled * i64::from(self.width_q16)) >> 16;
+        let at = |v: i64| v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+        (at(i64::from(value_q16) - h), at(i64::from(value_q16) + h))
+    }
 
     /// `gain * raw + offset`, saturating.
     pub fn apply(&self, raw_q16: i32) -> i32 {
@@ -38,25 +95,31 @@ impl Recalibration {
         v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
     }
 
-    /// The 8 bytes to persist (little endian gain, then offset).
-    pub fn to_bytes(&self) -> [u8; 8] {
-        let mut b = [0u8; 8];
+    /// The 12 bytes to persist (little endian gain, offset, width factor).
+    pub fn to_bytes(&self) -> [u8; 12] {
+        let mut b = [0u8; 12];
         b[..4].copy_from_slice(&self.gain_q16.to_le_bytes());
-        b[4..].copy_from_slice(&self.offset_q16.to_le_bytes());
+        b[4..8].copy_from_slice(&self.offset_q16.to_le_bytes());
+        b[8..].copy_from_slice(&self.width_q16.to_le_bytes());
         b
     }
 
-    /// A correction from [`Recalibration::to_bytes`]; None when the gain is outside
-    /// `GAIN_BOUNDS_Q16` (not bytes this engine wrote).
-    pub fn from_bytes(b: [u8; 8]) -> Option<Recalibration> {
-        let gain_q16 = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-        let offset_q16 = i32::from_le_bytes([b[4], b[5], b[6], b[7]]);
-        (GAIN_BOUNDS_Q16.0..=GAIN_BOUNDS_Q16.1)
-            .contains(&gain_q16)
-            .then_some(Recalibration {
-                gain_q16,
-                offset_q16,
-            })
+    /// A correction from [`Recalibration::to_bytes`]; None when the gain or the width factor
+    /// is outside its bounds (not bytes this engine wrote).
+    pub fn from_bytes(b: [u8; 12]) -> Option<Recalibration> {
+        let word = |i: usize| i32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        let c = Recalibration {
+            gain_q16: word(0),
+            offset_q16: word(4),
+            width_q16: word(8),
+        };
+        c.is_valid().then_some(c)
+    }
+
+    /// Whether the gain and the width factor are within their bounds.
+    pub fn is_valid(&self) -> bool {
+        (GAIN_BOUNDS_Q16.0..=GAIN_BOUNDS_Q16.1).contains(&self.gain_q16)
+            && (WIDTH_BOUNDS_Q16.0..=WIDTH_BOUNDS_Q16.1).contains(&self.width_q16)
     }
 }
 
@@ -131,6 +194,19 @@ impl Anchor {
         self.correction = c;
     }
 
+    /// Scores the interval against a reference (`hit`: the reference fell within it) and
+    /// adapts its width factor: up by [`WIDTH_STEP_Q16`] times `1 - miss` after a miss, down
+    /// by it times `miss` after a hit (`miss_q16`: the nominal miss rate), multiplicatively,
+    /// within [`WIDTH_BOUNDS_Q16`]; the long-run miss rate settles at the nominal one.
+    pub fn score(&mut self, hit: bool, miss_q16: i32) {
+        let w = i64::from(self.correction.width_q16);
+        let miss = i64::from(miss_q16.clamp(0, 1 << 16));
+        let share = if hit { -miss } else { (1 << 16) - miss };
+        let moved = w + ((((w * WIDTH_STEP_Q16) >> 16) * share) >> 16);
+        self.correction.width_q16 =
+            moved.clamp(i64::from(WIDTH_BOUNDS_Q16.0), i64::from(WIDTH_BOUNDS_Q16.1)) as i32;
+    }
+
     /// Adds the point (`raw_q16`: the engine's output before correction at the reference's
     /// time, `reference`: the true value) and refits: the gain on the points when they spread
     /// enough, then the offset so that the newest point is met exactly.
@@ -164,7 +240,7 @@ impl Anchor {
                     gain.clamp(i128::from(GAIN_BOUNDS_Q16.0), i128::from(GAIN_BOUNDS_Q16.1)) as i32;
             }
         }
-        let Recalibration { gain_q16, .. } = self.correction;
+        let gain_q16 = self.correction.gain_q16;
         let fitted = ((i64::from(gain_q16) * i64::from(raw_q16)) >> 16) as i128;
         self.correction.offset_q16 =
             (i128::from(y) - fitted).clamp(i128::from(i32::MIN), i128::from(i32::MAX)) as i32;
@@ -216,12 +292,19 @@ mod tests {
         let c = Recalibration {
             gain_q16: ONE + 123,
             offset_q16: -456,
+            width_q16: ONE * 3 / 2,
         };
         assert_eq!(Recalibration::from_bytes(c.to_bytes()), Some(c));
-        assert_eq!(Recalibration::from_bytes([0xFF; 8]), None);
+        assert_eq!(Recalibration::from_bytes([0xFF; 12]), None);
+        let wide = Recalibration {
+            width_q16: 9 * ONE,
+            ..c
+        };
+        assert_eq!(Recalibration::from_bytes(wide.to_bytes()), None);
         let big = Recalibration {
             gain_q16: GAIN_BOUNDS_Q16.1,
             offset_q16: i32::MAX,
+            width_q16: ONE,
         };
         assert_eq!(big.apply(i32::MAX), i32::MAX);
         let mut a = Anchor::new();
@@ -230,5 +313,40 @@ mod tests {
         }
         assert_eq!(a.current().gain_q16, ONE);
         assert_eq!(a.current().offset_q16, ONE);
+    }
+
+    #[test]
+    fn the_interval_widens_after_misses_narrows_after_hits_and_settles_at_the_nominal_rate() {
+        let miss = ONE / 10;
+        let mut a = Anchor::new();
+        a.score(false, miss);
+        assert_eq!(a.current().width_q16, ONE + ONE / 8 * 9 / 10);
+        let mut b = Anchor::new();
+        b.score(true, miss);
+        assert_eq!(b.current().width_q16, ONE - ONE / 8 / 10 - 1);
+        // Bounded both ways.
+        for _ in 0..200 {
+            a.score(false, miss);
+            b.score(true, miss);
+        }
+        assert_eq!(a.current().width_q16, WIDTH_BOUNDS_Q16.1);
+        assert_eq!(b.current().width_q16, WIDTH_BOUNDS_Q16.0);
+        // Residuals uniform in [-1, 1] against a half-width of 0.5: nominal 90 % needs a
+        // factor near 1.8; the factor settles there and the misses near 10 %.
+        let mut c = Anchor::new();
+        let (mut s, mut misses, n) = (12345u32, 0, 20_000);
+        for i in 0..n {
+            s = s.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+            let r = ((i64::from(s >> 8) - (1 << 23)) * i64::from(ONE)) >> 23;
+            let (lo, hi) = c.current().bounds(0, ONE / 2);
+            let hit = (i64::from(lo)..=i64::from(hi)).contains(&r);
+            misses += usize::from(!hit && i >= n / 2);
+            c.score(hit, miss);
+        }
+        let rate = misses as f64 / (n / 2) as f64;
+        assert!((rate - 0.1).abs() < 0.02, "miss rate {rate}");
+        let w = f64::from(c.current().width_q16) / f64::from(ONE);
+        assert!((w - 1.8).abs() < 0.2, "width {w}");
+        assert_eq!(Interval::NONE.half(3), 0);
     }
 }

@@ -25,6 +25,11 @@ use crate::rings::{Probe, Rings, State};
 pub struct Output {
     /// Calibrated value, Q16.16 engineering units.
     pub value_q16: i32,
+    /// Lower bound of its prediction interval (the blob's conformal half-width at the
+    /// nominal coverage, times the factor reference points adapt), Q16.16.
+    pub lower_q16: i32,
+    /// Upper bound, Q16.16.
+    pub upper_q16: i32,
     /// Drift state, Q16.16 normalised units.
     pub delta_q16: i32,
     /// How far the value can be trusted.
@@ -67,8 +72,9 @@ pub struct Engine<
     /// The output correction from reference points (kept across restarts: it belongs to the
     /// sensor, not to the stream).
     anchor: Anchor,
-    /// Time and uncorrected value of the latest output, for [`Engine::reference`].
-    last_raw: Option<(u64, i32)>,
+    /// Time, uncorrected value and the blob's interval half-width of the latest output, for
+    /// [`Engine::reference`].
+    last_raw: Option<(u64, i32, i32)>,
     /// The step alarm, latched until acknowledged, a reference point or maintenance.
     step_latched: bool,
     /// Lowest common multiple of the dilations: the key pattern's period.
@@ -166,12 +172,22 @@ impl<
     }
 
     /// A reference measurement `value` (engineering units) taken at `time_ms`, the time of the
-    /// latest pushed reading: the output correction is refitted (one point moves the offset,
+    /// latest pushed reading: it scores that output's interval (a miss widens later intervals,
+    /// a hit narrows them), the output correction is refitted (one point moves the offset,
     /// points spread over the range the gain too) and returned, for the caller to persist
     /// ([`Recalibration::to_bytes`]). Later outputs are corrected by it.
     pub fn reference(&mut self, time_ms: u64, value: f32) -> Result<Recalibration, ReferenceError> {
         let fitted = match self.last_raw {
-            Some((t, raw)) if t == time_ms => self.anchor.add(raw, value)?,
+            Some((t, raw, half)) if t == time_ms => {
+                let y = fixed::to_q16(value).ok_or(ReferenceError::NotFinite)?;
+                if !self.model.interval.half_q16.is_empty() {
+                    let c = self.anchor.current();
+                    let (lo, hi) = c.bounds(c.apply(raw), half);
+                    self.anchor
+                        .score((lo..=hi).contains(&y), self.model.interval.miss_q16);
+                }
+                self.anchor.add(raw, value)?
+            }
             _ => return Err(ReferenceError::NoOutputAt { time_ms }),
         };
         // A new reference point answers a step alarm.
@@ -317,8 +333,11 @@ impl<
         }
         self.state
             .commit(&self.model, self.period, (time_ms, &x), &now);
-        self.last_raw = Some((time_ms, now.value_q16));
-        let value_q16 = self.anchor.current().apply(now.value_q16);
+        let half = self.model.interval.half(scores.stratum);
+        self.last_raw = Some((time_ms, now.value_q16, half));
+        let correction = self.anchor.current();
+        let value_q16 = correction.apply(now.value_q16);
+        let (lower_q16, upper_q16) = correction.bounds(value_q16, half);
         let warm = self.state.count >= self.receptive_field;
         let (alarms, confidence) = self.state.alarms.judge(
             &scores,
@@ -328,6 +347,8 @@ impl<
         );
         Ok(Output {
             value_q16,
+            lower_q16,
+            upper_q16,
             delta_q16: now.delta_q16,
             confidence,
             alarms,

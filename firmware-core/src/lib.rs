@@ -32,7 +32,7 @@ pub mod recording;
 mod rings;
 
 pub use alarm::{Alarms, Confidence, Scores};
-pub use anchor::{Anchor, Recalibration, ReferenceError};
+pub use anchor::{Anchor, Interval, Recalibration, ReferenceError};
 pub use blob::BlobError;
 pub use engine::{Engine, Output};
 pub use input::InputError;

@@ -16,7 +16,8 @@ use crate::input::InputError;
 
 /// One result of [`crate::Engine::push`] as a line of the comparison format the host writes
 /// (`calib record`'s `expected.txt`) and the firmware prints: `o <i> <value_q16> <delta_q16>
-/// <confidence> <alarms>` for an output, `e <i> <fault code>` for a refused reading.
+/// <confidence> <alarms> <lower_q16> <upper_q16>` for an output, `e <i> <fault code>` for a
+/// refused reading.
 pub struct OutputLine<'r>(pub usize, pub &'r Result<Output, InputError>);
 
 impl core::fmt::Display for OutputLine<'_> {
@@ -25,11 +26,13 @@ impl core::fmt::Display for OutputLine<'_> {
         match self.1 {
             Ok(o) => write!(
                 f,
-                "o {i} {} {} {} {}",
+                "o {i} {} {} {} {} {} {}",
                 o.value_q16,
                 o.delta_q16,
                 o.confidence.code(),
-                o.alarms.0
+                o.alarms.0,
+                o.lower_q16,
+                o.upper_q16
             ),
             Err(e) => write!(f, "e {i} {}", e.code()),
         }
@@ -37,15 +40,15 @@ impl core::fmt::Display for OutputLine<'_> {
 }
 
 /// One result of [`crate::Engine::reference`] as a line of the comparison format: `r <i>
-/// <gain_q16> <offset_q16>` for the fitted correction, `f <i> <error code>` for a refused
-/// point.
+/// <gain_q16> <offset_q16> <width_q16>` for the fitted correction, `f <i> <error code>` for a
+/// refused point.
 pub struct ReferenceLine<'r>(pub usize, pub &'r Result<Recalibration, ReferenceError>);
 
 impl core::fmt::Display for ReferenceLine<'_> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         let i = self.0;
         match self.1 {
-            Ok(c) => write!(f, "r {i} {} {}", c.gain_q16, c.offset_q16),
+            Ok(c) => write!(f, "r {i} {} {} {}", c.gain_q16, c.offset_q16, c.width_q16),
             Err(e) => write!(f, "f {i} {}", e.code()),
         }
     }
@@ -308,7 +311,7 @@ mod tests {
         );
         assert_eq!(write_reference(&mut [0u8; 8], 0, 1.0, 2), None);
         let fitted = Ok(Recalibration::IDENTITY);
-        assert_eq!(ReferenceLine(7, &fitted).to_string(), "r 7 65536 0");
+        assert_eq!(ReferenceLine(7, &fitted).to_string(), "r 7 65536 0 65536");
         let refused = Err(ReferenceError::NoOutputAt { time_ms: 5 });
         assert_eq!(ReferenceLine(8, &refused).to_string(), "f 8 0");
     }

@@ -550,8 +550,27 @@ fn a_reference_point_re_anchors_later_outputs_and_survives_maintenance() {
         assert_eq!(a.value_q16 - p.value_q16, shift);
         assert_eq!(a.delta_q16, p.delta_q16, "the network itself is untouched");
     }
+    // The blob ships an interval around every value; the reference 1.5 away missed it, so
+    // later intervals are wider by the adaptive step (1/8 of the nominal coverage).
+    let width = |o: &firmware_core::Output| i64::from(o.upper_q16) - i64::from(o.lower_q16);
+    for o in before.iter().chain(&later) {
+        assert!(
+            o.lower_q16 < o.value_q16 && o.value_q16 < o.upper_q16,
+            "{o:?}"
+        );
+    }
+    assert!(before[n - 1].upper_q16 < (before[n - 1].value_q16 + 3 * 65536 / 2));
+    assert!(fitted.width_q16 > 1 << 16, "{fitted:?}");
+    let (w, w_plain) = (width(&later[0]), width(&later_plain[0]));
+    let expected = (w_plain * i64::from(fitted.width_q16)) >> 16;
+    assert!((w - expected).abs() <= 2, "{w} vs {expected}");
+    // A reference inside the interval narrows it again.
+    let (t_next, _) = samples()[n + 39];
+    let inside = anchored.reference(t_next, later[39].value()).unwrap();
+    assert!(inside.width_q16 < fitted.width_q16, "{inside:?}");
     // Maintenance restarts the context, not the sensor's recalibration; a persisted one
     // carries over to a freshly loaded engine.
+    anchored.set_recalibration(fitted);
     anchored.maintenance();
     assert_eq!(anchored.recalibration(), fitted);
     let mut restored = EdgeEngine::load(BLOB).unwrap();

@@ -44,15 +44,20 @@ fn out_of_range<'n>(x: &'n [f32], norm: &'n NormStats) -> impl Iterator<Item = S
         .map(|(_, name)| format!("out_of_range:{name}"))
 }
 
-/// A correction of the shipped value that reference points refit (`calib` gives the
-/// device's own integer one, so that host and device re-anchor alike).
+/// A correction of the shipped value that reference points refit, and the factor on the
+/// interval's width they adapt (`calib` gives the device's own integer one, so that host and
+/// device re-anchor and adapt alike).
 pub trait Reanchor {
     /// The corrected value.
     fn apply(&self, value: f64) -> f64;
-    /// A reference measurement `reference` for a row whose uncorrected value is `value`.
-    fn add(&mut self, value: f64, reference: f64);
-    /// The correction now: (gain, offset).
-    fn current(&self) -> (f64, f64);
+    /// The interval around corrected `value` for the run's half-width `half`.
+    fn bounds(&self, value: f64, half: f64) -> (f64, f64);
+    /// A reference measurement `reference` for a row whose uncorrected value is `value` and
+    /// whose `interval` is (half-width, nominal miss rate): scores the interval,
+    /// then refits the correction.
+    fn add(&mut self, value: f64, reference: f64, interval: (f64, f64));
+    /// The correction now: (gain, offset, width factor).
+    fn current(&self) -> (f64, f64, f64);
 }
 
 /// Reference points and the correction they refit, for [`predict_file`].
@@ -136,8 +141,9 @@ pub struct PredictSummary {
     pub alarmed: usize,
     /// Reference points used (`--references`).
     pub references_used: usize,
-    /// The output correction after the last of them: (gain, offset); None without references.
-    pub recalibration: Option<(f64, f64)>,
+    /// The output correction after the last of them: (gain, offset, the interval's width
+    /// factor); None without references.
+    pub recalibration: Option<(f64, f64, f64)>,
     /// Rows whose input cell is not a usable number (no value, `bad_input`).
     pub bad_inputs: usize,
     /// The first [`FIRST_BAD_INPUTS`] of them, each naming its row, column and cell.
@@ -493,13 +499,14 @@ fn write_block(
                 let (value, lower, upper) = match reanchor.as_deref_mut() {
                     Some(r) => {
                         let c = &*r.correction;
-                        let corrected = (c.apply(v), c.apply(v - h), c.apply(v + h));
+                        let value = c.apply(v);
+                        let (lower, upper) = c.bounds(value, h);
                         if let Some(reference) =
                             r.take(row.time_s, dt).map_err(BlockError::Predict)?
                         {
-                            r.correction.add(v, reference);
+                            r.correction.add(v, reference, (h, 1.0 - options.coverage));
                         }
-                        corrected
+                        (value, lower, upper)
                     }
                     None => (v, v - h, v + h),
                 };

@@ -4,9 +4,10 @@
    calib_reference; every result is printed over semihosting in the format of the Rust
    firmware (targets/cortex-m4), for `cargo xtask firmware --c` to compare bit for bit with
    the host engine:
-     o <i> <value_q16> <delta_q16> <confidence> <alarms> <ticks>   an output
+     o <i> <value_q16> <delta_q16> <confidence> <alarms> <lower_q16> <upper_q16> <ticks>
+                                                                   an output
      e <i> <input error code> <ticks>                              a refused reading
-     r <i> <gain_q16> <offset_q16> <ticks>                         a refitted correction
+     r <i> <gain_q16> <offset_q16> <width_q16> <ticks>             a refitted correction
      f <i> <reference error code> <ticks>                          a refused reference point
    then `checks ok` (the interface's own refusals), `stack <loading> <streaming>` (peak bytes)
    and `done <n>`. ticks: SysTick ticks of the core clock in the call (40 instructions each
@@ -225,6 +226,7 @@ int main(void)
                 put_field(i);
                 put_field(c.gain_q16);
                 put_field(c.offset_q16);
+                put_field(c.width_q16);
             } else {
                 put_str("f");
                 put_field(i);
@@ -242,6 +244,8 @@ int main(void)
                 put_field(o.delta_q16);
                 put_field(o.confidence);
                 put_field(o.alarms);
+                put_field(o.lower_q16);
+                put_field(o.upper_q16);
             } else {
                 put_str("e");
                 put_field(i);

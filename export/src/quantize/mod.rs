@@ -110,6 +110,10 @@ pub struct QModel {
     pub input_scale: Vec<f64>,
     /// What the run ships on top of the network (the network alone unless set).
     pub correction: QCorrection,
+    /// The interval's half-widths (`Interval::half_q16`), little endian.
+    pub interval_half: Vec<u8>,
+    /// The interval's nominal miss rate (`Interval::miss_q16`).
+    pub interval_miss_q16: i32,
 }
 
 /// `2^16`: Q16.16 engineering units per unit.
@@ -428,6 +432,8 @@ impl QModel {
             z_scale: s_z,
             input_scale,
             correction: QCorrection::network(),
+            interval_half: Vec::new(),
+            interval_miss_q16: 0,
         }
     }
 
@@ -511,6 +517,10 @@ impl QModel {
             },
             correction: self.correction.view(),
             run_id: self.run_id,
+            interval: firmware_core::Interval {
+                half_q16: I32s(&self.interval_half),
+                miss_q16: self.interval_miss_q16,
+            },
         }
     }
 }

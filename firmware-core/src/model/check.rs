@@ -226,6 +226,17 @@ impl Model<'_> {
             (0..=1 << 15).contains(&k.network_q15) && (0..=1 << 15).contains(&k.linear_q15),
         )?;
         ensure("monitors.clear_after", m.clear_after > 0)?;
+        let iv = &self.interval;
+        let n = iv.half_q16.len();
+        ensure(
+            "interval.half_q16",
+            iv.half_q16.0.len().is_multiple_of(4) && (n <= 1 || n == self.centroids()),
+        )?;
+        ensure(
+            "interval.half_q16",
+            (0..n).all(|i| iv.half_q16.get(i) >= 0)
+                && (n == 0 || (1..1 << 16).contains(&iv.miss_q16)),
+        )?;
         Ok(())
     }
 

@@ -332,6 +332,9 @@ pub struct Model<'a> {
     /// `run.json`'s `inputs.run_id`; format version 7), so that host tools can refuse a blob
     /// checked against another run. 0: unknown.
     pub run_id: u64,
+    /// The shipped model's prediction interval (format version 8).
+    #[serde(borrow)]
+    pub interval: crate::anchor::Interval<'a>,
 }
 
 impl Model<'_> {
@@ -387,6 +390,7 @@ impl Model<'_> {
         },
         correction: Correction::NETWORK,
         run_id: 0,
+        interval: crate::anchor::Interval::NONE,
     };
 }
 

@@ -1,6 +1,7 @@
 //! `predict --references` re-anchors with the device's own correction: the host's values go
 //! through `firmware_core::Anchor` in Q16.16, so a reference point moves the host's
-//! output exactly as `Engine::reference` moves the device's.
+//! output, and widens or narrows its interval, exactly as `Engine::reference` moves the
+//! device's.
 
 use firmware_core::Anchor;
 use firmware_core::fixed;
@@ -27,19 +28,28 @@ impl Reanchor for DeviceAnchor {
         f64::from(fixed::from_q16(self.0.current().apply(q16(value))))
     }
 
-    fn add(&mut self, value: f64, reference: f64) {
-        // The references file holds finite numbers only; a value out of Q16.16 saturates.
-        let _ = self
-            .0
-            .add(q16(value), reference.clamp(-32768.0, 32767.0) as f32);
+    fn bounds(&self, value: f64, half: f64) -> (f64, f64) {
+        let (lo, hi) = self.0.current().bounds(q16(value), q16(half));
+        (
+            f64::from(fixed::from_q16(lo)),
+            f64::from(fixed::from_q16(hi)),
+        )
     }
 
-    fn current(&self) -> (f64, f64) {
+    fn add(&mut self, value: f64, reference: f64, (half, miss): (f64, f64)) {
+        // The references file holds finite numbers only; a value out of Q16.16 saturates.
+        let reference = reference.clamp(-32768.0, 32767.0) as f32;
         let c = self.0.current();
-        (
-            f64::from(c.gain_q16) / 65536.0,
-            f64::from(c.offset_q16) / 65536.0,
-        )
+        let (lo, hi) = c.bounds(c.apply(q16(value)), q16(half));
+        let y = fixed::to_q16(reference).unwrap_or(0);
+        self.0.score((lo..=hi).contains(&y), q16(miss));
+        let _ = self.0.add(q16(value), reference);
+    }
+
+    fn current(&self) -> (f64, f64, f64) {
+        let c = self.0.current();
+        let q = |v: i32| f64::from(v) / 65536.0;
+        (q(c.gain_q16), q(c.offset_q16), q(c.width_q16))
     }
 }
 
@@ -51,11 +61,26 @@ mod tests {
     fn one_point_moves_the_offset_and_two_spread_points_the_gain_too() {
         let mut a = DeviceAnchor::new();
         assert_eq!(a.apply(1.25), 1.25);
-        a.add(1.0, 1.5);
-        assert_eq!(a.current(), (1.0, 0.5));
+        assert_eq!(a.bounds(1.25, 0.25), (1.0, 1.5));
+        // Within the interval (half-width 1): the width narrows by 1/8 of the miss rate.
+        a.add(1.0, 1.5, (1.0, 0.1));
+        assert_eq!(a.current().0, 1.0);
+        assert_eq!(a.current().1, 0.5);
+        assert!(
+            (a.current().2 - (1.0 - 0.0125)).abs() < 1e-4,
+            "{:?}",
+            a.current()
+        );
         assert_eq!(a.apply(2.0), 2.5);
-        a.add(3.0, 5.5);
-        let (gain, offset) = a.current();
+        // Outside it: widened by 1/8 of the coverage, as the device does.
+        let before = a.current().2;
+        a.add(3.0, 5.5, (1.0, 0.1));
+        assert!(
+            (a.current().2 - before * (1.0 + 0.1125)).abs() < 1e-3,
+            "{:?}",
+            a.current()
+        );
+        let (gain, offset, _) = a.current();
         assert!(
             (gain - 2.0).abs() < 1e-3 && (offset + 0.5).abs() < 1e-3,
             "{gain} {offset}"

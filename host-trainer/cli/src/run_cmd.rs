@@ -419,8 +419,8 @@ pub fn predict(args: &PredictArgs, force: bool, output: Output) -> Result<(), Cl
             s.valued,
             s.warming_up,
             s.alarmed,
-            s.recalibration.map_or(String::new(), |(gain, offset)| format!(
-                "; {} reference point(s) used, correction after the last: gain {gain:.4}, offset {offset:+.4}",
+            s.recalibration.map_or(String::new(), |(gain, offset, width)| format!(
+                "; {} reference point(s) used, correction after the last: gain {gain:.4}, offset {offset:+.4}, interval width x{width:.3}",
                 s.references_used
             )),
             p.peak_memory_bytes.map_or(String::new(), |b| format!(

@@ -87,6 +87,11 @@
 typedef struct CalibOutput {
   // Calibrated value, Q16.16 engineering units (divide by 65536.0).
   int32_t value_q16;
+  // Lower bound of its prediction interval (nominal coverage from the blob, adapted by
+  // reference points), Q16.16 engineering units.
+  int32_t lower_q16;
+  // Upper bound, Q16.16 engineering units.
+  int32_t upper_q16;
   // Drift state, Q16.16 normalised units.
   int32_t delta_q16;
   // `CALIB_CONFIDENCE_*`.
@@ -100,12 +105,15 @@ typedef struct CalibOutput {
   uint8_t bridged;
 } CalibOutput;
 
-// The correction fitted on reference points: `gain * value + offset`.
+// The correction fitted on reference points: `gain * value + offset`, and the factor on the
+// interval's width that they adapt.
 typedef struct CalibCorrection {
   // Gain, Q16.16.
   int32_t gain_q16;
   // Offset, Q16.16 engineering units.
   int32_t offset_q16;
+  // Factor on the blob's interval half-width, Q16.16 (65536 until a reference point).
+  int32_t width_q16;
 } CalibCorrection;
 
 #ifdef __cplusplus
@@ -161,7 +169,8 @@ int32_t calib_acknowledge(uint8_t *state);
 // `state` was set up by [`calib_init`]; `out` is writable.
 int32_t calib_get_correction(uint8_t *state, struct CalibCorrection *out);
 
-// Restores a correction saved with [`calib_get_correction`].
+// Restores a correction saved with [`calib_get_correction`] (`CALIB_ERR_ARGUMENT` when its
+// gain or width factor is out of the engine's bounds: not one it wrote).
 //
 // # Safety
 // `state` was set up by [`calib_init`]; `correction` is readable.

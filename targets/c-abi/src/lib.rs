@@ -85,6 +85,11 @@ pub const CALIB_ALARM_STEP: u8 = 8;
 pub struct CalibOutput {
     /// Calibrated value, Q16.16 engineering units (divide by 65536.0).
     pub value_q16: i32,
+    /// Lower bound of its prediction interval (nominal coverage from the blob, adapted by
+    /// reference points), Q16.16 engineering units.
+    pub lower_q16: i32,
+    /// Upper bound, Q16.16 engineering units.
+    pub upper_q16: i32,
     /// Drift state, Q16.16 normalised units.
     pub delta_q16: i32,
     /// `CALIB_CONFIDENCE_*`.
@@ -98,7 +103,8 @@ pub struct CalibOutput {
     pub bridged: u8,
 }
 
-/// The correction fitted on reference points: `gain * value + offset`.
+/// The correction fitted on reference points: `gain * value + offset`, and the factor on the
+/// interval's width that they adapt.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct CalibCorrection {
@@ -106,6 +112,8 @@ pub struct CalibCorrection {
     pub gain_q16: i32,
     /// Offset, Q16.16 engineering units.
     pub offset_q16: i32,
+    /// Factor on the blob's interval half-width, Q16.16 (65536 until a reference point).
+    pub width_q16: i32,
 }
 
 /// The first word of a set-up state buffer: which engine follows.
@@ -148,12 +156,14 @@ trait Api {
     fn reference_point(&mut self, time_ms: u64, value: f32, out: &mut CalibCorrection) -> i32;
     fn acknowledge_step(&mut self);
     fn correction(&self) -> CalibCorrection;
-    fn set_correction(&mut self, c: CalibCorrection);
+    fn set_correction(&mut self, c: Recalibration);
 }
 
 fn from_output(o: &Output) -> CalibOutput {
     CalibOutput {
         value_q16: o.value_q16,
+        lower_q16: o.lower_q16,
+        upper_q16: o.upper_q16,
         delta_q16: o.delta_q16,
         confidence: o.confidence.code(),
         alarms: o.alarms.0,
@@ -166,7 +176,18 @@ fn from_recalibration(r: Recalibration) -> CalibCorrection {
     CalibCorrection {
         gain_q16: r.gain_q16,
         offset_q16: r.offset_q16,
+        width_q16: r.width_q16,
     }
+}
+
+/// The engine's correction of `c`, None when its gain or width factor is out of bounds.
+fn to_recalibration(c: &CalibCorrection) -> Option<Recalibration> {
+    let r = Recalibration {
+        gain_q16: c.gain_q16,
+        offset_q16: c.offset_q16,
+        width_q16: c.width_q16,
+    };
+    r.is_valid().then_some(r)
 }
 
 impl<
@@ -206,11 +227,8 @@ impl<
         from_recalibration(self.recalibration())
     }
 
-    fn set_correction(&mut self, c: CalibCorrection) {
-        self.set_recalibration(Recalibration {
-            gain_q16: c.gain_q16,
-            offset_q16: c.offset_q16,
-        });
+    fn set_correction(&mut self, c: Recalibration) {
+        self.set_recalibration(c);
     }
 }
 
@@ -419,7 +437,8 @@ pub unsafe extern "C" fn calib_get_correction(state: *mut u8, out: *mut CalibCor
     }
 }
 
-/// Restores a correction saved with [`calib_get_correction`].
+/// Restores a correction saved with [`calib_get_correction`] (`CALIB_ERR_ARGUMENT` when its
+/// gain or width factor is out of the engine's bounds: not one it wrote).
 ///
 /// # Safety
 /// `state` was set up by [`calib_init`]; `correction` is readable.
@@ -432,9 +451,13 @@ pub unsafe extern "C" fn calib_set_correction(
         return CALIB_ERR_ARGUMENT;
     }
     // SAFETY: the caller's promises above.
+    let Some(c) = to_recalibration(unsafe { &*correction }) else {
+        return CALIB_ERR_ARGUMENT;
+    };
+    // SAFETY: the caller's promises above.
     unsafe {
         with_engine(state, |e| {
-            e.set_correction(*correction);
+            e.set_correction(c);
             CALIB_OK
         })
     }

@@ -4,7 +4,8 @@
 //! `Engine::push`, and every output is written over semihosting, one line each, for the host
 //! to compare with its own engine bit for bit.
 //!
-//! Lines: `o <i> <value_q16> <delta_q16> <confidence> <alarms> <ticks>` for an output,
+//! Lines: `o <i> <value_q16> <delta_q16> <confidence> <alarms> <lower_q16> <upper_q16>
+//! <ticks>` for an output (`firmware_core::recording::OutputLine`),
 //! `e <i> <fault> <ticks>` for a refused reading, then `stack <peak bytes while loading>
 //! <peak bytes while streaming>` and `done <n>`.
 //! `ticks` are SysTick ticks of the core clock spent in `push`; under QEMU's `-icount shift=0`
