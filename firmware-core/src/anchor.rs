@@ -66,7 +66,7 @@ pub struct Recalibration {
     pub gain_q16: i32,
     /// Offset, Q16.16 engineering units.
     pub offset_q16: i32,
-    /// Factor on the interval's half-width, Q16.16, within [`WIDTH_BOUNDS_Q16`].
+    /// Factor on the interval's half-width, Q16.16, within `WIDTH_BOUNDS_Q16`.
     pub width_q16: i32,
 }
 
@@ -195,9 +195,9 @@ impl Anchor {
     }
 
     /// Scores the interval against a reference (`hit`: the reference fell within it) and
-    /// adapts its width factor: up by [`WIDTH_STEP_Q16`] times `1 - miss` after a miss, down
+    /// adapts its width factor: up by `WIDTH_STEP_Q16` times `1 - miss` after a miss, down
     /// by it times `miss` after a hit (`miss_q16`: the nominal miss rate), multiplicatively,
-    /// within [`WIDTH_BOUNDS_Q16`]; the long-run miss rate settles at the nominal one.
+    /// within `WIDTH_BOUNDS_Q16`; the long-run miss rate settles at the nominal one.
     pub fn score(&mut self, hit: bool, miss_q16: i32) {
         let w = i64::from(self.correction.width_q16);
         let miss = i64::from(miss_q16.clamp(0, 1 << 16));
