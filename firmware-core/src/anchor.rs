@@ -15,8 +15,14 @@ use crate::layers::I32s;
 /// Points a correction is fitted on (the most recent ones).
 pub const POINTS: usize = 8;
 /// The gain is fitted only when the points' engine outputs spread at least this much (Q16.16
-/// units, 0.25): closer points cannot tell gain from noise, and only move the offset.
+/// units, 0.25) and [`GAIN_SPREAD_HALVES`] interval half-widths: closer points cannot tell gain
+/// from noise, and only move the offset.
 pub const MIN_SPREAD_Q16: i64 = 1 << 14;
+/// Interval half-widths the points must spread over for a gain: two points of noise `sigma`
+/// fix a gain to about `sigma / spread`, and the half-width is 1.6 sigma at 90 %, so 16 of them
+/// keep its error near 1/10 (with 0.25 units alone, hourly points on the simulator fitted gains
+/// from noise and tripled the RMSE on T3).
+pub const GAIN_SPREAD_HALVES: i64 = 16;
 /// Bounds of a fitted gain (Q16.16): a sensor drifting further needs a new calibration.
 pub const GAIN_BOUNDS_Q16: (i32, i32) = (1 << 15, 1 << 17);
 
@@ -207,10 +213,25 @@ impl Anchor {
             moved.clamp(i64::from(WIDTH_BOUNDS_Q16.0), i64::from(WIDTH_BOUNDS_Q16.1)) as i32;
     }
 
+    /// Forgets the points, keeping the correction: the calibration changed (a step alarm,
+    /// announced maintenance), so earlier points no longer describe it.
+    pub fn forget_points(&mut self) {
+        self.set(self.correction);
+    }
+
     /// Adds the point (`raw_q16`: the engine's output before correction at the reference's
-    /// time, `reference`: the true value) and refits: the gain on the points when they spread
-    /// enough, then the offset so that the newest point is met exactly.
-    pub fn add(&mut self, raw_q16: i32, reference: f32) -> Result<Recalibration, ReferenceError> {
+    /// time, `reference`: the true value, `half_q16`: that output's interval half-width in the
+    /// blob, 0 without one) and refits on the recent points: the gain when they spread enough
+    /// ([`MIN_SPREAD_Q16`], [`GAIN_SPREAD_HALVES`]), then the offset through their means, so
+    /// that one point is met exactly and several average their noise (on hourly points a
+    /// newest-point offset carried each point's error into every later output: RMSE 0.58
+    /// against 0.18 without points on T4, 35.3 against 33.1 on UCI NO2 with daily points).
+    pub fn add(
+        &mut self,
+        raw_q16: i32,
+        reference: f32,
+        half_q16: i32,
+    ) -> Result<Recalibration, ReferenceError> {
         let y = fixed::to_q16(reference).ok_or(ReferenceError::NotFinite)?;
         if self.len == POINTS {
             self.points.rotate_left(1);
@@ -228,7 +249,8 @@ impl Anchor {
         let (lo, hi) = pts.iter().fold((i32::MAX, i32::MIN), |(lo, hi), &(x, _)| {
             (lo.min(x), hi.max(x))
         });
-        if n >= 2 && i64::from(hi) - i64::from(lo) >= MIN_SPREAD_Q16 {
+        let needed = MIN_SPREAD_Q16.max(GAIN_SPREAD_HALVES * i64::from(half_q16.max(0)));
+        if n >= 2 && i64::from(hi) - i64::from(lo) >= needed {
             let (mut sxx, mut sxy) = (0i128, 0i128);
             for &(x, y) in pts {
                 let dx = n * i128::from(x) - sx;
@@ -240,10 +262,11 @@ impl Anchor {
                     gain.clamp(i128::from(GAIN_BOUNDS_Q16.0), i128::from(GAIN_BOUNDS_Q16.1)) as i32;
             }
         }
-        let gain_q16 = self.correction.gain_q16;
-        let fitted = ((i64::from(gain_q16) * i64::from(raw_q16)) >> 16) as i128;
+        // offset = mean(y) - gain mean(x), rounded down like the engine's shifts.
+        let gain = i128::from(self.correction.gain_q16);
+        let offset = (sy - ((gain * sx) >> 16)).div_euclid(n.max(1));
         self.correction.offset_q16 =
-            (i128::from(y) - fitted).clamp(i128::from(i32::MIN), i128::from(i32::MAX)) as i32;
+            offset.clamp(i128::from(i32::MIN), i128::from(i32::MAX)) as i32;
         Ok(self.correction)
     }
 }
@@ -264,27 +287,27 @@ mod tests {
     fn one_point_moves_the_offset_and_spread_points_the_gain() {
         let mut a = Anchor::new();
         // Output reads 2.0 where the truth is 2.5: offset +0.5, gain untouched.
-        let c = a.add(2 * ONE, 2.5).unwrap();
+        let c = a.add(2 * ONE, 2.5, 0).unwrap();
         assert_eq!(c.gain_q16, ONE);
         assert_eq!(c.offset_q16, ONE / 2);
         assert_eq!(c.apply(2 * ONE), 2 * ONE + ONE / 2);
         // A second point far away: truth = 1.2 raw + 0.1 through both.
         let mut b = Anchor::new();
-        b.add(ONE, 1.3).unwrap();
-        let c = b.add(5 * ONE, 6.1).unwrap();
+        b.add(ONE, 1.3, 0).unwrap();
+        let c = b.add(5 * ONE, 6.1, 0).unwrap();
         assert!((c.gain_q16 - (ONE * 6 / 5)).abs() <= 2, "{c:?}");
         assert!((c.apply(3 * ONE) - (ONE * 37 / 10)).abs() <= 8, "{c:?}");
         // Close points move the offset only.
         let mut d = Anchor::new();
-        d.add(ONE, 1.0).unwrap();
-        let c = d.add(ONE + 100, 1.5).unwrap();
+        d.add(ONE, 1.0, 0).unwrap();
+        let c = d.add(ONE + 100, 1.5, 0).unwrap();
         assert_eq!(c.gain_q16, ONE);
         // The gain stays within its bounds.
         let mut e = Anchor::new();
-        e.add(0, 0.0).unwrap();
-        let c = e.add(ONE, 10.0).unwrap();
+        e.add(0, 0.0, 0).unwrap();
+        let c = e.add(ONE, 10.0, 0).unwrap();
         assert_eq!(c.gain_q16, GAIN_BOUNDS_Q16.1);
-        assert_eq!(e.add(ONE, f32::NAN), Err(ReferenceError::NotFinite));
+        assert_eq!(e.add(ONE, f32::NAN, 0), Err(ReferenceError::NotFinite));
     }
 
     #[test]
@@ -309,10 +332,37 @@ mod tests {
         assert_eq!(big.apply(i32::MAX), i32::MAX);
         let mut a = Anchor::new();
         for k in 0..20 {
-            a.add(k * ONE / 4, (k as f32) * 0.25 + 1.0).unwrap();
+            a.add(k * ONE / 4, (k as f32) * 0.25 + 1.0, 0).unwrap();
         }
         assert_eq!(a.current().gain_q16, ONE);
         assert_eq!(a.current().offset_q16, ONE);
+    }
+
+    #[test]
+    fn several_points_average_their_noise_and_a_gain_needs_points_spread_over_the_noise() {
+        // The truth is the output plus 0.5; four points with noise of +-0.1 around it.
+        let mut a = Anchor::new();
+        for (k, e) in [0.1f32, -0.1, 0.1, -0.1].iter().enumerate() {
+            let x = ONE + (k as i32) * ONE / 8;
+            a.add(x, (x as f32 / ONE as f32) + 0.5 + e, ONE / 10)
+                .unwrap();
+        }
+        let c = a.current();
+        assert!((c.offset_q16 - ONE / 2).abs() < 40, "{c:?}");
+        // They spread 0.375, under 16 half-widths of 0.1: no gain from them.
+        assert_eq!(c.gain_q16, ONE);
+        // The same points with no interval (the 0.25-unit rule alone) fit one.
+        let mut b = Anchor::new();
+        for (k, e) in [0.1f32, -0.1, 0.1, -0.1].iter().enumerate() {
+            let x = ONE + (k as i32) * ONE / 8;
+            b.add(x, (x as f32 / ONE as f32) + 0.5 + e, 0).unwrap();
+        }
+        assert_ne!(b.current().gain_q16, ONE);
+        // Forgetting the points keeps the correction; the next point alone sets the offset.
+        a.forget_points();
+        assert_eq!(a.current(), c);
+        let c = a.add(2 * ONE, 3.0, ONE / 10).unwrap();
+        assert_eq!(c.offset_q16, ONE);
     }
 
     #[test]

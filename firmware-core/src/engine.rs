@@ -164,11 +164,13 @@ impl<
 
     /// Maintenance the operator announces (a sensor swapped, cleaned, re-mounted): the engine
     /// restarts its context (warm-up again) without an alarm, and clears a latched one. The
-    /// recalibration is kept; give a reference point afterwards to re-anchor.
+    /// recalibration is kept, its points are forgotten; give a reference point afterwards to
+    /// re-anchor from there.
     pub fn maintenance(&mut self) {
         self.reset();
         self.step_latched = false;
         self.last_raw = None;
+        self.anchor.forget_points();
     }
 
     /// A reference measurement `value` (engineering units) taken at `time_ms`, the time of the
@@ -186,7 +188,7 @@ impl<
                     self.anchor
                         .score((lo..=hi).contains(&y), self.model.interval.miss_q16);
                 }
-                self.anchor.add(raw, value)?
+                self.anchor.add(raw, value, half)?
             }
             _ => return Err(ReferenceError::NoOutputAt { time_ms }),
         };
@@ -330,6 +332,8 @@ impl<
         if step_q8 > self.model.monitors.step_h_q8 {
             self.step_latched = true;
             self.state.cusum = (0, 0);
+            // The reading jumped: the earlier reference points describe another calibration.
+            self.anchor.forget_points();
         }
         self.state
             .commit(&self.model, self.period, (time_ms, &x), &now);

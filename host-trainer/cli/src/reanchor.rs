@@ -43,7 +43,7 @@ impl Reanchor for DeviceAnchor {
         let (lo, hi) = c.bounds(c.apply(q16(value)), q16(half));
         let y = fixed::to_q16(reference).unwrap_or(0);
         self.0.score((lo..=hi).contains(&y), q16(miss));
-        let _ = self.0.add(q16(value), reference);
+        let _ = self.0.add(q16(value), reference, q16(half));
     }
 
     fn current(&self) -> (f64, f64, f64) {
@@ -72,9 +72,10 @@ mod tests {
             a.current()
         );
         assert_eq!(a.apply(2.0), 2.5);
-        // Outside it: widened by 1/8 of the coverage, as the device does.
+        // Outside it: widened by 1/8 of the coverage, as the device does; the two points
+        // spread over 16 half-widths of 0.1, so they fit the gain too.
         let before = a.current().2;
-        a.add(3.0, 5.5, (1.0, 0.1));
+        a.add(3.0, 5.5, (0.1, 0.1));
         assert!(
             (a.current().2 - before * (1.0 + 0.1125)).abs() < 1e-3,
             "{:?}",
