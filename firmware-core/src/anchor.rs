@@ -15,7 +15,7 @@ use crate::layers::I32s;
 /// Points a correction is fitted on (the most recent ones).
 pub const POINTS: usize = 8;
 /// The gain is fitted only when the points' engine outputs spread at least this much (Q16.16
-/// units, 0.25) and [`GAIN_SPREAD_HALVES`] interval half-widths: closer points cannot tell gain
+/// units, 0.25) and `GAIN_SPREAD_HALVES` interval half-widths: closer points cannot tell gain
 /// from noise, and only move the offset.
 pub const MIN_SPREAD_Q16: i64 = 1 << 14;
 /// Interval half-widths the points must spread over for a gain: two points of noise `sigma`
@@ -222,7 +222,7 @@ impl Anchor {
     /// Adds the point (`raw_q16`: the engine's output before correction at the reference's
     /// time, `reference`: the true value, `half_q16`: that output's interval half-width in the
     /// blob, 0 without one) and refits on the recent points: the gain when they spread enough
-    /// ([`MIN_SPREAD_Q16`], [`GAIN_SPREAD_HALVES`]), then the offset through their means, so
+    /// (`MIN_SPREAD_Q16`, `GAIN_SPREAD_HALVES`), then the offset through their means, so
     /// that one point is met exactly and several average their noise (on hourly points a
     /// newest-point offset carried each point's error into every later output: RMSE 0.58
     /// against 0.18 without points on T4, 35.3 against 33.1 on UCI NO2 with daily points).
