@@ -638,21 +638,30 @@ fn predict_re_anchors_from_reference_points_like_the_device() {
         let expected = if i <= k { *p } else { p + 0.5 };
         assert!((a - expected).abs() < 1e-3, "row {i}: {a} vs {expected}");
     }
-    // Two points spread over the range: the gain moves too.
+    // Two points: CO's whole range is about five of the interval's half-widths, fewer than
+    // the 16 a gain needs (points closer than that fit it from their noise), so the gain stays
+    // and the offset is the two points' mean.
     let j = (k + 1..plain.len())
         .find(|&j| (plain[j].1 - v_k).abs() > 0.5)
         .expect("a value far enough from row k's");
     let (t_j, v_j) = plain[j].clone();
-    let refs = format!(
-        "time,reference\n{t_k},{}\n{t_j},{}\n",
-        v_k + 0.5,
-        v_k + 0.5 + 1.5 * (v_j - v_k)
-    );
+    let refs = format!("time,reference\n{t_k},{}\n{t_j},{}\n", v_k + 0.5, v_j + 4.5);
     let (ok, stdout, stderr, _) = with_refs("two", &refs);
     assert!(ok, "{stderr}");
     let summary: serde_json::Value = serde_json::from_str(&stdout).unwrap();
-    let gain = summary["recalibration"][0].as_f64().unwrap();
-    assert!((gain - 1.5).abs() < 0.01, "{gain}");
+    let r = &summary["recalibration"];
+    let (gain, offset, width) = (
+        r[0].as_f64().unwrap(),
+        r[1].as_f64().unwrap(),
+        r[2].as_f64().unwrap(),
+    );
+    assert_eq!(gain, 1.0);
+    assert!((offset - 2.5).abs() < 1e-3, "{offset}");
+    // The first point fell inside its interval (narrowed), the second 4 units out (widened).
+    assert!(
+        (width - (1.0 - 0.0125) * (1.0 + 0.1125)).abs() < 1e-3,
+        "{width}"
+    );
     // A point no row was taken with is refused, naming the file; nothing is written.
     let (ok, _, stderr, out) = with_refs("late", "time,reference\n2030-01-01T00:00:00Z,1\n");
     assert!(
