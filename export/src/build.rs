@@ -542,6 +542,18 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
     qm.bridge_max = req.bridge_max;
     qm.run_id = run.info().inputs.as_ref().map_or(0, |i| i.id());
     (qm.interval_half, qm.interval_miss_q16) = interval(&run, &residuals);
+    let quantity = &run.info().target.schema.quantity;
+    let limit = |v: Option<f64>, none: i32| {
+        v.map_or(none, |v| {
+            (v * 65_536.0)
+                .round()
+                .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+        })
+    };
+    qm.limits_q16 = (
+        limit(quantity.lower_limit, i32::MIN),
+        limit(quantity.upper_limit, i32::MAX),
+    );
     fit_monitors(&mut qm, &run, req, &mut report)?;
     let bytes = serialize(&qm.view());
     // The blob against the float model it was quantized from, on the validation part, before

@@ -26,6 +26,10 @@ pub struct CArrayInfo<'a> {
     /// Per channel, the lowest and highest reading the engine accepts (engineering units):
     /// outside them a reading is refused as out of range (and bridged).
     pub input_ranges: Vec<(f64, f64)>,
+    /// The output's unit (the schema's `[quantity] unit`), when given.
+    pub unit: Option<String>,
+    /// The output's limits (engineering units), when the schema gives them.
+    pub limits: (Option<f64>, Option<f64>),
 }
 
 /// A C identifier fragment of a column name: letters and digits kept (upper case), anything
@@ -100,6 +104,19 @@ pub fn c_array(blob: &[u8], info: &CArrayInfo<'_>) -> String {
             let _ = writeln!(s, "#define CALIB_MODEL_CHANNEL_{i}_MAX {hi:.6e}f");
         }
     }
+    if let Some(unit) = &info.unit {
+        let _ = writeln!(
+            s,
+            "/* The calibrated value's unit, and the limits the engine clamps it to. */"
+        );
+        let _ = writeln!(s, "#define CALIB_MODEL_UNIT {}", c_string(unit));
+    }
+    if let Some(lo) = info.limits.0 {
+        let _ = writeln!(s, "#define CALIB_MODEL_VALUE_MIN {lo:.6e}f");
+    }
+    if let Some(hi) = info.limits.1 {
+        let _ = writeln!(s, "#define CALIB_MODEL_VALUE_MAX {hi:.6e}f");
+    }
     s.push_str(
         "\nstatic const uint8_t calib_model_blob[CALIB_MODEL_BLOB_BYTES] __attribute__((aligned(8))) = {\n",
     );
@@ -130,9 +147,14 @@ fn input_ranges(model: &Model<'_>) -> Vec<(f64, f64)> {
 
 /// The header of `blob`, exported from the run in `run` (its channel names).
 pub fn for_run(run: &Path, blob: &[u8]) -> Result<String, ExportError> {
-    let norm = RunDir(run.to_path_buf())
-        .load_norm()
-        .map_err(PipelineError::from)?;
+    let dir = RunDir(run.to_path_buf());
+    let norm = dir.load_norm().map_err(PipelineError::from)?;
+    let quantity = dir
+        .load_info()
+        .map_err(PipelineError::from)?
+        .target
+        .schema
+        .quantity;
     let err = |error| ExportError::Blob {
         path: run.to_path_buf(),
         error,
@@ -155,6 +177,8 @@ pub fn for_run(run: &Path, blob: &[u8]) -> Result<String, ExportError> {
             run_id: info.run_id,
             preset,
             input_ranges: input_ranges(&model),
+            unit: quantity.unit,
+            limits: (quantity.lower_limit, quantity.upper_limit),
         },
     ))
 }
@@ -179,8 +203,16 @@ mod tests {
                 run_id: 0xabc,
                 preset: "EDGE",
                 input_ranges: vec![(-1.5, 2.5); 3],
+                unit: Some("mg/m3".into()),
+                limits: (Some(0.0), None),
             },
         );
+        assert!(h.contains("#define CALIB_MODEL_UNIT \"mg/m3\""), "{h}");
+        assert!(
+            h.contains("#define CALIB_MODEL_VALUE_MIN 0.000000e0f"),
+            "{h}"
+        );
+        assert!(!h.contains("CALIB_MODEL_VALUE_MAX"), "{h}");
         assert!(h.contains("#define CALIB_MODEL_PRESET CALIB_PRESET_EDGE"));
         assert!(h.contains("#define CALIB_MODEL_STATE_BYTES CALIB_EDGE_STATE_BYTES"));
         assert!(

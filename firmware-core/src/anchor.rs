@@ -35,8 +35,8 @@ pub const WIDTH_STEP_Q16: i64 = 1 << 13;
 
 /// The prediction interval a blob ships (format version 8): the shipped model's conformal
 /// half-width at the nominal coverage, per strata centroid (the nearest centroid's applies)
-/// or one for all.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// or one for all, and the physical limits of the value (the schema's `[quantity]`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Interval<'a> {
     /// Half-widths, Q16.16 engineering units: one per centroid, or one; empty: no interval
     /// (the bounds equal the value).
@@ -44,14 +44,32 @@ pub struct Interval<'a> {
     pub half_q16: I32s<'a>,
     /// The share of references the interval is meant to miss (1 - coverage), Q16.16.
     pub miss_q16: i32,
+    /// Lowest value the output can take (a concentration: 0), Q16.16; `i32::MIN`: none.
+    pub min_q16: i32,
+    /// Highest value, Q16.16; `i32::MAX`: none.
+    pub max_q16: i32,
+}
+
+impl Default for Interval<'_> {
+    fn default() -> Self {
+        Interval::NONE
+    }
 }
 
 impl Interval<'_> {
-    /// No interval.
+    /// No interval, no limits.
     pub const NONE: Interval<'static> = Interval {
         half_q16: I32s(&[]),
         miss_q16: 0,
+        min_q16: i32::MIN,
+        max_q16: i32::MAX,
     };
+
+    /// `v` within the limits, and whether it had to be moved.
+    pub fn clamp(&self, v: i32) -> (i32, bool) {
+        let c = v.clamp(self.min_q16, self.max_q16.max(self.min_q16));
+        (c, c != v)
+    }
 
     /// The blob's half-width next to centroid `stratum` (Q16.16; 0 without an interval).
     pub fn half(&self, stratum: u16) -> i32 {
@@ -398,5 +416,12 @@ mod tests {
         let w = f64::from(c.current().width_q16) / f64::from(ONE);
         assert!((w - 1.8).abs() < 0.2, "width {w}");
         assert_eq!(Interval::NONE.half(3), 0);
+        assert_eq!(Interval::default().clamp(i32::MIN), (i32::MIN, false));
+        let nonneg = Interval {
+            min_q16: 0,
+            ..Interval::NONE
+        };
+        assert_eq!(nonneg.clamp(-5), (0, true));
+        assert_eq!(nonneg.clamp(5), (5, false));
     }
 }

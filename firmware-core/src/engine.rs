@@ -340,8 +340,10 @@ impl<
         let half = self.model.interval.half(scores.stratum);
         self.last_raw = Some((time_ms, now.value_q16, half));
         let correction = self.anchor.current();
-        let value_q16 = correction.apply(now.value_q16);
+        let limits = &self.model.interval;
+        let (value_q16, clamped) = limits.clamp(correction.apply(now.value_q16));
         let (lower_q16, upper_q16) = correction.bounds(value_q16, half);
+        let (lower_q16, upper_q16) = (limits.clamp(lower_q16).0, limits.clamp(upper_q16).0);
         let warm = self.state.count >= self.receptive_field;
         let (alarms, confidence) = self.state.alarms.judge(
             &scores,
@@ -349,6 +351,11 @@ impl<
             warm,
             (self.step_latched, bridged.is_some()),
         );
+        // A value held at a physical limit is at most `Degraded`.
+        let confidence = match confidence {
+            Confidence::Ok if clamped => Confidence::Degraded,
+            c => c,
+        };
         Ok(Output {
             value_q16,
             lower_q16,

@@ -107,6 +107,8 @@ pub struct FigureContext<'a> {
     /// The best classical correction by validation RMSE and its values on the same rows as
     /// the product's (`None`: not comparable, e.g. the run ships it).
     pub baseline: Option<(&'a str, &'a [f64])>,
+    /// The reference's unit (the schema's `[quantity] unit`, else `units`).
+    pub unit: &'a str,
 }
 
 /// Points of a scatter, thinned to at most about 6,000.
@@ -133,8 +135,8 @@ fn scatter(path: &Path, p: &TestPredictions, r: &Report, cx: &FigureContext) -> 
         .build_cartesian_2d(lo..hi, lo..hi)?;
     chart
         .configure_mesh()
-        .x_desc("reference (units)")
-        .y_desc("predicted (units)")
+        .x_desc(format!("reference ({})", cx.unit))
+        .y_desc(format!("predicted ({})", cx.unit))
         .draw()?;
     if let Some((name, v)) = cx.baseline {
         let rmse = crate::stats::rmse_of(v.iter().zip(&p.reference).map(|(a, b)| a - b));
@@ -204,8 +206,8 @@ fn bland_altman(
         .build_cartesian_2d(xlo..xhi, ylo..yhi)?;
     chart
         .configure_mesh()
-        .x_desc("mean of predicted and reference (units)")
-        .y_desc("predicted - reference (units)")
+        .x_desc(format!("mean of predicted and reference ({})", cx.unit))
+        .y_desc(format!("predicted - reference ({})", cx.unit))
         .draw()?;
     chart.draw_series(
         thinned(&mean, &diff).map(|xy| Circle::new(xy, 1, PRODUCT.mix(0.4).filled())),
@@ -372,7 +374,7 @@ fn regime_error(
         .disable_x_mesh()
         .x_labels(names.len() * 2 + 1)
         .x_label_formatter(&|x| category_label(&names, *x))
-        .y_desc("RMSE (units)")
+        .y_desc(format!("RMSE ({})", cx.unit))
         .draw()?;
     let w = if base.is_empty() { 0.7 } else { 0.35 };
     chart
@@ -425,6 +427,7 @@ pub fn write_all(
     let cx = FigureContext {
         title: cx.title.clone(),
         baseline: cx.baseline.filter(|b| b.1.len() == p.pred.len()),
+        unit: cx.unit,
     };
     let files = FIGURES.map(|f| dir.join(f));
     let results: [Result<(), Err>; 4] = [

@@ -139,6 +139,8 @@ pub struct PredictSummary {
     pub warming_up: usize,
     /// Rows with any alarm.
     pub alarmed: usize,
+    /// Rows whose value was clamped to a limit of the schema's `[quantity]`.
+    pub clamped: usize,
     /// Reference points used (`--references`).
     pub references_used: usize,
     /// The output correction after the last of them: (gain, offset, the interval's width
@@ -235,6 +237,11 @@ pub fn predict_file(
         .skip_bad_inputs();
     let time_header: String = schema.columns.time.names().join(" ");
     let per_stratum = schema.columns.regime.is_some();
+    let quantity = if schema.quantity == Default::default() {
+        &run.info.target.schema.quantity
+    } else {
+        &schema.quantity
+    };
     let mut summary = PredictSummary::default();
     let mut failure: Option<PredictError> = None;
     let written = crate::files::write_atomic(out, |w| {
@@ -282,6 +289,7 @@ pub fn predict_file(
                         per_stratum,
                         datetime,
                         format: &schema.format,
+                        quantity,
                     },
                     reanchor.as_mut(),
                     &mut summary,
@@ -388,6 +396,8 @@ struct Shape<'o> {
     /// The input's separator and decimal mark, which the output keeps (numbers, and a
     /// `time` in seconds, with its mark).
     format: &'o crate::data::schema::Format,
+    /// The limits values and bounds are clamped to (the given schema's, else the run's).
+    quantity: &'o crate::data::schema::Quantity,
 }
 
 impl Shape<'_> {
@@ -510,6 +520,14 @@ fn write_block(
                     }
                     None => (v, v - h, v + h),
                 };
+                // A value past a physical limit is clamped to it and flagged.
+                let q = shape.quantity;
+                let (value, clamped) = q.clamp(value);
+                let (lower, upper) = (q.clamp(lower).0, q.clamp(upper).0);
+                if let Some(limit) = clamped {
+                    alarms.push(format!("clamped:{limit}"));
+                    summary.clamped += 1;
+                }
                 summary.valued += 1;
                 summary.warming_up += usize::from(warming);
                 summary.alarmed += usize::from(!alarms.is_empty());

@@ -114,6 +114,8 @@ pub struct QModel {
     pub interval_half: Vec<u8>,
     /// The interval's nominal miss rate (`Interval::miss_q16`).
     pub interval_miss_q16: i32,
+    /// The value's limits (`Interval::min_q16`, `max_q16`).
+    pub limits_q16: (i32, i32),
 }
 
 /// `2^16`: Q16.16 engineering units per unit.
@@ -434,6 +436,7 @@ impl QModel {
             correction: QCorrection::network(),
             interval_half: Vec::new(),
             interval_miss_q16: 0,
+            limits_q16: (i32::MIN, i32::MAX),
         }
     }
 
@@ -520,6 +523,8 @@ impl QModel {
             interval: firmware_core::Interval {
                 half_q16: I32s(&self.interval_half),
                 miss_q16: self.interval_miss_q16,
+                min_q16: self.limits_q16.0,
+                max_q16: self.limits_q16.1,
             },
         }
     }

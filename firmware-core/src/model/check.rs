@@ -237,6 +237,7 @@ impl Model<'_> {
             (0..n).all(|i| iv.half_q16.get(i) >= 0)
                 && (n == 0 || (1..1 << 16).contains(&iv.miss_q16)),
         )?;
+        ensure("interval.limits", iv.min_q16 < iv.max_q16)?;
         Ok(())
     }
 

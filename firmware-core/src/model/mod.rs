@@ -332,7 +332,7 @@ pub struct Model<'a> {
     /// `run.json`'s `inputs.run_id`; format version 7), so that host tools can refuse a blob
     /// checked against another run. 0: unknown.
     pub run_id: u64,
-    /// The shipped model's prediction interval (format version 8).
+    /// The shipped model's prediction interval and the value's limits (format version 8).
     #[serde(borrow)]
     pub interval: crate::anchor::Interval<'a>,
 }

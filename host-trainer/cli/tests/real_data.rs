@@ -732,3 +732,109 @@ fn bad_cells_say_what_to_write_in_the_schema() {
         "{err}"
     );
 }
+
+#[test]
+fn a_quantity_in_the_schema_reaches_the_report_the_header_and_clamps_host_and_engine() {
+    // The CO schema with a unit and a lower limit (2 mg/m3 here, about the median, so that a
+    // few-step run has values below it to clamp; a concentration's would be 0).
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let toml = std::fs::read_to_string(d.join("co.toml")).unwrap()
+        + "\n[quantity]\nunit = \"mg/m3\"\nlower_limit = 2.0\n";
+    let schema = dir.path().join("co-q.toml");
+    std::fs::write(&schema, toml).unwrap();
+    let run = dir.path().join("run");
+    let (ok, _, stderr) = train_cli(
+        &[&d.join("source.csv")],
+        &schema,
+        &run,
+        &[
+            "--preset",
+            "tiny",
+            "--steps",
+            "5,3,3",
+            "--method",
+            "pi-longnet-cnn",
+        ],
+    );
+    assert!(ok, "{stderr}");
+    let eval = dir.path().join("eval");
+    let run_s = run.display().to_string();
+    let (ok, _, stderr) = cli(&[
+        "evaluate",
+        "--run",
+        &run_s,
+        "--out",
+        &eval.display().to_string(),
+    ]);
+    assert!(ok, "{stderr}");
+    assert_eq!(report_of(&eval)["unit"], "mg/m3");
+    // predict: no value below the limit, the clamped ones flagged and counted.
+    let out = dir.path().join("pred.csv");
+    let args = ["--json", "predict", "--run", &run_s, "--csv"];
+    let target = d.join("target.csv").display().to_string();
+    let out_s = out.display().to_string();
+    let (ok, stdout, stderr) = cli(&[&args[..], &[&target, "--out", &out_s]].concat());
+    assert!(ok, "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let clamped = summary["clamped"].as_u64().unwrap();
+    assert!(clamped > 0, "{summary}");
+    let rows = records(&out);
+    let flagged = rows
+        .iter()
+        .filter(|r| r[6].contains("clamped:lower_limit"))
+        .count();
+    assert_eq!(flagged as u64, clamped);
+    for r in rows.iter().filter(|r| !r[2].is_empty()) {
+        for col in 2..5 {
+            assert!(r[col].parse::<f64>().unwrap() >= 2.0, "{r:?}");
+        }
+    }
+    // The blob carries the limit: the engine's outputs never go below it, and model.h says
+    // the unit and the limit.
+    let blob = dir.path().join("co.blob");
+    let header = dir.path().join("model.h");
+    let blob_s = blob.display().to_string();
+    let (ok, _, stderr) = cli(&[
+        "export",
+        "--run",
+        &run_s,
+        "--out",
+        &blob_s,
+        "--c-array",
+        &header.display().to_string(),
+    ]);
+    assert!(ok, "{stderr}");
+    let h = std::fs::read_to_string(&header).unwrap();
+    assert!(h.contains("#define CALIB_MODEL_UNIT \"mg/m3\""), "{h}");
+    assert!(
+        h.contains("#define CALIB_MODEL_VALUE_MIN 2.000000e0f"),
+        "{h}"
+    );
+    let rec = dir.path().join("rec");
+    let (ok, _, stderr) = cli(&[
+        "record",
+        "--run",
+        &run_s,
+        "--blob",
+        &blob_s,
+        "--out",
+        &rec.display().to_string(),
+    ]);
+    assert!(ok, "{stderr}");
+    let expected = std::fs::read_to_string(rec.join("expected.txt")).unwrap();
+    let values: Vec<i64> = expected
+        .lines()
+        .filter(|l| l.starts_with("o "))
+        .map(|l| l.split(' ').nth(2).unwrap().parse().unwrap())
+        .collect();
+    assert!(values.len() > 100);
+    assert!(
+        values.iter().all(|&v| v >= 131_072),
+        "a value below the limit"
+    );
+    assert!(
+        values.contains(&131_072),
+        "nothing was clamped: the test says nothing"
+    );
+}

@@ -14,6 +14,11 @@
 //! # regime = "mode"             # optional
 //! # device = "unit"             # optional
 //!
+//! [quantity]                    # optional: what the reference measures
+//! unit = "mg/m3"                # on every figure, in report.json and the blob's header
+//! lower_limit = 0.0             # the calibrated value never goes below (a concentration)
+//! # upper_limit = 100.0         # nor above
+//!
 //! [format]                      # optional; these are the defaults
 //! delimiter = ","               # or ";", "\t", "|"
 //! decimal = "."                 # or ","
@@ -30,7 +35,7 @@ use std::path::Path;
 use super::DataError;
 
 /// A parsed schema file.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Schema {
     /// Column roles.
@@ -38,6 +43,80 @@ pub struct Schema {
     /// How cells are written.
     #[serde(default, skip_serializing_if = "Format::is_default")]
     pub format: Format,
+    /// What the reference measures: its unit and physical limits.
+    #[serde(default, skip_serializing_if = "Quantity::is_default")]
+    pub quantity: Quantity,
+}
+
+/// What the reference measures (all optional): its unit, shown on every figure and in the
+/// reports, and the limits the calibrated value cannot pass (a concentration is never
+/// negative): `predict` and the engine clamp the value and its interval to them and flag it.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Quantity {
+    /// Unit of the reference (and of the calibrated value), e.g. `mg/m3`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<String>,
+    /// Lowest possible value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lower_limit: Option<f64>,
+    /// Highest possible value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upper_limit: Option<f64>,
+}
+
+/// Largest |limit| the engine's Q16.16 output holds.
+pub const LIMIT_RANGE: f64 = 32_767.0;
+
+impl Quantity {
+    fn is_default(&self) -> bool {
+        *self == Quantity::default()
+    }
+
+    /// The unit for axis labels and messages (`units` when none is given).
+    pub fn unit_label(&self) -> &str {
+        self.unit.as_deref().unwrap_or("units")
+    }
+
+    /// `v` within the limits, and which limit holds it (None: strictly within them; a value
+    /// at a limit is one held there).
+    pub fn clamp(&self, v: f64) -> (f64, Option<&'static str>) {
+        match (self.lower_limit, self.upper_limit) {
+            (Some(lo), _) if v <= lo => (lo, Some("lower_limit")),
+            (_, Some(hi)) if v >= hi => (hi, Some("upper_limit")),
+            _ => (v, None),
+        }
+    }
+
+    fn check(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("lower_limit", self.lower_limit),
+            ("upper_limit", self.upper_limit),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v.abs() <= LIMIT_RANGE)
+            {
+                return Err(format!(
+                    "[quantity] {name} = {v} is not a finite number within +-{LIMIT_RANGE} (the engine's output range)"
+                ));
+            }
+        }
+        if let (Some(lo), Some(hi)) = (self.lower_limit, self.upper_limit)
+            && lo >= hi
+        {
+            return Err(format!(
+                "[quantity] lower_limit {lo} is not below upper_limit {hi}"
+            ));
+        }
+        if self
+            .unit
+            .as_deref()
+            .is_some_and(|u| u.trim().is_empty() || u.contains('"'))
+        {
+            return Err("[quantity] unit is empty or holds a quote".into());
+        }
+        Ok(())
+    }
 }
 
 /// The time column(s): one, or a date and a clock column joined with a space.
@@ -179,6 +258,7 @@ impl Schema {
                 device: None,
             },
             format: Format::default(),
+            quantity: Quantity::default(),
         }
     }
 
@@ -202,6 +282,7 @@ impl Schema {
             message,
         };
         schema.format.check().map_err(refuse)?;
+        schema.quantity.check().map_err(refuse)?;
         if schema.columns.time.names().is_empty() {
             return Err(refuse("time = [] names no column".into()));
         }
@@ -335,5 +416,28 @@ reference = "ref_value"
             Schema::from_toml_str(&unknown, Path::new("s.toml")),
             Err(DataError::Schema { .. })
         ));
+    }
+
+    #[test]
+    fn a_quantity_gives_the_unit_and_limits_and_bad_ones_are_refused() {
+        let text = format!("{EXAMPLE}[quantity]\nunit = \"mg/m3\"\nlower_limit = 0.0\n");
+        let s = Schema::from_toml_str(&text, Path::new("s.toml")).unwrap();
+        assert_eq!(s.quantity.unit_label(), "mg/m3");
+        assert_eq!(s.quantity.clamp(-0.4), (0.0, Some("lower_limit")));
+        assert_eq!(s.quantity.clamp(3.0), (3.0, None));
+        let plain = Schema::from_toml_str(EXAMPLE, Path::new("s.toml")).unwrap();
+        assert_eq!(plain.quantity.unit_label(), "units");
+        assert_eq!(plain.quantity.clamp(-1e9), (-1e9, None));
+        for (q, says) in [
+            ("lower_limit = 5.0\nupper_limit = 1.0", "not below"),
+            ("lower_limit = nan", "finite"),
+            ("upper_limit = 1e9", "within"),
+            ("unit = \"\"", "unit"),
+            ("units = \"mg\"", "unknown field"),
+        ] {
+            let text = format!("{EXAMPLE}[quantity]\n{q}\n");
+            let err = Schema::from_toml_str(&text, Path::new("s.toml")).unwrap_err();
+            assert!(err.to_string().contains(says), "{q}: {err}");
+        }
     }
 }

@@ -183,6 +183,9 @@ pub struct EvalReport {
     pub referenced: ReferencedRows,
     /// What the reader should know: few rows, a shipped model beaten on test.
     pub warnings: Vec<String>,
+    /// The unit of every figure in engineering units (the schema's `[quantity] unit`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unit: Option<String>,
 }
 
 /// Nominal coverage of the intervals `evaluate` measures.
@@ -311,6 +314,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
             test: info.referenced[2],
         },
         warnings,
+        unit: info.target.schema.quantity.unit.clone(),
     };
     crate::files::create_dir_all(out).map_err(RunError::from)?;
     write_json(&out.join("report.json"), &report)?;
@@ -332,6 +336,7 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
             info.target.name
         ),
         baseline: best.map(|(f, v)| (f.name.as_str(), v[1].as_slice())),
+        unit: info.target.schema.quantity.unit_label(),
     };
     crate::plots::write_all(out, &p, &report.metrics, &cx).map_err(RunError::from)?;
     Ok(report)

@@ -90,8 +90,25 @@ pub struct Trained<'a> {
 
 /// Values and (with [`Sensitivity::Probe`]; empty otherwise) sensitivities of what
 /// `shipped` ships on `range` of the target `series` (prepared as `prep`; the network is run
-/// only when it takes part).
+/// only when it takes part), the values held within the schema's `[quantity]` limits as the
+/// engine holds them.
 pub fn shipped_values(
+    net: Trained<'_>,
+    shipped: &Shipped,
+    rows: (&Series, &Prepared),
+    range: std::ops::Range<usize>,
+    sensitivity: Sensitivity,
+) -> (Vec<f64>, Vec<f64>) {
+    let quantity = &net.info.target.schema.quantity;
+    let (mut values, sens) = unlimited_values(net, shipped, rows, range, sensitivity);
+    for v in &mut values {
+        *v = quantity.clamp(*v).0;
+    }
+    (values, sens)
+}
+
+/// [`shipped_values`] before the limits.
+fn unlimited_values(
     net: Trained<'_>,
     shipped: &Shipped,
     (series, prep): (&Series, &Prepared),
