@@ -43,6 +43,19 @@ impl Regime {
         }
     }
 
+    /// The name of the activity pattern a file without a regime column gets in this regime's
+    /// place ([`crate::data::strata`]): words about the reading, not about the simulator's
+    /// plant, which a gas sensor or a flow meter does not have.
+    pub fn activity_name(self) -> &'static str {
+        match self {
+            Regime::SteadyLowLoad => "steady",
+            Regime::RampedLoad => "trend",
+            Regime::Cyclic => "varying",
+            Regime::WarmUp => "temperature_change",
+            Regime::HighVibration => "rough",
+        }
+    }
+
     /// Parses a name as written by [`Regime::name`].
     pub fn from_name(name: &str) -> Option<Regime> {
         Regime::ALL.into_iter().find(|r| r.name() == name)

@@ -163,15 +163,16 @@ pub fn label_mask(
         Some(named) => {
             let mut w = vec![0.0; strata.names.len()];
             for (regime, weight) in named {
-                let code =
-                    strata
-                        .code_of(regime.name())
-                        .ok_or_else(|| DataError::MissingStratum {
-                            path: series.source.clone(),
-                            policy: policy.name().to_string(),
-                            stratum: regime.name().to_string(),
-                            present: strata.names.join(", "),
-                        })?;
+                // A regime column's name, else the derived activity pattern's.
+                let code = strata
+                    .code_of(regime.name())
+                    .or_else(|| strata.code_of(regime.activity_name()))
+                    .ok_or_else(|| DataError::MissingStratum {
+                        path: series.source.clone(),
+                        policy: policy.name().to_string(),
+                        stratum: regime.name().to_string(),
+                        present: strata.names.join(", "),
+                    })?;
                 w[usize::from(code)] = weight;
             }
             w
