@@ -61,7 +61,7 @@ pub fn report(pred: &[f64], reference: &[f64], regime: &[&str], sensitivity: &[f
     let warm: Vec<f64> = err
         .iter()
         .zip(regime)
-        .filter(|(_, r)| **r == "warm_up")
+        .filter(|(_, r)| crate::regime::Regime::is_warm_up(r))
         .map(|(e, _)| e.abs())
         .collect();
     let mut regime_rmse = BTreeMap::new();
@@ -132,6 +132,17 @@ mod tests {
         assert!(s.bland_altman.lo < s.bland_altman.mean && s.bland_altman.mean < s.bland_altman.hi);
         assert_eq!(s.regime_rmse.len(), 1);
         assert!((s.regime_rmse["warm_up"] - s.rmse).abs() < 1e-12);
+        // A file without a regime column calls warm-up `temperature_change`: still warm-up;
+        // other strata are not.
+        let derived = report(
+            &scaled,
+            &r,
+            &vec!["temperature_change"; 100],
+            &vec![1.0; 100],
+        );
+        assert_eq!(derived.drift_overshoot_p95, s.drift_overshoot_p95);
+        let steady = report(&scaled, &r, &vec!["steady"; 100], &vec![1.0; 100]);
+        assert!(steady.drift_overshoot_p95.is_nan());
     }
 
     #[test]

@@ -230,19 +230,12 @@ fn drift(path: &Path, p: &TestPredictions, cx: &FigureContext) -> Result<(), Err
     let root = BitMapBackend::new(path, (1000, 700)).into_drawing_area();
     root.fill(&WHITE)?;
     // The first warm-up block long enough to show a trajectory, else the first rows.
+    let warm = |i: usize| crate::regime::Regime::is_warm_up(&p.regime[i]);
     let first = (0..p.regime.len())
-        .filter(|&i| p.regime[i] == "warm_up" && (i == 0 || p.regime[i - 1] != "warm_up"))
-        .find(|&f| {
-            p.regime[f..]
-                .iter()
-                .take_while(|r| r.as_str() == "warm_up")
-                .count()
-                >= MIN_DRIFT_ROWS
-        });
+        .filter(|&i| warm(i) && (i == 0 || !warm(i - 1)))
+        .find(|&f| (f..p.regime.len()).take_while(|&i| warm(i)).count() >= MIN_DRIFT_ROWS);
     let rows: Vec<usize> = match first {
-        Some(f) => (f..p.regime.len())
-            .take_while(|&i| p.regime[i] == "warm_up")
-            .collect(),
+        Some(f) => (f..p.regime.len()).take_while(|&i| warm(i)).collect(),
         None => (0..p.pred.len().min(600)).collect(),
     };
     let t0 = rows.first().map_or(0.0, |&i| p.time_s[i]);
@@ -269,9 +262,11 @@ fn drift(path: &Path, p: &TestPredictions, cx: &FigureContext) -> Result<(), Err
                 "{}: {}",
                 cx.title,
                 if first.is_some() {
-                    "through a warm-up"
+                    "through a warm-up".to_string()
                 } else {
-                    "first test rows (no warm-up in the test part)"
+                    format!(
+                        "first test rows (no warm-up of {MIN_DRIFT_ROWS} consecutive rows in the test part)"
+                    )
                 }
             ),
             ("sans-serif", 20),
@@ -280,7 +275,7 @@ fn drift(path: &Path, p: &TestPredictions, cx: &FigureContext) -> Result<(), Err
         .x_label_area_size(30)
         .y_label_area_size(60)
         .build_cartesian_2d(0.0..xhi, ylo..yhi)?;
-    chart.configure_mesh().y_desc("units").draw()?;
+    chart.configure_mesh().y_desc(cx.unit).draw()?;
     // One polyline per stretch without a gap (a jump of more than 3 typical steps).
     let mut steps: Vec<f64> = rows.windows(2).map(|w| at(w[1]) - at(w[0])).collect();
     steps.sort_by(f64::total_cmp);

@@ -56,6 +56,12 @@ impl Regime {
         }
     }
 
+    /// Whether a stratum named `name` is warm-up: the simulator's regime, or the temperature
+    /// change a file without a regime column gets in its place.
+    pub fn is_warm_up(name: &str) -> bool {
+        name == Regime::WarmUp.name() || name == Regime::WarmUp.activity_name()
+    }
+
     /// Parses a name as written by [`Regime::name`].
     pub fn from_name(name: &str) -> Option<Regime> {
         Regime::ALL.into_iter().find(|r| r.name() == name)

@@ -41,7 +41,7 @@ pub fn print_report(label: &str, r: &Report) {
     let drift = if r.drift_overshoot_p95.is_finite() {
         format!("{:.4}", r.drift_overshoot_p95)
     } else {
-        "n/a (no warm_up rows)".into()
+        "n/a (no warm-up rows)".into()
     };
     println!(
         "{label:<16} rmse {:.4}  mae {:.4}  slope_err {:.4}  intercept {:+.4}  bias {:+.4} [{:+.3}, {:+.3}]  drift_p95 {drift}  violations {:.2} %",

@@ -326,14 +326,18 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
         .zip(&c.classical)
         .filter(|(f, _)| f.name != report.chosen && cv(&f.name).is_finite())
         .min_by(|a, b| cv(&a.0.name).total_cmp(&cv(&b.0.name)));
+    // A target file called `target.csv` is "the target", not "target target".
+    let target = match info.target.name.as_str() {
+        "target" => "the target".to_string(),
+        name => format!("target {name}"),
+    };
     let cx = crate::plots::FigureContext {
         title: format!(
-            "run {} · ships {} · target {}",
+            "run {} · ships {} · {target}",
             dir.0
                 .file_name()
                 .map_or(String::new(), |n| n.to_string_lossy().into_owned()),
             report.chosen,
-            info.target.name
         ),
         baseline: best.map(|(f, v)| (f.name.as_str(), v[1].as_slice())),
         unit: info.target.schema.quantity.unit_label(),
