@@ -139,17 +139,25 @@ fn derived_strata_follow_the_operating_patterns() {
     let truth = read_series(&path, &Schema::simulator()).unwrap();
     let derived = read_series(&path, &schema).unwrap();
     assert!(derived.strata_derived && !truth.strata_derived);
-    assert_eq!(derived.strata.names, truth.strata.names);
+    // The derived strata are named for the reading; each stands for one regime.
+    let activity: Vec<&str> = Regime::ALL.iter().map(|r| r.activity_name()).collect();
+    assert_eq!(derived.strata.names, activity);
     for r in Regime::ALL {
-        let code = derived.strata.code_of(r.name()).unwrap();
+        let code = derived.strata.code_of(r.activity_name()).unwrap();
+        let truth_code = truth.strata.code_of(r.name()).unwrap();
         let rows: Vec<usize> = (0..derived.len())
             .filter(|&i| derived.strata.codes[i] == code)
             .collect();
-        let base =
-            truth.strata.codes.iter().filter(|&&c| c == code).count() as f64 / truth.len() as f64;
+        let base = truth
+            .strata
+            .codes
+            .iter()
+            .filter(|&&c| c == truth_code)
+            .count() as f64
+            / truth.len() as f64;
         let hit = rows
             .iter()
-            .filter(|&&i| truth.strata.codes[i] == code)
+            .filter(|&&i| truth.strata.codes[i] == truth_code)
             .count() as f64
             / rows.len() as f64;
         // A random assignment would have precision equal to the base rate.
