@@ -183,8 +183,8 @@ impl<
             Some((t, raw, half)) if t == time_ms => {
                 let y = fixed::to_q16(value).ok_or(ReferenceError::NotFinite)?;
                 if !self.model.interval.half_q16.is_empty() {
-                    let c = self.anchor.current();
-                    let (lo, hi) = c.bounds(c.apply(raw), half);
+                    // The interval that output had.
+                    let (_, _, (lo, hi)) = self.shipped(raw, half);
                     self.anchor
                         .score((lo..=hi).contains(&y), self.model.interval.miss_q16);
                 }
@@ -195,6 +195,17 @@ impl<
         // A new reference point answers a step alarm.
         self.acknowledge();
         Ok(fitted)
+    }
+
+    /// What ships for the uncorrected value `raw_q16` with the blob's half-width `half_q16`:
+    /// the corrected value held within the blob's limits, whether it was held, and its
+    /// interval (within the limits too).
+    fn shipped(&self, raw_q16: i32, half_q16: i32) -> (i32, bool, (i32, i32)) {
+        let correction = self.anchor.current();
+        let limits = &self.model.interval;
+        let (value, clamped) = limits.clamp(correction.apply(raw_q16));
+        let (lo, hi) = correction.bounds(value, half_q16);
+        (value, clamped, (limits.clamp(lo).0, limits.clamp(hi).0))
     }
 
     /// The output recalibration in use ([`Recalibration::IDENTITY`] until a reference point).
@@ -339,11 +350,7 @@ impl<
             .commit(&self.model, self.period, (time_ms, &x), &now);
         let half = self.model.interval.half(scores.stratum);
         self.last_raw = Some((time_ms, now.value_q16, half));
-        let correction = self.anchor.current();
-        let limits = &self.model.interval;
-        let (value_q16, clamped) = limits.clamp(correction.apply(now.value_q16));
-        let (lower_q16, upper_q16) = correction.bounds(value_q16, half);
-        let (lower_q16, upper_q16) = (limits.clamp(lower_q16).0, limits.clamp(upper_q16).0);
+        let (value_q16, clamped, (lower_q16, upper_q16)) = self.shipped(now.value_q16, half);
         let warm = self.state.count >= self.receptive_field;
         let (alarms, confidence) = self.state.alarms.judge(
             &scores,
