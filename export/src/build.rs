@@ -290,6 +290,10 @@ pub struct MonitorsFit {
     pub history_files: usize,
     /// The thresholds' expectation.
     pub expected: Expected,
+    /// The longest run of an unchanged principal input on the clean streams, samples.
+    pub longest_unchanged_run: usize,
+    /// The stuck alarm's length (`Monitors::stuck_after`; 0: off).
+    pub stuck_after: u16,
 }
 
 impl MonitorsFit {
@@ -297,7 +301,7 @@ impl MonitorsFit {
     pub fn line(&self) -> String {
         let e = &self.expected;
         format!(
-            "alarms fitted on {:.1} clean hours ({:.1} of the target's parts, {:.1} of {} --history recording(s)), margin {:.2}: expected at most {:.2} false alarms per day on such streams (relax/mono/ood/step {:.2}/{:.2}/{:.2}/{:.2})",
+            "alarms fitted on {:.1} clean hours ({:.1} of the target's parts, {:.1} of {} --history recording(s)), margin {:.2}: expected at most {:.2} false alarms per day on such streams (relax/mono/ood/step {:.2}/{:.2}/{:.2}/{:.2}); stuck after {} unchanged samples (longest clean run {})",
             self.target_hours + self.history_hours,
             self.target_hours,
             self.history_hours,
@@ -307,7 +311,9 @@ impl MonitorsFit {
             e.per_day[0],
             e.per_day[1],
             e.per_day[2],
-            e.per_day[3]
+            e.per_day[3],
+            self.stuck_after,
+            self.longest_unchanged_run
         )
     }
 }
@@ -456,6 +462,8 @@ fn fit_monitors(
         .collect();
     qm.step_noise = step.noise.iter().flat_map(|v| v.to_le_bytes()).collect();
     qm.monitors.step_k_q8 = STEP_K_Q8;
+    let longest_run = crate::stuck_fit::longest_clean_run(&serialize(&qm.view()), &streams)?;
+    qm.monitors.stuck_after = crate::stuck_fit::stuck_after(longest_run);
     let fit = FitScores::of(&serialize(&qm.view()), &streams)?;
     let budget = Budget {
         per_day: req.false_alarms_per_day,
@@ -468,6 +476,8 @@ fn fit_monitors(
         history_hours,
         history_files: req.history.len(),
         expected,
+        longest_unchanged_run: longest_run,
+        stuck_after: monitors.stuck_after,
     });
     qm.monitors = monitors;
     Ok(())

@@ -211,8 +211,9 @@ pub struct Injection {
     /// Largest such delay.
     pub delay_max: Option<usize>,
     /// What detected it, counted: relaxation, monotonicity, OOD alarms, readings refused or
-    /// bridged as out of range (a fault the engine reports at once), and the step alarm.
-    pub kinds: [usize; 5],
+    /// bridged as out of range (a fault the engine reports at once), the step alarm and the
+    /// stuck alarm.
+    pub kinds: [usize; 6],
 }
 
 impl Injection {
@@ -230,7 +231,7 @@ impl Injection {
             delays: Vec::new(),
             delay_median: None,
             delay_max: None,
-            kinds: [0; 5],
+            kinds: [0; 6],
         }
     }
 
@@ -315,7 +316,7 @@ pub(crate) fn inject(
 ) -> Injection {
     let offset = shape.scaled(spread);
     let mut delays = Vec::new();
-    let mut kinds = [0usize; 5];
+    let mut kinds = [0usize; 6];
     let mut tried = 0;
     let mut by_regime: BTreeMap<String, [usize; 2]> = BTreeMap::new();
     for (p, snap) in snapshots {
@@ -377,6 +378,9 @@ pub(crate) fn inject(
                 if alarms.contains(firmware_core::Alarms::STEP) {
                     kinds[4] += 1;
                 }
+                if alarms.contains(firmware_core::Alarms::STUCK) {
+                    kinds[5] += 1;
+                }
             }
             Some((delay, None)) => {
                 delays.push(delay);
@@ -400,7 +404,7 @@ impl Injection {
     /// One line of the summary.
     pub(crate) fn line(&self) -> String {
         format!(
-            "{} at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step {:?})",
+            "{} at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step/stuck {:?})",
             if self.shape.is_fault() {
                 self.shape.to_string()
             } else {

@@ -23,6 +23,7 @@ pub mod quantize;
 pub mod record;
 pub mod replay;
 pub mod step_fit;
+pub mod stuck_fit;
 pub mod thresholds;
 pub mod verify;
 

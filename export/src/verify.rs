@@ -92,8 +92,8 @@ pub struct HeldOut {
     pub refused_rows: usize,
     /// Readings bridged.
     pub bridged_rows: usize,
-    /// Raise events per alarm kind: relaxation, monotonicity, out of distribution, step.
-    pub by_kind: [usize; 4],
+    /// Raise events per alarm kind: relaxation, monotonicity, out of distribution, step, stuck.
+    pub by_kind: [usize; 5],
     /// A step of [`OFFSET`] (or `verify --step`) injected at [`INJECTIONS`] points of each
     /// stream.
     pub injected: Injection,
@@ -134,7 +134,7 @@ pub fn held_out(
         false_alarms_per_24h: 0.0,
         refused_rows: 0,
         bridged_rows: 0,
-        by_kind: [0; 4],
+        by_kind: [0; 5],
         injected: Injection::none(Offset::Step(offset), spread),
         others: OTHER_STEPS
             .iter()
@@ -305,7 +305,7 @@ impl VerifyReport {
         ));
         if let Some(h) = &self.held_out {
             s.push_str(&format!(
-                "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step {:?}), {} readings bridged, {} refused\n",
+                "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step/stuck {:?}), {} readings bridged, {} refused\n",
                 h.streams, h.hours, h.false_alarms, h.false_alarms_per_24h, h.by_kind, h.bridged_rows, h.refused_rows
             ));
             for i in std::iter::once(&h.injected).chain(&h.others) {

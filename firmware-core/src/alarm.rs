@@ -31,6 +31,9 @@ impl Alarms {
     /// The principal reading jumped: its one-step innovation's CUSUM crossed its level.
     /// Latched until [`crate::Engine::acknowledge`], a reference point or maintenance.
     pub const STEP: Alarms = Alarms(8);
+    /// The principal reading has not moved by one input quantum for the blob's `stuck_after`
+    /// samples: a frozen transmitter or a held value. Cleared by the next change.
+    pub const STUCK: Alarms = Alarms(16);
 
     /// No alarm.
     pub const fn none() -> Alarms {
@@ -152,19 +155,22 @@ impl AlarmState {
     }
 
     /// One sample's verdict from its `scores`: the persistent alarms (scored only once `warm`,
-    /// past the receptive field), the latched step alarm on top, and the confidence (at most
-    /// `Degraded` for a `bridged` reading).
+    /// past the receptive field), the latched step alarm and the stuck one on top, and the
+    /// confidence (at most `Degraded` for a `bridged` reading).
     pub(crate) fn judge(
         &mut self,
         scores: &Scores,
         m: &Monitors<'_>,
         warm: bool,
-        (step_latched, bridged): (bool, bool),
+        (step_latched, stuck, bridged): (bool, bool, bool),
     ) -> (Alarms, Confidence) {
         let over = if warm { scores.over(m) } else { Alarms::none() };
         let mut alarms = self.update(over, m.raise_after, m.clear_after);
         if step_latched {
             alarms = Alarms(alarms.0 | Alarms::STEP.0);
+        }
+        if stuck {
+            alarms = Alarms(alarms.0 | Alarms::STUCK.0);
         }
         let confidence = if !warm {
             Confidence::WarmingUp

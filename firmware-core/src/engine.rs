@@ -14,7 +14,7 @@ use crate::alarm::{self, Alarms, Confidence, Scores};
 use crate::anchor::{Anchor, Recalibration, ReferenceError};
 use crate::blob::{self, BlobError, Dims};
 use crate::fixed;
-use crate::forward::{Position, evaluate};
+use crate::forward::{History, Position, evaluate};
 use crate::input::InputError;
 use crate::model::{Capacity, Model};
 use crate::rings::{Probe, Rings, State};
@@ -337,9 +337,20 @@ impl<
             &x,
             (&now.z, now.delta_q16),
         );
+        // A principal input equal to the last one's, on an accepted reading, extends the run
+        // the stuck alarm counts (a bridged one repeats the last by construction).
+        let same = st.count > 0 && self.rings().input(1).first() == x.first();
+        let unchanged = match (bridged, same) {
+            (Some(_), _) => st.unchanged,
+            (None, true) => st.unchanged.saturating_add(1),
+            (None, false) => 0,
+        };
+        let stuck_after = self.model.monitors.stuck_after;
+        let stuck = stuck_after > 0 && unchanged >= stuck_after;
         let (step_q8, cusum) = alarm::step_innovation(&self.model, &self.rings(), st.cusum, &x);
         scores.step_q8 = step_q8;
         self.state.cusum = cusum;
+        self.state.unchanged = unchanged;
         if step_q8 > self.model.monitors.step_h_q8 {
             self.step_latched = true;
             self.state.cusum = (0, 0);
@@ -356,7 +367,7 @@ impl<
             &scores,
             &self.model.monitors,
             warm,
-            (self.step_latched, bridged.is_some()),
+            (self.step_latched, stuck, bridged.is_some()),
         );
         // A value held at a physical limit is at most `Degraded`.
         let confidence = match confidence {

@@ -40,6 +40,8 @@ pub(crate) struct State<
     pub(crate) bridged: u32,
     /// The step detector's CUSUM, upward and downward, Q8 sigma units.
     pub(crate) cusum: (i32, i32),
+    /// Consecutive accepted samples whose principal input equals the one before.
+    pub(crate) unchanged: u16,
 }
 
 impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
@@ -60,6 +62,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
             alarms: AlarmState::new(),
             bridged: 0,
             cusum: (0, 0),
+            unchanged: 0,
         }
     }
 
@@ -90,6 +93,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
         self.alarms = AlarmState::new();
         self.bridged = 0;
         self.cusum = (0, 0);
+        self.unchanged = 0;
     }
 
     /// Makes position `now` (input `x`, taken at `time_ms`) part of the past: its input and,

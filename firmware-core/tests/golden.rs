@@ -578,3 +578,32 @@ fn a_reference_point_re_anchors_later_outputs_and_survives_maintenance() {
     anchored.reset();
     assert_eq!(stream(&mut restored, 0, 30), stream(&mut anchored, 0, 30));
 }
+
+#[test]
+fn a_reading_that_stops_changing_raises_the_stuck_alarm_and_the_next_change_clears_it() {
+    use firmware_core::Alarms;
+    let mut e = EdgeEngine::load(BLOB).unwrap();
+    let after = usize::from(e.model().monitors.stuck_after);
+    assert!(after >= 10, "the blob's stuck length {after}");
+    let stuck = |o: &Output| o.alarms.contains(Alarms::STUCK);
+    let s = samples();
+    // Clean: never stuck.
+    let clean = stream(&mut e, 0, 100);
+    assert!(!clean.iter().any(stuck));
+    // From sample 100 the principal holds its value while the other channels go on.
+    let frozen = s[99].1[0];
+    let mut out = Vec::new();
+    for (t, x) in s.iter().skip(100).take(after + 5) {
+        let mut y = *x;
+        y[0] = frozen;
+        out.push(e.push(*t, &y[..CHANNELS]).unwrap());
+    }
+    // Sample 100 repeats 99's value: the run is 1 there, `after` at sample 99 + after.
+    let first = out.iter().position(stuck).expect("the stuck alarm");
+    assert_eq!(first, after - 1, "raised after {after} unchanged samples");
+    assert!(out[first..].iter().all(|o| stuck(o) && o.request_reference));
+    assert!(out[first].confidence == firmware_core::Confidence::Untrusted);
+    // The reading moves again: cleared at once.
+    let (t, x) = s[100 + after + 5];
+    assert!(!stuck(&e.push(t, &x[..CHANNELS]).unwrap()));
+}

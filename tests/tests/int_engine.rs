@@ -715,6 +715,19 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         "{saturated:?}"
     );
     assert_eq!(saturated.kinds[4], saturated.injections, "{saturated:?}");
+    // A stuck reading raises the stuck alarm at every point, within the blob's stuck length
+    // (the longest unchanged run of the clean parts, doubled, at least 10 samples).
+    let stuck = &r.broken_paths[0];
+    let bytes = std::fs::read(&path).unwrap();
+    let after = AnyEngine::load(&bytes).map(|e| match e {
+        AnyEngine::Edge(e) => e.model().monitors.stuck_after,
+        AnyEngine::Paper(e) => e.model().monitors.stuck_after,
+    });
+    let after = usize::from(after.unwrap());
+    assert!(after >= 10);
+    assert_eq!(stuck.detected, stuck.injections, "{stuck:?}");
+    assert_eq!(stuck.kinds[5], stuck.injections, "{stuck:?}");
+    assert!(stuck.delay_max.unwrap() < after, "{stuck:?}");
     assert!(
         r.text().contains("broken sensing paths")
             && r.text().contains("stuck at its last reading at")

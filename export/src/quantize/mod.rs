@@ -315,6 +315,7 @@ fn unfitted_monitors(sensitivity_scale: Multiplier, probe_every: u16) -> Monitor
         step_noise: I32s(&[]),
         step_k_q8: 0,
         step_h_q8: i32::MAX,
+        stuck_after: 0,
         centroids: I16s(&[]),
     }
 }

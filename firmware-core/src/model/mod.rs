@@ -225,6 +225,8 @@ pub struct Monitors<'a> {
     pub step_k_q8: i32,
     /// CUSUM level that raises the (latched) step alarm, Q8 sigma units; `i32::MAX` disables.
     pub step_h_q8: i32,
+    /// Samples of an unchanged principal input that raise the stuck alarm (0: off).
+    pub stuck_after: u16,
     /// Centroids of the training strata in the fused feature's int16 scale, `[n, d]`.
     #[serde(borrow)]
     pub centroids: I16s<'a>,
@@ -386,6 +388,7 @@ impl Model<'_> {
             step_noise: I32s(&[]),
             step_k_q8: 0,
             step_h_q8: i32::MAX,
+            stuck_after: 0,
             centroids: I16s(&[]),
         },
         correction: Correction::NETWORK,

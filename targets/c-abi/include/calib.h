@@ -83,6 +83,10 @@
 // Alarm bit: the principal reading jumped (latched until `calib_acknowledge`).
 #define CALIB_ALARM_STEP 8
 
+// Alarm bit: the principal reading has not changed for the blob's stuck length (a frozen
+// transmitter; cleared by the next change).
+#define CALIB_ALARM_STUCK 16
+
 // What one accepted reading yields.
 typedef struct CalibOutput {
   // Calibrated value, Q16.16 engineering units (divide by 65536.0).

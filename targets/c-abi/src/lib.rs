@@ -78,6 +78,9 @@ pub const CALIB_ALARM_MONOTONICITY: u8 = 2;
 pub const CALIB_ALARM_OUT_OF_DISTRIBUTION: u8 = 4;
 /// Alarm bit: the principal reading jumped (latched until `calib_acknowledge`).
 pub const CALIB_ALARM_STEP: u8 = 8;
+/// Alarm bit: the principal reading has not changed for the blob's stuck length (a frozen
+/// transmitter; cleared by the next change).
+pub const CALIB_ALARM_STUCK: u8 = 16;
 
 /// What one accepted reading yields.
 #[repr(C)]
