@@ -117,6 +117,8 @@ pub struct PredictOptions {
     pub coverage: f64,
     /// Rows read per block (memory is proportional to it).
     pub block_rows: usize,
+    /// Append the input channels and the reference, as read, to every row.
+    pub keep_columns: bool,
 }
 
 impl Default for PredictOptions {
@@ -124,6 +126,7 @@ impl Default for PredictOptions {
         PredictOptions {
             coverage: 0.9,
             block_rows: BLOCK_ROWS,
+            keep_columns: false,
         }
     }
 }
@@ -248,17 +251,20 @@ pub fn predict_file(
         let mut header = csv::WriterBuilder::new()
             .delimiter(schema.format.delimiter_byte())
             .from_writer(Vec::new());
-        header
-            .write_record([
-                time_header.as_str(),
-                "time",
-                "value",
-                "lower",
-                "upper",
-                "confidence",
-                "alarms",
-            ])
-            .map_err(std::io::Error::other)?;
+        let mut names = vec![
+            time_header.as_str(),
+            "time",
+            "value",
+            "lower",
+            "upper",
+            "confidence",
+            "alarms",
+        ];
+        if options.keep_columns {
+            names.extend(channels.iter().map(String::as_str));
+            names.push(schema.columns.reference.as_str());
+        }
+        header.write_record(names).map_err(std::io::Error::other)?;
         w.write_all(&header.into_inner().map_err(std::io::Error::other)?)?;
         let mut block = Block {
             rows: Vec::new(),
@@ -290,6 +296,7 @@ pub fn predict_file(
                         datetime,
                         format: &schema.format,
                         quantity,
+                        channels: channels.len(),
                     },
                     reanchor.as_mut(),
                     &mut summary,
@@ -398,6 +405,8 @@ struct Shape<'o> {
     format: &'o crate::data::schema::Format,
     /// The limits values and bounds are clamped to (the given schema's, else the run's).
     quantity: &'o crate::data::schema::Quantity,
+    /// Input channels (the cells `--keep-columns` appends before the reference).
+    channels: usize,
 }
 
 impl Shape<'_> {
@@ -448,6 +457,20 @@ fn unvalued(row: &Row, time: String, summary: &mut PredictSummary) -> [String; 7
         confidence.into(),
         String::new(),
     ]
+}
+
+/// The input channels and the reference of `row` as read (`predict --keep-columns`): empty
+/// cells where the row has no complete input or no reference; none without the option.
+fn kept(row: &Row, shape: &Shape<'_>) -> Vec<String> {
+    if !shape.options.keep_columns {
+        return Vec::new();
+    }
+    // The shortest text that reads back as the same f32, in the input's decimal mark.
+    let number = |v: f32| shape.decimal_mark(format!("{v}"));
+    (0..shape.channels)
+        .map(|c| row.inputs.as_ref().map_or(String::new(), |x| number(x[c])))
+        .chain(std::iter::once(row.reference.map_or(String::new(), number)))
+        .collect()
 }
 
 /// Predicts and writes the new rows of `block` as `shape` says; returns the next block with
@@ -543,6 +566,8 @@ fn write_block(
                 ]
             }
         };
+        let mut record: Vec<String> = record.into();
+        record.extend(kept(row, shape));
         writer
             .write_record(&record)
             .map_err(std::io::Error::other)?;

@@ -374,6 +374,11 @@ pub struct PredictArgs {
     /// the range the gain too).
     #[arg(long)]
     pub references: Option<PathBuf>,
+    /// Also write the input channels and the reference, as read (numbers in the input's
+    /// decimal mark; empty where a row has no complete input or no reference), after the
+    /// output's columns, named as in the input.
+    #[arg(long)]
+    pub keep_columns: bool,
 }
 
 /// `predict`: applies the run to `csv`, one output row per input row, into `out` (with the
@@ -388,6 +393,7 @@ pub fn predict(args: &PredictArgs, force: bool, output: Output) -> Result<(), Cl
     }
     let options = PredictOptions {
         coverage,
+        keep_columns: args.keep_columns,
         ..Default::default()
     };
     let points = references

@@ -454,6 +454,7 @@ fn predict_does_not_depend_on_where_blocks_start() {
         let options = PredictOptions {
             coverage: 0.9,
             block_rows,
+            ..Default::default()
         };
         predict_file(
             &loaded,
@@ -489,6 +490,7 @@ fn predict_does_not_depend_on_where_blocks_start() {
     let bad = PredictOptions {
         coverage: 1.5,
         block_rows: 10,
+        ..Default::default()
     };
     let err = predict_file(
         &loaded,
@@ -837,4 +839,57 @@ fn a_quantity_in_the_schema_reaches_the_report_the_header_and_clamps_host_and_en
         values.contains(&131_072),
         "nothing was clamped: the test says nothing"
     );
+}
+
+#[test]
+fn predict_keep_columns_appends_the_inputs_and_the_reference_as_read() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_co_run(dir.path());
+    let out = dir.path().join("kept.csv");
+    let run_s = run.display().to_string();
+    let target = d.join("target.csv");
+    let target_s = target.display().to_string();
+    let out_s = out.display().to_string();
+    let (ok, _, stderr) = cli(&[
+        "predict",
+        "--run",
+        &run_s,
+        "--csv",
+        &target_s,
+        "--out",
+        &out_s,
+        "--keep-columns",
+    ]);
+    assert!(ok, "{stderr}");
+    let mut r = csv::Reader::from_path(&out).unwrap();
+    let header: Vec<String> = r.headers().unwrap().iter().map(String::from).collect();
+    assert_eq!(
+        header[7..],
+        ["PT08_S1_CO", "T", "RH", "AH", "CO_GT"].map(String::from)
+    );
+    let input: Vec<csv::StringRecord> = records(&target);
+    let output: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+    assert_eq!(input.len(), output.len());
+    let mut compared = 0;
+    for (i, o) in input.iter().zip(&output) {
+        // A complete row keeps its numbers; a missing reference (-200) is an empty cell.
+        if o[2].is_empty() {
+            continue;
+        }
+        let num = |s: &str| s.parse::<f64>().unwrap();
+        assert!((num(&o[7]) - num(&i[3])).abs() < 1e-3, "{o:?} vs {i:?}");
+        assert!((num(&o[8]) - num(&i[12])).abs() < 1e-3, "{o:?} vs {i:?}");
+        match &i[2] {
+            "-200" => assert_eq!(&o[11], ""),
+            v => assert!((num(&o[11]) - num(v)).abs() < 1e-3, "{o:?} vs {i:?}"),
+        }
+        compared += 1;
+    }
+    assert!(compared > 4000, "{compared}");
+    // Without the option the output keeps its seven columns.
+    let plain = dir.path().join("plain.csv");
+    let (ok, _, stderr) = predict_cli(&run, &target, None, &plain);
+    assert!(ok, "{stderr}");
+    assert_eq!(records(&plain)[0].len(), 7);
 }
