@@ -453,7 +453,6 @@ fn fit_monitors(
     report: &mut BuildReport,
 ) -> Result<(), ExportError> {
     let streams = CleanStreams::new(run, &req.history);
-    let (target_hours, history_hours) = streams.hours()?;
     let step = fit_step_predictor(&serialize(&qm.view()), &streams)?;
     qm.step_predictor = step
         .weights_q12
@@ -471,9 +470,10 @@ fn fit_monitors(
     };
     let (monitors, expected) = thresholds(&fit, &qm.monitors, &budget);
     report.step_detector = describe_step(&step, monitors.step_h_q8);
+    let hours = |rows: usize| rows as f64 * run.info().model.dt_s / 3600.0;
     report.monitors = Some(MonitorsFit {
-        target_hours,
-        history_hours,
+        target_hours: hours(fit.rows[0]),
+        history_hours: hours(fit.rows[1]),
         history_files: req.history.len(),
         expected,
         longest_unchanged_run: longest_run,

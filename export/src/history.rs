@@ -101,19 +101,6 @@ impl<'r> CleanStreams<'r> {
         self.run
     }
 
-    /// Checks every recording up front (so that a bad one is refused before any work) and
-    /// returns the hours of the target's parts and of the recordings.
-    pub fn hours(&self) -> Result<(f64, f64), ExportError> {
-        let dt = self.run.info().model.dt_s / 3600.0;
-        let split = &self.run.prep.split;
-        let target = (split.train.len() + split.validation.len()) as f64 * dt;
-        let mut history = 0.0;
-        for path in self.history {
-            history += read_recording(path, self.run)?.len() as f64 * dt;
-        }
-        Ok((target, history))
-    }
-
     /// Calls `each(series, rows, part)` on the training part, the validation part and every
     /// recording (whole), reading each recording when its turn comes.
     pub fn visit(

@@ -114,6 +114,8 @@ pub struct FitScores {
     step_open: f64,
     /// Samples scored, all streams.
     pub samples: u64,
+    /// Rows visited: of the target's parts, of the `--history` recordings.
+    pub rows: [usize; 2],
 }
 
 impl Default for FitScores {
@@ -125,6 +127,7 @@ impl Default for FitScores {
             step_peaks: Sketch::new(),
             step_open: 0.0,
             samples: 0,
+            rows: [0; 2],
         }
     }
 }
@@ -158,6 +161,7 @@ impl FitScores {
     pub fn of(bytes: &[u8], streams: &CleanStreams<'_>) -> Result<FitScores, ExportError> {
         let mut fit = FitScores::default();
         streams.visit(|series, rows, part| {
+            fit.rows[usize::from(part == Part::History)] += rows.len();
             each_output(bytes, series, rows, |_, out| {
                 if let Some(o) =
                     out.filter(|o| o.confidence != firmware_core::Confidence::WarmingUp)

@@ -231,6 +231,23 @@ impl Anchor {
             moved.clamp(i64::from(WIDTH_BOUNDS_Q16.0), i64::from(WIDTH_BOUNDS_Q16.1)) as i32;
     }
 
+    /// A reference point for an output whose interval was `interval` (its bounds, Q16.16, and
+    /// the nominal miss rate; None when the blob ships none): scores that interval
+    /// ([`Anchor::score`]), then refits on the point ([`Anchor::add`]).
+    pub fn reference(
+        &mut self,
+        raw_q16: i32,
+        reference: f32,
+        half_q16: i32,
+        interval: Option<((i32, i32), i32)>,
+    ) -> Result<Recalibration, ReferenceError> {
+        let y = fixed::to_q16(reference).ok_or(ReferenceError::NotFinite)?;
+        if let Some(((lo, hi), miss_q16)) = interval {
+            self.score((lo..=hi).contains(&y), miss_q16);
+        }
+        self.add(raw_q16, reference, half_q16)
+    }
+
     /// Forgets the points, keeping the correction: the calibration changed (a step alarm,
     /// announced maintenance), so earlier points no longer describe it.
     pub fn forget_points(&mut self) {

@@ -181,14 +181,11 @@ impl<
     pub fn reference(&mut self, time_ms: u64, value: f32) -> Result<Recalibration, ReferenceError> {
         let fitted = match self.last_raw {
             Some((t, raw, half)) if t == time_ms => {
-                let y = fixed::to_q16(value).ok_or(ReferenceError::NotFinite)?;
-                if !self.model.interval.half_q16.is_empty() {
-                    // The interval that output had.
-                    let (_, _, (lo, hi)) = self.shipped(raw, half);
-                    self.anchor
-                        .score((lo..=hi).contains(&y), self.model.interval.miss_q16);
-                }
-                self.anchor.add(raw, value, half)?
+                // Scored against the interval that output had.
+                let iv = &self.model.interval;
+                let interval =
+                    (!iv.half_q16.is_empty()).then(|| (self.shipped(raw, half).2, iv.miss_q16));
+                self.anchor.reference(raw, value, half, interval)?
             }
             _ => return Err(ReferenceError::NoOutputAt { time_ms }),
         };

@@ -40,10 +40,10 @@ impl Reanchor for DeviceAnchor {
         // The references file holds finite numbers only; a value out of Q16.16 saturates.
         let reference = reference.clamp(-32768.0, 32767.0) as f32;
         let c = self.0.current();
-        let (lo, hi) = c.bounds(c.apply(q16(value)), q16(half));
-        let y = fixed::to_q16(reference).unwrap_or(0);
-        self.0.score((lo..=hi).contains(&y), q16(miss));
-        let _ = self.0.add(q16(value), reference, q16(half));
+        let bounds = c.bounds(c.apply(q16(value)), q16(half));
+        let _ = self
+            .0
+            .reference(q16(value), reference, q16(half), Some((bounds, q16(miss))));
     }
 
     fn current(&self) -> (f64, f64, f64) {

@@ -70,6 +70,13 @@ fn plan(data: &Path, fleet: &Path, extra: &[&Path]) -> String {
     stderr
 }
 
+/// `fleet plan` of the simulated units, a pool of two workers and `fleet report`, into `fleet`.
+fn reported(data: &Path, fleet: &Path) {
+    plan(data, fleet, &[]);
+    ok(&["fleet", "run", "--fleet", s(fleet), "--jobs", "2"]);
+    ok(&["fleet", "report", "--fleet", s(fleet)]);
+}
+
 fn blob(fleet: &Path, unit: &str) -> Vec<u8> {
     std::fs::read(fleet.join("blobs").join(format!("{unit}.blob"))).unwrap()
 }
@@ -464,9 +471,7 @@ fn a_slurm_array_ships_the_local_pools_blobs_and_a_cancelled_task_resubmits() {
     let dir = tempfile::tempdir().unwrap();
     let data = simulated(dir.path(), 6);
     let local = dir.path().join("local");
-    plan(&data, &local, &[]);
-    ok(&["fleet", "run", "--fleet", s(&local), "--jobs", "2"]);
-    ok(&["fleet", "report", "--fleet", s(&local)]);
+    reported(&data, &local);
     let cluster = Cluster::start();
     let fleet = dir.path().join("slurm-fleet");
     plan(&data, &fleet, &[]);
@@ -603,9 +608,7 @@ fn the_report_page_renders_in_headless_chromium_with_every_figure_and_fetches_no
     let dir = tempfile::tempdir().unwrap();
     let data = simulated(dir.path(), 2);
     let fleet = dir.path().join("fleet");
-    plan(&data, &fleet, &[]);
-    ok(&["fleet", "run", "--fleet", s(&fleet), "--jobs", "2"]);
-    ok(&["fleet", "report", "--fleet", s(&fleet)]);
+    reported(&data, &fleet);
     let page = fleet.join("report.html");
     let html = std::fs::read_to_string(&page).unwrap();
     // Self-contained: no script, stylesheet, image or frame from anywhere; the only URL is

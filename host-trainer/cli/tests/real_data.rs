@@ -39,11 +39,16 @@ fn train_cli(
 /// A few steps of `pi-longnet-cnn` at `tiny` on the UCI record's carbon monoxide, into
 /// `dir/run`: a run for the tests of what is done with one, not of how well it learns.
 fn tiny_co_run(dir: &Path) -> PathBuf {
+    tiny_co_run_with(dir, &uci().join("co.toml"))
+}
+
+/// [`tiny_co_run`] read through `schema`.
+fn tiny_co_run_with(dir: &Path, schema: &Path) -> PathBuf {
     let d = uci();
     let run = dir.join("run");
     let (ok, _, stderr) = train_cli(
         &[&d.join("source.csv")],
-        &d.join("co.toml"),
+        schema,
         &run,
         &[
             "--preset",
@@ -745,21 +750,7 @@ fn a_quantity_in_the_schema_reaches_the_report_the_header_and_clamps_host_and_en
         + "\n[quantity]\nunit = \"mg/m3\"\nlower_limit = 2.0\n";
     let schema = dir.path().join("co-q.toml");
     std::fs::write(&schema, toml).unwrap();
-    let run = dir.path().join("run");
-    let (ok, _, stderr) = train_cli(
-        &[&d.join("source.csv")],
-        &schema,
-        &run,
-        &[
-            "--preset",
-            "tiny",
-            "--steps",
-            "5,3,3",
-            "--method",
-            "pi-longnet-cnn",
-        ],
-    );
-    assert!(ok, "{stderr}");
+    let run = tiny_co_run_with(dir.path(), &schema);
     let eval = dir.path().join("eval");
     let run_s = run.display().to_string();
     let (ok, _, stderr) = cli(&[
