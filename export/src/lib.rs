@@ -13,6 +13,7 @@ pub mod accuracy;
 pub mod build;
 pub mod c_array;
 pub mod calibrate;
+pub mod compress;
 pub mod history;
 pub mod inject;
 pub mod inspect;

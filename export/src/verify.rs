@@ -55,6 +55,14 @@ pub struct VerifyReport {
     pub refused_rows: usize,
     /// Whether both accuracy bounds hold.
     pub passed: bool,
+    /// The float model the blob was quantized from: `run` (the run's network) or the student
+    /// an export distilled from it (`RUN/students/`), which `rmse_float` and the bounds are
+    /// measured against.
+    pub float_model: String,
+    /// The run's own float model's test RMSE, and `rmse_int` over it: what compression cost.
+    pub rmse_run_float: f64,
+    /// `rmse_int / rmse_run_float`.
+    pub rmse_ratio_to_run: f64,
     /// Share of zero weights in the blob: a pruned (and fine-tuned) blob is a different model
     /// from the run's, so `p99_abs_diff` against the run's float model is not its criterion.
     pub sparsity: f64,
@@ -193,7 +201,26 @@ pub fn verify_with(
     let bytes = crate::read_blob(blob)?;
     let mut engine = run.engine(&bytes, blob)?;
     let test = run.prep.split.test.clone();
-    let float_eng = float_values(&run, run.model(), test.clone());
+    let inspection = crate::inspect::inspect_bytes(&bytes).map_err(|error| ExportError::Blob {
+        path: blob.to_path_buf(),
+        error,
+    })?;
+    let dims = inspection.dims;
+    let (d_model, cnn_width) = (usize::from(dims.d_model), usize::from(dims.cnn_width));
+    let Some(own) = crate::compress::float_model_of(&run, (d_model, cnn_width))? else {
+        return Err(ExportError::BadArgument(format!(
+            "{}: the blob's network (d = {d_model}, CNN width {cnn_width}) is neither the run's nor a student kept in {}/students: export it from this run again",
+            blob.display(),
+            run_dir.display()
+        )));
+    };
+    let float_name = if own.config == run.model().config {
+        "run".to_string()
+    } else {
+        crate::compress::student_name(&own.config)
+    };
+    let float_eng = float_values(&run, &own, test.clone());
+    let float_run = float_values(&run, run.model(), test.clone());
     let from = replay::aligned_start(
         &run.target,
         &test,
@@ -203,6 +230,7 @@ pub fn verify_with(
     let points = injection_points(&test, engine.receptive_field());
     let (ints, snapshots) = stream_with_snapshots(&mut engine, &run.target, from, &test, &points);
     let a = Accuracy::of(&run, &float_eng, &ints, test.clone());
+    let to_run = Accuracy::of(&run, &float_run, &ints, test.clone());
     // False alarms on the clean stream: raise events (none -> some).
     let false_alarms = raises(ints.iter(), u8::MAX);
     let dt_s = run.info().model.dt_s;
@@ -231,7 +259,10 @@ pub fn verify_with(
         refused_rows: a.refused_rows,
         p99_bound: a.p99_bound,
         passed: a.passed(true),
-        sparsity: crate::inspect::inspect_bytes(&bytes).map_or(0.0, |i| i.sparsity),
+        float_model: float_name,
+        rmse_run_float: to_run.rmse_float,
+        rmse_ratio_to_run: to_run.rmse_int / to_run.rmse_float,
+        sparsity: inspection.sparsity,
         false_alarms,
         clean_hours,
         false_alarms_per_24h: false_alarms as f64 / clean_hours.max(1e-9) * 24.0,
@@ -284,6 +315,7 @@ impl VerifyReport {
         let mut s = format!(
             "float vs int on {} test rows ({} labelled): RMSE float {:.4}, int {:.4} (ratio {:.4}, bound {MAX_RMSE_RATIO}); \
              |float - int| p99 {:.4}, max {:.4} (bound p99 {:.4}); refused rows {}: {}\n\
+             float model: {}; against the run's float model (RMSE {:.4}): ratio {:.4}\n\
              alarms: {} false alarms in {:.1} h of clean test data ({:.2} per 24 h)\n",
             self.rows,
             self.labelled_rows,
@@ -295,6 +327,9 @@ impl VerifyReport {
             self.p99_bound,
             self.refused_rows,
             if self.passed { "PASSED" } else { "FAILED" },
+            self.float_model,
+            self.rmse_run_float,
+            self.rmse_ratio_to_run,
             self.false_alarms,
             self.clean_hours,
             self.false_alarms_per_24h,

@@ -81,6 +81,80 @@ fn write_blob(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
 }
 
 #[test]
+fn the_default_export_chooses_a_student_on_validation_and_verify_finds_its_float_model() {
+    let (dir, run, dense) = fixture();
+    let req = BuildRequest {
+        dense: false,
+        sweep: true,
+        ..BuildRequest::of(run)
+    };
+    let (bytes, report) = build::build_reported(&req).unwrap();
+    let choice = report.compression.clone().expect("a default export reports its choice");
+    // The run's network and both students, every one scored on validation and test.
+    assert_eq!(choice.candidates.len(), 3, "{}", choice.table());
+    assert!(choice.candidates.iter().all(|c| c.test_ratio.is_some()));
+    let own = &choice.candidates[0];
+    assert_eq!(own.blob_bytes, dense.len());
+    assert!((own.validation_ratio - 1.0).abs() < 0.02, "{}", choice.table());
+    for c in &choice.candidates[1..] {
+        assert!(c.blob_bytes < own.blob_bytes && c.macs_per_step < own.macs_per_step);
+        assert!(c.f32_ratio > own.f32_ratio, "{}", choice.table());
+    }
+    // The chosen one is the most compressed within the loss, the run's own when none is.
+    let within: Vec<usize> = (1..3).filter(|&i| choice.candidates[i].within).collect();
+    let expected = within
+        .iter()
+        .copied()
+        .min_by_key(|&i| choice.candidates[i].blob_bytes)
+        .unwrap_or(0);
+    assert_eq!(choice.chosen, expected, "{}", choice.table());
+    let c = &choice.candidates[choice.chosen];
+    assert_eq!(c.blob_bytes, bytes.len());
+    assert!(c.within);
+    // Students are kept in the run and reproduced byte for byte when trained again.
+    let students = run.join("students");
+    assert_eq!(std::fs::read_dir(&students).unwrap().count(), 2);
+    let again = build::build(&req).unwrap();
+    assert!(again == bytes, "a rebuild from the kept students differs");
+    let copy = dir.path().join("run-fresh-students");
+    copy_dir(run, &copy);
+    std::fs::remove_dir_all(copy.join("students")).unwrap();
+    let fresh = build::build(&BuildRequest {
+        run: copy.clone(),
+        ..req.clone()
+    })
+    .unwrap();
+    assert!(fresh == bytes, "students distilled twice differ");
+    // verify measures the blob against the float model it was quantized from.
+    let blob = write_blob(dir.path(), "default.blob", &bytes);
+    let v = verify::verify(run, &blob).unwrap();
+    assert_eq!(v.float_model, c.name);
+    assert!(v.passed, "{}", v.text());
+    assert!(v.rmse_run_float > 0.0 && v.rmse_ratio_to_run > 0.0);
+    // Without its student the blob cannot be verified, and says why.
+    let lone = dir.path().join("run-no-students");
+    copy_dir(run, &lone);
+    std::fs::remove_dir_all(lone.join("students")).unwrap();
+    if choice.chosen > 0 {
+        let err = verify::verify(&lone, &blob).unwrap_err().to_string();
+        assert!(err.contains("students"), "{err}");
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), dest).unwrap();
+        }
+    }
+}
+
+#[test]
 fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     let (_, run, bytes) = fixture();
     let again = build::build(&BuildRequest::of(run)).unwrap();
@@ -94,6 +168,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
         allow_inexact: false,
         history: Vec::new(),
+        ..BuildRequest::of(run)
     })
     .unwrap();
     let a = inspect::inspect_bytes(bytes).unwrap();
@@ -121,6 +196,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
             history: Vec::new(),
+            ..BuildRequest::of(run)
         }),
         Err(export::ExportError::BadArgument(_))
     ));
@@ -134,6 +210,7 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
             history: Vec::new(),
+            ..BuildRequest::of(run)
         })
         .is_err()
     );
@@ -152,6 +229,7 @@ fn calibration_data_can_come_from_another_csv_and_a_failed_reload_changes_nothin
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
             history: Vec::new(),
+            ..BuildRequest::of(run)
         })
     };
     // The source line has the target's columns: its ranges give another, valid blob.
@@ -188,6 +266,7 @@ fn fine_tuning_under_the_masks_keeps_them_and_does_not_lose_accuracy() {
             bridge_max: export::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
             history: Vec::new(),
+            ..BuildRequest::of(run)
         })
         .unwrap()
     };

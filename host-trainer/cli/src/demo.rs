@@ -37,6 +37,8 @@ struct DemoReport {
     blob: PathBuf,
     /// Its inspection.
     inspection: Inspection,
+    /// Which network it carries (the run's or a student) and why.
+    compression: Option<export::compress::Choice>,
     /// The integer engine against the float model.
     verify: VerifyReport,
     /// Float and integer timing.
@@ -62,7 +64,7 @@ pub fn demo(out: Option<PathBuf>, seed: u64, force: bool, output: Output) -> Res
     let blob = dir.join("T4.blob");
     host_trainer::outputs::OutputFolder::claim_file(&blob, "demo", force)?;
     eprintln!("exporting {} to {}", run.display(), blob.display());
-    let (inspection, _) = write_blob(&ExportArgs::plain(&run, &blob))?;
+    let (inspection, built) = write_blob(&ExportArgs::default_for(&run, &blob))?;
     let verify = verify::verify(&run, &blob)?;
     let latency = latency::bench(&run, &blob)?;
     let report = DemoReport {
@@ -70,6 +72,7 @@ pub fn demo(out: Option<PathBuf>, seed: u64, force: bool, output: Output) -> Res
         shipped,
         blob,
         inspection,
+        compression: built.compression,
         verify,
         latency,
         seconds: started.elapsed().as_secs_f64(),
@@ -77,11 +80,22 @@ pub fn demo(out: Option<PathBuf>, seed: u64, force: bool, output: Output) -> Res
     };
     output.emit(&report, || {
         let info = &report.inspection;
+        let (network, ratio) = report.compression.as_ref().map_or(
+            (
+                "run".to_string(),
+                info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+            ),
+            |c| {
+                let k = &c.candidates[c.chosen];
+                (k.name.clone(), k.f32_ratio)
+            },
+        );
         println!(
-            "\nblob {}: {} bytes ({:.1}x smaller than the f32 layers), receptive field {} samples",
+            "\nblob {}: {} bytes ({:.1}x smaller than the run's f32 layers; network: {network}, {} MACs per step), receptive field {} samples",
             report.blob.display(),
             info.blob_bytes,
-            info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+            ratio,
+            info.macs_per_step,
             info.receptive_field
         );
         print!("{}", report.verify.text());

@@ -32,6 +32,14 @@ pub struct ExportArgs {
 }
 
 impl ExportArgs {
+    /// What `calib export --run RUN --out OUT` builds: the most compressed candidate within
+    /// the default loss.
+    pub fn default_for(run: &Path, out: &Path) -> Self {
+        let mut args = ExportArgs::plain(run, out);
+        args.build.dense = false;
+        args
+    }
+
     /// The blob of `run` into `out` as it is (see [`BuildRequest::of`]).
     pub fn plain(run: &Path, out: &Path) -> Self {
         ExportArgs {
@@ -77,6 +85,9 @@ struct Exported<'a> {
     /// What the alarms were fitted on and expect.
     #[serde(skip_serializing_if = "Option::is_none")]
     monitors: Option<MonitorsFit>,
+    /// Which network the blob carries, among which candidates, and why.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    compression: Option<export::compress::Choice>,
 }
 
 /// `export`.
@@ -97,13 +108,27 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
             c_array: args.c_array.as_deref(),
             inspection: &info,
             monitors: report.monitors,
+            compression: report.compression.clone(),
         },
         || {
+            let (model, ratio) = match &report.compression {
+                Some(c) => (
+                    c.candidates[c.chosen].name.clone(),
+                    c.candidates[c.chosen].f32_ratio,
+                ),
+                None => (
+                    "run".into(),
+                    info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+                ),
+            };
+            if let Some(c) = report.compression.as_ref().filter(|_| args.build.sweep) {
+                print!("{}", c.table());
+            }
             println!(
-                "wrote {} ({} bytes, {:.1}x smaller than f32, {:.1} % zero weights)",
+                "wrote {} ({} bytes, {:.1}x smaller than the run's f32 layers, network: {model}, {:.1} % zero weights)",
                 args.out.display(),
                 info.blob_bytes,
-                info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+                ratio,
                 100.0 * info.sparsity
             );
             if let Some(h) = &args.c_array {

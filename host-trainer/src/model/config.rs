@@ -362,6 +362,22 @@ impl ModelConfig {
         self
     }
 
+    /// This configuration with its widths (CNN streams, `d`, residual head) divided by
+    /// `2^halvings`, at least 2 each, and as many heads as keep 4 dimensions per head; kernels
+    /// and attention blocks (so the window and the dilation pattern) stay. The students
+    /// [`crate::train::distill`] trains; `None` when no width would change.
+    pub fn narrowed(&self, halvings: u32) -> Option<ModelConfig> {
+        let narrow = |w: usize| (w >> halvings).max(2);
+        let mut c = self.clone();
+        c.cnn_width = narrow(self.cnn_width);
+        c.d_model = narrow(self.d_model);
+        c.residual_hidden = narrow(self.residual_hidden);
+        while c.heads > 1 && (c.d_model % c.heads != 0 || c.d_model / c.heads < 4) {
+            c.heads -= 1;
+        }
+        (c != *self).then_some(c)
+    }
+
     /// Samples of history one output depends on, itself included.
     pub fn receptive_field(&self) -> usize {
         let k = self.kernels.iter().copied().max().unwrap_or(1);

@@ -7,12 +7,30 @@ use super::bases::training_pair;
 use super::lines::load_pair;
 use crate::data::{NormStats, Series};
 use crate::files::FileError;
-use crate::model::PiLongNet;
+use crate::model::{ModelConfig, PiLongNet};
 use crate::model::SensorId;
 use crate::run::{Eta, Etas};
 use crate::run::{RunDir, RunError, RunInfo};
 use crate::train::TrainData;
 use crate::train::batch::Prepared;
+
+/// Calls `f` with a finished run's own training data and labels, as its network was trained.
+fn with_training_data<T>(
+    run: &super::Loaded,
+    f: impl FnOnce(&TrainData<'_>) -> T,
+) -> Result<T, PipelineError> {
+    let (info, norm) = (&run.info, &run.norm);
+    let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
+    let (train_labels, val_labels) = masks(&t, &info.settings)?;
+    let (source, target) = prepare_pair(info, &s, &t, norm, &strata);
+    Ok(f(&TrainData {
+        source: &source,
+        target: &target,
+        train_labels: &train_labels,
+        val_labels: &val_labels,
+        pretrain_cache: None,
+    }))
+}
 
 /// [`crate::train::fine_tune`] of a finished run's model on the run's own data, labels and
 /// chosen weights: `constrain` is applied to the model after every step (pruning masks).
@@ -21,30 +39,33 @@ pub fn fine_tune_run(
     steps: usize,
     constrain: &dyn Fn(PiLongNet) -> PiLongNet,
 ) -> Result<(PiLongNet, f64), PipelineError> {
-    let (info, norm) = (&run.info, &run.norm);
-    let (s, t, strata) = load_pair(&info.source, &info.more_sources, &info.target)?;
-    let (train_labels, val_labels) = masks(&t, &info.settings)?;
-    let (source, target) = prepare_pair(info, &s, &t, norm, &strata);
-    let data = TrainData {
-        source: &source,
-        target: &target,
-        train_labels: &train_labels,
-        val_labels: &val_labels,
-        pretrain_cache: None,
-    };
-    let model = run.model.clone();
+    let info = &run.info;
     let lambdas = info
         .lambdas
         .unwrap_or((info.settings.grid_align[0], info.settings.grid_physics[0]));
-    Ok(crate::train::fine_tune(
-        &info.settings,
-        &info.model,
-        &data,
-        model,
-        lambdas,
-        steps,
-        constrain,
-    ))
+    with_training_data(run, |data| {
+        crate::train::fine_tune(
+            &info.settings,
+            &info.model,
+            data,
+            run.model.clone(),
+            lambdas,
+            steps,
+            constrain,
+        )
+    })
+}
+
+/// [`crate::train::distill`] of a finished run's model into a `student` of the same
+/// architecture, on the run's own data and labels.
+pub fn distill_run(
+    run: &super::Loaded,
+    student: &ModelConfig,
+    steps: usize,
+) -> Result<(PiLongNet, f64), PipelineError> {
+    with_training_data(run, |data| {
+        crate::train::distill(&run.info.settings, data, &run.model, student, steps)
+    })
 }
 
 /// Source and target of a run as its network trains on them (see [`training_pair`]),

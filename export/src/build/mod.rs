@@ -24,7 +24,10 @@ use crate::history::CleanStreams;
 use crate::loaded::LoadedRun;
 use crate::quantize::{QCorrection, QModel, QuantizeInputs};
 use crate::step_fit::{STEP_K_Q8, StepPredictor, fit_step_predictor};
-use crate::thresholds::{Budget, Expected, FitScores, part_outputs, thresholds};
+use crate::thresholds::{Budget, FitScores, part_outputs, thresholds};
+
+mod report;
+pub use report::{BuildReport, MonitorsFit};
 
 /// Rows of calibration data used at most (spread over the part).
 pub const MAX_CALIBRATION_ROWS: usize = 20_000;
@@ -70,14 +73,26 @@ pub struct BuildRequest {
     /// than once. It must be clean (no fault, no maintenance): what it shows never alarms.
     #[arg(long = "history", value_name = "CSV", display_order = 8)]
     pub history: Vec<PathBuf>,
+    /// Ship the run's own network as it is (no student, no pruning): the largest, slowest
+    /// blob, exact against the run's float model. `--prune` above 0 implies it.
+    #[arg(long, display_order = 1)]
+    pub dense: bool,
+    /// The validation RMSE the blob (integer engine) may lose against the run's float model,
+    /// as a share: the default export ships the most compressed candidate within it.
+    #[arg(long, default_value_t = crate::compress::DEFAULT_MAX_LOSS, display_order = 1)]
+    pub max_loss: f64,
+    /// Build and score every candidate (also on the test part, reported only, never used to
+    /// choose) and print the table; the blob written is still the one chosen on validation.
+    #[arg(long, display_order = 1)]
+    pub sweep: bool,
 }
 
 /// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
 pub const DEFAULT_FALSE_ALARMS_PER_DAY: f64 = 1.0;
 
 impl BuildRequest {
-    /// The blob of `run` as it is: no pruning, calibrated on the target's training part, the
-    /// default false-alarm budget.
+    /// The blob of `run` as it is: its own network, no pruning, calibrated on the target's
+    /// training part, the default false-alarm budget.
     pub fn of(run: &Path) -> Self {
         BuildRequest {
             run: run.to_path_buf(),
@@ -88,6 +103,9 @@ impl BuildRequest {
             bridge_max: crate::quantize::DEFAULT_BRIDGE_MAX,
             allow_inexact: false,
             history: Vec::new(),
+            dense: true,
+            max_loss: crate::compress::DEFAULT_MAX_LOSS,
+            sweep: false,
         }
     }
 }
@@ -260,109 +278,12 @@ fn within_edge_reach(dir: &Path, run: &LoadedRun, bridged: &Bridged) -> Result<(
     }
 }
 
-/// What [`build`] did, for the caller to show: the library prints nothing.
-#[derive(Clone, Debug, Default)]
-pub struct BuildReport {
-    /// Isolated outlier readings left out of the activation ranges (the engine refuses and
-    /// bridges such a reading): in the calibration rows, in the training part.
-    pub outliers_left_out: (usize, usize),
-    /// The validation score after fine-tuning under the pruning masks, when fine-tuned.
-    pub fine_tuned_score: Option<f64>,
-    /// The step detector as fitted and set.
-    pub step_detector: String,
-    /// The blob against the float model on the validation part.
-    pub accuracy: Option<(Accuracy, bool)>,
-    /// Validation rows the accuracy is measured on.
-    pub validation_rows: usize,
-    /// What the monitors were fitted on and what they expect.
-    pub monitors: Option<MonitorsFit>,
-}
-
-/// What the step detector and the alarm thresholds were fitted on, and the false alarms a day
-/// their fitted tails expect on clean streams like those.
-#[derive(Clone, Copy, Debug, serde::Serialize)]
-pub struct MonitorsFit {
-    /// Hours of the target's training and validation parts.
-    pub target_hours: f64,
-    /// Hours of `--history` recordings.
-    pub history_hours: f64,
-    /// `--history` recordings.
-    pub history_files: usize,
-    /// The thresholds' expectation.
-    pub expected: Expected,
-    /// The longest run of an unchanged principal input on the clean streams, samples.
-    pub longest_unchanged_run: usize,
-    /// The stuck alarm's length (`Monitors::stuck_after`; 0: off).
-    pub stuck_after: u16,
-}
-
-impl MonitorsFit {
-    /// The fit in one line.
-    pub fn line(&self) -> String {
-        let e = &self.expected;
-        format!(
-            "alarms fitted on {:.1} clean hours ({:.1} of the target's parts, {:.1} of {} --history recording(s)), margin {:.2}: expected at most {:.2} false alarms per day on such streams (relax/mono/ood/step {:.2}/{:.2}/{:.2}/{:.2}); stuck after {} unchanged samples (longest clean run {})",
-            self.target_hours + self.history_hours,
-            self.target_hours,
-            self.history_hours,
-            self.history_files,
-            e.margin,
-            e.total(),
-            e.per_day[0],
-            e.per_day[1],
-            e.per_day[2],
-            e.per_day[3],
-            self.stuck_after,
-            self.longest_unchanged_run
-        )
-    }
-}
-
-impl BuildReport {
-    /// The report as `export: ...` lines.
-    pub fn lines(&self) -> Vec<String> {
-        let mut out = Vec::new();
-        if let Some(score) = self.fine_tuned_score {
-            out.push(format!("export: fine-tuned, validation score {score:.4}"));
-        }
-        let (in_calib, in_train) = self.outliers_left_out;
-        if in_calib + in_train > 0 {
-            out.push(format!(
-                "export: isolated outlier readings left out of the ranges (the engine refuses and bridges such a reading): {in_calib} in the calibration rows, {in_train} in the training part"
-            ));
-        }
-        if !self.step_detector.is_empty() {
-            out.push(format!("export: step detector: {}", self.step_detector));
-        }
-        if let Some(m) = &self.monitors {
-            out.push(format!("export: {}", m.line()));
-        }
-        if let Some((check, exact)) = &self.accuracy {
-            out.push(format!(
-                "export: float vs int on {} validation rows: RMSE {:.4} vs {:.4}, |float - int| p99 {:.4} (bound {:.4}{}), {} refused: {}",
-                self.validation_rows,
-                check.rmse_float,
-                check.rmse_int,
-                check.p99_abs_diff,
-                check.p99_bound,
-                if *exact {
-                    ""
-                } else {
-                    ", not applied to a pruned blob"
-                },
-                check.refused_rows,
-                if check.passed(*exact) {
-                    "within bounds"
-                } else {
-                    "OUTSIDE the bounds"
-                }
-            ));
-        }
-        out
-    }
-}
-
 impl BuildRequest {
+    /// Whether the build chooses among students (not `--dense`, not `--prune`).
+    pub fn compresses(&self) -> bool {
+        !self.dense && self.prune == 0.0
+    }
+
     /// Whether the build fine-tunes under the pruning masks (`--prune` and `--fine-tune`).
     pub fn fine_tunes(&self) -> bool {
         self.prune > 0.0 && self.fine_tune > 0
@@ -527,6 +448,57 @@ pub fn build(req: &BuildRequest) -> Result<Vec<u8>, ExportError> {
     build_reported(req).map(|(bytes, _)| bytes)
 }
 
+/// What every candidate blob of one run is built from.
+pub(crate) struct Inputs<'a> {
+    pub(crate) req: &'a BuildRequest,
+    pub(crate) run: &'a LoadedRun,
+    train: &'a Bridged,
+    calib: Option<&'a Bridged>,
+}
+
+impl Inputs<'_> {
+    /// The blob of `model` (with its `residuals`: the strata centroids of its own features)
+    /// with everything the engine needs, and its check against `model` on the validation part.
+    pub(crate) fn blob(
+        &self,
+        (model, residuals): (&PiLongNet, &ResidualStats),
+        report: &mut BuildReport,
+    ) -> Result<(Vec<u8>, Accuracy), ExportError> {
+        let (req, run) = (self.req, self.run);
+        let quantized = quantize_run(
+            run,
+            model,
+            residuals,
+            (self.train, self.calib),
+            req.prune,
+            MAX_CALIBRATION_ROWS,
+        );
+        report.outliers_left_out = quantized.outliers_left_out;
+        let mut qm = quantized.model;
+        qm.bridge_max = req.bridge_max;
+        qm.run_id = run.info().inputs.as_ref().map_or(0, |i| i.id());
+        (qm.interval_half, qm.interval_miss_q16) = interval(run, residuals);
+        let quantity = &run.info().target.schema.quantity;
+        let limit = |v: Option<f64>, none: i32| {
+            v.map_or(none, |v| {
+                (v * 65_536.0)
+                    .round()
+                    .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+            })
+        };
+        qm.limits_q16 = (
+            limit(quantity.lower_limit, i32::MIN),
+            limit(quantity.upper_limit, i32::MAX),
+        );
+        fit_monitors(&mut qm, run, req, report)?;
+        let bytes = serialize(&qm.view());
+        // The blob against the float model it was quantized from, on the validation part,
+        // before anyone gets it.
+        let check = validation_accuracy(run, model, &bytes)?;
+        Ok((bytes, check))
+    }
+}
+
 /// [`build`], with what it did.
 pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), ExportError> {
     req.check()?;
@@ -536,39 +508,21 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
     within_edge_reach(&req.run, &run, &train)?;
     let residuals: ResidualStats = read_json(&run.run.dir.residuals())?;
     let calib = calibration_part(req, &run)?;
+    let inputs = Inputs {
+        req,
+        run: &run,
+        train: &train,
+        calib: calib.as_ref(),
+    };
     let mut report = BuildReport::default();
     let tuned = fine_tuned(req, &run, &mut report)?;
     let model = tuned.as_ref().unwrap_or(run.model());
-    let quantized = quantize_run(
-        &run,
-        model,
-        &residuals,
-        (&train, calib.as_ref()),
-        req.prune,
-        MAX_CALIBRATION_ROWS,
-    );
-    report.outliers_left_out = quantized.outliers_left_out;
-    let mut qm = quantized.model;
-    qm.bridge_max = req.bridge_max;
-    qm.run_id = run.info().inputs.as_ref().map_or(0, |i| i.id());
-    (qm.interval_half, qm.interval_miss_q16) = interval(&run, &residuals);
-    let quantity = &run.info().target.schema.quantity;
-    let limit = |v: Option<f64>, none: i32| {
-        v.map_or(none, |v| {
-            (v * 65_536.0)
-                .round()
-                .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
-        })
-    };
-    qm.limits_q16 = (
-        limit(quantity.lower_limit, i32::MIN),
-        limit(quantity.upper_limit, i32::MAX),
-    );
-    fit_monitors(&mut qm, &run, req, &mut report)?;
-    let bytes = serialize(&qm.view());
-    // The blob against the float model it was quantized from, on the validation part, before
-    // anyone gets it.
-    let check = validation_accuracy(&run, model, &bytes)?;
+    let (mut bytes, mut check) = inputs.blob((model, &residuals), &mut report)?;
+    if req.compresses() {
+        let choice;
+        (bytes, check, choice) = crate::compress::choose(&inputs, (bytes, check), &mut report)?;
+        report.compression = Some(choice);
+    }
     let exact = req.prune == 0.0;
     report.validation_rows = run.prep.split.validation.len();
     report.accuracy = Some((check.clone(), exact));

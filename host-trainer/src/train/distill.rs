@@ -1,0 +1,78 @@
+//! Distillation of a finished model into a narrower student of the same architecture.
+//!
+//! Why: the integer engine's cost and the blob's size grow with the widths (`d`, the CNN
+//! streams, the residual head) roughly squared, and unstructured zeros shrink neither the
+//! kernels nor the per-row data. A student with the teacher's kernels and attention blocks
+//! (so the same receptive field and dilation pattern) but narrower layers is trained on every
+//! row of the target's training part against the teacher's own outputs (value and drift
+//! state), plus the run's training labels; the device's physics constants are the teacher's.
+//! Validation (the run's own score) keeps the best student. Deterministic: the student's
+//! initial weights come from the seed, every batch from (seed, stage, step).
+
+use burn::grad_clipping::GradientClipping;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Tensor;
+
+use super::{Stage, TrainData, TrainSettings, Trainer, step_rng};
+use crate::losses::masked_mse;
+use crate::model::{ModelConfig, PiLongNet, SensorId};
+
+/// Stage index the step RNGs of [`distill`] are derived from (apart from every training stage
+/// and from fine-tuning).
+const DISTILL_STAGE: usize = 1 << 21;
+
+/// Trains a `student` config for `steps` steps against `teacher` on the target's training
+/// part; returns the student with the best validation score and that score.
+pub fn distill(
+    settings: &TrainSettings,
+    data: &TrainData<'_>,
+    teacher: &PiLongNet,
+    student: &ModelConfig,
+    steps: usize,
+) -> (PiLongNet, f64) {
+    let device = settings.backend.training_device();
+    let trainer = Trainer::new(settings, student, data, &device);
+    let stage = Stage {
+        phase: 2,
+        cell: None,
+    };
+    let teacher = PiLongNet::new(&teacher.config, &device)
+        .load_record(teacher.clone().into_record())
+        .no_grad();
+    let mut model = PiLongNet::seeded(student, settings.seed ^ DISTILL_STAGE as u64, &device);
+    // The device's gain, offset and physics constants do not depend on the widths.
+    model.eta = teacher.eta.clone();
+    let mut best = (model.clone(), f64::INFINITY);
+    let mut optim: ModuleOptimizer = AdamConfig::new()
+        .init()
+        .with_grad_clipping(GradientClipping::Norm(1.0));
+    for step in 0..steps {
+        let mut rng = step_rng(settings.seed, DISTILL_STAGE, step);
+        let b = trainer.batch(
+            data.target,
+            &data.target.split.train,
+            data.train_labels,
+            &mut rng,
+        );
+        let tail = |y: Tensor<2>| {
+            let len = y.dims()[1];
+            y.narrow(1, len - b.n, b.n)
+        };
+        let t = teacher.forward(b.x.clone(), b.start, SensorId::TARGET);
+        let s = model.forward(b.x.clone(), b.start, SensorId::TARGET);
+        let (ys, ds) = (tail(s.y), tail(s.delta));
+        let loss = (ys.clone() - tail(t.y).detach()).square().mean()
+            + (ds - tail(t.delta).detach()).square().mean()
+            + masked_mse(ys, b.y.clone(), b.mask.clone()).mul_scalar(settings.gamma);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(settings.lr, model, grads);
+        if (step + 1) % settings.eval_every == 0 || step + 1 == steps {
+            let score = trainer.validate(&model, stage);
+            if score < best.1 {
+                best = (model.clone(), score);
+            }
+        }
+    }
+    (best.0.valid(), best.1)
+}
