@@ -30,12 +30,12 @@ pub const DEFAULT_MAX_LOSS: f64 = 0.02;
 /// Width halvings of the students tried, most compressed first.
 pub const HALVINGS: [u32; 2] = [2, 1];
 
-/// Distillation steps for a model of `preset`'s size.
-pub fn distill_steps(preset: Preset) -> usize {
-    match preset {
+/// Distillation steps for a model of `preset`'s size, unless told.
+pub fn distill_steps(preset: Preset, told: Option<usize>) -> usize {
+    told.unwrap_or(match preset {
         Preset::Tiny => 400,
         Preset::Edge | Preset::Paper => 800,
-    }
+    })
 }
 
 /// One model `export` built and judged.
@@ -69,6 +69,10 @@ pub struct Choice {
     pub chosen: usize,
     /// The accepted loss.
     pub max_loss: f64,
+    /// The student asked for (`--narrow`), shipped whatever its loss.
+    pub narrow: Option<u32>,
+    /// The run's own layers as dense f32, bytes (what `f32_ratio` divides).
+    pub run_f32_bytes: usize,
 }
 
 impl Choice {
@@ -80,13 +84,23 @@ impl Choice {
             .iter()
             .map(|c| format!("{} {:.3}x", c.name, c.validation_ratio))
             .collect();
+        let why = match (self.narrow, self.chosen) {
+            (Some(n), _) => format!("asked for (--narrow {n})"),
+            (None, 0) if self.candidates.len() > 1 => format!(
+                "no student within {:.1} % of the run's float validation RMSE",
+                100.0 * self.max_loss
+            ),
+            _ => format!(
+                "the most compressed blob within {:.1} % of the run's float validation RMSE",
+                100.0 * self.max_loss
+            ),
+        };
         format!(
-            "compression: ships {} ({} bytes, {:.1}x smaller than the run's f32 layers, {} MACs per step): the most compressed blob within {:.0} % of the run's float validation RMSE (validation RMSE ratio {})",
+            "compression: ships {} ({} bytes, {:.1}x smaller than the run's f32 layers, {} MACs per step): {why} (validation RMSE over the run's float model: {})",
             c.name,
             c.blob_bytes,
             c.f32_ratio,
             c.macs_per_step,
-            100.0 * self.max_loss,
             tried.join(", ")
         )
     }
@@ -128,22 +142,25 @@ pub fn student_name(c: &ModelConfig) -> String {
     )
 }
 
-/// Where the run keeps the student of `config`'s widths.
-pub fn student_path(run: &LoadedRun, c: &ModelConfig) -> PathBuf {
+/// Where the run keeps the student of `config`'s widths distilled for `steps` steps.
+pub fn student_path(run: &LoadedRun, c: &ModelConfig, steps: usize) -> PathBuf {
     run.dir().join("students").join(format!(
-        "d{}-w{}-r{}-h{}.bpk",
+        "d{}-w{}-r{}-h{}-s{steps}.bpk",
         c.d_model, c.cnn_width, c.residual_hidden, c.heads
     ))
 }
 
-/// The run's student of `config`: read back when an earlier export trained it, else
-/// distilled and kept.
-pub fn student(run: &LoadedRun, config: &ModelConfig) -> Result<PiLongNet, ExportError> {
-    let path = student_path(run, config);
-    if let Some(m) = load_student(run, config)? {
+/// The run's student of `config` distilled for `steps` steps: read back when an earlier
+/// export trained it, else distilled and kept.
+pub fn student(
+    run: &LoadedRun,
+    config: &ModelConfig,
+    steps: usize,
+) -> Result<PiLongNet, ExportError> {
+    let path = student_path(run, config, steps);
+    if let Some(m) = load_student(run, &path, config)? {
         return Ok(m);
     }
-    let steps = distill_steps(run.info().settings.preset);
     let (model, _score) = pipeline::distill_run(&run.run, config, steps)?;
     let dir = path.parent().unwrap_or(run.dir());
     std::fs::create_dir_all(dir).map_err(host_trainer::files::FileError::io(dir))?;
@@ -151,38 +168,69 @@ pub fn student(run: &LoadedRun, config: &ModelConfig) -> Result<PiLongNet, Expor
     Ok(model)
 }
 
-/// The run's student of `config`'s widths, when an export has trained it.
-pub fn load_student(
+/// The student of `config` kept at `path`, when an export has trained it.
+fn load_student(
     run: &LoadedRun,
+    path: &std::path::Path,
     config: &ModelConfig,
 ) -> Result<Option<PiLongNet>, ExportError> {
-    let path = student_path(run, config);
     if !path.exists() {
         return Ok(None);
     }
-    let record = burn::store::ModuleRecord::load(&path)
-        .map_err(host_trainer::files::FileError::record(&path))?;
+    let record = burn::store::ModuleRecord::load(path)
+        .map_err(host_trainer::files::FileError::record(path))?;
     let model = burn::module::Module::try_load_record(PiLongNet::new(config, run.device()), record)
-        .map_err(host_trainer::files::FileError::record(&path))?;
+        .map_err(host_trainer::files::FileError::record(path))?;
     Ok(Some(model))
 }
 
-/// The float model a blob of `d_model` and `cnn_width` was quantized from: the run's, or the
-/// student an export kept.
+/// The float model a blob of `dims` was quantized from: the run's network, or the student of
+/// those widths an export kept (of several, distilled for different `--distill-steps`, the
+/// one written last: what the last export of those widths shipped).
 pub fn float_model_of(
     run: &LoadedRun,
-    (d_model, cnn_width): (usize, usize),
+    dims: firmware_core::blob::Dims,
 ) -> Result<Option<PiLongNet>, ExportError> {
     let own = &run.model().config;
-    if own.d_model == d_model && own.cnn_width == cnn_width {
+    let fits = |c: &ModelConfig| {
+        c.d_model == usize::from(dims.d_model) && c.cnn_width == usize::from(dims.cnn_width)
+    };
+    if fits(own) {
         return Ok(Some(run.model().clone()));
     }
-    match student_configs(own)
-        .into_iter()
-        .find(|(_, c)| c.d_model == d_model && c.cnn_width == cnn_width)
-    {
-        Some((_, c)) => load_student(run, &c),
-        None => Ok(None),
+    let Some((_, config)) = student_configs(own).into_iter().find(|(_, c)| fits(c)) else {
+        return Ok(None);
+    };
+    let dir = run.dir().join("students");
+    let stem = student_path(run, &config, 0);
+    let prefix = stem
+        .file_name()
+        .and_then(|n| n.to_str())
+        .map_or(String::new(), |n| n.trim_end_matches("0.bpk").to_string());
+    // A student's files: `d..-w..-r..-h..-s<steps>.bpk`.
+    let mut found = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(&dir) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(&prefix) && name.ends_with(".bpk") {
+                found.push(e.path());
+            }
+        }
+    }
+    found.sort();
+    match found.as_slice() {
+        [] => Ok(None),
+        [only] => load_student(run, only, &config),
+        // Several distillations of these widths: the newest one written.
+        many => {
+            let newest = many
+                .iter()
+                .max_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok());
+            match newest {
+                Some(p) => load_student(run, p, &config),
+                None => Ok(None),
+            }
+        }
     }
 }
 
@@ -239,11 +287,17 @@ pub(crate) fn choose(
         candidates: vec![first],
         chosen: 0,
         max_loss: req.max_loss,
+        narrow: req.narrow,
+        run_f32_bytes: own.f32_dense_bytes,
     };
     let mut best = dense;
     let own_report = report.clone();
-    for (halvings, config) in student_configs(&run.model().config) {
-        let student = student(run, &config)?;
+    let steps = distill_steps(run.info().settings.preset, req.distill_steps);
+    let students = student_configs(&run.model().config)
+        .into_iter()
+        .filter(|(h, _)| req.narrow.is_none_or(|n| n == *h));
+    for (halvings, config) in students {
+        let student = student(run, &config, steps)?;
         let mut student_report = own_report.clone();
         let residuals = pipeline::residual_stats(
             &student,
@@ -256,7 +310,7 @@ pub(crate) fn choose(
         if req.sweep {
             cand.test_ratio = Some(test_ratio(&bytes)?);
         }
-        let within = cand.within && check.passed(true);
+        let within = (req.narrow.is_some() || cand.within) && check.passed(true);
         choice.candidates.push(cand);
         if within && choice.chosen == 0 {
             choice.chosen = choice.candidates.len() - 1;

@@ -206,8 +206,8 @@ pub fn verify_with(
         error,
     })?;
     let dims = inspection.dims;
-    let (d_model, cnn_width) = (usize::from(dims.d_model), usize::from(dims.cnn_width));
-    let Some(own) = crate::compress::float_model_of(&run, (d_model, cnn_width))? else {
+    let (d_model, cnn_width) = (dims.d_model, dims.cnn_width);
+    let Some(own) = crate::compress::float_model_of(&run, dims)? else {
         return Err(ExportError::BadArgument(format!(
             "{}: the blob's network (d = {d_model}, CNN width {cnn_width}) is neither the run's nor a student kept in {}/students: export it from this run again",
             blob.display(),

@@ -3,7 +3,7 @@
 //! flash, static RAM, stack peak, instructions per step, multiply-accumulates and blob size
 //! in one table; `--write` puts the table into the README between its markers.
 
-use crate::firmware::{self, Figures, Program};
+use crate::firmware::{self, Figures, Network, Program};
 
 /// The presets, smallest first.
 pub const PRESETS: [&str; 3] = ["tiny", "edge", "paper"];
@@ -27,12 +27,16 @@ fn grouped(n: u64) -> String {
 /// The Markdown table of `rows`.
 pub fn table(rows: &[Figures]) -> String {
     let mut s = String::from(
-        "| preset | flash B | static RAM B | stack peak B | instructions/step median | max | MACs/step | instructions/MAC | SMLAD floor | blob B | f32/blob |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| preset | network | flash B | static RAM B | stack peak B | instructions/step median | max | MACs/step | instructions/MAC | SMLAD floor | blob B | run's f32 / blob |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for f in rows {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {:.2} | {} | {} | {:.1}x |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {} | {} | {:.1}x |\n",
             f.preset,
+            match f.network {
+                Network::Student => "student (default)",
+                Network::Dense => "the run's (`--dense`)",
+            },
             grouped(f.flash_bytes),
             grouped(f.static_ram_bytes),
             grouped(f.stack_bytes),
@@ -42,7 +46,7 @@ pub fn table(rows: &[Figures]) -> String {
             f.instructions_per_mac,
             grouped(f.smlad_floor_instructions),
             grouped(f.blob_bytes),
-            f.f32_dense_bytes as f64 / f.blob_bytes.max(1) as f64,
+            f.run_f32_bytes as f64 / f.blob_bytes.max(1) as f64,
         ));
     }
     s
@@ -63,7 +67,8 @@ pub fn replace_between_markers(text: &str, table: &str) -> Result<String, String
 pub fn datasheet(json: bool, write: bool) -> Result<(), String> {
     let rows = PRESETS
         .iter()
-        .map(|p| firmware::firmware(p, Program::Rust))
+        .flat_map(|p| [Network::Student, Network::Dense].map(|n| (p, n)))
+        .map(|(p, n)| firmware::firmware(p, Program::Rust, n))
         .collect::<Result<Vec<_>, _>>()?;
     if json {
         println!(

@@ -20,19 +20,46 @@ pub const INSTRUCTIONS_PER_TICK: u64 = 40;
 /// Cycles per instruction assumed for the cycle estimate (Cortex-M4, zero-wait-state memory:
 /// single-cycle ALU and MAC, two-cycle loads, taken branches two to four).
 pub const ASSUMED_CPI: f64 = 1.3;
-/// Most instructions an `edge` step may take (median, in QEMU): the issue's budget, kept by
-/// the test command so that a slower engine does not land unnoticed.
-pub const EDGE_BUDGET: u64 = 250_000;
+/// Most instructions an `edge` step of the default export (the student) may take (median,
+/// in QEMU), kept by the test command so that a slower engine does not land unnoticed.
+pub const EDGE_BUDGET: u64 = 150_000;
+/// The same for the run's own dense `edge` network (`--dense`).
+pub const EDGE_DENSE_BUDGET: u64 = 250_000;
 
-/// Fails when the `edge` figures exceed [`EDGE_BUDGET`].
+/// Fails when the `edge` figures exceed their budget.
 pub fn within_budget(f: &Figures) -> Result<(), String> {
-    if f.preset == "edge" && f.instructions_per_step > EDGE_BUDGET {
+    let budget = match f.network {
+        Network::Student => EDGE_BUDGET,
+        Network::Dense => EDGE_DENSE_BUDGET,
+    };
+    if f.preset == "edge" && f.instructions_per_step > budget {
         return Err(format!(
-            "the edge step takes {} instructions (median), over the budget of {EDGE_BUDGET}",
-            f.instructions_per_step
+            "the edge step ({:?}) takes {} instructions (median), over the budget of {budget}",
+            f.network, f.instructions_per_step
         ));
     }
     Ok(())
+}
+
+/// Which network of the run the blob carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Network {
+    /// The quarter-width student the demo's default export ships (`calib export --narrow 2`;
+    /// distilled for a few steps here: the figures depend on the shape, not on the training).
+    Student,
+    /// The run's own network (`calib export --dense`).
+    Dense,
+}
+
+impl Network {
+    /// `calib export`'s options for it.
+    fn export_args(self) -> &'static [&'static str] {
+        match self {
+            Network::Student => &["--narrow", "2", "--distill-steps", "20"],
+            Network::Dense => &["--dense"],
+        }
+    }
 }
 
 /// Core clock of the estimate, Hz (a typical Cortex-M4 part).
@@ -43,6 +70,10 @@ pub const CLOCK_HZ: f64 = 168e6;
 pub struct Figures {
     /// Model preset.
     pub preset: String,
+    /// The run's network or its student.
+    pub network: Network,
+    /// The run's own layers as dense f32, bytes (what compression is measured against).
+    pub run_f32_bytes: u64,
     /// The program that ran the engine.
     pub program: Program,
     /// Samples streamed.
@@ -174,14 +205,15 @@ pub fn host_bin(name: &str) -> PathBuf {
     target_dir().join("release").join(name)
 }
 
-fn step(what: &str, bin: &Path, args: &[&str]) -> Result<(), String> {
+/// Runs `bin` with `args`; returns its standard output.
+fn step(what: &str, bin: &Path, args: &[&str]) -> Result<String, String> {
     let o = Command::new(bin)
         .args(args)
         .output()
         .map_err(|e| format!("{what}: could not start {}: {e}", bin.display()))?;
     if o.status.success() {
         eprintln!("    {what}: ok");
-        Ok(())
+        Ok(String::from_utf8_lossy(&o.stdout).into_owned())
     } else {
         Err(format!(
             "{what} failed: {}{}",
@@ -195,7 +227,7 @@ fn step(what: &str, bin: &Path, args: &[&str]) -> Result<(), String> {
 /// network's shape, not on how well it is trained), exports its blob and records `rows`
 /// samples with the host engine's outputs, all into `work` (`model.blob`, `input.bin`,
 /// `expected.txt`).
-fn assets(preset: &str, work: &Path, rows: usize) -> Result<(), String> {
+fn assets(preset: &str, network: Network, work: &Path, rows: usize) -> Result<(), String> {
     let w = |p: &str| work.join(p).to_string_lossy().into_owned();
     let calib = host_bin("calib");
     step(
@@ -234,19 +266,20 @@ fn assets(preset: &str, work: &Path, rows: usize) -> Result<(), String> {
             &w("run"),
         ],
     )?;
-    step(
-        "export the blob",
-        &calib,
-        &[
-            "export",
-            "--run",
-            &w("run"),
-            "--out",
-            &w("model.blob"),
-            "--c-array",
-            &w("model.h"),
-        ],
-    )?;
+    let mut export = vec![
+        "--json".to_string(),
+        "export".into(),
+        "--run".into(),
+        w("run"),
+        "--out".into(),
+        w("model.blob"),
+        "--c-array".into(),
+        w("model.h"),
+    ];
+    export.extend(network.export_args().iter().map(|a| a.to_string()));
+    let export: Vec<&str> = export.iter().map(String::as_str).collect();
+    let json = step("export the blob", &calib, &export)?;
+    std::fs::write(work.join("export.json"), json).map_err(|e| e.to_string())?;
     let rows = rows.to_string();
     step(
         "record the stream",
@@ -288,7 +321,7 @@ pub fn golden() -> Result<(), String> {
     let work = absolute(&target_dir()).join("golden-work");
     let _ = std::fs::remove_dir_all(&work);
     std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
-    assets("tiny", &work, 300)?;
+    assets("tiny", Network::Dense, &work, 300)?;
     let dir = golden_dir();
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     for f in ["model.blob", "input.bin", "expected.txt"] {
@@ -441,7 +474,7 @@ fn inspected(work: &Path) -> Result<(u64, u64), String> {
     Ok((field("macs_per_step")?, field("f32_dense_bytes")?))
 }
 
-pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
+pub fn firmware(preset: &str, program: Program, network: Network) -> Result<Figures, String> {
     if !matches!(preset, "edge" | "paper" | "tiny") {
         return Err(format!("unknown preset {preset:?}: edge, paper or tiny"));
     }
@@ -451,7 +484,11 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
         "build calib (release)",
         cargo().args(["build", "--release", "-p", "calib"]),
     )?;
-    let suffix = if program == Program::C { "-c" } else { "" };
+    let suffix = format!(
+        "{}{}",
+        if program == Program::C { "-c" } else { "" },
+        if network == Network::Dense { "-dense" } else { "" }
+    );
     let work = absolute(&target_dir())
         .join("firmware-work")
         .join(format!("{preset}{suffix}"));
@@ -462,7 +499,7 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
         work.display()
     );
     let rows = if preset == "paper" { 320 } else { 400 };
-    assets(preset, &work, rows)?;
+    assets(preset, network, &work, rows)?;
     let elf = build_program(program, preset, &work)?;
     eprintln!("==> QEMU mps2-an386 (cortex-m4, -icount shift=0)");
     let (o, stdout) = run_in_qemu(&elf, 900)?;
@@ -521,8 +558,17 @@ pub fn firmware(preset: &str, program: Program) -> Result<Figures, String> {
     };
     let file_len = |p: &str| std::fs::metadata(work.join(p)).map_or(0, |m| m.len());
     let (macs, f32_dense_bytes) = inspected(&work)?;
+    let exported: serde_json::Value = std::fs::read(work.join("export.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default();
+    let run_f32_bytes = exported["compression"]["run_f32_bytes"]
+        .as_u64()
+        .unwrap_or(f32_dense_bytes);
     Ok(Figures {
         preset: preset.to_string(),
+        network,
+        run_f32_bytes,
         program,
         samples,
         bit_exact: true,
@@ -548,7 +594,7 @@ impl Figures {
     /// The human-readable summary.
     pub fn text(&self) -> String {
         format!(
-            "{} firmware ({} preset) in QEMU: {} outputs bit-exact; {} instructions per step median \
+            "{} firmware ({} preset, {:?} network) in QEMU: {} outputs bit-exact; {} instructions per step median \
              (max {}, mean {:.0}; about {:.1} ms at {:.0} MHz with CPI {ASSUMED_CPI}); {} multiply-accumulates \
              per step, {:.2} instructions each (SMLAD floor {} instructions); flash {} B \
              (blob {} B, recorded stream {} B); static RAM {} B; stack {} B while loading, {} B while streaming",
@@ -557,6 +603,7 @@ impl Figures {
                 Program::C => "C",
             },
             self.preset,
+            self.network,
             self.samples,
             self.instructions_per_step,
             self.instructions_per_step_max,

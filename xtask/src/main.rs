@@ -179,10 +179,10 @@ fn test() -> Result<(), String> {
             "--ignored",
         ]),
     )?;
-    let figures = firmware::firmware("edge", firmware::Program::Rust)?;
+    let figures = firmware::firmware("edge", firmware::Program::Rust, firmware::Network::Student)?;
     eprintln!("{}", figures.text());
     firmware::within_budget(&figures)?;
-    let figures = firmware::firmware("edge", firmware::Program::C)?;
+    let figures = firmware::firmware("edge", firmware::Program::C, firmware::Network::Student)?;
     eprintln!("{}", figures.text());
     eprintln!("all checks passed");
     Ok(())
@@ -338,13 +338,17 @@ tasks:
 
 /// `firmware`'s options: `--preset P` (default edge), `--c` and `--json`; anything else is
 /// refused.
-fn firmware_args(args: &[String]) -> Result<(&str, firmware::Program, bool), String> {
+fn firmware_args(
+    args: &[String],
+) -> Result<(&str, firmware::Program, firmware::Network, bool), String> {
     let (mut preset, mut program, mut json) = ("edge", firmware::Program::Rust, false);
+    let mut network = firmware::Network::Student;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--json" => json = true,
             "--c" => program = firmware::Program::C,
+            "--dense" => network = firmware::Network::Dense,
             "--preset" => {
                 preset = it
                     .next()
@@ -354,7 +358,7 @@ fn firmware_args(args: &[String]) -> Result<(&str, firmware::Program, bool), Str
             other => return Err(format!("firmware: unknown option {other:?}\n\n{HELP}")),
         }
     }
-    Ok((preset, program, json))
+    Ok((preset, program, network, json))
 }
 
 /// `fuzz`'s options: `--execs N` (default 1,000,000) and `--seed S` (default 1).
@@ -473,11 +477,11 @@ fn main() -> ExitCode {
         }
         Some("profile") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
-            match firmware_args(&args).and_then(|(preset, program, _)| {
+            match firmware_args(&args).and_then(|(preset, program, network, _)| {
                 if program == firmware::Program::C {
                     return Err(format!("profile: --c is not supported\n\n{HELP}"));
                 }
-                firmware::firmware(preset, program)?;
+                firmware::firmware(preset, program, network)?;
                 profile::profile(preset, 30)
             }) {
                 Ok(()) => Ok(()),
@@ -517,8 +521,8 @@ fn main() -> ExitCode {
         }
         Some("firmware") => {
             let args: Vec<String> = std::env::args().skip(2).collect();
-            match firmware_args(&args).and_then(|(preset, program, json)| {
-                firmware::firmware(preset, program).map(|f| (f, json))
+            match firmware_args(&args).and_then(|(preset, program, network, json)| {
+                firmware::firmware(preset, program, network).map(|f| (f, json))
             }) {
                 Ok((f, true)) => {
                     println!("{}", serde_json::to_string_pretty(&f).unwrap_or_default());

@@ -85,6 +85,14 @@ pub struct BuildRequest {
     /// choose) and print the table; the blob written is still the one chosen on validation.
     #[arg(long, display_order = 1)]
     pub sweep: bool,
+    /// Ship the student whose widths are the run's halved N times (1 or 2), whatever its
+    /// validation loss, instead of choosing (still checked against its own float model).
+    #[arg(long, value_name = "N", display_order = 1)]
+    pub narrow: Option<u32>,
+    /// Distillation steps of each student (default: 400 for `tiny`-sized runs, 800 above).
+    /// Students are kept in RUN/students/ by their widths and steps and trained once.
+    #[arg(long, value_name = "N", display_order = 1)]
+    pub distill_steps: Option<usize>,
 }
 
 /// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
@@ -106,6 +114,8 @@ impl BuildRequest {
             dense: true,
             max_loss: crate::compress::DEFAULT_MAX_LOSS,
             sweep: false,
+            narrow: None,
+            distill_steps: None,
         }
     }
 }
@@ -307,6 +317,29 @@ impl BuildRequest {
                 "--false-alarms-per-day {} is not a positive number (e.g. 1, or 0.1 for one in ten days)",
                 self.false_alarms_per_day
             )));
+        }
+        if !(self.max_loss >= 0.0 && self.max_loss.is_finite()) {
+            return Err(ExportError::BadArgument(format!(
+                "--max-loss {} is not a share of 0 or more (0.02 accepts a validation RMSE 2 % above the run's float model's)",
+                self.max_loss
+            )));
+        }
+        if self.narrow.is_some_and(|n| !crate::compress::HALVINGS.contains(&n)) {
+            return Err(ExportError::BadArgument(format!(
+                "--narrow {}: the students halve the widths {:?} times",
+                self.narrow.unwrap_or(0),
+                crate::compress::HALVINGS
+            )));
+        }
+        if self.distill_steps == Some(0) {
+            return Err(ExportError::BadArgument(
+                "--distill-steps 0: a student needs at least one step".into(),
+            ));
+        }
+        if !self.compresses() && (self.narrow.is_some() || self.sweep) {
+            return Err(ExportError::BadArgument(
+                "--narrow and --sweep choose among students: not with --dense or --prune".into(),
+            ));
         }
         if !(0.0..1.0).contains(&self.prune) {
             return Err(ExportError::BadArgument(format!(
