@@ -27,15 +27,15 @@ fn grouped(n: u64) -> String {
 /// The Markdown table of `rows`.
 pub fn table(rows: &[Figures]) -> String {
     let mut s = String::from(
-        "| preset | network | flash B | static RAM B | stack peak B | instructions/step median | max | MACs/step | instructions/MAC | SMLAD floor | blob B | run's f32 / blob |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| preset | network | flash B | static RAM B | stack B | instructions/step median | max | MACs/step | blob B | run's f32 / blob |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for f in rows {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2} | {} | {} | {:.1}x |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1}x |\n",
             f.preset,
             match f.network {
-                Network::Student => "student (default)",
-                Network::Dense => "the run's (`--dense`)",
+                Network::Student => "student",
+                Network::Dense => "`--dense`",
             },
             grouped(f.flash_bytes),
             grouped(f.static_ram_bytes),
@@ -43,8 +43,6 @@ pub fn table(rows: &[Figures]) -> String {
             grouped(f.instructions_per_step),
             grouped(f.instructions_per_step_max),
             grouped(f.macs_per_step),
-            f.instructions_per_mac,
-            grouped(f.smlad_floor_instructions),
             grouped(f.blob_bytes),
             f.run_f32_bytes as f64 / f.blob_bytes.max(1) as f64,
         ));
