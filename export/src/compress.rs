@@ -20,8 +20,8 @@ use host_trainer::train::checkpoint::save_record;
 use crate::ExportError;
 use crate::accuracy::{Accuracy, float_values};
 use crate::build::{BuildReport, Inputs};
-use crate::thresholds::part_outputs;
 use crate::loaded::LoadedRun;
+use crate::thresholds::part_outputs;
 
 /// The loss `calib export` accepts by default: the blob's validation RMSE (integer engine) at
 /// most this much above the run's float model's.
@@ -299,14 +299,15 @@ pub(crate) fn choose(
     for (halvings, config) in students {
         let student = student(run, &config, steps)?;
         let mut student_report = own_report.clone();
-        let residuals = pipeline::residual_stats(
-            &student,
-            &run.prep,
-            &run.info().strata,
-            run.device(),
-        );
+        let residuals =
+            pipeline::residual_stats(&student, &run.prep, &run.info().strata, run.device());
         let (bytes, check) = inputs.blob((&student, &residuals), &mut student_report)?;
-        let mut cand = judge((student_name(&config), halvings), &check, &inspect(&bytes)?, scale);
+        let mut cand = judge(
+            (student_name(&config), halvings),
+            &check,
+            &inspect(&bytes)?,
+            scale,
+        );
         if req.sweep {
             cand.test_ratio = Some(test_ratio(&bytes)?);
         }

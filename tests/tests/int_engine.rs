@@ -89,13 +89,20 @@ fn the_default_export_chooses_a_student_on_validation_and_verify_finds_its_float
         ..BuildRequest::of(run)
     };
     let (bytes, report) = build::build_reported(&req).unwrap();
-    let choice = report.compression.clone().expect("a default export reports its choice");
+    let choice = report
+        .compression
+        .clone()
+        .expect("a default export reports its choice");
     // The run's network and both students, every one scored on validation and test.
     assert_eq!(choice.candidates.len(), 3, "{}", choice.table());
     assert!(choice.candidates.iter().all(|c| c.test_ratio.is_some()));
     let own = &choice.candidates[0];
     assert_eq!(own.blob_bytes, dense.len());
-    assert!((own.validation_ratio - 1.0).abs() < 0.02, "{}", choice.table());
+    assert!(
+        (own.validation_ratio - 1.0).abs() < 0.02,
+        "{}",
+        choice.table()
+    );
     for c in &choice.candidates[1..] {
         assert!(c.blob_bytes < own.blob_bytes && c.macs_per_step < own.macs_per_step);
         assert!(c.f32_ratio > own.f32_ratio, "{}", choice.table());

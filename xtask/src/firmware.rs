@@ -487,7 +487,11 @@ pub fn firmware(preset: &str, program: Program, network: Network) -> Result<Figu
     let suffix = format!(
         "{}{}",
         if program == Program::C { "-c" } else { "" },
-        if network == Network::Dense { "-dense" } else { "" }
+        if network == Network::Dense {
+            "-dense"
+        } else {
+            ""
+        }
     );
     let work = absolute(&target_dir())
         .join("firmware-work")

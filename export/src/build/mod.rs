@@ -324,7 +324,10 @@ impl BuildRequest {
                 self.max_loss
             )));
         }
-        if self.narrow.is_some_and(|n| !crate::compress::HALVINGS.contains(&n)) {
+        if self
+            .narrow
+            .is_some_and(|n| !crate::compress::HALVINGS.contains(&n))
+        {
             return Err(ExportError::BadArgument(format!(
                 "--narrow {}: the students halve the widths {:?} times",
                 self.narrow.unwrap_or(0),

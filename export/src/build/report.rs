@@ -3,7 +3,7 @@
 use crate::accuracy::Accuracy;
 use crate::thresholds::Expected;
 
-/// What [`build`] did, for the caller to show: the library prints nothing.
+/// What [`build`](super::build) did, for the caller to show: the library prints nothing.
 #[derive(Clone, Debug, Default)]
 pub struct BuildReport {
     /// Isolated outlier readings left out of the activation ranges (the engine refuses and
@@ -109,4 +109,3 @@ impl BuildReport {
         out
     }
 }
-

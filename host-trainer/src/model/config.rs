@@ -372,7 +372,7 @@ impl ModelConfig {
         c.cnn_width = narrow(self.cnn_width);
         c.d_model = narrow(self.d_model);
         c.residual_hidden = narrow(self.residual_hidden);
-        while c.heads > 1 && (c.d_model % c.heads != 0 || c.d_model / c.heads < 4) {
+        while c.heads > 1 && (!c.d_model.is_multiple_of(c.heads) || c.d_model / c.heads < 4) {
             c.heads -= 1;
         }
         (c != *self).then_some(c)
@@ -400,6 +400,40 @@ impl ModelConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn students_keep_the_window_and_narrow_every_width() {
+        let edge = Preset::Edge.config(6, 2.0);
+        let half = edge.narrowed(1).unwrap();
+        let quarter = edge.narrowed(2).unwrap();
+        assert_eq!(
+            (
+                half.d_model,
+                half.cnn_width,
+                half.residual_hidden,
+                half.heads
+            ),
+            (16, 8, 8, 2)
+        );
+        assert_eq!(
+            (quarter.d_model, quarter.cnn_width, quarter.heads),
+            (8, 4, 2)
+        );
+        for c in [&half, &quarter] {
+            assert_eq!(c.receptive_field(), edge.receptive_field());
+            assert_eq!(c.dilation_period(), edge.dilation_period());
+            assert_eq!((&c.kernels, &c.blocks), (&edge.kernels, &edge.blocks));
+        }
+        // tiny's quarter: 4 dimensions, one head; nothing narrower than 2.
+        let tiny = Preset::Tiny.config(4, 3600.0).narrowed(2).unwrap();
+        assert_eq!((tiny.d_model, tiny.cnn_width, tiny.heads), (4, 2, 1));
+        let floor = tiny.narrowed(3).unwrap();
+        assert_eq!(
+            (floor.d_model, floor.cnn_width, floor.residual_hidden),
+            (2, 2, 2)
+        );
+        assert!(floor.narrowed(1).is_none());
+    }
 
     #[test]
     fn preset_windows() {
