@@ -26,6 +26,7 @@ use crate::quantize::{QCorrection, QModel, QuantizeInputs};
 use crate::step_fit::{STEP_K_Q8, StepPredictor, fit_step_predictor};
 use crate::thresholds::{Budget, FitScores, part_outputs, thresholds};
 
+mod choose;
 mod report;
 pub use report::{BuildReport, MonitorsFit};
 
@@ -38,8 +39,9 @@ pub struct BuildRequest {
     /// Finished run folder.
     #[arg(long, display_order = 0)]
     pub run: PathBuf,
-    /// Share of each matrix's smallest weights set to zero, in [0, 1). Pruned matrices
-    /// are stored as a bitmap plus the non-zero weights when that is smaller.
+    /// Share of each matrix's smallest weights set to zero, in [0, 1), in the run's own
+    /// network (implies --dense). Pruned matrices are stored as a bitmap plus the non-zero
+    /// weights when that is smaller.
     #[arg(long, default_value_t = 0.0, display_order = 2)]
     pub prune: f64,
     /// CSV with the target's columns to calibrate activation ranges on (default: the
@@ -556,7 +558,7 @@ pub fn build_reported(req: &BuildRequest) -> Result<(Vec<u8>, BuildReport), Expo
     let (mut bytes, mut check) = inputs.blob((model, &residuals), &mut report)?;
     if req.compresses() {
         let choice;
-        (bytes, check, choice) = crate::compress::choose(&inputs, (bytes, check), &mut report)?;
+        (bytes, check, choice) = choose::choose(&inputs, (bytes, check), &mut report)?;
         report.compression = Some(choice);
     }
     let exact = req.prune == 0.0;

@@ -1,0 +1,81 @@
+//! The choice among the run's network and its students (docs/design.md 6.5): each built as a
+//! blob, judged on validation, the most compressed within `--max-loss` kept.
+
+use host_trainer::pipeline;
+
+use super::{BuildReport, Inputs};
+use crate::ExportError;
+use crate::accuracy::{Accuracy, float_values};
+use crate::compress::{Choice, distill_steps, judge, student, student_configs, student_name};
+use crate::thresholds::part_outputs;
+
+/// The most compressed candidate within `--max-loss` of the run's float validation RMSE:
+/// students from the most compressed up (all of them with `--sweep`), the run's own blob
+/// `dense` when none is within. Returns the chosen blob, its check against its own float
+/// model, and the choice.
+pub(crate) fn choose(
+    inputs: &Inputs<'_>,
+    dense: (Vec<u8>, Accuracy),
+    report: &mut BuildReport,
+) -> Result<(Vec<u8>, Accuracy, Choice), ExportError> {
+    let (req, run) = (inputs.req, inputs.run);
+    let inspect = |bytes: &[u8]| {
+        crate::inspect::inspect_bytes(bytes).map_err(|error| ExportError::Blob {
+            path: req.run.clone(),
+            error,
+        })
+    };
+    let own = inspect(&dense.0)?;
+    let scale = (dense.1.rmse_float, own.f32_dense_bytes, req.max_loss);
+    let test_ratio = |bytes: &[u8]| -> Result<f64, ExportError> {
+        let rows = run.prep.split.test.clone();
+        let ints = part_outputs(bytes, &run.target, rows.clone())?;
+        let float = float_values(run, run.model(), rows.clone());
+        let a = Accuracy::of(run, &float, &ints, rows);
+        Ok(a.rmse_int / a.rmse_float.max(f64::MIN_POSITIVE))
+    };
+    let mut first = judge(("run".into(), 0), &dense.1, &own, scale);
+    if req.sweep {
+        first.test_ratio = Some(test_ratio(&dense.0)?);
+    }
+    let mut choice = Choice {
+        candidates: vec![first],
+        chosen: 0,
+        max_loss: req.max_loss,
+        narrow: req.narrow,
+        run_f32_bytes: own.f32_dense_bytes,
+    };
+    let mut best = dense;
+    let own_report = report.clone();
+    let steps = distill_steps(run.info().settings.preset, req.distill_steps);
+    let students = student_configs(&run.model().config)
+        .into_iter()
+        .filter(|(h, _)| req.narrow.is_none_or(|n| n == *h));
+    for (halvings, config) in students {
+        let student = student(run, &config, steps)?;
+        let mut student_report = own_report.clone();
+        let residuals =
+            pipeline::residual_stats(&student, &run.prep, &run.info().strata, run.device());
+        let (bytes, check) = inputs.blob((&student, &residuals), &mut student_report)?;
+        let mut cand = judge(
+            (student_name(&config), halvings),
+            &check,
+            &inspect(&bytes)?,
+            scale,
+        );
+        if req.sweep {
+            cand.test_ratio = Some(test_ratio(&bytes)?);
+        }
+        let within = (req.narrow.is_some() || cand.within) && check.passed(true);
+        choice.candidates.push(cand);
+        if within && choice.chosen == 0 {
+            choice.chosen = choice.candidates.len() - 1;
+            best = (bytes, check);
+            *report = student_report;
+            if !req.sweep {
+                break;
+            }
+        }
+    }
+    Ok((best.0, best.1, choice))
+}
