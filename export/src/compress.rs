@@ -74,9 +74,14 @@ pub struct Choice {
 }
 
 impl Choice {
+    /// The candidate shipped.
+    pub fn shipped(&self) -> &Candidate {
+        &self.candidates[self.chosen]
+    }
+
     /// The choice in one line.
     pub fn line(&self) -> String {
-        let c = &self.candidates[self.chosen];
+        let c = self.shipped();
         let tried: Vec<String> = self
             .candidates
             .iter()
@@ -140,12 +145,19 @@ pub fn student_name(c: &ModelConfig) -> String {
     )
 }
 
+/// The start of the file names of `c`'s students (`d..-w..-r..-h..-s`), the steps follow.
+fn student_stem(c: &ModelConfig) -> String {
+    format!(
+        "d{}-w{}-r{}-h{}-s",
+        c.d_model, c.cnn_width, c.residual_hidden, c.heads
+    )
+}
+
 /// Where the run keeps the student of `config`'s widths distilled for `steps` steps.
 pub fn student_path(run: &LoadedRun, c: &ModelConfig, steps: usize) -> PathBuf {
-    run.dir().join("students").join(format!(
-        "d{}-w{}-r{}-h{}-s{steps}.bpk",
-        c.d_model, c.cnn_width, c.residual_hidden, c.heads
-    ))
+    run.dir()
+        .join("students")
+        .join(format!("{}{steps}.bpk", student_stem(c)))
 }
 
 /// The run's student of `config` distilled for `steps` steps: read back when an earlier
@@ -184,7 +196,7 @@ fn load_student(
 
 /// The float model a blob of `dims` was quantized from: the run's network, or the student of
 /// those widths an export kept (of several, distilled for different `--distill-steps`, the
-/// one written last: what the last export of those widths shipped).
+/// file written last).
 pub fn float_model_of(
     run: &LoadedRun,
     dims: firmware_core::blob::Dims,
@@ -199,36 +211,19 @@ pub fn float_model_of(
     let Some((_, config)) = student_configs(own).into_iter().find(|(_, c)| fits(c)) else {
         return Ok(None);
     };
-    let dir = run.dir().join("students");
-    let stem = student_path(run, &config, 0);
-    let prefix = stem
-        .file_name()
-        .and_then(|n| n.to_str())
-        .map_or(String::new(), |n| n.trim_end_matches("0.bpk").to_string());
-    // A student's files: `d..-w..-r..-h..-s<steps>.bpk`.
-    let mut found = Vec::new();
-    if let Ok(entries) = std::fs::read_dir(&dir) {
-        for e in entries.flatten() {
+    let stem = student_stem(&config);
+    let newest = std::fs::read_dir(run.dir().join("students"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| {
             let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with(&prefix) && name.ends_with(".bpk") {
-                found.push(e.path());
-            }
-        }
-    }
-    found.sort();
-    match found.as_slice() {
-        [] => Ok(None),
-        [only] => load_student(run, only, &config),
-        // Several distillations of these widths: the newest one written.
-        many => {
-            let newest = many
-                .iter()
-                .max_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok());
-            match newest {
-                Some(p) => load_student(run, p, &config),
-                None => Ok(None),
-            }
-        }
+            name.starts_with(&stem) && name.ends_with(".bpk")
+        })
+        .max_by_key(|e| e.metadata().and_then(|m| m.modified()).ok());
+    match newest {
+        Some(e) => load_student(run, &e.path(), &config),
+        None => Ok(None),
     }
 }
 

@@ -214,13 +214,18 @@ pub fn verify_with(
             run_dir.display()
         )));
     };
-    let float_name = if own.config == run.model().config {
+    let is_run = own.config == run.model().config;
+    let float_name = if is_run {
         "run".to_string()
     } else {
         crate::compress::student_name(&own.config)
     };
     let float_eng = float_values(&run, &own, test.clone());
-    let float_run = float_values(&run, run.model(), test.clone());
+    let float_run = if is_run {
+        float_eng.clone()
+    } else {
+        float_values(&run, run.model(), test.clone())
+    };
     let from = replay::aligned_start(
         &run.target,
         &test,

@@ -27,11 +27,16 @@ pub(crate) fn choose(
     };
     let own = inspect(&dense.0)?;
     let scale = (dense.1.rmse_float, own.f32_dense_bytes, req.max_loss);
+    // The run's float values on the test part, for `--sweep`'s test ratios (computed once).
+    let test_rows = run.prep.split.test.clone();
+    let test_float = if req.sweep {
+        float_values(run, run.model(), test_rows.clone())
+    } else {
+        Vec::new()
+    };
     let test_ratio = |bytes: &[u8]| -> Result<f64, ExportError> {
-        let rows = run.prep.split.test.clone();
-        let ints = part_outputs(bytes, &run.target, rows.clone())?;
-        let float = float_values(run, run.model(), rows.clone());
-        let a = Accuracy::of(run, &float, &ints, rows);
+        let ints = part_outputs(bytes, &run.target, test_rows.clone())?;
+        let a = Accuracy::of(run, &test_float, &ints, test_rows.clone());
         Ok(a.rmse_int / a.rmse_float.max(f64::MIN_POSITIVE))
     };
     let mut first = judge(("run".into(), 0), &dense.1, &own, scale);

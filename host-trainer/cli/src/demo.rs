@@ -17,7 +17,7 @@ use host_trainer::train::{Method, TrainSettings};
 use serde::Serialize;
 
 use crate::data_cmd::{simulate, simulate_files};
-use crate::edge::{ExportArgs, passed, write_blob};
+use crate::edge::{ExportArgs, passed, shipped_network, write_blob};
 use crate::error::{CliError, io};
 use crate::output::Output;
 use crate::run_cmd::{compare, print_report};
@@ -80,16 +80,7 @@ pub fn demo(out: Option<PathBuf>, seed: u64, force: bool, output: Output) -> Res
     };
     output.emit(&report, || {
         let info = &report.inspection;
-        let (network, ratio) = report.compression.as_ref().map_or(
-            (
-                "run".to_string(),
-                info.f32_dense_bytes as f64 / info.blob_bytes as f64,
-            ),
-            |c| {
-                let k = &c.candidates[c.chosen];
-                (k.name.clone(), k.f32_ratio)
-            },
-        );
+        let (network, ratio) = shipped_network(report.compression.as_ref(), info);
         println!(
             "\nblob {}: {} bytes ({:.1}x smaller than the run's f32 layers; network: {network}, {} MACs per step), receptive field {} samples",
             report.blob.display(),

@@ -90,6 +90,21 @@ struct Exported<'a> {
     compression: Option<export::compress::Choice>,
 }
 
+/// The network a blob carries and how much smaller it is than the run's f32 layers: the
+/// compression's choice, or the run's own network (`--dense`, `--prune`).
+pub fn shipped_network(
+    compression: Option<&export::compress::Choice>,
+    info: &Inspection,
+) -> (String, f64) {
+    match compression {
+        Some(c) => (c.shipped().name.clone(), c.shipped().f32_ratio),
+        None => (
+            "run".into(),
+            info.f32_dense_bytes as f64 / info.blob_bytes as f64,
+        ),
+    }
+}
+
 /// `export`.
 pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), CliError> {
     OutputFolder::claim_file(&args.out, "export", force)?;
@@ -111,16 +126,7 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
             compression: report.compression.clone(),
         },
         || {
-            let (model, ratio) = match &report.compression {
-                Some(c) => (
-                    c.candidates[c.chosen].name.clone(),
-                    c.candidates[c.chosen].f32_ratio,
-                ),
-                None => (
-                    "run".into(),
-                    info.f32_dense_bytes as f64 / info.blob_bytes as f64,
-                ),
-            };
+            let (model, ratio) = shipped_network(report.compression.as_ref(), &info);
             if let Some(c) = report.compression.as_ref().filter(|_| args.build.sweep) {
                 print!("{}", c.table());
             }
