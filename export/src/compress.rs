@@ -51,6 +51,9 @@ pub struct Candidate {
     pub macs_per_step: usize,
     /// Validation RMSE of the blob (integer engine) over the run's float model's.
     pub validation_ratio: f64,
+    /// The same, one paired standard error up ([`upper_ratio`]): what `--max-loss` is
+    /// held to, so that a few validation references cannot make a loss look like a gain.
+    pub validation_ratio_upper: f64,
     /// The same on the test part (`--sweep` only; never used to choose).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub test_ratio: Option<f64>,
@@ -85,16 +88,21 @@ impl Choice {
         let tried: Vec<String> = self
             .candidates
             .iter()
-            .map(|c| format!("{} {:.3}x", c.name, c.validation_ratio))
+            .map(|c| {
+                format!(
+                    "{} {:.3}x (+1 se {:.3}x)",
+                    c.name, c.validation_ratio, c.validation_ratio_upper
+                )
+            })
             .collect();
         let why = match (self.narrow, self.chosen) {
             (Some(n), _) => format!("asked for (--narrow {n})"),
             (None, 0) if self.candidates.len() > 1 => format!(
-                "no student within {:.1} % of the run's float validation RMSE",
+                "no student within {:.1} % of the run's float validation RMSE, one standard error up",
                 100.0 * self.max_loss
             ),
             _ => format!(
-                "the most compressed blob within {:.1} % of the run's float validation RMSE",
+                "the most compressed blob within {:.1} % of the run's float validation RMSE, one standard error up",
                 100.0 * self.max_loss
             ),
         };
@@ -111,16 +119,17 @@ impl Choice {
     /// The table `--sweep` prints.
     pub fn table(&self) -> String {
         let mut out = String::from(
-            "model                     bytes  f32/blob  MACs/step  val ratio  test ratio  shipped\n",
+            "model                     bytes  f32/blob  MACs/step  val ratio  (+1 se)  test ratio  shipped\n",
         );
         for (i, c) in self.candidates.iter().enumerate() {
             out.push_str(&format!(
-                "{:<22} {:>8}  {:>8.2}  {:>9}  {:>9.4}  {:>10}  {}\n",
+                "{:<22} {:>8}  {:>8.2}  {:>9}  {:>9.4}  {:>7.4}  {:>10}  {}\n",
                 c.name,
                 c.blob_bytes,
                 c.f32_ratio,
                 c.macs_per_step,
                 c.validation_ratio,
+                c.validation_ratio_upper,
                 c.test_ratio.map_or("-".into(), |r| format!("{r:.4}")),
                 if i == self.chosen { "<-" } else { "" }
             ));
@@ -227,14 +236,36 @@ pub fn float_model_of(
     }
 }
 
-/// Judges one built blob against the run's float validation RMSE `float_rmse`.
+/// The ratio of two RMSEs on the same rows, one paired standard error up: from the squared
+/// errors `(candidate, reference model)` of each row, `sqrt((mean t + mean d + se d) / mean t)`
+/// with `d = s - t`. With thousands of rows it is the plain ratio; with a few dozen it is
+/// larger by what those rows cannot tell apart. Infinite without rows.
+pub fn upper_ratio(pairs: &[(f64, f64)]) -> f64 {
+    let n = pairs.len();
+    if n == 0 {
+        return f64::INFINITY;
+    }
+    let mean_t = pairs.iter().map(|p| p.1).sum::<f64>() / n as f64;
+    let d: Vec<f64> = pairs.iter().map(|&(s, t)| s - t).collect();
+    let mean_d = d.iter().sum::<f64>() / n as f64;
+    let se = if n > 1 {
+        (d.iter().map(|x| (x - mean_d).powi(2)).sum::<f64>() / (n - 1) as f64 / n as f64).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    ((mean_t + mean_d + se).max(0.0) / mean_t.max(f64::MIN_POSITIVE)).sqrt()
+}
+
+/// Judges one built blob against the run's float validation RMSE `float_rmse`, with `pairs`
+/// the squared errors (blob, run's float model) of every labelled validation row.
 pub fn judge(
     (name, halvings): (String, u32),
-    check: &Accuracy,
+    (check, pairs): (&Accuracy, &[(f64, f64)]),
     inspection: &crate::inspect::Inspection,
     (float_rmse, f32_bytes, max_loss): (f64, usize, f64),
 ) -> Candidate {
     let ratio = check.rmse_int / float_rmse.max(f64::MIN_POSITIVE);
+    let upper = upper_ratio(pairs);
     Candidate {
         name,
         halvings,
@@ -242,7 +273,42 @@ pub fn judge(
         f32_ratio: f32_bytes as f64 / inspection.blob_bytes.max(1) as f64,
         macs_per_step: inspection.macs_per_step,
         validation_ratio: ratio,
+        validation_ratio_upper: upper,
         test_ratio: None,
-        within: check.refused_rows == 0 && ratio <= 1.0 + max_loss,
+        within: check.refused_rows == 0 && upper <= 1.0 + max_loss,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_upper_ratio_is_the_ratio_on_many_rows_and_larger_on_few() {
+        // Identical errors: exactly 1, however few rows.
+        let same: Vec<(f64, f64)> = (0..5).map(|i| (f64::from(i), f64::from(i))).collect();
+        assert!((upper_ratio(&same) - 1.0).abs() < 1e-12);
+        // A candidate 1 % better in MSE on every row, with noise in the difference.
+        let rows = |n: usize| -> Vec<(f64, f64)> {
+            (0..n)
+                .map(|i| {
+                    let t = 1.0 + (i % 7) as f64 * 0.1;
+                    let noise = if i % 2 == 0 { 0.05 } else { -0.05 };
+                    (0.99 * t + noise, t)
+                })
+                .collect()
+        };
+        let plain = |p: &[(f64, f64)]| {
+            (p.iter().map(|x| x.0).sum::<f64>() / p.iter().map(|x| x.1).sum::<f64>()).sqrt()
+        };
+        let many = rows(10_000);
+        assert!((upper_ratio(&many) - plain(&many)).abs() < 0.001);
+        let few = rows(24);
+        assert!(
+            upper_ratio(&few) > plain(&few) + 0.004,
+            "{}",
+            upper_ratio(&few)
+        );
+        assert!(upper_ratio(&[]).is_infinite() && upper_ratio(&[(1.0, 1.0)]).is_infinite());
     }
 }

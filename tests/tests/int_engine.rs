@@ -107,6 +107,20 @@ fn the_default_export_chooses_a_student_on_validation_and_verify_finds_its_float
         assert!(c.blob_bytes < own.blob_bytes && c.macs_per_step < own.macs_per_step);
         assert!(c.f32_ratio > own.f32_ratio, "{}", choice.table());
     }
+    // The loss is held one paired standard error up, never below the plain ratio.
+    for c in &choice.candidates {
+        assert!(
+            c.validation_ratio_upper >= c.validation_ratio - 1e-6,
+            "{}",
+            choice.table()
+        );
+        assert_eq!(
+            c.within,
+            c.validation_ratio_upper <= 1.0 + req.max_loss,
+            "{}",
+            choice.table()
+        );
+    }
     // The chosen one is the most compressed within the loss, the run's own when none is.
     let within: Vec<usize> = (1..3).filter(|&i| choice.candidates[i].within).collect();
     let expected = within

@@ -1,5 +1,6 @@
 //! The choice among the run's network and its students (docs/design.md 6.5): each built as a
-//! blob, judged on validation, the most compressed within `--max-loss` kept.
+//! blob, judged on validation, the most compressed within `--max-loss` (one paired standard
+//! error up) kept.
 
 use host_trainer::pipeline;
 
@@ -9,7 +10,8 @@ use crate::accuracy::{Accuracy, float_values};
 use crate::compress::{Choice, distill_steps, judge, student, student_configs, student_name};
 use crate::thresholds::part_outputs;
 
-/// The most compressed candidate within `--max-loss` of the run's float validation RMSE:
+/// The most compressed candidate within `--max-loss` of the run's float validation RMSE, one
+/// paired standard error up ([`crate::compress::upper_ratio`]):
 /// students from the most compressed up (all of them with `--sweep`), the run's own blob
 /// `dense` when none is within. Returns the chosen blob, its check against its own float
 /// model, and the choice.
@@ -39,7 +41,27 @@ pub(crate) fn choose(
         let a = Accuracy::of(run, &test_float, &ints, test_rows.clone());
         Ok(a.rmse_int / a.rmse_float.max(f64::MIN_POSITIVE))
     };
-    let mut first = judge(("run".into(), 0), &dense.1, &own, scale);
+    // Squared errors (blob, run's float model) on every labelled validation row.
+    let val_rows = run.prep.split.validation.clone();
+    let val_float = float_values(run, run.model(), val_rows.clone());
+    let pairs = |bytes: &[u8]| -> Result<Vec<(f64, f64)>, ExportError> {
+        let ints = part_outputs(bytes, &run.target, val_rows.clone())?;
+        Ok(val_rows
+            .clone()
+            .zip(ints.iter().zip(&val_float))
+            .filter_map(|(row, (int, &f))| {
+                let r = f64::from(run.target.reference[row]?);
+                let v = f64::from(int.as_ref()?.value());
+                Some(((v - r).powi(2), (f - r).powi(2)))
+            })
+            .collect())
+    };
+    let mut first = judge(
+        ("run".into(), 0),
+        (&dense.1, &pairs(&dense.0)?),
+        &own,
+        scale,
+    );
     if req.sweep {
         first.test_ratio = Some(test_ratio(&dense.0)?);
     }
@@ -64,7 +86,7 @@ pub(crate) fn choose(
         let (bytes, check) = inputs.blob((&student, &residuals), &mut student_report)?;
         let mut cand = judge(
             (student_name(&config), halvings),
-            &check,
+            (&check, &pairs(&bytes)?),
             &inspect(&bytes)?,
             scale,
         );
