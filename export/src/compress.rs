@@ -14,6 +14,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use host_trainer::model::{ModelConfig, PiLongNet, Preset};
+use host_trainer::pareto::{ParetoPoint, pareto};
 use host_trainer::pipeline;
 use host_trainer::train::checkpoint::save_record;
 
@@ -114,6 +115,25 @@ impl Choice {
             c.macs_per_step,
             tried.join(", ")
         )
+    }
+
+    /// The `--sweep` figure into the PNG `path`: size against RMSE ratio per candidate,
+    /// titled with the run `run`.
+    pub fn figure(&self, path: &std::path::Path, run: &str) -> Result<(), ExportError> {
+        let points: Vec<ParetoPoint> = self
+            .candidates
+            .iter()
+            .enumerate()
+            .map(|(i, c)| ParetoPoint {
+                name: c.name.clone(),
+                bytes: c.blob_bytes as f64,
+                validation: c.validation_ratio,
+                test: c.test_ratio,
+                shipped: i == self.chosen,
+            })
+            .collect();
+        let title = format!("{run}: blob size against RMSE over the run's float model");
+        Ok(pareto(path, &title, &points, self.max_loss)?)
     }
 
     /// The table `--sweep` prints.

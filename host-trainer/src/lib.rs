@@ -19,6 +19,7 @@ pub mod losses;
 pub mod metrics;
 pub mod model;
 pub mod outputs;
+pub mod pareto;
 pub mod pipeline;
 pub mod plots;
 pub mod predict;

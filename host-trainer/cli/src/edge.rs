@@ -88,6 +88,9 @@ struct Exported<'a> {
     /// Which network the blob carries, among which candidates, and why.
     #[serde(skip_serializing_if = "Option::is_none")]
     compression: Option<export::compress::Choice>,
+    /// `--sweep`'s figure.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    figure: Option<&'a Path>,
 }
 
 /// The network a blob carries and how much smaller it is than the run's f32 layers: the
@@ -105,11 +108,20 @@ pub fn shipped_network(
     }
 }
 
+/// Where `export --sweep --out X.blob` draws its figure: `X.sweep.png`.
+pub fn sweep_figure(blob: &Path) -> PathBuf {
+    blob.with_extension("sweep.png")
+}
+
 /// `export`.
 pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), CliError> {
     OutputFolder::claim_file(&args.out, "export", force)?;
     if let Some(header) = &args.c_array {
         OutputFolder::claim_file(header, "export", force)?;
+    }
+    let figure = args.build.sweep.then(|| sweep_figure(&args.out));
+    if let Some(png) = &figure {
+        OutputFolder::claim_file(png, "export", force)?;
     }
     eprintln!(
         "export: building {} from {}",
@@ -117,6 +129,9 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
         args.build.run.display()
     );
     let (info, report) = write_blob(args)?;
+    if let (Some(png), Some(c)) = (&figure, &report.compression) {
+        c.figure(png, &args.build.run.display().to_string())?;
+    }
     output.emit(
         &Exported {
             blob: &args.out,
@@ -124,6 +139,7 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
             inspection: &info,
             monitors: report.monitors,
             compression: report.compression.clone(),
+            figure: figure.as_deref(),
         },
         || {
             let (model, ratio) = shipped_network(report.compression.as_ref(), &info);
@@ -139,6 +155,9 @@ pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), 
             );
             if let Some(h) = &args.c_array {
                 println!("wrote {} (the blob as a C array)", h.display());
+            }
+            if let Some(png) = &figure {
+                println!("wrote {} (size against accuracy per candidate)", png.display());
             }
         },
     );

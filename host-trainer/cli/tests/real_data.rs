@@ -426,6 +426,39 @@ fn the_uci_record_through_the_cli_never_ships_worse_than_the_best_classical_corr
             sizes.iter().any(|i| i["kinds"][4].as_u64().unwrap() > 0),
             "{gas}: no size caught by the step detector: {stdout}"
         );
+        // --sweep scores every candidate, draws them, and writes the blob it would choose
+        // anyway (the students kept from the export above).
+        let swept = dir.path().join(format!("{gas}-sweep.blob"));
+        let (ok, stdout, stderr) = cli(&[
+            "--json",
+            "export",
+            "--run",
+            run.to_str().unwrap(),
+            "--out",
+            swept.to_str().unwrap(),
+            "--sweep",
+        ]);
+        assert!(ok, "{stderr}");
+        let v: serde_json::Value = serde_json::from_str(&stdout).expect(&stderr);
+        let candidates = v["compression"]["candidates"].as_array().unwrap();
+        assert_eq!(candidates.len(), 3, "{v}");
+        assert!(
+            candidates
+                .iter()
+                .all(|c| c["test_ratio"].as_f64().is_some())
+        );
+        assert_eq!(
+            std::fs::read(&swept).unwrap(),
+            std::fs::read(&blob).unwrap()
+        );
+        let png = dir.path().join(format!("{gas}-sweep.sweep.png"));
+        assert_eq!(v["figure"].as_str(), png.to_str());
+        let bytes = std::fs::read(&png).unwrap();
+        assert!(
+            bytes.len() > 5_000 && bytes.starts_with(b"\x89PNG"),
+            "{}",
+            bytes.len()
+        );
     }
 }
 
