@@ -161,7 +161,7 @@ pub(crate) fn back<const D: usize, const B: usize>(
     f.gate
         .rows_into(0, &[pre(h, d), pre(local, d)], pre_mut(&mut logits, d));
     for (((z, &lg), &long), &loc) in out.z.iter_mut().zip(&logits).zip(h).zip(local).take(d) {
-        let g = i64::from(f.sigmoid.at(lg));
+        let g = i64::from(lut::sigmoid(f.to_sigmoid, lg));
         let long = f.long.apply(g * i64::from(long));
         let loc = f.local.apply((32767 - g) * i64::from(loc));
         *z = saturate_i16(long.saturating_add(loc));
@@ -174,7 +174,7 @@ pub(crate) fn back<const D: usize, const B: usize>(
     let mut hid = [0i16; D];
     hd.residual_in.rows_into(0, &[z], pre_mut(&mut hid, hidden));
     for v in hid.iter_mut().take(hidden) {
-        *v = hd.tanh.at(*v);
+        *v = lut::tanh(hd.to_tanh, *v);
     }
     let residual = hd.residual_out.row_i32(0, &[pre(&hid, hidden)]);
     let delta = hd.drift.row_i32(0, &[z]);
@@ -247,13 +247,8 @@ pub(crate) fn attend<H: History, const D: usize, const B: usize, const S: usize>
             *wh = slot;
             m += 1;
         }
-        lut::softmax_q15_with(
-            pre(&scores, m),
-            model.to_exp,
-            |x| model.exp.at(x),
-            pre_mut(&mut probs, m),
-        );
-        // In 32 bits: the probabilities sum to at most 32768 + slots (`lut::softmax_q15_with`),
+        lut::softmax_q15(pre(&scores, m), model.to_exp, pre_mut(&mut probs, m));
+        // In 32 bits: the probabilities sum to at most 32768 + slots (`lut::softmax_q15`),
         // so |sum p v| < (32768 + S) 32768 < 2^31, exact.
         let mut acc = [0i32; D];
         for (&p, &slot) in pre(&probs, m).iter().zip(pre(&which, m)) {

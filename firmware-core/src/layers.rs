@@ -256,11 +256,6 @@ impl Linear<'_> {
     };
 }
 
-impl Table<'_> {
-    /// An empty table (every lookup reads zero).
-    pub const EMPTY: Table<'static> = Table(I16s(&[]));
-}
-
 /// `sum w[i] x[i]` over the shorter of the two, int32 within each block of [`ACC_BLOCK`].
 #[inline]
 pub fn dot_i8_i16(w: &[u8], x: &[i16]) -> i64 {
@@ -450,39 +445,23 @@ impl PerChannel<'_> {
     }
 }
 
-/// A 257-entry lookup table (see [`crate::lut`]) borrowed from the blob.
+/// Gated activation `a * sigmoid(b)`: the multiplier from `b`'s scale onto the sigmoid
+/// table's input ([`lut::sigmoid`], Q15 output) and the one from `a * sigmoid` (scale
+/// `s_a / 2^15`) to the output scale.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Table<'a>(#[serde(borrow)] pub I16s<'a>);
-
-impl Table<'_> {
-    /// Whether the table has [`lut::LUT_LEN`] entries.
-    pub fn is_consistent(&self) -> bool {
-        self.0.len() == lut::LUT_LEN
-    }
-    /// Interpolated value at `x`.
-    #[inline]
-    pub fn at(&self, x: i16) -> i16 {
-        lut::lookup_with(|i| self.0.get(i), x)
-    }
-}
-
-/// Gated activation `a * sigmoid(b)`: the sigmoid table for `b`'s scale (Q15 output) and
-/// the multiplier from `a * sigmoid` (scale `s_a / 2^15`) to the output scale.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Gate<'a> {
-    /// `sigmoid` over `b`'s scale, Q15.
-    #[serde(borrow)]
-    pub sigmoid: Table<'a>,
+pub struct Gate {
+    /// `s_b / lut::INPUT_SCALE`.
+    pub to_sigmoid: Multiplier,
     /// `s_a / 2^15 / s_out`.
     pub mult: Multiplier,
 }
 
-impl Gate<'_> {
+impl Gate {
     /// `out[i] = a[i] * sigmoid(b[i])`.
     pub fn apply(&self, a: &[i16], b: &[i16], out: &mut [i16]) {
         for ((o, &x), &g) in out.iter_mut().zip(a).zip(b) {
             // |x s| <= 2^30: the 32-bit requantization is exact.
-            let s = i32::from(self.sigmoid.at(g));
+            let s = i32::from(lut::sigmoid(self.to_sigmoid, g));
             *o = self.mult.apply_i32_to_i16(i32::from(x) * s);
         }
     }

@@ -1,13 +1,10 @@
 //! The quantized layers before they are borrowed into a payload: float weights taken from
 //! burn, pruned, quantized to int8 rows with per-row requantization multipliers; per-channel
-//! maps; lookup tables.
+//! maps.
 
 use burn::tensor::Tensor;
-use firmware_core::layers::{I16s, I32s, Linear, Matrix, Mults, PerChannel, Table};
-use firmware_core::lut;
+use firmware_core::layers::{I32s, Linear, Matrix, Mults, PerChannel};
 use firmware_core::quant::Multiplier;
-
-use super::ONE_Q15;
 
 /// Values of a float tensor.
 pub fn values<const N: usize>(t: Tensor<N>) -> Vec<f64> {
@@ -265,23 +262,4 @@ impl QPerChannel {
             mult: Mults(&self.mult),
         }
     }
-}
-
-/// An owned lookup table.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct QTable(Vec<u8>);
-
-impl QTable {
-    /// `f` over the int16 inputs of scale `scale`, outputs with 1.0 as 32767.
-    pub fn new(f: impl Fn(f64) -> f64, scale: f64) -> QTable {
-        QTable(le16(&lut::build(f, scale, ONE_Q15)))
-    }
-    /// The borrowed view stored in the blob.
-    pub fn view(&self) -> Table<'_> {
-        Table(I16s(&self.0))
-    }
-}
-
-pub(super) fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
 }

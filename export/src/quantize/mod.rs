@@ -8,6 +8,7 @@
 //! buffers here are what the blob's borrowed [`firmware_core::model::Model`] points into.
 
 use firmware_core::layers::{Add, Gate, I16s, I32s, Mults};
+use firmware_core::lut;
 use firmware_core::model::{
     Block, Branch, Fusion, Head, Input, Model, Monitors, Physics, SCORE_FRAC_BITS, Stream,
 };
@@ -20,8 +21,8 @@ mod correction;
 mod layers;
 
 pub use correction::QCorrection;
-pub use layers::{QLinear, QPerChannel, QTable, RealLinear, values};
-use layers::{le16, le32, mults, round_i32, sigmoid};
+pub use layers::{QLinear, QPerChannel, RealLinear, values};
+use layers::{le16, le32, mults, round_i32};
 
 use crate::calibrate::Ranges;
 
@@ -46,8 +47,7 @@ pub struct QStream {
     pointwise: QLinear,
     norm_eps: u64,
     affine: QPerChannel,
-    sigmoid: QTable,
-    gate_mult: Multiplier,
+    gate: Gate,
 }
 
 /// The owned parts of one attention block.
@@ -63,8 +63,7 @@ pub struct QBlock {
     add_attn: Add,
     ff_eps: u64,
     ff_in: QLinear,
-    ff_sigmoid: QTable,
-    ff_gate_mult: Multiplier,
+    ff_gate: Gate,
     ff_out: QLinear,
     add_ff: Add,
 }
@@ -85,17 +84,16 @@ pub struct QModel {
     project: QLinear,
     blocks: Vec<QBlock>,
     fusion_gate: QLinear,
-    fusion_sigmoid: QTable,
+    fusion_to_sigmoid: Multiplier,
     fusion_long: Multiplier,
     fusion_local: Multiplier,
     value: QLinear,
     residual_in: QLinear,
-    tanh: QTable,
+    to_tanh: Multiplier,
     residual_out: QLinear,
     drift: QLinear,
     drift_to_value: Multiplier,
     value_offset_q16: i32,
-    exp: QTable,
     physics: Physics,
     /// Alarm thresholds (set after the engine has run on validation data).
     pub monitors: Monitors<'static>,
@@ -213,8 +211,10 @@ impl Quantizer<'_> {
                 pointwise: QLinear::new(&pw, &vec![s_dw; c], &vec![s_pw; two_w]),
                 norm_eps: Self::eps(s_pw),
                 affine: QPerChannel::new(&affine, &self.norm_in, &ab_scale),
-                sigmoid: QTable::new(sigmoid, s_b),
-                gate_mult: Multiplier::from_real(s_a / ONE_Q15 / s_g),
+                gate: Gate {
+                    to_sigmoid: lut::to_input(s_b),
+                    mult: Multiplier::from_real(s_a / ONE_Q15 / s_g),
+                },
             });
         }
         (streams, project_col_scale)
@@ -274,8 +274,10 @@ impl Quantizer<'_> {
             },
             ff_eps: Self::eps(s_x1),
             ff_in: QLinear::new(&ff_in, norm_in, &ff_out_scale),
-            ff_sigmoid: QTable::new(sigmoid, s_fb),
-            ff_gate_mult: Multiplier::from_real(s_fa / ONE_Q15 / s_fg),
+            ff_gate: Gate {
+                to_sigmoid: lut::to_input(s_fb),
+                mult: Multiplier::from_real(s_fa / ONE_Q15 / s_fg),
+            },
             ff_out: QLinear::new(
                 &self.prune(RealLinear::of(&b.ff_out)),
                 &vec![s_fg; d],
@@ -402,12 +404,12 @@ impl QModel {
             project,
             blocks,
             fusion_gate,
-            fusion_sigmoid: QTable::new(sigmoid, s_logits),
+            fusion_to_sigmoid: lut::to_input(s_logits),
             fusion_long: Multiplier::from_real(s_long / ONE_Q15 / s_z),
             fusion_local: Multiplier::from_real(s_local / ONE_Q15 / s_z),
             value: QLinear::new(&value, &vec![s_z; d], &[eng]),
             residual_in: QLinear::new(&residual_in, &vec![s_z; d], &vec![s_hid; hidden]),
-            tanh: QTable::new(f64::tanh, s_hid),
+            to_tanh: lut::to_input(s_hid),
             residual_out: QLinear::new(
                 &RealLinear::of(&model.head.residual_out),
                 &vec![1.0 / ONE_Q15; hidden],
@@ -420,7 +422,6 @@ impl QModel {
             ),
             drift_to_value: Multiplier::from_real(ref_std),
             value_offset_q16: round_i32(ref_mean * q16),
-            exp: QTable::new(|x| x.min(0.0).exp(), 16.0 / 32768.0),
             physics: Physics {
                 decay_q31: round_i32(decay * 2f64.powi(31)),
                 kappa_q24: round_i32(kappa * s_temp * q16 * 2f64.powi(24)),
@@ -451,10 +452,7 @@ impl QModel {
                 pointwise: s.pointwise.view(),
                 norm_eps: s.norm_eps,
                 affine: s.affine.view(),
-                gate: Gate {
-                    sigmoid: s.sigmoid.view(),
-                    mult: s.gate_mult,
-                },
+                gate: s.gate,
             })
             .collect();
         let blocks = self
@@ -471,10 +469,7 @@ impl QModel {
                 add_attn: b.add_attn,
                 ff_eps: b.ff_eps,
                 ff_in: b.ff_in.view(),
-                ff_gate: Gate {
-                    sigmoid: b.ff_sigmoid.view(),
-                    mult: b.ff_gate_mult,
-                },
+                ff_gate: b.ff_gate,
                 ff_out: b.ff_out.view(),
                 add_ff: b.add_ff,
             })
@@ -495,22 +490,21 @@ impl QModel {
             blocks,
             fusion: Fusion {
                 gate: self.fusion_gate.view(),
-                sigmoid: self.fusion_sigmoid.view(),
+                to_sigmoid: self.fusion_to_sigmoid,
                 long: self.fusion_long,
                 local: self.fusion_local,
             },
             head: Head {
                 value: self.value.view(),
                 residual_in: self.residual_in.view(),
-                tanh: self.tanh.view(),
+                to_tanh: self.to_tanh,
                 residual_out: self.residual_out.view(),
                 drift: self.drift.view(),
                 drift_to_value: self.drift_to_value,
                 value_offset_q16: self.value_offset_q16,
             },
-            exp: self.exp.view(),
             to_exp: Multiplier::from_real(
-                (1.0 / f64::from(1u32 << SCORE_FRAC_BITS)) / (16.0 / 32768.0),
+                (1.0 / f64::from(1u32 << SCORE_FRAC_BITS)) / lut::EXP_INPUT_SCALE,
             ),
             physics: self.physics,
             monitors: Monitors {

@@ -110,10 +110,7 @@ impl Model<'_> {
                 "streams.affine",
                 s.affine.is_consistent() && s.affine.taps == 1,
             )?;
-            ensure(
-                "streams.gate",
-                usize::from(s.affine.channels) == two_w && s.gate.sigmoid.is_consistent(),
-            )?;
+            ensure("streams.gate", usize::from(s.affine.channels) == two_w)?;
         }
         let p = &self.project;
         ensure(
@@ -153,12 +150,11 @@ impl Model<'_> {
                 "blocks.ff_out",
                 b.ff_out.is_consistent() && b.ff_out.rows() == d && b.ff_out.cols() == d,
             )?;
-            ensure("blocks.ff_gate", b.ff_gate.sigmoid.is_consistent())?;
         }
         Ok(())
     }
 
-    /// The fusion, the heads, the tables, the monitors and the shipped correction.
+    /// The fusion, the heads, the monitors and the shipped correction.
     fn check_heads_and_monitors(&self) -> Result<(), BlobError> {
         let c = self.channels();
         let d = self.d_model();
@@ -167,7 +163,6 @@ impl Model<'_> {
             "fusion.gate",
             f.gate.is_consistent() && f.gate.rows() == d && f.gate.cols() == 2 * d,
         )?;
-        ensure("fusion.sigmoid", f.sigmoid.is_consistent())?;
         let hd = &self.head;
         let hidden = hd.residual_in.rows();
         ensure(
@@ -182,15 +177,11 @@ impl Model<'_> {
             "head.residual_out",
             hd.residual_out.is_consistent() && hd.residual_out.rows() == 1,
         )?;
-        ensure(
-            "head.tanh",
-            hd.residual_out.cols() == hidden && hd.tanh.is_consistent(),
-        )?;
+        ensure("head.residual_out.cols", hd.residual_out.cols() == hidden)?;
         ensure(
             "head.drift",
             hd.drift.is_consistent() && hd.drift.rows() == 1 && hd.drift.cols() == d,
         )?;
-        ensure("exp", self.exp.is_consistent())?;
         let m = &self.monitors;
         ensure(
             "monitors.centroids",

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 mod check;
 
 use crate::blob::Dims;
-use crate::layers::{Add, Gate, I16s, I32s, Linear, Mults, PerChannel, Table};
+use crate::layers::{Add, Gate, I16s, I32s, Linear, Mults, PerChannel};
 use crate::quant::Multiplier;
 
 /// Most CNN streams a blob may have.
@@ -68,8 +68,7 @@ pub struct Stream<'a> {
     #[serde(borrow)]
     pub affine: PerChannel<'a>,
     /// `a * sigmoid(b)` over the two halves.
-    #[serde(borrow)]
-    pub gate: Gate<'a>,
+    pub gate: Gate,
 }
 
 /// One dilated-attention branch.
@@ -110,8 +109,7 @@ pub struct Block<'a> {
     #[serde(borrow)]
     pub ff_in: Linear<'a>,
     /// `a * sigmoid(b)`.
-    #[serde(borrow)]
-    pub ff_gate: Gate<'a>,
+    pub ff_gate: Gate,
     /// Feed-forward output.
     #[serde(borrow)]
     pub ff_out: Linear<'a>,
@@ -144,9 +142,8 @@ pub struct Fusion<'a> {
     /// Gate logits from `[long, local]`.
     #[serde(borrow)]
     pub gate: Linear<'a>,
-    /// Sigmoid over the logits' scale, Q15.
-    #[serde(borrow)]
-    pub sigmoid: Table<'a>,
+    /// From the logits' scale onto the sigmoid table's input ([`crate::lut::sigmoid`]).
+    pub to_sigmoid: Multiplier,
     /// `s_long / 2^15 / s_z`.
     pub long: Multiplier,
     /// `s_local / 2^15 / s_z`.
@@ -162,9 +159,8 @@ pub struct Head<'a> {
     /// Residual head hidden layer.
     #[serde(borrow)]
     pub residual_in: Linear<'a>,
-    /// `tanh` over the hidden layer's scale, Q15.
-    #[serde(borrow)]
-    pub tanh: Table<'a>,
+    /// From the hidden layer's scale onto the tanh table's input ([`crate::lut::tanh`]).
+    pub to_tanh: Multiplier,
     /// Residual head output, to Q16.16 engineering units.
     #[serde(borrow)]
     pub residual_out: Linear<'a>,
@@ -317,10 +313,7 @@ pub struct Model<'a> {
     /// Output heads.
     #[serde(borrow)]
     pub head: Head<'a>,
-    /// Exponential over `[-16, 0]` for the softmax, Q15.
-    #[serde(borrow)]
-    pub exp: Table<'a>,
-    /// From a Q12 score difference to the exponential table's input.
+    /// From a Q12 score difference to the exponential table's input ([`crate::lut::EXP`]).
     pub to_exp: Multiplier,
     /// Drift-residual constants.
     pub physics: Physics,
@@ -357,20 +350,19 @@ impl Model<'_> {
         blocks: heapless::Vec::new(),
         fusion: Fusion {
             gate: Linear::EMPTY,
-            sigmoid: Table::EMPTY,
+            to_sigmoid: Multiplier::ZERO,
             long: Multiplier::ZERO,
             local: Multiplier::ZERO,
         },
         head: Head {
             value: Linear::EMPTY,
             residual_in: Linear::EMPTY,
-            tanh: Table::EMPTY,
+            to_tanh: Multiplier::ZERO,
             residual_out: Linear::EMPTY,
             drift: Linear::EMPTY,
             drift_to_value: Multiplier::ZERO,
             value_offset_q16: 0,
         },
-        exp: Table::EMPTY,
         to_exp: Multiplier::ZERO,
         physics: Physics {
             decay_q31: 0,
