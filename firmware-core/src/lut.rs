@@ -4,7 +4,7 @@
 //! The tables are the engine's, not the blob's (format 9): three fixed 257-entry int16 tables
 //! in flash, each sampling its function over the whole int16 input range (entry `i` at input
 //! `256 i - 32768`), a value between two entries interpolated linearly. A layer brings its
-//! input onto a table's fixed input scale with one [`Multiplier`] (CMSIS-NN does the same
+//! input onto a table's fixed input scale with one [`crate::quant::Multiplier`] (CMSIS-NN does the same
 //! for its Q3.12 sigmoid and tanh), so a blob carries 8 bytes per nonlinearity instead of a
 //! 514-byte table. Softmax needs only integer arithmetic: subtract the maximum, look the
 //! exponentials up, divide by their sum.
@@ -37,16 +37,29 @@ pub fn lookup(table: &[i16], x: i16) -> i16 {
     (a + (((b - a) * frac + 128) >> 8)) as i16
 }
 
+/// `x * to_input` rounded and saturated to int16, in 32 bits: the multiplier's top 16 bits
+/// are plenty for a table sampled every 256 input steps (a relative error of 2^-15) and keep
+/// the product exact, `|x m| <= 2^30`. Meant for the multipliers of [`to_input`] from 2^-16
+/// to 2^14 (a layer covering ±1/8 to ±2^17 real units); any other is still total.
+#[inline]
+pub fn onto_table(to_input: Multiplier, x: i16) -> i16 {
+    let m = to_input.multiplier >> 16;
+    let s = (15 - i32::from(to_input.shift)).clamp(1, 31) as u32;
+    // Round half up without overflow: shift one bit short, add one, drop it.
+    let q = (((i32::from(x) * m) >> (s - 1)) + 1) >> 1;
+    q.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16
+}
+
 /// `sigmoid` in Q15 of an input that `to_input` brings onto [`SIGMOID`]'s scale.
 #[inline]
 pub fn sigmoid(to_input: Multiplier, x: i16) -> i16 {
-    lookup(&SIGMOID, to_input.apply_i32_to_i16(i32::from(x)))
+    lookup(&SIGMOID, onto_table(to_input, x))
 }
 
 /// `tanh` in Q15 of an input that `to_input` brings onto [`TANH`]'s scale.
 #[inline]
 pub fn tanh(to_input: Multiplier, x: i16) -> i16 {
-    lookup(&TANH, to_input.apply_i32_to_i16(i32::from(x)))
+    lookup(&TANH, onto_table(to_input, x))
 }
 
 /// Integer softmax over `scores` into Q15 probabilities `out` (same length; extra entries of
@@ -173,7 +186,8 @@ mod tests {
     fn the_tables_sample_their_functions() {
         // Within one unit of the last place: the constants are the definition, another
         // machine's libm may round a half differently.
-        let cases: [(&[i16; LUT_LEN], fn(f64) -> f64, f64); 3] = [
+        type Case<'a> = (&'a [i16; LUT_LEN], fn(f64) -> f64, f64);
+        let cases: [Case; 3] = [
             (&SIGMOID, sigmoid_f, INPUT_SCALE),
             (&TANH, f64::tanh, INPUT_SCALE),
             (&EXP, exp_f, EXP_INPUT_SCALE),
@@ -208,6 +222,23 @@ mod tests {
             assert!(worst_t < 2e-3, "scale {scale}: worst tanh error {worst_t}");
         }
         assert_eq!(lookup(&SIGMOID[..10], 0), 0, "short table must not panic");
+    }
+
+    #[test]
+    fn onto_table_rounds_like_the_real_product() {
+        for scale in [1.0 / 65536.0, 1.0 / 8192.0, 3.3 / 4096.0, 1.0 / 300.0, 2.0] {
+            let m = to_input(scale);
+            let real = scale / INPUT_SCALE;
+            for x in (-32768..=32767).step_by(13) {
+                let want = (f64::from(x) * real).clamp(-32768.0, 32767.0);
+                let got = f64::from(onto_table(m, x as i16));
+                // One unit for the rounding, 2^-15 of the value for the mantissa kept.
+                assert!(
+                    (got - want).abs() <= 1.0 + want.abs() / 32768.0,
+                    "{scale} {x}: {got} vs {want}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -535,22 +535,25 @@ fn a_reference_point_re_anchors_later_outputs_and_survives_maintenance() {
         Err(firmware_core::ReferenceError::NoOutputAt { .. })
     ));
     assert!(anchored.reference(t_last, f32::NAN).is_err());
-    // One point, 1.5 above the latest output: later outputs move by that offset, exactly.
-    let target = before[n - 1].value() + 1.5;
+    // One point half a unit above the latest output's interval: later outputs move by that
+    // offset, exactly.
+    let last = &before[n - 1];
+    let off = f64::from(last.upper_q16 - last.value_q16) / 65536.0 + 0.5;
+    let target = last.value() + off as f32;
     let fitted = anchored.reference(t_last, target).unwrap();
     assert_eq!(fitted, anchored.recalibration());
     let later_plain = stream(&mut plain, n, 40);
     let later = stream(&mut anchored, n, 40);
     let shift = later[0].value_q16 - later_plain[0].value_q16;
     assert!(
-        (f64::from(shift) / 65536.0 - 1.5).abs() < 1e-3,
+        (f64::from(shift) / 65536.0 - off).abs() < 1e-3,
         "shift {shift}"
     );
     for (a, p) in later.iter().zip(&later_plain) {
         assert_eq!(a.value_q16 - p.value_q16, shift);
         assert_eq!(a.delta_q16, p.delta_q16, "the network itself is untouched");
     }
-    // The blob ships an interval around every value; the reference 1.5 away missed it, so
+    // The blob ships an interval around every value; the reference missed it, so
     // later intervals are wider by the adaptive step (1/8 of the nominal coverage).
     let width = |o: &firmware_core::Output| i64::from(o.upper_q16) - i64::from(o.lower_q16);
     for o in before.iter().chain(&later) {
@@ -559,7 +562,6 @@ fn a_reference_point_re_anchors_later_outputs_and_survives_maintenance() {
             "{o:?}"
         );
     }
-    assert!(before[n - 1].upper_q16 < (before[n - 1].value_q16 + 3 * 65536 / 2));
     assert!(fitted.width_q16 > 1 << 16, "{fitted:?}");
     let (w, w_plain) = (width(&later[0]), width(&later_plain[0]));
     let expected = (w_plain * i64::from(fitted.width_q16)) >> 16;

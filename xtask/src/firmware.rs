@@ -256,6 +256,10 @@ fn assets(preset: &str, network: Network, work: &Path, rows: usize) -> Result<()
             "T4",
             "--preset",
             preset,
+            // The network ships (not `auto`'s choice, a classical correction on so short a
+            // training), so that the outputs compared bit for bit depend on every layer.
+            "--method",
+            "pi-longnet-cnn",
             "--steps",
             "4,2,2",
             "--grid-align",
