@@ -1,7 +1,7 @@
 //! The step detector's fit: a one-step predictor of the principal reading's difference and
 //! a noise model of its innovation, both by least squares on the clean streams (the target's
 //! training part and any `--history` recordings; references not needed), quantized into the
-//! blob's monitors. Three passes over the streams, each keeping only bounded sums.
+//! blob's monitors. Eleven passes over the streams, each keeping only bounded sums.
 
 use std::ops::Range;
 use std::path::Path;
@@ -13,6 +13,7 @@ use host_trainer::sketch::Sketch;
 use crate::ExportError;
 use crate::history::{CleanStreams, Part};
 use crate::replay::{self, AnyEngine};
+use firmware_core::STEP_LAGS;
 
 /// CUSUM allowance: four sigma per sample (Q8 sigma units). The process drifts and ramps: a
 /// smaller allowance lets ordinary trends accumulate; a jump is one large innovation.
@@ -36,13 +37,14 @@ fn ridge(samples: u64) -> f64 {
 
 /// The fitted one-step predictor of the principal's difference.
 pub(crate) struct StepPredictor {
-    /// Weights in the engine's order (see `Monitors::step_predictor_q12`), Q12.
-    pub(crate) weights_q12: Vec<i16>,
+    /// Weights in the engine's order (see `Monitors::step_predictor_q16`), Q16: the constant
+    /// ones, then those times the noise ratio, then those times its square.
+    pub(crate) weights_q16: Vec<i32>,
     /// The noise model (`Monitors::step_noise`).
     pub(crate) noise: Vec<i32>,
 }
 
-/// One sample of the fit: the predictor's features (the principal's three previous
+/// One sample of the fit: the predictor's features (the principal's [`STEP_LAGS`] previous
 /// differences, the other channels' current and previous differences), the principal's
 /// difference, and the other channels' current values (the noise model's inputs).
 pub(crate) struct Sample {
@@ -51,16 +53,64 @@ pub(crate) struct Sample {
     channels: Vec<f64>,
 }
 
-impl Sample {
-    /// |difference - prediction| under predictor weights `ar`.
-    fn innovation(&self, ar: &[f64]) -> f64 {
-        let predicted: f64 = self.features.iter().zip(ar).map(|(a, b)| a * b).sum();
-        (self.target - predicted).abs()
+/// A predictor in reals: weights over the features, or, gated by a noise model, over the
+/// features, the features times the noise ratio `s` and times `s^2` (the engine's
+/// `step_innovation`).
+struct Predictor<'a> {
+    weights: &'a [f64],
+    gate: Option<&'a [i32]>,
+}
+
+impl Predictor<'_> {
+    /// The features the weights apply to for sample `s`.
+    fn design(&self, s: &Sample) -> Vec<f64> {
+        match self.gate {
+            None => s.features.clone(),
+            Some(noise) => gated(&s.features, noise_ratio(noise, &s.channels)),
+        }
+    }
+    /// |difference - prediction| on sample `s`.
+    fn innovation(&self, s: &Sample) -> f64 {
+        let predicted: f64 = self
+            .design(s)
+            .iter()
+            .zip(self.weights)
+            .map(|(a, b)| a * b)
+            .sum();
+        (s.target - predicted).abs()
     }
 }
 
-/// Calls `each` on every sample of `rows` of `series` (five consecutive readings of one
-/// gap-free segment, all accepted by the engine's quantizer).
+/// The predictor of weights `weights` on the features alone.
+fn plain(weights: &[f64]) -> Predictor<'_> {
+    Predictor {
+        weights,
+        gate: None,
+    }
+}
+
+/// `[f, f s, f s^2]`.
+fn gated(features: &[f64], s: f64) -> Vec<f64> {
+    let mut row = features.to_vec();
+    row.extend(features.iter().map(|f| f * s));
+    row.extend(features.iter().map(|f| f * s * s));
+    row
+}
+
+/// The noise ratio the engine computes from the quantized noise model `noise` at the other
+/// channels' values `channels` (sigma over the floor, 1 to 16; in reals, the engine's Q8).
+fn noise_ratio(noise: &[i32], channels: &[f64]) -> f64 {
+    let floor = f64::from(noise[0].max(1));
+    let weighted: f64 = noise[2..]
+        .iter()
+        .zip(channels)
+        .map(|(&w, x)| f64::from(w) * x / 256.0)
+        .sum();
+    ((f64::from(noise[1]) + weighted).max(floor) / floor).clamp(1.0, 16.0)
+}
+
+/// Calls `each` on every sample of `rows` of `series` (`STEP_LAGS + 2` consecutive readings
+/// of one gap-free segment, all accepted by the engine's quantizer).
 fn samples_of(
     engine: &AnyEngine<'_>,
     series: &Series,
@@ -78,25 +128,31 @@ fn samples_of(
         })
         .collect();
     let starts = series.segment_starts();
-    for i in 4..x.len() {
+    let span = STEP_LAGS + 1;
+    for i in span..x.len() {
         let row = rows.start + i;
-        if starts.get(row - 4) != starts.get(row) {
+        if starts.get(row - span) != starts.get(row) {
             continue;
         }
-        let (Some(a), Some(b), Some(c), Some(d), Some(e)) =
-            (&x[i], &x[i - 1], &x[i - 2], &x[i - 3], &x[i - 4])
+        // x[i - age] for age 0..=span, all accepted.
+        let Some(window) = (0..=span)
+            .map(|age| x[i - age].as_deref())
+            .collect::<Option<Vec<&[f64]>>>()
         else {
             continue;
         };
-        let mut features = vec![b[0] - c[0], c[0] - d[0], d[0] - e[0]];
+        let (now, before) = (window[0], window[1]);
+        let mut features: Vec<f64> = (1..=STEP_LAGS)
+            .map(|age| window[age][0] - window[age + 1][0])
+            .collect();
         for ch in 1..channels {
-            features.push(a[ch] - b[ch]);
-            features.push(b[ch] - c[ch]);
+            features.push(now[ch] - before[ch]);
+            features.push(before[ch] - window[2][ch]);
         }
         each(&Sample {
             features,
-            target: a[0] - b[0],
-            channels: a[1..channels].to_vec(),
+            target: now[0] - before[0],
+            channels: now[1..channels].to_vec(),
         });
     }
 }
@@ -104,16 +160,18 @@ fn samples_of(
 /// A pass over every sample of the streams the predictor is fitted on.
 pub(crate) type Pass<'a> = dyn FnMut(&mut dyn FnMut(&Sample)) -> Result<(), ExportError> + 'a;
 
-/// Least squares of the principal's quantized difference on its three previous differences
-/// and the other channels' current and previous differences over the training part and the
-/// history (consecutive rows only), and the innovation's scale ([`fit_noise_model`]).
+/// Least squares of the principal's quantized difference on its previous differences and the
+/// other channels' current and previous differences over the training part and the history
+/// (consecutive rows only), and the innovation's scale ([`fit_noise_model`]); then the same
+/// with the weights following the noise ratio ([`Predictor`]), refitted once on the ratio of
+/// its own noise model so that the weights and the ratio the engine computes agree.
 pub(crate) fn fit_step_predictor(
     bytes: &[u8],
     streams: &CleanStreams<'_>,
 ) -> Result<StepPredictor, ExportError> {
     let engine = AnyEngine::open(bytes, Path::new("<built blob>"))?;
     let channels = streams.run().target.channels();
-    let width = 3 + 2 * channels.saturating_sub(1);
+    let width = firmware_core::step_features(channels);
     let mut pass = |each: &mut dyn FnMut(&Sample)| {
         streams.visit(|series, rows, part| {
             if part != Part::Validation {
@@ -124,13 +182,28 @@ pub(crate) fn fit_step_predictor(
     };
     // Least squares, then again without the samples whose innovation is beyond TRIM
     // medians (a maintenance reset or a fault in a long history would set the weights).
-    let all = least_squares(&mut pass, width, |_| true)?;
-    let median = median_innovation(&mut pass, &all)?;
-    let ar = least_squares(&mut pass, width, |s| s.innovation(&all) <= TRIM * median)?;
-    let noise = fit_noise_model(&mut pass, &ar, channels)?;
-    let q12 = |a: &f64| (a * 4096.0).round().clamp(-32768.0, 32767.0) as i16;
+    let all = least_squares(&mut pass, &plain(&[]), width, |_| true)?;
+    let median = median_innovation(&mut pass, &plain(&all))?;
+    let clean = |s: &Sample| plain(&all).innovation(s) <= TRIM * median;
+    let ar = least_squares(&mut pass, &plain(&[]), width, clean)?;
+    let mut noise = fit_noise_model(&mut pass, &plain(&ar), channels)?;
+    let mut weights = ar.clone();
+    weights.resize(3 * width, 0.0);
+    for _ in 0..2 {
+        let gate = Predictor {
+            weights: &[],
+            gate: Some(&noise),
+        };
+        weights = least_squares(&mut pass, &gate, 3 * width, clean)?;
+        let fitted = Predictor {
+            weights: &weights,
+            gate: Some(&noise),
+        };
+        noise = fit_noise_model(&mut pass, &fitted, channels)?;
+    }
+    let q16 = |a: &f64| (a * 65536.0).round().clamp(-2e9, 2e9) as i32;
     Ok(StepPredictor {
-        weights_q12: ar.iter().map(q12).collect(),
+        weights_q16: weights.iter().map(q16).collect(),
         noise,
     })
 }
@@ -138,10 +211,11 @@ pub(crate) fn fit_step_predictor(
 /// Innovations beyond this many times their median are left out of the predictor's refit.
 const TRIM: f64 = 8.0;
 
-/// Least squares of the difference on the features over the samples `keep` accepts (zero
-/// weights when the system is singular).
+/// Least squares of the difference on `design`'s features (its weights unused) over the
+/// samples `keep` accepts (zero weights when the system is singular).
 fn least_squares(
     pass: &mut Pass<'_>,
+    design: &Predictor<'_>,
     width: usize,
     keep: impl Fn(&Sample) -> bool,
 ) -> Result<Vec<f64>, ExportError> {
@@ -149,18 +223,17 @@ fn least_squares(
     let mut n = 0u64;
     pass(&mut |s| {
         if keep(s) {
-            ne.add(&s.features, s.target);
+            ne.add(&design.design(s), s.target);
             n += 1;
         }
     })?;
     Ok(ne.solve(|_| ridge(n)).unwrap_or_else(|| vec![0.0; width]))
 }
 
-/// The median |innovation| under predictor weights `ar` (to a bucket of a [`Sketch`]), with
-/// the samples counted.
-fn median_innovation(pass: &mut Pass<'_>, ar: &[f64]) -> Result<f64, ExportError> {
+/// The median |innovation| under `predictor` (to a bucket of a [`Sketch`]).
+fn median_innovation(pass: &mut Pass<'_>, predictor: &Predictor<'_>) -> Result<f64, ExportError> {
     let mut innovations = Sketch::new();
-    pass(&mut |s| innovations.add(s.innovation(ar)))?;
+    pass(&mut |s| innovations.add(predictor.innovation(s)))?;
     Ok(innovations.quantile(0.5).max(1e-9))
 }
 
@@ -172,10 +245,10 @@ fn median_innovation(pass: &mut Pass<'_>, ar: &[f64]) -> Result<f64, ExportError
 /// Two passes: the median, then the fit.
 fn fit_noise_model(
     pass: &mut Pass<'_>,
-    ar: &[f64],
+    predictor: &Predictor<'_>,
     channels: usize,
 ) -> Result<Vec<i32>, ExportError> {
-    let median = median_innovation(pass, ar)?;
+    let median = median_innovation(pass, predictor)?;
     let width = channels.max(1);
     let mut ne = NormalEquations::new(width);
     let mut n = 0u64;
@@ -183,7 +256,7 @@ fn fit_noise_model(
         let row: Vec<f64> = std::iter::once(1.0)
             .chain(s.channels.iter().copied())
             .collect();
-        ne.add(&row, s.innovation(ar).min(5.0 * median));
+        ne.add(&row, predictor.innovation(s).min(5.0 * median));
         n += 1;
     })?;
     let mean_abs_to_sigma = (std::f64::consts::PI / 2.0).sqrt();
@@ -227,6 +300,47 @@ mod tests {
     }
 
     #[test]
+    fn gated_weights_follow_the_noise_ratio_where_fixed_ones_cannot() {
+        // Noise model: floor 1, sigma = 1 + x (x the one other channel, 0 to 7), so the
+        // ratio is 1 + x; the difference follows its feature by 0.5 - 0.1 s.
+        let noise = [256, 256, 65536];
+        let samples: Vec<Sample> = (0..4000)
+            .map(|i| {
+                let x = (i % 8) as f64;
+                let f = ((i * 37) % 101) as f64 - 50.0;
+                let s = noise_ratio(&noise, &[x]);
+                assert_eq!(s, 1.0 + x);
+                Sample {
+                    features: vec![f],
+                    target: f * (0.5 - 0.1 * s),
+                    channels: vec![x],
+                }
+            })
+            .collect();
+        let mut pass = |each: &mut dyn FnMut(&Sample)| {
+            samples.iter().for_each(&mut *each);
+            Ok(())
+        };
+        let design = Predictor {
+            weights: &[],
+            gate: Some(&noise),
+        };
+        let w = least_squares(&mut pass, &design, 3, |_| true).unwrap();
+        assert!(
+            (w[0] - 0.5).abs() < 1e-3 && (w[1] + 0.1).abs() < 1e-3 && w[2].abs() < 1e-3,
+            "{w:?}"
+        );
+        let fixed = least_squares(&mut pass, &plain(&[]), 1, |_| true).unwrap();
+        let worst = |p: &Predictor<'_>| samples.iter().map(|s| p.innovation(s)).fold(0.0, f64::max);
+        let gated_fit = Predictor {
+            weights: &w,
+            gate: Some(&noise),
+        };
+        assert!(worst(&gated_fit) < 0.1, "{}", worst(&gated_fit));
+        assert!(worst(&plain(&fixed)) > 5.0, "{}", worst(&plain(&fixed)));
+    }
+
+    #[test]
     fn the_noise_model_recovers_a_scale_that_grows_with_a_channel() {
         // sigma = 40 + 0.05 x1 (x1 from 0 to 4000: a vibration channel), x2 irrelevant.
         let z = normals(40_000);
@@ -247,7 +361,11 @@ mod tests {
             samples.iter().for_each(&mut *each);
             Ok(())
         };
-        let m = fit_noise_model(&mut pass, &[0.0], 3).unwrap();
+        let none = Predictor {
+            weights: &[0.0],
+            gate: None,
+        };
+        let m = fit_noise_model(&mut pass, &none, 3).unwrap();
         assert_eq!(m.len(), 4);
         let bias = f64::from(m[1]) / 256.0;
         let w1 = f64::from(m[2]) / 65536.0;

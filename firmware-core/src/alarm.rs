@@ -235,11 +235,30 @@ pub(crate) fn residual_scores(
     }
 }
 
+/// Lags of the principal's difference the step predictor weighs (format 10; 3 before).
+pub const STEP_LAGS: usize = 6;
+
+/// Features of the step predictor for `channels` input channels: the principal's
+/// [`STEP_LAGS`] previous differences, then each other channel's current and previous one.
+pub const fn step_features(channels: usize) -> usize {
+    STEP_LAGS + 2 * channels.saturating_sub(1)
+}
+
+/// Largest noise ratio (sigma over the noise model's floor) the predictor's weights follow, Q8.
+const STEP_SCALE_MAX_Q8: i64 = 16 << 8;
+
+/// Bound of one effective predictor weight (Q16): with at most 2^17 per feature and fewer
+/// than 2^6 features, the sum stays within i64.
+const STEP_WEIGHT_MAX: i64 = 1 << 40;
+
 /// The step detector on reading `x` after the past `history`: the principal's difference
-/// against its prediction from its three previous differences and the other channels'
+/// against its prediction from its [`STEP_LAGS`] previous differences and the other channels'
 /// changes, in units of the noise scale the other channels' current values give, into the
-/// two-sided CUSUM `cusum`. Returns the larger side (Q8 sigma units) and the new CUSUM. Needs
-/// four earlier samples since the last restart (0 and `cusum` unchanged before).
+/// two-sided CUSUM `cusum`. The predictor's weights follow the noise ratio `s` (sigma over the
+/// noise model's floor, 1 to 16): `w0 + w1 s + w2 s^2` per feature, so that under vibration,
+/// where white noise dominates the reading, the predictor smooths it, and in a calm line it
+/// follows the process. Returns the larger side (Q8 sigma units) and the new CUSUM. Needs
+/// `STEP_LAGS + 1` earlier samples since the last restart (0 and `cusum` unchanged before).
 pub(crate) fn step_innovation(
     model: &Model<'_>,
     history: &impl History,
@@ -254,39 +273,41 @@ pub(crate) fn step_innovation(
     let weighted: i64 = (1..model.channels())
         .map(|ch| i64::from(noise.get(1 + ch)) * i64::from(x.get(ch).copied().unwrap_or(0)))
         .sum();
-    let sigma_q8 = (i64::from(noise.get(1)) + (weighted >> 8))
-        .max(i64::from(noise.get(0)))
-        .max(1);
-    let (p1, p2, p3, p4) = (
-        history.input(1),
-        history.input(2),
-        history.input(3),
-        history.input(4),
-    );
-    if p4.is_empty() {
+    let floor_q8 = i64::from(noise.get(0)).max(1);
+    let sigma_q8 = (i64::from(noise.get(1)) + (weighted >> 8)).max(floor_q8);
+    let s_q8 = ((sigma_q8 << 8) / floor_q8).clamp(256, STEP_SCALE_MAX_Q8);
+    let past: [&[i16]; STEP_LAGS + 1] = core::array::from_fn(|j| history.input(j + 1));
+    if past[STEP_LAGS].is_empty() {
         return (0, cusum);
     }
     let at = |v: &[i16], ch: usize| i32::from(v.get(ch).copied().unwrap_or(0));
-    let now = at(x, 0);
-    let d = [
-        now - at(p1, 0),
-        at(p1, 0) - at(p2, 0),
-        at(p2, 0) - at(p3, 0),
-        at(p3, 0) - at(p4, 0),
-    ];
-    let w = &m.step_predictor_q12;
-    let mut acc: i64 = (0..3)
-        .map(|j| i64::from(w.get(j)) * i64::from(d[j + 1]))
+    // The principal `age` samples ago (0: now).
+    let principal = |age: usize| match age {
+        0 => at(x, 0),
+        _ => at(past[age - 1], 0),
+    };
+    let w = &m.step_predictor_q16;
+    let nf = step_features(model.channels());
+    let weight = |i: usize| {
+        let (w0, w1, w2) = (
+            i64::from(w.get(i)),
+            i64::from(w.get(nf + i)),
+            i64::from(w.get(2 * nf + i)),
+        );
+        (w0 + ((w1 * s_q8) >> 8) + ((w2 * s_q8 * s_q8) >> 16))
+            .clamp(-STEP_WEIGHT_MAX, STEP_WEIGHT_MAX)
+    };
+    let mut acc: i64 = (1..=STEP_LAGS)
+        .map(|j| weight(j - 1) * i64::from(principal(j) - principal(j + 1)))
         .sum();
     for ch in 1..model.channels() {
-        let now_d = at(x, ch) - at(p1, ch);
-        let before_d = at(p1, ch) - at(p2, ch);
-        let k = 3 + 2 * (ch - 1);
-        acc +=
-            i64::from(w.get(k)) * i64::from(now_d) + i64::from(w.get(k + 1)) * i64::from(before_d);
+        let now_d = at(x, ch) - at(past[0], ch);
+        let before_d = at(past[0], ch) - at(past[1], ch);
+        let k = STEP_LAGS + 2 * (ch - 1);
+        acc += weight(k) * i64::from(now_d) + weight(k + 1) * i64::from(before_d);
     }
-    let predicted = acc >> 12;
-    let e = i64::from(d[0]) - predicted;
+    let predicted = acc >> 16;
+    let e = i64::from(principal(0) - principal(1)) - predicted;
     let z = (e << 16)
         .checked_div(sigma_q8)
         .unwrap_or(0)

@@ -24,8 +24,9 @@ pub const MAGIC: [u8; 4] = *b"PICB";
 /// Version of the layout this crate reads and writes (the history is in docs/firmware.md:
 /// 2 added the shipped correction, 3 the step detector, 4 the staged probe, 5 the step noise
 /// model, 6 the gap limit and bridge length, 7 the run's identity, 8 the prediction interval, 9 the activation
-/// tables in the engine instead of the blob).
-pub const FORMAT_VERSION: u16 = 9;
+/// tables in the engine instead of the blob, 10 the step predictor's six lags and weights that
+/// follow the noise ratio).
+pub const FORMAT_VERSION: u16 = 10;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;
 
@@ -488,8 +489,9 @@ mod tests {
         // Version 1 (before the shipped correction), 2 (before the step detector), 3 (a probe
         // every fourth sample in one piece), 4 (the step detector's noise per stratum), 5 (no
         // gap limit and bridge length in the blob), 6 (no run identity), 7 (no interval), 8
-        // (the activation tables in the blob) and a future one are refused.
-        for v in [1u8, 2, 3, 4, 5, 6, 7, 8, 10] {
+        // (the activation tables in the blob), 9 (three lags, fixed weights) and a future one
+        // are refused.
+        for v in [1u8, 2, 3, 4, 5, 6, 7, 8, 9, 11] {
             let mut b = sample_blob();
             b[4] = v;
             // The same version bit flipped without its CRC is corruption.

@@ -31,7 +31,7 @@ pub mod recording;
 /// The streaming state between samples and the monotonicity probe.
 mod rings;
 
-pub use alarm::{Alarms, Confidence, Scores};
+pub use alarm::{Alarms, Confidence, STEP_LAGS, Scores, step_features};
 pub use anchor::{Anchor, Interval, Recalibration, ReferenceError};
 pub use blob::BlobError;
 pub use engine::{Engine, Output};

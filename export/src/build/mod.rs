@@ -414,7 +414,7 @@ fn fit_monitors(
     let streams = CleanStreams::new(run, &req.history);
     let step = fit_step_predictor(&serialize(&qm.view()), &streams)?;
     qm.step_predictor = step
-        .weights_q12
+        .weights_q16
         .iter()
         .flat_map(|v| v.to_le_bytes())
         .collect();
@@ -466,16 +466,21 @@ fn interval(run: &LoadedRun, residuals: &ResidualStats) -> (Vec<u8>, i32) {
     (half, miss)
 }
 
-/// The step detector in words: predictor, noise model, CUSUM level.
+/// The step detector in words: predictor (its constant weights), noise model, CUSUM level.
 fn describe_step(step: &StepPredictor, level_q8: i32) -> String {
+    let real = |v: &i32, one: f64| (f64::from(*v) / one * 1e4).round() / 1e4;
+    let width = step.weights_q16.len() / 3;
     format!(
-        "predictor {:?} (Q12), noise sigma = max({:.1}, {:.1} + {:?} . x) int16 units, CUSUM level {:.1} sigma",
-        step.weights_q12,
+        "predictor {:?} (+ terms in the noise ratio and its square), noise sigma = max({:.1}, {:.1} + {:?} . x) int16 units, CUSUM level {:.1} sigma",
+        step.weights_q16[..width]
+            .iter()
+            .map(|v| real(v, 65536.0))
+            .collect::<Vec<_>>(),
         f64::from(step.noise[0]) / 256.0,
         f64::from(step.noise[1]) / 256.0,
         step.noise[2..]
             .iter()
-            .map(|&v| (f64::from(v) / 65536.0 * 1e4).round() / 1e4)
+            .map(|v| real(v, 65536.0))
             .collect::<Vec<_>>(),
         f64::from(level_q8) / 256.0
     )

@@ -100,7 +100,7 @@ pub struct QModel {
     centroids: Vec<u8>,
     /// The step detector's noise model (`Monitors::step_noise`), little endian.
     pub step_noise: Vec<u8>,
-    /// The step detector's predictor weights (Q12), little endian.
+    /// The step detector's predictor weights (Q16), little endian.
     pub step_predictor: Vec<u8>,
     /// Scale of the fused feature's int16 values.
     pub z_scale: f64,
@@ -313,7 +313,7 @@ fn unfitted_monitors(sensitivity_scale: Multiplier, probe_every: u16) -> Monitor
         raise_after: 3,
         clear_after: 10,
         probe_every,
-        step_predictor_q12: I16s(&[]),
+        step_predictor_q16: I32s(&[]),
         step_noise: I32s(&[]),
         step_k_q8: 0,
         step_h_q8: i32::MAX,
@@ -510,7 +510,7 @@ impl QModel {
             monitors: Monitors {
                 centroids: I16s(&self.centroids),
                 step_noise: I32s(&self.step_noise),
-                step_predictor_q12: I16s(&self.step_predictor),
+                step_predictor_q16: I32s(&self.step_predictor),
                 ..self.monitors
             },
             correction: self.correction.view(),

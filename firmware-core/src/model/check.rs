@@ -191,11 +191,11 @@ impl Model<'_> {
             "monitors.probe_every",
             usize::from(m.probe_every) >= self.probe_stages(),
         )?;
-        let w = &m.step_predictor_q12;
-        ensure("monitors.step_predictor_q12", w.0.len().is_multiple_of(2))?;
+        let w = &m.step_predictor_q16;
+        ensure("monitors.step_predictor_q16", w.0.len().is_multiple_of(4))?;
         ensure(
-            "monitors.step_predictor_q12",
-            w.is_empty() || w.len() == 3 + 2 * c.saturating_sub(1),
+            "monitors.step_predictor_q16",
+            w.is_empty() || w.len() == 3 * crate::step_features(c),
         )?;
         let noise = &m.step_noise;
         ensure("monitors.step_noise", noise.0.len().is_multiple_of(4))?;

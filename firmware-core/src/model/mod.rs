@@ -203,12 +203,16 @@ pub struct Monitors<'a> {
     /// over [`Model::probe_stages`] samples) starts on every this many samples; in between,
     /// the last finished probe's value stands.
     pub probe_every: u16,
-    /// The step detector's one-step predictor of the principal reading's difference, Q12
-    /// (format version 3): weights of its three previous differences (newest first), then of
-    /// each other channel's current and previous difference (channel 1 now, channel 1 before,
-    /// channel 2 now, ...): the actuator follows the load command, the reading the process.
+    /// The step detector's one-step predictor of the principal reading's difference, Q16
+    /// (format version 10; Q12 and three lags from 3): per feature (the principal's
+    /// [`crate::STEP_LAGS`] previous differences, newest first, then each other
+    /// channel's current and previous difference: channel 1 now, channel 1 before, channel 2
+    /// now, ...; [`crate::step_features`] of them) a constant weight, then one per
+    /// feature times the noise ratio `s`, then one times `s^2` (`s` = sigma over the noise
+    /// model's floor, Q8 in the engine): the actuator follows the load command, the reading
+    /// the process, and under vibration the predictor smooths the reading's white noise.
     #[serde(borrow)]
-    pub step_predictor_q12: I16s<'a>,
+    pub step_predictor_q16: I32s<'a>,
     /// The predictor's noise scale as a function of the reading's other channels (format
     /// version 5; the noise differs between operating points, e.g. under vibration):
     /// `[floor, bias, w_1, ..., w_{C-1}]`, sigma in int16 input units, Q8:
@@ -376,7 +380,7 @@ impl Model<'_> {
             raise_after: 1,
             clear_after: 1,
             probe_every: 1,
-            step_predictor_q12: I16s(&[]),
+            step_predictor_q16: I32s(&[]),
             step_noise: I32s(&[]),
             step_k_q8: 0,
             step_h_q8: i32::MAX,
