@@ -22,7 +22,7 @@ use crate::output::Output;
 pub struct NewRun {
     /// `--data`.
     pub data: Option<PathBuf>,
-    /// One or more source units.
+    /// One or more source units; none for one sensor alone (the target stands in).
     pub sources: Vec<String>,
     /// The target line.
     pub target: String,
@@ -66,12 +66,19 @@ fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainReques
         return Err(CliError::Usage(format!("the schema names {why}")));
     }
     let resolve = |l: &str| pipeline::resolve_line(new.data.as_deref(), l);
-    let sources: Vec<PathBuf> = new
-        .sources
-        .iter()
-        .map(|s| resolve(s))
-        .collect::<Result<_, _>>()?;
     let target = resolve(&new.target)?;
+    let sources: Vec<PathBuf> = if new.sources.is_empty() {
+        one_sensor(train)?;
+        eprintln!(
+            "no --source: one sensor alone; its own referenced training rows train the source phase (see docs/usage.md, One sensor)"
+        );
+        vec![target.clone()]
+    } else {
+        new.sources
+            .iter()
+            .map(|s| resolve(s))
+            .collect::<Result<_, _>>()?
+    };
     let (sizing, auto) = train.preset(&sources, &target, &schema)?;
     let preset_reason = auto.then(|| sizing.reason.clone());
     if let Some(why) = &preset_reason {
@@ -92,6 +99,19 @@ fn request(new: NewRun, method: Method, train: &TrainArgs) -> Result<TrainReques
     })
 }
 
+/// Refuses the options that would let one sensor's source phase see references its target
+/// part hides: with no `--source` the target's own training part is the source, so a label
+/// budget (`--label-fraction`, `--max-labels`) would be a budget on paper only.
+fn one_sensor(train: &TrainArgs) -> Result<(), CliError> {
+    if train.label_fraction.is_some() || train.max_labels.is_some() {
+        return Err(CliError::Usage(
+            "--label-fraction and --max-labels need --source: without one the target's own training part trains the source phase with every reference it has, so a label budget would not hold; keep every reference (the default) or give a --source"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
 /// `train`'s options.
 #[derive(clap::Args)]
 pub struct TrainCmd {
@@ -99,8 +119,10 @@ pub struct TrainCmd {
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Source line: a name inside --data, or a CSV path. Give it more than once to merge
-    /// several well-calibrated units into one source domain (each split on its own).
-    #[arg(long, required_unless_present = "resume")]
+    /// several well-calibrated units into one source domain (each split on its own). Leave it
+    /// out for one sensor alone (co-located for a while, then deployed): the target's own
+    /// referenced training rows then train the source phase, and every reference is used.
+    #[arg(long)]
     pub source: Vec<String>,
     /// Target line: a name inside --data, or a CSV path.
     #[arg(long, required_unless_present = "resume")]
@@ -141,8 +163,8 @@ pub struct TrainCmd {
 impl TrainCmd {
     /// The new run these options ask for (none when resuming).
     fn new_run(&self, force: bool) -> Option<NewRun> {
-        match (self.source.is_empty(), &self.target, &self.out) {
-            (false, Some(target), Some(out)) => Some(NewRun {
+        match (&self.target, &self.out) {
+            (Some(target), Some(out)) => Some(NewRun {
                 data: self.data.clone(),
                 sources: self.source.clone(),
                 target: target.clone(),

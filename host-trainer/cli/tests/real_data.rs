@@ -545,6 +545,36 @@ fn predict_does_not_depend_on_where_blocks_start() {
 }
 
 #[test]
+fn one_sensor_alone_trains_without_a_source_and_keeps_every_reference() {
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let quick = ["--preset", "tiny", "--steps", "10,5,5"];
+    let (ok, _, stderr) = train_cli(&[], &d.join("co.toml"), &run, &quick);
+    assert!(ok, "{stderr}");
+    assert!(stderr.contains("one sensor alone"), "{stderr}");
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("run.json")).unwrap()).unwrap();
+    let target = info["target"]["path"].as_str().unwrap();
+    assert!(target.ends_with("target.csv"), "{target}");
+    assert_eq!(info["source"]["path"].as_str().unwrap(), target);
+    let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap()]);
+    assert!(ok, "{stderr}");
+    assert!(
+        stdout.contains("train 2318 (2318 used as labels)"),
+        "{stdout}"
+    );
+    // A label budget would not hold when the target's training part is the source.
+    let (ok, _, stderr) = train_cli(
+        &[],
+        &d.join("co.toml"),
+        &dir.path().join("budget"),
+        &["--preset", "tiny", "--label-fraction", "0.08"],
+    );
+    assert!(!ok && stderr.contains("need --source"), "{stderr}");
+}
+
+#[test]
 fn several_source_units_make_one_source_domain() {
     let d = uci();
     let dir = tempfile::tempdir().unwrap();
