@@ -69,6 +69,16 @@ pub fn parse_preset(s: &str) -> Result<PresetArg, String> {
         .map_err(|_| format!("{s:?} is not auto, paper, edge or tiny"))
 }
 
+/// `--force`, on the commands that write (the read-only ones do not take it).
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct Overwrite {
+    /// Let the command write into an output that exists: only the files calib's same command
+    /// wrote there (listed in the folder's `.calib-manifest.json`) are replaced, never any
+    /// other file. Without it an existing output file or non-empty folder is refused.
+    #[arg(long, global = true)]
+    pub force: bool,
+}
+
 /// Training settings shared by `train` and `compare`.
 #[derive(Args, Clone)]
 pub struct TrainArgs {

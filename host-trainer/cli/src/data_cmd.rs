@@ -20,6 +20,8 @@ pub struct SimulateArgs {
     /// Output folder (created if missing).
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub overwrite: crate::args::Overwrite,
     /// Seed of every random draw (overrides the seed in --lines).
     #[arg(long)]
     pub seed: Option<u64>,

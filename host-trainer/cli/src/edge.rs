@@ -21,6 +21,8 @@ use crate::output::Output;
 pub struct ExportArgs {
     #[command(flatten)]
     pub build: BuildRequest,
+    #[command(flatten)]
+    pub overwrite: crate::args::Overwrite,
     /// Blob file to write (written atomically).
     #[arg(long, display_order = 1)]
     pub out: PathBuf,
@@ -44,6 +46,7 @@ impl ExportArgs {
     pub fn plain(run: &Path, out: &Path) -> Self {
         ExportArgs {
             build: BuildRequest::of(run),
+            overwrite: crate::args::Overwrite::default(),
             out: out.to_path_buf(),
             c_array: None,
         }

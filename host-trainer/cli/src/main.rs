@@ -25,7 +25,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use host_trainer::model::Preset;
 
-use crate::args::TrainArgs;
+use crate::args::{Overwrite, TrainArgs};
 use crate::error::CliError;
 use crate::output::Output;
 
@@ -51,12 +51,6 @@ struct Cli {
     /// Print the command's report as one JSON document on stdout (progress stays on stderr).
     #[arg(long, global = true)]
     json: bool,
-    /// Let a command write into an output that exists: only the files calib's same command
-    /// wrote there (listed in the folder's `.calib-manifest.json`) are replaced, never any
-    /// other file. Without it an existing output file or non-empty folder is refused. Refused
-    /// on the commands that write nothing (check, inspect, verify, latency, backends).
-    #[arg(long, global = true)]
-    force: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -130,6 +124,8 @@ enum Command {
         /// Where report.json goes (default RUN/eval).
         #[arg(long)]
         out: Option<PathBuf>,
+        #[command(flatten)]
+        overwrite: Overwrite,
     },
     /// Apply a finished run to a new CSV: one output row per input row with the calibrated
     /// value, its prediction interval, a confidence and alarms.
@@ -156,8 +152,12 @@ enum Command {
     /// Typical use: calib fleet plan --source S.csv --targets 'units/*.csv' --out FLEET;
     /// calib fleet run --fleet FLEET --jobs 2 (or calib fleet slurm --fleet FLEET --submit);
     /// calib fleet report --fleet FLEET.
-    #[command(subcommand)]
-    Fleet(fleet_cmd::FleetCmd),
+    Fleet {
+        #[command(subcommand)]
+        cmd: fleet_cmd::FleetCmd,
+        #[command(flatten)]
+        overwrite: Overwrite,
+    },
     /// Print a blob's header, layer table, sizes, CRC and sparsity.
     Inspect {
         /// The blob.
@@ -196,6 +196,8 @@ enum Command {
         /// Folder for input.bin and expected.txt.
         #[arg(long)]
         out: PathBuf,
+        #[command(flatten)]
+        overwrite: Overwrite,
     },
     /// Time an engine step against the float model's full-window forward, in one run.
     Latency {
@@ -221,6 +223,8 @@ enum Command {
         /// Seed of every random draw.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        #[command(flatten)]
+        overwrite: Overwrite,
     },
 }
 
@@ -250,42 +254,35 @@ fn usage_error(e: &clap::Error) -> ExitCode {
     e.exit()
 }
 
-/// The commands that write nothing, where `--force` has nothing to allow.
-fn read_only(c: &Command) -> Option<&'static str> {
-    match c {
-        Command::Check { .. } => Some("check"),
-        Command::Inspect { .. } => Some("inspect"),
-        Command::Verify { .. } => Some("verify"),
-        Command::Latency { .. } => Some("latency"),
-        Command::Backends { .. } => Some("backends"),
-        _ => None,
-    }
-}
-
 fn run(cli: Cli) -> Result<(), CliError> {
     let output = Output { json: cli.json };
-    if let (true, Some(name)) = (cli.force, read_only(&cli.command)) {
-        return Err(CliError::Usage(format!(
-            "--force lets a command replace its own earlier outputs; {name} writes nothing: leave it out"
-        )));
-    }
     match cli.command {
         Command::Simulate(args) => {
             let (plant, units) = args.plant_and_units()?;
-            data_cmd::simulate(&plant, &args.out, cli.force, units.as_deref(), output)
+            data_cmd::simulate(
+                &plant,
+                &args.out,
+                args.overwrite.force,
+                units.as_deref(),
+                output,
+            )
         }
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
-        Command::Train(cmd) => run_cmd::train(&cmd, cli.force, output).map(|_| ()),
-        Command::Fleet(cmd) => fleet_cmd::fleet(&cmd, cli.force, output),
+        Command::Train(cmd) => run_cmd::train(&cmd, cmd.overwrite.force, output).map(|_| ()),
+        Command::Fleet { cmd, overwrite } => fleet_cmd::fleet(&cmd, overwrite.force, output),
         Command::Compare {
             data,
             targets,
             train,
             out,
         } => run_cmd::compare_cmd(&data, &targets, &train, &out, output),
-        Command::Evaluate { run, out } => run_cmd::evaluate(&run, out, cli.force, output),
-        Command::Predict(args) => run_cmd::predict(&args, cli.force, output),
-        Command::Export(args) => edge::export_cmd(&args, cli.force, output),
+        Command::Evaluate {
+            run,
+            out,
+            overwrite,
+        } => run_cmd::evaluate(&run, out, overwrite.force, output),
+        Command::Predict(args) => run_cmd::predict(&args, args.overwrite.force, output),
+        Command::Export(args) => edge::export_cmd(&args, args.overwrite.force, output),
         Command::Inspect { blob } => edge::inspect(&blob, output),
         Command::Verify {
             run,
@@ -298,7 +295,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
             blob,
             rows,
             out,
-        } => edge::record(&run, &blob, rows, &out, cli.force, output),
+            overwrite,
+        } => edge::record(&run, &blob, rows, &out, overwrite.force, output),
         Command::Latency { run, blob, windows } => edge::latency_cmd(&run, &blob, windows, output),
         Command::Study {
             data,
@@ -307,7 +305,11 @@ fn run(cli: Cli) -> Result<(), CliError> {
             args,
         } => study::study(data.as_deref().filter(|_| !redraw), &out, args, output),
         Command::Backends { preset, steps } => backends::backends(preset, steps, output),
-        Command::Demo { out, seed } => demo::demo(out, seed, cli.force, output),
+        Command::Demo {
+            out,
+            seed,
+            overwrite,
+        } => demo::demo(out, seed, overwrite.force, output),
     }
 }
 

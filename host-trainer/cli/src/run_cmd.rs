@@ -154,6 +154,8 @@ pub struct TrainCmd {
     /// unit the fleet's.
     #[arg(long, value_name = "DIR")]
     pub pretrain_cache: Option<PathBuf>,
+    #[command(flatten)]
+    pub overwrite: crate::args::Overwrite,
     /// Train the source phase only (phases 2 and 3 take no steps), to store it in
     /// --pretrain-cache for the runs that follow: what `calib fleet source` runs.
     #[arg(long, requires = "pretrain_cache")]
@@ -378,6 +380,8 @@ pub struct PredictArgs {
     /// The run folder.
     #[arg(long)]
     pub run: PathBuf,
+    #[command(flatten)]
+    pub overwrite: crate::args::Overwrite,
     /// The CSV to correct (same columns as the run's target).
     #[arg(long)]
     pub csv: PathBuf,

@@ -66,10 +66,22 @@ fn usage_and_input_errors_exit_2() {
     );
     let (_, _, err) = calib(&["train", "--method", "no-physics", "--steps", "0,0,0"]);
     assert!(!err.contains("invalid value"), "{err}");
-    // --force on a command that writes nothing.
-    let (code, _, err) = calib(&["--force", "check", "x.csv"]);
+    // --force only on the commands that write: not offered, and refused, on the others.
+    for read_only in ["check", "inspect", "verify", "latency", "backends"] {
+        let (_, help, _) = calib(&[read_only, "--help"]);
+        assert!(!help.contains("--force"), "{read_only}: {help}");
+    }
+    for writes in [
+        "simulate", "train", "evaluate", "predict", "export", "record", "demo",
+    ] {
+        let (_, help, _) = calib(&[writes, "--help"]);
+        assert!(help.contains("--force"), "{writes}: {help}");
+    }
+    let (_, help, _) = calib(&["fleet", "plan", "--help"]);
+    assert!(help.contains("--force"), "{help}");
+    let (code, _, err) = calib(&["check", "x.csv", "--force"]);
     assert_eq!(code, 2);
-    assert!(err.contains("check writes nothing"), "{err}");
+    assert!(err.contains("unexpected argument '--force'"), "{err}");
     // A missing file.
     let (code, _, err) = calib(&["check", dir.path().join("none.csv").to_str().unwrap()]);
     assert_eq!(code, 2);
