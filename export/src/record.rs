@@ -42,11 +42,14 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
     let isolated = n / 2;
     let bridge = usize::from(engine.model_input().bridge_max);
     let burst = n * 3 / 4..n * 3 / 4 + bridge + 1;
-    // Reference points after these readings: (reading, offset from its output, time shift).
+    // Reference points after these readings: (reading, offset from its output in interval
+    // half-widths, or in units where the blob ships no interval, time shift). The first
+    // misses the interval by far (the offset moves; the engine shrinks an offset within one
+    // point's noise to nothing), the second lies inside it.
     let references = [
-        (n * 5 / 8, 0.5, 0),
-        (n * 5 / 8 + 7, 0.25, 1),
-        (n * 11 / 16, 0.3, 0),
+        (n * 5 / 8, 3.0, 0),
+        (n * 5 / 8 + 7, 0.5, 1),
+        (n * 11 / 16, 0.6, 0),
     ];
     let entries = n + references.len();
     let stride = recording::sample_bytes(channels);
@@ -69,7 +72,11 @@ pub fn record(run_dir: &Path, blob: &Path, rows: usize, out: &Path) -> Result<us
         let _ = writeln!(expected, "{}", recording::OutputLine(entry, &r));
         entry += 1;
         for &(_, offset, shift) in references.iter().filter(|r| r.0 == k) {
-            let value = r.as_ref().map_or(0.0, |o| o.value()) + offset;
+            let (value, half) = r.as_ref().map_or((0.0, 0.0), |o| {
+                let half = (f64::from(o.upper_q16) - f64::from(o.lower_q16)) / 131_072.0;
+                (o.value(), half as f32)
+            });
+            let value = value + offset * if half > 0.0 { half } else { 1.0 };
             let at = recording::HEADER_BYTES + entry * stride;
             recording::write_reference(&mut input[at..], t + shift, value, channels);
             let fitted = engine.reference(t + shift, value);

@@ -536,9 +536,12 @@ fn a_reference_point_re_anchors_later_outputs_and_survives_maintenance() {
     ));
     assert!(anchored.reference(t_last, f32::NAN).is_err());
     // One point half a unit above the latest output's interval: later outputs move by that
-    // offset, exactly.
+    // offset less one point's noise squared over it (sigma: the 90 % half-width / 1.645).
     let last = &before[n - 1];
-    let off = f64::from(last.upper_q16 - last.value_q16) / 65536.0 + 0.5;
+    let half = f64::from(last.upper_q16 - last.value_q16) / 65536.0;
+    let off = half + 0.5;
+    let sigma = half / 1.6449;
+    let moved = off - sigma * sigma / off;
     let target = last.value() + off as f32;
     let fitted = anchored.reference(t_last, target).unwrap();
     assert_eq!(fitted, anchored.recalibration());
@@ -546,7 +549,7 @@ fn a_reference_point_re_anchors_later_outputs_and_survives_maintenance() {
     let later = stream(&mut anchored, n, 40);
     let shift = later[0].value_q16 - later_plain[0].value_q16;
     assert!(
-        (f64::from(shift) / 65536.0 - off).abs() < 1e-3,
+        (f64::from(shift) / 65536.0 - moved).abs() < 1e-3,
         "shift {shift}"
     );
     for (a, p) in later.iter().zip(&later_plain) {

@@ -58,20 +58,21 @@ mod tests {
     use super::*;
 
     #[test]
-    fn one_point_moves_the_offset_and_two_spread_points_the_gain_too() {
+    fn a_point_within_its_noise_keeps_the_offset_and_two_spread_points_fit_the_gain() {
         let mut a = DeviceAnchor::new();
         assert_eq!(a.apply(1.25), 1.25);
         assert_eq!(a.bounds(1.25, 0.25), (1.0, 1.5));
-        // Within the interval (half-width 1): the width narrows by 1/8 of the miss rate.
+        // Within the interval (half-width 1): the width narrows by 1/8 of the miss rate, and
+        // 0.5 is within one point's noise (1 / 1.645): the offset stays.
         a.add(1.0, 1.5, (1.0, 0.1));
         assert_eq!(a.current().0, 1.0);
-        assert_eq!(a.current().1, 0.5);
+        assert_eq!(a.current().1, 0.0);
         assert!(
             (a.current().2 - (1.0 - 0.0125)).abs() < 1e-4,
             "{:?}",
             a.current()
         );
-        assert_eq!(a.apply(2.0), 2.5);
+        assert_eq!(a.apply(2.0), 2.0);
         // Outside it: widened by 1/8 of the coverage, as the device does; the two points
         // spread over 16 half-widths of 0.1, so they fit the gain too.
         let before = a.current().2;

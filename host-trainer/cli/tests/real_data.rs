@@ -650,6 +650,16 @@ fn predict_refuses_other_channels_and_its_own_input_as_output() {
     assert_eq!(std::fs::read(&copy).unwrap(), before);
 }
 
+/// Half the interval's width of each row of a `predict` output with a value.
+fn half_widths(out: &Path) -> Vec<f64> {
+    let mut r = csv::Reader::from_path(out).unwrap();
+    r.records()
+        .map(|rec| rec.unwrap())
+        .filter(|rec| !rec[2].is_empty())
+        .map(|rec| (rec[4].parse::<f64>().unwrap() - rec[3].parse::<f64>().unwrap()) / 2.0)
+        .collect()
+}
+
 /// The `time` and `value` columns of a `predict` output (rows with a value only).
 fn predicted_values(out: &Path) -> Vec<(String, f64)> {
     let mut r = csv::Reader::from_path(out).unwrap();
@@ -688,11 +698,16 @@ fn predict_re_anchors_from_reference_points_like_the_device() {
         let (ok, stdout, stderr) = cli(&args.iter().map(String::as_str).collect::<Vec<_>>());
         (ok, stdout, stderr, out)
     };
-    // One point: the offset moves by what the reference says, from the next row on.
+    // One point three interval half-widths off: the offset moves by that, less one point's
+    // noise squared over it (sigma: the 90 % half-width / 1.645), from the next row on.
+    let halves = half_widths(&plain_out);
     let k = 1000;
     let (t_k, v_k) = plain[k].clone();
+    let shrunk = |o: f64, half: f64| o - (half / 1.6449).powi(2) / o;
+    let off = 3.0 * halves[k];
+    let moved = shrunk(off, halves[k]);
     let (ok, stdout, stderr, out) =
-        with_refs("one", &format!("time,reference\n{t_k},{}\n", v_k + 0.5));
+        with_refs("one", &format!("time,reference\n{t_k},{}\n", v_k + off));
     assert!(ok, "{stderr}");
     let summary: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(summary["references_used"], 1);
@@ -701,21 +716,34 @@ fn predict_re_anchors_from_reference_points_like_the_device() {
         summary["recalibration"][1].as_f64().unwrap(),
     );
     assert_eq!(gain, 1.0);
-    assert!((offset - 0.5).abs() < 1e-3, "{offset}");
+    assert!((offset - moved).abs() < 1e-3, "{offset} vs {moved}");
     let anchored = predicted_values(&out);
     assert_eq!(anchored.len(), plain.len());
     for (i, ((_, a), (_, p))) in anchored.iter().zip(&plain).enumerate() {
-        let expected = if i <= k { *p } else { p + 0.5 };
-        assert!((a - expected).abs() < 1e-3, "row {i}: {a} vs {expected}");
+        let expected = if i <= k { *p } else { p + moved };
+        assert!((a - expected).abs() < 2e-3, "row {i}: {a} vs {expected}");
     }
+    // One point within its noise leaves the calibration alone.
+    let (ok, stdout, stderr, _) = with_refs(
+        "calm",
+        &format!("time,reference\n{t_k},{}\n", v_k + 0.3 * halves[k]),
+    );
+    assert!(ok, "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(summary["recalibration"][1].as_f64().unwrap(), 0.0);
     // Two points: CO's whole range is about five of the interval's half-widths, fewer than
     // the 16 a gain needs (points closer than that fit it from their noise), so the gain stays
-    // and the offset is the two points' mean.
+    // and the offset is the two points' mean error, shrunk.
     let j = (k + 1..plain.len())
         .find(|&j| (plain[j].1 - v_k).abs() > 0.5)
         .expect("a value far enough from row k's");
     let (t_j, v_j) = plain[j].clone();
-    let refs = format!("time,reference\n{t_k},{}\n{t_j},{}\n", v_k + 0.5, v_j + 4.5);
+    let second = off + 4.0 * halves[j];
+    let refs = format!(
+        "time,reference\n{t_k},{}\n{t_j},{}\n",
+        v_k + off,
+        v_j + second
+    );
     let (ok, stdout, stderr, _) = with_refs("two", &refs);
     assert!(ok, "{stderr}");
     let summary: serde_json::Value = serde_json::from_str(&stdout).unwrap();
@@ -726,12 +754,10 @@ fn predict_re_anchors_from_reference_points_like_the_device() {
         r[2].as_f64().unwrap(),
     );
     assert_eq!(gain, 1.0);
-    assert!((offset - 2.5).abs() < 1e-3, "{offset}");
-    // The first point fell inside its interval (narrowed), the second 4 units out (widened).
-    assert!(
-        (width - (1.0 - 0.0125) * (1.0 + 0.1125)).abs() < 1e-3,
-        "{width}"
-    );
+    let expected = shrunk((off + second) / 2.0, halves[j]);
+    assert!((offset - expected).abs() < 1e-3, "{offset} vs {expected}");
+    // Both points fell outside their intervals: widened twice by 1/8 of the coverage.
+    assert!((width - 1.1125 * 1.1125).abs() < 1e-3, "{width}");
     // A point no row was taken with is refused, naming the file; nothing is written.
     let (ok, _, stderr, out) = with_refs("late", "time,reference\n2030-01-01T00:00:00Z,1\n");
     assert!(
