@@ -265,7 +265,7 @@ impl Anchor {
     /// that several points average their noise (on hourly points a newest-point offset carried
     /// each point's error into every later output: RMSE 0.58 against 0.18 without points on
     /// T4, 35.3 against 33.1 on UCI NO2 with daily points). With the gain at 1, the offset is
-    /// shrunk by one point's noise `sigma` ([`SIGMA_PER_HALF_Q16`] of the half-width):
+    /// shrunk by one point's noise `sigma` (`SIGMA_PER_HALF_Q16` of the half-width):
     /// `o - sigma^2 / o`, and 0 when `|o| <= sigma`, so that points agreeing with the
     /// calibration within their noise leave it alone, and a jump of several sigma moves it
     /// almost all the way. The points' errors are correlated (a regime, an hour of the day),
