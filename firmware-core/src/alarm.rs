@@ -275,16 +275,19 @@ pub(crate) fn step_innovation(
         .sum();
     let floor_q8 = i64::from(noise.get(0)).max(1);
     let sigma_q8 = (i64::from(noise.get(1)) + (weighted >> 8)).max(floor_q8);
-    let s_q8 = ((sigma_q8 << 8) / floor_q8).clamp(256, STEP_SCALE_MAX_Q8);
+    let s_q8 = (sigma_q8 << 8)
+        .checked_div(floor_q8)
+        .unwrap_or(256)
+        .clamp(256, STEP_SCALE_MAX_Q8);
     let past: [&[i16]; STEP_LAGS + 1] = core::array::from_fn(|j| history.input(j + 1));
     if past[STEP_LAGS].is_empty() {
         return (0, cusum);
     }
     let at = |v: &[i16], ch: usize| i32::from(v.get(ch).copied().unwrap_or(0));
     // The principal `age` samples ago (0: now).
-    let principal = |age: usize| match age {
-        0 => at(x, 0),
-        _ => at(past[age - 1], 0),
+    let principal = |age: usize| match age.checked_sub(1) {
+        None => at(x, 0),
+        Some(i) => at(past.get(i).copied().unwrap_or(&[]), 0),
     };
     let w = &m.step_predictor_q16;
     let nf = step_features(model.channels());

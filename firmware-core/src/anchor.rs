@@ -315,7 +315,7 @@ impl Anchor {
             offset = if offset.abs() <= sigma {
                 0
             } else {
-                offset - (sigma * sigma) / offset
+                offset - (sigma * sigma).checked_div(offset).unwrap_or(0)
             };
         }
         self.correction.offset_q16 =
