@@ -53,10 +53,12 @@ pub const CALIB_PRESET_PAPER: u32 = 2;
 
 /// Alignment the state buffer needs, bytes.
 pub const CALIB_STATE_ALIGN: usize = 8;
-/// Bytes of state an `edge` engine needs on a 32-bit target (checked at compile time).
-pub const CALIB_EDGE_STATE_BYTES: usize = 29_416;
-/// Bytes of state a `paper` engine needs on a 32-bit target (checked at compile time).
-pub const CALIB_PAPER_STATE_BYTES: usize = 105_256;
+/// Bytes of state an `edge` engine needs on a 32-bit target (checked at compile time: exact
+/// there, so that a buffer one word short is refused).
+pub const CALIB_EDGE_STATE_BYTES: usize = 29_408;
+/// Bytes of state a `paper` engine needs on a 32-bit target (checked at compile time: exact
+/// there).
+pub const CALIB_PAPER_STATE_BYTES: usize = 105_248;
 
 /// Most input channels a reading may have (`firmware_core::capacity::CHANNELS`).
 pub const CALIB_MAX_CHANNELS: usize = 8;
@@ -136,6 +138,10 @@ const _: () = {
     assert!(CALIB_MAX_CHANNELS == firmware_core::capacity::CHANNELS);
     assert!(size_of::<Slot<EdgeEngine<'static>>>() <= CALIB_EDGE_STATE_BYTES);
     assert!(size_of::<Slot<PaperEngine<'static>>>() <= CALIB_PAPER_STATE_BYTES);
+    #[cfg(target_pointer_width = "32")]
+    assert!(size_of::<Slot<EdgeEngine<'static>>>() == CALIB_EDGE_STATE_BYTES);
+    #[cfg(target_pointer_width = "32")]
+    assert!(size_of::<Slot<PaperEngine<'static>>>() == CALIB_PAPER_STATE_BYTES);
     assert!(align_of::<Slot<EdgeEngine<'static>>>() <= CALIB_STATE_ALIGN);
     assert!(align_of::<Slot<PaperEngine<'static>>>() <= CALIB_STATE_ALIGN);
 };
