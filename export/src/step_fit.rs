@@ -187,8 +187,7 @@ pub(crate) fn fit_step_predictor(
     let clean = |s: &Sample| plain(&all).innovation(s) <= TRIM * median;
     let ar = least_squares(&mut pass, &plain(&[]), width, clean)?;
     let mut noise = fit_noise_model(&mut pass, &plain(&ar), channels)?;
-    let mut weights = ar.clone();
-    weights.resize(3 * width, 0.0);
+    let mut weights = Vec::new();
     for _ in 0..2 {
         let gate = Predictor {
             weights: &[],
