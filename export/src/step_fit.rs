@@ -69,14 +69,14 @@ impl Predictor<'_> {
             Some(noise) => gated(&s.features, noise_ratio(noise, &s.channels)),
         }
     }
-    /// |difference - prediction| on sample `s`.
+    /// |difference - prediction| on sample `s` (the plain design read in place: this runs
+    /// on every sample of every trimmed pass).
     fn innovation(&self, s: &Sample) -> f64 {
-        let predicted: f64 = self
-            .design(s)
-            .iter()
-            .zip(self.weights)
-            .map(|(a, b)| a * b)
-            .sum();
+        let dot = |row: &[f64]| -> f64 { row.iter().zip(self.weights).map(|(a, b)| a * b).sum() };
+        let predicted = match self.gate {
+            None => dot(&s.features),
+            Some(_) => dot(&self.design(s)),
+        };
         (s.target - predicted).abs()
     }
 }

@@ -23,9 +23,9 @@ use serde::{Deserialize, Serialize};
 pub const MAGIC: [u8; 4] = *b"PICB";
 /// Version of the layout this crate reads and writes (the history is in docs/firmware.md:
 /// 2 added the shipped correction, 3 the step detector, 4 the staged probe, 5 the step noise
-/// model, 6 the gap limit and bridge length, 7 the run's identity, 8 the prediction interval, 9 the activation
-/// tables in the engine instead of the blob, 10 the step predictor's six lags and weights that
-/// follow the noise ratio).
+/// model, 6 the gap limit and bridge length, 7 the run's identity, 8 the prediction interval,
+/// 9 the activation tables in the engine instead of the blob, 10 the step predictor's six lags
+/// and weights that follow the noise ratio).
 pub const FORMAT_VERSION: u16 = 10;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;

@@ -117,7 +117,8 @@ pub fn sweep_figure(blob: &Path) -> PathBuf {
 }
 
 /// `export`.
-pub fn export_cmd(args: &ExportArgs, force: bool, output: Output) -> Result<(), CliError> {
+pub fn export_cmd(args: &ExportArgs, output: Output) -> Result<(), CliError> {
+    let force = args.overwrite.force;
     OutputFolder::claim_file(&args.out, "export", force)?;
     if let Some(header) = &args.c_array {
         OutputFolder::claim_file(header, "export", force)?;

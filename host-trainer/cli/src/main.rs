@@ -268,7 +268,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             )
         }
         Command::Check { csv, schema } => data_cmd::check(&csv, schema.as_deref(), output),
-        Command::Train(cmd) => run_cmd::train(&cmd, cmd.overwrite.force, output).map(|_| ()),
+        Command::Train(cmd) => run_cmd::train(&cmd, output).map(|_| ()),
         Command::Fleet { cmd, overwrite } => fleet_cmd::fleet(&cmd, overwrite.force, output),
         Command::Compare {
             data,
@@ -281,8 +281,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
             out,
             overwrite,
         } => run_cmd::evaluate(&run, out, overwrite.force, output),
-        Command::Predict(args) => run_cmd::predict(&args, args.overwrite.force, output),
-        Command::Export(args) => edge::export_cmd(&args, args.overwrite.force, output),
+        Command::Predict(args) => run_cmd::predict(&args, output),
+        Command::Export(args) => edge::export_cmd(&args, output),
         Command::Inspect { blob } => edge::inspect(&blob, output),
         Command::Verify {
             run,

@@ -164,7 +164,7 @@ pub struct TrainCmd {
 
 impl TrainCmd {
     /// The new run these options ask for (none when resuming).
-    fn new_run(&self, force: bool) -> Option<NewRun> {
+    fn new_run(&self) -> Option<NewRun> {
         match (&self.target, &self.out) {
             (Some(target), Some(out)) => Some(NewRun {
                 data: self.data.clone(),
@@ -172,7 +172,7 @@ impl TrainCmd {
                 target: target.clone(),
                 schema: self.schema.clone(),
                 out: out.clone(),
-                force,
+                force: self.overwrite.force,
             }),
             _ => None,
         }
@@ -181,8 +181,8 @@ impl TrainCmd {
 
 /// `train`: a new run (`--force`: over an earlier train's folder) or a resumed one; returns
 /// its folder.
-pub fn train(cmd: &TrainCmd, force: bool, output: Output) -> Result<PathBuf, CliError> {
-    let (new, method, train) = (cmd.new_run(force), cmd.method, &cmd.train);
+pub fn train(cmd: &TrainCmd, output: Output) -> Result<PathBuf, CliError> {
+    let (new, method, train) = (cmd.new_run(), cmd.method, &cmd.train);
     let resume = cmd.resume.clone();
     install_ctrl_c();
     let run_dir = resume
@@ -409,13 +409,13 @@ pub struct PredictArgs {
 
 /// `predict`: applies the run to `csv`, one output row per input row, into `out` (with the
 /// interval's coverage, re-anchored from a references file when one is given).
-pub fn predict(args: &PredictArgs, force: bool, output: Output) -> Result<(), CliError> {
+pub fn predict(args: &PredictArgs, output: Output) -> Result<(), CliError> {
     let (run, csv, out) = (&args.run, &args.csv, &args.out);
     let schema = args.schema.as_deref();
     let (coverage, references) = (args.coverage, args.references.as_deref());
     let schema = schema.map(Schema::from_file).transpose()?;
     if std::fs::canonicalize(out).ok() != std::fs::canonicalize(csv).ok() {
-        OutputFolder::claim_file(out, "predict", force)?;
+        OutputFolder::claim_file(out, "predict", args.overwrite.force)?;
     }
     let options = PredictOptions {
         coverage,

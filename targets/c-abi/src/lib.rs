@@ -136,11 +136,9 @@ struct Slot<E> {
 
 const _: () = {
     assert!(CALIB_MAX_CHANNELS == firmware_core::capacity::CHANNELS);
-    assert!(size_of::<Slot<EdgeEngine<'static>>>() <= CALIB_EDGE_STATE_BYTES);
-    assert!(size_of::<Slot<PaperEngine<'static>>>() <= CALIB_PAPER_STATE_BYTES);
-    #[cfg(target_pointer_width = "32")]
+    // The library is built for 32-bit targets only (its `.cargo/config.toml` and `cargo
+    // xtask c-lib`), where these sizes are exact.
     assert!(size_of::<Slot<EdgeEngine<'static>>>() == CALIB_EDGE_STATE_BYTES);
-    #[cfg(target_pointer_width = "32")]
     assert!(size_of::<Slot<PaperEngine<'static>>>() == CALIB_PAPER_STATE_BYTES);
     assert!(align_of::<Slot<EdgeEngine<'static>>>() <= CALIB_STATE_ALIGN);
     assert!(align_of::<Slot<PaperEngine<'static>>>() <= CALIB_STATE_ALIGN);
