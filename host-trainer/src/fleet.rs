@@ -117,6 +117,82 @@ pub struct Plan {
     pub units: Vec<Unit>,
     /// The units left out, with their reasons.
     pub refused: Vec<Refused>,
+    /// How many units the source phase trains over the whole adaptation grid first (the
+    /// pilot), so that every unit then trains only the cell that did best on them; 0: every
+    /// unit searches the grid itself. No pilot where the training options name a grid.
+    #[serde(default = "default_pilot")]
+    pub pilot: usize,
+    /// The `calib train` options the pilot chose for every unit (after [`Plan::train_args`]),
+    /// read from the source phase's status by [`Plan::load`]; empty before it or without one.
+    #[serde(skip)]
+    pub tuned_args: Vec<String>,
+}
+
+/// Pilot units of a fleet unless `fleet plan --pilot` says otherwise.
+pub const DEFAULT_PILOT: usize = 3;
+
+fn default_pilot() -> usize {
+    DEFAULT_PILOT
+}
+
+/// `source/status.json`: the fleet's source phase finished, and what its pilot chose.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SourceStatus {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The source line it was trained on.
+    pub source: HashedFile,
+    /// Seconds it took (the pilot included).
+    pub seconds: f64,
+    /// Options for every unit's `calib train` (the pilot's grid cell), empty without a pilot.
+    #[serde(default)]
+    pub tuned_args: Vec<String>,
+    /// The pilot's units and their cells' scores.
+    #[serde(default)]
+    pub pilot: Vec<PilotUnit>,
+}
+
+/// One pilot unit: each grid cell's lambdas and validation score over its best cell's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PilotUnit {
+    /// Unit id.
+    pub unit: String,
+    /// `((lambda_a, lambda_p), score / the unit's lowest score)` per cell.
+    pub cells: Vec<((f64, f64), f64)>,
+}
+
+impl SourceStatus {
+    /// The fleet's source status when it finished for the plan's source (the same content
+    /// hash: a source edited after it ran needs it again).
+    pub fn load(fleet: &Path, plan: &Plan) -> Option<SourceStatus> {
+        std::fs::read(source_dir(fleet).join(STATUS_FILE))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<SourceStatus>(&b).ok())
+            .filter(|s| s.source.hash == plan.source.hash)
+    }
+}
+
+/// The pilot's choice: the cell with the lowest mean relative score over the pilot units
+/// (each unit's scores over its own best, so that no unit weighs more for its scale); ties
+/// go to the earlier cell. None without cells.
+pub fn pilot_cell(units: &[PilotUnit]) -> Option<(f64, f64)> {
+    let first = units.first()?;
+    let mean = |k: usize| {
+        units
+            .iter()
+            .map(|u| u.cells.get(k).map_or(f64::INFINITY, |c| c.1))
+            .sum::<f64>()
+            / units.len() as f64
+    };
+    (0..first.cells.len())
+        .min_by(|&a, &b| mean(a).total_cmp(&mean(b)).then(a.cmp(&b)))
+        .map(|k| first.cells[k].0)
+}
+
+/// Each cell's score over the lowest of them (the unit's best cell scores 1).
+pub fn relative_scores(cells: &[((f64, f64), f64)]) -> Vec<((f64, f64), f64)> {
+    let best = cells.iter().map(|c| c.1).fold(f64::INFINITY, f64::min);
+    cells.iter().map(|&(l, s)| (l, s / best)).collect()
 }
 
 impl Plan {
@@ -124,13 +200,16 @@ impl Plan {
     pub fn load(fleet: &Path) -> Result<Plan, FleetError> {
         let path = fleet.join(PLAN_FILE);
         let bytes = std::fs::read(&path).map_err(FileError::io(&path))?;
-        let plan: Plan = serde_json::from_slice(&bytes).map_err(FileError::json(&path))?;
+        let mut plan: Plan = serde_json::from_slice(&bytes).map_err(FileError::json(&path))?;
         if plan.format_version != FORMAT_VERSION {
             return Err(FleetError::Version {
                 path,
                 found: plan.format_version,
             });
         }
+        plan.tuned_args = SourceStatus::load(fleet, &plan)
+            .map(|s| s.tuned_args)
+            .unwrap_or_default();
         Ok(plan)
     }
 
@@ -147,15 +226,20 @@ impl Plan {
         })
     }
 
+    /// Every unit's `calib train` options: the plan's, then the pilot's.
+    pub fn unit_train_args(&self) -> impl Iterator<Item = &String> {
+        self.train_args.iter().chain(&self.tuned_args)
+    }
+
     /// Everything unit `i`'s result depends on, as one key: calib's version, the source, the
-    /// schema, the training options and the unit's file. A finished unit whose status holds
+    /// schema, the training options (the pilot's too) and the unit's file. A finished unit whose status holds
     /// the same key is not run again.
     pub fn inputs_key(&self, i: usize) -> String {
         let described = serde_json::json!({
             "calib": self.calib_version,
             "source": self.source.hash,
             "schema": self.schema.as_ref().map(|s| &s.hash),
-            "train": self.train_args,
+            "train": self.unit_train_args().collect::<Vec<_>>(),
             "unit": self.units[i].file.hash,
         });
         let h = crate::files::fnv1a(crate::files::FNV_START, described.to_string().as_bytes());
@@ -227,10 +311,7 @@ pub fn source_dir(fleet: &Path) -> PathBuf {
 /// Whether the fleet's source phase finished for the plan's source (the same content hash:
 /// a source edited after it ran needs it again).
 pub fn source_done(fleet: &Path, plan: &Plan) -> bool {
-    std::fs::read(source_dir(fleet).join(STATUS_FILE))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .is_some_and(|v| v["source"]["hash"] == plan.source.hash.as_str())
+    SourceStatus::load(fleet, plan).is_some()
 }
 
 /// How a unit's task ended.
@@ -341,7 +422,29 @@ mod tests {
                 referenced: [1, 0, 0],
             }],
             refused: Vec::new(),
+            pilot: DEFAULT_PILOT,
+            tuned_args: Vec::new(),
         }
+    }
+
+    #[test]
+    fn the_pilot_chooses_the_cell_best_on_average_relative_to_each_units_best() {
+        let unit = |scores: [f64; 3]| PilotUnit {
+            unit: "U".into(),
+            cells: relative_scores(&[
+                ((0.1, 0.1), scores[0]),
+                ((0.1, 1.0), scores[1]),
+                ((1.0, 0.1), scores[2]),
+            ]),
+        };
+        // Unit one's scale is ten times unit two's: its absolute gaps must not decide.
+        let units = [unit([10.0, 10.5, 12.0]), unit([1.1, 1.0, 1.2])];
+        assert_eq!(units[0].cells[0].1, 1.0);
+        assert_eq!(pilot_cell(&units), Some((0.1, 1.0)));
+        assert_eq!(pilot_cell(&units[..1]), Some((0.1, 0.1)));
+        // A tie goes to the earlier cell; no units, no choice.
+        assert_eq!(pilot_cell(&[unit([1.0, 1.0, 2.0])]), Some((0.1, 0.1)));
+        assert_eq!(pilot_cell(&[]), None);
     }
 
     #[test]
@@ -375,9 +478,25 @@ mod tests {
         // The source phase counts as done only for the plan's source content.
         assert!(!source_done(dir.path(), &p));
         std::fs::create_dir_all(source_dir(dir.path())).unwrap();
-        let done = serde_json::json!({"source": {"hash": p.source.hash}});
-        std::fs::write(source_dir(dir.path()).join(STATUS_FILE), done.to_string()).unwrap();
+        let done = SourceStatus {
+            format_version: FORMAT_VERSION,
+            source: p.source.clone(),
+            seconds: 1.0,
+            tuned_args: vec!["--grid-align".into(), "1".into()],
+            pilot: Vec::new(),
+        };
+        std::fs::write(
+            source_dir(dir.path()).join(STATUS_FILE),
+            serde_json::to_vec(&done).unwrap(),
+        )
+        .unwrap();
         assert!(source_done(dir.path(), &p));
+        // The pilot's options reach every unit's through the plan, and its inputs key.
+        std::fs::write(dir.path().join(PLAN_FILE), serde_json::to_vec(&p).unwrap()).unwrap();
+        let loaded = Plan::load(dir.path()).unwrap();
+        assert_eq!(loaded.tuned_args, done.tuned_args);
+        assert_eq!(loaded.unit_train_args().count(), 4);
+        assert_ne!(loaded.inputs_key(0), key);
         let mut edited = p.clone();
         edited.source.hash = "edited".into();
         assert!(!source_done(dir.path(), &edited));

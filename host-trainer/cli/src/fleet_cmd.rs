@@ -13,8 +13,8 @@ use std::time::Instant;
 
 use clap::Parser;
 use host_trainer::fleet::{
-    self, FORMAT_VERSION, FleetError, HashedFile, Outcome, Plan, Refused, Unit, UnitFigures,
-    UnitStatus, source_dir, unit_dir,
+    self, FORMAT_VERSION, FleetError, HashedFile, Outcome, Plan, Refused, SourceStatus, Unit,
+    UnitFigures, UnitStatus, source_dir, unit_dir,
 };
 use host_trainer::run::DataRef;
 use serde::Serialize;
@@ -83,6 +83,13 @@ pub struct PlanArgs {
     /// The fleet folder to create.
     #[arg(long)]
     out: PathBuf,
+    /// Units the source phase trains over the whole adaptation grid first (spread over the
+    /// plan), so that every unit then trains only the grid cell that did best on them, a
+    /// quarter of the adaptation; 0: every unit searches the grid itself. No pilot where the
+    /// options after `--` name a grid (`--grid-align`, `--grid-physics`) or the fleet has no
+    /// more units than pilots.
+    #[arg(long, default_value_t = fleet::DEFAULT_PILOT)]
+    pilot: usize,
     /// `calib train` options for every unit (after `--`).
     #[arg(last = true)]
     train_args: Vec<String>,
@@ -107,9 +114,9 @@ pub struct RunArgs {
 
 /// `calib train` options parsed as `train` parses them (to refuse bad ones at plan time).
 #[derive(Parser)]
-struct TrainOnly {
+pub(crate) struct TrainOnly {
     #[command(flatten)]
-    cmd: TrainCmd,
+    pub cmd: TrainCmd,
 }
 
 /// Runs a fleet command.
@@ -271,6 +278,8 @@ fn plan(a: &PlanArgs, force: bool, output: Output) -> Result<(), CliError> {
         train_args: a.train_args.clone(),
         units,
         refused,
+        pilot: a.pilot,
+        tuned_args: Vec::new(),
     };
     host_trainer::run::write_json(&plan_path, &plan)
         .map_err(host_trainer::pipeline::PipelineError::from)?;
@@ -306,7 +315,7 @@ fn calib() -> Result<PathBuf, CliError> {
 
 /// `calib train` arguments for unit `i` into `out` (the source phase shared through the
 /// fleet's cache).
-fn train_command(fleet: &Path, plan: &Plan, i: usize, out: &Path) -> Vec<String> {
+pub(crate) fn train_command(fleet: &Path, plan: &Plan, i: usize, out: &Path) -> Vec<String> {
     let mut args = vec![
         "train".to_string(),
         "--json".into(),
@@ -322,7 +331,7 @@ fn train_command(fleet: &Path, plan: &Plan, i: usize, out: &Path) -> Vec<String>
     if let Some(s) = &plan.schema {
         args.extend(["--schema".into(), s.path.display().to_string()]);
     }
-    args.extend(plan.train_args.iter().cloned());
+    args.extend(plan.unit_train_args().cloned());
     args
 }
 
@@ -346,7 +355,7 @@ fn failed(stage: &str, stdout: &str, code: i32) -> Outcome {
 
 /// Runs `calib <args>`, its stderr appended to `log`; the parsed `--json` report, or how it
 /// failed.
-fn stage(
+pub(crate) fn stage(
     stage: &str,
     args: &[String],
     log: &Path,
@@ -596,13 +605,28 @@ fn source(fleet: &Path, output: Output) -> Result<(), CliError> {
         )));
     }
     std::fs::remove_dir_all(&probe).map_err(io(&probe))?;
-    let seconds = started.elapsed().as_secs_f64();
-    let done = serde_json::json!({"format_version": FORMAT_VERSION, "source": plan.source, "seconds": seconds});
+    let (pilot, tuned_args) = crate::fleet_pilot::pilot(fleet, &plan)?;
+    let done = SourceStatus {
+        format_version: FORMAT_VERSION,
+        source: plan.source.clone(),
+        seconds: started.elapsed().as_secs_f64(),
+        tuned_args,
+        pilot,
+    };
     host_trainer::run::write_json(&status, &done)
         .map_err(host_trainer::pipeline::PipelineError::from)?;
     output.emit(&done, || {
+        let chose = match done.tuned_args.as_slice() {
+            [] => String::new(),
+            args => format!(
+                "; every unit trains with {} (the pilot's best cell over {} units)",
+                args.join(" "),
+                done.pilot.len()
+            ),
+        };
         println!(
-            "source phase trained in {seconds:.1} s into {}",
+            "source phase trained in {:.1} s into {}{chose}",
+            done.seconds,
             dir.display()
         )
     });
@@ -655,9 +679,15 @@ struct Pooled {
 /// finished unit.
 fn pool(fleet: &Path, plan: &Plan, jobs: usize, output: Output) -> Result<(), CliError> {
     host_trainer::progress::install_ctrl_c();
-    if !fleet::source_done(fleet, plan) {
+    let reloaded;
+    let plan = if fleet::source_done(fleet, plan) {
+        plan
+    } else {
         source(fleet, Output { json: false })?;
-    }
+        // The pilot's choice is part of every unit's options.
+        reloaded = Plan::load(fleet)?;
+        &reloaded
+    };
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (cores / jobs).max(1).to_string();
     let started = Instant::now();

@@ -12,6 +12,7 @@ mod error;
 mod fleet_cmd;
 mod fleet_html;
 mod fleet_k8s;
+mod fleet_pilot;
 mod fleet_report;
 mod fleet_slurm;
 mod output;

@@ -59,10 +59,16 @@ fn simulated(dir: &Path, n: usize) -> PathBuf {
 
 /// `fleet plan` of the simulated units (and `extra` targets) into `fleet`.
 fn plan(data: &Path, fleet: &Path, extra: &[&Path]) -> String {
+    plan_with(data, fleet, extra, &[])
+}
+
+/// `fleet plan` as [`plan`], with `options` of the plan itself.
+fn plan_with(data: &Path, fleet: &Path, extra: &[&Path], options: &[&str]) -> String {
     let glob = format!("{}/U*.csv", data.display());
     let source = data.join("S.csv");
     let mut args = vec!["fleet", "plan", "--source", s(&source), "--targets", &glob];
     args.extend(extra.iter().map(|p| s(p)));
+    args.extend(options);
     args.extend(["--out", s(fleet), "--"]);
     args.extend(TRAIN);
     let (code, stdout, stderr) = calib(&args);
@@ -147,7 +153,13 @@ fn a_fleet_is_planned_trained_once_at_the_source_run_on_a_pool_and_reported() {
         .collect();
     std::fs::write(&unreferenced, emptied.join("\n")).unwrap();
     let fleet = dir.path().join("fleet");
-    let stderr = plan(&data, &fleet, &[&garbage, &short, &unreferenced]);
+    // Two pilot units search the grid during the source phase for all three.
+    let stderr = plan_with(
+        &data,
+        &fleet,
+        &[&garbage, &short, &unreferenced],
+        &["--pilot", "2"],
+    );
     let planned = json(&fleet.join("fleet.json"));
     assert_eq!(planned["units"].as_array().unwrap().len(), 3, "{stderr}");
     let refused = planned["refused"].as_array().unwrap();
@@ -225,7 +237,32 @@ fn a_fleet_is_planned_trained_once_at_the_source_run_on_a_pool_and_reported() {
         })
         .count();
     assert_eq!(cached, 1);
+    // The pilot trained units 0 and 1 over the whole grid and chose one cell for every unit.
+    let source = json(&fleet.join("source/status.json"));
+    let pilots: Vec<&str> = source["pilot"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["unit"].as_str().unwrap())
+        .collect();
+    assert_eq!(pilots, ["U000", "U001"], "{source}");
+    assert_eq!(source["pilot"][0]["cells"].as_array().unwrap().len(), 4);
+    let tuned: Vec<String> = source["tuned_args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(
+        (tuned.len(), tuned[0].as_str()),
+        (4, "--grid-align"),
+        "{source}"
+    );
     for id in ["U000", "U001", "U002"] {
+        let run = json(&fleet.join("units").join(id).join("run/run.json"));
+        let grid = &run["settings"]["grid_align"];
+        assert_eq!(grid.as_array().map(Vec::len), Some(1), "{id}");
+        assert_eq!(grid[0].as_f64(), tuned[1].parse().ok(), "{id}");
         let log = std::fs::read_to_string(fleet.join("units").join(id).join("run/train_log.jsonl"))
             .unwrap();
         assert!(
@@ -264,6 +301,7 @@ fn a_fleet_is_planned_trained_once_at_the_source_run_on_a_pool_and_reported() {
         s(&run),
     ];
     args.extend(TRAIN);
+    args.extend(tuned.iter().map(String::as_str));
     ok(&args);
     let plain = dir.path().join("plain.blob");
     common::export(&run, &plain);

@@ -159,6 +159,21 @@ impl TrainSettings {
     pub fn lambdas(&self, cell: (usize, usize)) -> (f64, f64) {
         (self.align_grid()[cell.0], self.physics_grid()[cell.1])
     }
+
+    /// Each grid cell's lambdas and validation score (its last phase's best) from a run's
+    /// finished stage scores, in the grid's order; the run's model is the cell with the
+    /// lowest. Empty for a method without adaptation.
+    pub fn cell_scores(&self, stage_scores: &[f64]) -> Vec<((f64, f64), f64)> {
+        let last = self.method.final_phase();
+        self.stages()
+            .iter()
+            .zip(stage_scores)
+            .filter_map(|(s, &score)| match s.cell {
+                Some(c) if s.phase == last => Some((self.lambdas(c), score)),
+                _ => None,
+            })
+            .collect()
+    }
 }
 
 /// One stage of training.
