@@ -314,6 +314,12 @@ fn run(cli: Cli) -> Result<(), CliError> {
     }
 }
 
+/// burn's CPU kernels allocate and free buffers of megabytes on every training step; the
+/// system allocator hands those back to the kernel and takes page faults for them on the next
+/// step (a tenth of an export's time), mimalloc keeps them. Results are the same bytes.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,

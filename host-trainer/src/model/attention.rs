@@ -83,10 +83,22 @@ impl DilatedAttentionBlock {
         {
             probe.record(tap, &qkv.clone().narrow(2, i * d, d));
         }
-        let (q, k, v) = (split(0), split(1), split(2));
-        // Gather each query's keys and values by slot: [b, h, l, s, dh].
-        let gather = |t: Tensor<4>| t.select(2, keys.clone()).reshape([b, h, l, s, dh]);
-        let (kg, vg) = (gather(k), gather(v));
+        let q = split(0);
+        // Gather each query's keys and values by slot: [b, h, l, s, dh]. The gather picks
+        // whole rows of `[l, b * d]` (one row per chunk position): burn-flex copies and
+        // scatters rows of a 2-D tensor at once but walks a 4-D one element by element, and
+        // that scatter (the gather's gradient) was a fifth of a training step. The same
+        // values in the same order of summation: the same model, byte for byte.
+        let gather = |i: usize| {
+            qkv.clone()
+                .narrow(2, i * d, d)
+                .swap_dims(0, 1)
+                .reshape([l, b * d])
+                .select(0, keys.clone())
+                .reshape([l, s, b, h, dh])
+                .permute([2, 3, 0, 1, 4])
+        };
+        let (kg, vg) = (gather(1), gather(2));
         let scores = (q.unsqueeze_dim::<5>(3) * kg)
             .sum_dim(4)
             .reshape([b, h, l, s])

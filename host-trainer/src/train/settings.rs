@@ -184,3 +184,26 @@ pub struct Stage {
     /// Grid cell (indices into `grid_align`, `grid_physics`) for phases 2 and 3.
     pub cell: Option<(usize, usize)>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_cell_scores_its_last_phase_in_the_grids_order() {
+        let mut s = TrainSettings::for_preset(Preset::Tiny, Method::PiLongnetCnn);
+        s.grid_align = vec![0.1, 1.0];
+        s.grid_physics = vec![0.5];
+        // Stages: phase 1, then (2, 3) per cell; each stage's score is its index.
+        let stages = s.stages();
+        assert_eq!(stages.len(), 5);
+        let scores: Vec<f64> = (0..stages.len()).map(|k| k as f64).collect();
+        assert_eq!(
+            s.cell_scores(&scores),
+            vec![((0.1, 0.5), 2.0), ((1.0, 0.5), 4.0)]
+        );
+        // A method without adaptation has no cells.
+        let plain = TrainSettings::for_preset(Preset::Tiny, Method::SourceOnly);
+        assert!(plain.cell_scores(&[1.0]).is_empty());
+    }
+}
