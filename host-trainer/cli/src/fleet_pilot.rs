@@ -15,7 +15,7 @@ use host_trainer::fleet::{PilotUnit, Plan, pilot_cell, relative_scores, source_d
 use host_trainer::run::RunDir;
 
 use crate::error::{CliError, io};
-use crate::fleet_cmd::{TrainOnly, stage, train_command};
+use crate::fleet_child::{TrainOnly, stage, train_command};
 
 /// The pilot's unit indices: `plan.pilot` of them spread evenly over the plan, or none where
 /// the pilot would cost as much as it saves (no fewer units than pilots) or the training

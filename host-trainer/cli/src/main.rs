@@ -9,6 +9,7 @@ mod data_cmd;
 mod demo;
 mod edge;
 mod error;
+mod fleet_child;
 mod fleet_cmd;
 mod fleet_html;
 mod fleet_k8s;
