@@ -34,7 +34,8 @@ pub fn pilot_units(plan: &Plan) -> Vec<usize> {
 }
 
 /// Trains the pilot units (as many at once as there are cores) into `FLEET/source/pilot/`
-/// and returns their cells' relative scores and the options every unit trains with.
+/// and returns their cells' relative scores and the options every unit trains with (none
+/// when no pilot unit trained or the method has no grid).
 pub fn pilot(fleet: &Path, plan: &Plan) -> Result<(Vec<PilotUnit>, Vec<String>), CliError> {
     let indices = pilot_units(plan);
     if indices.is_empty() {
@@ -63,8 +64,13 @@ pub fn pilot(fleet: &Path, plan: &Plan) -> Result<(Vec<PilotUnit>, Vec<String>),
                 .map(|h| h.join().unwrap_or_else(|_| Err(panicked())))
                 .collect()
         });
+        // A pilot unit that fails is left out (its unit fails or not in its own task later);
+        // with none left, every unit searches the grid itself.
         for unit in ran {
-            units.push(unit?);
+            match unit {
+                Ok(u) => units.push(u),
+                Err(e) => eprintln!("{e}; left out of the pilot"),
+            }
         }
     }
     let args = match pilot_cell(&units) {
@@ -80,7 +86,7 @@ pub fn pilot(fleet: &Path, plan: &Plan) -> Result<(Vec<PilotUnit>, Vec<String>),
 }
 
 fn panicked() -> CliError {
-    CliError::Usage("a pilot unit's thread panicked".into())
+    CliError::Usage("its thread panicked".into())
 }
 
 /// Trains pilot unit `i` over the whole grid; its cells' relative validation scores.

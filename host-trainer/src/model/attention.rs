@@ -88,7 +88,7 @@ impl DilatedAttentionBlock {
         // whole rows of `[l, b * d]` (one row per chunk position): burn-flex copies and
         // scatters rows of a 2-D tensor at once but walks a 4-D one element by element, and
         // that scatter (the gather's gradient) was a fifth of a training step. The same
-        // values in the same order of summation: the same model, byte for byte.
+        // values in the same order of summation: the same weights.
         let gather = |i: usize| {
             qkv.clone()
                 .narrow(2, i * d, d)
