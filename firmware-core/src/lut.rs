@@ -6,8 +6,8 @@
 //! `256 i - 32768`), a value between two entries interpolated linearly. A layer brings its
 //! input onto a table's fixed input scale with one [`crate::quant::Multiplier`] (CMSIS-NN
 //! does the same for its Q3.12 sigmoid and tanh), so a blob carries 8 bytes per
-//! nonlinearity instead of a 514-byte table. Softmax needs only integer arithmetic: subtract the maximum, look the
-//! exponentials up, divide by their sum.
+//! nonlinearity instead of a 514-byte table. Softmax needs only integer arithmetic: subtract
+//! the maximum, look the exponentials up, divide by their sum.
 
 use crate::quant::Multiplier;
 

@@ -232,8 +232,8 @@ impl Plan {
     }
 
     /// Everything unit `i`'s result depends on, as one key: calib's version, the source, the
-    /// schema, the training options (the pilot's too) and the unit's file. A finished unit whose status holds
-    /// the same key is not run again.
+    /// schema, the training options (the pilot's too) and the unit's file. A finished unit
+    /// whose status holds the same key is not run again.
     pub fn inputs_key(&self, i: usize) -> String {
         let described = serde_json::json!({
             "calib": self.calib_version,

@@ -18,6 +18,15 @@ pub(crate) struct TrainOnly {
     pub cmd: TrainCmd,
 }
 
+impl TrainOnly {
+    /// The fleet's `calib train` options (besides source, target, out) as `train` reads them.
+    pub fn parse(train_args: &[String]) -> Result<TrainOnly, clap::Error> {
+        let mut probe = vec!["train", "--source", "s", "--target", "t", "--out", "o"];
+        probe.extend(train_args.iter().map(String::as_str));
+        TrainOnly::try_parse_from(&probe)
+    }
+}
+
 /// The `calib` binary the tasks run.
 pub(crate) fn calib() -> Result<PathBuf, CliError> {
     let exe = std::env::current_exe().map_err(io("the calib binary"))?;

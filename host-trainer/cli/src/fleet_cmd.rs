@@ -11,7 +11,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use clap::Parser;
 use host_trainer::fleet::{
     self, FORMAT_VERSION, FleetError, HashedFile, Outcome, Plan, Refused, SourceStatus, Unit,
     UnitFigures, UnitStatus, source_dir, unit_dir,
@@ -206,9 +205,7 @@ struct Planned<'a> {
 
 fn plan(a: &PlanArgs, force: bool, output: Output) -> Result<(), CliError> {
     // The train options are refused now, as train would, not in every unit's task.
-    let mut probe = vec!["train", "--source", "s", "--target", "t", "--out", "o"];
-    probe.extend(a.train_args.iter().map(String::as_str));
-    TrainOnly::try_parse_from(&probe)
+    TrainOnly::parse(&a.train_args)
         .map_err(|e| CliError::Usage(format!("the train options after --: {}", e.render())))?;
     let schema = schema_or_simulator(a.schema.as_deref())?;
     let mut folder = host_trainer::outputs::OutputFolder::claim(&a.out, "fleet plan", force)?;

@@ -9,7 +9,6 @@
 
 use std::path::Path;
 
-use clap::Parser;
 use host_trainer::fleet::Outcome;
 use host_trainer::fleet::{PilotUnit, Plan, pilot_cell, relative_scores, source_dir};
 use host_trainer::run::RunDir;
@@ -22,9 +21,7 @@ use crate::fleet_child::{TrainOnly, stage, train_command};
 /// options name a grid themselves.
 pub fn pilot_units(plan: &Plan) -> Vec<usize> {
     let n = plan.units.len();
-    let mut probe = vec!["train", "--source", "s", "--target", "t", "--out", "o"];
-    probe.extend(plan.train_args.iter().map(String::as_str));
-    let names_grid = TrainOnly::try_parse_from(&probe)
+    let names_grid = TrainOnly::parse(&plan.train_args)
         .map(|t| t.cmd.train.grid_align.is_some() || t.cmd.train.grid_physics.is_some())
         .unwrap_or(true);
     if names_grid || plan.pilot == 0 || plan.pilot >= n {
