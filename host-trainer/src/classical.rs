@@ -16,6 +16,9 @@
 //! | `source_mlr` | the source's multi-linear fit, unchanged |
 //! | `source_mlr_slope_bias` | the source's fit followed by a target `a + b y` |
 //! | `pds` | piecewise direct standardisation: the target reading's last [`PDS_TAPS`] samples mapped onto the source reading's scale, then the source's fit |
+//!
+//! Selection adds one more of the same shape, `classical_blend`: the mean of those that
+//! cross-validation cannot tell apart ([`crate::select::blend`]).
 
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -65,6 +68,27 @@ impl Linear {
     pub fn predict(&self, series: &Series, range: Range<usize>) -> Vec<f64> {
         let starts = series.segment_starts();
         range.map(|r| self.at(series, r, starts[r])).collect()
+    }
+
+    /// The mean of `members` (their values averaged row by row: the weights, lags and
+    /// intercepts averaged, a shorter lag list counting as zeros), named `name`.
+    pub fn mean_of(name: &str, members: &[&Linear]) -> Linear {
+        let n = members.len().max(1) as f64;
+        let mean_of_lists = |list: fn(&Linear) -> &Vec<f64>| {
+            let len = members.iter().map(|m| list(m).len()).max().unwrap_or(0);
+            (0..len)
+                .map(|i| {
+                    let at = |m: &&Linear| list(m).get(i).copied().unwrap_or(0.0);
+                    members.iter().map(at).sum::<f64>() / n
+                })
+                .collect()
+        };
+        Linear {
+            name: name.into(),
+            intercept: members.iter().map(|m| m.intercept).sum::<f64>() / n,
+            weights: mean_of_lists(|m| &m.weights),
+            lags: mean_of_lists(|m| &m.lags),
+        }
     }
 
     /// `a + b * self`.
@@ -423,5 +447,29 @@ mod tests {
         assert!((c - 1.0).abs() < 1e-9 && (w[0] - 2.0).abs() < 1e-9 && (w[1] + 0.5).abs() < 1e-9);
         assert_eq!(w[2], 0.0, "a constant feature gets no weight");
         assert_eq!(line_fit(&[2.0, 2.0], &[1.0, 3.0]), (0.0, 1.0));
+    }
+
+    #[test]
+    fn a_mean_of_corrections_is_their_mean_value_on_every_row() {
+        let s = series(40, 1.5, 2.0);
+        let line = Linear {
+            name: "slope_bias".into(),
+            intercept: 1.0,
+            weights: vec![2.0, 0.0, 0.0],
+            lags: Vec::new(),
+        };
+        let pds = Linear {
+            name: "pds".into(),
+            intercept: -3.0,
+            weights: vec![0.5, 1.0, -1.0],
+            lags: vec![0.25, -0.5],
+        };
+        let mean = Linear::mean_of("classical_blend", &[&line, &pds]);
+        assert_eq!(mean.lags, vec![0.125, -0.25]);
+        let starts = s.segment_starts();
+        for r in 0..s.len() {
+            let each = (line.at(&s, r, starts[r]) + pds.at(&s, r, starts[r])) / 2.0;
+            assert!((mean.at(&s, r, starts[r]) - each).abs() < 1e-9, "row {r}");
+        }
     }
 }

@@ -129,10 +129,10 @@ pub struct RunInfo {
     /// True once `model.bpk` is written.
     pub finished: bool,
     /// Validation score at the start of every stage (phase 1, then phases 2 and 3 per cell).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "crate::stats::nan_as_null::many")]
     pub initial_scores: Vec<f64>,
     /// Best validation score of every stage.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "crate::stats::nan_as_null::many")]
     pub stage_scores: Vec<f64>,
     /// The classical correction fitted after training (`bias-slope`, `pds`).
     #[serde(default)]

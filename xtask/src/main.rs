@@ -12,11 +12,13 @@ use std::time::Instant;
 
 mod bench_fleet;
 mod bench_predict;
+mod bench_short;
 mod c_abi;
 mod datasheet;
 mod firmware;
 mod kills;
 mod profile;
+mod uci_cuts;
 
 /// The MCU target the firmware core must build for.
 const MCU_TARGET: &str = "thumbv7em-none-eabihf";
@@ -300,6 +302,10 @@ tasks:
   bench-fleet [N] [--target-hours H] [--jobs J]
                    a simulated fleet of N units (default 100, 24 h, 2 workers) through plan,
                    source, a local pool and report: units per hour, median seconds per stage
+  bench-short [--quick]
+                   short cuts of the real UCI record (four gases, hourly windows of 240 and
+                   504 rows, daily means) trained and evaluated with the defaults: what
+                   ships against the best classical correction on test, interval coverage
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   kills [N] [--seed S]
                    train a small run straight, then N times (default 100) SIGKILL the same
@@ -466,6 +472,11 @@ fn main() -> ExitCode {
             bench_fleet_args(&args)
                 .and_then(|(n, hours, jobs)| bench_fleet::bench_fleet(n, hours, jobs))
         }
+        Some("bench-short") => match std::env::args().nth(2).as_deref() {
+            None => bench_short::bench_short(false),
+            Some("--quick") => bench_short::bench_short(true),
+            Some(other) => Err(format!("bench-short: unknown option {other:?}\n\n{HELP}")),
+        },
         Some("golden") => firmware::golden(),
         Some("c-header") => c_abi::write_header(),
         Some("c-lib") => {

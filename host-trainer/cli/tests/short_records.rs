@@ -7,8 +7,10 @@
 
 mod common;
 use common::{cli, uci};
-use std::collections::BTreeMap;
 use std::path::Path;
+
+#[path = "../../../xtask/src/uci_cuts.rs"]
+mod uci_cuts;
 
 /// Most the shipped model's test RMSE may exceed the best classical correction's, as a ratio.
 const MAX_SHORTFALL: f64 = 1.05;
@@ -19,56 +21,25 @@ const MIN_COVERAGE: f64 = 0.8;
 /// Fewest valid hours a day of the daily cut needs.
 const MIN_HOURS: usize = 18;
 
-/// The UCI file `name` as daily means: a day is kept where at least [`MIN_HOURS`] hours have
-/// every column valid (not the `-200` sentinel); its reference is the mean of those hours.
+/// The columns of co.toml's and no2.toml's inputs after the time columns: PT08_S1_CO,
+/// PT08_S4_NO2, T, RH, AH.
+const INPUTS: [usize; 5] = [1, 8, 10, 11, 12];
+
+/// The UCI file `name` as daily means (see [`uci_cuts::daily`]).
 fn daily(name: &str) -> String {
     let text = std::fs::read_to_string(uci().join(name)).unwrap();
-    let mut lines = text.lines();
-    let header = lines.next().unwrap().to_string();
-    let mut days: BTreeMap<(u32, u32, u32), Vec<Vec<f64>>> = BTreeMap::new();
-    for line in lines {
-        let cells: Vec<&str> = line.split(',').collect();
-        let date: Vec<u32> = cells[0].split('/').map(|v| v.parse().unwrap()).collect();
-        let values: Vec<f64> = cells[2..]
-            .iter()
-            .map(|c| c.parse().unwrap_or(-200.0))
-            .collect();
-        days.entry((date[2], date[1], date[0]))
-            .or_default()
-            .push(values);
-    }
-    let columns = header.split(',').count() - 2;
-    let mut out = header + "\n";
-    for ((y, m, d), hours) in days {
-        let mean = |j: usize| {
-            let v: Vec<f64> = hours
-                .iter()
-                .map(|h| h[j])
-                .filter(|&x| x != -200.0)
-                .collect();
-            (v.len() >= MIN_HOURS).then(|| v.iter().sum::<f64>() / v.len() as f64)
-        };
-        let means: Vec<Option<f64>> = (0..columns).map(mean).collect();
-        // The inputs of co.toml and no2.toml: PT08_S1_CO, PT08_S4_NO2, T, RH, AH.
-        if [1, 8, 10, 11, 12].iter().any(|&j| means[j].is_none()) {
-            continue;
-        }
-        let cells: Vec<String> = means
-            .iter()
-            .map(|v| v.map_or("-200".to_string(), |x| format!("{x:.4}")))
-            .collect();
-        out += &format!("{d}/{m:02}/{y},0:00:00,{}\n", cells.join(","));
-    }
-    out
+    uci_cuts::daily(&text, &INPUTS, MIN_HOURS)
+}
+
+/// `rows` data rows of the UCI file `name` from data row `start`.
+fn window(name: &str, start: usize, rows: usize) -> String {
+    let text = std::fs::read_to_string(uci().join(name)).unwrap();
+    uci_cuts::rows(&text, start, rows)
 }
 
 /// The first `rows` data rows of the UCI file `name`.
 fn head(name: &str, rows: usize) -> String {
-    let text = std::fs::read_to_string(uci().join(name)).unwrap();
-    text.lines()
-        .take(rows + 1)
-        .map(|l| format!("{l}\n"))
-        .collect()
+    window(name, 0, rows)
 }
 
 /// The lowest test RMSE of the classical corrections in an evaluation report.
@@ -206,4 +177,47 @@ fn a_fifty_row_target_trains_and_evaluates_without_test_references() {
         "--json",
     ]);
     assert!(ok && stdout2 == stdout);
+}
+
+/// RMSE of column `name` against `reference` on the rows of `candidates.csv` whose part is
+/// `part`.
+fn csv_rmse(csv: &str, name: &str, part: &str) -> f64 {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (p, r, c) = (col("part"), col("reference"), col(name));
+    let errors: Vec<f64> = lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|cells| cells[p] == part)
+        .map(|cells| cells[c].parse::<f64>().unwrap() - cells[r].parse::<f64>().unwrap())
+        .collect();
+    (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
+}
+
+#[test]
+fn a_validation_part_without_references_trains_and_ships_a_classical_correction() {
+    // Ten days of hourly target from row 2700: the CO analyser was down through the whole
+    // validation part (rows 141..164 of the cut) and back for 11 test rows. This used to be
+    // refused ("no referenced rows in the rows 141..164 part").
+    let dir = tempfile::tempdir().unwrap();
+    let target = dir.path().join("ten-days.csv");
+    std::fs::write(&target, window("target.csv", 2700, 240)).unwrap();
+    let run = dir.path().join("run");
+    let (ok, stdout, stderr) = train(&uci().join("source.csv"), &target, "co", &run);
+    assert!(ok && stdout.contains("ships: "), "{stderr}");
+    let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap(), "--json"]);
+    assert!(ok, "{stderr}");
+    let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let chosen = report["chosen"].as_str().unwrap();
+    // No validation fold is out of sample for the network: it cannot ship.
+    assert!(!chosen.contains("neural"), "{report}");
+    assert_eq!(report["referenced"]["validation"], 0, "{report}");
+    // Every figure can be recomputed from the rows evaluate writes beside the report.
+    let csv = std::fs::read_to_string(run.join("eval/candidates.csv")).unwrap();
+    let shipped = report["rmse"].as_f64().unwrap();
+    let again = csv_rmse(&csv, chosen, "test");
+    assert!(
+        (again - shipped).abs() <= 1e-6 * shipped,
+        "{again} vs {shipped}"
+    );
 }

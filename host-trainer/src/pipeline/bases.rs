@@ -65,6 +65,21 @@ pub(super) fn classical_out_of_fold(
     oof
 }
 
+/// Appends to `fits` and their out-of-fold values `oof` the blend of those that
+/// cross-validation on `folds` (references `reference`) cannot tell apart
+/// ([`select::blend`]), where there is one.
+pub(super) fn with_blend(
+    fits: &mut Vec<crate::classical::Linear>,
+    oof: &mut Vec<Vec<f64>>,
+    folds: &Folds,
+    reference: &[f64],
+) {
+    if let Some((fit, values)) = select::blend(folds, fits, oof, reference) {
+        fits.push(fit);
+        oof.push(values);
+    }
+}
+
 pub(super) fn residual_bases(
     s: &Series,
     t: &Series,
@@ -73,11 +88,12 @@ pub(super) fn residual_bases(
     let labels: Vec<usize> = (0..t.len())
         .filter(|&r| train_labels[r] && t.reference[r].is_some())
         .collect();
-    let fits = classical_fits_on(s, t, &labels);
+    let mut fits = classical_fits_on(s, t, &labels);
     let folds = pre_test_folds(t, train_labels);
-    let oof = classical_out_of_fold(s, t, &folds, &fits);
-    let named: Vec<(&str, Vec<f64>)> = fits.iter().map(|f| f.name.as_str()).zip(oof).collect();
+    let mut oof = classical_out_of_fold(s, t, &folds, &fits);
     let reference = references_at(t, &folds.rows);
+    with_blend(&mut fits, &mut oof, &folds, &reference);
+    let named: Vec<(&str, Vec<f64>)> = fits.iter().map(|f| f.name.as_str()).zip(oof).collect();
     let target = fits[select::classical_choice(&folds, &named, &reference)?].clone();
     let source = fits.into_iter().find(|f| f.name == "source_mlr")?;
     Some(ResidualBases { source, target })
@@ -117,7 +133,13 @@ pub(super) fn masks(
         settings.label_policy,
         settings.seed,
     )?;
-    // Validation scores every reference its part holds, as test does.
+    // Validation scores every reference its part holds, as test does. A validation part
+    // without references (an analyser that was down) refuses nothing: the classical
+    // corrections are cross-validated on the training labels, and the network, with no
+    // fold out of sample, does not ship.
+    if t.referenced_in(split.validation.clone()).next().is_none() {
+        return Ok((train.labeled, vec![false; t.len()]));
+    }
     let val = data::label_mask(
         t,
         split.validation,

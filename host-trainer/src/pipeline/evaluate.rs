@@ -318,6 +318,9 @@ pub fn evaluate(dir: &RunDir, out: &Path) -> Result<EvalReport, PipelineError> {
     };
     crate::files::create_dir_all(out).map_err(RunError::from)?;
     write_json(&out.join("report.json"), &report)?;
+    let rows = out.join("candidates.csv");
+    c.write_rows(&t, &rows)
+        .map_err(|e| RunError::from(crate::files::FileError::io(&rows)(e)))?;
     // The best classical correction by validation, drawn beside the product unless shipped.
     let cv = |name: &str| scores_of(name).map_or(f64::NAN, |s| s.validation_rmse);
     let best = c

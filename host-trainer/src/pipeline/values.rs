@@ -1,7 +1,9 @@
 //! What a run's model and its candidates give on a series: network values, the shipped
 //! correction's values, and the choice among the candidates.
 
-use super::bases::{classical_fits_on, classical_out_of_fold, pre_test_folds, references_at};
+use super::bases::{
+    classical_fits_on, classical_out_of_fold, pre_test_folds, references_at, with_blend,
+};
 use crate::data::{NormStats, Series};
 use crate::folds::Folds;
 use crate::model::PiLongNet;
@@ -161,6 +163,46 @@ pub(super) struct CandidateValues {
     /// The network's values over the folds' rows (NaN in the training part, where it is
     /// not out of sample) and on the test rows.
     pub(super) network: [Vec<f64>; 2],
+    /// The target's referenced test rows.
+    pub(super) test_rows: Vec<usize>,
+}
+
+impl CandidateValues {
+    /// `candidates.csv`: every referenced row before and in the test part (target row, time
+    /// in the file's seconds, fold or `test`, reference) with each classical correction's
+    /// out-of-fold value (on test: the refitted one's) and the network's own output (under
+    /// `auto` what it adds to its base; empty where it is not out of sample), so that a user can
+    /// recompute every cross-validated score and test figure the selection reports.
+    pub(super) fn write_rows(&self, t: &Series, path: &std::path::Path) -> std::io::Result<()> {
+        use std::io::Write;
+        let cell = |v: f64| {
+            if v.is_finite() {
+                format!("{v}")
+            } else {
+                String::new()
+            }
+        };
+        crate::files::write_atomic(path, |w| {
+            write!(w, "row,time_s,part,reference")?;
+            for f in &self.fits {
+                write!(w, ",{}", f.name)?;
+            }
+            writeln!(w, ",network")?;
+            let folds = (0..self.folds.count())
+                .flat_map(|k| self.folds.span(k).map(move |i| (format!("fold {k}"), 0, i)));
+            let test = (0..self.test_rows.len()).map(|i| ("test".to_string(), 1, i));
+            for (part, side, i) in folds.chain(test) {
+                let row = [&self.folds.rows, &self.test_rows][side][i];
+                let reference = self.reference[side][i];
+                write!(w, "{row},{},{part},{}", t.time_s[row], cell(reference))?;
+                for c in &self.classical {
+                    write!(w, ",{}", cell(c[side][i]))?;
+                }
+                writeln!(w, ",{}", cell(self.network[side][i]))?;
+            }
+            Ok(())
+        })
+    }
 }
 
 /// The candidates' values of a run (see [`CandidateValues`]).
@@ -184,10 +226,12 @@ pub(super) struct CandidateInputs<'a> {
 pub(super) fn candidate_values(c: &CandidateInputs<'_>) -> CandidateValues {
     let (s, t) = c.lines;
     let folds = pre_test_folds(t, c.train_labels);
-    let fits = classical_fits_on(s, t, &folds.rows);
+    let mut fits = classical_fits_on(s, t, &folds.rows);
     let test_part = c.prep.split.test.clone();
     let test_rows: Vec<usize> = t.referenced_in(test_part.clone()).collect();
-    let oof = classical_out_of_fold(s, t, &folds, &fits);
+    let mut oof = classical_out_of_fold(s, t, &folds, &fits);
+    let reference = [references_at(t, &folds.rows), references_at(t, &test_rows)];
+    with_blend(&mut fits, &mut oof, &folds, &reference[0]);
     let classical = fits
         .iter()
         .zip(oof)
@@ -217,13 +261,13 @@ pub(super) fn candidate_values(c: &CandidateInputs<'_>) -> CandidateValues {
         on(c.prep.split.validation.clone(), &folds.rows),
         on(test_part, &test_rows),
     ];
-    let reference = [references_at(t, &folds.rows), references_at(t, &test_rows)];
     CandidateValues {
         folds,
         reference,
         fits,
         classical,
         network,
+        test_rows,
     }
 }
 

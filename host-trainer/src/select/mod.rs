@@ -9,14 +9,16 @@
 //! candidate is refitted on the folds before each fold and scored on it. The classical
 //! corrections form two nested families ([`FAMILIES`]: the target's own fits, the source's fit
 //! adapted); in each the one-standard-error rule on paired folds keeps the member with fewest
-//! parameters within one error of the family's lowest score, and of those the lower score
-//! ships ([`lowest_choice`]). The network on top of it ships only where its advantage over it
-//! on the validation folds (the only ones out of sample for the network) exceeds the standard
-//! error of that advantage. (The rule over all corrections at once, unpaired, was measured
-//! worse: it preferred the source's unadapted fit for fitting nothing; the lowest score alone
-//! shipped a fit in every channel that extrapolated: docs/real-data.md.) The shipped model is
-//! refitted on every referenced row before the test part; test figures are recorded, never
-//! used to choose. Any method other than `auto` ships its network as trained.
+//! parameters within one error of the family's lowest score ([`representatives`]). Where the
+//! families' choices are within one paired error of each other too, cross-validation cannot
+//! tell them apart and their mean ships, [`BLEND`]; else the lower score ([`classical_pick`]).
+//! On a few hundred references either is as likely to be the better on the months that
+//! follow, and their mean errs less than a pick (measured on short cuts of a real record,
+//! `cargo xtask bench-short`, docs/real-data.md). The network on top of it ships only where
+//! its advantage over it on the validation folds (the only ones out of sample for the
+//! network) exceeds the standard error of that advantage. The shipped model is refitted on
+//! every referenced row before the test part; test figures are recorded, never used to
+//! choose. Any method other than `auto` ships its network as trained.
 //!
 //! The interval around each value is conformal on the shipped candidate's out-of-fold
 //! residuals (never on the rows that fitted it), weighted toward the later folds so that a
@@ -32,6 +34,9 @@ use crate::stats::rmse_of;
 
 /// Fewest out-of-fold rows a stratum needs for an interval of its own.
 pub const MIN_STRATUM_ROWS: usize = 30;
+
+/// Name of the mean of the classical corrections that cross-validation cannot tell apart.
+pub const BLEND: &str = "classical_blend";
 
 /// The classical corrections from the simplest to the most fitted, by the parameters each
 /// fits on the target's references (0, 0, 2, 2, one per kept channel and the constant, one per channel
@@ -284,47 +289,100 @@ fn family(name: &str) -> usize {
         .unwrap_or(FAMILIES.len())
 }
 
-/// The classical correction to ship: in each family ([`FAMILIES`]) the one-standard-error
-/// rule on paired folds (of the members whose excess over the family's lowest score, fold by
-/// fold, is within that excess's own standard error, the one with fewest parameters), then
-/// the lowest score of those (the simpler, by [`rank`], on a tie); None when no score is
-/// finite. Within a family the rule trades a little fit for fewer parameters, which is what
-/// few references ask for; across families it would prefer an unadapted source fit to a
-/// target fit merely for fitting less, so there the score decides. All `scores` are on the
+/// True when `scores[i]` is within one paired standard error of `scores[best]`: its excess
+/// over it, fold by fold, is within that excess's own standard error. All scores are on the
 /// same folds: two corrections that fail together on one hard fold differ by much less than
 /// either's spread over the folds, which is why the error is the paired one.
-pub fn lowest_choice(names: &[&str], scores: &[CvScore]) -> Option<usize> {
+fn within_error(scores: &[CvScore], i: usize, best: usize) -> bool {
+    let (excess, se) = scores[i].excess_over(&scores[best]);
+    i == best || excess <= se
+}
+
+/// Each family's representative ([`FAMILIES`], in their order): of the members within one
+/// paired error of the family's lowest score, the one with fewest parameters (by [`rank`]);
+/// none for a family without a finite score. Within a family the rule trades a little fit
+/// for fewer parameters, which is what few references ask for.
+pub fn representatives(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
     let by_score = |&i: &usize, &j: &usize| {
         scores[i]
             .mean
             .total_cmp(&scores[j].mean)
             .then(rank(names[i]).cmp(&rank(names[j])))
     };
-    let finite: Vec<usize> = (0..scores.len())
-        .filter(|&i| scores[i].mean.is_finite())
-        .collect();
-    let representatives: Vec<usize> = (0..=FAMILIES.len())
+    (0..=FAMILIES.len())
         .filter_map(|f| {
-            let members: Vec<usize> = finite
-                .iter()
-                .copied()
-                .filter(|&i| family(names[i]) == f)
+            let members: Vec<usize> = (0..scores.len())
+                .filter(|&i| scores[i].mean.is_finite() && family(names[i]) == f)
                 .collect();
             let best = *members.iter().min_by(|a, b| by_score(a, b))?;
             members
                 .into_iter()
-                .filter(|&i| {
-                    let (excess, se) = scores[i].excess_over(&scores[best]);
-                    i == best || excess <= se
-                })
+                .filter(|&i| within_error(scores, i, best))
                 .min_by(|&i, &j| rank(names[i]).cmp(&rank(names[j])).then(by_score(&i, &j)))
         })
-        .collect();
-    representatives.into_iter().min_by(|a, b| by_score(a, b))
+        .collect()
 }
 
-/// The classical correction `auto` ships (and trains its network on top of): the lowest
-/// cross-validated RMSE over every fold with one before it.
+/// The classical corrections cross-validation cannot tell apart: the family representatives
+/// ([`representatives`]) within one paired error of the lowest of them, the lowest first;
+/// empty when no score is finite. Across families the score decides, never the parameter
+/// count, which would prefer the source's unadapted fit to a target fit merely for fitting
+/// less.
+pub fn indistinguishable(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
+    let reps = representatives(names, scores);
+    let by_score = |&i: &usize, &j: &usize| {
+        scores[i]
+            .mean
+            .total_cmp(&scores[j].mean)
+            .then(rank(names[i]).cmp(&rank(names[j])))
+    };
+    let Some(best) = reps.iter().copied().min_by(by_score) else {
+        return Vec::new();
+    };
+    let near = |&i: &usize| i != best && within_error(scores, i, best);
+    std::iter::once(best)
+        .chain(reps.iter().copied().filter(near))
+        .collect()
+}
+
+/// The mean of the classical corrections `fits` (out-of-fold values `oof` over `folds`' rows,
+/// references `reference`) that cross-validation cannot tell apart ([`indistinguishable`]),
+/// named [`BLEND`], with its out-of-fold values; None unless there are two at least.
+pub fn blend(
+    folds: &Folds,
+    fits: &[Linear],
+    oof: &[Vec<f64>],
+    reference: &[f64],
+) -> Option<(Linear, Vec<f64>)> {
+    let names: Vec<&str> = fits.iter().map(|f| f.name.as_str()).collect();
+    let scores: Vec<CvScore> = oof
+        .iter()
+        .map(|o| CvScore::of(folds, o, reference, folds.scored()))
+        .collect();
+    let members = indistinguishable(&names, &scores);
+    if members.len() < 2 {
+        return None;
+    }
+    let chosen: Vec<&Linear> = members.iter().map(|&i| &fits[i]).collect();
+    let n = members.len() as f64;
+    let values = (0..reference.len())
+        .map(|r| members.iter().map(|&i| oof[i][r]).sum::<f64>() / n)
+        .collect();
+    Some((Linear::mean_of(BLEND, &chosen), values))
+}
+
+/// The classical correction to ship of `names` scored `scores`: the blend ([`blend`]) where
+/// there is one, else the lowest score; None when no score is finite.
+pub fn classical_pick(names: &[&str], scores: &[CvScore]) -> Option<usize> {
+    names
+        .iter()
+        .position(|n| *n == BLEND)
+        .filter(|&i| scores[i].mean.is_finite())
+        .or_else(|| indistinguishable(names, scores).first().copied())
+}
+
+/// The classical correction `auto` ships (and trains its network on top of), by
+/// [`classical_pick`] over every fold with one before it.
 pub fn classical_choice(
     folds: &Folds,
     classical: &[(&str, Vec<f64>)],
@@ -335,7 +393,7 @@ pub fn classical_choice(
         .iter()
         .map(|(_, oof)| CvScore::of(folds, oof, reference, folds.scored()))
         .collect();
-    lowest_choice(&names, &scores)
+    classical_pick(&names, &scores)
 }
 
 /// The network's advantage over the chosen classical correction on the validation folds:
@@ -405,7 +463,7 @@ fn classical_candidates(scored: &Scored<'_>, board: &mut Board) -> Option<usize>
         .iter()
         .map(|c| CvScore::of(folds, &c.oof, &scored.reference, folds.scored()))
         .collect();
-    let pick = lowest_choice(&names, &scores);
+    let pick = classical_pick(&names, &scores);
     for (c, cv) in scored.classical.iter().zip(scores) {
         let shipped = Shipped::Classical {
             correction: c.fit.clone(),
@@ -523,26 +581,35 @@ fn decide(
             "no fold could be scored on {rows} referenced rows before the test part (every fold needs one before it): {} ships",
             board.candidates[classical].name
         ),
-        Some(i) => {
-            let family_lowest = (0..names.len())
-                .filter(|&j| family(names[j]) == family(names[i]))
-                .filter(|&j| board.candidates[j].validation_rmse.is_finite())
-                .min_by(|&a, &b| {
-                    let score = |k: usize| board.candidates[k].validation_rmse;
-                    score(a).total_cmp(&score(b))
-                })
-                .unwrap_or(i);
-            let simpler = if family_lowest == i {
-                String::new()
-            } else {
-                format!(" (its family's lowest: {})", board.describe(family_lowest))
-            };
+        Some(i) if names[i] == BLEND => {
+            // The members, as `blend` chose them: the single corrections' scores.
+            let singles: Vec<usize> = (0..names.len()).filter(|&j| names[j] != BLEND).collect();
+            let single_names: Vec<&str> = singles.iter().map(|&j| names[j]).collect();
+            let scores: Vec<CvScore> = singles
+                .iter()
+                .filter_map(|&j| board.candidates[j].cv.clone())
+                .collect();
+            let members: Vec<usize> = indistinguishable(&single_names, &scores)
+                .into_iter()
+                .map(|k| singles[k])
+                .collect();
+            let listed: Vec<&str> = members.iter().map(|&j| names[j]).collect();
             format!(
-                "lowest cross-validated RMSE of the classical corrections each family keeps (its fewest parameters within one paired standard error of its lowest; {} folds, {rows} referenced rows before the test part): {}{simpler}",
+                "the mean of the {} classical corrections that cross-validation cannot tell apart (each family's fewest parameters within one paired standard error of its lowest, and those within one paired standard error of the lowest of them, {}; {} folds, {rows} referenced rows before the test part): {}, {}",
+                members.len(),
+                members
+                    .first()
+                    .map_or(String::new(), |&j| board.describe(j)),
                 folds.scored().len(),
+                listed.join(" + "),
                 board.describe(i)
             )
         }
+        Some(i) => format!(
+            "lowest cross-validated RMSE of the classical corrections each family keeps (its fewest parameters within one paired standard error of its lowest; no other family's within one paired standard error of it; {} folds, {rows} referenced rows before the test part): {}",
+            folds.scored().len(),
+            board.describe(i)
+        ),
     };
     match advantage {
         Some(a) if a.score.folds.len() >= 2 && a.mean > a.se && a.mean > 0.0 => {
@@ -710,7 +777,7 @@ mod tests {
     }
 
     #[test]
-    fn the_lowest_weighted_mean_ships_and_a_tie_goes_to_the_simpler() {
+    fn the_lowest_weighted_mean_ships() {
         let (a, b) = (lin("slope_bias"), lin("pds"));
         let f = folds();
         // pds is worse on the early folds (fits on few rows), better on the later ones (fits
@@ -729,58 +796,76 @@ mod tests {
             cv.mean < 0.45 && cv.folds.iter().sum::<f64>() / 7.0 > 0.45,
             "{cv:?}"
         );
-        // Equal scores: the line, which fits fewer parameters on the target's references.
-        let s = scored(
-            &f,
-            vec![(&b, off(|_| 0.45), 0.0), (&a, off(|_| 0.45), 0.0)],
-            vec![0.0; 40],
-            None,
-        );
-        assert_eq!(choose(&s, true, "auto").chosen, "slope_bias");
     }
 
     #[test]
-    fn within_a_family_fewer_parameters_ship_within_one_paired_error() {
-        let (labels, selected, source) =
-            (lin("mlr_labels"), lin("mlr_selected"), lin("source_mlr"));
+    fn corrections_within_one_paired_error_ship_as_their_mean() {
+        let with_intercept = |name: &str, intercept: f64| Linear {
+            intercept,
+            ..lin(name)
+        };
+        let fits = vec![
+            with_intercept("mlr_labels", 0.0),
+            with_intercept("mlr_selected", 0.3),
+            with_intercept("source_mlr", 0.6),
+            with_intercept("pds", 9.0),
+        ];
         let f = folds();
         fn base(k: usize) -> f64 {
             0.2 + 0.1 * (k % 2) as f64
         }
-        // mlr_selected trails mlr_labels by a little that changes sign fold to fold; the
-        // source's fit trails by more, also within its paired error.
+        // mlr_selected trails mlr_labels by a little that changes sign fold to fold, the
+        // source's fit by more, also within its paired error; pds by 0.3 on every fold.
         fn near(k: usize) -> f64 {
             base(k) + if k.is_multiple_of(2) { 0.10 } else { -0.06 }
         }
         fn further(k: usize) -> f64 {
             base(k) + if k.is_multiple_of(2) { 0.16 } else { -0.08 }
         }
+        let oof = vec![off(base), off(near), off(further), off(|k| base(k) + 0.3)];
+        let reference: Vec<f64> = (0..40).map(f64::from).collect();
+        let scores: Vec<CvScore> = oof
+            .iter()
+            .map(|o| CvScore::of(&f, o, &reference, f.scored()))
+            .collect();
+        let names: Vec<&str> = fits.iter().map(|f| f.name.as_str()).collect();
+        // Each family keeps its fewest parameters within one error (mlr_selected; the
+        // source's fit), and the two are within one error of each other.
+        assert_eq!(representatives(&names, &scores), vec![1, 2]);
+        assert_eq!(indistinguishable(&names, &scores), vec![1, 2]);
+        let (mean, values) = blend(&f, &fits, &oof, &reference).unwrap();
+        assert_eq!(mean.name, BLEND);
+        assert!((mean.intercept - 0.45).abs() < 1e-12 && mean.weights == vec![1.0]);
+        assert!(values[0].is_nan());
+        assert!((values[5] - (5.0 + (near(1) + further(1)) / 2.0)).abs() < 1e-12);
+        // With the blend among the candidates it ships, and the reason names its members.
         let s = scored(
             &f,
-            vec![
-                (&labels, off(base), 0.0),
-                (&selected, off(near), 0.0),
-                (&source, off(further), 0.0),
-            ],
+            fits.iter()
+                .chain(std::iter::once(&mean))
+                .zip(oof.iter().chain(std::iter::once(&values)))
+                .map(|(fit, o)| (fit, o.clone(), 0.0))
+                .collect(),
             vec![0.0; 40],
             None,
         );
-        let cv = |oof: Vec<f64>| CvScore::of(&f, &oof, &s.reference, f.scored());
-        let best = cv(off(base));
-        for other in [near as fn(usize) -> f64, further] {
-            let (excess, se) = cv(off(other)).excess_over(&best);
-            assert!(excess > 0.0 && excess <= se, "{excess} ± {se}");
-        }
-        // The simpler of the target's own fits ships; the source's fit, simpler still but of
-        // another family, is compared by score and loses.
         let sel = choose(&s, true, "auto");
-        assert_eq!(sel.chosen, "mlr_selected", "{}", sel.reason);
-        // A clear lead (the same excess on every fold) keeps the better-fitting one.
+        assert_eq!(sel.chosen, BLEND, "{}", sel.reason);
+        assert!(
+            sel.reason.contains("mlr_selected + source_mlr"),
+            "{}",
+            sel.reason
+        );
+        // A clear lead (the same excess on every fold) of one family over the other: no
+        // blend, the lower ships alone.
+        let oof = vec![off(base), off(|k| base(k) + 0.02)];
+        let fits = [fits[0].clone(), fits[2].clone()];
+        assert!(blend(&f, &fits, &oof, &reference).is_none());
         let s = scored(
             &f,
             vec![
-                (&labels, off(base), 0.0),
-                (&selected, off(|k| base(k) + 0.02), 0.0),
+                (&fits[0], oof[0].clone(), 0.0),
+                (&fits[1], oof[1].clone(), 0.0),
             ],
             vec![0.0; 40],
             None,
