@@ -9,8 +9,10 @@
      e <i> <input error code> <ticks>                              a refused reading
      r <i> <gain_q16> <offset_q16> <width_q16> <ticks>             a refitted correction
      f <i> <reference error code> <ticks>                          a refused reference point
-   then `checks ok` (the interface's own refusals), `stack <loading> <streaming>` (peak bytes)
-   and `done <n>`. ticks: SysTick ticks of the core clock in the call (40 instructions each
+   then `checks ok` (the interface's own refusals), `stack <loading> <streaming>` (peak bytes),
+   `actions <reference> <check line> <service sensor>` (outputs that asked for each),
+   `maintenance ok` and `done <n>`. The part between `walk-through: begin` and `end` is what a
+   user's firmware does, shown in docs/firmware.md as it is. ticks: SysTick ticks of the core clock in the call (40 instructions each
    under QEMU's -icount shift=0). Built by xtask with -DINPUT_PATH and -DOTHER_PRESET (the
    engine the library was built without); the preset and the state size come from model.h
    (CALIB_MODEL_PRESET, CALIB_MODEL_STATE_BYTES), as in a user's own firmware. */
@@ -35,8 +37,80 @@ __asm__(".section .rodata.input,\"a\"\n"
         ".previous\n");
 extern const uint8_t input_start[], input_end[];
 
-/* The engine's memory: the caller's, sized and aligned as the header says. */
-static uint64_t state[STATE_BYTES / 8];
+/* walk-through: begin (docs/firmware.md shows this part as it is) */
+/* The engine's memory: the caller's, sized and aligned as model.h and calib.h say
+   (CALIB_MODEL_STATE_BYTES names the CALIB_*_STATE_BYTES of the engine the blob needs). */
+static uint64_t state[CALIB_MODEL_STATE_BYTES / 8];
+
+/* What one output asks of the application. */
+typedef struct Actions {
+    /* Measure the quantity with a reference instrument, then calib_on_reference. */
+    uint8_t take_reference;
+    /* The reading jumped: check the sensing path, then calib_on_line_checked (a reference
+       point clears it too). */
+    uint8_t check_line;
+    /* The reading is stuck or no longer follows the process: service the sensor, then
+       calib_on_maintenance. */
+    uint8_t service_sensor;
+} Actions;
+
+/* Once at start-up. The blob is checked (format version, CRC, dimensions) and read in place
+   from then on: keep it where it is. On a refusal (CALIB_ERR_BLOB - k) every other call
+   returns CALIB_ERR_NOT_INITIALIZED: run uncalibrated and report it. */
+int calib_start(void)
+{
+    return calib_init((uint8_t *)state, sizeof state, CALIB_MODEL_PRESET, calib_model_blob,
+                      CALIB_MODEL_BLOB_BYTES);
+}
+
+/* Every CALIB_MODEL_DT_MS: one value per channel in model.h's order
+   (CALIB_MODEL_CHANNEL_<NAME>), engineering units, the same kind of value (instantaneous or
+   averaged) as the training file's rows. */
+int calib_step(uint64_t time_ms, const float *values, CalibOutput *out, Actions *act)
+{
+    int status = calib_push((uint8_t *)state, time_ms, values, CALIB_MODEL_CHANNELS, out);
+    if (status != CALIB_OK) {
+        /* CALIB_ERR_INPUT - k, no output: a time not after the last one (k 3), a gap or a
+           clock that went back (k 4, 6: the engine warms up again; push the reading again),
+           a wrong channel count (k 0), or a reading not finite or outside its channel's
+           range (CALIB_MODEL_CHANNEL_<i>_MIN/_MAX; k 1, 2) before any was accepted or for
+           longer than the blob bridges. */
+        return status;
+    }
+    /* out->value_q16 / 65536.0 is the value in CALIB_MODEL_UNIT, inside
+       [lower_q16, upper_q16] at the blob's nominal coverage; out->bridged != 0: this reading
+       was refused and the last accepted one held in its place. out->confidence:
+       CALIB_CONFIDENCE_WARMING_UP (less than a window of history: show it as provisional),
+       _OK, _DEGRADED (a residual over its threshold, or bridged: show it flagged),
+       _UNTRUSTED (an alarm is raised: do not control on it). */
+    act->take_reference = out->request_reference;
+    act->check_line = (out->alarms & CALIB_ALARM_STEP) != 0;
+    act->service_sensor = (out->alarms & (CALIB_ALARM_STUCK | CALIB_ALARM_MONOTONICITY)) != 0;
+    return CALIB_OK;
+}
+
+/* A reference measurement `value` for the latest output (its time_ms): the output
+   correction is refitted on the recent points (one moves the offset, points spread over the
+   range the gain too) and a step alarm cleared. Keep *fitted in non-volatile memory and give
+   it back after a restart (calib_set_correction). */
+int calib_on_reference(uint64_t time_ms, float value, CalibCorrection *fitted)
+{
+    return calib_reference((uint8_t *)state, time_ms, value, fitted);
+}
+
+/* The operator checked the line after a step alarm. */
+int calib_on_line_checked(void)
+{
+    return calib_acknowledge((uint8_t *)state);
+}
+
+/* The sensor was swapped, cleaned or re-mounted: the engine warms up again without an alarm;
+   give a reference point afterwards. */
+int calib_on_maintenance(void)
+{
+    return calib_maintenance((uint8_t *)state);
+}
+/* walk-through: end */
 
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010)
 #define SYST_RVR (*(volatile uint32_t *)0xE000E014)
@@ -187,8 +261,7 @@ int main(void)
     put_str("checks ok");
     end_line();
     paint_stack();
-    int status = calib_init((uint8_t *)state, sizeof state, PRESET, calib_model_blob,
-                            CALIB_MODEL_BLOB_BYTES);
+    int status = calib_start();
     if (status != CALIB_OK) {
         put_str("blob refused");
         put_field(status);
@@ -206,11 +279,14 @@ int main(void)
     uint32_t samples = le32(in + 4);
     uint32_t channels = (uint32_t)in[8] | (uint32_t)in[9] << 8;
     size_t stride = 8 + 4 * (size_t)channels;
-    if (channels > CALIB_MAX_CHANNELS || len != 10 + (size_t)samples * stride) {
+    if (channels != CALIB_MODEL_CHANNELS || len != 10 + (size_t)samples * stride) {
         return fail("input stream refused");
     }
     uint32_t a = SYST_CVR, b = SYST_CVR;
     uint32_t overhead = ticks_between(a, b);
+    uint32_t asked[3] = {0, 0, 0};
+    uint64_t last_ms = 0;
+    float last[CALIB_MAX_CHANNELS] = {0};
     for (uint32_t i = 0; i < samples; i++) {
         const uint8_t *s = in + 10 + (size_t)i * stride;
         uint64_t t = le64(s);
@@ -219,7 +295,7 @@ int main(void)
         uint32_t before = SYST_CVR;
         if (t & REFERENCE_FLAG) {
             CalibCorrection c;
-            int r = calib_reference((uint8_t *)state, t & ~REFERENCE_FLAG, x[0], &c);
+            int r = calib_on_reference(t & ~REFERENCE_FLAG, x[0], &c);
             uint32_t ticks = ticks_between(before, SYST_CVR) - overhead;
             if (r == CALIB_OK) {
                 put_str("r");
@@ -235,9 +311,15 @@ int main(void)
             put_field(ticks);
         } else {
             CalibOutput o;
-            int r = calib_push((uint8_t *)state, t, x, channels, &o);
+            Actions act;
+            int r = calib_step(t, x, &o, &act);
             uint32_t ticks = ticks_between(before, SYST_CVR) - overhead;
+            last_ms = t;
+            __builtin_memcpy(last, x, sizeof last);
             if (r == CALIB_OK) {
+                asked[0] += act.take_reference;
+                asked[1] += act.check_line;
+                asked[2] += act.service_sensor;
                 put_str("o");
                 put_field(i);
                 put_field(o.value_q16);
@@ -258,6 +340,22 @@ int main(void)
     put_str("stack");
     put_field(load_stack);
     put_field(stack_peak());
+    end_line();
+    /* The walk-through's last two calls, after the stream (the host's replay has neither):
+       a checked line is acknowledged, and after maintenance the engine warms up again. */
+    put_str("actions");
+    put_field(asked[0]);
+    put_field(asked[1]);
+    put_field(asked[2]);
+    end_line();
+    CalibOutput o;
+    Actions act;
+    if (calib_on_line_checked() != CALIB_OK || calib_on_maintenance() != CALIB_OK ||
+        calib_step(last_ms + CALIB_MODEL_DT_MS, last, &o, &act) != CALIB_OK ||
+        o.confidence != CALIB_CONFIDENCE_WARMING_UP || act.check_line || act.service_sensor) {
+        return fail("maintenance did not restart the engine");
+    }
+    put_str("maintenance ok");
     end_line();
     put_str("done");
     put_field(samples);

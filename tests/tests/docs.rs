@@ -87,3 +87,29 @@ fn every_referenced_image_and_link_exists() {
     }
     assert!(checked > 20, "only {checked} links found");
 }
+
+#[test]
+fn the_c_walk_through_in_the_docs_is_the_c_example_as_it_is() {
+    let example = std::fs::read_to_string(root().join("targets/c-example/main.c")).unwrap();
+    let start = example
+        .find("/* walk-through: begin")
+        .expect("main.c marks its walk-through");
+    let end_marker = "/* walk-through: end */";
+    let end = example.find(end_marker).expect("and its end") + end_marker.len();
+    let region = &example[start..end];
+    let docs = std::fs::read_to_string(root().join("docs/firmware.md")).unwrap();
+    assert!(
+        docs.contains(&format!("```c\n{region}\n```")),
+        "docs/firmware.md's C walk-through differs from targets/c-example/main.c's"
+    );
+    // It covers every call a user's firmware makes.
+    for call in [
+        "calib_init",
+        "calib_push",
+        "calib_reference",
+        "calib_acknowledge",
+        "calib_maintenance",
+    ] {
+        assert!(region.contains(call), "the walk-through shows {call}");
+    }
+}

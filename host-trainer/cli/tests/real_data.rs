@@ -250,7 +250,10 @@ fn the_uci_record_through_the_cli_ships_within_a_few_percent_of_the_best_classic
         );
         if r["chosen"] == "classical_blend" {
             let reason = r["reason"].as_str().unwrap();
-            assert!(reason.contains("cannot tell apart") && reason.contains(" + "), "{reason}");
+            assert!(
+                reason.contains("cannot tell apart") && reason.contains(" + "),
+                "{reason}"
+            );
         }
         assert!(r["neural"]["rmse"].as_f64().unwrap().is_finite());
         assert_eq!(

@@ -169,6 +169,14 @@ int32_t calib_reference(uint8_t *state, uint64_t time_ms, float value, struct Ca
 // `state` was set up by [`calib_init`].
 int32_t calib_acknowledge(uint8_t *state);
 
+// Announces maintenance (the sensor swapped, cleaned or re-mounted): the engine warms up
+// again without an alarm and clears a latched one; the correction from reference points is
+// kept and its points forgotten (give a reference point afterwards).
+//
+// # Safety
+// `state` was set up by [`calib_init`].
+int32_t calib_maintenance(uint8_t *state);
+
 // Writes the current reference-point correction to `out` (to keep it across a restart).
 //
 // # Safety

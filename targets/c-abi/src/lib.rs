@@ -162,6 +162,7 @@ trait Api {
     fn push_reading(&mut self, time_ms: u64, values: &[f32], out: &mut CalibOutput) -> i32;
     fn reference_point(&mut self, time_ms: u64, value: f32, out: &mut CalibCorrection) -> i32;
     fn acknowledge_step(&mut self);
+    fn announce_maintenance(&mut self);
     fn correction(&self) -> CalibCorrection;
     fn set_correction(&mut self, c: Recalibration);
 }
@@ -228,6 +229,10 @@ impl<
 
     fn acknowledge_step(&mut self) {
         self.acknowledge();
+    }
+
+    fn announce_maintenance(&mut self) {
+        self.maintenance();
     }
 
     fn correction(&self) -> CalibCorrection {
@@ -421,6 +426,23 @@ pub unsafe extern "C" fn calib_acknowledge(state: *mut u8) -> i32 {
     unsafe {
         with_engine(state, |e| {
             e.acknowledge_step();
+            CALIB_OK
+        })
+    }
+}
+
+/// Announces maintenance (the sensor swapped, cleaned or re-mounted): the engine warms up
+/// again without an alarm and clears a latched one; the correction from reference points is
+/// kept and its points forgotten (give a reference point afterwards).
+///
+/// # Safety
+/// `state` was set up by [`calib_init`].
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn calib_maintenance(state: *mut u8) -> i32 {
+    // SAFETY: the caller's promise above.
+    unsafe {
+        with_engine(state, |e| {
+            e.announce_maintenance();
             CALIB_OK
         })
     }
