@@ -297,6 +297,61 @@ fn policy_needing_an_absent_regime_says_which() {
     );
 }
 
+#[test]
+fn every_unusable_row_is_counted_and_the_first_few_named_in_one_refusal() {
+    // Twelve bad rows of three kinds: text in a reading, a time that does not increase, an
+    // empty time. One refusal counts them all and names the first ten, in file order.
+    let dir = tempfile::tempdir().unwrap();
+    let mut lines = vec![HEADER.to_string()];
+    for i in 0..40 {
+        let t = (2 * i).to_string();
+        lines.push(match i {
+            3 | 9 | 12 | 15 | 18 | 21 | 24 | 27 | 30 => row(&t, "n/a"),
+            33 => row("10", "3.0"),
+            36 | 39 => row("", "3.0"),
+            _ => row(&t, "3.0"),
+        });
+    }
+    let path = file(dir.path(), "many.csv", &lines.join("\n"));
+    match read_sim(&path) {
+        Err(DataError::ManyBadRows { count, first, .. }) => {
+            assert_eq!(count, 12);
+            assert_eq!(first.len(), 10);
+            assert!(
+                matches!(first[0], DataError::NotNumeric { row: 5, .. }),
+                "{first:?}"
+            );
+            assert!(matches!(
+                first[9],
+                DataError::TimeNotIncreasing { row: 35, .. }
+            ));
+        }
+        other => panic!("expected ManyBadRows, got {other:?}"),
+    }
+    // One bad row is refused as itself.
+    assert!(matches!(
+        read_sim(&with_bad_raw(dir.path(), "n/a")),
+        Err(DataError::NotNumeric { row: 4, .. })
+    ));
+    // check and train say the same, in one pass, exit 2.
+    let (ok, _, err) = cli(&["check", path.to_str().unwrap()]);
+    assert!(
+        !ok && err.contains("12 unusable rows") && err.contains("the first 10"),
+        "{err}"
+    );
+    assert!(err.contains("row 5,") && err.contains("row 35,") && !err.contains("row 38,"));
+    let (ok, _, err) = cli(&[
+        "train",
+        "--source",
+        path.to_str().unwrap(),
+        "--target",
+        path.to_str().unwrap(),
+        "--out",
+        dir.path().join("run").to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("12 unusable rows"), "{err}");
+}
+
 fn cli(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_calib"))
         .args(args)

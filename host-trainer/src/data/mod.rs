@@ -30,6 +30,27 @@ pub use series::{Categorical, Series};
 pub use split::{Split, SplitFractions};
 
 /// The hint for a cell that would be a number with a decimal point for its comma.
+/// `problems` one per line, indented, for [`DataError::ManyBadRows`].
+fn listed(problems: &[DataError]) -> String {
+    problems.iter().map(|p| format!("\n  {p}")).collect()
+}
+
+impl DataError {
+    /// True for what is wrong with one row alone (a cell or its time), after which the
+    /// rows below can still be read and checked.
+    pub fn is_row_problem(&self) -> bool {
+        matches!(
+            self,
+            DataError::NotNumeric { .. }
+                | DataError::NotFinite { .. }
+                | DataError::EmptyCell { .. }
+                | DataError::EmptyTime { .. }
+                | DataError::BadTime { .. }
+                | DataError::TimeNotIncreasing { .. }
+        )
+    }
+}
+
 fn decimal_comma_hint(value: &str) -> &'static str {
     if value.contains(',') && value.replace(',', ".").trim().parse::<f64>().is_ok() {
         " (a decimal comma: set [format] decimal = \",\" in the schema)"
@@ -180,6 +201,17 @@ pub enum DataError {
         value: String,
         /// What was expected there.
         expected: String,
+    },
+    /// More than one row of the file is unusable: every one counted, the first few named, so
+    /// that a file is mended in one pass rather than one refusal at a time.
+    #[error("{path}: {count} unusable rows (mend them all; the first {}):{}", first.len(), listed(first))]
+    ManyBadRows {
+        /// The file.
+        path: PathBuf,
+        /// Unusable rows.
+        count: usize,
+        /// The first of them (at most [`read::SHOWN_BAD_ROWS`]), each with its own reason.
+        first: Vec<DataError>,
     },
     /// Time does not strictly increase.
     #[error(

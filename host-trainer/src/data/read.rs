@@ -466,8 +466,14 @@ fn csv_error(path: &Path, e: csv::Error) -> DataError {
     }
 }
 
+/// Most unusable rows a refusal names (all of them are counted).
+pub const SHOWN_BAD_ROWS: usize = 10;
+
 /// Reads `path` with `schema`. Rows with a missing input cell are left out (the time step
-/// over them is a gap) and counted in [`Series::rows_without_inputs`].
+/// over them is a gap) and counted in [`Series::rows_without_inputs`]. An unusable row (a
+/// cell or a time that does not parse, a time that does not increase) refuses the file, but
+/// only after every row was read: one such row is refused as itself, several as
+/// [`DataError::ManyBadRows`] with their count and the first [`SHOWN_BAD_ROWS`].
 pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
     let mut rows = CsvRows::open(path, schema)?;
     let channel_names = schema.input_channels();
@@ -477,7 +483,20 @@ pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
     let mut regimes = CategoricalBuilder::default();
     let mut devices = CategoricalBuilder::default();
     let mut rows_without_inputs = 0;
-    while let Some(row) = rows.next_row()? {
+    let (mut bad, mut bad_rows) = (Vec::new(), 0);
+    loop {
+        let row = match rows.next_row() {
+            Ok(Some(row)) => row,
+            Ok(None) => break,
+            Err(e) if e.is_row_problem() => {
+                bad_rows += 1;
+                if bad.len() < SHOWN_BAD_ROWS {
+                    bad.push(e);
+                }
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let Some(values) = row.inputs else {
             rows_without_inputs += 1;
             continue;
@@ -493,6 +512,16 @@ pub fn read_series(path: &Path, schema: &Schema) -> Result<Series, DataError> {
         if let Some(d) = &row.device {
             devices.push(d);
         }
+    }
+    if bad_rows == 1 {
+        return Err(bad.remove(0));
+    }
+    if bad_rows > 1 {
+        return Err(DataError::ManyBadRows {
+            path: path.to_path_buf(),
+            count: bad_rows,
+            first: bad,
+        });
     }
     if time_s.is_empty() {
         return Err(DataError::Empty {
