@@ -1,7 +1,7 @@
 //! `cargo xtask bench-short`: the product's promise measured where it is hardest, on short
 //! cuts of the real UCI record with the defaults (`--labels all`, `--method auto`,
 //! `--preset auto`): four gases (CO, NO2, NOx, benzene, each read from its own sensor), hourly
-//! windows of 240 and 504 rows spread over the target's eight months, and the daily means.
+//! windows of 150, 240 and 504 rows spread over the target's eight months, and the daily means.
 //! For each cut: what ships, its test RMSE over the best single classical correction's (the
 //! oracle no selection can know), the network's, and the 90 % interval's test coverage; then the
 //! summary a user asks for (how often and how far the shipped model trails the best line).
@@ -22,8 +22,9 @@ const GASES: [(&str, &str, &str, usize); 4] = [
 /// Columns of the temperature and humidities every schema reads (after the time columns).
 const AMBIENT: [usize; 3] = [10, 11, 12];
 
-/// Hourly windows: (rows, first start, stride) over the target file.
-const WINDOWS: [(usize, usize, usize); 2] = [(240, 300, 600), (504, 0, 600)];
+/// Hourly windows: (rows, first start, stride) over the target file: about a week, ten
+/// days and three weeks of hourly co-location.
+const WINDOWS: [(usize, usize, usize); 3] = [(150, 150, 600), (240, 300, 600), (504, 0, 600)];
 
 /// Fewest valid hours a day of the daily cut needs.
 const MIN_HOURS: usize = 18;

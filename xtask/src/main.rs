@@ -303,8 +303,8 @@ tasks:
                    a simulated fleet of N units (default 100, 24 h, 2 workers) through plan,
                    source, a local pool and report: units per hour, median seconds per stage
   bench-short [--quick]
-                   short cuts of the real UCI record (four gases, hourly windows of 240 and
-                   504 rows, daily means) trained and evaluated with the defaults: what
+                   short cuts of the real UCI record (four gases, hourly windows of 150, 240
+                   and 504 rows, daily means) trained and evaluated with the defaults: what
                    ships against the best classical correction on test, interval coverage
   bench-predict [GB]  calib predict on a CSV of about GB gigabytes (default 1): rows/s, peak memory
   kills [N] [--seed S]
