@@ -238,6 +238,9 @@ pub fn predict_file(
     let mut rows = CsvRows::open_unreferenced(csv, schema)
         .map_err(PipelineError::from)?
         .skip_bad_inputs();
+    if options.keep_columns {
+        rows = rows.keep_cells();
+    }
     let time_header: String = schema.columns.time.names().join(" ");
     let per_stratum = schema.columns.regime.is_some();
     let quantity = if schema.quantity == Default::default() {
@@ -459,18 +462,14 @@ fn unvalued(row: &Row, time: String, summary: &mut PredictSummary) -> [String; 7
     ]
 }
 
-/// The input channels and the reference of `row` as read (`predict --keep-columns`): empty
-/// cells where the row has no complete input or no reference; none without the option.
+/// The input channels' and the reference's cells of `row` as the file wrote them
+/// (`predict --keep-columns`: a missing-value sentinel or an unusable cell stays as it was);
+/// none without the option.
 fn kept(row: &Row, shape: &Shape<'_>) -> Vec<String> {
     if !shape.options.keep_columns {
         return Vec::new();
     }
-    // The shortest text that reads back as the same f32, in the input's decimal mark.
-    let number = |v: f32| shape.decimal_mark(format!("{v}"));
-    (0..shape.channels)
-        .map(|c| row.inputs.as_ref().map_or(String::new(), |x| number(x[c])))
-        .chain(std::iter::once(row.reference.map_or(String::new(), number)))
-        .collect()
+    row.cells.clone()
 }
 
 /// Predicts and writes the new rows of `block` as `shape` says; returns the next block with

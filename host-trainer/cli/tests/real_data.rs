@@ -932,7 +932,7 @@ fn a_quantity_in_the_schema_reaches_the_report_the_header_and_clamps_host_and_en
 }
 
 #[test]
-fn predict_keep_columns_appends_the_inputs_and_the_reference_as_read() {
+fn predict_keep_columns_appends_the_inputs_and_the_reference_as_written() {
     let d = uci();
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_co_run(dir.path());
@@ -961,22 +961,22 @@ fn predict_keep_columns_appends_the_inputs_and_the_reference_as_read() {
     let input: Vec<csv::StringRecord> = records(&target);
     let output: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
     assert_eq!(input.len(), output.len());
-    let mut compared = 0;
+    // Every row keeps its cells exactly as written: a missing reading or reference (-200)
+    // included, where the row has no value.
+    let mut missing = 0;
     for (i, o) in input.iter().zip(&output) {
-        // A complete row keeps its numbers; a missing reference (-200) is an empty cell.
-        if o[2].is_empty() {
-            continue;
-        }
-        let num = |s: &str| s.parse::<f64>().unwrap();
-        assert!((num(&o[7]) - num(&i[3])).abs() < 1e-3, "{o:?} vs {i:?}");
-        assert!((num(&o[8]) - num(&i[12])).abs() < 1e-3, "{o:?} vs {i:?}");
-        match &i[2] {
-            "-200" => assert_eq!(&o[11], ""),
-            v => assert!((num(&o[11]) - num(v)).abs() < 1e-3, "{o:?} vs {i:?}"),
-        }
-        compared += 1;
+        let kept: Vec<&str> = o.iter().skip(7).collect();
+        assert_eq!(
+            kept,
+            [&i[3], &i[12], &i[13], &i[14], &i[2]],
+            "{o:?} vs {i:?}"
+        );
+        missing += usize::from(o[2].is_empty() && &i[3] == "-200");
     }
-    assert!(compared > 4000, "{compared}");
+    assert!(
+        missing > 0,
+        "some rows without a reading keep their sentinel"
+    );
     // Without the option the output keeps its seven columns.
     let plain = dir.path().join("plain.csv");
     let (ok, _, stderr) = predict_cli(&run, &target, None, &plain);

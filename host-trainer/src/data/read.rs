@@ -32,6 +32,10 @@ pub struct Row {
     /// Why the inputs are None though present, when [`CsvRows::skip_bad_inputs`] let a
     /// non-numeric or non-finite input cell through (the message names row, column, cell).
     pub bad_input: Option<String>,
+    /// The input channels' cells and the reference's, as written (schema order, the
+    /// reference last, empty where the file has none), when [`CsvRows::keep_cells`] asked
+    /// for them; else empty.
+    pub cells: Vec<String>,
 }
 
 /// A CSV file read row by row through a schema, in bounded memory (used whole by
@@ -57,6 +61,8 @@ pub struct CsvRows {
     /// A non-numeric or non-finite input cell makes the row's inputs None (reported in
     /// [`Row::bad_input`]) instead of an error: `predict`'s reading, as the engine's.
     skip_bad_inputs: bool,
+    /// Every row carries its input and reference cells as written ([`Row::cells`]).
+    keep_cells: bool,
 }
 
 /// What a header that holds one field with another separator in it says about the file.
@@ -170,6 +176,7 @@ impl CsvRows {
             reader,
             record: csv::StringRecord::new(),
             skip_bad_inputs: false,
+            keep_cells: false,
         })
     }
 
@@ -178,6 +185,13 @@ impl CsvRows {
     /// engine refuses such a reading too, and bridges it).
     pub fn skip_bad_inputs(mut self) -> Self {
         self.skip_bad_inputs = true;
+        self
+    }
+
+    /// Every row carries its input and reference cells as written ([`Row::cells`]), for
+    /// `predict --keep-columns`.
+    pub fn keep_cells(mut self) -> Self {
+        self.keep_cells = true;
         self
     }
 
@@ -349,6 +363,13 @@ impl CsvRows {
             .map(required)
             .transpose()?
             .map(str::to_string);
+        let cells = if self.keep_cells {
+            let reference = self.reference_col.map_or("", cell);
+            let inputs = self.input_cols.iter().map(|&c| cell(c));
+            inputs.chain([reference]).map(str::to_string).collect()
+        } else {
+            Vec::new()
+        };
         self.form = Some(form);
         self.previous = Some(time_s);
         self.previous_text.clear();
@@ -362,6 +383,7 @@ impl CsvRows {
             regime,
             device,
             bad_input,
+            cells,
         }))
     }
 }
