@@ -133,7 +133,7 @@ pub fn c_array(blob: &[u8], info: &CArrayInfo<'_>) -> String {
 
 /// The readings the engine accepts per channel: `mean ± limit / scale` of the blob's input
 /// normalisation (a reading whose scaled deviation passes the int16 limit is refused).
-fn input_ranges(model: &Model<'_>) -> Vec<(f64, f64)> {
+pub(crate) fn input_ranges(model: &Model<'_>) -> Vec<(f64, f64)> {
     let input = &model.input;
     (0..input.mean_q16.len())
         .map(|ch| {

@@ -65,6 +65,10 @@ pub struct Inspection {
     pub macs_per_position: usize,
     /// Multiply-accumulates of one `push`, the probe's share included (`Model::macs_per_step`).
     pub macs_per_step: usize,
+    /// Per input channel (the principal first, then the temperature, then the auxiliaries),
+    /// the readings the engine accepts, engineering units: outside, a reading is refused and
+    /// bridged.
+    pub input_ranges: Vec<(f64, f64)>,
     /// Fully connected layers.
     pub layers: Vec<LayerRow>,
 }
@@ -174,6 +178,7 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
         },
         macs_per_position: model.macs_per_position(),
         macs_per_step: model.macs_per_step(),
+        input_ranges: crate::c_array::input_ranges(&model),
         layers,
     })
 }
@@ -212,6 +217,14 @@ impl Inspection {
             self.alarms.clear_after,
             self.alarms.centroids,
         );
+        s.push_str(
+            "inputs accepted (engineering units; outside, a reading is refused and bridged; \
+             channel 0 is the principal, 1 the temperature, then the auxiliaries):\n",
+        );
+        for (i, (lo, hi)) in self.input_ranges.iter().enumerate() {
+            s.push_str(&format!("  channel {i}: {lo:.6} .. {hi:.6}\n"));
+        }
+        s.push('\n');
         s.push_str(&format!(
             "{:<24} {:>5} {:>5} {:>7} {:>8} {:>7}\n",
             "layer", "rows", "cols", "storage", "nonzero", "bytes"

@@ -299,7 +299,6 @@ pub fn predict_file(
                         datetime,
                         format: &schema.format,
                         quantity,
-                        channels: channels.len(),
                     },
                     reanchor.as_mut(),
                     &mut summary,
@@ -408,8 +407,6 @@ struct Shape<'o> {
     format: &'o crate::data::schema::Format,
     /// The limits values and bounds are clamped to (the given schema's, else the run's).
     quantity: &'o crate::data::schema::Quantity,
-    /// Input channels (the cells `--keep-columns` appends before the reference).
-    channels: usize,
 }
 
 impl Shape<'_> {

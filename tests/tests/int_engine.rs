@@ -501,7 +501,7 @@ fn corrupted_payloads_with_valid_crcs_never_panic() {
 }
 
 #[test]
-fn the_c_headers_input_ranges_are_what_the_engine_accepts() {
+fn the_c_headers_and_inspects_input_ranges_are_what_the_engine_accepts() {
     let (_, run, bytes) = fixture();
     let header = export::c_array::for_run(run, bytes).unwrap();
     assert!(header.contains("#define CALIB_MODEL_PRESET CALIB_PRESET_EDGE"));
@@ -522,10 +522,20 @@ fn the_c_headers_input_ranges_are_what_the_engine_accepts() {
     let info = host_trainer::run::RunDir(run.clone()).load_info().unwrap();
     let series = read_series(&info.target.path, &info.target.schema).unwrap();
     let base = replay::readings(&series, 10);
+    // `calib inspect` shows the same ranges, from the blob alone.
+    let inspected = inspect::inspect_bytes(bytes).unwrap();
+    assert_eq!(inspected.input_ranges.len(), channels);
+    assert!(inspected.table().contains("inputs accepted"));
     for ch in 0..channels {
         let (lo, hi) = (
             define(&format!("CALIB_MODEL_CHANNEL_{ch}_MIN")),
             define(&format!("CALIB_MODEL_CHANNEL_{ch}_MAX")),
+        );
+        let (ilo, ihi) = inspected.input_ranges[ch];
+        assert!(
+            (ilo as f32 - lo).abs() <= 1e-5 * (hi - lo)
+                && (ihi as f32 - hi).abs() <= 1e-5 * (hi - lo),
+            "channel {ch}: inspect {ilo} .. {ihi}, model.h {lo} .. {hi}"
         );
         let margin = 1e-3 * (hi - lo);
         for (v, accepted) in [
