@@ -130,7 +130,7 @@ pub struct WindowRow {
 
 /// The run's trained weights with every far branch's dilation scaled by each of
 /// [`WINDOW_FACTORS`] (windows of about 128 to 1024 samples), each calibrated, quantized and
-/// timed as [`bench`] does: how step cost grows with the receptive field. `timed` is told each
+/// timed as [`bench()`] does: how step cost grows with the receptive field. `timed` is told each
 /// window's length as it is done (the caller shows progress).
 pub fn windows(run_dir: &Path, timed: &dyn Fn(usize)) -> Result<Vec<WindowRow>, ExportError> {
     let run = LoadedRun::open(run_dir)?;

@@ -216,7 +216,7 @@ fn budget_level(values: &Sketch, p: f64, margin: f64) -> Option<(f64, f64)> {
     Some((threshold, tail.map_or(0.0, |t| t.rate(threshold))))
 }
 
-/// Thresholds for `budget` ([`budget_level`] of each residual of `fit`: relaxation |r|, the
+/// Thresholds for `budget` (`budget_level` of each residual of `fit`: relaxation |r|, the
 /// distance to the strata, the sensitivity's drop below its median, per probe, and the step
 /// detector's CUSUM on its excursions' peaks, held in [`step_level_bounds`]), with what they expect; every
 /// other field (scales, probe interval, the step predictor) is the provisional blob's.

@@ -245,7 +245,7 @@ fn chained_score(s: &Series, folds: &Folds, truth: &[f64], channels: &[usize]) -
 }
 
 /// The channels `mlr_selected` fits on: the principal reading, then, one at a time, the
-/// channel whose addition lowers [`chained_score`] the most, until no addition lowers it.
+/// channel whose addition lowers its forward-chained score the most, until no addition lowers it.
 /// A channel that drifts with time (an ambient temperature over one season) fits the labels'
 /// drift and extrapolates it beyond them; scoring each fit on references later than its own
 /// keeps such a channel out unless it predicts forward. The principal alone when the rows

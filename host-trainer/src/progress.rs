@@ -143,7 +143,7 @@ const LINE_EVERY_S: u64 = 10;
 
 /// Training progress on stderr: one bar over every stage of the run, with the overall
 /// estimate, the stage (counted from 1), the running loss and the best validation score; a
-/// line every [`LINE_EVERY_S`] seconds instead when stderr is not a terminal. Also the
+/// line every `LINE_EVERY_S` seconds instead when stderr is not a terminal. Also the
 /// training log (per stage: steps, mean and last loss, wall seconds).
 pub struct TerminalProgress {
     bar: ProgressBar,

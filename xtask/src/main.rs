@@ -149,9 +149,18 @@ fn test() -> Result<(), String> {
         ]),
     )?;
     run(
-        "firmware-core's documentation (rustdoc warnings, broken links, are errors)",
+        "the libraries' documentation: firmware-core, host-trainer, export (rustdoc warnings, broken links, are errors)",
         cargo()
-            .args(["doc", "--no-deps", "-p", "firmware-core"])
+            .args([
+                "doc",
+                "--no-deps",
+                "-p",
+                "firmware-core",
+                "-p",
+                "host-trainer",
+                "-p",
+                "export",
+            ])
             .env("RUSTDOCFLAGS", "-D warnings"),
     )?;
     board_package()?;

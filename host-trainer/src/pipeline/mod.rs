@@ -1,6 +1,6 @@
 //! The `train`, `evaluate` and `predict` commands as library functions, one stage per file:
-//! [`lines`] (resolve and read the lines), [`train`] (train or resume a run), [`residuals`]
-//! (residual statistics for the alarms), [`model`] (the finished float model), [`values`] (what the model
+//! `lines` (resolve and read the lines), `train` (train or resume a run), `residuals`
+//! (residual statistics for the alarms), `model` (the finished float model), `values` (what the model
 //! and the candidates give), [`evaluate`] (score the test part).
 //!
 //! The command line, the study and the integration tests all go through here.

@@ -299,7 +299,7 @@ fn within_error(scores: &[CvScore], i: usize, best: usize) -> bool {
 }
 
 /// Each family's representative ([`FAMILIES`], in their order): of the members within one
-/// paired error of the family's lowest score, the one with fewest parameters (by [`rank`]);
+/// paired error of the family's lowest score, the one with fewest parameters (by [`SIMPLICITY`]);
 /// none for a family without a finite score. Within a family the rule trades a little fit
 /// for fewer parameters, which is what few references ask for.
 pub fn representatives(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
