@@ -69,6 +69,10 @@ pub struct Inspection {
     /// the readings the engine accepts, engineering units: outside, a reading is refused and
     /// bridged.
     pub input_ranges: Vec<(f64, f64)>,
+    /// The input channels' names, from the run the blob was exported from when `inspect` was
+    /// given it ([`Inspection::named_by`]); empty otherwise (the blob does not carry them).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub channels: Vec<String>,
     /// Fully connected layers.
     pub layers: Vec<LayerRow>,
 }
@@ -179,11 +183,35 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
         macs_per_position: model.macs_per_position(),
         macs_per_step: model.macs_per_step(),
         input_ranges: crate::c_array::input_ranges(&model),
+        channels: Vec::new(),
         layers,
     })
 }
 
 impl Inspection {
+    /// Names the input channels from the run folder `run`, refusing a run other than the one
+    /// the blob `blob` was exported from (when both carry their id).
+    pub fn named_by(mut self, run: &Path, blob: &Path) -> Result<Inspection, ExportError> {
+        let dir = host_trainer::run::RunDir(run.to_path_buf());
+        let info = dir
+            .load_info()
+            .map_err(host_trainer::pipeline::PipelineError::from)?;
+        let run_id = info.inputs.as_ref().map_or(0, |i| i.id());
+        if run_id != 0 && self.run_id != 0 && run_id != self.run_id {
+            return Err(ExportError::OtherRun {
+                blob: blob.to_path_buf(),
+                blob_run: self.run_id,
+                run: run.to_path_buf(),
+                run_id,
+            });
+        }
+        let norm = dir
+            .load_norm()
+            .map_err(host_trainer::pipeline::PipelineError::from)?;
+        self.channels = norm.channels;
+        Ok(self)
+    }
+
     /// The human-readable table.
     pub fn table(&self) -> String {
         let mut s = format!(
@@ -222,7 +250,11 @@ impl Inspection {
              channel 0 is the principal, 1 the temperature, then the auxiliaries):\n",
         );
         for (i, (lo, hi)) in self.input_ranges.iter().enumerate() {
-            s.push_str(&format!("  channel {i}: {lo:.6} .. {hi:.6}\n"));
+            let name = self
+                .channels
+                .get(i)
+                .map_or(String::new(), |n| format!(" {n}"));
+            s.push_str(&format!("  channel {i}{name}: {lo:.6} .. {hi:.6}\n"));
         }
         s.push('\n');
         s.push_str(&format!(

@@ -526,6 +526,18 @@ fn the_c_headers_and_inspects_input_ranges_are_what_the_engine_accepts() {
     let inspected = inspect::inspect_bytes(bytes).unwrap();
     assert_eq!(inspected.input_ranges.len(), channels);
     assert!(inspected.table().contains("inputs accepted"));
+    // With the run it came from, the channels are named (the blob does not carry names).
+    let named = inspected
+        .clone()
+        .named_by(run, std::path::Path::new("fixture.blob"))
+        .unwrap();
+    let norm = host_trainer::run::RunDir(run.clone()).load_norm().unwrap();
+    assert_eq!(named.channels, norm.channels);
+    assert!(
+        named
+            .table()
+            .contains(&format!("channel 0 {}:", norm.channels[0]))
+    );
     for ch in 0..channels {
         let (lo, hi) = (
             define(&format!("CALIB_MODEL_CHANNEL_{ch}_MIN")),

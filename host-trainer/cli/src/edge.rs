@@ -168,9 +168,12 @@ pub fn export_cmd(args: &ExportArgs, output: Output) -> Result<(), CliError> {
     Ok(())
 }
 
-/// `inspect`.
-pub fn inspect(blob: &Path, output: Output) -> Result<(), CliError> {
-    let info = inspect::inspect(blob)?;
+/// `inspect`, the channels named by `run` when given.
+pub fn inspect(blob: &Path, run: Option<&Path>, output: Output) -> Result<(), CliError> {
+    let mut info = inspect::inspect(blob)?;
+    if let Some(run) = run {
+        info = info.named_by(run, blob)?;
+    }
     output.emit(&info, || print!("{}", info.table()));
     Ok(())
 }

@@ -160,10 +160,14 @@ enum Command {
         #[command(flatten)]
         overwrite: Overwrite,
     },
-    /// Print a blob's header, layer table, sizes, CRC and sparsity.
+    /// Print a blob's header, accepted input ranges, layer table, sizes, CRC and sparsity.
     Inspect {
         /// The blob.
         blob: PathBuf,
+        /// The run the blob was exported from: names the input channels (the blob does not
+        /// carry their names); a run other than the blob's is refused.
+        #[arg(long)]
+        run: Option<PathBuf>,
     },
     /// Compare the integer engine with the float model on the run's target test part, and
     /// measure the residual alarms. Exits with 1 when an accuracy bound is exceeded.
@@ -285,7 +289,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         } => run_cmd::evaluate(&run, out, overwrite.force, output),
         Command::Predict(args) => run_cmd::predict(&args, output),
         Command::Export(args) => edge::export_cmd(&args, output),
-        Command::Inspect { blob } => edge::inspect(&blob, output),
+        Command::Inspect { blob, run } => edge::inspect(&blob, run.as_deref(), output),
         Command::Verify {
             run,
             blob,
