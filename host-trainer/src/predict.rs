@@ -13,6 +13,9 @@
 //!   model's window: a value, computed from the history there is); `missing_input` (no value);
 //!   `bad_input` (no value: an input cell is not a usable number, as the engine refuses such
 //!   a reading; counted and the first few named in the summary, the file goes on);
+//!   `bad_time` (no value: the time does not come after the previous row's, as the engine
+//!   refuses such a reading; an earlier time restarts the history as the engine restarts,
+//!   the next row warming up; counted and named with the bad inputs);
 //! - `alarms` (`|`-separated): `gap` (first row after a gap), `out_of_range:<channel>` (that
 //!   input more than [`OUT_OF_RANGE_Z`] robust scales of the source's training part from its
 //!   median; one entry per such channel).
@@ -26,7 +29,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::data::series::segments_at;
-use crate::data::{Categorical, CsvRows, NormStats, Row, Schema, Series};
+use crate::data::{Categorical, CsvRows, NormStats, Row, Schema, Series, TimeFault};
 use crate::pipeline::{Loaded, PipelineError, shipped_values};
 use crate::train::batch::Prepared;
 
@@ -149,7 +152,8 @@ pub struct PredictSummary {
     /// The output correction after the last of them: (gain, offset, the interval's width
     /// factor); None without references.
     pub recalibration: Option<(f64, f64, f64)>,
-    /// Rows whose input cell is not a usable number (no value, `bad_input`).
+    /// Rows whose input cell is not a usable number (no value, `bad_input`) or whose time
+    /// does not come after the previous row's (no value, `bad_time`).
     pub bad_inputs: usize,
     /// The first [`FIRST_BAD_INPUTS`] of them, each naming its row, column and cell.
     pub first_bad_inputs: Vec<String>,
@@ -377,7 +381,23 @@ fn block_series(run: &Loaded, block: &Block, per_stratum: bool) -> (Vec<usize>, 
         .iter()
         .map(|r| names.iter().position(|n| n == r).unwrap_or(0) as u16)
         .collect();
-    let segments = segments_at(&time_s, dt);
+    // A clock that went back restarts the engine: the next valid row begins a segment, as
+    // does a gap.
+    let mut restarts = vec![false; valid.len()];
+    for k in 1..valid.len() {
+        restarts[k] = block.rows[valid[k - 1] + 1..valid[k]]
+            .iter()
+            .any(|r| r.time_fault == Some(TimeFault::Backwards));
+    }
+    let segments = segments_at(&time_s, dt)
+        .into_iter()
+        .flat_map(|seg| {
+            let mut cuts: Vec<usize> = seg.clone().skip(1).filter(|&i| restarts[i]).collect();
+            cuts.insert(0, seg.start);
+            cuts.push(seg.end);
+            cuts.windows(2).map(|w| w[0]..w[1]).collect::<Vec<_>>()
+        })
+        .collect();
     let series = Series {
         source: PathBuf::new(),
         dt_s: dt,
@@ -443,10 +463,10 @@ fn unvalued(row: &Row, time: String, summary: &mut PredictSummary) -> [String; 7
             summary.first_bad_inputs.push(why.clone());
         }
     }
-    let confidence = if row.bad_input.is_some() {
-        "bad_input"
-    } else {
-        "missing_input"
+    let confidence = match (row.time_fault, &row.bad_input) {
+        (Some(_), _) => "bad_time",
+        (None, Some(_)) => "bad_input",
+        (None, None) => "missing_input",
     };
     [
         row.time_text.clone(),

@@ -463,7 +463,7 @@ pub fn predict(args: &PredictArgs, output: Output) -> Result<(), CliError> {
     });
     if p.summary.bad_inputs > 0 {
         eprintln!(
-            "warning: {} row(s) with an input cell that is not a usable number have no value (confidence bad_input); the first: {}",
+            "warning: {} row(s) with an input cell that is not a usable number (confidence bad_input) or a time that does not come after the previous row's (bad_time) have no value; the first: {}",
             p.summary.bad_inputs,
             p.summary.first_bad_inputs.join("; ")
         );

@@ -800,6 +800,61 @@ fn a_time_going_backwards_is_named_in_the_files_own_words() {
 }
 
 #[test]
+fn predict_goes_on_past_a_time_fault_as_the_engine_does() {
+    // A swapped pair of rows (the second goes back an hour) and a repeated row: `check`
+    // refuses the file with both named, `predict` writes one row per input row, no value on
+    // the two faulty ones (`bad_time`), and restarts its history after the one that went
+    // back, as the engine restarts (that row's successor warms up again).
+    let d = uci();
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_co_run(dir.path());
+    let text = std::fs::read_to_string(d.join("target.csv")).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines.swap(100, 101);
+    lines.insert(300, lines[299]);
+    let path = dir.path().join("faults.csv");
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let err = data::read_series(&path, &schema("co"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("2 unusable rows") && err.contains("row 102,") && err.contains("row 301,"),
+        "{err}"
+    );
+    let out = dir.path().join("out.csv");
+    let (ok, _, stderr) = predict_cli(&run, &path, None, &out);
+    assert!(ok, "{stderr}");
+    assert!(
+        stderr.contains("2 row(s)") && stderr.contains("bad_time"),
+        "{stderr}"
+    );
+    let rows = records(&out);
+    assert_eq!(rows.len(), lines.len() - 1);
+    let at = |file_row: usize| &rows[file_row - 2];
+    for faulty in [102, 301] {
+        assert_eq!(
+            (&at(faulty)[2], &at(faulty)[5]),
+            ("", "bad_time"),
+            "{:?}",
+            at(faulty)
+        );
+    }
+    assert_eq!(&at(103)[5], "warming_up", "{:?}", at(103));
+    // The repeated time does not restart: the row after it is valued as before.
+    let plain = dir.path().join("plain.csv");
+    let (ok, _, stderr) = predict_cli(&run, &d.join("target.csv"), None, &plain);
+    assert!(ok, "{stderr}");
+    let clean = records(&plain);
+    assert_eq!(
+        &at(302)[2],
+        &clean[299][2],
+        "{:?} vs {:?}",
+        at(302),
+        clean[299]
+    );
+}
+
+#[test]
 fn bad_cells_say_what_to_write_in_the_schema() {
     let d = uci();
     let dir = tempfile::tempdir().unwrap();

@@ -23,7 +23,7 @@ use std::path::PathBuf;
 pub use chunk::{Chunk, causal_chunks};
 pub use labels::{LabelBudget, LabelMask, LabelPolicy, label_mask};
 pub use norm::NormStats;
-pub use read::{CsvRows, Row, read_series};
+pub use read::{CsvRows, Row, TimeFault, read_series};
 pub use references::{ReferencePoint, read_references};
 pub use schema::Schema;
 pub use series::{Categorical, Series};

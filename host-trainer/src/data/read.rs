@@ -32,10 +32,23 @@ pub struct Row {
     /// Why the inputs are None though present, when [`CsvRows::skip_bad_inputs`] let a
     /// non-numeric or non-finite input cell through (the message names row, column, cell).
     pub bad_input: Option<String>,
+    /// A time that does not come after the previous row's, when [`CsvRows::skip_bad_inputs`]
+    /// let the row through as the engine does (no value; `bad_input` says why).
+    pub time_fault: Option<TimeFault>,
     /// The input channels' cells and the reference's, as written (schema order, the
     /// reference last, empty where the file has none), when [`CsvRows::keep_cells`] asked
     /// for them; else empty.
     pub cells: Vec<String>,
+}
+
+/// A row's time that does not increase, as the engine tells them apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TimeFault {
+    /// The previous row's time again: the engine refuses the reading and goes on.
+    Repeated,
+    /// Earlier than the previous row's (a reset clock, a swapped row): the engine refuses the
+    /// reading and restarts, so the next reading begins a new segment whatever its time.
+    Backwards,
 }
 
 /// A CSV file read row by row through a schema, in bounded memory (used whole by
@@ -58,8 +71,9 @@ pub struct CsvRows {
     /// The previous row's time as written (a buffer reused row by row), for messages.
     previous_text: String,
     record: csv::StringRecord,
-    /// A non-numeric or non-finite input cell makes the row's inputs None (reported in
-    /// [`Row::bad_input`]) instead of an error: `predict`'s reading, as the engine's.
+    /// A non-numeric or non-finite input cell, or a time that does not increase, makes the
+    /// row's inputs None (reported in [`Row::bad_input`], [`Row::time_fault`]) instead of an
+    /// error: `predict`'s reading, as the engine's.
     skip_bad_inputs: bool,
     /// Every row carries its input and reference cells as written ([`Row::cells`]).
     keep_cells: bool,
@@ -314,16 +328,26 @@ impl CsvRows {
             .collect::<Vec<_>>()
             .join(" + ");
         let (time_s, form) = self.time_of(&time_text, &time_name, line)?;
+        let mut time_fault = None;
         if let Some(prev) = self.previous
             && time_s <= prev
         {
-            return Err(DataError::TimeNotIncreasing {
+            let e = DataError::TimeNotIncreasing {
                 path: path.to_path_buf(),
                 row: line,
                 column: time_name,
                 previous: shown(&self.previous_text),
                 value: shown(&time_text),
-            });
+            };
+            if !self.skip_bad_inputs {
+                return Err(e);
+            }
+            let fault = if time_s == prev {
+                TimeFault::Repeated
+            } else {
+                TimeFault::Backwards
+            };
+            time_fault = Some((fault, e.to_string()));
         }
         let mut inputs = Some(Vec::with_capacity(self.input_cols.len()));
         let mut bad_input = None;
@@ -371,9 +395,22 @@ impl CsvRows {
             Vec::new()
         };
         self.form = Some(form);
-        self.previous = Some(time_s);
-        self.previous_text.clear();
-        self.previous_text.push_str(&time_text);
+        match &time_fault {
+            None => {
+                self.previous = Some(time_s);
+                self.previous_text.clear();
+                self.previous_text.push_str(&time_text);
+            }
+            Some((fault, why)) => {
+                // No value, as the engine refuses the reading; a clock that went back
+                // restarts it (the next row starts afresh), a repeated time does not.
+                inputs = None;
+                bad_input = Some(why.clone());
+                if *fault == TimeFault::Backwards {
+                    self.previous = None;
+                }
+            }
+        }
         Ok(Some(Row {
             line,
             time_text,
@@ -383,6 +420,7 @@ impl CsvRows {
             regime,
             device,
             bad_input,
+            time_fault: time_fault.map(|(fault, _)| fault),
             cells,
         }))
     }
