@@ -131,20 +131,6 @@ pub fn c_array(blob: &[u8], info: &CArrayInfo<'_>) -> String {
     s
 }
 
-/// The readings the engine accepts per channel: `mean ± limit / scale` of the blob's input
-/// normalisation (a reading whose scaled deviation passes the int16 limit is refused).
-pub(crate) fn input_ranges(model: &Model<'_>) -> Vec<(f64, f64)> {
-    let input = &model.input;
-    (0..input.mean_q16.len())
-        .map(|ch| {
-            let mean = f64::from(input.mean_q16.get(ch)) / 65_536.0;
-            let per_unit = input.scale.get(ch).to_real() * 65_536.0;
-            let half = f64::from(input.limit) / per_unit.max(f64::MIN_POSITIVE);
-            (mean - half, mean + half)
-        })
-        .collect()
-}
-
 /// The header of `blob`, exported from the run in `run` (its channel names).
 pub fn for_run(run: &Path, blob: &[u8]) -> Result<String, ExportError> {
     let dir = RunDir(run.to_path_buf());
@@ -176,7 +162,7 @@ pub fn for_run(run: &Path, blob: &[u8]) -> Result<String, ExportError> {
             dt_ms: info.dt_ms,
             run_id: info.run_id,
             preset,
-            input_ranges: input_ranges(&model),
+            input_ranges: crate::inspect::input_ranges(&model),
             unit: quantity.unit,
             limits: (quantity.lower_limit, quantity.upper_limit),
         },

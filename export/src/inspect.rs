@@ -38,6 +38,20 @@ pub const UNLIMITED: Dims = Dims {
     window: u16::MAX,
 };
 
+/// The readings the engine accepts per channel: `mean ± limit / scale` of the blob's input
+/// normalisation (a reading whose scaled deviation passes the int16 limit is refused).
+pub fn input_ranges(model: &Model<'_>) -> Vec<(f64, f64)> {
+    let input = &model.input;
+    (0..input.mean_q16.len())
+        .map(|ch| {
+            let mean = f64::from(input.mean_q16.get(ch)) / 65_536.0;
+            let per_unit = input.scale.get(ch).to_real() * 65_536.0;
+            let half = f64::from(input.limit) / per_unit.max(f64::MIN_POSITIVE);
+            (mean - half, mean + half)
+        })
+        .collect()
+}
+
 /// `calib inspect`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Inspection {
@@ -182,7 +196,7 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<Inspection, BlobError> {
         },
         macs_per_position: model.macs_per_position(),
         macs_per_step: model.macs_per_step(),
-        input_ranges: crate::c_array::input_ranges(&model),
+        input_ranges: input_ranges(&model),
         channels: Vec::new(),
         layers,
     })
