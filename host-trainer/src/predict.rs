@@ -241,10 +241,8 @@ pub fn predict_file(
     }
     let mut rows = CsvRows::open_unreferenced(csv, schema)
         .map_err(PipelineError::from)?
-        .skip_bad_inputs();
-    if options.keep_columns {
-        rows = rows.keep_cells();
-    }
+        .skip_bad_inputs()
+        .keep_cells(options.keep_columns);
     let time_header: String = schema.columns.time.names().join(" ");
     let per_stratum = schema.columns.regime.is_some();
     let quantity = if schema.quantity == Default::default() {

@@ -20,6 +20,18 @@ mod kills;
 mod profile;
 mod uci_cuts;
 
+/// `cargo doc` of the libraries whose documentation the test command checks.
+const DOCUMENTED: [&str; 8] = [
+    "doc",
+    "--no-deps",
+    "-p",
+    "firmware-core",
+    "-p",
+    "host-trainer",
+    "-p",
+    "export",
+];
+
 /// The MCU target the firmware core must build for.
 const MCU_TARGET: &str = "thumbv7em-none-eabihf";
 
@@ -150,18 +162,7 @@ fn test() -> Result<(), String> {
     )?;
     run(
         "the libraries' documentation: firmware-core, host-trainer, export (rustdoc warnings, broken links, are errors)",
-        cargo()
-            .args([
-                "doc",
-                "--no-deps",
-                "-p",
-                "firmware-core",
-                "-p",
-                "host-trainer",
-                "-p",
-                "export",
-            ])
-            .env("RUSTDOCFLAGS", "-D warnings"),
+        cargo().args(DOCUMENTED).env("RUSTDOCFLAGS", "-D warnings"),
     )?;
     board_package()?;
     eprintln!("==> the dot-product kernels on the Cortex-M4 (QEMU)");

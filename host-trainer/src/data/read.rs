@@ -202,10 +202,10 @@ impl CsvRows {
         self
     }
 
-    /// Every row carries its input and reference cells as written ([`Row::cells`]), for
-    /// `predict --keep-columns`.
-    pub fn keep_cells(mut self) -> Self {
-        self.keep_cells = true;
+    /// With `keep`, every row carries its input and reference cells as written
+    /// ([`Row::cells`]), for `predict --keep-columns`.
+    pub fn keep_cells(mut self, keep: bool) -> Self {
+        self.keep_cells = keep;
         self
     }
 
@@ -277,6 +277,52 @@ impl CsvRows {
         })
     }
 
+    /// A time `time_s` (written `time_text` in the columns `time_name`, on file line `line`)
+    /// that does not come after the previous row's: an error, or with
+    /// [`CsvRows::skip_bad_inputs`] the fault and its message.
+    fn time_fault(
+        &self,
+        time_s: f64,
+        time_text: &str,
+        time_name: String,
+        line: u64,
+    ) -> Result<Option<(TimeFault, String)>, DataError> {
+        let Some(prev) = self.previous.filter(|&prev| time_s <= prev) else {
+            return Ok(None);
+        };
+        let e = DataError::TimeNotIncreasing {
+            path: self.path.to_path_buf(),
+            row: line,
+            column: time_name,
+            previous: shown(&self.previous_text),
+            value: shown(time_text),
+        };
+        if !self.skip_bad_inputs {
+            return Err(e);
+        }
+        let fault = if time_s == prev {
+            TimeFault::Repeated
+        } else {
+            TimeFault::Backwards
+        };
+        Ok(Some((fault, e.to_string())))
+    }
+
+    /// The previous time after a row at `time_s` (`time_text`) with `fault`: that row's time;
+    /// unchanged after a repeated one; none after an earlier one, as the engine restarts (the
+    /// next row starts afresh).
+    fn advance(&mut self, time_s: f64, time_text: &str, fault: Option<TimeFault>) {
+        match fault {
+            None => {
+                self.previous = Some(time_s);
+                self.previous_text.clear();
+                self.previous_text.push_str(time_text);
+            }
+            Some(TimeFault::Repeated) => {}
+            Some(TimeFault::Backwards) => self.previous = None,
+        }
+    }
+
     /// The next row, or None at the end of the file.
     pub fn next_row(&mut self) -> Result<Option<Row>, DataError> {
         if !self
@@ -328,27 +374,7 @@ impl CsvRows {
             .collect::<Vec<_>>()
             .join(" + ");
         let (time_s, form) = self.time_of(&time_text, &time_name, line)?;
-        let mut time_fault = None;
-        if let Some(prev) = self.previous
-            && time_s <= prev
-        {
-            let e = DataError::TimeNotIncreasing {
-                path: path.to_path_buf(),
-                row: line,
-                column: time_name,
-                previous: shown(&self.previous_text),
-                value: shown(&time_text),
-            };
-            if !self.skip_bad_inputs {
-                return Err(e);
-            }
-            let fault = if time_s == prev {
-                TimeFault::Repeated
-            } else {
-                TimeFault::Backwards
-            };
-            time_fault = Some((fault, e.to_string()));
-        }
+        let time_fault = self.time_fault(time_s, &time_text, time_name, line)?;
         let mut inputs = Some(Vec::with_capacity(self.input_cols.len()));
         let mut bad_input = None;
         for &col in &self.input_cols {
@@ -395,22 +421,12 @@ impl CsvRows {
             Vec::new()
         };
         self.form = Some(form);
-        match &time_fault {
-            None => {
-                self.previous = Some(time_s);
-                self.previous_text.clear();
-                self.previous_text.push_str(&time_text);
-            }
-            Some((fault, why)) => {
-                // No value, as the engine refuses the reading; a clock that went back
-                // restarts it (the next row starts afresh), a repeated time does not.
-                inputs = None;
-                bad_input = Some(why.clone());
-                if *fault == TimeFault::Backwards {
-                    self.previous = None;
-                }
-            }
+        if let Some((_, why)) = &time_fault {
+            // No value, as the engine refuses the reading.
+            inputs = None;
+            bad_input = Some(why.clone());
         }
+        self.advance(time_s, &time_text, time_fault.as_ref().map(|(f, _)| *f));
         Ok(Some(Row {
             line,
             time_text,

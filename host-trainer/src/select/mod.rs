@@ -298,27 +298,30 @@ fn within_error(scores: &[CvScore], i: usize, best: usize) -> bool {
     i == best || excess <= se
 }
 
+/// Candidates `i` and `j` in order of score, the simpler first (by [`SIMPLICITY`]) on a tie.
+fn by_score(names: &[&str], scores: &[CvScore], i: usize, j: usize) -> std::cmp::Ordering {
+    scores[i]
+        .mean
+        .total_cmp(&scores[j].mean)
+        .then(rank(names[i]).cmp(&rank(names[j])))
+}
+
 /// Each family's representative ([`FAMILIES`], in their order): of the members within one
 /// paired error of the family's lowest score, the one with fewest parameters (by [`SIMPLICITY`]);
 /// none for a family without a finite score. Within a family the rule trades a little fit
 /// for fewer parameters, which is what few references ask for.
 pub fn representatives(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
-    let by_score = |&i: &usize, &j: &usize| {
-        scores[i]
-            .mean
-            .total_cmp(&scores[j].mean)
-            .then(rank(names[i]).cmp(&rank(names[j])))
-    };
+    let order = |&i: &usize, &j: &usize| by_score(names, scores, i, j);
     (0..=FAMILIES.len())
         .filter_map(|f| {
             let members: Vec<usize> = (0..scores.len())
                 .filter(|&i| scores[i].mean.is_finite() && family(names[i]) == f)
                 .collect();
-            let best = *members.iter().min_by(|a, b| by_score(a, b))?;
+            let best = *members.iter().min_by(|a, b| order(a, b))?;
             members
                 .into_iter()
                 .filter(|&i| within_error(scores, i, best))
-                .min_by(|&i, &j| rank(names[i]).cmp(&rank(names[j])).then(by_score(&i, &j)))
+                .min_by(|&i, &j| rank(names[i]).cmp(&rank(names[j])).then(order(&i, &j)))
         })
         .collect()
 }
@@ -330,13 +333,11 @@ pub fn representatives(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
 /// less.
 pub fn indistinguishable(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
     let reps = representatives(names, scores);
-    let by_score = |&i: &usize, &j: &usize| {
-        scores[i]
-            .mean
-            .total_cmp(&scores[j].mean)
-            .then(rank(names[i]).cmp(&rank(names[j])))
-    };
-    let Some(best) = reps.iter().copied().min_by(by_score) else {
+    let Some(best) = reps
+        .iter()
+        .copied()
+        .min_by(|&i, &j| by_score(names, scores, i, j))
+    else {
         return Vec::new();
     };
     let near = |&i: &usize| i != best && within_error(scores, i, best);
