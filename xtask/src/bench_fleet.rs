@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use crate::bench::median;
+
 /// `calib <args>`, refusing a failure with its stderr; the seconds it took.
 fn calib(bin: &Path, args: &[&str]) -> Result<f64, String> {
     let started = Instant::now();
@@ -25,36 +27,9 @@ fn calib(bin: &Path, args: &[&str]) -> Result<f64, String> {
     Ok(started.elapsed().as_secs_f64())
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    }
-}
-
 /// Runs the benchmark: `units` units of `hours` hours each on `jobs` workers.
 pub fn bench_fleet(units: usize, hours: f64, jobs: usize) -> Result<(), String> {
-    let root = crate::workspace_root();
-    crate::run(
-        "calib (release)",
-        crate::cargo()
-            .args(["build", "--release", "-p", "calib"])
-            .current_dir(&root),
-    )?;
-    let built = crate::firmware::absolute(&crate::firmware::target_dir())
-        .join("release")
-        .join("calib");
-    let work: PathBuf = std::env::temp_dir().join(format!("bench-fleet-{}", std::process::id()));
-    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
-    // A copy of the binary: a rebuild during a long benchmark changes nothing in it.
-    let bin = work.join("calib");
-    std::fs::copy(&built, &bin).map_err(|e| format!("{}: {e}", built.display()))?;
+    let (work, bin) = crate::bench::calib_in_work_folder("bench-fleet")?;
     let (data, fleet) = (work.join("data"), work.join("fleet"));
     let s = |p: &Path| p.display().to_string();
     eprintln!(

@@ -6,9 +6,10 @@
 //! oracle no selection can know), the network's, and the 90 % interval's test coverage; then the
 //! summary a user asks for (how often and how far the shipped model trails the best line).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
+use crate::bench::median;
 use crate::uci_cuts;
 
 /// (name, the sensor read, the reference, the sensor's column after the two time columns).
@@ -110,20 +111,6 @@ fn outcome(gas: &'static str, cut: String, r: &serde_json::Value) -> Option<Outc
     })
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| x.is_finite());
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    }
-}
-
 fn summary(outcomes: &[Outcome]) {
     let ratios: Vec<f64> = outcomes.iter().map(|o| o.shipped / o.best).collect();
     let count = |f: &dyn Fn(f64) -> bool| ratios.iter().filter(|&&r| f(r)).count();
@@ -161,27 +148,13 @@ fn summary(outcomes: &[Outcome]) {
 
 /// Runs the benchmark with the release binary; `quick` keeps CO and NO2 only.
 pub fn bench_short(quick: bool) -> Result<(), String> {
-    let root = crate::workspace_root();
-    crate::run(
-        "calib (release)",
-        crate::cargo()
-            .args(["build", "--release", "-p", "calib"])
-            .current_dir(&root),
-    )?;
-    let built = crate::firmware::absolute(&crate::firmware::target_dir())
-        .join("release")
-        .join("calib");
-    let uci = root.join("tests/data/air-quality-uci");
+    let (work, bin) = crate::bench::calib_in_work_folder("bench-short")?;
+    eprintln!("bench-short: cuts, runs and reports in {}", work.display());
+    let uci = crate::workspace_root().join("tests/data/air-quality-uci");
     let (source, target) = (
         read(&uci.join("source.csv"))?,
         read(&uci.join("target.csv"))?,
     );
-    let work: PathBuf = std::env::temp_dir().join(format!("bench-short-{}", std::process::id()));
-    std::fs::create_dir_all(&work).map_err(|e| format!("{}: {e}", work.display()))?;
-    eprintln!("bench-short: cuts, runs and reports in {}", work.display());
-    // A copy of the binary: a rebuild during the benchmark changes nothing in it.
-    let bin = work.join("calib");
-    std::fs::copy(&built, &bin).map_err(|e| format!("{}: {e}", built.display()))?;
     let hourly_source = uci.join("source.csv");
     let target_rows = target.lines().count().saturating_sub(1);
     let gases = if quick { &GASES[..2] } else { &GASES[..] };

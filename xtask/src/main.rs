@@ -10,6 +10,7 @@
 use std::process::{Command, ExitCode};
 use std::time::Instant;
 
+mod bench;
 mod bench_fleet;
 mod bench_predict;
 mod bench_short;

@@ -29,7 +29,6 @@ pub use schema::Schema;
 pub use series::{Categorical, Series};
 pub use split::{Split, SplitFractions};
 
-/// The hint for a cell that would be a number with a decimal point for its comma.
 /// `problems` one per line, indented, for [`DataError::ManyBadRows`].
 fn listed(problems: &[DataError]) -> String {
     problems.iter().map(|p| format!("\n  {p}")).collect()
@@ -51,6 +50,7 @@ impl DataError {
     }
 }
 
+/// The hint for a cell that would be a number with a decimal point for its comma.
 fn decimal_comma_hint(value: &str) -> &'static str {
     if value.contains(',') && value.replace(',', ".").trim().parse::<f64>().is_ok() {
         " (a decimal comma: set [format] decimal = \",\" in the schema)"
