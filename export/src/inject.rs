@@ -20,6 +20,9 @@ pub const INJECTIONS: usize = 12;
 pub const SWEEP: [f32; 4] = [1.2, 2.4, 4.8, 9.6];
 /// Samples after an injection within which a detection counts.
 pub const HORIZON: usize = 300;
+/// Samples after a decoupled reading within which a detection counts: the decoupling alarm
+/// needs the process to move, which on the simulated lines takes minutes to an hour.
+pub const DECOUPLED_HORIZON: usize = 3_600;
 /// Samples after an injection within which a detection is prompt (the goal for a step).
 pub const PROMPT: usize = 10;
 /// Smaller, negative and slow offsets reported beside [`OFFSET`], in spreads: steps of these
@@ -106,6 +109,7 @@ impl Offset {
     pub(crate) fn horizon(self) -> usize {
         match self {
             Offset::Ramp { samples, .. } => samples + HORIZON,
+            Offset::Decoupled { .. } => DECOUPLED_HORIZON,
             _ => HORIZON,
         }
     }
@@ -211,9 +215,9 @@ pub struct Injection {
     /// Largest such delay.
     pub delay_max: Option<usize>,
     /// What detected it, counted: relaxation, monotonicity, OOD alarms, readings refused or
-    /// bridged as out of range (a fault the engine reports at once), the step alarm and the
-    /// stuck alarm.
-    pub kinds: [usize; 6],
+    /// bridged as out of range (a fault the engine reports at once), the step alarm, the
+    /// stuck alarm and the decoupling alarm.
+    pub kinds: [usize; 7],
 }
 
 impl Injection {
@@ -231,7 +235,7 @@ impl Injection {
             delays: Vec::new(),
             delay_median: None,
             delay_max: None,
-            kinds: [0; 6],
+            kinds: [0; 7],
         }
     }
 
@@ -316,7 +320,7 @@ pub(crate) fn inject(
 ) -> Injection {
     let offset = shape.scaled(spread);
     let mut delays = Vec::new();
-    let mut kinds = [0usize; 6];
+    let mut kinds = [0usize; 7];
     let mut tried = 0;
     let mut by_regime: BTreeMap<String, [usize; 2]> = BTreeMap::new();
     for (p, snap) in snapshots {
@@ -381,6 +385,9 @@ pub(crate) fn inject(
                 if alarms.contains(firmware_core::Alarms::STUCK) {
                     kinds[5] += 1;
                 }
+                if alarms.contains(firmware_core::Alarms::DECOUPLED) {
+                    kinds[6] += 1;
+                }
             }
             Some((delay, None)) => {
                 delays.push(delay);
@@ -404,7 +411,7 @@ impl Injection {
     /// One line of the summary.
     pub(crate) fn line(&self) -> String {
         format!(
-            "{} at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step/stuck {:?})",
+            "{} at {} points: {} detected within {PROMPT} samples, {} within {}, delay median {} max {} (by relax/mono/ood/refused/step/stuck/decoupled {:?})",
             if self.shape.is_fault() {
                 self.shape.to_string()
             } else {

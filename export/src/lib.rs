@@ -14,6 +14,7 @@ pub mod build;
 pub mod c_array;
 pub mod calibrate;
 pub mod compress;
+pub mod follow_fit;
 pub mod history;
 pub mod inject;
 pub mod inspect;

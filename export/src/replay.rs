@@ -66,7 +66,7 @@ impl<'a> AnyEngine<'a> {
         }
     }
 
-    /// Clears a latched step alarm (what an operator's acknowledgement does).
+    /// Clears the latched alarms (what an operator's acknowledgement does).
     pub fn acknowledge(&mut self) {
         match self {
             AnyEngine::Edge(e) => e.acknowledge(),
@@ -154,8 +154,8 @@ pub fn aligned_start(series: &Series, rows: &Range<usize>, rf: usize, period: us
 /// Replays rows `from..to` through `engine`, calling `each(row, output)` for every row of
 /// `keep`. A gap or a clock going backwards restarts the engine and the row is pushed again,
 /// as the engine's contract says. Readings the engine refuses for other reasons give `None`.
-/// A latched step alarm is acknowledged right after the output that raised it, as an operator
-/// would, so that every later alarm is a new event (and counted as one).
+/// A latched alarm (step, decoupling) is acknowledged right after the output that raised it,
+/// as an operator would, so that every later alarm is a new event (and counted as one).
 pub fn replay(
     engine: &mut AnyEngine<'_>,
     series: &Series,
@@ -173,7 +173,10 @@ pub fn replay(
             }
             r => r.ok(),
         };
-        if out.is_some_and(|o| o.alarms.contains(firmware_core::Alarms::STEP)) {
+        let latched = firmware_core::Alarms(
+            firmware_core::Alarms::STEP.0 | firmware_core::Alarms::DECOUPLED.0,
+        );
+        if out.is_some_and(|o| o.alarms.0 & latched.0 != 0) {
             engine.acknowledge();
         }
         each(row, out);

@@ -31,7 +31,7 @@ pub const STEP_MAX_H_Q8: i32 = 6 * 256;
 
 /// The diagonal load of both fits: a millionth per sample (so that a channel that never moves
 /// gets weight 0, not a singular system).
-fn ridge(samples: u64) -> f64 {
+pub(crate) fn ridge(samples: u64) -> f64 {
     1e-6 * samples as f64 + 1e-9
 }
 

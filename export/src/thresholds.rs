@@ -27,6 +27,15 @@ pub const THRESHOLD_MARGIN: f64 = 1.5;
 pub const MIN_SENSITIVITY_DROP: f64 = 0.5;
 /// Hours of clean stream at which the margin starts to shrink.
 pub const MARGIN_HOURS: f64 = 24.0;
+/// Residuals that share the false-alarm budget: relaxation, monotonicity, distance, step,
+/// decoupling.
+pub const RESIDUALS: usize = 5;
+/// Lowest CUSUM level of the decoupling alarm on a day of clean stream or less, Q8
+/// log-likelihood units, falling as the step detector's floor does
+/// ([`follow_level_bounds`]): a few hours of a line hold few of the process's large moves, and
+/// a level fitted on them set 250 (T5) to 1,860 (T2) and raised up to 5 false alarms a day on
+/// held-out streams; on 257 hours the fitted levels were 550 to 820.
+pub const FOLLOW_MIN_H_Q8: f64 = 1024.0 * 256.0;
 
 /// The margin for what the fitting streams cannot show: [`THRESHOLD_MARGIN`] up to
 /// [`MARGIN_HOURS`], then its excess over 1 shrinking as one over the square root of the hours
@@ -39,8 +48,21 @@ pub fn margin(hours: f64) -> f64 {
 /// [`STEP_MIN_H_Q8`] (times the square root of [`MARGIN_HOURS`] over the hours beyond them)
 /// to [`STEP_MAX_H_Q8`].
 pub fn step_level_bounds(hours: f64) -> (f64, f64) {
-    let shrink = (MARGIN_HOURS / hours.max(1e-9)).sqrt().min(1.0);
-    (f64::from(STEP_MIN_H_Q8) * shrink, f64::from(STEP_MAX_H_Q8))
+    (
+        f64::from(STEP_MIN_H_Q8) * floor_shrink(hours),
+        f64::from(STEP_MAX_H_Q8),
+    )
+}
+
+/// The range the decoupling level is held in after `hours` of clean stream, Q8:
+/// [`FOLLOW_MIN_H_Q8`] (falling as the step level's floor) and up.
+pub fn follow_level_bounds(hours: f64) -> (f64, f64) {
+    (FOLLOW_MIN_H_Q8 * floor_shrink(hours), f64::from(i32::MAX))
+}
+
+/// How a level's floor falls beyond [`MARGIN_HOURS`]: as one over the square root of the hours.
+fn floor_shrink(hours: f64) -> f64 {
+    (MARGIN_HOURS / hours.max(1e-9)).sqrt().min(1.0)
 }
 
 /// Calls `each(row, output)` (None: refused) for each of `rows` of `series`, streamed from
@@ -83,7 +105,7 @@ pub(crate) fn part_outputs(
 #[derive(Clone, Copy, Debug)]
 pub struct Budget {
     /// Alarm raise events per day on clean data, all residuals together (`calib export
-    /// --false-alarms-per-day`); each of the four residuals gets a quarter.
+    /// --false-alarms-per-day`); each of the [`RESIDUALS`] residuals gets its share.
     pub per_day: f64,
     /// Samples per day at the run's sampling interval.
     pub samples_per_day: f64,
@@ -92,7 +114,7 @@ pub struct Budget {
 impl Budget {
     /// One residual's share of the budget, as a share of samples.
     fn per_sample(&self) -> f64 {
-        self.per_day / 4.0 / self.samples_per_day.max(1.0)
+        self.per_day / RESIDUALS as f64 / self.samples_per_day.max(1.0)
     }
 }
 
@@ -107,11 +129,11 @@ pub struct FitScores {
     relax: Sketch,
     dist: Sketch,
     sens: Sketch,
-    /// The step CUSUM's peak per excursion above zero: the step alarm raises once per
+    /// The step CUSUM's peaks per excursion above zero: the step alarm raises once per
     /// excursion, so its budget is spent on excursions, not on the samples of one.
-    step_peaks: Sketch,
-    /// The peak of the excursion under way (0: none).
-    step_open: f64,
+    step: Excursions,
+    /// The decoupling CUSUM's, likewise.
+    follow: Excursions,
     /// Samples scored, all streams.
     pub samples: u64,
     /// Rows visited: of the target's parts, of the `--history` recordings.
@@ -124,8 +146,8 @@ impl Default for FitScores {
             relax: Sketch::new(),
             dist: Sketch::new(),
             sens: Sketch::new(),
-            step_peaks: Sketch::new(),
-            step_open: 0.0,
+            step: Excursions::default(),
+            follow: Excursions::default(),
             samples: 0,
             rows: [0; 2],
         }
@@ -140,21 +162,15 @@ impl FitScores {
         }
         self.dist.add((s.ood_sq as f64).sqrt());
         self.sens.add(f64::from(s.sensitivity_q16));
-        let step = f64::from(s.step_q8);
-        if step > 0.0 {
-            self.step_open = self.step_open.max(step);
-        } else {
-            self.end_of_excursion();
-        }
+        self.step.add(f64::from(s.step_q8));
+        self.follow.add(f64::from(s.follow_q8));
         self.samples += 1;
     }
 
-    /// Closes the step CUSUM's excursion under way (at its return to zero or a stream's end).
+    /// Closes the CUSUMs' excursions under way (at a stream's end).
     pub fn end_of_excursion(&mut self) {
-        if self.step_open > 0.0 {
-            self.step_peaks.add(self.step_open);
-            self.step_open = 0.0;
-        }
+        self.step.close();
+        self.follow.close();
     }
 
     /// The scores of blob `bytes` on every warmed-up row of the clean `streams`.
@@ -176,14 +192,55 @@ impl FitScores {
     }
 }
 
+/// A CUSUM's excursions above zero: their peaks, and the one under way.
+#[derive(Clone, Debug, Default)]
+struct Excursions {
+    peaks: Sketch,
+    open: f64,
+}
+
+impl Excursions {
+    /// One sample's CUSUM value.
+    fn add(&mut self, v: f64) {
+        if v > 0.0 {
+            self.open = self.open.max(v);
+        } else {
+            self.close();
+        }
+    }
+
+    /// Closes the excursion under way (at its return to zero or a stream's end).
+    fn close(&mut self) {
+        if self.open > 0.0 {
+            self.peaks.add(self.open);
+            self.open = 0.0;
+        }
+    }
+
+    /// The CUSUM level for a budget of `p` raises per sample over `samples` samples, held in
+    /// `lo..=hi`, and the raises per sample the fitted tail expects at it: the budget's share
+    /// of samples is a share `samples / excursions` times larger of excursions.
+    fn level(&self, p: f64, samples: u64, margin: f64, (lo, hi): (f64, f64)) -> (f64, f64) {
+        let per_excursion = samples as f64 / (self.peaks.len() as f64).max(1.0);
+        let level = budget_level(&self.peaks, (p * per_excursion).min(1.0), margin)
+            .map_or(0.0, |(t, _)| t)
+            .clamp(lo, hi);
+        let rate = self
+            .peaks
+            .tail()
+            .map_or(0.0, |t| t.rate(level) / per_excursion);
+        (level, rate)
+    }
+}
+
 /// What the thresholds expect on clean streams like the ones they were fitted on: raise events
-/// per day per residual (relaxation, monotonicity, distance, step), from each one's fitted tail
+/// per day per residual (relaxation, monotonicity, distance, step, decoupling), from each one's fitted tail
 /// at its threshold. An upper bound for the first three, which need [`RAISE_AFTER`]
 /// consecutive samples over threshold to raise.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Expected {
     /// Per residual, raise events per day.
-    pub per_day: [f64; 4],
+    pub per_day: [f64; RESIDUALS],
     /// Hours of clean stream the thresholds were fitted on.
     pub hours: f64,
     /// The margin used ([`margin`]).
@@ -218,8 +275,10 @@ fn budget_level(values: &Sketch, p: f64, margin: f64) -> Option<(f64, f64)> {
 
 /// Thresholds for `budget` (`budget_level` of each residual of `fit`: relaxation |r|, the
 /// distance to the strata, the sensitivity's drop below its median, per probe, and the step
-/// detector's CUSUM on its excursions' peaks, held in [`step_level_bounds`]), with what they expect; every
-/// other field (scales, probe interval, the step predictor) is the provisional blob's.
+/// detector's CUSUM on its excursions' peaks, held in [`step_level_bounds`], and the
+/// decoupling detector's likewise, held in [`follow_level_bounds`]), with what they expect;
+/// every other field (scales, probe interval, the detectors' parameters) is the provisional
+/// blob's.
 pub fn thresholds(
     fit: &FitScores,
     provisional: &Monitors<'static>,
@@ -240,17 +299,12 @@ pub fn thresholds(
     // threshold at the slope itself: a drop counts from [`MIN_SENSITIVITY_DROP`] of it.
     let drop_t = drop_t.max(MIN_SENSITIVITY_DROP * s_mid.abs());
     let (dist_t, dist_r) = budget_level(&fit.dist, p, margin).unwrap_or(none(1e9));
-    // The step level on the excursions' peaks: the budget's share of samples is a share
-    // `excursions / samples` times larger of excursions.
-    let (step_lo, step_hi) = step_level_bounds(hours);
-    let per_excursion = fit.samples as f64 / (fit.step_peaks.len() as f64).max(1.0);
-    let step_t = budget_level(&fit.step_peaks, (p * per_excursion).min(1.0), margin)
-        .map_or(0.0, |(t, _)| t)
-        .clamp(step_lo, step_hi);
-    let step_r = fit
-        .step_peaks
-        .tail()
-        .map_or(0.0, |t| t.rate(step_t) / per_excursion);
+    let (step_t, step_r) = fit
+        .step
+        .level(p, fit.samples, margin, step_level_bounds(hours));
+    let (follow_t, follow_r) = fit
+        .follow
+        .level(p, fit.samples, margin, follow_level_bounds(hours));
     let per_day = budget.samples_per_day;
     let expected = Expected {
         per_day: [
@@ -258,6 +312,7 @@ pub fn thresholds(
             sens_r * per_day / probe_every,
             dist_r * per_day,
             step_r * per_day,
+            follow_r * per_day,
         ],
         hours,
         margin,
@@ -274,6 +329,7 @@ pub fn thresholds(
         raise_after: RAISE_AFTER,
         clear_after: CLEAR_AFTER,
         step_h_q8: step_t.min(f64::from(i32::MAX)) as i32,
+        follow_h_q8: follow_t.min(f64::from(i32::MAX)) as i32,
         ..*provisional
     };
     (monitors, expected)
@@ -317,6 +373,7 @@ mod tests {
                     sensitivity_q16: 65536,
                     ood_sq: 4,
                     step_q8,
+                    follow_q8: 0,
                     stratum: 0,
                 },
                 Part::History,
@@ -337,13 +394,13 @@ mod tests {
         // raise a day is 2.5 of the 240 excursions, so the level sits near the third highest
         // peak (times the margin), not at the highest, and never outside the bounds.
         let fit = scored(432_000, 240, |e| 256 + (e as i32 * 7 * 256) / 239);
-        assert_eq!(fit.step_peaks.len(), 240);
+        assert_eq!(fit.step.peaks.len(), 240);
         let (m, expected) = thresholds(&fit, &provisional, &budget);
         let (lo, hi) = step_level_bounds(240.0);
         let level = f64::from(m.step_h_q8);
         assert!(level >= lo && level <= hi, "{level}");
         assert!(level < 8.0 * 256.0 * expected.margin, "{level}");
-        assert!(expected.per_day[3] <= 0.25 + 1e-9, "{expected:?}");
+        assert!(expected.per_day[3] <= 0.2 + 1e-9, "{expected:?}");
         // A few hours of a calm line: the floor.
         let calm = scored(7_200, 2, |_| 256);
         let (m, _) = thresholds(&calm, &provisional, &budget);

@@ -100,14 +100,17 @@ pub struct HeldOut {
     pub refused_rows: usize,
     /// Readings bridged.
     pub bridged_rows: usize,
-    /// Raise events per alarm kind: relaxation, monotonicity, out of distribution, step, stuck.
-    pub by_kind: [usize; 5],
+    /// Raise events per alarm kind: relaxation, monotonicity, out of distribution, step,
+    /// stuck, decoupled.
+    pub by_kind: [usize; 6],
     /// A step of [`OFFSET`] (or `verify --step`) injected at [`INJECTIONS`] points of each
     /// stream.
     pub injected: Injection,
     /// Steps of the smaller and negative sizes ([`OTHER_STEPS`]) at the same points (on a
     /// line whose spread is above one unit, the smaller ones are the simulator's +0.6).
     pub others: Vec<Injection>,
+    /// The broken sensing paths ([`broken_paths`]) at the same points.
+    pub broken_paths: Vec<Injection>,
 }
 
 /// Raise events (none -> some) of the alarm bits in `mask` over the accepted outputs of a
@@ -142,11 +145,15 @@ pub fn held_out(
         false_alarms_per_24h: 0.0,
         refused_rows: 0,
         bridged_rows: 0,
-        by_kind: [0; 5],
+        by_kind: [0; 6],
         injected: Injection::none(Offset::Step(offset), spread),
         others: OTHER_STEPS
             .iter()
             .map(|&o| Injection::none(Offset::Step(o), spread))
+            .collect(),
+        broken_paths: broken_paths(run)
+            .into_iter()
+            .map(|o| Injection::none(o, 1.0))
             .collect(),
     };
     for path in streams {
@@ -155,18 +162,16 @@ pub fn held_out(
         let all = 0..series.len();
         let points = injection_points(&all, engine.receptive_field());
         let (outputs, snapshots) = stream_with_snapshots(&mut engine, &series, 0, &all, &points);
-        let inject = |size: f32| {
-            inject(
-                &series,
-                &snapshots,
-                (&outputs, &all),
-                Offset::Step(size),
-                spread,
-            )
+        let inject = |shape: Offset, spread: f32| {
+            inject(&series, &snapshots, (&outputs, &all), shape, spread)
         };
-        out.injected.add(&inject(offset));
+        out.injected.add(&inject(Offset::Step(offset), spread));
         for (total, &size) in out.others.iter_mut().zip(&OTHER_STEPS) {
-            total.add(&inject(size));
+            total.add(&inject(Offset::Step(size), spread));
+        }
+        for total in &mut out.broken_paths {
+            let shape = total.shape;
+            total.add(&inject(shape, 1.0));
         }
         for (k, n) in out.by_kind.iter_mut().enumerate() {
             *n += raises(outputs.iter(), 1 << k);
@@ -345,10 +350,13 @@ impl VerifyReport {
         ));
         if let Some(h) = &self.held_out {
             s.push_str(&format!(
-                "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step/stuck {:?}), {} readings bridged, {} refused\n",
+                "held out: {} stream(s), {:.1} h the thresholds were not fitted on: {} false alarms ({:.2} per 24 h; raised by relax/mono/ood/step/stuck/decoupled {:?}), {} readings bridged, {} refused\n",
                 h.streams, h.hours, h.false_alarms, h.false_alarms_per_24h, h.by_kind, h.bridged_rows, h.refused_rows
             ));
-            for i in std::iter::once(&h.injected).chain(&h.others) {
+            for i in std::iter::once(&h.injected)
+                .chain(&h.others)
+                .chain(&h.broken_paths)
+            {
                 s.push_str(&format!("held out, {}\n", i.line()));
             }
         }

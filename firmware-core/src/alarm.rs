@@ -34,6 +34,9 @@ impl Alarms {
     /// The principal reading has not moved by one input quantum for the blob's `stuck_after`
     /// samples: a frozen transmitter or a held value. Cleared by the next change.
     pub const STUCK: Alarms = Alarms(16);
+    /// The principal reading no longer follows the process the other channels show (a
+    /// sensing element come loose, [`crate::Follow`]). Latched like [`Alarms::STEP`].
+    pub const DECOUPLED: Alarms = Alarms(32);
 
     /// No alarm.
     pub const fn none() -> Alarms {
@@ -88,6 +91,8 @@ pub struct Scores {
     pub ood_sq: u64,
     /// The step detector's CUSUM (the larger direction), Q8 sigma units.
     pub step_q8: i32,
+    /// The decoupling detector's CUSUM, Q8 log-likelihood units.
+    pub follow_q8: i32,
     /// Index of the nearest stratum centroid (its noise scale is the step detector's).
     pub stratum: u16,
 }
@@ -155,20 +160,17 @@ impl AlarmState {
     }
 
     /// One sample's verdict from its `scores`: the persistent alarms (scored only once `warm`,
-    /// past the receptive field), the latched step alarm and the stuck one on top, and the
-    /// confidence (at most `Degraded` for a `bridged` reading).
+    /// past the receptive field), the `latched` ones (step, decoupling) and the stuck one on
+    /// top, and the confidence (at most `Degraded` for a `bridged` reading).
     pub(crate) fn judge(
         &mut self,
         scores: &Scores,
         m: &Monitors<'_>,
         warm: bool,
-        (step_latched, stuck, bridged): (bool, bool, bool),
+        (latched, stuck, bridged): (Alarms, bool, bool),
     ) -> (Alarms, Confidence) {
         let over = if warm { scores.over(m) } else { Alarms::none() };
-        let mut alarms = self.update(over, m.raise_after, m.clear_after);
-        if step_latched {
-            alarms = Alarms(alarms.0 | Alarms::STEP.0);
-        }
+        let mut alarms = Alarms(self.update(over, m.raise_after, m.clear_after).0 | latched.0);
         if stuck {
             alarms = Alarms(alarms.0 | Alarms::STUCK.0);
         }
@@ -231,6 +233,7 @@ pub(crate) fn residual_scores(
         sensitivity_q16: sensitivity,
         ood_sq,
         step_q8: 0,
+        follow_q8: 0,
         stratum: u16::try_from(nearest).unwrap_or(u16::MAX),
     }
 }

@@ -26,7 +26,7 @@ pub const MAGIC: [u8; 4] = *b"PICB";
 /// model, 6 the gap limit and bridge length, 7 the run's identity, 8 the prediction interval,
 /// 9 the activation tables in the engine instead of the blob, 10 the step predictor's six lags
 /// and weights that follow the noise ratio).
-pub const FORMAT_VERSION: u16 = 10;
+pub const FORMAT_VERSION: u16 = 11;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 34;
 
@@ -489,9 +489,9 @@ mod tests {
         // Version 1 (before the shipped correction), 2 (before the step detector), 3 (a probe
         // every fourth sample in one piece), 4 (the step detector's noise per stratum), 5 (no
         // gap limit and bridge length in the blob), 6 (no run identity), 7 (no interval), 8
-        // (the activation tables in the blob), 9 (three lags, fixed weights) and a future one
-        // are refused.
-        for v in [1u8, 2, 3, 4, 5, 6, 7, 8, 9, 11] {
+        // (the activation tables in the blob), 9 (three lags, fixed weights), 10 (no
+        // decoupling detector) and a future one are refused.
+        for v in [1u8, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12] {
             let mut b = sample_blob();
             b[4] = v;
             // The same version bit flipped without its CRC is corruption.

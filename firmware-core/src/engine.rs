@@ -75,8 +75,9 @@ pub struct Engine<
     /// Time, uncorrected value and the blob's interval half-width of the latest output, for
     /// [`Engine::reference`].
     last_raw: Option<(u64, i32, i32)>,
-    /// The step alarm, latched until acknowledged, a reference point or maintenance.
-    step_latched: bool,
+    /// The latched alarms (step, decoupling), until acknowledged, a reference point or
+    /// maintenance.
+    latched: Alarms,
     /// Lowest common multiple of the dilations: the key pattern's period.
     period: u32,
     receptive_field: u32,
@@ -116,7 +117,7 @@ impl<
         probe: Probe::new(),
         anchor: Anchor::new(),
         last_raw: None,
-        step_latched: false,
+        latched: Alarms::none(),
         period: 1,
         receptive_field: 0,
     };
@@ -152,14 +153,15 @@ impl<
         self.reset();
         self.anchor = Anchor::new();
         self.last_raw = None;
-        self.step_latched = false;
+        self.latched = Alarms::none();
         Ok(())
     }
 
-    /// Clears the latched step alarm (the operator has seen it).
+    /// Clears the latched alarms, step and decoupling (the operator has seen them).
     pub fn acknowledge(&mut self) {
-        self.step_latched = false;
+        self.latched = Alarms::none();
         self.state.cusum = (0, 0);
+        self.state.follow.restart_cusum();
     }
 
     /// Maintenance the operator announces (a sensor swapped, cleaned, re-mounted): the engine
@@ -168,7 +170,7 @@ impl<
     /// re-anchor from there.
     pub fn maintenance(&mut self) {
         self.reset();
-        self.step_latched = false;
+        self.latched = Alarms::none();
         self.last_raw = None;
         self.anchor.forget_points();
     }
@@ -349,10 +351,19 @@ impl<
         self.state.cusum = cusum;
         self.state.unchanged = unchanged;
         if step_q8 > self.model.monitors.step_h_q8 {
-            self.step_latched = true;
+            self.latched = Alarms(self.latched.0 | Alarms::STEP.0);
             self.state.cusum = (0, 0);
             // The reading jumped: the earlier reference points describe another calibration.
             self.anchor.forget_points();
+        }
+        // A bridged reading repeats the last one: it says nothing about following.
+        scores.follow_q8 = match bridged {
+            None => self.state.follow.score(&self.model.monitors.follow, &x),
+            Some(_) => self.state.follow.cusum(),
+        };
+        if scores.follow_q8 > self.model.monitors.follow_h_q8 {
+            self.latched = Alarms(self.latched.0 | Alarms::DECOUPLED.0);
+            self.state.follow.restart_cusum();
         }
         self.state
             .commit(&self.model, self.period, (time_ms, &x), &now);
@@ -364,7 +375,7 @@ impl<
             &scores,
             &self.model.monitors,
             warm,
-            (self.step_latched, stuck, bridged.is_some()),
+            (self.latched, stuck, bridged.is_some()),
         );
         // A value held at a physical limit is at most `Degraded`.
         let confidence = match confidence {

@@ -14,6 +14,8 @@ mod dsp;
 mod engine;
 /// Fixed-point conventions shared by the host (quantizer, data pipeline) and the firmware.
 pub mod fixed;
+/// The decoupling detector: does the principal reading still follow the process?
+pub mod follow;
 /// The forward pass of one position.
 mod forward;
 /// Why a reading is refused.
@@ -35,6 +37,7 @@ pub use alarm::{Alarms, Confidence, STEP_LAGS, Scores, step_features};
 pub use anchor::{Anchor, Interval, Recalibration, ReferenceError};
 pub use blob::BlobError;
 pub use engine::{Engine, Output};
+pub use follow::{Follow, follow_features, follow_len};
 pub use input::InputError;
 
 /// What the workspace's integration tests reach beyond the public API (the forward pass of

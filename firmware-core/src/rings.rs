@@ -8,6 +8,7 @@
 //! the past is kept, so a step costs the same whatever the receptive field.
 
 use crate::alarm::AlarmState;
+use crate::follow::Follow;
 use crate::forward::{History, Position, attend, back, feed_forward, front};
 use crate::model::{MAX_BRANCHES, Model};
 
@@ -42,6 +43,8 @@ pub(crate) struct State<
     pub(crate) cusum: (i32, i32),
     /// Consecutive accepted samples whose principal input equals the one before.
     pub(crate) unchanged: u16,
+    /// The decoupling detector's low-passes and CUSUM.
+    pub(crate) follow: Follow<C>,
 }
 
 impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: usize>
@@ -63,6 +66,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
             bridged: 0,
             cusum: (0, 0),
             unchanged: 0,
+            follow: Follow::new(),
         }
     }
 
@@ -94,6 +98,7 @@ impl<const C: usize, const D: usize, const K: usize, const B: usize, const S: us
         self.bridged = 0;
         self.cusum = (0, 0);
         self.unchanged = 0;
+        self.follow = Follow::new();
     }
 
     /// Makes position `now` (input `x`, taken at `time_ms`) part of the past: its input and,

@@ -85,7 +85,8 @@ int calib_step(uint64_t time_ms, const float *values, CalibOutput *out, Actions 
        _UNTRUSTED (an alarm is raised: do not control on it). */
     act->take_reference = out->request_reference;
     act->check_line = (out->alarms & CALIB_ALARM_STEP) != 0;
-    act->service_sensor = (out->alarms & (CALIB_ALARM_STUCK | CALIB_ALARM_MONOTONICITY)) != 0;
+    act->service_sensor =
+        (out->alarms & (CALIB_ALARM_STUCK | CALIB_ALARM_DECOUPLED | CALIB_ALARM_MONOTONICITY)) != 0;
     return CALIB_OK;
 }
 

@@ -819,8 +819,9 @@ fn verify_counts_false_alarms_on_held_out_streams() {
     // Broken sensing paths beside the offsets: stuck, saturated at the training part's highest
     // reading, decoupled with the reading's own sample-to-sample noise. A saturated reading
     // jumps to the rail and the step alarm catches it in its own sample at every point; a
-    // stuck or decoupled one is measured and reported (no residual of today's engine is built
-    // to see a reading that merely stops moving with the process: docs/firmware.md).
+    // stuck one raises the stuck alarm; a decoupled one, which keeps its level and noise,
+    // raises the decoupling alarm once the process moves (minutes, not samples), on the
+    // held-out streams too, which the detector was not fitted on.
     let paths: Vec<verify::Offset> = r.broken_paths.iter().map(|i| i.shape).collect();
     assert!(
         matches!(
@@ -854,6 +855,14 @@ fn verify_counts_false_alarms_on_held_out_streams() {
         r.text().contains("broken sensing paths")
             && r.text().contains("stuck at its last reading at")
     );
+    for decoupled in [&r.broken_paths[2], &h.broken_paths[2]] {
+        assert!(decoupled.injections > 0, "{decoupled:?}");
+        assert!(
+            decoupled.kinds[6] * 4 >= decoupled.injections * 3,
+            "the decoupling alarm at fewer than 3 in 4 points: {decoupled:?}"
+        );
+    }
+    assert_eq!(h.broken_paths.len(), 3);
     assert!(verify::verify(run, &path).unwrap().held_out.is_none());
     // A recording of another shape is refused, naming it.
     let other = dir.path().join("other.csv");

@@ -53,7 +53,7 @@ pub struct BuildRequest {
     #[arg(long, default_value_t = 100, display_order = 4)]
     pub fine_tune: usize,
     /// Alarm raise events per day on clean data the alarm thresholds are set for, all
-    /// residuals together (each gets a quarter). Fitted on the target's clean parts and
+    /// residuals together (each of the five gets a fifth). Fitted on the target's clean parts and
     /// extrapolated beyond them (an exponential tail), with a margin for what they cannot
     /// show; a clean value the fitting parts reached never alarms.
     #[arg(long, default_value_t = DEFAULT_FALSE_ALARMS_PER_DAY, display_order = 5)]
@@ -422,13 +422,23 @@ fn fit_monitors(
     qm.monitors.step_k_q8 = STEP_K_Q8;
     let longest_run = crate::stuck_fit::longest_clean_run(&serialize(&qm.view()), &streams)?;
     qm.monitors.stuck_after = crate::stuck_fit::stuck_after(longest_run);
+    let follow = crate::follow_fit::fit_follow(&serialize(&qm.view()), &streams)?;
+    qm.follow = match &follow {
+        Some(f) if f.ships() => f.params.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        _ => Vec::new(),
+    };
     let fit = FitScores::of(&serialize(&qm.view()), &streams)?;
     let budget = Budget {
         per_day: req.false_alarms_per_day,
         samples_per_day: 86_400.0 / run.info().model.dt_s.max(1e-6),
     };
-    let (monitors, expected) = thresholds(&fit, &qm.monitors, &budget);
+    let (mut monitors, mut expected) = thresholds(&fit, &qm.monitors, &budget);
+    if qm.follow.is_empty() {
+        monitors.follow_h_q8 = i32::MAX;
+        expected.per_day[4] = 0.0;
+    }
     report.step_detector = describe_step(&step, monitors.step_h_q8);
+    report.decoupling_detector = crate::follow_fit::describe(follow.as_ref(), monitors.follow_h_q8);
     let hours = |rows: usize| rows as f64 * run.info().model.dt_s / 3600.0;
     report.monitors = Some(MonitorsFit {
         target_hours: hours(fit.rows[0]),

@@ -13,6 +13,8 @@ pub struct BuildReport {
     pub fine_tuned_score: Option<f64>,
     /// The step detector as fitted and set.
     pub step_detector: String,
+    /// The decoupling detector as fitted and set.
+    pub decoupling_detector: String,
     /// The blob against the float model on the validation part.
     pub accuracy: Option<(Accuracy, bool)>,
     /// Validation rows the accuracy is measured on.
@@ -46,7 +48,7 @@ impl MonitorsFit {
     pub fn line(&self) -> String {
         let e = &self.expected;
         format!(
-            "alarms fitted on {:.1} clean hours ({:.1} of the target's parts, {:.1} of {} --history recording(s)), margin {:.2}: expected at most {:.2} false alarms per day on such streams (relax/mono/ood/step {:.2}/{:.2}/{:.2}/{:.2}); stuck after {} unchanged samples (longest clean run {})",
+            "alarms fitted on {:.1} clean hours ({:.1} of the target's parts, {:.1} of {} --history recording(s)), margin {:.2}: expected at most {:.2} false alarms per day on such streams (relax/mono/ood/step/decoupled {:.2}/{:.2}/{:.2}/{:.2}/{:.2}); stuck after {} unchanged samples (longest clean run {})",
             self.target_hours + self.history_hours,
             self.target_hours,
             self.history_hours,
@@ -57,6 +59,7 @@ impl MonitorsFit {
             e.per_day[1],
             e.per_day[2],
             e.per_day[3],
+            e.per_day[4],
             self.stuck_after,
             self.longest_unchanged_run
         )
@@ -78,6 +81,12 @@ impl BuildReport {
         }
         if !self.step_detector.is_empty() {
             out.push(format!("export: step detector: {}", self.step_detector));
+        }
+        if !self.decoupling_detector.is_empty() {
+            out.push(format!(
+                "export: decoupling detector: {}",
+                self.decoupling_detector
+            ));
         }
         if let Some(m) = &self.monitors {
             out.push(format!("export: {}", m.line()));

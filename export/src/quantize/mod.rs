@@ -102,6 +102,8 @@ pub struct QModel {
     pub step_noise: Vec<u8>,
     /// The step detector's predictor weights (Q16), little endian.
     pub step_predictor: Vec<u8>,
+    /// The decoupling detector's parameters (`Monitors::follow`), little endian.
+    pub follow: Vec<u8>,
     /// Scale of the fused feature's int16 values.
     pub z_scale: f64,
     /// Scale of every input channel's int16 values (normalised units).
@@ -318,6 +320,8 @@ fn unfitted_monitors(sensitivity_scale: Multiplier, probe_every: u16) -> Monitor
         step_k_q8: 0,
         step_h_q8: i32::MAX,
         stuck_after: 0,
+        follow: I32s(&[]),
+        follow_h_q8: i32::MAX,
         centroids: I16s(&[]),
     }
 }
@@ -433,6 +437,7 @@ impl QModel {
             centroids: le16(&centroids),
             step_noise: Vec::new(),
             step_predictor: Vec::new(),
+            follow: Vec::new(),
             z_scale: s_z,
             input_scale,
             correction: QCorrection::network(),
@@ -511,6 +516,7 @@ impl QModel {
                 centroids: I16s(&self.centroids),
                 step_noise: I32s(&self.step_noise),
                 step_predictor_q16: I32s(&self.step_predictor),
+                follow: I32s(&self.follow),
                 ..self.monitors
             },
             correction: self.correction.view(),

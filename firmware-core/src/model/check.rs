@@ -203,6 +203,15 @@ impl Model<'_> {
             "monitors.step_noise",
             noise.is_empty() || (noise.len() == 1 + c && noise.get(0) > 0),
         )?;
+        let f = &m.follow;
+        ensure("monitors.follow", f.0.len().is_multiple_of(4))?;
+        ensure(
+            "monitors.follow",
+            f.is_empty()
+                || (f.len() == crate::follow_len(c)
+                    && (1..=crate::follow::FOLLOW_MAX_SHIFT).contains(&f.get(0))
+                    && f.get(1) > 0),
+        )?;
         let k = &self.correction;
         ensure(
             "correction.weights",

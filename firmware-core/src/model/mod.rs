@@ -227,6 +227,14 @@ pub struct Monitors<'a> {
     pub step_h_q8: i32,
     /// Samples of an unchanged principal input that raise the stuck alarm (0: off).
     pub stuck_after: u16,
+    /// The decoupling detector (format version 11; [`crate::Follow`]): the low-passes' base
+    /// shift, the residual's sigma (Q8 int16 input units), the prediction's constant (Q8),
+    /// then per other channel the weights of its short, middle and unfiltered band (Q16);
+    /// [`crate::follow_len`] words. Empty: no detector.
+    #[serde(borrow)]
+    pub follow: I32s<'a>,
+    /// CUSUM level that raises the (latched) decoupling alarm, Q8; `i32::MAX` disables.
+    pub follow_h_q8: i32,
     /// Centroids of the training strata in the fused feature's int16 scale, `[n, d]`.
     #[serde(borrow)]
     pub centroids: I16s<'a>,
@@ -385,6 +393,8 @@ impl Model<'_> {
             step_k_q8: 0,
             step_h_q8: i32::MAX,
             stuck_after: 0,
+            follow: I32s(&[]),
+            follow_h_q8: i32::MAX,
             centroids: I16s(&[]),
         },
         correction: Correction::NETWORK,

@@ -89,6 +89,10 @@
 // transmitter; cleared by the next change).
 #define CALIB_ALARM_STUCK 16
 
+// Alarm bit: the principal reading no longer follows the process the other channels show (a
+// sensing element come loose; latched until `calib_acknowledge`).
+#define CALIB_ALARM_DECOUPLED 32
+
 // What one accepted reading yields.
 typedef struct CalibOutput {
   // Calibrated value, Q16.16 engineering units (divide by 65536.0).

@@ -83,6 +83,9 @@ pub const CALIB_ALARM_STEP: u8 = 8;
 /// Alarm bit: the principal reading has not changed for the blob's stuck length (a frozen
 /// transmitter; cleared by the next change).
 pub const CALIB_ALARM_STUCK: u8 = 16;
+/// Alarm bit: the principal reading no longer follows the process the other channels show (a
+/// sensing element come loose; latched until `calib_acknowledge`).
+pub const CALIB_ALARM_DECOUPLED: u8 = 32;
 
 /// What one accepted reading yields.
 #[repr(C)]
