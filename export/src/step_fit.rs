@@ -280,6 +280,26 @@ fn fit_noise_model(
     Ok(model)
 }
 
+/// The step detector in words: predictor (its constant weights), noise model, CUSUM level.
+pub(crate) fn describe(step: &StepPredictor, level_q8: i32) -> String {
+    let real = |v: &i32, one: f64| (f64::from(*v) / one * 1e4).round() / 1e4;
+    let width = step.weights_q16.len() / 3;
+    format!(
+        "predictor {:?} (+ terms in the noise ratio and its square), noise sigma = max({:.1}, {:.1} + {:?} . x) int16 units, CUSUM level {:.1} sigma",
+        step.weights_q16[..width]
+            .iter()
+            .map(|v| real(v, 65536.0))
+            .collect::<Vec<_>>(),
+        f64::from(step.noise[0]) / 256.0,
+        f64::from(step.noise[1]) / 256.0,
+        step.noise[2..]
+            .iter()
+            .map(|v| real(v, 65536.0))
+            .collect::<Vec<_>>(),
+        f64::from(level_q8) / 256.0
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

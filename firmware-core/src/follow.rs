@@ -8,7 +8,7 @@
 //! one), and a CUSUM adds the log-likelihood ratio of "the reading does not move with the
 //! prediction" against "it follows it", sample by sample: with the reading's band `Y` and the
 //! residual `E = Y - P` in units of the residual's sigma, the increment is `rho(E) - rho(Y)`,
-//! `rho` the Huber loss (quadratic up to [`CLIP_SIGMA`], linear beyond: a process disturbance
+//! `rho` the Huber loss (quadratic up to [`CLIP_SIGMA`](crate::follow::CLIP_SIGMA), linear beyond: a process disturbance
 //! the other channels do not see moves the reading alone, and must weigh as an outlier, not as
 //! evidence). While the process is still, `P` is near 0 and nothing accumulates either way;
 //! when it moves and the reading does not, `Y` stays near 0 and the sum grows by `rho(P)`.

@@ -23,7 +23,7 @@ use crate::calibrate;
 use crate::history::CleanStreams;
 use crate::loaded::LoadedRun;
 use crate::quantize::{QCorrection, QModel, QuantizeInputs};
-use crate::step_fit::{STEP_K_Q8, StepPredictor, fit_step_predictor};
+use crate::step_fit::{STEP_K_Q8, fit_step_predictor};
 use crate::thresholds::{Budget, FitScores, part_outputs, thresholds};
 
 mod choose;
@@ -437,7 +437,7 @@ fn fit_monitors(
         monitors.follow_h_q8 = i32::MAX;
         expected.per_day[4] = 0.0;
     }
-    report.step_detector = describe_step(&step, monitors.step_h_q8);
+    report.step_detector = crate::step_fit::describe(&step, monitors.step_h_q8);
     report.decoupling_detector = crate::follow_fit::describe(follow.as_ref(), monitors.follow_h_q8);
     let hours = |rows: usize| rows as f64 * run.info().model.dt_s / 3600.0;
     report.monitors = Some(MonitorsFit {
@@ -474,26 +474,6 @@ fn interval(run: &LoadedRun, residuals: &ResidualStats) -> (Vec<u8>, i32) {
         .collect();
     let miss = ((1.0 - INTERVAL_COVERAGE) * 65_536.0).round() as i32;
     (half, miss)
-}
-
-/// The step detector in words: predictor (its constant weights), noise model, CUSUM level.
-fn describe_step(step: &StepPredictor, level_q8: i32) -> String {
-    let real = |v: &i32, one: f64| (f64::from(*v) / one * 1e4).round() / 1e4;
-    let width = step.weights_q16.len() / 3;
-    format!(
-        "predictor {:?} (+ terms in the noise ratio and its square), noise sigma = max({:.1}, {:.1} + {:?} . x) int16 units, CUSUM level {:.1} sigma",
-        step.weights_q16[..width]
-            .iter()
-            .map(|v| real(v, 65536.0))
-            .collect::<Vec<_>>(),
-        f64::from(step.noise[0]) / 256.0,
-        f64::from(step.noise[1]) / 256.0,
-        step.noise[2..]
-            .iter()
-            .map(|v| real(v, 65536.0))
-            .collect::<Vec<_>>(),
-        f64::from(level_q8) / 256.0
-    )
 }
 
 /// Builds the blob of a finished run.

@@ -1,15 +1,14 @@
 //! The blob payload: the quantized PI-LongNet-CNN with everything the engine and the alarms
 //! need, borrowed from the blob bytes.
 //!
-//! The structure mirrors the float model (`host-trainer/src/model`): input normalisation,
-//! CNN streams, projection, dilated attention blocks, gated fusion, calibration and drift
-//! heads; then the device's physics constants and the alarm statistics. Layer norms are
-//! split into an integer standardisation (in Q11, see [`crate::quant::normalize`]) and, where
-//! a linear layer follows, `gamma` and `beta` folded into that layer at export. [`Model::check`](crate::model::Model::check)
+//! The structure mirrors the float model (`host-trainer/src/model`): input normalisation, CNN
+//! streams, projection, dilated attention blocks, gated fusion, calibration and drift heads,
+//! the device's physics constants and the alarm statistics. Layer norms are split into an
+//! integer standardisation (Q11, [`crate::quant::normalize`]) and, where a linear layer follows,
+//! `gamma` and `beta` folded into it at export. [`Model::check`](crate::model::Model::check)
 //! verifies every shape once at load time, so inference never meets an inconsistent array.
 
 use serde::{Deserialize, Serialize};
-
 /// The checks a payload passes at load time (shapes, capacities, plausible numbers).
 mod check;
 
@@ -203,14 +202,11 @@ pub struct Monitors<'a> {
     /// over [`Model::probe_stages`] samples) starts on every this many samples; in between,
     /// the last finished probe's value stands.
     pub probe_every: u16,
-    /// The step detector's one-step predictor of the principal reading's difference, Q16
-    /// (format version 10; Q12 and three lags from 3): per feature (the principal's
-    /// [`crate::STEP_LAGS`] previous differences, newest first, then each other
-    /// channel's current and previous difference: channel 1 now, channel 1 before, channel 2
-    /// now, ...; [`crate::step_features`] of them) a constant weight, then one per
-    /// feature times the noise ratio `s`, then one times `s^2` (`s` = sigma over the noise
-    /// model's floor, Q8 in the engine): the actuator follows the load command, the reading
-    /// the process, and under vibration the predictor smooths the reading's white noise.
+    /// The step detector's one-step predictor of the principal's difference, Q16 (format 10):
+    /// per feature (the principal's [`crate::STEP_LAGS`] previous differences, newest first,
+    /// then each other channel's current and previous difference; [`crate::step_features`])
+    /// a constant weight, then one times the noise ratio `s` (sigma over the noise model's
+    /// floor, Q8), then one times `s^2`: under vibration it smooths the reading's noise.
     #[serde(borrow)]
     pub step_predictor_q16: I32s<'a>,
     /// The predictor's noise scale as a function of the reading's other channels (format
@@ -227,13 +223,11 @@ pub struct Monitors<'a> {
     pub step_h_q8: i32,
     /// Samples of an unchanged principal input that raise the stuck alarm (0: off).
     pub stuck_after: u16,
-    /// The decoupling detector (format version 11; [`crate::Follow`]): the low-passes' base
-    /// shift, the residual's sigma (Q8 int16 input units), the prediction's constant (Q8),
-    /// then per other channel the weights of its short, middle and unfiltered band (Q16);
-    /// [`crate::follow_len`] words. Empty: no detector.
+    /// The decoupling detector (format 11, [`crate::Follow`], [`crate::follow_len`] words;
+    /// empty: none): base shift, sigma (Q8), constant (Q8), per other channel 3 weights (Q16).
     #[serde(borrow)]
     pub follow: I32s<'a>,
-    /// CUSUM level that raises the (latched) decoupling alarm, Q8; `i32::MAX` disables.
+    /// CUSUM level of the (latched) decoupling alarm, Q8; `i32::MAX` disables.
     pub follow_h_q8: i32,
     /// Centroids of the training strata in the fused feature's int16 scale, `[n, d]`.
     #[serde(borrow)]
