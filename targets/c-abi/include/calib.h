@@ -52,11 +52,11 @@
 
 // Bytes of state an `edge` engine needs on a 32-bit target (checked at compile time: exact
 // there, so that a buffer one word short is refused).
-#define CALIB_EDGE_STATE_BYTES 29408
+#define CALIB_EDGE_STATE_BYTES 29632
 
 // Bytes of state a `paper` engine needs on a 32-bit target (checked at compile time: exact
 // there).
-#define CALIB_PAPER_STATE_BYTES 105248
+#define CALIB_PAPER_STATE_BYTES 105472
 
 // Most input channels a reading may have (`firmware_core::capacity::CHANNELS`).
 #define CALIB_MAX_CHANNELS 8

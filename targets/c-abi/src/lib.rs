@@ -55,10 +55,10 @@ pub const CALIB_PRESET_PAPER: u32 = 2;
 pub const CALIB_STATE_ALIGN: usize = 8;
 /// Bytes of state an `edge` engine needs on a 32-bit target (checked at compile time: exact
 /// there, so that a buffer one word short is refused).
-pub const CALIB_EDGE_STATE_BYTES: usize = 29_408;
+pub const CALIB_EDGE_STATE_BYTES: usize = 29_632;
 /// Bytes of state a `paper` engine needs on a 32-bit target (checked at compile time: exact
 /// there).
-pub const CALIB_PAPER_STATE_BYTES: usize = 105_248;
+pub const CALIB_PAPER_STATE_BYTES: usize = 105_472;
 
 /// Most input channels a reading may have (`firmware_core::capacity::CHANNELS`).
 pub const CALIB_MAX_CHANNELS: usize = 8;
