@@ -106,9 +106,11 @@ impl<const C: usize> Follow<C> {
         self.samples = self.samples.saturating_add(1);
     }
 
-    /// Whether the long low-pass has settled (twice its time constant since the restart).
+    /// Whether the long low-pass has run for its time constant since the restart (every
+    /// band starts at 0 there and passes the same filters, so the prediction holds while they
+    /// settle).
     pub fn warm(&self, shift: u8) -> bool {
-        self.samples > 2u32 << (u32::from(shift).min(FOLLOW_MAX_SHIFT as u32) + 4)
+        self.samples > 1u32 << (u32::from(shift).min(FOLLOW_MAX_SHIFT as u32) + 4)
     }
 
     /// Band `b` of channel `ch` at the reading `x` just filtered, Q8: the short (b = 0) or
@@ -206,7 +208,7 @@ mod tests {
         assert_eq!(f.score(&I32s(&[]), &[100, 200]), 0);
         let p = params();
         let params = I32s(&p);
-        for x in stream(2 << 8, 0) {
+        for x in stream(1 << 8, 0) {
             assert_eq!(f.score(&params, &x), 0);
         }
     }

@@ -613,26 +613,13 @@ fn a_reading_that_stops_changing_raises_the_stuck_alarm_and_the_next_change_clea
     assert!(!stuck(&e.push(t, &x[..CHANNELS]).unwrap()));
 }
 
-/// The recording's finite samples `cycles` times over, forwards and backwards in turn (no
-/// jump at the turns) at one regular interval (no gap, so no restart).
-fn cycled(cycles: usize) -> Vec<(u64, [f32; 8])> {
+/// The recording's finite samples at one regular interval (no gap, so no restart).
+fn regular() -> Vec<(u64, [f32; 8])> {
     let s = samples();
     let dt = s[1].0 - s[0].0;
-    let finite: Vec<[f32; 8]> = s
-        .iter()
+    s.iter()
         .map(|&(_, x)| x)
         .filter(|x| x[..CHANNELS].iter().all(|v| v.is_finite()))
-        .collect();
-    let n = finite.len();
-    (0..cycles * n)
-        .map(|i| {
-            let k = i % n;
-            finite[if (i / n).is_multiple_of(2) {
-                k
-            } else {
-                n - 1 - k
-            }]
-        })
         .enumerate()
         .map(|(i, x)| (s[0].0 + i as u64 * dt, x))
         .collect()
@@ -646,10 +633,11 @@ fn the_decoupling_detector_ships_in_the_blob_and_stays_quiet_on_the_clean_record
     assert_eq!(follow.len(), firmware_core::follow_len(CHANNELS));
     let level = e.model().monitors.follow_h_q8;
     assert!(level > 0 && level < i32::MAX, "level {level}");
-    // Six passes over the recording (past the detector's warm-up): it scores, and the reading,
-    // which follows the other channels throughout, never raises the alarm. (Its catches are
-    // measured on the simulated lines: tests/tests/int_engine.rs, docs/firmware.md.)
-    let out: Vec<Output> = cycled(6)
+    // The recording (past the detector's warm-up: its long low-pass's time constant): it
+    // scores, and the reading, which follows the other channels, never raises the alarm.
+    // (Its catches are measured on the simulated lines: tests/tests/int_engine.rs and
+    // docs/firmware.md.)
+    let out: Vec<Output> = regular()
         .iter()
         .filter_map(|(t, x)| e.push(*t, &x[..CHANNELS]).ok())
         .collect();

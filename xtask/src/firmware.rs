@@ -506,7 +506,8 @@ pub fn firmware(preset: &str, program: Program, network: Network) -> Result<Figu
         "==> firmware assets for the {preset} preset in {}",
         work.display()
     );
-    let rows = if preset == "paper" { 320 } else { 400 };
+    // Long enough that most steps run warmed up (the decoupling detector's low-pass: 64-256).
+    let rows = if preset == "paper" { 320 } else { 1000 };
     assets(preset, network, &work, rows)?;
     let elf = build_program(program, preset, &work)?;
     eprintln!("==> QEMU mps2-an386 (cortex-m4, -icount shift=0)");
