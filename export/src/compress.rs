@@ -174,10 +174,12 @@ pub fn student_name(c: &ModelConfig) -> String {
     )
 }
 
-/// The start of the file names of `c`'s students (`d..-w..-r..-h..-s`), the steps follow.
+/// The start of the file names of `c`'s students (`d..-w..-r..-h..-t..-s`: `t` the checkpoint
+/// rule, 2 = closest to the teacher, so that students kept by an older rule are not read
+/// back), the steps follow.
 fn student_stem(c: &ModelConfig) -> String {
     format!(
-        "d{}-w{}-r{}-h{}-s",
+        "d{}-w{}-r{}-h{}-t2-s",
         c.d_model, c.cnn_width, c.residual_hidden, c.heads
     )
 }

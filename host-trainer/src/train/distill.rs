@@ -6,8 +6,11 @@
 //! (so the same receptive field and dilation pattern) but narrower layers is trained on every
 //! row of the target's training part against the teacher's own outputs (value and drift
 //! state), plus the run's training labels; the device's physics constants are the teacher's.
-//! Validation (the run's own score) keeps the best student. Deterministic: the student's
-//! initial weights come from the seed, every batch from (seed, stage, step).
+//! The kept student is the checkpoint closest to the teacher on every row of the validation
+//! part (labels unused), so that the validation labels stay out of sample for the export's
+//! choice among students: selecting the checkpoint by the validation labels as well made a
+//! student look up to 8 % better than its teacher there and 3 % worse on test. Deterministic:
+//! the student's initial weights come from the seed, every batch from (seed, stage, step).
 
 use burn::grad_clipping::GradientClipping;
 use burn::module::Module;
@@ -23,7 +26,8 @@ use crate::model::{ModelConfig, PiLongNet, SensorId};
 const DISTILL_STAGE: usize = 1 << 21;
 
 /// Trains a `student` config for `steps` steps against `teacher` on the target's training
-/// part; returns the student with the best validation score and that score.
+/// part; returns the checkpoint closest to the teacher on the validation part and its
+/// validation score.
 pub fn distill(
     settings: &TrainSettings,
     data: &TrainData<'_>,
@@ -40,10 +44,12 @@ pub fn distill(
     let teacher = PiLongNet::new(&teacher.config, &device)
         .load_record(teacher.clone().into_record())
         .no_grad();
+    let teacher_values = trainer.validation_values(&teacher);
     let mut model = PiLongNet::seeded(student, settings.seed ^ DISTILL_STAGE as u64, &device);
     // The device's gain, offset and physics constants do not depend on the widths.
     model.eta = teacher.eta.clone();
     let mut best = (model.clone(), f64::INFINITY);
+    let mut closest = f64::INFINITY;
     let mut optim: ModuleOptimizer = AdamConfig::new()
         .init()
         .with_grad_clipping(GradientClipping::Norm(1.0));
@@ -68,9 +74,10 @@ pub fn distill(
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(settings.lr, model, grads);
         if (step + 1) % settings.eval_every == 0 || step + 1 == steps {
-            let score = trainer.validate(&model, stage);
-            if score < best.1 {
-                best = (model.clone(), score);
+            let gap = trainer.disagreement(&model, &teacher_values);
+            if gap < closest {
+                closest = gap;
+                best = (model.clone(), trainer.validate(&model, stage));
             }
         }
     }

@@ -55,6 +55,38 @@ impl Trainer<'_> {
     }
 }
 
+impl Trainer<'_> {
+    /// The target model's values on every row of the validation part (no labels needed).
+    pub(super) fn validation_values(&self, model: &PiLongNet) -> Vec<f32> {
+        let v = self.data.target.split.validation.clone();
+        let plain = self.settings.backend.device();
+        predict(
+            &model.valid(),
+            self.data.target,
+            v,
+            SensorId::TARGET,
+            None,
+            false,
+            &plain,
+        )
+        .y
+    }
+
+    /// How far `model` is from `reference` (values on every validation row, as
+    /// [`Trainer::validation_values`] gives them): the RMS difference, labels unused.
+    pub(super) fn disagreement(&self, model: &PiLongNet, reference: &[f32]) -> f64 {
+        let y = self.validation_values(model);
+        if y.is_empty() {
+            return f64::INFINITY;
+        }
+        crate::stats::rmse_of(
+            y.iter()
+                .zip(reference)
+                .map(|(&a, &b)| f64::from(a) - f64::from(b)),
+        )
+    }
+}
+
 /// RMSE of predictions `pred` (starting at row `offset`) against `target` on `rows`;
 /// infinite without rows, so that such a score never wins early stopping.
 fn rmse_rows(pred: &[f32], target: &[f32], rows: &[usize], offset: usize) -> f64 {
