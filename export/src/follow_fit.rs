@@ -11,6 +11,7 @@ use std::path::Path;
 
 use firmware_core::capacity::CHANNELS;
 use firmware_core::follow::FOLLOW_BANDS;
+use firmware_core::layers::I32s;
 use firmware_core::{Follow, follow_features};
 use host_trainer::data::Series;
 use host_trainer::linalg::NormalEquations;
@@ -51,22 +52,20 @@ impl FollowFit {
     }
 }
 
-/// Calls `each(shift index, band features, reading's band)` on every warmed-up accepted
-/// sample of the fitting streams, through one filter per shift in [`SHIFTS`] (restarted at
-/// each gap, a refused reading skipped).
-fn visit_bands(
+/// Calls `each(shift index, filter, reading)` on every warmed-up accepted sample of the
+/// fitting streams, through one filter per shift in [`SHIFTS`] (restarted at each gap, a
+/// refused reading skipped), the filter having just taken the reading.
+fn visit_filtered(
     engine: &AnyEngine<'_>,
     streams: &CleanStreams<'_>,
-    mut each: impl FnMut(usize, &[f64], f64),
+    mut each: impl FnMut(usize, &Follow<CHANNELS>, &[i16]),
 ) -> Result<(), ExportError> {
     streams.visit(|series: &Series, rows, part| {
         if part == Part::Validation {
             return Ok(());
         }
-        let channels = series.channels().min(CHANNELS);
         let starts = series.segment_starts();
         let mut filters = [Follow::<CHANNELS>::new(); SHIFTS.len()];
-        let mut features = vec![0.0; follow_features(channels)];
         for row in rows.clone() {
             if row > rows.start && starts.get(row) != starts.get(row - 1) {
                 filters = [Follow::new(); SHIFTS.len()];
@@ -76,19 +75,36 @@ fn visit_bands(
             };
             for (k, (f, &shift)) in filters.iter_mut().zip(&SHIFTS).enumerate() {
                 f.filter(shift, &x);
-                if !f.warm(shift) {
-                    continue;
+                if f.warm(shift) {
+                    each(k, f, &x);
                 }
-                for ch in 1..channels {
-                    for b in 0..FOLLOW_BANDS {
-                        features[FOLLOW_BANDS * (ch - 1) + b] = f64::from(f.band(ch, b, &x));
-                    }
-                }
-                each(k, &features, f64::from(f.band(0, FOLLOW_BANDS - 1, &x)));
             }
         }
         Ok(())
     })
+}
+
+/// `Monitors::follow` for base shift `shift`, residual sigma `sigma_q8` and the least-squares
+/// solution `w` (one weight per band, then the coefficient of the constant feature 256).
+fn params_of(shift: u8, sigma_q8: i32, w: &[f64]) -> Vec<i32> {
+    let q16 = |v: f64| (v * 65_536.0).round().clamp(-2.0e9, 2.0e9) as i64;
+    let constant = w.last().map_or(0, |&c| q16(c) >> 8);
+    let mut params = vec![
+        i32::from(shift),
+        sigma_q8,
+        constant.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32,
+    ];
+    params.extend(
+        w[..w.len().saturating_sub(1)]
+            .iter()
+            .map(|&v| q16(v) as i32),
+    );
+    params
+}
+
+/// Little-endian bytes of `params`, as the blob holds them.
+fn bytes_of(params: &[i32]) -> Vec<u8> {
+    params.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
 /// The detector fitted on `streams` for the blob `bytes` (its input scaling); None when the
@@ -105,34 +121,37 @@ pub fn fit_follow(
     let width = follow_features(channels) + 1;
     let mut eqs: Vec<NormalEquations> =
         SHIFTS.iter().map(|_| NormalEquations::new(width)).collect();
-    visit_bands(&engine, streams, |k, f, y| {
-        let mut row = f.to_vec();
-        row.push(256.0);
-        eqs[k].add(&row, y);
+    let mut row = vec![0.0; width];
+    visit_filtered(&engine, streams, |k, f, x| {
+        for ch in 1..channels {
+            for b in 0..FOLLOW_BANDS {
+                row[FOLLOW_BANDS * (ch - 1) + b] = f64::from(f.band(ch, b, x));
+            }
+        }
+        row[width - 1] = 256.0;
+        eqs[k].add(&row, f64::from(f.band(0, FOLLOW_BANDS - 1, x)));
     })?;
     let samples = eqs.first().map_or(0, |e| e.rows()) as u64;
     let ridge = crate::step_fit::ridge(samples);
-    // Weights (Q16) and the constant (Q8) per shift, as the engine applies them.
-    let weights: Vec<Option<Vec<i64>>> = eqs
+    // Per shift, the quantized predictor (sigma set below) and its blob bytes, so that the
+    // residuals are the engine's own ([`Follow::prediction`]).
+    let fitted: Vec<Option<(Vec<i32>, Vec<u8>)>> = eqs
         .into_iter()
-        .map(|e| {
+        .zip(SHIFTS)
+        .map(|(e, shift)| {
             e.solve(|_| ridge).map(|w| {
-                w.iter()
-                    .map(|v| (v * 65_536.0).round().clamp(-2.0e9, 2.0e9) as i64)
-                    .collect()
+                let params = params_of(shift, 1, &w);
+                let bytes = bytes_of(&params);
+                (params, bytes)
             })
         })
         .collect();
-    let predict = |w: &[i64], f: &[f64]| -> f64 {
-        let acc: i64 =
-            f.iter().zip(w).map(|(&v, &w)| w * v as i64).sum::<i64>() + (w[w.len() - 1] >> 8 << 16);
-        (acc >> 16) as f64
-    };
     let mut sums = vec![(0.0f64, 0.0f64, 0.0f64, 0u64); SHIFTS.len()];
     let mut abs_residuals: Vec<Sketch> = SHIFTS.iter().map(|_| Sketch::new()).collect();
-    visit_bands(&engine, streams, |k, f, y| {
-        if let Some(w) = &weights[k] {
-            let e = y - predict(w, f);
+    visit_filtered(&engine, streams, |k, f, x| {
+        if let Some((_, bytes)) = &fitted[k] {
+            let y = f64::from(f.band(0, FOLLOW_BANDS - 1, x));
+            let e = y - f.prediction(&I32s(bytes), x) as f64;
             let s = &mut sums[k];
             *s = (s.0 + y, s.1 + y * y, s.2 + e * e, s.3 + 1);
             abs_residuals[k].add(e.abs());
@@ -150,19 +169,16 @@ pub fn fit_follow(
     let Some((best, _)) = explained
         .iter()
         .enumerate()
-        .filter(|(k, _)| weights[*k].is_some())
+        .filter(|(k, _)| fitted[*k].is_some())
         .max_by(|a, b| a.1.1.total_cmp(&b.1.1))
     else {
         return Ok(None);
     };
-    let w = weights[best].as_deref().unwrap_or_default();
+    let Some((mut params, _)) = fitted.into_iter().nth(best).flatten() else {
+        return Ok(None);
+    };
     let sigma = (1.4826 * abs_residuals[best].quantile(0.5)).max(1.0);
-    let mut params = vec![
-        i32::from(SHIFTS[best]),
-        sigma.round().min(f64::from(i32::MAX)) as i32,
-        (w[w.len() - 1] >> 8).clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32,
-    ];
-    params.extend(w[..w.len() - 1].iter().map(|&v| v as i32));
+    params[1] = sigma.round().min(f64::from(i32::MAX)) as i32;
     Ok(Some(FollowFit {
         params,
         shift: SHIFTS[best],

@@ -124,6 +124,21 @@ impl<const C: usize> Follow<C> {
         v - long
     }
 
+    /// The principal's band as the other channels' bands predict it under `params` (see
+    /// [`follow_len`]; the constant, then each band's Q16 weight), at the reading `x` just
+    /// filtered, Q8.
+    pub fn prediction(&self, params: &I32s<'_>, x: &[i16]) -> i64 {
+        let aux = (params.len().saturating_sub(3)) / FOLLOW_BANDS;
+        let mut acc = i64::from(params.get(2)) << 16;
+        for ch in 1..=aux {
+            for b in 0..FOLLOW_BANDS {
+                let w = i64::from(params.get(3 + FOLLOW_BANDS * (ch - 1) + b));
+                acc += w * i64::from(self.band(ch, b, x));
+            }
+        }
+        acc >> 16
+    }
+
     /// One accepted reading `x` under the blob's parameters `params` (see [`follow_len`];
     /// empty: off): filters it and, once warm, adds its log-likelihood ratio to the CUSUM.
     /// Returns the CUSUM, Q8.
@@ -137,15 +152,7 @@ impl<const C: usize> Follow<C> {
             return 0;
         }
         let sigma = i64::from(params.get(1)).max(1);
-        let aux = (params.len().saturating_sub(3)) / FOLLOW_BANDS;
-        let mut acc = i64::from(params.get(2)) << 16;
-        for ch in 1..=aux {
-            for b in 0..FOLLOW_BANDS {
-                let w = i64::from(params.get(3 + FOLLOW_BANDS * (ch - 1) + b));
-                acc += w * i64::from(self.band(ch, b, x));
-            }
-        }
-        let p = acc >> 16;
+        let p = self.prediction(params, x);
         let y = i64::from(self.band(0, FOLLOW_BANDS - 1, x));
         let in_sigma = |v: i64| (v << 8).checked_div(sigma).unwrap_or(0);
         let inc = huber_q8(in_sigma(y - p)) - huber_q8(in_sigma(y));

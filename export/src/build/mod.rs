@@ -433,6 +433,8 @@ fn fit_monitors(
         samples_per_day: 86_400.0 / run.info().model.dt_s.max(1e-6),
     };
     let (mut monitors, mut expected) = thresholds(&fit, &qm.monitors, &budget);
+    // `thresholds` sees the monitors without their slices (they live in `qm`): whether the
+    // decoupling detector ships is known here.
     if qm.follow.is_empty() {
         monitors.follow_h_q8 = i32::MAX;
         expected.per_day[4] = 0.0;

@@ -779,18 +779,24 @@ fn predict_re_anchors_from_reference_points_like_the_device() {
     assert!(!ok && stderr.contains("time,reference"), "{stderr}");
 }
 
-#[test]
-fn a_time_going_backwards_is_named_in_the_files_own_words() {
-    let d = uci();
-    let dir = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(d.join("target.csv")).unwrap();
+/// The UCI target's CSV with its lines changed by `edit`, written as `name` in `dir`, and the
+/// reader's refusal of it (the test fails if it reads).
+fn edited_target(dir: &Path, name: &str, edit: impl FnOnce(&mut Vec<&str>)) -> (PathBuf, String) {
+    let text = std::fs::read_to_string(uci().join("target.csv")).unwrap();
     let mut lines: Vec<&str> = text.lines().collect();
-    lines.swap(1, 2);
-    let path = dir.path().join("swapped.csv");
+    edit(&mut lines);
+    let path = dir.join(name);
     std::fs::write(&path, lines.join("\n") + "\n").unwrap();
     let err = data::read_series(&path, &schema("co"))
         .unwrap_err()
         .to_string();
+    (path, err)
+}
+
+#[test]
+fn a_time_going_backwards_is_named_in_the_files_own_words() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, err) = edited_target(dir.path(), "swapped.csv", |lines| lines.swap(1, 2));
     // The times as the file writes them (date and clock), not epoch seconds.
     assert!(
         err.contains("time \"1/09/2004 0:00:00\" does not come after the previous row's \"1/09/2004 1:00:00\""),
@@ -808,15 +814,10 @@ fn predict_goes_on_past_a_time_fault_as_the_engine_does() {
     let d = uci();
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_co_run(dir.path());
-    let text = std::fs::read_to_string(d.join("target.csv")).unwrap();
-    let mut lines: Vec<&str> = text.lines().collect();
-    lines.swap(100, 101);
-    lines.insert(300, lines[299]);
-    let path = dir.path().join("faults.csv");
-    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
-    let err = data::read_series(&path, &schema("co"))
-        .unwrap_err()
-        .to_string();
+    let (path, err) = edited_target(dir.path(), "faults.csv", |lines| {
+        lines.swap(100, 101);
+        lines.insert(300, lines[299]);
+    });
     assert!(
         err.contains("2 unusable rows") && err.contains("row 102,") && err.contains("row 301,"),
         "{err}"
@@ -829,7 +830,8 @@ fn predict_goes_on_past_a_time_fault_as_the_engine_does() {
         "{stderr}"
     );
     let rows = records(&out);
-    assert_eq!(rows.len(), lines.len() - 1);
+    let lines = std::fs::read_to_string(&path).unwrap().lines().count();
+    assert_eq!(rows.len(), lines - 1);
     let at = |file_row: usize| &rows[file_row - 2];
     for faulty in [102, 301] {
         assert_eq!(
