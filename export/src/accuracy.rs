@@ -69,6 +69,8 @@ pub struct Accuracy {
     pub rmse_int: f64,
     /// 99th percentile of |float - int|.
     pub p99_abs_diff: f64,
+    /// RMS of float - int over every compared row (labelled or not).
+    pub rms_diff: f64,
     /// Largest |float - int|.
     pub max_abs_diff: f64,
     /// [`MAX_P99_SHARE`] of the float values' (or the references') standard deviation.
@@ -117,6 +119,7 @@ impl Accuracy {
             rmse_int: rmse(labelled.iter().map(|&(_, v, r)| (v, r))),
             p99_abs_diff: quantile(&diffs, 0.99),
             max_abs_diff: diffs.iter().copied().fold(0.0, f64::max),
+            rms_diff: (diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len().max(1) as f64).sqrt(),
             p99_bound: MAX_P99_SHARE * pipeline::summary_of(float).std.max(reference_spread),
             mean_diff: signed_sum / diffs.len().max(1) as f64,
             refused_rows: refused,

@@ -55,9 +55,16 @@ pub struct Candidate {
     /// The same, one paired standard error up ([`upper_ratio`]): what `--max-loss` is
     /// held to, so that a few validation references cannot make a loss look like a gain.
     pub validation_ratio_upper: f64,
+    /// The blob's RMS distance to the run's float model on every validation row (labelled or
+    /// not) over the run's float validation RMSE: how far the candidate moves from the model
+    /// it replaces, measured without labels.
+    pub disagreement: f64,
     /// The same on the test part (`--sweep` only; never used to choose).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub test_ratio: Option<f64>,
+    /// [`Candidate::disagreement`] on the test part (`--sweep` only; never used to choose).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test_disagreement: Option<f64>,
     /// Whether the blob is within `--max-loss` on validation.
     pub within: bool,
 }
@@ -139,18 +146,20 @@ impl Choice {
     /// The table `--sweep` prints.
     pub fn table(&self) -> String {
         let mut out = String::from(
-            "model                     bytes  f32/blob  MACs/step  val ratio  (+1 se)  test ratio  shipped\n",
+            "model                     bytes  f32/blob  MACs/step  val ratio  (+1 se)  val dist  test ratio  test dist  shipped\n",
         );
         for (i, c) in self.candidates.iter().enumerate() {
             out.push_str(&format!(
-                "{:<22} {:>8}  {:>8.2}  {:>9}  {:>9.4}  {:>7.4}  {:>10}  {}\n",
+                "{:<22} {:>8}  {:>8.2}  {:>9}  {:>9.4}  {:>7.4}  {:>8.3}  {:>10}  {:>9}  {}\n",
                 c.name,
                 c.blob_bytes,
                 c.f32_ratio,
                 c.macs_per_step,
                 c.validation_ratio,
                 c.validation_ratio_upper,
+                c.disagreement,
                 c.test_ratio.map_or("-".into(), |r| format!("{r:.4}")),
+                c.test_disagreement.map_or("-".into(), |r| format!("{r:.3}")),
                 if i == self.chosen { "<-" } else { "" }
             ));
         }
@@ -279,15 +288,16 @@ pub fn upper_ratio(pairs: &[(f64, f64)]) -> f64 {
 }
 
 /// Judges one built blob against the run's float validation RMSE `float_rmse`, with `pairs`
-/// the squared errors (blob, run's float model) of every labelled validation row.
+/// the squared errors (blob, run's float model) of every labelled validation row and
+/// `distance` the blob's RMS distance to the run's float model on every validation row.
 pub fn judge(
     (name, halvings): (String, u32),
-    (check, pairs): (&Accuracy, &[(f64, f64)]),
+    (check, (pairs, distance)): (&Accuracy, (Vec<(f64, f64)>, f64)),
     inspection: &crate::inspect::Inspection,
     (float_rmse, f32_bytes, max_loss): (f64, usize, f64),
 ) -> Candidate {
     let ratio = check.rmse_int / float_rmse.max(f64::MIN_POSITIVE);
-    let upper = upper_ratio(pairs);
+    let upper = upper_ratio(&pairs);
     Candidate {
         name,
         halvings,
@@ -296,7 +306,9 @@ pub fn judge(
         macs_per_step: inspection.macs_per_step,
         validation_ratio: ratio,
         validation_ratio_upper: upper,
+        disagreement: distance / float_rmse.max(f64::MIN_POSITIVE),
         test_ratio: None,
+        test_disagreement: None,
         within: check.refused_rows == 0 && upper <= 1.0 + max_loss,
     }
 }

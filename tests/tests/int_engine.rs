@@ -106,6 +106,15 @@ fn the_default_export_chooses_a_student_on_validation_and_verify_finds_its_float
     for c in &choice.candidates[1..] {
         assert!(c.blob_bytes < own.blob_bytes && c.macs_per_step < own.macs_per_step);
         assert!(c.f32_ratio > own.f32_ratio, "{}", choice.table());
+        // A student is another model: further from the run's float model than the run's own
+        // blob, which differs from it by the integer rounding only.
+        assert!(c.disagreement > own.disagreement, "{}", choice.table());
+    }
+    // Against its own float model the run's blob differs by rounding: a small share of the
+    // float model's RMSE, on validation and on test alike.
+    for d in [Some(own.disagreement), own.test_disagreement] {
+        let d = d.expect("--sweep measures the test part too");
+        assert!(d.is_finite() && d < 0.05, "{}", choice.table());
     }
     // The loss is held one paired standard error up, never below the plain ratio.
     for c in &choice.candidates {

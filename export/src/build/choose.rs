@@ -36,34 +36,42 @@ pub(crate) fn choose(
     } else {
         Vec::new()
     };
-    let test_ratio = |bytes: &[u8]| -> Result<f64, ExportError> {
+    let test_ratio = |bytes: &[u8]| -> Result<(f64, f64), ExportError> {
         let ints = part_outputs(bytes, &run.target, test_rows.clone())?;
         let a = Accuracy::of(run, &test_float, &ints, test_rows.clone());
-        Ok(a.rmse_int / a.rmse_float.max(f64::MIN_POSITIVE))
+        let rmse = a.rmse_float.max(f64::MIN_POSITIVE);
+        Ok((a.rmse_int / rmse, a.rms_diff / rmse))
     };
-    // Squared errors (blob, run's float model) on every labelled validation row.
+    // Squared errors (blob, run's float model) on every labelled validation row, and the
+    // blob's RMS distance to the run's float model on every validation row (labels unused).
     let val_rows = run.prep.split.validation.clone();
     let val_float = float_values(run, run.model(), val_rows.clone());
-    let pairs = |bytes: &[u8]| -> Result<Vec<(f64, f64)>, ExportError> {
+    let pairs = |bytes: &[u8]| -> Result<(Vec<(f64, f64)>, f64), ExportError> {
         let ints = part_outputs(bytes, &run.target, val_rows.clone())?;
-        Ok(val_rows
-            .clone()
-            .zip(ints.iter().zip(&val_float))
-            .filter_map(|(row, (int, &f))| {
-                let r = f64::from(run.target.reference[row]?);
-                let v = f64::from(int.as_ref()?.value());
-                Some(((v - r).powi(2), (f - r).powi(2)))
-            })
-            .collect())
+        let values = val_rows.clone().zip(ints.iter().zip(&val_float));
+        let (mut n, mut sum) = (0usize, 0.0);
+        let mut pairs = Vec::new();
+        for (row, (int, &f)) in values {
+            let Some(v) = int.as_ref().map(|o| f64::from(o.value())) else {
+                continue;
+            };
+            n += 1;
+            sum += (v - f).powi(2);
+            if let Some(r) = run.target.reference[row] {
+                let r = f64::from(r);
+                pairs.push(((v - r).powi(2), (f - r).powi(2)));
+            }
+        }
+        Ok((pairs, (sum / n.max(1) as f64).sqrt()))
     };
     let mut first = judge(
         ("run".into(), 0),
-        (&dense.1, &pairs(&dense.0)?),
+        (&dense.1, pairs(&dense.0)?),
         &own,
         scale,
     );
     if req.sweep {
-        first.test_ratio = Some(test_ratio(&dense.0)?);
+        (first.test_ratio, first.test_disagreement) = split(test_ratio(&dense.0)?);
     }
     let mut choice = Choice {
         candidates: vec![first],
@@ -86,12 +94,12 @@ pub(crate) fn choose(
         let (bytes, check) = inputs.blob((&student, &residuals), &mut student_report)?;
         let mut cand = judge(
             (student_name(&config), halvings),
-            (&check, &pairs(&bytes)?),
+            (&check, pairs(&bytes)?),
             &inspect(&bytes)?,
             scale,
         );
         if req.sweep {
-            cand.test_ratio = Some(test_ratio(&bytes)?);
+            (cand.test_ratio, cand.test_disagreement) = split(test_ratio(&bytes)?);
         }
         let within = (req.narrow.is_some() || cand.within) && check.passed(true);
         choice.candidates.push(cand);
@@ -105,4 +113,9 @@ pub(crate) fn choose(
         }
     }
     Ok((best.0, best.1, choice))
+}
+
+/// Both halves of a pair, each `Some`.
+fn split((a, b): (f64, f64)) -> (Option<f64>, Option<f64>) {
+    (Some(a), Some(b))
 }
