@@ -167,7 +167,7 @@ int32_t calib_push(uint8_t *state,
 // `state` was set up by [`calib_init`]; `out` is writable.
 int32_t calib_reference(uint8_t *state, uint64_t time_ms, float value, struct CalibCorrection *out);
 
-// Acknowledges a latched step alarm (after the line was checked).
+// Acknowledges the latched alarms, step and decoupling (after the line was checked).
 //
 // # Safety
 // `state` was set up by [`calib_init`].

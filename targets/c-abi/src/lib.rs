@@ -164,7 +164,7 @@ pub extern "C" fn calib_state_bytes(preset: u32) -> usize {
 trait Api {
     fn push_reading(&mut self, time_ms: u64, values: &[f32], out: &mut CalibOutput) -> i32;
     fn reference_point(&mut self, time_ms: u64, value: f32, out: &mut CalibCorrection) -> i32;
-    fn acknowledge_step(&mut self);
+    fn acknowledge_latched(&mut self);
     fn announce_maintenance(&mut self);
     fn correction(&self) -> CalibCorrection;
     fn set_correction(&mut self, c: Recalibration);
@@ -230,7 +230,7 @@ impl<
         }
     }
 
-    fn acknowledge_step(&mut self) {
+    fn acknowledge_latched(&mut self) {
         self.acknowledge();
     }
 
@@ -419,7 +419,7 @@ pub unsafe extern "C" fn calib_reference(
     unsafe { with_engine(state, |e| e.reference_point(time_ms, value, &mut *out)) }
 }
 
-/// Acknowledges a latched step alarm (after the line was checked).
+/// Acknowledges the latched alarms, step and decoupling (after the line was checked).
 ///
 /// # Safety
 /// `state` was set up by [`calib_init`].
@@ -428,7 +428,7 @@ pub unsafe extern "C" fn calib_acknowledge(state: *mut u8) -> i32 {
     // SAFETY: the caller's promise above.
     unsafe {
         with_engine(state, |e| {
-            e.acknowledge_step();
+            e.acknowledge_latched();
             CALIB_OK
         })
     }
