@@ -37,6 +37,17 @@ pub fn distill_steps(preset: Preset, told: Option<usize>) -> usize {
     })
 }
 
+/// Where a student's distillation starts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StudentInit {
+    /// Seeded weights.
+    #[default]
+    Scratch,
+    /// Cut out of the run's network ([`host_trainer::model::slice::sliced`]).
+    Teacher,
+}
+
 /// One model `export` built and judged.
 #[derive(Clone, Debug, Serialize)]
 pub struct Candidate {
@@ -159,7 +170,8 @@ impl Choice {
                 c.validation_ratio_upper,
                 c.disagreement,
                 c.test_ratio.map_or("-".into(), |r| format!("{r:.4}")),
-                c.test_disagreement.map_or("-".into(), |r| format!("{r:.3}")),
+                c.test_disagreement
+                    .map_or("-".into(), |r| format!("{r:.3}")),
                 if i == self.chosen { "<-" } else { "" }
             ));
         }
@@ -183,35 +195,47 @@ pub fn student_name(c: &ModelConfig) -> String {
     )
 }
 
-/// The start of the file names of `c`'s students (`d..-w..-r..-h..-t..-s`: `t` the checkpoint
-/// rule, 2 = closest to the teacher, so that students kept by an older rule are not read
-/// back), the steps follow.
-fn student_stem(c: &ModelConfig) -> String {
+/// The start of the file names of `c`'s students (`d..-w..-r..-h..-t..-s`: `t` the rule,
+/// 2 = from scratch, the checkpoint closest to the teacher; 3 = the same, cut out of the
+/// teacher; so that students kept by an older rule are not read back), the steps follow.
+fn student_stem(c: &ModelConfig, init: StudentInit) -> String {
+    let rule = match init {
+        StudentInit::Scratch => 2,
+        StudentInit::Teacher => 3,
+    };
     format!(
-        "d{}-w{}-r{}-h{}-t2-s",
+        "d{}-w{}-r{}-h{}-t{rule}-s",
         c.d_model, c.cnn_width, c.residual_hidden, c.heads
     )
 }
 
-/// Where the run keeps the student of `config`'s widths distilled for `steps` steps.
-pub fn student_path(run: &LoadedRun, c: &ModelConfig, steps: usize) -> PathBuf {
+/// Where the run keeps the student of `config`'s widths distilled for `steps` steps from
+/// `init`.
+pub fn student_path(run: &LoadedRun, c: &ModelConfig, steps: usize, init: StudentInit) -> PathBuf {
     run.dir()
         .join("students")
-        .join(format!("{}{steps}.bpk", student_stem(c)))
+        .join(format!("{}{steps}.bpk", student_stem(c, init)))
 }
 
-/// The run's student of `config` distilled for `steps` steps: read back when an earlier
-/// export trained it, else distilled and kept.
+/// The run's student of `config` distilled for `steps` steps from `init`: read back when an
+/// earlier export trained it, else distilled and kept.
 pub fn student(
     run: &LoadedRun,
     config: &ModelConfig,
     steps: usize,
+    init: StudentInit,
 ) -> Result<PiLongNet, ExportError> {
-    let path = student_path(run, config, steps);
+    let path = student_path(run, config, steps, init);
     if let Some(m) = load_student(run, &path, config)? {
+        // The student an export used last is the one `verify` looks for.
+        let _ = std::fs::File::options()
+            .append(true)
+            .open(&path)
+            .and_then(|f| f.set_modified(std::time::SystemTime::now()));
         return Ok(m);
     }
-    let (model, _score) = pipeline::distill_run(&run.run, config, steps)?;
+    let from_teacher = init == StudentInit::Teacher;
+    let (model, _score) = pipeline::distill_run(&run.run, config, steps, from_teacher)?;
     let dir = path.parent().unwrap_or(run.dir());
     std::fs::create_dir_all(dir).map_err(host_trainer::files::FileError::io(dir))?;
     save_record(burn::module::Module::into_record(model.clone()), &path)?;
@@ -235,8 +259,8 @@ fn load_student(
 }
 
 /// The float model a blob of `dims` was quantized from: the run's network, or the student of
-/// those widths an export kept (of several, distilled for different `--distill-steps`, the
-/// file written last).
+/// those widths an export kept (of several, distilled for different `--distill-steps` or
+/// `--student-init`, the one an export wrote or read last).
 pub fn float_model_of(
     run: &LoadedRun,
     dims: firmware_core::blob::Dims,
@@ -251,14 +275,14 @@ pub fn float_model_of(
     let Some((_, config)) = student_configs(own).into_iter().find(|(_, c)| fits(c)) else {
         return Ok(None);
     };
-    let stem = student_stem(&config);
+    let stems = [StudentInit::Scratch, StudentInit::Teacher].map(|i| student_stem(&config, i));
     let newest = std::fs::read_dir(run.dir().join("students"))
         .into_iter()
         .flatten()
         .flatten()
         .filter(|e| {
             let name = e.file_name().to_string_lossy().into_owned();
-            name.starts_with(&stem) && name.ends_with(".bpk")
+            stems.iter().any(|s| name.starts_with(s)) && name.ends_with(".bpk")
         })
         .max_by_key(|e| e.metadata().and_then(|m| m.modified()).ok());
     match newest {

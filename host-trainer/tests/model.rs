@@ -83,3 +83,30 @@ fn the_absolute_index_matters_through_the_dilation_pattern() {
     assert!(a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-6));
     assert!(a.iter().zip(&c).any(|(p, q)| (p - q).abs() > 1e-4));
 }
+
+#[test]
+fn a_student_cut_out_of_the_teacher_is_the_teacher_at_full_width_and_loads_at_half() {
+    use burn::module::Module;
+    use host_trainer::model::slice::sliced;
+    let device = DEFAULT_BACKEND.device();
+    device.seed(5);
+    let model = PiLongNet::new(&Preset::Edge.config(6, 2.0), &device);
+    let x = Tensor::<3>::random([1, 60, 6], Distribution::Normal(0.0, 1.0), &device);
+    let teacher = values(model.forward(x.clone(), 7, SensorId::TARGET).y);
+    // Every unit kept: the same function, whatever the scores chose.
+    let whole = sliced(&model, &model.config, 3, &device).expect("same shapes");
+    let y = values(whole.forward(x.clone(), 7, SensorId::TARGET).y);
+    assert!(teacher.iter().zip(&y).all(|(a, b)| (a - b).abs() < 1e-4));
+    // Half the widths (the same two heads): a model of the student's shapes.
+    let config = model.config.narrowed(1).expect("edge narrows");
+    let half = sliced(&model, &config, 3, &device).expect("same heads and blocks");
+    let loaded = PiLongNet::new(&config, &device)
+        .try_load_record(half.into_record())
+        .expect("the cut has the student's shapes");
+    let y = values(loaded.forward(x, 7, SensorId::TARGET).y);
+    assert!(y.len() == teacher.len() && y.iter().all(|v| v.is_finite()));
+    // Narrowed to 4 dimensions it keeps one head of two: no cut (distilled from scratch).
+    let narrow = model.config.narrowed(3).expect("edge narrows thrice");
+    assert_ne!(narrow.heads, model.config.heads);
+    assert!(sliced(&model, &narrow, 3, &device).is_none());
+}

@@ -230,6 +230,14 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         }),
         Err(export::ExportError::BadArgument(_))
     ));
+    // A student's start means nothing for the run's own dense blob.
+    assert!(matches!(
+        build::build(&BuildRequest {
+            student_init: export::compress::StudentInit::Teacher,
+            ..BuildRequest::of(run)
+        }),
+        Err(export::ExportError::BadArgument(_))
+    ));
     assert!(
         build::build(&BuildRequest {
             run: run.join("missing"),

@@ -64,12 +64,7 @@ pub(crate) fn choose(
         }
         Ok((pairs, (sum / n.max(1) as f64).sqrt()))
     };
-    let mut first = judge(
-        ("run".into(), 0),
-        (&dense.1, pairs(&dense.0)?),
-        &own,
-        scale,
-    );
+    let mut first = judge(("run".into(), 0), (&dense.1, pairs(&dense.0)?), &own, scale);
     if req.sweep {
         (first.test_ratio, first.test_disagreement) = split(test_ratio(&dense.0)?);
     }
@@ -87,7 +82,7 @@ pub(crate) fn choose(
         .into_iter()
         .filter(|(h, _)| req.narrow.is_none_or(|n| n == *h));
     for (halvings, config) in students {
-        let student = student(run, &config, steps)?;
+        let student = student(run, &config, steps, req.student_init)?;
         let mut student_report = own_report.clone();
         let residuals =
             pipeline::residual_stats(&student, &run.prep, &run.info().strata, run.device());

@@ -95,6 +95,12 @@ pub struct BuildRequest {
     /// Students are kept in RUN/students/ by their widths and steps and trained once.
     #[arg(long, value_name = "N", display_order = 1)]
     pub distill_steps: Option<usize>,
+    /// Where each student starts: `scratch`, seeded weights (the default), or `teacher`, cut
+    /// out of the run's network (in every layer the units of largest weights kept, where the
+    /// head count allows; else from scratch), then distilled the same way. Measured in
+    /// docs/results.md: closer to the run's network, so its validation ratio holds better on test.
+    #[arg(long, value_enum, default_value_t = crate::compress::StudentInit::Scratch, display_order = 1)]
+    pub student_init: crate::compress::StudentInit,
 }
 
 /// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
@@ -118,6 +124,7 @@ impl BuildRequest {
             sweep: false,
             narrow: None,
             distill_steps: None,
+            student_init: crate::compress::StudentInit::Scratch,
         }
     }
 }
@@ -341,9 +348,12 @@ impl BuildRequest {
                 "--distill-steps 0: a student needs at least one step".into(),
             ));
         }
-        if !self.compresses() && (self.narrow.is_some() || self.sweep) {
+        let student_option = self.narrow.is_some()
+            || self.sweep
+            || self.student_init != crate::compress::StudentInit::Scratch;
+        if !self.compresses() && student_option {
             return Err(ExportError::BadArgument(
-                "--narrow and --sweep choose among students: not with --dense or --prune".into(),
+                "--narrow, --sweep and --student-init choose among students: not with --dense or --prune".into(),
             ));
         }
         if !(0.0..1.0).contains(&self.prune) {

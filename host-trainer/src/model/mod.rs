@@ -14,6 +14,7 @@ pub mod fusion;
 pub mod gated;
 pub mod head;
 pub mod mask;
+pub mod slice;
 
 use burn::module::Module;
 use burn::nn::{Lstm, LstmConfig};

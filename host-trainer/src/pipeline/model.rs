@@ -62,9 +62,16 @@ pub fn distill_run(
     run: &super::Loaded,
     student: &ModelConfig,
     steps: usize,
+    from_teacher: bool,
 ) -> Result<(PiLongNet, f64), PipelineError> {
     with_training_data(run, |data| {
-        crate::train::distill(&run.info.settings, data, &run.model, student, steps)
+        crate::train::distill(
+            &run.info.settings,
+            data,
+            (&run.model, from_teacher),
+            student,
+            steps,
+        )
     })
 }
 

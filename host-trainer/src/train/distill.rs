@@ -26,12 +26,13 @@ use crate::model::{ModelConfig, PiLongNet, SensorId};
 const DISTILL_STAGE: usize = 1 << 21;
 
 /// Trains a `student` config for `steps` steps against `teacher` on the target's training
-/// part; returns the checkpoint closest to the teacher on the validation part and its
-/// validation score.
+/// part, starting from seeded weights or (`from_teacher`, where the shapes allow) from the
+/// teacher cut to the student's widths ([`crate::model::slice::sliced`]); returns the
+/// checkpoint closest to the teacher on the validation part and its validation score.
 pub fn distill(
     settings: &TrainSettings,
     data: &TrainData<'_>,
-    teacher: &PiLongNet,
+    (teacher, from_teacher): (&PiLongNet, bool),
     student: &ModelConfig,
     steps: usize,
 ) -> (PiLongNet, f64) {
@@ -45,8 +46,13 @@ pub fn distill(
         .load_record(teacher.clone().into_record())
         .no_grad();
     let teacher_values = trainer.validation_values(&teacher);
-    let mut model = PiLongNet::seeded(student, settings.seed ^ DISTILL_STAGE as u64, &device);
-    // The device's gain, offset and physics constants do not depend on the widths.
+    let seed = settings.seed ^ DISTILL_STAGE as u64;
+    // Cut out of the teacher where the shapes allow, else from seeded weights; the device's
+    // gain, offset and physics constants do not depend on the widths.
+    let cut = from_teacher
+        .then(|| crate::model::slice::sliced(&teacher, student, seed, &device))
+        .flatten();
+    let mut model = cut.unwrap_or_else(|| PiLongNet::seeded(student, seed, &device));
     model.eta = teacher.eta.clone();
     let mut best = (model.clone(), f64::INFINITY);
     let mut closest = f64::INFINITY;
