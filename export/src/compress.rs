@@ -311,12 +311,18 @@ pub fn upper_ratio(pairs: &[(f64, f64)]) -> f64 {
     ((mean_t + mean_d + se).max(0.0) / mean_t.max(f64::MIN_POSITIVE)).sqrt()
 }
 
-/// Judges one built blob against the run's float validation RMSE `float_rmse`, with `pairs`
-/// the squared errors (blob, run's float model) of every labelled validation row and
-/// `distance` the blob's RMS distance to the run's float model on every validation row.
+/// A built blob against the run's float model on the validation part.
+pub struct Paired {
+    /// Squared errors (blob, run's float model) of every labelled row.
+    pub pairs: Vec<(f64, f64)>,
+    /// The blob's RMS distance to the run's float model on every row, labelled or not.
+    pub distance: f64,
+}
+
+/// Judges one built blob against the run's float validation RMSE `float_rmse`.
 pub fn judge(
     (name, halvings): (String, u32),
-    (check, (pairs, distance)): (&Accuracy, (Vec<(f64, f64)>, f64)),
+    (check, Paired { pairs, distance }): (&Accuracy, Paired),
     inspection: &crate::inspect::Inspection,
     (float_rmse, f32_bytes, max_loss): (f64, usize, f64),
 ) -> Candidate {

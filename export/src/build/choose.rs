@@ -7,7 +7,9 @@ use host_trainer::pipeline;
 use super::{BuildReport, Inputs};
 use crate::ExportError;
 use crate::accuracy::{Accuracy, float_values};
-use crate::compress::{Choice, distill_steps, judge, student, student_configs, student_name};
+use crate::compress::{
+    Choice, Paired, distill_steps, judge, student, student_configs, student_name,
+};
 use crate::thresholds::part_outputs;
 
 /// The most compressed candidate within `--max-loss` of the run's float validation RMSE, one
@@ -46,7 +48,7 @@ pub(crate) fn choose(
     // blob's RMS distance to the run's float model on every validation row (labels unused).
     let val_rows = run.prep.split.validation.clone();
     let val_float = float_values(run, run.model(), val_rows.clone());
-    let pairs = |bytes: &[u8]| -> Result<(Vec<(f64, f64)>, f64), ExportError> {
+    let pairs = |bytes: &[u8]| -> Result<Paired, ExportError> {
         let ints = part_outputs(bytes, &run.target, val_rows.clone())?;
         let values = val_rows.clone().zip(ints.iter().zip(&val_float));
         let (mut n, mut sum) = (0usize, 0.0);
@@ -62,7 +64,8 @@ pub(crate) fn choose(
                 pairs.push(((v - r).powi(2), (f - r).powi(2)));
             }
         }
-        Ok((pairs, (sum / n.max(1) as f64).sqrt()))
+        let distance = (sum / n.max(1) as f64).sqrt();
+        Ok(Paired { pairs, distance })
     };
     let mut first = judge(("run".into(), 0), (&dense.1, pairs(&dense.0)?), &own, scale);
     if req.sweep {
