@@ -94,12 +94,12 @@ fn a_student_cut_out_of_the_teacher_is_the_teacher_at_full_width_and_loads_at_ha
     let x = Tensor::<3>::random([1, 60, 6], Distribution::Normal(0.0, 1.0), &device);
     let teacher = values(model.forward(x.clone(), 7, SensorId::TARGET).y);
     // Every unit kept: the same function, whatever the scores chose.
-    let whole = sliced(&model, &model.config, 3, &device).expect("same shapes");
+    let whole = sliced(&model, &model.config, &device).expect("same shapes");
     let y = values(whole.forward(x.clone(), 7, SensorId::TARGET).y);
     assert!(teacher.iter().zip(&y).all(|(a, b)| (a - b).abs() < 1e-4));
     // Half the widths (the same two heads): a model of the student's shapes.
     let config = model.config.narrowed(1).expect("edge narrows");
-    let half = sliced(&model, &config, 3, &device).expect("same heads and blocks");
+    let half = sliced(&model, &config, &device).expect("same heads and blocks");
     let loaded = PiLongNet::new(&config, &device)
         .try_load_record(half.into_record())
         .expect("the cut has the student's shapes");
@@ -108,5 +108,5 @@ fn a_student_cut_out_of_the_teacher_is_the_teacher_at_full_width_and_loads_at_ha
     // Narrowed to 4 dimensions it keeps one head of two: no cut (distilled from scratch).
     let narrow = model.config.narrowed(3).expect("edge narrows thrice");
     assert_ne!(narrow.heads, model.config.heads);
-    assert!(sliced(&model, &narrow, 3, &device).is_none());
+    assert!(sliced(&model, &narrow, &device).is_none());
 }

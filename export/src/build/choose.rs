@@ -50,21 +50,16 @@ pub(crate) fn choose(
     let val_float = float_values(run, run.model(), val_rows.clone());
     let pairs = |bytes: &[u8]| -> Result<Paired, ExportError> {
         let ints = part_outputs(bytes, &run.target, val_rows.clone())?;
-        let values = val_rows.clone().zip(ints.iter().zip(&val_float));
-        let (mut n, mut sum) = (0usize, 0.0);
-        let mut pairs = Vec::new();
-        for (row, (int, &f)) in values {
-            let Some(v) = int.as_ref().map(|o| f64::from(o.value())) else {
-                continue;
-            };
-            n += 1;
-            sum += (v - f).powi(2);
-            if let Some(r) = run.target.reference[row] {
-                let r = f64::from(r);
-                pairs.push(((v - r).powi(2), (f - r).powi(2)));
-            }
-        }
-        let distance = (sum / n.max(1) as f64).sqrt();
+        let pairs = val_rows
+            .clone()
+            .zip(ints.iter().zip(&val_float))
+            .filter_map(|(row, (int, &f))| {
+                let r = f64::from(run.target.reference[row]?);
+                let v = f64::from(int.as_ref()?.value());
+                Some(((v - r).powi(2), (f - r).powi(2)))
+            })
+            .collect();
+        let distance = Accuracy::of(run, &val_float, &ints, val_rows.clone()).rms_diff;
         Ok(Paired { pairs, distance })
     };
     let mut first = judge(("run".into(), 0), (&dense.1, pairs(&dense.0)?), &own, scale);

@@ -109,24 +109,20 @@ fn cuttable(teacher: &PiLongNet, config: &ModelConfig) -> bool {
         && t.blocks == config.blocks
         && t.channels == config.channels
         && teacher.lstm.is_none()
+        && t.lstm_context == config.lstm_context
         && config.d_model <= t.d_model
         && config.cnn_width <= t.cnn_width
         && config.residual_hidden <= t.residual_hidden
 }
 
 /// `teacher` cut to `config`'s widths, or `None` where the cut does not apply (another head
-/// count, the LSTM baseline, other kernels or blocks). `seed` draws what is not cut (nothing,
-/// today: every parameter is).
-pub fn sliced(
-    teacher: &PiLongNet,
-    config: &ModelConfig,
-    seed: u64,
-    device: &Device,
-) -> Option<PiLongNet> {
+/// count, the LSTM baseline, other kernels or blocks). Every parameter is the teacher's (cut),
+/// so nothing is drawn.
+pub fn sliced(teacher: &PiLongNet, config: &ModelConfig, device: &Device) -> Option<PiLongNet> {
     if !cuttable(teacher, config) {
         return None;
     }
-    let mut s = PiLongNet::seeded(config, seed, device);
+    let mut s = PiLongNet::new(config, device);
     let keep = top(&stream_scores(teacher), config.d_model);
     cut_cnn(teacher, &mut s, &keep, device);
     cut_blocks(teacher, &mut s, &keep, device);

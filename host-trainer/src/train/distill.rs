@@ -50,7 +50,7 @@ pub fn distill(
     // Cut out of the teacher where the shapes allow, else from seeded weights; the device's
     // gain, offset and physics constants do not depend on the widths.
     let cut = from_teacher
-        .then(|| crate::model::slice::sliced(&teacher, student, seed, &device))
+        .then(|| crate::model::slice::sliced(&teacher, student, &device))
         .flatten();
     let mut model = cut.unwrap_or_else(|| PiLongNet::seeded(student, seed, &device));
     model.eta = teacher.eta.clone();
