@@ -209,23 +209,41 @@ fn student_stem(c: &ModelConfig, init: StudentInit) -> String {
     )
 }
 
-/// Where the run keeps the student of `config`'s widths distilled for `steps` steps from
-/// `init`.
-pub fn student_path(run: &LoadedRun, c: &ModelConfig, steps: usize, init: StudentInit) -> PathBuf {
-    run.dir()
-        .join("students")
-        .join(format!("{}{steps}.bpk", student_stem(c, init)))
+/// Weight of the run's training labels in a student's distillation loss unless told (the
+/// teacher's outputs weigh 1).
+pub const DEFAULT_LABEL_WEIGHT: f64 = 1.0;
+
+/// How `export` distills a student.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Distill {
+    /// Optimizer steps ([`distill_steps`]).
+    pub steps: usize,
+    /// Where it starts.
+    pub init: StudentInit,
+    /// Weight of the training labels beside the teacher's outputs.
+    pub label_weight: f64,
 }
 
-/// The run's student of `config` distilled for `steps` steps from `init`: read back when an
-/// earlier export trained it, else distilled and kept.
-pub fn student(
-    run: &LoadedRun,
-    config: &ModelConfig,
-    steps: usize,
-    init: StudentInit,
-) -> Result<PiLongNet, ExportError> {
-    let path = student_path(run, config, steps, init);
+/// Where the run keeps the student of `config`'s widths distilled as `d` says (the label
+/// weight is named only where it is not [`DEFAULT_LABEL_WEIGHT`], so that students kept by
+/// earlier versions are read back).
+pub fn student_path(run: &LoadedRun, c: &ModelConfig, d: &Distill) -> PathBuf {
+    let labels = if d.label_weight == DEFAULT_LABEL_WEIGHT {
+        String::new()
+    } else {
+        format!("-l{}", d.label_weight)
+    };
+    run.dir().join("students").join(format!(
+        "{}{}{labels}.bpk",
+        student_stem(c, d.init),
+        d.steps
+    ))
+}
+
+/// The run's student of `config` distilled as `d` says: read back when an earlier export
+/// trained it, else distilled and kept.
+pub fn student(run: &LoadedRun, config: &ModelConfig, d: &Distill) -> Result<PiLongNet, ExportError> {
+    let path = student_path(run, config, d);
     if let Some(m) = load_student(run, &path, config)? {
         // The student an export used last is the one `verify` looks for.
         let _ = std::fs::File::options()
@@ -234,8 +252,12 @@ pub fn student(
             .and_then(|f| f.set_modified(std::time::SystemTime::now()));
         return Ok(m);
     }
-    let from_teacher = init == StudentInit::Teacher;
-    let (model, _score) = pipeline::distill_run(&run.run, config, steps, from_teacher)?;
+    let recipe = host_trainer::train::Recipe {
+        steps: d.steps,
+        from_teacher: d.init == StudentInit::Teacher,
+        label_weight: d.label_weight,
+    };
+    let (model, _score) = pipeline::distill_run(&run.run, config, recipe)?;
     let dir = path.parent().unwrap_or(run.dir());
     std::fs::create_dir_all(dir).map_err(host_trainer::files::FileError::io(dir))?;
     save_record(burn::module::Module::into_record(model.clone()), &path)?;

@@ -238,6 +238,17 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
         }),
         Err(export::ExportError::BadArgument(_))
     ));
+    // Neither does the students' label weight; and a weight is finite and not negative.
+    for (dense, w) in [(true, 0.0), (false, -1.0), (false, f64::NAN)] {
+        assert!(matches!(
+            build::build(&BuildRequest {
+                dense,
+                distill_labels: w,
+                ..BuildRequest::of(run)
+            }),
+            Err(export::ExportError::BadArgument(_))
+        ));
+    }
     assert!(
         build::build(&BuildRequest {
             run: run.join("missing"),

@@ -8,7 +8,7 @@ use super::{BuildReport, Inputs};
 use crate::ExportError;
 use crate::accuracy::{Accuracy, float_values};
 use crate::compress::{
-    Choice, Paired, distill_steps, judge, student, student_configs, student_name,
+    Choice, Distill, Paired, distill_steps, judge, student, student_configs, student_name,
 };
 use crate::thresholds::part_outputs;
 
@@ -75,12 +75,16 @@ pub(crate) fn choose(
     };
     let mut best = dense;
     let own_report = report.clone();
-    let steps = distill_steps(run.info().settings.preset, req.distill_steps);
+    let distill = Distill {
+        steps: distill_steps(run.info().settings.preset, req.distill_steps),
+        init: req.student_init,
+        label_weight: req.distill_labels,
+    };
     let students = student_configs(&run.model().config)
         .into_iter()
         .filter(|(h, _)| req.narrow.is_none_or(|n| n == *h));
     for (halvings, config) in students {
-        let student = student(run, &config, steps, req.student_init)?;
+        let student = student(run, &config, &distill)?;
         let mut student_report = own_report.clone();
         let residuals =
             pipeline::residual_stats(&student, &run.prep, &run.info().strata, run.device());

@@ -101,6 +101,11 @@ pub struct BuildRequest {
     /// docs/results.md: closer to the run's network, so its validation ratio holds better on test.
     #[arg(long, value_enum, default_value_t = crate::compress::StudentInit::Scratch, display_order = 1)]
     pub student_init: crate::compress::StudentInit,
+    /// Weight of the run's training labels in each student's distillation loss, beside the
+    /// run's network's outputs (weight 1) on every training row; 0 distills from the network
+    /// alone. Students are kept by this weight too.
+    #[arg(long, value_name = "W", default_value_t = crate::compress::DEFAULT_LABEL_WEIGHT, display_order = 1)]
+    pub distill_labels: f64,
 }
 
 /// The false-alarm budget `calib export` sets thresholds for unless told otherwise.
@@ -125,6 +130,7 @@ impl BuildRequest {
             narrow: None,
             distill_steps: None,
             student_init: crate::compress::StudentInit::Scratch,
+            distill_labels: crate::compress::DEFAULT_LABEL_WEIGHT,
         }
     }
 }
@@ -348,12 +354,19 @@ impl BuildRequest {
                 "--distill-steps 0: a student needs at least one step".into(),
             ));
         }
+        if !(self.distill_labels.is_finite() && self.distill_labels >= 0.0) {
+            return Err(ExportError::BadArgument(format!(
+                "--distill-labels {}: a weight, finite and at least 0",
+                self.distill_labels
+            )));
+        }
         let student_option = self.narrow.is_some()
             || self.sweep
-            || self.student_init != crate::compress::StudentInit::Scratch;
+            || self.student_init != crate::compress::StudentInit::Scratch
+            || self.distill_labels != crate::compress::DEFAULT_LABEL_WEIGHT;
         if !self.compresses() && student_option {
             return Err(ExportError::BadArgument(
-                "--narrow, --sweep and --student-init choose among students: not with --dense or --prune".into(),
+                "--narrow, --sweep, --student-init and --distill-labels choose among students: not with --dense or --prune".into(),
             ));
         }
         if !(0.0..1.0).contains(&self.prune) {

@@ -61,17 +61,10 @@ pub fn fine_tune_run(
 pub fn distill_run(
     run: &super::Loaded,
     student: &ModelConfig,
-    steps: usize,
-    from_teacher: bool,
+    recipe: crate::train::Recipe,
 ) -> Result<(PiLongNet, f64), PipelineError> {
     with_training_data(run, |data| {
-        crate::train::distill(
-            &run.info.settings,
-            data,
-            (&run.model, from_teacher),
-            student,
-            steps,
-        )
+        crate::train::distill(&run.info.settings, data, &run.model, student, recipe)
     })
 }
 

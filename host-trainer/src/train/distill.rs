@@ -5,7 +5,8 @@
 //! kernels nor the per-row data. A student with the teacher's kernels and attention blocks
 //! (so the same receptive field and dilation pattern) but narrower layers is trained on every
 //! row of the target's training part against the teacher's own outputs (value and drift
-//! state), plus the run's training labels; the device's physics constants are the teacher's.
+//! state), plus the run's training labels at a weight the caller chooses ([`Recipe`]); the
+//! device's physics constants are the teacher's.
 //! The kept student is the checkpoint closest to the teacher on every row of the validation
 //! part (labels unused), so that the validation labels stay out of sample for the export's
 //! choice among students: selecting the checkpoint by the validation labels as well made a
@@ -25,17 +26,35 @@ use crate::model::{ModelConfig, PiLongNet, SensorId};
 /// and from fine-tuning).
 const DISTILL_STAGE: usize = 1 << 21;
 
-/// Trains a `student` config for `steps` steps against `teacher` on the target's training
-/// part, starting from seeded weights or (`from_teacher`, where the shapes allow) from the
-/// teacher cut to the student's widths ([`crate::model::slice::sliced`]); returns the
-/// checkpoint closest to the teacher on the validation part and its validation score.
+/// How a student is distilled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Recipe {
+    /// Optimizer steps.
+    pub steps: usize,
+    /// Start from the teacher cut to the student's widths, where the shapes allow
+    /// ([`crate::model::slice::sliced`]), instead of seeded weights.
+    pub from_teacher: bool,
+    /// Weight of the masked MSE on the run's training labels beside the MSE to the teacher's
+    /// outputs (0: the teacher alone). The labels pull the student away from its teacher
+    /// wherever the teacher does not pass through them.
+    pub label_weight: f64,
+}
+
+/// Trains a `student` config against `teacher` on the target's training part as `recipe`
+/// says; returns the checkpoint closest to the teacher on the validation part and its
+/// validation score.
 pub fn distill(
     settings: &TrainSettings,
     data: &TrainData<'_>,
-    (teacher, from_teacher): (&PiLongNet, bool),
+    teacher: &PiLongNet,
     student: &ModelConfig,
-    steps: usize,
+    recipe: Recipe,
 ) -> (PiLongNet, f64) {
+    let Recipe {
+        steps,
+        from_teacher,
+        label_weight,
+    } = recipe;
     let device = settings.backend.training_device();
     let trainer = Trainer::new(settings, student, data, &device);
     let stage = Stage {
@@ -76,7 +95,7 @@ pub fn distill(
         let (ys, ds) = (tail(s.y), tail(s.delta));
         let loss = (ys.clone() - tail(t.y).detach()).square().mean()
             + (ds - tail(t.delta).detach()).square().mean()
-            + masked_mse(ys, b.y.clone(), b.mask.clone()).mul_scalar(settings.gamma);
+            + masked_mse(ys, b.y.clone(), b.mask.clone()).mul_scalar(label_weight);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(settings.lr, model, grads);
         if (step + 1) % settings.eval_every == 0 || step + 1 == steps {

@@ -40,7 +40,7 @@ pub use cache::pretrain_key;
 use cache::{cached_scores, store_stage};
 use checkpoint::{Checkpoint, Content, Generation, State, names};
 use correction::Correction;
-pub use distill::distill;
+pub use distill::{Recipe, distill};
 pub use fine_tune::fine_tune;
 use predict::predict;
 use recipe::CorrectionKind;
