@@ -42,9 +42,10 @@ pub fn distill_steps(preset: Preset, told: Option<usize>) -> usize {
 #[serde(rename_all = "snake_case")]
 pub enum StudentInit {
     /// Seeded weights.
-    #[default]
     Scratch,
-    /// Cut out of the run's network ([`host_trainer::model::slice::sliced`]).
+    /// Cut out of the run's network ([`host_trainer::model::slice::sliced`]), from seeded
+    /// weights where the head count does not allow a cut.
+    #[default]
     Teacher,
 }
 
@@ -210,8 +211,13 @@ fn student_stem(c: &ModelConfig, init: StudentInit) -> String {
 }
 
 /// Weight of the run's training labels in a student's distillation loss unless told (the
-/// teacher's outputs weigh 1).
-pub const DEFAULT_LABEL_WEIGHT: f64 = 1.0;
+/// teacher's outputs weigh 1): none, so that the student learns the run's network and not
+/// the label noise the network did not follow (docs/results.md: an `edge` student comes twice
+/// as close to its teacher, and its validation ratio then holds on test).
+pub const DEFAULT_LABEL_WEIGHT: f64 = 0.0;
+
+/// The label weight of the students earlier versions kept, whose file names do not say it.
+const UNNAMED_LABEL_WEIGHT: f64 = 1.0;
 
 /// How `export` distills a student.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -225,10 +231,10 @@ pub struct Distill {
 }
 
 /// Where the run keeps the student of `config`'s widths distilled as `d` says (the label
-/// weight is named only where it is not [`DEFAULT_LABEL_WEIGHT`], so that students kept by
-/// earlier versions are read back).
+/// weight is named unless it is the one earlier versions used, so that their students are
+/// read back for what they are).
 pub fn student_path(run: &LoadedRun, c: &ModelConfig, d: &Distill) -> PathBuf {
-    let labels = if d.label_weight == DEFAULT_LABEL_WEIGHT {
+    let labels = if d.label_weight == UNNAMED_LABEL_WEIGHT {
         String::new()
     } else {
         format!("-l{}", d.label_weight)
@@ -242,7 +248,11 @@ pub fn student_path(run: &LoadedRun, c: &ModelConfig, d: &Distill) -> PathBuf {
 
 /// The run's student of `config` distilled as `d` says: read back when an earlier export
 /// trained it, else distilled and kept.
-pub fn student(run: &LoadedRun, config: &ModelConfig, d: &Distill) -> Result<PiLongNet, ExportError> {
+pub fn student(
+    run: &LoadedRun,
+    config: &ModelConfig,
+    d: &Distill,
+) -> Result<PiLongNet, ExportError> {
     let path = student_path(run, config, d);
     if let Some(m) = load_student(run, &path, config)? {
         // The student an export used last is the one `verify` looks for.

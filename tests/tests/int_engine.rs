@@ -155,6 +155,27 @@ fn the_default_export_chooses_a_student_on_validation_and_verify_finds_its_float
     })
     .unwrap();
     assert!(fresh == bytes, "students distilled twice differ");
+    // The label weight is part of the student: distilled with the labels too it is another
+    // model, kept beside the one distilled from the network alone (the default).
+    let quarter = |distill_labels: f64| {
+        build::build(&BuildRequest {
+            run: copy.clone(),
+            narrow: Some(2),
+            distill_labels,
+            ..req.clone()
+        })
+        .unwrap()
+    };
+    assert!(
+        quarter(0.0) != quarter(1.0),
+        "the label weight changed nothing"
+    );
+    let kept: Vec<String> = std::fs::read_dir(copy.join("students"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(kept.len(), 3, "{kept:?}");
+    assert_eq!(kept.iter().filter(|n| n.ends_with("-l0.bpk")).count(), 2);
     // verify measures the blob against the float model it was quantized from.
     let blob = write_blob(dir.path(), "default.blob", &bytes);
     let v = verify::verify(run, &blob).unwrap();
@@ -233,13 +254,13 @@ fn export_is_deterministic_and_pruning_shrinks_the_blob() {
     // A student's start means nothing for the run's own dense blob.
     assert!(matches!(
         build::build(&BuildRequest {
-            student_init: export::compress::StudentInit::Teacher,
+            student_init: export::compress::StudentInit::Scratch,
             ..BuildRequest::of(run)
         }),
         Err(export::ExportError::BadArgument(_))
     ));
     // Neither does the students' label weight; and a weight is finite and not negative.
-    for (dense, w) in [(true, 0.0), (false, -1.0), (false, f64::NAN)] {
+    for (dense, w) in [(true, 1.0), (false, -1.0), (false, f64::NAN)] {
         assert!(matches!(
             build::build(&BuildRequest {
                 dense,
