@@ -16,6 +16,7 @@ use serde::Serialize;
 use host_trainer::model::{ModelConfig, PiLongNet, Preset};
 use host_trainer::pareto::{ParetoPoint, pareto};
 use host_trainer::pipeline;
+use host_trainer::train::Recipe;
 use host_trainer::train::checkpoint::save_record;
 
 use crate::ExportError;
@@ -198,12 +199,10 @@ pub fn student_name(c: &ModelConfig) -> String {
 
 /// The start of the file names of `c`'s students (`d..-w..-r..-h..-t..-s`: `t` the rule,
 /// 2 = from scratch, the checkpoint closest to the teacher; 3 = the same, cut out of the
-/// teacher; so that students kept by an older rule are not read back), the steps follow.
-fn student_stem(c: &ModelConfig, init: StudentInit) -> String {
-    let rule = match init {
-        StudentInit::Scratch => 2,
-        StudentInit::Teacher => 3,
-    };
+/// teacher; so that students kept by an older rule are not read back); the steps and the
+/// label weight follow ([`student_path`]).
+fn student_stem(c: &ModelConfig, from_teacher: bool) -> String {
+    let rule = if from_teacher { 3 } else { 2 };
     format!(
         "d{}-w{}-r{}-h{}-t{rule}-s",
         c.d_model, c.cnn_width, c.residual_hidden, c.heads
@@ -219,41 +218,30 @@ pub const DEFAULT_LABEL_WEIGHT: f64 = 0.0;
 /// The label weight of the students earlier versions kept, whose file names do not say it.
 const UNNAMED_LABEL_WEIGHT: f64 = 1.0;
 
-/// How `export` distills a student.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Distill {
-    /// Optimizer steps ([`distill_steps`]).
-    pub steps: usize,
-    /// Where it starts.
-    pub init: StudentInit,
-    /// Weight of the training labels beside the teacher's outputs.
-    pub label_weight: f64,
-}
-
-/// Where the run keeps the student of `config`'s widths distilled as `d` says (the label
+/// Where the run keeps the student of `config`'s widths distilled as `r` says (the label
 /// weight is named unless it is the one earlier versions used, so that their students are
 /// read back for what they are).
-pub fn student_path(run: &LoadedRun, c: &ModelConfig, d: &Distill) -> PathBuf {
-    let labels = if d.label_weight == UNNAMED_LABEL_WEIGHT {
+pub fn student_path(run: &LoadedRun, c: &ModelConfig, r: &Recipe) -> PathBuf {
+    let labels = if r.label_weight == UNNAMED_LABEL_WEIGHT {
         String::new()
     } else {
-        format!("-l{}", d.label_weight)
+        format!("-l{}", r.label_weight)
     };
     run.dir().join("students").join(format!(
         "{}{}{labels}.bpk",
-        student_stem(c, d.init),
-        d.steps
+        student_stem(c, r.from_teacher),
+        r.steps
     ))
 }
 
-/// The run's student of `config` distilled as `d` says: read back when an earlier export
+/// The run's student of `config` distilled as `r` says: read back when an earlier export
 /// trained it, else distilled and kept.
 pub fn student(
     run: &LoadedRun,
     config: &ModelConfig,
-    d: &Distill,
+    r: &Recipe,
 ) -> Result<PiLongNet, ExportError> {
-    let path = student_path(run, config, d);
+    let path = student_path(run, config, r);
     if let Some(m) = load_student(run, &path, config)? {
         // The student an export used last is the one `verify` looks for.
         let _ = std::fs::File::options()
@@ -262,12 +250,7 @@ pub fn student(
             .and_then(|f| f.set_modified(std::time::SystemTime::now()));
         return Ok(m);
     }
-    let recipe = host_trainer::train::Recipe {
-        steps: d.steps,
-        from_teacher: d.init == StudentInit::Teacher,
-        label_weight: d.label_weight,
-    };
-    let (model, _score) = pipeline::distill_run(&run.run, config, recipe)?;
+    let (model, _score) = pipeline::distill_run(&run.run, config, *r)?;
     let dir = path.parent().unwrap_or(run.dir());
     std::fs::create_dir_all(dir).map_err(host_trainer::files::FileError::io(dir))?;
     save_record(burn::module::Module::into_record(model.clone()), &path)?;
@@ -307,7 +290,7 @@ pub fn float_model_of(
     let Some((_, config)) = student_configs(own).into_iter().find(|(_, c)| fits(c)) else {
         return Ok(None);
     };
-    let stems = [StudentInit::Scratch, StudentInit::Teacher].map(|i| student_stem(&config, i));
+    let stems = [false, true].map(|cut| student_stem(&config, cut));
     let newest = std::fs::read_dir(run.dir().join("students"))
         .into_iter()
         .flatten()

@@ -8,7 +8,7 @@ use super::{BuildReport, Inputs};
 use crate::ExportError;
 use crate::accuracy::{Accuracy, float_values};
 use crate::compress::{
-    Choice, Distill, Paired, distill_steps, judge, student, student_configs, student_name,
+    Choice, Paired, distill_steps, judge, student, student_configs, student_name,
 };
 use crate::thresholds::part_outputs;
 
@@ -75,16 +75,16 @@ pub(crate) fn choose(
     };
     let mut best = dense;
     let own_report = report.clone();
-    let distill = Distill {
+    let recipe = host_trainer::train::Recipe {
         steps: distill_steps(run.info().settings.preset, req.distill_steps),
-        init: req.student_init,
+        from_teacher: req.student_init == crate::compress::StudentInit::Teacher,
         label_weight: req.distill_labels,
     };
     let students = student_configs(&run.model().config)
         .into_iter()
         .filter(|(h, _)| req.narrow.is_none_or(|n| n == *h));
     for (halvings, config) in students {
-        let student = student(run, &config, &distill)?;
+        let student = student(run, &config, &recipe)?;
         let mut student_report = own_report.clone();
         let residuals =
             pipeline::residual_stats(&student, &run.prep, &run.info().strata, run.device());

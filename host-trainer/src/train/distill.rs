@@ -93,9 +93,11 @@ pub fn distill(
         let t = teacher.forward(b.x.clone(), b.start, SensorId::TARGET);
         let s = model.forward(b.x.clone(), b.start, SensorId::TARGET);
         let (ys, ds) = (tail(s.y), tail(s.delta));
-        let loss = (ys.clone() - tail(t.y).detach()).square().mean()
-            + (ds - tail(t.delta).detach()).square().mean()
-            + masked_mse(ys, b.y.clone(), b.mask.clone()).mul_scalar(label_weight);
+        let mut loss = (ys.clone() - tail(t.y).detach()).square().mean()
+            + (ds - tail(t.delta).detach()).square().mean();
+        if label_weight > 0.0 {
+            loss = loss + masked_mse(ys, b.y.clone(), b.mask.clone()).mul_scalar(label_weight);
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(settings.lr, model, grads);
         if (step + 1) % settings.eval_every == 0 || step + 1 == steps {
