@@ -44,8 +44,8 @@ pub fn distill_steps(preset: Preset, told: Option<usize>) -> usize {
 pub enum StudentInit {
     /// Seeded weights.
     Scratch,
-    /// Cut out of the run's network ([`host_trainer::model::slice::sliced`]), from seeded
-    /// weights where the head count does not allow a cut.
+    /// Cut out of the run's network (`host_trainer::model::slice`), from seeded weights
+    /// where the head count does not allow a cut.
     #[default]
     Teacher,
 }

@@ -64,19 +64,19 @@ pub struct BuildRequest {
     #[arg(long, value_name = "N", display_order = 1)]
     pub narrow: Option<u32>,
     /// Distillation steps of each student (default: 400 for `tiny`-sized runs, 800 above).
-    /// Students are kept in RUN/students/ by their widths and steps and trained once.
+    /// Students are kept in RUN/students/ by their widths, start, label weight and steps,
+    /// and trained once.
     #[arg(long, value_name = "N", display_order = 1)]
     pub distill_steps: Option<usize>,
     /// Where each student starts: `teacher` (the default), cut out of the run's network (in
     /// every layer the units of largest weights kept, where the head count allows; else from
     /// scratch), or `scratch`, seeded weights; then distilled the same way. Measured in
     /// docs/results.md: closer to the run's network, so its validation ratio holds on test.
-    #[arg(long, value_enum, default_value_t = crate::compress::StudentInit::Teacher, display_order = 1)]
+    #[arg(long, value_enum, default_value_t = crate::compress::StudentInit::default(), display_order = 1)]
     pub student_init: crate::compress::StudentInit,
     /// Weight of the run's training labels in each student's distillation loss, beside the
     /// run's network's outputs (weight 1) on every training row; 0 (the default) distills
-    /// from the network alone, 1 weighs the labels as the network did (earlier exports). Students are
-    /// kept by this weight too.
+    /// from the network alone, 1 weighs the labels as the network did (earlier exports).
     #[arg(long, value_name = "W", default_value_t = crate::compress::DEFAULT_LABEL_WEIGHT, display_order = 1)]
     pub distill_labels: f64,
 }
@@ -102,13 +102,11 @@ impl BuildRequest {
             sweep: false,
             narrow: None,
             distill_steps: None,
-            student_init: crate::compress::StudentInit::Teacher,
+            student_init: crate::compress::StudentInit::default(),
             distill_labels: crate::compress::DEFAULT_LABEL_WEIGHT,
         }
     }
-}
 
-impl BuildRequest {
     /// Whether the build chooses among students (not `--dense`, not `--prune`).
     pub fn compresses(&self) -> bool {
         !self.dense && self.prune == 0.0
@@ -167,7 +165,7 @@ impl BuildRequest {
         }
         let student_option = self.narrow.is_some()
             || self.sweep
-            || self.student_init != crate::compress::StudentInit::Teacher
+            || self.student_init != crate::compress::StudentInit::default()
             || self.distill_labels != crate::compress::DEFAULT_LABEL_WEIGHT;
         if !self.compresses() && student_option {
             return Err(ExportError::BadArgument(
