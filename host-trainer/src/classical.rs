@@ -17,8 +17,9 @@
 //! | `source_mlr_slope_bias` | the source's fit followed by a target `a + b y` |
 //! | `pds` | piecewise direct standardisation: the target reading's last [`PDS_TAPS`] samples mapped onto the source reading's scale, then the source's fit |
 //!
-//! Selection adds one more of the same shape, `classical_blend`: the mean of those that
-//! cross-validation cannot tell apart ([`crate::select::blend`]).
+//! Selection adds two more of the same shape: `classical_blend`, the mean of those that
+//! cross-validation cannot tell apart ([`crate::select::blend`]), and `classical_stack`, their
+//! convex combination fitted on their out-of-fold values ([`crate::select::stack`]).
 
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -73,19 +74,31 @@ impl Linear {
     /// The mean of `members` (their values averaged row by row: the weights, lags and
     /// intercepts averaged, a shorter lag list counting as zeros), named `name`.
     pub fn mean_of(name: &str, members: &[&Linear]) -> Linear {
-        let n = members.len().max(1) as f64;
+        Linear::weighted_mean_of(name, members, &vec![1.0; members.len()])
+    }
+
+    /// The mean of `members` weighted by `weights` (`sum w_i m_i / sum w_i`, term by term, a
+    /// shorter lag list counting as zeros), named `name`.
+    pub fn weighted_mean_of(name: &str, members: &[&Linear], weights: &[f64]) -> Linear {
+        let total: f64 = weights.iter().sum();
+        let n = if total > 0.0 { total } else { 1.0 };
+        let mean = |at: &dyn Fn(&Linear) -> f64| {
+            members
+                .iter()
+                .zip(weights)
+                .map(|(m, w)| w * at(m))
+                .sum::<f64>()
+                / n
+        };
         let mean_of_lists = |list: fn(&Linear) -> &Vec<f64>| {
             let len = members.iter().map(|m| list(m).len()).max().unwrap_or(0);
             (0..len)
-                .map(|i| {
-                    let at = |m: &&Linear| list(m).get(i).copied().unwrap_or(0.0);
-                    members.iter().map(at).sum::<f64>() / n
-                })
+                .map(|i| mean(&|m| list(m).get(i).copied().unwrap_or(0.0)))
                 .collect()
         };
         Linear {
             name: name.into(),
-            intercept: members.iter().map(|m| m.intercept).sum::<f64>() / n,
+            intercept: mean(&|m| m.intercept),
             weights: mean_of_lists(|m| &m.weights),
             lags: mean_of_lists(|m| &m.lags),
         }

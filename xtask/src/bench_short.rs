@@ -96,7 +96,9 @@ fn outcome(gas: &'static str, cut: String, r: &serde_json::Value) -> Option<Outc
         .as_object()?
         .iter()
         // The single corrections: the blend of some of them is a choice, not one of them.
-        .filter(|(name, _)| !["uncorrected", "classical_blend"].contains(&name.as_str()))
+        .filter(|(name, _)| {
+            !["uncorrected", "classical_blend", "classical_stack"].contains(&name.as_str())
+        })
         .filter_map(|(name, b)| Some((name.clone(), num(&b["rmse"])?)))
         .min_by(|a, b| a.1.total_cmp(&b.1))?;
     Some(Outcome {

@@ -297,8 +297,10 @@ fn figures(evaluate: &serde_json::Value, verify: &serde_json::Value, blob: &Path
     let baselines = evaluate["baselines"].as_object();
     let best = baselines
         .map(|b| {
-            b.values()
-                .map(|v| f(&v["rmse"]))
+            // The single corrections: a blend or a stack of them is a choice, not one of them.
+            b.iter()
+                .filter(|(name, _)| !host_trainer::select::COMBINED.contains(&name.as_str()))
+                .map(|(_, v)| f(&v["rmse"]))
                 .fold(f64::INFINITY, f64::min)
         })
         .unwrap_or(f64::NAN);

@@ -42,13 +42,15 @@ fn head(name: &str, rows: usize) -> String {
     window(name, 0, rows)
 }
 
-/// The lowest test RMSE of the classical corrections in an evaluation report.
+/// The lowest test RMSE of the single classical corrections in an evaluation report.
 fn best_classical(report: &serde_json::Value) -> f64 {
     report["baselines"]
         .as_object()
         .unwrap()
-        .values()
-        .map(|b| b["rmse"].as_f64().unwrap())
+        .iter()
+        // The single corrections: a blend or a stack of them is a choice, not one of them.
+        .filter(|(name, _)| !host_trainer::select::COMBINED.contains(&name.as_str()))
+        .map(|(_, b)| b["rmse"].as_f64().unwrap())
         .fold(f64::INFINITY, f64::min)
 }
 

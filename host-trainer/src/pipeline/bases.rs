@@ -65,18 +65,20 @@ pub(super) fn classical_out_of_fold(
     oof
 }
 
-/// Appends to `fits` and their out-of-fold values `oof` the blend of those that
-/// cross-validation on `folds` (references `reference`) cannot tell apart
-/// ([`select::blend`]), where there is one.
-pub(super) fn with_blend(
+/// Appends to `fits` and their out-of-fold values `oof` the corrections that combine them:
+/// the blend of those that cross-validation on `folds` (references `reference`) cannot tell
+/// apart ([`select::blend`]), where there is one, and their stack ([`select::stack`]).
+pub(super) fn with_combinations(
     fits: &mut Vec<crate::classical::Linear>,
     oof: &mut Vec<Vec<f64>>,
     folds: &Folds,
     reference: &[f64],
 ) {
-    if let Some((fit, values)) = select::blend(folds, fits, oof, reference) {
-        fits.push(fit);
-        oof.push(values);
+    for combine in [select::blend, select::stack] {
+        if let Some((fit, values)) = combine(folds, fits, oof, reference) {
+            fits.push(fit);
+            oof.push(values);
+        }
     }
 }
 
@@ -92,7 +94,7 @@ pub(super) fn residual_bases(
     let folds = pre_test_folds(t, train_labels);
     let mut oof = classical_out_of_fold(s, t, &folds, &fits);
     let reference = references_at(t, &folds.rows);
-    with_blend(&mut fits, &mut oof, &folds, &reference);
+    with_combinations(&mut fits, &mut oof, &folds, &reference);
     let named: Vec<(&str, Vec<f64>)> = fits.iter().map(|f| f.name.as_str()).zip(oof).collect();
     let target = fits[select::classical_choice(&folds, &named, &reference)?].clone();
     let source = fits.into_iter().find(|f| f.name == "source_mlr")?;

@@ -2,7 +2,7 @@
 //! correction's values, and the choice among the candidates.
 
 use super::bases::{
-    classical_fits_on, classical_out_of_fold, pre_test_folds, references_at, with_blend,
+    classical_fits_on, classical_out_of_fold, pre_test_folds, references_at, with_combinations,
 };
 use crate::data::{NormStats, Series};
 use crate::folds::Folds;
@@ -231,7 +231,7 @@ pub(super) fn candidate_values(c: &CandidateInputs<'_>) -> CandidateValues {
     let test_rows: Vec<usize> = t.referenced_in(test_part.clone()).collect();
     let mut oof = classical_out_of_fold(s, t, &folds, &fits);
     let reference = [references_at(t, &folds.rows), references_at(t, &test_rows)];
-    with_blend(&mut fits, &mut oof, &folds, &reference[0]);
+    with_combinations(&mut fits, &mut oof, &folds, &reference[0]);
     let classical = fits
         .iter()
         .zip(oof)

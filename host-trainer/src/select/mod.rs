@@ -14,7 +14,10 @@
 //! tell them apart and their mean ships, [`BLEND`]; else the lower score ([`classical_pick`]).
 //! On a few hundred references either is as likely to be the better on the months that
 //! follow, and their mean errs less than a pick (measured on short cuts of a real record,
-//! `cargo xtask bench-short`, docs/real-data.md). The network on top of it ships only where
+//! `cargo xtask bench-short`, docs/real-data.md). Beside them, [`STACK`] combines every
+//! correction with weights fitted on their out-of-fold values (scored out of fold itself);
+//! it fits the most, so it ships only where it beats that pick by more than the standard error
+//! of its advantage. The network on top of it ships only where
 //! its advantage over it on the validation folds (the only ones out of sample for the
 //! network) exceeds the standard error of that advantage. The shipped model is refitted on
 //! every referenced row before the test part; test figures are recorded, never used to
@@ -37,6 +40,13 @@ pub const MIN_STRATUM_ROWS: usize = 30;
 
 /// Name of the mean of the classical corrections that cross-validation cannot tell apart.
 pub const BLEND: &str = "classical_blend";
+
+/// Name of the convex combination of the classical corrections fitted on their out-of-fold
+/// values ([`stack`]).
+pub const STACK: &str = "classical_stack";
+
+/// The corrections that combine the others ([`BLEND`], [`STACK`]), never members of either.
+pub const COMBINED: [&str; 2] = [BLEND, STACK];
 
 /// The classical corrections from the simplest to the most fitted, by the parameters each
 /// fits on the target's references (0, 0, 2, 2, one per kept channel and the constant, one per channel
@@ -315,7 +325,9 @@ pub fn representatives(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
     (0..=FAMILIES.len())
         .filter_map(|f| {
             let members: Vec<usize> = (0..scores.len())
-                .filter(|&i| scores[i].mean.is_finite() && family(names[i]) == f)
+                .filter(|&i| {
+                    scores[i].mean.is_finite() && family(names[i]) == f && names[i] != STACK
+                })
                 .collect();
             let best = *members.iter().min_by(|a, b| order(a, b))?;
             members
@@ -373,13 +385,94 @@ pub fn blend(
 }
 
 /// The classical correction to ship of `names` scored `scores`: the blend ([`blend`]) where
-/// there is one, else the lowest score; None when no score is finite.
+/// there is one, else the lowest score; then the stack ([`stack`]) instead where it beats that
+/// one by more than the paired standard error of its advantage on two folds at least (it fits
+/// the most, so the one-standard-error rule asks the most of it); None when no score is finite.
 pub fn classical_pick(names: &[&str], scores: &[CvScore]) -> Option<usize> {
+    let pick = plain_pick(names, scores);
+    let stack = names
+        .iter()
+        .position(|n| *n == STACK)
+        .filter(|&i| scores[i].mean.is_finite());
+    match (pick, stack) {
+        (Some(p), Some(s)) if stack_pays(&scores[s], &scores[p]) => Some(s),
+        (None, s) => s,
+        (p, _) => p,
+    }
+}
+
+/// The blend where there is one, else the lowest score of [`indistinguishable`].
+fn plain_pick(names: &[&str], scores: &[CvScore]) -> Option<usize> {
     names
         .iter()
         .position(|n| *n == BLEND)
         .filter(|&i| scores[i].mean.is_finite())
         .or_else(|| indistinguishable(names, scores).first().copied())
+}
+
+/// True when `stack`'s advantage over `pick`, fold by fold, exceeds its standard error on two
+/// folds at least.
+fn stack_pays(stack: &CvScore, pick: &CvScore) -> bool {
+    let (excess, se) = stack.excess_over(pick);
+    stack.folds.len() >= 2 && -excess > se
+}
+
+/// The convex combination of the classical corrections `fits` (out-of-fold values `oof` over
+/// `folds`' rows, references `reference`; [`COMBINED`] and `uncorrected` left out) whose
+/// weights fit their out-of-fold values on every scored fold best
+/// ([`crate::linalg::simplex_least_squares`]), named [`STACK`], with out-of-fold values of its
+/// own: each scored fold predicted with the weights fitted on the scored folds before it (the
+/// first, with none before it, by the correction that would ship without the stack). None with
+/// fewer than two members or no scored fold.
+///
+/// On a few hundred references the best single correction on the months that follow is a
+/// different one from run to run; a combination fitted out of fold errs less than a pick
+/// where the corrections err differently (measured on the simulator's lines, its sparse case
+/// and short cuts of a real record, docs/real-data.md).
+pub fn stack(
+    folds: &Folds,
+    fits: &[Linear],
+    oof: &[Vec<f64>],
+    reference: &[f64],
+) -> Option<(Linear, Vec<f64>)> {
+    let members: Vec<usize> = (0..fits.len())
+        .filter(|&i| !COMBINED.contains(&fits[i].name.as_str()) && fits[i].name != "uncorrected")
+        .collect();
+    let scored = folds.scored();
+    if members.len() < 2 || scored.is_empty() {
+        return None;
+    }
+    let first = folds.span(scored.start).start;
+    // The weights fitted on the out-of-fold values of rows `first..end` (equal ones on none).
+    let weights_on = |end: usize| {
+        let columns: Vec<Vec<f64>> = members
+            .iter()
+            .map(|&i| oof[i][first..end].to_vec())
+            .collect();
+        crate::linalg::simplex_least_squares(&columns, &reference[first..end])
+            .unwrap_or_else(|| vec![1.0 / members.len() as f64; members.len()])
+    };
+    // Before any scored fold there is nothing to fit weights on: there the stack is what
+    // would ship without it ([`plain_pick`]), so that fold neither favours nor penalises it.
+    let names: Vec<&str> = fits.iter().map(|f| f.name.as_str()).collect();
+    let scores: Vec<CvScore> = oof
+        .iter()
+        .map(|o| CvScore::of(folds, o, reference, folds.scored()))
+        .collect();
+    let prior = plain_pick(&names, &scores);
+    let mut values = vec![f64::NAN; reference.len()];
+    for k in scored.clone() {
+        let w = weights_on(folds.span(k).start);
+        for r in folds.span(k) {
+            values[r] = match prior {
+                Some(p) if k == scored.start => oof[p][r],
+                _ => members.iter().zip(&w).map(|(&i, w)| w * oof[i][r]).sum(),
+            };
+        }
+    }
+    let w = weights_on(folds.span(scored.end - 1).end);
+    let chosen: Vec<&Linear> = members.iter().map(|&i| &fits[i]).collect();
+    Some((Linear::weighted_mean_of(STACK, &chosen, &w), values))
 }
 
 /// The classical correction `auto` ships (and trains its network on top of), by
@@ -582,9 +675,26 @@ fn decide(
             "no fold could be scored on {rows} referenced rows before the test part (every fold needs one before it): {} ships",
             board.candidates[classical].name
         ),
+        Some(i) if names[i] == STACK => {
+            let scores: Vec<CvScore> = (0..names.len())
+                .filter_map(|j| board.candidates[j].cv.clone())
+                .collect();
+            let beaten = plain_pick(&names, &scores).unwrap_or(i);
+            let (excess, se) = scores[i].excess_over(&scores[beaten]);
+            format!(
+                "the convex combination of the classical corrections fitted on their out-of-fold values, {}, ahead of the one the one-standard-error rule keeps, {}, by {:.4} ± {:.4} RMSE on {} folds ({rows} referenced rows before the test part)",
+                board.describe(i),
+                board.describe(beaten),
+                -excess,
+                se,
+                folds.scored().len(),
+            )
+        }
         Some(i) if names[i] == BLEND => {
             // The members, as `blend` chose them: the single corrections' scores.
-            let singles: Vec<usize> = (0..names.len()).filter(|&j| names[j] != BLEND).collect();
+            let singles: Vec<usize> = (0..names.len())
+                .filter(|&j| !COMBINED.contains(&names[j]))
+                .collect();
             let single_names: Vec<&str> = singles.iter().map(|&j| names[j]).collect();
             let scores: Vec<CvScore> = singles
                 .iter()
@@ -872,6 +982,84 @@ mod tests {
             None,
         );
         assert_eq!(choose(&s, true, "auto").chosen, "mlr_labels");
+    }
+
+    #[test]
+    fn the_stack_ships_where_it_beats_the_pick_by_more_than_its_error() {
+        let with_intercept = |name: &str, intercept: f64| Linear {
+            intercept,
+            ..lin(name)
+        };
+        let f = folds();
+        let reference: Vec<f64> = (0..40).map(f64::from).collect();
+        let zero_mean = |i: usize| [0.1, -0.1, 0.2, -0.2, 0.0][i % 5];
+        let values = |error: &dyn Fn(usize) -> f64| -> Vec<f64> {
+            (0..40)
+                .map(|i| if i < 5 { f64::NAN } else { i as f64 + error(i) })
+                .collect()
+        };
+        let ship = |fits: &[Linear], oof: Vec<Vec<f64>>| {
+            let (mut fits, mut oof) = (fits.to_vec(), oof);
+            let (fit, v) = stack(&f, &fits, &oof, &reference).unwrap();
+            fits.push(fit);
+            oof.push(v);
+            let s = scored(
+                &f,
+                fits.iter()
+                    .zip(&oof)
+                    .map(|(fit, o)| (fit, o.clone(), 0.0))
+                    .collect(),
+                vec![0.0; 40],
+                None,
+            );
+            (choose(&s, true, "auto"), fits)
+        };
+        // Two corrections that err the opposite way row by row: their mean is exact, and the
+        // stack, fitted out of fold, finds it on every fold.
+        let fits = [
+            with_intercept("uncorrected", 5.0),
+            with_intercept("slope_bias", 1.0),
+            with_intercept("source_mlr", -1.0),
+        ];
+        let oof = vec![
+            values(&|_| 3.0),
+            values(&|i| 0.5 + zero_mean(i)),
+            values(&|i| -0.5 - zero_mean(i)),
+        ];
+        let (sel, fits) = ship(&fits, oof);
+        assert_eq!(sel.chosen, STACK, "{}", sel.reason);
+        assert!(sel.reason.contains("convex combination"), "{}", sel.reason);
+        // Half of each, nothing of the uncorrected reading (never a member).
+        assert!(fits[3].intercept.abs() < 1e-9, "{:?}", fits[3]);
+        // Its first scored fold is the plain pick's (nothing to fit weights on before it),
+        // every later one exact.
+        let cv = sel.candidates[3].cv.as_ref().unwrap();
+        assert!(cv.folds.len() == 7 && cv.folds[0] > 0.4, "{cv:?}");
+        assert!(cv.folds[1..].iter().all(|&e| e < 1e-9), "{cv:?}");
+        // One correction right up to noise, the other off by a constant: the stack is that
+        // one alone, no better, and the one-standard-error rule keeps the plain pick.
+        let fits = [
+            with_intercept("slope_bias", 0.0),
+            with_intercept("pds", 2.0),
+        ];
+        let oof = vec![values(&zero_mean), values(&|i| 1.0 + zero_mean(i))];
+        let (sel, fits) = ship(&fits, oof);
+        assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
+        assert!(fits[2].intercept.abs() < 1e-9, "{:?}", fits[2]);
+        // Fewer than two members: no stack.
+        let one = [
+            with_intercept("uncorrected", 0.0),
+            with_intercept("pds", 0.0),
+        ];
+        assert!(
+            stack(
+                &f,
+                &one,
+                &[values(&zero_mean), values(&zero_mean)],
+                &reference
+            )
+            .is_none()
+        );
     }
 
     #[test]
