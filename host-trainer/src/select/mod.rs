@@ -358,6 +358,18 @@ pub fn indistinguishable(names: &[&str], scores: &[CvScore]) -> Vec<usize> {
         .collect()
 }
 
+/// The score of each of `oof` (out-of-fold values over `folds`' rows) against `reference` on
+/// every scored fold ([`Folds::scored`]): what every classical choice compares.
+fn scores_on<'a>(
+    folds: &Folds,
+    oof: impl IntoIterator<Item = &'a Vec<f64>>,
+    reference: &[f64],
+) -> Vec<CvScore> {
+    oof.into_iter()
+        .map(|o| CvScore::of(folds, o, reference, folds.scored()))
+        .collect()
+}
+
 /// The mean of the classical corrections `fits` (out-of-fold values `oof` over `folds`' rows,
 /// references `reference`) that cross-validation cannot tell apart ([`indistinguishable`]),
 /// named [`BLEND`], with its out-of-fold values; None unless there are two at least.
@@ -368,10 +380,7 @@ pub fn blend(
     reference: &[f64],
 ) -> Option<(Linear, Vec<f64>)> {
     let names: Vec<&str> = fits.iter().map(|f| f.name.as_str()).collect();
-    let scores: Vec<CvScore> = oof
-        .iter()
-        .map(|o| CvScore::of(folds, o, reference, folds.scored()))
-        .collect();
+    let scores = scores_on(folds, oof, reference);
     let members = indistinguishable(&names, &scores);
     if members.len() < 2 {
         return None;
@@ -455,11 +464,7 @@ pub fn stack(
     // Before any scored fold there is nothing to fit weights on: there the stack is what
     // would ship without it ([`plain_pick`]), so that fold neither favours nor penalises it.
     let names: Vec<&str> = fits.iter().map(|f| f.name.as_str()).collect();
-    let scores: Vec<CvScore> = oof
-        .iter()
-        .map(|o| CvScore::of(folds, o, reference, folds.scored()))
-        .collect();
-    let prior = plain_pick(&names, &scores);
+    let prior = plain_pick(&names, &scores_on(folds, oof, reference));
     let mut values = vec![f64::NAN; reference.len()];
     for k in scored.clone() {
         let w = weights_on(folds.span(k).start);
@@ -483,10 +488,7 @@ pub fn classical_choice(
     reference: &[f64],
 ) -> Option<usize> {
     let names: Vec<&str> = classical.iter().map(|(n, _)| *n).collect();
-    let scores: Vec<CvScore> = classical
-        .iter()
-        .map(|(_, oof)| CvScore::of(folds, oof, reference, folds.scored()))
-        .collect();
+    let scores = scores_on(folds, classical.iter().map(|(_, oof)| oof), reference);
     classical_pick(&names, &scores)
 }
 
@@ -552,11 +554,8 @@ fn classical_candidates(scored: &Scored<'_>, board: &mut Board) -> Option<usize>
         .iter()
         .map(|c| c.fit.name.as_str())
         .collect();
-    let scores: Vec<CvScore> = scored
-        .classical
-        .iter()
-        .map(|c| CvScore::of(folds, &c.oof, &scored.reference, folds.scored()))
-        .collect();
+    let oof = scored.classical.iter().map(|c| &c.oof);
+    let scores = scores_on(folds, oof, &scored.reference);
     let pick = classical_pick(&names, &scores);
     for (c, cv) in scored.classical.iter().zip(scores) {
         let shipped = Shipped::Classical {
