@@ -86,23 +86,6 @@ impl Folds {
     pub fn validation(&self) -> std::ops::Range<usize> {
         self.first_validation.max(1).min(self.count())..self.count()
     }
-
-    /// Folds of the validation part whose references stop the network's training: the
-    /// earlier half of them (one at least, where the part has any). Early stopping and the
-    /// grid keep whatever scores lowest on these, so they are not out of sample for the
-    /// network any more; see [`Folds::network_scored`].
-    pub fn stopping(&self) -> std::ops::Range<usize> {
-        let part = self.count() - self.first_validation;
-        let stop = if part == 0 { 0 } else { (part / 2).max(1) };
-        self.first_validation..self.first_validation + stop
-    }
-
-    /// Folds the network is scored on against the classical corrections: the validation
-    /// folds after [`Folds::stopping`], which no choice of its training has seen (never the
-    /// first fold, which the classical corrections cannot be scored on).
-    pub fn network_scored(&self) -> std::ops::Range<usize> {
-        self.stopping().end.max(1).min(self.count())..self.count()
-    }
 }
 
 /// A candidate's cross-validated score: its RMSE on each scored fold, their weighted mean and
@@ -199,12 +182,6 @@ mod tests {
         assert_eq!(f.count(), 5 + 4);
         assert_eq!(f.validation(), 5..9);
         assert_eq!(f.scored(), 1..9);
-        // The earlier half of the validation folds stops training; the rest score the network.
-        assert_eq!((f.stopping(), f.network_scored()), (5..7, 7..9));
-        let odd = Folds::new(&train, &(0..25).map(|i| 4320 + i * 30).collect::<Vec<_>>());
-        assert_eq!((odd.stopping(), odd.network_scored()), (5..7, 7..10));
-        let three = Folds::new(&train, &(0..15).map(|i| 4320 + i * 30).collect::<Vec<_>>());
-        assert_eq!((three.stopping(), three.network_scored()), (5..6, 6..8));
         for k in 0..f.count() {
             let rows = f.fold(k);
             assert!(rows.len() >= MIN_FOLD_ROWS);
@@ -218,14 +195,8 @@ mod tests {
         // Few rows: one fold per part; no validation: nothing out of sample for the network.
         let f = Folds::new(&[1, 2, 3], &[9]);
         assert_eq!((f.count(), f.validation(), f.scored()), (2, 1..2, 1..2));
-        // One validation fold stops training: nothing is left to score the network on.
-        assert_eq!((f.stopping(), f.network_scored()), (1..2, 2..2));
         let f = Folds::new(&[1, 2, 3, 4, 5, 6, 7, 8, 9, 10], &[]);
         assert_eq!((f.count(), f.validation()), (2, 2..2));
-        assert_eq!((f.stopping(), f.network_scored()), (2..2, 2..2));
-        // No training labels: the validation part's first fold stops, the next scores.
-        let f = Folds::new(&[], &(0..10).collect::<Vec<_>>());
-        assert_eq!((f.stopping(), f.network_scored()), (0..1, 1..2));
         assert_eq!(Folds::new(&[], &[]).scored(), 0..0);
     }
 

@@ -108,8 +108,9 @@ fn train_and_evaluate(dir: &Path, source: &Path, target: &Path, gas: &str) -> se
         eprintln!(
             "  {:<24} cv {:>10.4} test {:>10.4}",
             c["name"].as_str().unwrap(),
-            c["validation_rmse"].as_f64().unwrap(),
-            c["test_rmse"].as_f64().unwrap()
+            // null where no fold scores it (the network without a validation fold)
+            c["validation_rmse"].as_f64().unwrap_or(f64::NAN),
+            c["test_rmse"].as_f64().unwrap_or(f64::NAN)
         );
     }
     report

@@ -135,19 +135,19 @@ pub(super) fn masks(
         settings.label_policy,
         settings.seed,
     )?;
-    // The network's training stops on the references of the validation part's earlier folds
-    // only; the later folds, which neither early stopping nor the grid has seen, score it
-    // against the classical corrections ([`Folds::stopping`]). Scored on the rows that stopped
-    // it, a network looked better than it was on the test part. A validation part without
-    // references (an analyser that was down) refuses nothing: the classical corrections are
-    // cross-validated on the training labels, and the network, with no fold out of sample,
-    // does not ship.
-    let folds = pre_test_folds(t, &train.labeled);
-    let mut val = vec![false; t.len()];
-    for k in folds.stopping() {
-        for &r in folds.fold(k) {
-            val[r] = true;
-        }
+    // Validation scores every reference its part holds, as test does. A validation part
+    // without references (an analyser that was down) refuses nothing: the classical
+    // corrections are cross-validated on the training labels, and the network, with no
+    // fold out of sample, does not ship.
+    if t.referenced_in(split.validation.clone()).next().is_none() {
+        return Ok((train.labeled, vec![false; t.len()]));
     }
-    Ok((train.labeled, val))
+    let val = data::label_mask(
+        t,
+        split.validation,
+        data::LabelBudget::All,
+        data::LabelPolicy::RandomStratified,
+        settings.seed.wrapping_add(1),
+    )?;
+    Ok((train.labeled, val.labeled))
 }

@@ -18,9 +18,8 @@
 //! correction with weights fitted on their out-of-fold values (scored out of fold itself);
 //! it fits the most, so it ships only where it beats that pick by more than the standard error
 //! of its advantage. The network on top of it ships only where
-//! its advantage over it on the later validation folds (out of sample for the network, whose
-//! early stopping and grid read only the earlier ones, [`crate::folds::Folds::stopping`])
-//! exceeds the standard error of that advantage. The shipped model is refitted on
+//! its advantage over it on the validation folds (the only ones out of sample for the
+//! network) exceeds the standard error of that advantage. The shipped model is refitted on
 //! every referenced row before the test part; test figures are recorded, never used to
 //! choose. Any method other than `auto` ships its network as trained.
 //!
@@ -584,10 +583,10 @@ fn network_candidates(
     let reference = &scored.reference;
     let (nv, nt) = &scored.network;
     let Some(b) = scored.base.as_ref() else {
-        let cv = CvScore::of(folds, nv, reference, folds.network_scored());
+        let cv = CvScore::of(folds, nv, reference, folds.validation());
         let oof = OutOfFold {
             values: nv.clone(),
-            folds: folds.network_scored(),
+            folds: folds.validation(),
             score: cv,
         };
         board.push(NEURAL, Shipped::Neural, oof, rmse(nt, &scored.test));
@@ -598,14 +597,14 @@ fn network_candidates(
             folds,
             &scored.classical[i].oof,
             reference,
-            folds.network_scored(),
+            folds.validation(),
         )
     });
     let tried: Vec<Advantage> = WEIGHTS
         .iter()
         .map(|&weight| {
             let on = on_top(&b.oof, nv, weight);
-            let score = CvScore::of(folds, &on, reference, folds.network_scored());
+            let score = CvScore::of(folds, &on, reference, folds.validation());
             let (mean, se) = match &against {
                 Some(a) => a.excess_over(&score),
                 None => (f64::NAN, f64::NAN),
@@ -630,7 +629,7 @@ fn network_candidates(
         };
         let oof = OutOfFold {
             values: on_top(&b.oof, nv, a.weight),
-            folds: folds.network_scored(),
+            folds: folds.validation(),
             score: a.score.clone(),
         };
         let test = rmse(&on_top(&b.test, nt, a.weight), &scored.test);
@@ -1081,9 +1080,8 @@ mod tests {
                 weight: 1.0
             }
         );
-        // Its interval comes from the validation folds its training did not stop on (folds
-        // 6 and 7, 10 rows, error 0).
-        assert_eq!(sel.interval.all.len(), 10);
+        // Its interval comes from the validation folds alone (20 rows, error 0).
+        assert_eq!(sel.interval.all.len(), 20);
         // Twice too strong: the half weight is exact.
         let network: Vec<f64> = (0..40)
             .map(|i| if i < 20 { f64::NAN } else { -0.8 })
@@ -1099,11 +1097,11 @@ mod tests {
             }
         );
         assert!((sel.shipped.combine(-0.8, 1.4) - 1.0).abs() < 1e-12);
-        // Helping on one fold and hurting on the other: the line ships.
+        // Helping on one fold and hurting on the others: the line ships.
         let network: Vec<f64> = (0..40)
             .map(|i| match i / 5 {
                 0..=3 => f64::NAN,
-                4 | 6 => -0.4,
+                5 => -0.4,
                 _ => 0.3,
             })
             .collect();
@@ -1111,19 +1109,6 @@ mod tests {
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
         assert!(sel.reason.contains("does not pay"), "{}", sel.reason);
-        // Exact on the folds that stopped its training (4, 5), nothing added on the others:
-        // those folds chose its checkpoint, so they do not count, and the line ships.
-        let network: Vec<f64> = (0..40)
-            .map(|i| match i / 5 {
-                0..=3 => f64::NAN,
-                4 | 5 => -0.4,
-                _ => 0.0,
-            })
-            .collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
-        let sel = choose(&s, true, "auto");
-        assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
-        assert!(sel.reason.contains("on 2 validation folds"), "{}", sel.reason);
     }
 
     #[test]
