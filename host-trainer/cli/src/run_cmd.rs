@@ -257,7 +257,13 @@ fn print_candidates(candidates: &[host_trainer::select::Candidate], chosen: &str
         let (se, folds) =
             c.cv.as_ref()
                 .map_or((f64::NAN, 0), |s| (s.se, s.folds.len()));
-        let score = format!("{:.4} ± {se:.4}", c.validation_rmse);
+        // A candidate no fold is out of sample for (the network without validation
+        // references) has no score; say so rather than print NaN.
+        let score = if c.validation_rmse.is_finite() {
+            format!("{:.4} ± {se:.4}", c.validation_rmse)
+        } else {
+            "no fold to score".into()
+        };
         let test_rmse = if test {
             format!(" {:>10.4}", c.test_rmse)
         } else {

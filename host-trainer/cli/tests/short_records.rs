@@ -208,6 +208,14 @@ fn a_validation_part_without_references_trains_and_ships_a_classical_correction(
     let run = dir.path().join("run");
     let (ok, stdout, stderr) = train(&uci().join("source.csv"), &target, "co", &run);
     assert!(ok && stdout.contains("ships: "), "{stderr}");
+    // The network's row of the table says it has no score instead of printing NaN.
+    let row = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("neural "));
+    assert!(
+        row.is_some_and(|l| l.contains("no fold to score") && !l.contains("NaN")),
+        "{stdout}"
+    );
     let (ok, stdout, stderr) = cli(&["evaluate", "--run", run.to_str().unwrap(), "--json"]);
     assert!(ok, "{stderr}");
     let report: serde_json::Value = serde_json::from_str(&stdout).unwrap();
