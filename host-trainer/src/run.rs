@@ -137,6 +137,11 @@ pub struct RunInfo {
     /// The classical correction fitted after training (`bias-slope`, `pds`).
     #[serde(default)]
     pub correction: Option<crate::train::correction::Correction>,
+    /// The network's cross-fitted values on the validation references, (row, normalised
+    /// value), that selection scores it by ([`crate::train::cross_fit`]); empty in runs of
+    /// earlier versions, which are scored by the shipped network's values.
+    #[serde(default)]
+    pub cross_fitted: Vec<(usize, f32)>,
     /// Target rows with a reference in the train, validation and test parts.
     pub referenced: [usize; 3],
     /// Why `--preset auto` chose the preset (None when it was named).

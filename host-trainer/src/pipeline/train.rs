@@ -181,6 +181,7 @@ fn started(req: &TrainRequest) -> Result<(RunDir, RunInfo, RunData), PipelineErr
         initial_scores: Vec::new(),
         stage_scores: Vec::new(),
         correction: None,
+        cross_fitted: Vec::new(),
         referenced,
         preset_reason: req.preset_reason.clone(),
         selection: None,
@@ -247,6 +248,7 @@ fn finish(
     info.initial_scores = trained.initial_scores;
     info.stage_scores = trained.stage_scores;
     info.correction = trained.correction;
+    info.cross_fitted = trained.cross_fitted;
     let candidates = candidate_values(&CandidateInputs {
         info: &info,
         model: &trained.model,

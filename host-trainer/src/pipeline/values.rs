@@ -163,6 +163,9 @@ pub(super) struct CandidateValues {
     /// The network's values over the folds' rows (NaN in the training part, where it is
     /// not out of sample) and on the test rows.
     pub(super) network: [Vec<f64>; 2],
+    /// The network's cross-fitted values over the folds' rows, that a shipped network's
+    /// interval is fitted on (empty: its own values are).
+    pub(super) network_held_out: Vec<f64>,
     /// The target's referenced test rows.
     pub(super) test_rows: Vec<usize>,
 }
@@ -171,7 +174,8 @@ impl CandidateValues {
     /// `candidates.csv`: every referenced row before and in the test part (target row, time
     /// in the file's seconds, fold or `test`, reference) with each classical correction's
     /// out-of-fold value (on test: the refitted one's) and the network's own output (under
-    /// `auto` what it adds to its base; empty where it is not out of sample), so that a user can
+    /// `auto` what it adds to its base; empty where it is not out of sample) and its
+    /// cross-fitted output there (the values the interval is fitted on), so that a user can
     /// recompute every cross-validated score and test figure the selection reports.
     pub(super) fn write_rows(&self, t: &Series, path: &std::path::Path) -> std::io::Result<()> {
         use std::io::Write;
@@ -187,7 +191,7 @@ impl CandidateValues {
             for f in &self.fits {
                 write!(w, ",{}", f.name)?;
             }
-            writeln!(w, ",network")?;
+            writeln!(w, ",network,network_held_out")?;
             let folds = (0..self.folds.count())
                 .flat_map(|k| self.folds.span(k).map(move |i| (format!("fold {k}"), 0, i)));
             let test = (0..self.test_rows.len()).map(|i| ("test".to_string(), 1, i));
@@ -198,7 +202,11 @@ impl CandidateValues {
                 for c in &self.classical {
                     write!(w, ",{}", cell(c[side][i]))?;
                 }
-                writeln!(w, ",{}", cell(self.network[side][i]))?;
+                let held_out = match side {
+                    0 => self.network_held_out.get(i).copied().unwrap_or(f64::NAN),
+                    _ => f64::NAN,
+                };
+                writeln!(w, ",{},{}", cell(self.network[side][i]), cell(held_out))?;
             }
             Ok(())
         })
@@ -221,6 +229,20 @@ pub(super) struct CandidateInputs<'a> {
     pub(super) train_labels: &'a [bool],
     /// Compute device.
     pub(super) device: &'a burn::tensor::Device,
+}
+
+/// The network's `values` on the folds' `rows` with the run's cross-fitted ones where it has
+/// them ([`crate::train::cross_fit`]); empty when it has none, or when the method corrects
+/// the network's output after training (its picks were made before that correction).
+fn held_out(info: &RunInfo, norm: &NormStats, rows: &[usize], values: &[f64]) -> Vec<f64> {
+    if info.correction.is_some() || info.cross_fitted.is_empty() {
+        return Vec::new();
+    }
+    let at: std::collections::HashMap<usize, f32> = info.cross_fitted.iter().copied().collect();
+    rows.iter()
+        .zip(values)
+        .map(|(r, &v)| at.get(r).map_or(v, |&y| f64::from(norm.denormalize_reference(y))))
+        .collect()
 }
 
 pub(super) fn candidate_values(c: &CandidateInputs<'_>) -> CandidateValues {
@@ -261,12 +283,14 @@ pub(super) fn candidate_values(c: &CandidateInputs<'_>) -> CandidateValues {
         on(c.prep.split.validation.clone(), &folds.rows),
         on(test_part, &test_rows),
     ];
+    let network_held_out = held_out(c.info, c.norm, &folds.rows, &network[0]);
     CandidateValues {
         folds,
         reference,
         fits,
         classical,
         network,
+        network_held_out,
         test_rows,
     }
 }
@@ -303,6 +327,7 @@ pub(super) fn select_shipped(info: &RunInfo, t: &Series, c: &CandidateValues) ->
             })
             .collect(),
         network: (c.network[0].clone(), c.network[1].clone()),
+        network_held_out: c.network_held_out.clone(),
         // The base refitted as every classical candidate is: out of fold on the folds, on
         // every row before the test part for what ships (on a drifting record the later
         // references move it toward the test part).

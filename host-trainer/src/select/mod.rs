@@ -259,6 +259,11 @@ pub struct Scored<'a> {
     /// The network's values at each position of the folds' rows (only its validation folds
     /// are scored) and on the test rows.
     pub network: (Vec<f64>, Vec<f64>),
+    /// The network's cross-fitted values at each position of the folds' rows
+    /// ([`crate::train::cross_fit`]): on each validation fold, those of the checkpoint that
+    /// scored best on the others. The interval of a shipped network is fitted on these, not
+    /// on the values of the checkpoint those very folds chose (empty: on those).
+    pub network_held_out: Vec<f64>,
     /// The correction the network was trained on top of (`auto`), refitted as the classical
     /// candidates are (out of fold on the folds, on every row before the test part for what
     /// ships).
@@ -511,6 +516,8 @@ struct OutOfFold {
     values: Vec<f64>,
     folds: std::ops::Range<usize>,
     score: CvScore,
+    /// Values no fold chose, for the interval (None: `values` are).
+    held_out: Option<Vec<f64>>,
 }
 
 /// The candidates scored so far, each with what it ships and its out-of-fold values.
@@ -565,6 +572,7 @@ fn classical_candidates(scored: &Scored<'_>, board: &mut Board) -> Option<usize>
             values: c.oof.clone(),
             folds: folds.scored(),
             score: cv,
+            held_out: None,
         };
         board.push(&c.fit.name, shipped, oof, rmse(&c.test, &scored.test));
     }
@@ -582,12 +590,14 @@ fn network_candidates(
     let folds = scored.folds;
     let reference = &scored.reference;
     let (nv, nt) = &scored.network;
+    let held_out = (!scored.network_held_out.is_empty()).then_some(&scored.network_held_out);
     let Some(b) = scored.base.as_ref() else {
         let cv = CvScore::of(folds, nv, reference, folds.validation());
         let oof = OutOfFold {
             values: nv.clone(),
             folds: folds.validation(),
             score: cv,
+            held_out: held_out.cloned(),
         };
         board.push(NEURAL, Shipped::Neural, oof, rmse(nt, &scored.test));
         return None;
@@ -631,6 +641,7 @@ fn network_candidates(
             values: on_top(&b.oof, nv, a.weight),
             folds: folds.validation(),
             score: a.score.clone(),
+            held_out: held_out.map(|h| on_top(&b.oof, h, a.weight)),
         };
         let test = rmse(&on_top(&b.test, nt, a.weight), &scored.test);
         board.push(name, shipped, oof, test);
@@ -791,7 +802,7 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
     let (shipped, oof) = board.shipped_by.swap_remove(pick);
     Selection {
         chosen,
-        interval: fitted_interval(scored, &oof.values, oof.folds),
+        interval: fitted_interval(scored, oof.held_out.as_ref().unwrap_or(&oof.values), oof.folds),
         candidates: board.candidates,
         reason,
         shipped,
@@ -848,6 +859,7 @@ mod tests {
                 })
                 .collect(),
             network: (network, vec![0.0; 4]),
+            network_held_out: Vec::new(),
             base: base.map(|fit| ClassicalValues {
                 fit,
                 oof: off(|_| 0.4),

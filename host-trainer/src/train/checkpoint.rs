@@ -33,6 +33,9 @@ pub struct State {
     pub step: usize,
     /// Best validation score of the running stage so far.
     pub best_score: Option<f64>,
+    /// Every validation fold's cross-fitted pick so far, over the final phase's stages.
+    #[serde(default)]
+    pub cross_fit: super::cross_fit::CrossFit,
 }
 
 /// The files of a generation besides its state.

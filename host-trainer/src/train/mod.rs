@@ -16,6 +16,7 @@ pub mod batch;
 mod cache;
 pub mod checkpoint;
 pub mod correction;
+pub mod cross_fit;
 mod distill;
 mod fine_tune;
 mod objective;
@@ -78,6 +79,9 @@ pub struct Trained {
     pub initial_scores: Vec<f64>,
     /// The classical correction fitted after training (`bias-slope`, `pds`).
     pub correction: Option<Correction>,
+    /// The network's cross-fitted values on the validation references ([`cross_fit`]):
+    /// (row, value in normalised units), empty when no fold could be judged without itself.
+    pub cross_fitted: Vec<(usize, f32)>,
 }
 
 /// Progress callbacks of a run.
@@ -275,12 +279,21 @@ pub fn train(
     .valid();
     let lambdas = final_stage.1.cell.map(|c| settings.lambdas(c));
     let correction = fitted_correction(settings, data, &model);
+    let cross_fitted = state
+        .cross_fit
+        .values(&trainer.val_folds, trainer.val_rows.len())
+        .into_iter()
+        .zip(&trainer.val_rows)
+        .filter(|(v, _)| v.is_finite())
+        .map(|(v, &r)| (r, v))
+        .collect();
     Ok(Trained {
         model,
         lambdas,
         stage_scores: state.finished.clone(),
         initial_scores: state.initial.clone(),
         correction,
+        cross_fitted,
     })
 }
 
@@ -317,6 +330,9 @@ pub(super) struct Trainer<'a> {
     device: Device,
     rf: usize,
     period: usize,
+    /// The target's validation references, ascending, and their folds.
+    val_rows: Vec<usize>,
+    val_folds: Vec<std::ops::Range<usize>>,
 }
 
 /// Where a stage's model comes from: `start` makes it (fresh, or from the committed
@@ -333,13 +349,28 @@ impl<'a> Trainer<'a> {
         data: &'a TrainData<'a>,
         device: &Device,
     ) -> Self {
+        let val_rows = validate::validation_rows(data);
         Trainer {
             settings,
             data,
             device: device.clone(),
             rf: config.receptive_field(),
             period: config.dilation_period(),
+            val_folds: validate::validation_folds(&val_rows),
+            val_rows,
         }
+    }
+
+    /// Validates `model` for `stage`; a pass of the final phase also offers itself to every
+    /// validation fold's cross-fitted pick in `state`.
+    fn judge(&self, model: &PiLongNet, stage: Stage, state: &mut State) -> f64 {
+        let pass = self.pass(model, stage);
+        if stage.phase != 1 && stage.phase == self.settings.method.final_phase() {
+            state
+                .cross_fit
+                .take(&self.val_folds, &pass.values, &pass.errors, pass.penalty);
+        }
+        pass.score
     }
 
     /// Runs stage `k` from `state` (fresh or resumed from the committed generation),
@@ -385,7 +416,7 @@ impl<'a> Trainer<'a> {
         };
         if state.step == 0 {
             // The starting point is a candidate too (phase 3 may not improve on phase 2).
-            let score = self.validate(&model, stage);
+            let score = self.judge(&model, stage, state);
             progress.validated(score);
             pending_best = Some(model.clone());
             best = Some(score);
@@ -424,7 +455,7 @@ impl<'a> Trainer<'a> {
             let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(s.lr, model, grads);
             if (step + 1) % s.eval_every == 0 || step + 1 == steps {
-                let score = self.validate(&model, stage);
+                let score = self.judge(&model, stage, state);
                 progress.validated(score);
                 if best.is_none_or(|b| score < b) {
                     best = Some(score);

@@ -6,9 +6,27 @@ use super::predict::predict;
 use super::{Stage, Trainer};
 use crate::model::{PiLongNet, SensorId};
 
+/// One validation pass: the score and, for a target stage, the values and errors on the
+/// validation references that [`super::cross_fit::CrossFit`] picks from.
+pub(super) struct Pass {
+    /// RMSE plus the monotonicity penalty (lower is better).
+    pub score: f64,
+    /// Values on the validation references (normalised units; empty in phase 1).
+    pub values: Vec<f32>,
+    /// Value minus reference on them.
+    pub errors: Vec<f64>,
+    /// The label-free part of the score.
+    pub penalty: f64,
+}
+
 impl Trainer<'_> {
     /// Validation score of `model` for `stage` (lower is better).
     pub(super) fn validate(&self, model: &PiLongNet, stage: Stage) -> f64 {
+        self.pass(model, stage).score
+    }
+
+    /// A validation pass of `model` for `stage`.
+    pub(super) fn pass(&self, model: &PiLongNet, stage: Stage) -> Pass {
         let d = self.data;
         let m = model.valid();
         let plain = self.settings.backend.device();
@@ -26,12 +44,18 @@ impl Trainer<'_> {
                 &plain,
             );
             let rows: Vec<usize> = range.filter(|&r| d.source.has_ref[r]).collect();
-            return rmse_rows(
+            let score = rmse_rows(
                 &p.y,
                 &d.source.reference,
                 &rows,
                 d.source.split.validation.start,
             );
+            return Pass {
+                score,
+                values: Vec::new(),
+                errors: Vec::new(),
+                penalty: 0.0,
+            };
         }
         let v = d.target.split.validation.clone();
         let p = predict(
@@ -43,16 +67,46 @@ impl Trainer<'_> {
             false,
             &plain,
         );
-        let rows: Vec<usize> = v
-            .clone()
-            .filter(|&r| d.val_labels[r] && d.target.has_ref[r])
+        let rows = &self.val_rows;
+        let values: Vec<f32> = rows.iter().map(|&r| p.y[r - v.start]).collect();
+        let errors: Vec<f64> = rows
+            .iter()
+            .zip(&values)
+            .map(|(&r, &y)| f64::from(y) - f64::from(d.target.reference[r]))
             .collect();
-        let rmse = rmse_rows(&p.y, &d.target.reference, &rows, v.start);
+        let rmse = if rows.is_empty() {
+            f64::INFINITY
+        } else {
+            crate::stats::rmse_of(errors.iter().copied())
+        };
         let floor = -self.settings.mono_floor;
         let violations = p.sensitivity.iter().filter(|&&x| x < floor).count() as f64
             / p.sensitivity.len().max(1) as f64;
-        rmse + self.settings.violation_weight * violations
+        let penalty = self.settings.violation_weight * violations;
+        Pass {
+            score: rmse + penalty,
+            values,
+            errors,
+            penalty,
+        }
     }
+}
+
+/// The target rows validation scores (labelled for validation, with a reference), ascending.
+pub(super) fn validation_rows(d: &super::TrainData<'_>) -> Vec<usize> {
+    d.target
+        .split
+        .validation
+        .clone()
+        .filter(|&r| d.val_labels[r] && d.target.has_ref[r])
+        .collect()
+}
+
+/// The cross-validation folds of the validation `rows` (index ranges into them), cut as
+/// [`crate::folds::Folds`] cuts the validation part.
+pub(super) fn validation_folds(rows: &[usize]) -> Vec<std::ops::Range<usize>> {
+    let f = crate::folds::Folds::new(&[], rows);
+    (0..f.count()).map(|k| f.span(k)).collect()
 }
 
 impl Trainer<'_> {
