@@ -55,6 +55,17 @@ fn a_kill_at_every_checkpoint_operation_resumes_to_the_same_blob() {
     // Phase 1 and one grid cell's phases 2 and 3, a commit at every validation and at every
     // stage's end: dozens of operations, each of which a kill may precede.
     assert!(operations >= 60, "{operations} checkpoint operations");
+    // The cross-fitted picks live in the checkpoint's state: a resumed run has the same.
+    let picks = |run: &Path| {
+        let text = std::fs::read_to_string(run.join("run.json")).unwrap();
+        let info: serde_json::Value = serde_json::from_str(&text).unwrap();
+        (info["cross_fitted"].clone(), info["selection"]["interval"].clone())
+    };
+    let straight_picks = picks(&straight);
+    assert!(
+        straight_picks.0.as_array().is_some_and(|a| !a.is_empty()),
+        "no cross-fitted values"
+    );
     eprintln!("{operations} checkpoint operations: killing the run at each in turn");
 
     for n in 0..operations {
@@ -73,6 +84,7 @@ fn a_kill_at_every_checkpoint_operation_resumes_to_the_same_blob() {
             build::build(&BuildRequest::of(&run)).unwrap() == blob,
             "the blob after a kill at operation {n} differs"
         );
+        assert_eq!(picks(&run), straight_picks, "operation {n}");
         assert!(!run.join("checkpoint").exists(), "operation {n}");
         std::fs::remove_dir_all(&run).unwrap();
     }

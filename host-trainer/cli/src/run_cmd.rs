@@ -264,10 +264,11 @@ fn print_candidates(candidates: &[host_trainer::select::Candidate], chosen: &str
         } else {
             "no fold to score".into()
         };
-        let test_rmse = if test {
-            format!(" {:>10.4}", c.test_rmse)
-        } else {
-            String::new()
+        // No referenced test row: no test figure (evaluate's warning says why).
+        let test_rmse = match (test, c.test_rmse.is_finite()) {
+            (false, _) => String::new(),
+            (true, true) => format!(" {:>10.4}", c.test_rmse),
+            (true, false) => format!(" {:>10}", "none"),
         };
         let mark = if c.name == chosen { "  <- shipped" } else { "" };
         println!("  {:<24} {score:>24} {folds:>6}{test_rmse}{mark}", c.name);

@@ -180,6 +180,20 @@ fn a_fifty_row_target_trains_and_evaluates_without_test_references() {
         "--json",
     ]);
     assert!(ok && stdout2 == stdout);
+    // The table says the test part has no figure instead of printing NaN.
+    let table = dir.path().join("table");
+    let (ok, stdout, _) = cli(&[
+        "evaluate",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        table.to_str().unwrap(),
+    ]);
+    let row = stdout.lines().find(|l| l.contains("<- shipped"));
+    assert!(
+        ok && row.is_some_and(|l| l.contains("none") && !l.contains("NaN")),
+        "{stdout}"
+    );
 }
 
 /// RMSE of column `name` against `reference` on the rows of `candidates.csv` whose part is

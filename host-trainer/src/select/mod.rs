@@ -1094,6 +1094,17 @@ mod tests {
         );
         // Its interval comes from the validation folds alone (20 rows, error 0).
         assert_eq!(sel.interval.all.len(), 20);
+        assert!(sel.interval.half_width("", 0.9) < 1e-12);
+        // With cross-fitted values (0.3 off on every validation row) the same network ships,
+        // chosen by its own values, and its interval is theirs.
+        let mut held = s;
+        held.network_held_out = (0..40)
+            .map(|i| if i < 20 { f64::NAN } else { -0.1 })
+            .collect();
+        let sel = choose(&held, true, "auto");
+        assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
+        assert_eq!(sel.interval.all.len(), 20);
+        assert!((sel.interval.half_width("", 0.9) - 0.3).abs() < 1e-12);
         // Twice too strong: the half weight is exact.
         let network: Vec<f64> = (0..40)
             .map(|i| if i < 20 { f64::NAN } else { -0.8 })

@@ -1,14 +1,15 @@
-//! Cross-fitted early stopping: the network's out-of-fold values on the validation folds.
+//! Cross-fitted early stopping: the network's values on each validation fold from a
+//! checkpoint that fold did not choose.
 //!
 //! Early stopping and the weight grid keep the checkpoint that scores lowest on every
-//! validation reference, so the same references then score it too well against the classical
-//! corrections (over 266 runs its ratio to its base was 0.11 worse in log on test than on
-//! those folds). Halving the folds (stop on one half, score on the other) removed that bias
-//! and half of the evidence with it. Here every fold keeps its evidence: fold `k`'s values
-//! come from the checkpoint (of every pass of every final-phase stage, every cell) that
-//! scores lowest on the *other* validation folds, so no fold chose the values it is scored
-//! on. The shipped network stays the one best on all of them. The picks live in the
-//! checkpoint's state, so a resumed run picks as an uninterrupted one.
+//! validation reference, so its residuals there are smaller than on rows it was not chosen
+//! on, and an interval fitted on them is too narrow. Here fold `k`'s values come from the
+//! checkpoint (of every pass of every final-phase stage, every cell) that scores lowest on the
+//! *other* validation folds; the interval of a shipped network is fitted on those residuals
+//! (docs/design.md 5.2). The shipped network stays the one best on all folds, and selection
+//! still scores it by its own values: scored by these, it shipped less often and the short
+//! cuts lost more than they gained (measured there). The picks live in the checkpoint's
+//! state, so a resumed run picks as an uninterrupted one.
 
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
