@@ -59,7 +59,10 @@ fn a_kill_at_every_checkpoint_operation_resumes_to_the_same_blob() {
     let picks = |run: &Path| {
         let text = std::fs::read_to_string(run.join("run.json")).unwrap();
         let info: serde_json::Value = serde_json::from_str(&text).unwrap();
-        (info["cross_fitted"].clone(), info["selection"]["interval"].clone())
+        (
+            info["cross_fitted"].clone(),
+            info["selection"]["interval"].clone(),
+        )
     };
     let straight_picks = picks(&straight);
     assert!(

@@ -241,7 +241,10 @@ fn held_out(info: &RunInfo, norm: &NormStats, rows: &[usize], values: &[f64]) ->
     let at: std::collections::HashMap<usize, f32> = info.cross_fitted.iter().copied().collect();
     rows.iter()
         .zip(values)
-        .map(|(r, &v)| at.get(r).map_or(v, |&y| f64::from(norm.denormalize_reference(y))))
+        .map(|(r, &v)| {
+            at.get(r)
+                .map_or(v, |&y| f64::from(norm.denormalize_reference(y)))
+        })
         .collect()
 }
 

@@ -802,7 +802,11 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
     let (shipped, oof) = board.shipped_by.swap_remove(pick);
     Selection {
         chosen,
-        interval: fitted_interval(scored, oof.held_out.as_ref().unwrap_or(&oof.values), oof.folds),
+        interval: fitted_interval(
+            scored,
+            oof.held_out.as_ref().unwrap_or(&oof.values),
+            oof.folds,
+        ),
         candidates: board.candidates,
         reason,
         shipped,
