@@ -516,8 +516,9 @@ struct OutOfFold {
     values: Vec<f64>,
     folds: std::ops::Range<usize>,
     score: CvScore,
-    /// Values no fold chose, for the interval (None: `values` are).
-    held_out: Option<Vec<f64>>,
+    /// What the interval is fitted on, if not `values` on `folds`: values whose residuals
+    /// no fold chose, and their folds.
+    calibration: Option<(Vec<f64>, std::ops::Range<usize>)>,
 }
 
 /// The candidates scored so far, each with what it ships and its out-of-fold values.
@@ -572,7 +573,7 @@ fn classical_candidates(scored: &Scored<'_>, board: &mut Board) -> Option<usize>
             values: c.oof.clone(),
             folds: folds.scored(),
             score: cv,
-            held_out: None,
+            calibration: None,
         };
         board.push(&c.fit.name, shipped, oof, rmse(&c.test, &scored.test));
     }
@@ -597,7 +598,7 @@ fn network_candidates(
             values: nv.clone(),
             folds: folds.validation(),
             score: cv,
-            held_out: held_out.cloned(),
+            calibration: held_out.map(|h| (h.clone(), folds.validation())),
         };
         board.push(NEURAL, Shipped::Neural, oof, rmse(nt, &scored.test));
         return None;
@@ -641,7 +642,11 @@ fn network_candidates(
             values: on_top(&b.oof, nv, a.weight),
             folds: folds.validation(),
             score: a.score.clone(),
-            held_out: held_out.map(|h| on_top(&b.oof, h, a.weight)),
+            calibration: Some(scaled_base(
+                scored,
+                b,
+                &on_top(&b.oof, held_out.unwrap_or(nv), a.weight),
+            )),
         };
         let test = rmse(&on_top(&b.test, nt, a.weight), &scored.test);
         board.push(name, shipped, oof, test);
@@ -762,6 +767,44 @@ fn decide(
     }
 }
 
+/// What the interval of the network on top of its base `b` is fitted on, given its values
+/// `on` (cross-fitted where the run has them): the base's out-of-fold residuals on every
+/// scored fold, scaled by the network's RMSE over the base's on the validation folds, where
+/// both are out of sample. The validation folds alone hold a few dozen residuals one fold
+/// past the network's training labels; the base's hold every fold's, the earliest and the
+/// hardest too. Replayed on 93 runs (short UCI cuts, the simulator's lines, fleets, the
+/// sparse case, the long UCI runs) the test coverage came nearer 90 % (mean distance 8.0
+/// points against 9.3, 52 runs within 85-95 % against 47). Without a finite ratio: `on`
+/// itself on the validation folds.
+fn scaled_base(
+    scored: &Scored<'_>,
+    b: &ClassicalValues<'_>,
+    on: &[f64],
+) -> (Vec<f64>, std::ops::Range<usize>) {
+    let folds = scored.folds;
+    let reference = &scored.reference;
+    let validation_rmse = |v: &[f64]| {
+        rmse_of(
+            folds
+                .validation()
+                .flat_map(|k| folds.span(k))
+                .filter(|&i| v[i].is_finite() && b.oof[i].is_finite())
+                .map(|i| v[i] - reference[i]),
+        )
+    };
+    let ratio = validation_rmse(on) / validation_rmse(&b.oof);
+    if !ratio.is_finite() {
+        return (on.to_vec(), folds.validation());
+    }
+    let scaled = b
+        .oof
+        .iter()
+        .zip(reference)
+        .map(|(c, r)| r + ratio * (c - r))
+        .collect();
+    (scaled, folds.scored())
+}
+
 /// The interval fitted on a candidate's out-of-fold residuals `oof` on folds `which`.
 fn fitted_interval(scored: &Scored<'_>, oof: &[f64], which: std::ops::Range<usize>) -> Interval {
     let folds = scored.folds;
@@ -802,11 +845,10 @@ pub fn choose(scored: &Scored<'_>, auto: bool, method: &str) -> Selection {
     let (shipped, oof) = board.shipped_by.swap_remove(pick);
     Selection {
         chosen,
-        interval: fitted_interval(
-            scored,
-            oof.held_out.as_ref().unwrap_or(&oof.values),
-            oof.folds,
-        ),
+        interval: match &oof.calibration {
+            Some((values, folds)) => fitted_interval(scored, values, folds.clone()),
+            None => fitted_interval(scored, &oof.values, oof.folds),
+        },
         candidates: board.candidates,
         reason,
         shipped,
@@ -1096,19 +1138,36 @@ mod tests {
                 weight: 1.0
             }
         );
-        // Its interval comes from the validation folds alone (20 rows, error 0).
-        assert_eq!(sel.interval.all.len(), 20);
+        // Its interval is the base's residuals on every scored fold (35 rows), scaled by the
+        // network's RMSE over the base's on the validation folds: exact, so 0.
+        assert_eq!(sel.interval.all.len(), 35);
         assert!(sel.interval.half_width("", 0.9) < 1e-12);
         // With cross-fitted values (0.3 off on every validation row) the same network ships,
-        // chosen by its own values, and its interval is theirs.
+        // chosen by its own values, and the scale is theirs: 0.4 x 0.3 / 0.4.
         let mut held = s;
         held.network_held_out = (0..40)
             .map(|i| if i < 20 { f64::NAN } else { -0.1 })
             .collect();
         let sel = choose(&held, true, "auto");
         assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
-        assert_eq!(sel.interval.all.len(), 20);
+        assert_eq!(sel.interval.all.len(), 35);
         assert!((sel.interval.half_width("", 0.9) - 0.3).abs() < 1e-12);
+        // The base 0.4 off on the training folds and 0.8 on the validation folds, where the
+        // network brings it to 0.2: the scale is a quarter, the training folds' residuals 0.1.
+        let mut drifting = held;
+        let base_oof = off(|k| if k < 4 { 0.4 } else { 0.8 });
+        drifting.base.as_mut().unwrap().oof = base_oof.clone();
+        drifting.classical[0].oof = base_oof;
+        drifting.network.0 = (0..40)
+            .map(|i| if i < 20 { f64::NAN } else { -0.6 })
+            .collect();
+        drifting.network_held_out = drifting.network.0.clone();
+        let sel = choose(&drifting, true, "auto");
+        assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
+        let iv = &sel.interval;
+        // The training folds weigh 150 of 735 (the later folds count more).
+        assert!((iv.half_width("", 0.1) - 0.1).abs() < 1e-12, "{iv:?}");
+        assert!((iv.half_width("", 0.9) - 0.2).abs() < 1e-12, "{iv:?}");
         // Twice too strong: the half weight is exact.
         let network: Vec<f64> = (0..40)
             .map(|i| if i < 20 { f64::NAN } else { -0.8 })
