@@ -164,7 +164,7 @@ pub(super) struct CandidateValues {
     /// not out of sample) and on the test rows.
     pub(super) network: [Vec<f64>; 2],
     /// The network's cross-fitted values over the folds' rows, that a shipped network's
-    /// interval is fitted on (empty: its own values are).
+    /// interval is sized by (empty: its own values are).
     pub(super) network_held_out: Vec<f64>,
     /// The target's referenced test rows.
     pub(super) test_rows: Vec<usize>,
@@ -175,7 +175,7 @@ impl CandidateValues {
     /// in the file's seconds, fold or `test`, reference) with each classical correction's
     /// out-of-fold value (on test: the refitted one's) and the network's own output (under
     /// `auto` what it adds to its base; empty where it is not out of sample) and its
-    /// cross-fitted output there (the values the interval is fitted on), so that a user can
+    /// cross-fitted output there (the values the interval is sized by), so that a user can
     /// recompute every cross-validated score and test figure the selection reports.
     pub(super) fn write_rows(&self, t: &Series, path: &std::path::Path) -> std::io::Result<()> {
         use std::io::Write;

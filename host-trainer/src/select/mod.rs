@@ -261,8 +261,8 @@ pub struct Scored<'a> {
     pub network: (Vec<f64>, Vec<f64>),
     /// The network's cross-fitted values at each position of the folds' rows
     /// ([`crate::train::cross_fit`]): on each validation fold, those of the checkpoint that
-    /// scored best on the others. The interval of a shipped network is fitted on these, not
-    /// on the values of the checkpoint those very folds chose (empty: on those).
+    /// scored best on the others. The interval of a shipped network is sized by these, not
+    /// by the values of the checkpoint those very folds chose (empty: by those).
     pub network_held_out: Vec<f64>,
     /// The correction the network was trained on top of (`auto`), refitted as the classical
     /// candidates are (out of fold on the folds, on every row before the test part for what

@@ -5,11 +5,11 @@
 //! validation reference, so its residuals there are smaller than on rows it was not chosen
 //! on, and an interval fitted on them is too narrow. Here fold `k`'s values come from the
 //! checkpoint (of every pass of every final-phase stage, every cell) that scores lowest on the
-//! *other* validation folds; the interval of a shipped network is fitted on those residuals
-//! (docs/design.md 5.2). The shipped network stays the one best on all folds, and selection
-//! still scores it by its own values: scored by these, it shipped less often and the short
-//! cuts lost more than they gained (measured there). The picks live in the checkpoint's
-//! state, so a resumed run picks as an uninterrupted one.
+//! *other* validation folds; the interval of a shipped network is sized by those residuals
+//! (`select::scaled_base`, docs/design.md 5.3). The shipped network stays the one best on
+//! all folds, and selection still scores it by its own values: scored by these, it shipped
+//! less often and the short cuts lost more than they gained (docs/real-data.md). The picks
+//! live in the checkpoint's state, so a resumed run picks as an uninterrupted one.
 
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
