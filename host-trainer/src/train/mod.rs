@@ -10,7 +10,8 @@
 //!
 //! This file runs the stages (start, resume, checkpoint, the phase-1 cache); [`settings`]
 //! holds what determines a run, `objective` the loss of each stage, `validate` the score,
-//! `cache` the shared phase-1 models, `fine_tune` training under the export tool's masks.
+//! [`cross_fit`] each validation fold's values from a pass it did not choose, `cache` the
+//! shared phase-1 models, `fine_tune` training under the export tool's masks.
 
 pub mod batch;
 mod cache;
