@@ -511,6 +511,23 @@ struct Advantage {
 /// `neural_shrunk`).
 const WEIGHTS: [f64; 4] = [1.0, 0.75, 0.5, 0.25];
 
+/// The weight of the network on its base where the folds cannot tell the two apart: their
+/// mean, as `classical_blend` is of two classical corrections.
+const HALF: f64 = 0.5;
+
+impl Advantage {
+    /// Ahead by more than the standard error of the advantage, on two folds at least.
+    fn pays(&self) -> bool {
+        self.score.folds.len() >= 2 && self.mean > self.se && self.mean > 0.0
+    }
+
+    /// Ahead, on two folds at least, but within that error: the folds cannot tell the
+    /// network on top from its base.
+    fn indistinct(&self) -> bool {
+        self.score.folds.len() >= 2 && self.mean > 0.0 && !self.pays()
+    }
+}
+
 /// A candidate's out-of-fold values, the folds they are scored on, and its score there.
 struct OutOfFold {
     values: Vec<f64>,
@@ -629,10 +646,22 @@ fn network_candidates(
         })
         .collect();
     let full = &tried[0];
-    let shrunk = tried[1..]
+    let best_shrunk = tried[1..]
         .iter()
         .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
         .unwrap_or(full);
+    // The better of the two (the full network on a tie): against one classical score, the
+    // largest advantage is the lowest network score.
+    let better = [full, best_shrunk]
+        .into_iter()
+        .filter(|a| a.mean.is_finite())
+        .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
+        .cloned();
+    // Where the folds cannot tell it from its base, the shrunk network is their mean.
+    let shrunk = match &better {
+        Some(a) if a.indistinct() => tried.iter().find(|t| t.weight == HALF).unwrap_or(full),
+        _ => best_shrunk,
+    };
     for (name, a) in [(NEURAL, full), (SHRUNK, shrunk)] {
         let shipped = Shipped::Residual {
             base: b.fit.clone(),
@@ -651,18 +680,16 @@ fn network_candidates(
         let test = rmse(&on_top(&b.test, nt, a.weight), &scored.test);
         board.push(name, shipped, oof, test);
     }
-    // The better of the two (the full network on a tie): against one classical score, the
-    // largest advantage is the lowest network score.
-    [full, shrunk]
-        .into_iter()
-        .filter(|a| a.mean.is_finite())
-        .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
-        .cloned()
+    better
 }
 
 /// What `auto` ships, and why: the lowest cross-validated classical correction (the line
-/// through the references when no fold could be scored), or the network on top where its
-/// advantage over it exceeds its standard error on two folds at least.
+/// through the references when no fold could be scored), the network on top where its
+/// advantage over it exceeds its standard error on two folds at least, or their mean where
+/// the network is ahead within that error. The mean was replayed on the runs'
+/// `candidates.csv` before it was kept: 98 short UCI cuts 0.791 -> 0.790 of the best single
+/// correction (geometric mean; 17 changed, 10 better), the long UCI CO runs 1.061 / 1.034
+/// -> 0.989 / 0.982, the simulator's sparse case unchanged.
 fn decide(
     scored: &Scored<'_>,
     board: &Board,
@@ -737,15 +764,15 @@ fn decide(
             board.describe(i)
         ),
     };
+    let base = scored.base.as_ref().map_or("", |b| b.fit.name.as_str());
     match advantage {
-        Some(a) if a.score.folds.len() >= 2 && a.mean > a.se && a.mean > 0.0 => {
+        Some(a) if a.pays() => {
             let name = if a.weight == 1.0 { NEURAL } else { SHRUNK };
             let i = board.index_of(name).unwrap_or(classical);
             (
                 i,
                 format!(
-                    "network ({} + {} x network) beats the best classical correction {} on {} validation folds by {:.4} ± {:.4} RMSE; {why_classical}",
-                    scored.base.as_ref().map_or("", |b| b.fit.name.as_str()),
+                    "network ({base} + {} x network) beats the best classical correction {} on {} validation folds by {:.4} ± {:.4} RMSE; {why_classical}",
                     a.weight,
                     board.candidates[classical].name,
                     a.score.folds.len(),
@@ -754,6 +781,15 @@ fn decide(
                 ),
             )
         }
+        Some(a) if a.indistinct() && board.candidates[classical].name == base => (
+            board.index_of(SHRUNK).unwrap_or(classical),
+            format!(
+                "network ({base} + {HALF} x network): the mean of the network on top and the best classical correction {base}, which the folds cannot tell apart (the network ahead on {} validation folds by {:.4} ± {:.4} RMSE, within one standard error); {why_classical}",
+                a.score.folds.len(),
+                a.mean,
+                a.se
+            ),
+        ),
         Some(a) => (
             classical,
             format!(
@@ -1195,6 +1231,28 @@ mod tests {
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
         assert!(sel.reason.contains("does not pay"), "{}", sel.reason);
+        // Exact on three validation folds, 1.2 off on the fourth: ahead, but within the error
+        // (the later folds weigh more), so the folds cannot tell it from the line and the
+        // mean of the two ships.
+        let network: Vec<f64> = (0..40)
+            .map(|i| match i / 5 {
+                0..=3 => f64::NAN,
+                7 => 0.8,
+                _ => -0.4,
+            })
+            .collect();
+        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
+        let sel = choose(&s, true, "auto");
+        assert_eq!(sel.chosen, SHRUNK, "{}", sel.reason);
+        assert_eq!(
+            sel.shipped,
+            Shipped::Residual {
+                base: a.clone(),
+                weight: HALF
+            }
+        );
+        assert!(sel.reason.contains("cannot tell apart"), "{}", sel.reason);
+        assert!(sel.reason.contains("0.0182 ± 0.3316"), "{}", sel.reason);
     }
 
     #[test]
