@@ -526,6 +526,17 @@ impl Advantage {
     fn indistinct(&self) -> bool {
         self.score.folds.len() >= 2 && self.mean > 0.0 && !self.pays()
     }
+
+    /// Whether the mean of the network on top and the classical correction `pick` ships:
+    /// they are indistinct and `pick` is the network's base (the mean is then the base
+    /// plus [`HALF`] the network).
+    fn halves(&self, scored: &Scored<'_>, pick: usize) -> bool {
+        self.indistinct()
+            && scored
+                .base
+                .as_ref()
+                .is_some_and(|b| b.fit.name == scored.classical[pick].fit.name)
+    }
 }
 
 /// A candidate's out-of-fold values, the folds they are scored on, and its score there.
@@ -658,8 +669,10 @@ fn network_candidates(
         .min_by(|x, y| x.score.mean.total_cmp(&y.score.mean))
         .cloned();
     // Where the folds cannot tell it from its base, the shrunk network is their mean.
-    let shrunk = match &better {
-        Some(a) if a.indistinct() => tried.iter().find(|t| t.weight == HALF).unwrap_or(full),
+    let shrunk = match (&better, pick) {
+        (Some(a), Some(i)) if a.halves(scored, i) => {
+            tried.iter().find(|t| t.weight == HALF).unwrap_or(full)
+        }
         _ => best_shrunk,
     };
     for (name, a) in [(NEURAL, full), (SHRUNK, shrunk)] {
@@ -781,7 +794,7 @@ fn decide(
                 ),
             )
         }
-        Some(a) if a.indistinct() && board.candidates[classical].name == base => (
+        Some(a) if a.halves(scored, classical) => (
             board.index_of(SHRUNK).unwrap_or(classical),
             format!(
                 "network ({base} + {HALF} x network): the mean of the network on top and the best classical correction {base}, which the folds cannot tell apart (the network ahead on {} validation folds by {:.4} ± {:.4} RMSE, within one standard error); {why_classical}",
@@ -1159,12 +1172,25 @@ mod tests {
     fn the_network_ships_only_where_its_advantage_exceeds_its_error() {
         let a = lin("slope_bias");
         let f = folds();
-        // The base is 0.4 high on every fold; the network takes off 0.4 on the validation
-        // folds (20..40): it pays on all four of them.
-        let network: Vec<f64> = (0..40)
-            .map(|i| if i < 20 { f64::NAN } else { -0.4 })
-            .collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
+        // The network's values by fold (NaN on the training folds 0..=3), on a base 0.4 high
+        // on every fold, chosen by `auto`.
+        let by_fold = |value: fn(usize) -> f64| -> Vec<f64> {
+            (0..40)
+                .map(|i| if i < 20 { f64::NAN } else { value(i / 5) })
+                .collect()
+        };
+        let on_line = |network: Vec<f64>| {
+            let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
+            choose(&s, true, "auto")
+        };
+        // The network takes off the base's 0.4 on every validation fold (rows 20..40): it
+        // pays on all four of them.
+        let s = scored(
+            &f,
+            vec![(&a, off(|_| 0.4), 0.0)],
+            by_fold(|_| -0.4),
+            Some(&a),
+        );
         let sel = choose(&s, true, "auto");
         assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
         assert_eq!(
@@ -1181,9 +1207,7 @@ mod tests {
         // With cross-fitted values (0.3 off on every validation row) the same network ships,
         // chosen by its own values, and the scale is theirs: 0.4 x 0.3 / 0.4.
         let mut held = s;
-        held.network_held_out = (0..40)
-            .map(|i| if i < 20 { f64::NAN } else { -0.1 })
-            .collect();
+        held.network_held_out = by_fold(|_| -0.1);
         let sel = choose(&held, true, "auto");
         assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
         assert_eq!(sel.interval.all.len(), 35);
@@ -1194,9 +1218,7 @@ mod tests {
         let base_oof = off(|k| if k < 4 { 0.4 } else { 0.8 });
         drifting.base.as_mut().unwrap().oof = base_oof.clone();
         drifting.classical[0].oof = base_oof;
-        drifting.network.0 = (0..40)
-            .map(|i| if i < 20 { f64::NAN } else { -0.6 })
-            .collect();
+        drifting.network.0 = by_fold(|_| -0.6);
         drifting.network_held_out = drifting.network.0.clone();
         let sel = choose(&drifting, true, "auto");
         assert_eq!(sel.chosen, NEURAL, "{}", sel.reason);
@@ -1205,11 +1227,7 @@ mod tests {
         assert!((iv.half_width("", 0.1) - 0.1).abs() < 1e-12, "{iv:?}");
         assert!((iv.half_width("", 0.9) - 0.2).abs() < 1e-12, "{iv:?}");
         // Twice too strong: the half weight is exact.
-        let network: Vec<f64> = (0..40)
-            .map(|i| if i < 20 { f64::NAN } else { -0.8 })
-            .collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
-        let sel = choose(&s, true, "auto");
+        let sel = on_line(by_fold(|_| -0.8));
         assert_eq!(sel.chosen, SHRUNK, "{}", sel.reason);
         assert_eq!(
             sel.shipped,
@@ -1220,29 +1238,13 @@ mod tests {
         );
         assert!((sel.shipped.combine(-0.8, 1.4) - 1.0).abs() < 1e-12);
         // Helping on one fold and hurting on the others: the line ships.
-        let network: Vec<f64> = (0..40)
-            .map(|i| match i / 5 {
-                0..=3 => f64::NAN,
-                5 => -0.4,
-                _ => 0.3,
-            })
-            .collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
-        let sel = choose(&s, true, "auto");
+        let sel = on_line(by_fold(|k| if k == 5 { -0.4 } else { 0.3 }));
         assert_eq!(sel.chosen, "slope_bias", "{}", sel.reason);
         assert!(sel.reason.contains("does not pay"), "{}", sel.reason);
         // Exact on three validation folds, 1.2 off on the fourth: ahead, but within the error
         // (the later folds weigh more), so the folds cannot tell it from the line and the
         // mean of the two ships.
-        let network: Vec<f64> = (0..40)
-            .map(|i| match i / 5 {
-                0..=3 => f64::NAN,
-                7 => 0.8,
-                _ => -0.4,
-            })
-            .collect();
-        let s = scored(&f, vec![(&a, off(|_| 0.4), 0.0)], network, Some(&a));
-        let sel = choose(&s, true, "auto");
+        let sel = on_line(by_fold(|k| if k == 7 { 0.8 } else { -0.4 }));
         assert_eq!(sel.chosen, SHRUNK, "{}", sel.reason);
         assert_eq!(
             sel.shipped,
