@@ -21,7 +21,8 @@
 //! its advantage over it on the validation folds (the only ones out of sample for the
 //! network) exceeds the standard error of that advantage. The shipped model's classical part
 //! is refitted on every referenced row before the test part (the network ships as trained);
-//! test figures are recorded, never used to choose. Any method other than `auto` ships its network as trained.
+//! test figures are recorded, never used to choose. Any method other than `auto` ships its
+//! network as trained.
 //!
 //! The interval around each value is conformal on the shipped candidate's out-of-fold
 //! residuals (never on the rows that fitted it), weighted toward the later folds so that a
